@@ -1,0 +1,26 @@
+//! `rig-bus`: the contract between the processes of a `rig` stack.
+//!
+//! - [`msg`]: every message type, fixed-size `#[repr(C)]`, defined once;
+//! - [`topic`]: service names and the settings each service is opened with;
+//! - [`bus`]: node setup with dead-node cleanup, typed publish/subscribe with event wake-up;
+//! - [`instance`]: isolation of stacks that share a machine;
+//! - [`latency`], [`heartbeat`]: per-cycle latency histograms and liveness;
+//! - [`rt`], [`shutdown`], [`poll`], [`clock`]: real-time setup, signals, waiting, time.
+
+pub mod bus;
+pub mod clock;
+pub mod heartbeat;
+pub mod instance;
+pub mod latency;
+pub mod msg;
+pub mod poll;
+pub mod rt;
+pub mod shutdown;
+pub mod topic;
+
+pub use bus::{Bus, BusError, Pub, Sub};
+pub use clock::now_ns;
+pub use instance::Instance;
+pub use msg::*;
+pub use shutdown::Shutdown;
+pub use topic::Topic;

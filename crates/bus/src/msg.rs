@@ -1,0 +1,564 @@
+//! Every message that crosses a process boundary, defined once.
+//!
+//! All types are fixed-size `#[repr(C)]` plain data so iceoryx2 can hand them over in shared
+//! memory without copying or serialising. Enums travel as `u8` codes (see the `*Code` helpers),
+//! because a Rust enum with an unexpected discriminant read from shared memory would be UB.
+//! Every message carries the [`Stamp`] of the measurement it descends from, so any process can
+//! compute sensor-to-self latency.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Identity of the measurement a message descends from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct Stamp {
+    /// Sequence number assigned by `rig-io`, one per stream frame, starting at 1.
+    pub seq: u64,
+    /// CLOCK_MONOTONIC time (ns) at which the frame's last byte was read by `rig-io`.
+    pub t_rx_ns: u64,
+}
+
+/// Bits of [`Measurement::flags`].
+pub mod measurement_flags {
+    /// One or more frames were missing before this one (board time jumped).
+    pub const GAP: u32 = 1 << 0;
+    /// The board time wrapped around u32::MAX between the previous frame and this one.
+    pub const TIME_WRAP: u32 = 1 << 1;
+    /// First frame after `rig-io` (re)started or the link came back.
+    pub const FIRST: u32 = 1 << 2;
+}
+
+/// One stream frame from the board, converted to SI units. `rig/measurement`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Measurement {
+    pub stamp: Stamp,
+    /// Board time since power-up, unwrapped to 64 bits by `rig-io`, in s.
+    pub t_board_s: f64,
+    /// Passive joint angle (gymnast θ from hanging down; IWIP q1 from upright), rad.
+    pub theta: f64,
+    /// Actuated joint angle relative to the passive link (gymnast φ; IWIP wheel q2), rad.
+    pub phi: f64,
+    /// Motor torque from the current sense, N·m at the output shaft.
+    pub tau_measured: f64,
+    /// Board time as sent, ms (wraps at u32::MAX).
+    pub t_board_ms: u32,
+    /// Raw potentiometer counts, 0..=4095.
+    pub theta_raw: u16,
+    /// Raw current-sense counts, 0..=4095.
+    pub tau_raw: u16,
+    /// Raw encoder edges since board power-up.
+    pub phi_raw: i32,
+    /// Frames missing just before this one (from board time), count.
+    pub missed_frames: u32,
+    /// See [`measurement_flags`].
+    pub flags: u32,
+    pub _pad: u32,
+}
+
+/// Which estimator produced a [`State`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum EstimatorKind {
+    Backward3 = 1,
+    Levant = 2,
+    Kalman = 3,
+}
+
+impl EstimatorKind {
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            1 => Some(Self::Backward3),
+            2 => Some(Self::Levant),
+            3 => Some(Self::Kalman),
+            _ => None,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Backward3 => "backward3",
+            Self::Levant => "levant",
+            Self::Kalman => "kalman",
+        }
+    }
+}
+
+/// Estimated plant state. `rig/state`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct State {
+    pub stamp: Stamp,
+    /// Board time of the measurement, s.
+    pub t_board_s: f64,
+    /// Passive joint angle, rad.
+    pub theta: f64,
+    /// Actuated joint angle, rad.
+    pub phi: f64,
+    /// Passive joint rate, rad/s.
+    pub theta_dot: f64,
+    /// Actuated joint rate, rad/s.
+    pub phi_dot: f64,
+    /// Passive joint acceleration where estimated (else NaN), rad/s².
+    pub theta_ddot: f64,
+    /// Actuated joint acceleration where estimated (else NaN), rad/s².
+    pub phi_ddot: f64,
+    /// [`EstimatorKind`] code.
+    pub estimator: u8,
+    /// 1 once the estimator has enough history for its rates to mean something.
+    pub valid: u8,
+    pub _pad: [u8; 6],
+}
+
+/// Controller modes carried in [`Command::mode`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ControllerMode {
+    /// Holding zero torque (waiting for valid state, or no law selected).
+    Idle = 0,
+    SwingUp = 1,
+    Balance = 2,
+    /// IWIP RISE stabilisation.
+    Rise = 3,
+    /// A simple test law (scenario sanity checks, benchmarks).
+    Test = 4,
+}
+
+impl ControllerMode {
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            0 => Some(Self::Idle),
+            1 => Some(Self::SwingUp),
+            2 => Some(Self::Balance),
+            3 => Some(Self::Rise),
+            4 => Some(Self::Test),
+            _ => None,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Idle => "idle",
+            Self::SwingUp => "swing-up",
+            Self::Balance => "balance",
+            Self::Rise => "rise",
+            Self::Test => "test",
+        }
+    }
+}
+
+/// Number of controller-internal signals carried for plotting.
+pub const COMMAND_SIGNALS: usize = 6;
+
+/// The controller's request. `rig/command`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Command {
+    pub stamp: Stamp,
+    /// Requested motor torque, N·m at the output shaft (not yet limited).
+    pub tau_request: f64,
+    /// Internal signals worth plotting; their meaning depends on `mode` (e.g. energy in J,
+    /// RISE error e2, integral term ν, reference φ_d in rad). Unused slots are 0.
+    pub signals: [f64; COMMAND_SIGNALS],
+    /// [`ControllerMode`] code.
+    pub mode: u8,
+    pub _pad: [u8; 7],
+}
+
+/// Reason codes for [`Actuation::reason`] and [`SafetyEvent::reason`].
+pub mod reason {
+    pub const NONE: u8 = 0;
+    pub const OPERATOR_ARM: u8 = 1;
+    pub const OPERATOR_DISARM: u8 = 2;
+    pub const ESTOP: u8 = 3;
+    pub const STALE_MEASUREMENT: u8 = 4;
+    pub const STALE_STATE: u8 = 5;
+    pub const CONTROLLER_LOST: u8 = 6;
+    pub const ESTIMATOR_LOST: u8 = 7;
+    pub const NON_FINITE: u8 = 8;
+    pub const DEADLINE_MISSES: u8 = 9;
+    pub const MECHANICAL_STOP: u8 = 10;
+    pub const OUTSIDE_ENVELOPE: u8 = 11;
+    pub const PROCESS_MISSING: u8 = 12;
+    pub const TORQUE_LIMITED: u8 = 13;
+    pub const AUTO_REARM: u8 = 14;
+    pub const STARTUP: u8 = 15;
+    pub const ALREADY: u8 = 16;
+    pub const NO_COMMAND: u8 = 17;
+
+    /// Human-readable name of a reason code.
+    pub fn name(code: u8) -> &'static str {
+        match code {
+            NONE => "none",
+            OPERATOR_ARM => "operator arm",
+            OPERATOR_DISARM => "operator disarm",
+            ESTOP => "e-stop",
+            STALE_MEASUREMENT => "stale measurement",
+            STALE_STATE => "stale state",
+            CONTROLLER_LOST => "controller lost",
+            ESTIMATOR_LOST => "estimator lost",
+            NON_FINITE => "non-finite value",
+            DEADLINE_MISSES => "repeated deadline misses",
+            MECHANICAL_STOP => "mechanical stop reached",
+            OUTSIDE_ENVELOPE => "plant outside arm envelope",
+            PROCESS_MISSING => "required process not alive",
+            TORQUE_LIMITED => "torque limited",
+            AUTO_REARM => "automatic re-arm",
+            STARTUP => "start-up",
+            ALREADY => "already in that state",
+            NO_COMMAND => "no command for this frame",
+            _ => "unknown",
+        }
+    }
+}
+
+/// What `rig-io` must apply. `rig/actuation`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Actuation {
+    pub stamp: Stamp,
+    /// Torque to apply, already limited, N·m at the output shaft. Always 0 when not armed.
+    pub tau: f64,
+    /// 1 when armed.
+    pub armed: u8,
+    /// 1 when the e-stop is latched: `rig-io` sends `X` to the board.
+    pub estop: u8,
+    /// A [`reason`] code for the latest limiting or disarm.
+    pub reason: u8,
+    pub _pad: [u8; 5],
+}
+
+/// Supervisor states in [`SafetyEvent`].
+pub mod arm_state {
+    pub const DISARMED: u8 = 0;
+    pub const ARMED: u8 = 1;
+    pub const ESTOPPED: u8 = 2;
+
+    pub fn name(code: u8) -> &'static str {
+        match code {
+            DISARMED => "disarmed",
+            ARMED => "armed",
+            ESTOPPED => "e-stopped",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Fixed-capacity UTF-8 text for messages (truncated on a char boundary).
+#[derive(Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct Text<const N: usize> {
+    pub len: u16,
+    pub bytes: [u8; N],
+}
+
+impl<const N: usize> Default for Text<N> {
+    fn default() -> Self {
+        Self {
+            len: 0,
+            bytes: [0; N],
+        }
+    }
+}
+
+impl<const N: usize> Text<N> {
+    pub fn new(s: &str) -> Self {
+        let mut t = Self::default();
+        t.set(s);
+        t
+    }
+    pub fn set(&mut self, s: &str) {
+        let mut end = s.len().min(N);
+        while !s.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.bytes[..end].copy_from_slice(&s.as_bytes()[..end]);
+        self.len = end as u16;
+    }
+    pub fn as_str(&self) -> &str {
+        let len = (self.len as usize).min(N);
+        core::str::from_utf8(&self.bytes[..len]).unwrap_or("<invalid utf-8>")
+    }
+}
+
+impl<const N: usize> core::fmt::Debug for Text<N> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+/// An arm/disarm transition or an answer to an operator request. `rig/safety`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct SafetyEvent {
+    /// CLOCK_MONOTONIC, ns.
+    pub t_ns: u64,
+    /// Measurement in force when it happened.
+    pub stamp: Stamp,
+    /// The [`OperatorRequest::id`] this answers, 0 if spontaneous.
+    pub request_id: u64,
+    /// [`arm_state`] before.
+    pub from: u8,
+    /// [`arm_state`] after (equal to `from` for a refusal).
+    pub to: u8,
+    /// [`reason`] code.
+    pub reason: u8,
+    /// 1 when this answers a request that was refused.
+    pub refused: u8,
+    pub _pad: [u8; 4],
+    /// Details for people, e.g. "theta_dot=NaN" or "controller heartbeat 35 ms old".
+    pub detail: Text<96>,
+}
+
+/// Operator requests in [`OperatorRequest::request`].
+pub mod operator {
+    pub const ARM: u8 = 1;
+    pub const DISARM: u8 = 2;
+    pub const ESTOP: u8 = 3;
+    /// Ask for the current state without changing it.
+    pub const QUERY: u8 = 4;
+}
+
+/// From `rig arm|disarm|estop` to the supervisor. `rig/operator`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct OperatorRequest {
+    /// CLOCK_MONOTONIC, ns.
+    pub t_ns: u64,
+    /// Non-zero id chosen by the requester; the answer on `rig/safety` carries it.
+    pub id: u64,
+    /// An [`operator`] code.
+    pub request: u8,
+    pub _pad: [u8; 7],
+}
+
+/// Capacity of a serialised histogram in [`LatencySnapshot`].
+pub const LATENCY_SNAPSHOT_BYTES: usize = 12 * 1024;
+
+/// A cumulative latency histogram of one stage, hdrhistogram V2 serialised. `rig/latency/<p>`.
+#[derive(Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct LatencySnapshot {
+    /// CLOCK_MONOTONIC, ns, when taken.
+    pub t_ns: u64,
+    /// CLOCK_MONOTONIC, ns, when the histogram started (process start).
+    pub t_start_ns: u64,
+    /// Number of recorded values.
+    pub count: u64,
+    /// Values that exceeded the deadline of this stage, count.
+    pub deadline_misses: u64,
+    /// pid of the publishing process.
+    pub pid: u32,
+    /// Length of `data` in use, bytes.
+    pub len: u32,
+    /// Stage name, e.g. `io.loop` or `controller`.
+    pub stage: Text<32>,
+    pub _pad: [u8; 6],
+    /// V2 serialised hdrhistogram, values in ns.
+    pub data: [u8; LATENCY_SNAPSHOT_BYTES],
+}
+
+impl core::fmt::Debug for LatencySnapshot {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("LatencySnapshot")
+            .field("stage", &self.stage)
+            .field("count", &self.count)
+            .field("len", &self.len)
+            .finish()
+    }
+}
+
+/// The simulated true state, for scoring runs. `rig/truth`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Truth {
+    /// Simulated time since the simulator started, s.
+    pub t_sim_s: f64,
+    /// Board time stamp of the frame this truth belongs to, ms.
+    pub t_board_ms: u32,
+    /// Duty currently applied by the simulated board, percent.
+    pub duty: u8,
+    /// Direction currently applied (1 = positive torque).
+    pub direction: u8,
+    /// 1 once `X` has latched the simulated board.
+    pub stopped: u8,
+    pub _pad: u8,
+    /// Passive joint angle, rad.
+    pub theta: f64,
+    /// Actuated joint angle, rad.
+    pub phi: f64,
+    /// Passive joint rate, rad/s.
+    pub theta_dot: f64,
+    /// Actuated joint rate, rad/s.
+    pub phi_dot: f64,
+    /// Torque the motor applies, N·m at the output.
+    pub tau_applied: f64,
+    /// External push on the passive joint, N·m.
+    pub tau_push: f64,
+    /// Total mechanical energy, J.
+    pub energy: f64,
+}
+
+/// Processes of the stack, in [`Heartbeat::process`] and [`Lifecycle::process`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[repr(u8)]
+pub enum ProcessKind {
+    Io = 1,
+    Estimator = 2,
+    Controller = 3,
+    Supervisor = 4,
+    Logger = 5,
+    Simplant = 6,
+    Launcher = 7,
+}
+
+impl ProcessKind {
+    /// All processes `rig up` starts, in start order.
+    pub const STACK: [ProcessKind; 6] = [
+        ProcessKind::Simplant,
+        ProcessKind::Io,
+        ProcessKind::Estimator,
+        ProcessKind::Controller,
+        ProcessKind::Supervisor,
+        ProcessKind::Logger,
+    ];
+
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            1 => Some(Self::Io),
+            2 => Some(Self::Estimator),
+            3 => Some(Self::Controller),
+            4 => Some(Self::Supervisor),
+            5 => Some(Self::Logger),
+            6 => Some(Self::Simplant),
+            7 => Some(Self::Launcher),
+            _ => None,
+        }
+    }
+    /// Short name: `io`, `estimator`, …
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Io => "io",
+            Self::Estimator => "estimator",
+            Self::Controller => "controller",
+            Self::Supervisor => "supervisor",
+            Self::Logger => "logger",
+            Self::Simplant => "simplant",
+            Self::Launcher => "launcher",
+        }
+    }
+    /// Binary name: `rig-io`, …
+    pub fn binary(self) -> &'static str {
+        match self {
+            Self::Io => "rig-io",
+            Self::Estimator => "rig-estimator",
+            Self::Controller => "rig-controller",
+            Self::Supervisor => "rig-supervisor",
+            Self::Logger => "rig-logger",
+            Self::Simplant => "rig-simplant",
+            Self::Launcher => "rig",
+        }
+    }
+    pub fn from_name(name: &str) -> Option<Self> {
+        let name = name.strip_prefix("rig-").unwrap_or(name);
+        [
+            Self::Io,
+            Self::Estimator,
+            Self::Controller,
+            Self::Supervisor,
+            Self::Logger,
+            Self::Simplant,
+            Self::Launcher,
+        ]
+        .into_iter()
+        .find(|p| p.name() == name)
+    }
+}
+
+/// Liveness of one process, sent at [`crate::HEARTBEAT_PERIOD`]. `rig/heartbeat`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct Heartbeat {
+    /// CLOCK_MONOTONIC, ns.
+    pub t_ns: u64,
+    /// CLOCK_MONOTONIC, ns, when the process started.
+    pub t_start_ns: u64,
+    /// Cycles (frames handled) since start.
+    pub cycles: u64,
+    /// Newest measurement seq this process has handled.
+    pub last_seq: u64,
+    /// pid.
+    pub pid: u32,
+    /// How often `rig up` restarted this process (from `RIG_RESTART_COUNT`).
+    pub restarts: u32,
+    /// [`ProcessKind`] code.
+    pub process: u8,
+    /// Process-specific state (supervisor: [`arm_state`]; io: 1 = link up).
+    pub state: u8,
+    pub _pad: [u8; 6],
+}
+
+/// Counters of the board link, from `rig-io`, once a second and on link changes. `rig/io/status`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct IoStatus {
+    /// CLOCK_MONOTONIC, ns.
+    pub t_ns: u64,
+    /// Stream frames parsed.
+    pub frames: u64,
+    /// Echo lines received from the board.
+    pub echoes: u64,
+    /// Lines that failed to parse.
+    pub malformed: u64,
+    /// Lines longer than the framer's buffer.
+    pub overlong: u64,
+    /// Bytes outside any line.
+    pub garbage_bytes: u64,
+    /// Values outside their range (e.g. ADC > 4095).
+    pub out_of_range: u64,
+    /// Frames missing according to board time.
+    pub missed_frames: u64,
+    /// Board time wrap-arounds seen.
+    pub time_wraps: u64,
+    /// Frames whose actuation did not arrive before the deadline.
+    pub deadline_misses: u64,
+    /// Times the watchdog sent duty 0 on its own.
+    pub watchdog_zero: u64,
+    /// Commands written to the board.
+    pub commands_sent: u64,
+    /// Times the link went down.
+    pub link_losses: u64,
+    /// 1 when the port is open and frames arrive.
+    pub link_up: u8,
+    pub _pad: [u8; 7],
+    /// Port path.
+    pub port: Text<62>,
+}
+
+/// Lifecycle events of processes, from `rig up`. `rig/lifecycle`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct Lifecycle {
+    /// CLOCK_MONOTONIC, ns.
+    pub t_ns: u64,
+    /// pid of the process concerned.
+    pub pid: u32,
+    /// Exit code if it exited, or -signal if killed, else 0.
+    pub status: i32,
+    /// Restarts so far.
+    pub restarts: u32,
+    /// [`ProcessKind`] code.
+    pub process: u8,
+    /// A [`lifecycle_event`] code.
+    pub event: u8,
+    pub _pad: [u8; 2],
+    /// The line `rig up` printed.
+    pub text: Text<110>,
+}
+
+/// Codes of [`Lifecycle::event`].
+pub mod lifecycle_event {
+    pub const STARTED: u8 = 1;
+    pub const EXITED: u8 = 2;
+    pub const RESTARTED: u8 = 3;
+    pub const GAVE_UP: u8 = 4;
+    pub const STOPPED: u8 = 5;
+}

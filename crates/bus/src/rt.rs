@@ -1,0 +1,100 @@
+//! Real-time setup: SCHED_FIFO (through `thread-priority`), CPU affinity and mlockall.
+//!
+//! Where the system refuses (no root, no CAP_SYS_NICE, containers), the process says so once in
+//! one line and carries on with normal scheduling: a desk run must still work.
+
+use thread_priority::{
+    set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy,
+    ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+};
+
+/// What a process asks for.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RealtimeRequest {
+    /// Ask for anything at all.
+    pub enabled: bool,
+    /// SCHED_FIFO priority, 1–99.
+    pub priority: u8,
+    /// Pin to this CPU, if set.
+    pub cpu: Option<usize>,
+    /// Lock all current and future pages in RAM (no page faults in the loop).
+    pub mlockall: bool,
+}
+
+impl Default for RealtimeRequest {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            priority: 50,
+            cpu: None,
+            mlockall: false,
+        }
+    }
+}
+
+/// What was granted.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RealtimeOutcome {
+    pub fifo: bool,
+    pub affinity: bool,
+    pub locked: bool,
+    /// Refusals, one phrase each (empty when all granted).
+    pub refused: Vec<String>,
+}
+
+/// Applies `req` to the calling thread/process, printing at most one warning line.
+pub fn apply(process: &str, req: &RealtimeRequest) -> RealtimeOutcome {
+    let mut out = RealtimeOutcome::default();
+    if !req.enabled {
+        return out;
+    }
+    if req.mlockall {
+        // SAFETY: plain syscall with constant flags.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if rc == 0 {
+            out.locked = true;
+        } else {
+            out.refused
+                .push(format!("mlockall: {}", std::io::Error::last_os_error()));
+        }
+    }
+    if let Some(cpu) = req.cpu {
+        // SAFETY: cpu_set_t is plain data; CPU_SET bounds-checks nothing so clamp first.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = core::mem::zeroed();
+            if cpu < libc::CPU_SETSIZE as usize {
+                libc::CPU_SET(cpu, &mut set);
+                libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
+            } else {
+                -1
+            }
+        };
+        if rc == 0 {
+            out.affinity = true;
+        } else {
+            out.refused.push(format!(
+                "affinity to CPU {cpu}: {}",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    let prio = req.priority.clamp(1, 99);
+    match ThreadPriorityValue::try_from(prio) {
+        Ok(value) => match set_thread_priority_and_policy(
+            thread_native_id(),
+            ThreadPriority::Crossplatform(value),
+            ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+        ) {
+            Ok(()) => out.fifo = true,
+            Err(e) => out.refused.push(format!("SCHED_FIFO {prio}: {e:?}")),
+        },
+        Err(e) => out.refused.push(format!("SCHED_FIFO {prio}: {e}")),
+    }
+    if !out.refused.is_empty() {
+        eprintln!(
+            "{process}: warning: real-time setup refused ({}); running with normal scheduling",
+            out.refused.join("; ")
+        );
+    }
+    out
+}

@@ -1,0 +1,7 @@
+//! The `rig` command: launcher with respawn, operator commands, status and latency reports.
+//! `main.rs` only parses the command line; everything is here so tests can drive it.
+
+pub mod clean;
+pub mod operator;
+pub mod status;
+pub mod up;

@@ -1,0 +1,170 @@
+//! `rig`: run, watch and operate a pendulum-rig stack. See README.md.
+
+use clap::{Args, Parser, Subcommand};
+use rig::up::{Launcher, UpOptions};
+use rig_bus::msg::{operator, ProcessKind};
+use rig_bus::{Bus, Instance, Shutdown};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(name = "rig", version, about = "Multi-process real-time control stack for pendulum rigs")]
+struct Cli {
+    /// Stack instance (isolates stacks on one machine); default: $RIG_INSTANCE or "default".
+    #[arg(long, global = true)]
+    instance: Option<String>,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Args)]
+struct UpArgs {
+    /// Rig file (default: the compiled-in rigs/gymnast.toml).
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Serial port of a real board; without it rig-simplant impersonates the board.
+    #[arg(long)]
+    port: Option<String>,
+    /// Run only these processes (io, estimator, controller, supervisor, logger, simplant).
+    #[arg(long, num_args = 1.., value_delimiter = ',')]
+    only: Vec<String>,
+    /// Run all but these processes.
+    #[arg(long, num_args = 1.., value_delimiter = ',')]
+    without: Vec<String>,
+    /// Do not restart processes that die.
+    #[arg(long)]
+    no_restart: bool,
+    /// Restarts of one process within 60 s before giving up on it.
+    #[arg(long, default_value_t = 10)]
+    max_restarts: usize,
+    /// Stop after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    seconds: Option<f64>,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Start the stack (against the simulated gymnast unless --port is given).
+    Up(UpArgs),
+    /// Processes, topic rates, armed state.
+    Status {
+        /// Listening window, s.
+        #[arg(long, default_value_t = 1.0)]
+        window: f64,
+    },
+    /// Per-process latency percentiles from the published histograms.
+    Latency {
+        /// Listening window, s (snapshots come once a second).
+        #[arg(long, default_value_t = 1.5)]
+        window: f64,
+    },
+    /// Ask the supervisor to arm.
+    Arm,
+    /// Ask the supervisor to disarm (torque 0).
+    Disarm,
+    /// Emergency stop: `X` to the board, latched until it is power-cycled.
+    Estop,
+    /// Remove resources left by killed processes; --force wipes the instance (stack stopped).
+    Clean {
+        #[arg(long)]
+        force: bool,
+    },
+    /// List serial ports.
+    Ports,
+}
+
+fn parse_processes(names: &[String]) -> Result<Vec<ProcessKind>, String> {
+    names
+        .iter()
+        .map(|n| {
+            ProcessKind::from_name(n)
+                .filter(|k| *k != ProcessKind::Launcher)
+                .ok_or_else(|| {
+                    format!(
+                        "unknown process {n:?} (expected one of io, estimator, controller, \
+                         supervisor, logger, simplant)"
+                    )
+                })
+        })
+        .collect()
+}
+
+fn run() -> Result<ExitCode, String> {
+    let cli = Cli::parse();
+    let instance = Instance::resolve(cli.instance.as_deref()).map_err(|e| e.to_string())?;
+    match cli.cmd {
+        Cmd::Up(a) => {
+            let mut processes: Vec<ProcessKind> = if a.only.is_empty() {
+                ProcessKind::STACK.to_vec()
+            } else {
+                parse_processes(&a.only)?
+            };
+            let without = parse_processes(&a.without)?;
+            processes.retain(|p| !without.contains(p));
+            if a.port.is_some() {
+                processes.retain(|p| *p != ProcessKind::Simplant);
+            }
+            let shutdown = Shutdown::install();
+            let mut launcher = Launcher::new(UpOptions {
+                instance,
+                rig: a.rig,
+                port: a.port,
+                processes,
+                restart: !a.no_restart,
+                max_restarts: a.max_restarts,
+                extra_args: vec![],
+                env: vec![],
+                duration: a.seconds.map(Duration::from_secs_f64),
+                verbose: true,
+            })?;
+            Ok(ExitCode::from(launcher.run(&shutdown) as u8))
+        }
+        Cmd::Status { window } => {
+            let bus = Bus::open(&instance, "rig-status").map_err(|e| e.to_string())?;
+            print!("{}", rig::status::status(&bus, Duration::from_secs_f64(window))?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Latency { window } => {
+            let bus = Bus::open(&instance, "rig-latency").map_err(|e| e.to_string())?;
+            let rows = rig::status::collect_latency(&bus, Duration::from_secs_f64(window))?;
+            print!("{}", rig::status::format_latency(&rows));
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Arm | Cmd::Disarm | Cmd::Estop => {
+            let code = match cli.cmd {
+                Cmd::Arm => operator::ARM,
+                Cmd::Disarm => operator::DISARM,
+                _ => operator::ESTOP,
+            };
+            let bus = Bus::open(&instance, "rig-operator").map_err(|e| e.to_string())?;
+            let answer = rig::operator::request(&bus, code, Duration::from_secs(2))?;
+            println!("{answer}");
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Clean { force } => {
+            print!("{}", rig::clean::clean(&instance, force)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Ports => {
+            let ports = serialport::available_ports().map_err(|e| e.to_string())?;
+            if ports.is_empty() {
+                println!("no serial ports found");
+            }
+            for p in ports {
+                println!("{}  {:?}", p.port_name, p.port_type);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("rig: error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
