@@ -3,5 +3,7 @@
 
 pub mod clean;
 pub mod operator;
+pub mod scenario;
+pub mod stack;
 pub mod status;
 pub mod up;

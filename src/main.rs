@@ -72,6 +72,30 @@ enum Cmd {
     },
     /// List serial ports.
     Ports,
+    /// Run the whole stack in lock-step through a named scenario and score it (exit 1 if a
+    /// target is missed). Names: gymnast-swingup, gymnast-balance, iwip-recover, iwip-push,
+    /// iwip-chatter.
+    Scenario {
+        name: String,
+        /// Estimator for both joints: backward3, levant or kalman (default: the rig file's).
+        #[arg(long)]
+        estimator: Option<String>,
+        /// Initial state THETA,PHI[,THETA_DOT,PHI_DOT] in rad (rad/s).
+        #[arg(long, allow_hyphen_values = true)]
+        initial: Option<String>,
+        /// --initial is in degrees (deg/s).
+        #[arg(long)]
+        deg: bool,
+        /// Simulated seconds after release (default per scenario).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Base rig file (default: the compiled-in one of the scenario's kind).
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        /// Print the stack's lifecycle lines.
+        #[arg(long, short)]
+        verbose: bool,
+    },
 }
 
 fn parse_processes(names: &[String]) -> Result<Vec<ProcessKind>, String> {
@@ -145,6 +169,46 @@ fn run() -> Result<ExitCode, String> {
         Cmd::Clean { force } => {
             print!("{}", rig::clean::clean(&instance, force)?);
             Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Scenario {
+            name,
+            estimator,
+            initial,
+            deg,
+            seconds,
+            rig,
+            verbose,
+        } => {
+            let estimator = match estimator.as_deref() {
+                None => None,
+                Some("backward3") => Some(rig_model::config::EstimatorKind::Backward3),
+                Some("levant") => Some(rig_model::config::EstimatorKind::Levant),
+                Some("kalman") => Some(rig_model::config::EstimatorKind::Kalman),
+                Some(other) => {
+                    return Err(format!(
+                        "--estimator {other:?}: expected backward3, levant or kalman"
+                    ))
+                }
+            };
+            let initial = initial
+                .map(|t| rig::scenario::parse_initial(&t, deg))
+                .transpose()?;
+            let rig = rig
+                .map(|p| rig_model::RigFile::from_path(&p).map_err(|e| e.to_string()))
+                .transpose()?;
+            let report = rig::scenario::run(
+                &name,
+                &rig::scenario::ScenarioOptions {
+                    estimator,
+                    initial,
+                    seconds,
+                    rig,
+                    verbose,
+                },
+            )?;
+            print!("{}", report.text);
+            println!("{}", if report.passed { "PASSED" } else { "FAILED" });
+            Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
         Cmd::Ports => {
             let ports = serialport::available_ports().map_err(|e| e.to_string())?;

@@ -14,6 +14,7 @@ pub mod instance;
 pub mod latency;
 pub mod msg;
 pub mod poll;
+pub mod process;
 pub mod rt;
 pub mod shutdown;
 pub mod topic;

@@ -15,8 +15,8 @@ pub struct RealtimeRequest {
     pub enabled: bool,
     /// SCHED_FIFO priority, 1–99.
     pub priority: u8,
-    /// Pin to this CPU, if set.
-    pub cpu: Option<usize>,
+    /// Pin to these CPUs (empty: no pinning).
+    pub cpus: Vec<usize>,
     /// Lock all current and future pages in RAM (no page faults in the loop).
     pub mlockall: bool,
 }
@@ -26,8 +26,20 @@ impl Default for RealtimeRequest {
         Self {
             enabled: false,
             priority: 50,
-            cpu: None,
+            cpus: Vec::new(),
             mlockall: false,
+        }
+    }
+}
+
+impl RealtimeRequest {
+    /// From a rig file's `[realtime]` values: `priority` None means normal scheduling.
+    pub fn new(priority: Option<u8>, cpus: &[usize], mlockall: bool) -> Self {
+        Self {
+            enabled: priority.is_some() || !cpus.is_empty() || mlockall,
+            priority: priority.unwrap_or(0),
+            cpus: cpus.to_vec(),
+            mlockall,
         }
     }
 }
@@ -58,25 +70,28 @@ pub fn apply(process: &str, req: &RealtimeRequest) -> RealtimeOutcome {
                 .push(format!("mlockall: {}", std::io::Error::last_os_error()));
         }
     }
-    if let Some(cpu) = req.cpu {
-        // SAFETY: cpu_set_t is plain data; CPU_SET bounds-checks nothing so clamp first.
+    if !req.cpus.is_empty() {
+        // SAFETY: cpu_set_t is plain data; CPU_SET does not bounds-check, so filter first.
         let rc = unsafe {
             let mut set: libc::cpu_set_t = core::mem::zeroed();
-            if cpu < libc::CPU_SETSIZE as usize {
+            for &cpu in req.cpus.iter().filter(|c| **c < libc::CPU_SETSIZE as usize) {
                 libc::CPU_SET(cpu, &mut set);
-                libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
-            } else {
-                -1
             }
+            libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
         };
         if rc == 0 {
             out.affinity = true;
         } else {
             out.refused.push(format!(
-                "affinity to CPU {cpu}: {}",
+                "affinity to CPUs {:?}: {}",
+                req.cpus,
                 std::io::Error::last_os_error()
             ));
         }
+    }
+    if req.priority == 0 {
+        report(process, &out);
+        return out;
     }
     let prio = req.priority.clamp(1, 99);
     match ThreadPriorityValue::try_from(prio) {
@@ -90,11 +105,15 @@ pub fn apply(process: &str, req: &RealtimeRequest) -> RealtimeOutcome {
         },
         Err(e) => out.refused.push(format!("SCHED_FIFO {prio}: {e}")),
     }
+    report(process, &out);
+    out
+}
+
+fn report(process: &str, out: &RealtimeOutcome) {
     if !out.refused.is_empty() {
         eprintln!(
             "{process}: warning: real-time setup refused ({}); running with normal scheduling",
             out.refused.join("; ")
         );
     }
-    out
 }

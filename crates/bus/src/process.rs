@@ -1,0 +1,56 @@
+//! What every process does at start: common flags, joining the instance, real-time setup,
+//! signal handlers. Keeps each process's `main` thin and their start-up identical.
+
+use crate::bus::Bus;
+use crate::instance::Instance;
+use crate::msg::ProcessKind;
+use crate::rt::{self, RealtimeRequest};
+use crate::shutdown::Shutdown;
+use std::path::PathBuf;
+
+/// Flags every process takes.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct CommonArgs {
+    /// Stack instance (isolates stacks on one machine); default: $RIG_INSTANCE or "default".
+    #[arg(long)]
+    pub instance: Option<String>,
+    /// Rig file (default: the compiled-in rigs/gymnast.toml).
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+}
+
+/// A started process: its bus and its shutdown flag.
+pub struct Started {
+    pub bus: Bus,
+    pub shutdown: Shutdown,
+    pub instance: Instance,
+}
+
+/// Installs signal handlers, joins the instance, and applies the real-time request (which
+/// prints one warning line if refused).
+pub fn start(
+    kind: ProcessKind,
+    args: &CommonArgs,
+    realtime: &RealtimeRequest,
+) -> Result<Started, String> {
+    let shutdown = Shutdown::install();
+    let instance = Instance::resolve(args.instance.as_deref()).map_err(|e| e.to_string())?;
+    let bus = Bus::open(&instance, kind.binary()).map_err(|e| e.to_string())?;
+    rt::apply(kind.binary(), realtime);
+    Ok(Started {
+        bus,
+        shutdown,
+        instance,
+    })
+}
+
+/// Runs `body` and turns an error into one line on stderr and exit status 1.
+pub fn exit_on_error(kind: ProcessKind, body: impl FnOnce() -> Result<(), String>) -> std::process::ExitCode {
+    match body() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{}: error: {e}", kind.binary());
+            std::process::ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,424 @@
+//! Gymnast (acrobot) control: swing-up by collocated partial feedback linearisation with
+//! Spong's arctan reference, balance by full-state feedback about the handstand, and the switch
+//! between them.
+//!
+//! * Collocated PFL (report eq. 3.5–3.7, with (3.5)'s `v2 d22 φ̈` read as `d22 v2`): from the
+//!   passive row, θ̈ = −(d12 v2 + h1 + ψ1 + f1)/d11, and τ = d21 θ̈ + d22 v2 + h2 + ψ2 + f2 gives
+//!   φ̈ = v2 exactly on the model ([`pfl_torque`], shared with the IWIP law).
+//! * Reference (eq. 3.8–3.9): φ_d = α(θ) atan(k θ̇) (report: k = 1; `atan_gain_s`), v2 = Kp(φ_d − φ) − Kd φ̇ with the report's α
+//!   schedule. Departure: the report's literal law pumps energy without bound and the passive link
+//!   spins over the top with link 2 folded (CONTROL.md). Here α is additionally multiplied by
+//!   clamp((E_top − E)/`energy_band_j`, −1, 1): pumping fades as the total energy E approaches
+//!   that of the handstand E_top (and reverses above it), so link 2 straightens and the now rigid
+//!   pendulum, carrying almost exactly E_top, coasts up its homoclinic orbit into the capture
+//!   region. With φ held at 0 the motor does no work (τ φ̇ = 0), so the energy then stays put.
+//! * Balance: τ = −K x, x = [wrap(θ − π), φ, θ̇, φ̇], with K from LQR (Riccati solved by the
+//!   Hamiltonian sign method, checked against Newton–Kleinman in the tests) or from Ackermann's
+//!   formula at the report's poles.
+//! * Capture: the report's box (|θ − π|, |φ|, rates) and, not in the report, a saturation
+//!   check: the torque the linearised closed loop will request along its whole way from x to the
+//!   handstand, max_t |K e^{(A−BK)t} x| (precomputed rows, 3 s), must stay below
+//!   `capture_level` · τ_max. A state handed over is then one the balance law holds without ever
+//!   saturating (up to the linearisation error, which the margin covers). We first used the
+//!   Lyapunov ellipsoid xᵀPx ≤ c_sat (c_sat = τ_max²/(K P⁻¹ Kᵀ)), also provided as
+//!   [`GymnastController::capture_metric`], but it is far too conservative: the swing-up
+//!   approaches the top along directions where Kx nearly cancels, and the inscribed ellipsoid
+//!   never contained them. Release back to swing-up when |θ − π| > `release_theta_rad`.
+//!
+//! Units: rad, rad/s, rad/s², N·m, J.
+
+use nalgebra::{Matrix2, Matrix4, RowVector4, Vector2, Vector4};
+use rig_bus::msg::ControllerMode;
+use rig_model::calibration::wrap_pi;
+use rig_model::config::{BalanceMethod, GymnastControllerConfig, SwingUpConfig, SwitchConfig};
+use rig_model::{Gymnast, Plant};
+
+use crate::linalg;
+
+/// Torque τ (N·m) on the actuated joint that makes its acceleration exactly `v2` (rad/s²) on
+/// the model: collocated partial feedback linearisation, friction included.
+pub fn pfl_torque<P: Plant + ?Sized>(
+    plant: &P,
+    q: &Vector2<f64>,
+    qd: &Vector2<f64>,
+    v2: f64,
+) -> f64 {
+    let d: Matrix2<f64> = plant.mass_matrix(q);
+    let n = plant.bias(q, qd) + plant.gravity(q) + plant.friction().torque(qd);
+    let qdd1 = -(d[(0, 1)] * v2 + n[0]) / d[(0, 0)];
+    d[(1, 0)] * qdd1 + d[(1, 1)] * v2 + n[1]
+}
+
+/// The balance design: gain, closed-loop Lyapunov matrix and the saturation-free level.
+#[derive(Debug, Clone, Copy)]
+pub struct BalanceDesign {
+    /// τ = −K x, N·m per state unit.
+    pub k: RowVector4<f64>,
+    /// Closed-loop Lyapunov matrix (for LQR the Riccati solution).
+    pub p: Matrix4<f64>,
+    /// Largest c with |Kx| ≤ τ_max on {xᵀPx ≤ c}.
+    pub c_sat: f64,
+    /// K e^{(A−BK) t_i} for t_i = i · [`PEAK_DT_S`], i < [`PEAK_STEPS`]: the torque the linear
+    /// closed loop will ask for at t_i from a state x is `peak_rows[i] · x`.
+    pub peak_rows: [RowVector4<f64>; PEAK_STEPS],
+}
+
+/// Samples of the predicted closed-loop torque used by the capture test.
+pub const PEAK_STEPS: usize = 150;
+/// Spacing of those samples, s (150 × 20 ms = 3 s).
+pub const PEAK_DT_S: f64 = 0.02;
+
+impl BalanceDesign {
+    /// Design from the linearisation at the handstand and `[controller.balance]`.
+    pub fn new(
+        plant: &Gymnast,
+        cfg: &rig_model::config::BalanceConfig,
+        tau_max: f64,
+    ) -> Result<Self, String> {
+        let (a, b) = plant.linearize();
+        let q = Matrix4::from_diagonal(&Vector4::from(cfg.lqr_q_diag));
+        let r = cfg.lqr_r;
+        let (k, p) = match cfg.method {
+            BalanceMethod::Lqr => {
+                let p = linalg::care_hamiltonian(&a, &b, &q, r)?;
+                (b.transpose() * p / r, p)
+            }
+            BalanceMethod::Poles => {
+                let k = linalg::ackermann(&a, &b, &cfg.poles)?;
+                let acl = a - b * k;
+                let p = linalg::lyapunov(&acl, &(q + k.transpose() * k * r))?;
+                (k, p)
+            }
+        };
+        let pinv = p.try_inverse().ok_or_else(|| {
+            "controller.balance: closed-loop Lyapunov matrix is singular".to_string()
+        })?;
+        let kpk = (k * pinv * k.transpose())[(0, 0)];
+        if kpk.is_nan() || kpk <= 0.0 || k.iter().any(|x| !x.is_finite()) {
+            return Err("controller.balance: the design did not give a finite gain".into());
+        }
+        // Check the closed loop really is stable.
+        let acl = a - b * k;
+        if linalg::eigenvalues(&acl).iter().any(|e| e.0 >= 0.0) {
+            return Err("controller.balance: the closed loop is not stable".into());
+        }
+        let step = (acl * PEAK_DT_S).exp();
+        let mut peak_rows = [RowVector4::zeros(); PEAK_STEPS];
+        let mut m = Matrix4::identity();
+        for row in peak_rows.iter_mut() {
+            *row = k * m;
+            m = step * m;
+        }
+        Ok(BalanceDesign {
+            k,
+            p,
+            c_sat: tau_max * tau_max / kpk,
+            peak_rows,
+        })
+    }
+}
+
+/// Steady-state Kalman observer of the linearised model at the handstand, driven by the torque
+/// the controller itself applied (duty-quantised as `rig-io` sends it) and corrected with the
+/// measured angles only: x̂⁻ = A_d x̂ + B_d u_{k−1}, x̂ = x̂⁻ + L (y − C x̂⁻), y = [θ − π, φ].
+///
+/// Departure from the report (which differentiates the angles numerically): with the board's
+/// 1.53 mrad / 7 mrad quantisation at 250 Hz, every kinematic rate estimate we measured (3-point
+/// difference with low-pass, Levant, kinematic Kalman) either chatters the balance torque into
+/// saturation or lags enough to destabilise it; the model carries the rates between samples.
+#[derive(Debug, Clone, Copy)]
+pub struct BalanceObserver {
+    ad: Matrix4<f64>,
+    bd: Vector4<f64>,
+    l: nalgebra::Matrix4x2<f64>,
+    period_s: f64,
+    x: Vector4<f64>,
+    last_t: f64,
+    active: bool,
+}
+
+impl BalanceObserver {
+    /// Discretise at `period_s` (s) and iterate the discrete Riccati equation to the steady
+    /// gain; `torque_std` (N·m) is the unmodelled torque per joint, `meas_std` the angle noise
+    /// [θ, φ] (rad).
+    pub fn new(
+        plant: &Gymnast,
+        period_s: f64,
+        torque_std: f64,
+        meas_std: [f64; 2],
+    ) -> Result<Self, String> {
+        let (a, b) = plant.linearize();
+        let mut m = nalgebra::Matrix5::<f64>::zeros();
+        m.fixed_view_mut::<4, 4>(0, 0).copy_from(&(a * period_s));
+        m.fixed_view_mut::<4, 1>(0, 4).copy_from(&(b * period_s));
+        let e = m.exp();
+        let ad: Matrix4<f64> = e.fixed_view::<4, 4>(0, 0).into();
+        let bd: Vector4<f64> = e.fixed_view::<4, 1>(0, 4).into();
+        let dinv = rig_model::plant::inverse2(&plant.mass_matrix(&plant.upright()));
+        let mut g = nalgebra::Matrix4x2::<f64>::zeros();
+        g.fixed_view_mut::<2, 2>(0, 0)
+            .copy_from(&(dinv * (0.5 * period_s * period_s)));
+        g.fixed_view_mut::<2, 2>(2, 0).copy_from(&(dinv * period_s));
+        let qd = g * g.transpose() * (torque_std * torque_std) + Matrix4::identity() * 1e-14;
+        let r = Matrix2::new(meas_std[0].powi(2), 0.0, 0.0, meas_std[1].powi(2));
+        let c = nalgebra::Matrix2x4::<f64>::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
+        let mut p = Matrix4::<f64>::identity();
+        let mut l = nalgebra::Matrix4x2::<f64>::zeros();
+        for _ in 0..5000 {
+            let pm = ad * p * ad.transpose() + qd;
+            let sinv = (c * pm * c.transpose() + r)
+                .try_inverse()
+                .ok_or_else(|| "controller.balance: observer innovation is singular".to_string())?;
+            let ln = pm * c.transpose() * sinv;
+            let pn = (Matrix4::identity() - ln * c) * pm;
+            let done = (ln - l).norm() < 1e-12 * ln.norm().max(1e-30);
+            l = ln;
+            p = (pn + pn.transpose()) * 0.5;
+            if done {
+                break;
+            }
+        }
+        if l.iter().any(|x| !x.is_finite()) {
+            return Err("controller.balance: observer gain is not finite".into());
+        }
+        Ok(BalanceObserver {
+            ad,
+            bd,
+            l,
+            period_s,
+            x: Vector4::zeros(),
+            last_t: f64::NAN,
+            active: false,
+        })
+    }
+
+    /// Stop; the next update starts from the given state.
+    pub fn reset(&mut self) {
+        self.active = false;
+    }
+
+    /// One observer step at time `t` (s): `x_meas` is the estimator's state (its angles are the
+    /// measurement; its rates only seed the observer when it starts or after a gap), `u_prev` the
+    /// torque applied since the previous step (N·m). Returns the observed state.
+    pub fn update(&mut self, t: f64, x_meas: &Vector4<f64>, u_prev: f64) -> Vector4<f64> {
+        let dt = t - self.last_t;
+        let gap = !(dt > 0.5 * self.period_s && dt < 1.5 * self.period_s);
+        if !self.active || gap {
+            self.x = *x_meas;
+            self.active = true;
+        } else {
+            let xm = self.ad * self.x + self.bd * u_prev;
+            let innov = nalgebra::Vector2::new(wrap_pi(x_meas[0] - xm[0]), x_meas[1] - xm[1]);
+            self.x = xm + self.l * innov;
+        }
+        self.last_t = t;
+        self.x
+    }
+}
+
+/// Which law the gymnast controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GymnastMode {
+    /// Energy pumping / coasting.
+    SwingUp,
+    /// Full-state feedback at the handstand.
+    Balance,
+}
+
+/// The gymnast controller (swing-up + balance + switch).
+///
+/// `signals` per mode: swing-up `[E − E_top (J), φ_d (rad), v2 (rad/s²), effective α (rad),
+/// predicted peak balance torque / τ_max, unsaturated τ (N·m)]`; balance `[E − E_top (J),
+/// predicted peak balance torque / τ_max, then the four
+/// terms −K_i x_i of τ (N·m) for θ − π, φ, θ̇, φ̇]`.
+#[derive(Debug, Clone)]
+pub struct GymnastController {
+    plant: Gymnast,
+    swing: SwingUpConfig,
+    switch: SwitchConfig,
+    /// Balance design.
+    pub design: BalanceDesign,
+    tau_max: f64,
+    e_top: f64,
+    mode: GymnastMode,
+    observer: Option<BalanceObserver>,
+    motor: rig_model::calibration::MotorConfig,
+    /// Torque applied since the last step (as `rig-io` quantises it), N·m.
+    u_prev: f64,
+}
+
+/// Output of one step: torque (N·m), mode and plotting signals.
+pub struct Output {
+    /// Requested torque, N·m (within ±τ_max).
+    pub tau: f64,
+    /// Mode code.
+    pub mode: ControllerMode,
+    /// Plotting signals.
+    pub signals: [f64; 6],
+}
+
+impl GymnastController {
+    /// Gains from the model and `[controller]`; `tau_max` is the torque limit (N·m).
+    pub fn new(
+        plant: Gymnast,
+        rig: &rig_model::RigFile,
+        cfg: &GymnastControllerConfig,
+        tau_max: f64,
+    ) -> Result<Self, String> {
+        let design = BalanceDesign::new(&plant, &cfg.balance, tau_max)?;
+        let e_top = plant.potential_energy(&plant.upright());
+        let observer = if cfg.balance.observer {
+            let k = &rig.estimator.kalman;
+            Some(BalanceObserver::new(
+                &plant,
+                rig.link.period_s(),
+                cfg.balance.observer_torque_std_nm,
+                [k.passive_meas_std_rad, k.active_meas_std_rad],
+            )?)
+        } else {
+            None
+        };
+        Ok(GymnastController {
+            plant,
+            swing: cfg.swing_up,
+            switch: cfg.switching,
+            design,
+            tau_max,
+            e_top,
+            mode: GymnastMode::SwingUp,
+            observer,
+            motor: rig.motor,
+            u_prev: 0.0,
+        })
+    }
+
+    /// Back to swing-up.
+    pub fn reset(&mut self) {
+        self.mode = GymnastMode::SwingUp;
+        self.u_prev = 0.0;
+        if let Some(o) = &mut self.observer {
+            o.reset();
+        }
+    }
+
+    /// Current mode.
+    pub fn mode(&self) -> GymnastMode {
+        self.mode
+    }
+
+    /// Energy of the handstand, J.
+    pub fn e_top(&self) -> f64 {
+        self.e_top
+    }
+
+    /// α of the report's schedule at θ (rad, any branch).
+    pub fn alpha(&self, theta: f64) -> f64 {
+        let s = &self.swing;
+        let th = wrap_pi(theta);
+        if th.abs() < s.bottom_below_rad {
+            s.alpha_bottom_rad
+        } else if th < -s.top_above_rad {
+            s.alpha_top_negative_rad
+        } else if th > s.top_above_rad {
+            s.alpha_top_positive_rad
+        } else {
+            s.alpha_mid_rad
+        }
+    }
+
+    /// Balance state x = [wrap(θ − π), φ, θ̇, φ̇].
+    pub fn balance_state(q: &Vector2<f64>, qd: &Vector2<f64>) -> Vector4<f64> {
+        Vector4::new(wrap_pi(q[0] - std::f64::consts::PI), q[1], qd[0], qd[1])
+    }
+
+    /// xᵀPx / c_sat: below 1 the balance law is unsaturated on the whole level set.
+    pub fn capture_metric(&self, x: &Vector4<f64>) -> f64 {
+        (x.transpose() * self.design.p * x)[(0, 0)] / self.design.c_sat
+    }
+
+    /// Largest |τ| (N·m) the linearised closed loop will request on its way to the handstand
+    /// from x (sampled every [`PEAK_DT_S`] over 3 s).
+    pub fn predicted_peak_torque(&self, x: &Vector4<f64>) -> f64 {
+        self.design
+            .peak_rows
+            .iter()
+            .map(|r| (r * x)[(0, 0)].abs())
+            .fold(0.0, f64::max)
+    }
+
+    /// True if the state may be handed to the balance law: inside the capture box, and the
+    /// linearised closed loop from x never asks for more than `capture_level` · τ_max.
+    pub fn can_capture(&self, x: &Vector4<f64>) -> bool {
+        let w = &self.switch;
+        let in_box = x[0].abs() < w.capture_theta_rad
+            && x[1].abs() < w.capture_phi_rad
+            && x[2].abs() < w.capture_rate_rad_s
+            && x[3].abs() < w.capture_rate_rad_s;
+        in_box
+            && (w.capture_level <= 0.0
+                || self.predicted_peak_torque(x) <= w.capture_level * self.tau_max)
+    }
+
+    /// The swing-up law: (unsaturated τ, φ_d, v2, effective α).
+    pub fn swing_up(&self, q: &Vector2<f64>, qd: &Vector2<f64>) -> (f64, f64, f64, f64) {
+        let s = &self.swing;
+        let mut alpha = self.alpha(q[0]);
+        if s.energy_band_j > 0.0 {
+            let e = self.plant.energy(q, qd);
+            alpha *= ((self.e_top + s.energy_offset_j - e) / s.energy_band_j).clamp(-1.0, 1.0);
+        }
+        let phi_d = alpha * (s.atan_gain_s * qd[0]).atan();
+        let v2 = s.kp * (phi_d - q[1]) - s.kd * qd[1];
+        (pfl_torque(&self.plant, q, qd, v2), phi_d, v2, alpha)
+    }
+
+    /// One control step on the state (q rad, qd rad/s).
+    pub fn step(&mut self, t: f64, q: &Vector2<f64>, qd: &Vector2<f64>) -> Output {
+        let o = self.step_inner(t, q, qd);
+        self.u_prev = self
+            .motor
+            .command_to_torque(self.motor.torque_to_command(o.tau));
+        o
+    }
+
+    fn step_inner(&mut self, t: f64, q: &Vector2<f64>, qd: &Vector2<f64>) -> Output {
+        let x = Self::balance_state(q, qd);
+        let metric = self.predicted_peak_torque(&x) / self.tau_max;
+        match self.mode {
+            GymnastMode::SwingUp if self.can_capture(&x) => self.mode = GymnastMode::Balance,
+            GymnastMode::Balance if x[0].abs() > self.switch.release_theta_rad => {
+                self.mode = GymnastMode::SwingUp
+            }
+            _ => {}
+        }
+        let x = match (&mut self.observer, self.mode) {
+            (Some(o), GymnastMode::Balance) => o.update(t, &x, self.u_prev),
+            (Some(o), GymnastMode::SwingUp) => {
+                o.reset();
+                x
+            }
+            (None, _) => x,
+        };
+        let de = self.plant.energy(q, qd) - self.e_top;
+        match self.mode {
+            GymnastMode::Balance => {
+                let k = &self.design.k;
+                let terms = [-k[0] * x[0], -k[1] * x[1], -k[2] * x[2], -k[3] * x[3]];
+                let tau: f64 = terms.iter().sum();
+                Output {
+                    tau: tau.clamp(-self.tau_max, self.tau_max),
+                    mode: ControllerMode::Balance,
+                    signals: [de, metric, terms[0], terms[1], terms[2], terms[3]],
+                }
+            }
+            GymnastMode::SwingUp => {
+                let (tau, phi_d, v2, alpha) = self.swing_up(q, qd);
+                Output {
+                    tau: tau.clamp(-self.tau_max, self.tau_max),
+                    mode: ControllerMode::SwingUp,
+                    signals: [de, phi_d, v2, alpha, metric, tau],
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,76 @@
+//! The `rig-controller` process: wakes on each state estimate, runs
+//! [`crate::Controller::step`], publishes `rig/command`.
+
+use crate::Controller;
+use core::time::Duration;
+use rig_bus::heartbeat::HeartbeatSender;
+use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::msg::{Command, ProcessKind, State};
+use rig_bus::now_ns;
+use rig_bus::poll::wait_readable;
+use rig_bus::process::{start, CommonArgs};
+use rig_bus::rt::RealtimeRequest;
+use rig_model::config::ProcessName;
+use rig_model::RigFile;
+
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "rig-controller",
+    version,
+    about = "Control laws: swing-up, balance, RISE"
+)]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+fn load_rig(common: &CommonArgs) -> Result<RigFile, String> {
+    match &common.rig {
+        Some(p) => RigFile::from_path(p).map_err(|e| e.to_string()),
+        None => Ok(RigFile::default_gymnast()),
+    }
+}
+
+pub fn run(args: Args) -> Result<(), String> {
+    let rig = load_rig(&args.common)?;
+    let mut controller = Controller::from_rig(&rig)?;
+    let rt = RealtimeRequest::new(
+        rig.realtime.priority_for(ProcessName::Controller),
+        &rig.realtime.cpu_affinity,
+        rig.realtime.mlockall,
+    );
+    let s = start(ProcessKind::Controller, &args.common, &rt)?;
+    let e = |e: rig_bus::BusError| e.to_string();
+    let states = s.bus.subscriber::<State>(4).map_err(e)?;
+    let commands = s.bus.publisher::<Command>().map_err(e)?;
+    let mut heartbeat = HeartbeatSender::new(&s.bus, ProcessKind::Controller).map_err(e)?;
+    let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Controller).map_err(e)?;
+    let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
+    let mut latency = LatencyRecorder::new("controller", deadline_ns);
+    let mut cycles = 0u64;
+    let mut last_seq = 0u64;
+    while !s.shutdown.requested() {
+        let now = now_ns();
+        let timeout = heartbeat
+            .due_in_ns(now)
+            .min(reporter.due_in_ns(now))
+            .max(1_000_000);
+        if wait_readable(&[states.fd()], Duration::from_nanos(timeout)) != 0 {
+            states.clear_events();
+            if let Some(state) = states.latest() {
+                if state.stamp.seq <= last_seq {
+                    controller.reset();
+                }
+                let command = controller.step(&state);
+                commands.send(&command).map_err(e)?;
+                latency.record_since(state.stamp.t_rx_ns);
+                cycles += 1;
+                last_seq = state.stamp.seq;
+            }
+        }
+        let now = now_ns();
+        heartbeat.tick(now, cycles, last_seq, 0);
+        reporter.tick(now, &mut [&mut latency]);
+    }
+    Ok(())
+}

@@ -1,0 +1,205 @@
+//! Unit tests of the laws against hand-derived cases.
+
+use super::*;
+use crate::linalg::*;
+use nalgebra::{Matrix4, RowVector4, Vector4};
+use rig_model::config::BalanceMethod;
+use rig_model::Plant;
+
+fn gymnast_rig() -> RigFile {
+    RigFile::default_gymnast()
+}
+
+#[test]
+fn pfl_gives_phi_ddot_equal_v2_on_the_model() {
+    let mut p = rig_model::GymnastParams::default();
+    p.friction.passive_viscous_nm_s = 0.01;
+    p.friction.active_coulomb_nm = 0.05;
+    p.friction.active_viscous_nm_s = 0.02;
+    let g = Gymnast::new(p);
+    let iw = Iwip::new(rig_model::IwipParams::default());
+    let cases = [
+        ([0.3, -0.4], [1.2, -2.0], 5.0),
+        ([2.9, 1.1], [-3.0, 4.0], -40.0),
+        ([-1.0, 0.0], [0.0, 0.0], 0.0),
+        ([3.3, -1.5], [6.0, 0.5], 120.0),
+    ];
+    for (q, qd, v2) in cases {
+        let q = Vector2::new(q[0], q[1]);
+        let qd = Vector2::new(qd[0], qd[1]);
+        let tau = gymnast::pfl_torque(&g, &q, &qd, v2);
+        let acc = g.dynamics(&q, &qd, tau, 0.0);
+        assert!(
+            (acc[1] - v2).abs() < 1e-9 * (1.0 + v2.abs()),
+            "gymnast {acc:?} vs {v2}"
+        );
+        let tau = gymnast::pfl_torque(&iw, &q, &qd, v2);
+        let acc = iw.dynamics(&q, &qd, tau, 0.0);
+        assert!(
+            (acc[1] - v2).abs() < 1e-9 * (1.0 + v2.abs()),
+            "iwip {acc:?} vs {v2}"
+        );
+    }
+}
+
+fn lin() -> (Matrix4<f64>, Vector4<f64>) {
+    Gymnast::new(rig_model::GymnastParams::default()).linearize()
+}
+
+#[test]
+fn polynomial_from_poles() {
+    // (s + 1)(s + 2)(s² + 2s + 5) = s⁴ + 5s³ + 13s² + 19s + 10.
+    let c = poly_from_roots(&[[-1.0, 0.0], [-2.0, 0.0], [-1.0, 2.0], [-1.0, -2.0]]).unwrap();
+    let want = [10.0, 19.0, 13.0, 5.0];
+    for i in 0..4 {
+        assert!((c[i] - want[i]).abs() < 1e-12, "{c:?}");
+    }
+    assert!(poly_from_roots(&[[-1.0, 1.0], [-2.0, 0.0], [-1.0, 2.0], [-1.0, -2.0]]).is_err());
+}
+
+#[test]
+fn ackermann_places_the_report_poles() {
+    let (a, b) = lin();
+    let poles = [[-4.6, 6.13], [-4.6, -6.13], [-23.0, 0.0], [-23.0, 0.0]];
+    let k = ackermann(&a, &b, &poles).unwrap();
+    let mut ev = eigenvalues(&(a - b * k));
+    ev.sort_by(|x, y| x.1.partial_cmp(&y.1).unwrap());
+    // Characteristic polynomial of A − BK must equal the desired one (robust to the double pole).
+    let c = poly_from_roots(&poles).unwrap();
+    let acl = a - b * k;
+    let m = acl * acl * acl * acl
+        + acl * acl * acl * c[3]
+        + acl * acl * c[2]
+        + acl * c[1]
+        + Matrix4::identity() * c[0];
+    assert!(
+        m.norm() < 1e-6 * (acl.norm().powi(4)),
+        "Cayley–Hamilton residual {}",
+        m.norm()
+    );
+    let complex: Vec<_> = ev.iter().filter(|e| e.1.abs() > 1.0).collect();
+    assert_eq!(complex.len(), 2, "{ev:?}");
+    for e in complex {
+        assert!(
+            (e.0 + 4.6).abs() < 1e-6 && (e.1.abs() - 6.13).abs() < 1e-6,
+            "{ev:?}"
+        );
+    }
+    for e in ev.iter().filter(|e| e.1.abs() <= 1.0) {
+        assert!((e.0 + 23.0).abs() < 1e-3 && e.1.abs() < 1e-3, "{ev:?}");
+    }
+}
+
+#[test]
+fn lqr_hamiltonian_matches_kleinman_and_solves_the_riccati_equation() {
+    let (a, b) = lin();
+    let rig = gymnast_rig();
+    let bc = &rig.gymnast_controller().unwrap().balance;
+    for (qd, r) in [
+        (bc.lqr_q_diag, bc.lqr_r),
+        ([1.0, 1.0, 1.0, 1.0], 0.1),
+        ([500.0, 50.0, 5.0, 1.0], 3.0),
+    ] {
+        let q = Matrix4::from_diagonal(&Vector4::from(qd));
+        let ph = care_hamiltonian(&a, &b, &q, r).unwrap();
+        let res = care_residual(&a, &b, &q, r, &ph);
+        assert!(
+            res.norm() < 1e-8 * ph.norm().max(1.0),
+            "residual {}",
+            res.norm()
+        );
+        // Independent: Newton–Kleinman from the pole-placement gain.
+        let k0 = ackermann(&a, &b, &bc.poles).unwrap();
+        let pk = care_kleinman(&a, &b, &q, r, &k0).unwrap();
+        assert!((ph - pk).norm() < 1e-7 * ph.norm(), "{ph} vs {pk}");
+        let k: RowVector4<f64> = b.transpose() * ph / r;
+        assert!(eigenvalues(&(a - b * k)).iter().all(|e| e.0 < 0.0));
+        // P is symmetric positive definite.
+        assert!(ph.symmetric_eigenvalues().iter().all(|&l| l > 0.0));
+    }
+}
+
+#[test]
+fn scalar_riccati_by_hand() {
+    // ẋ = a x + b u embedded in 4×4 with decoupled stable states: for the first state
+    // 2 a p − p² b² / r + q = 0 → p = r (a + sqrt(a² + b² q / r)) / b².
+    let mut a = Matrix4::zeros();
+    a[(0, 0)] = 2.0;
+    a[(1, 1)] = -1.0;
+    a[(2, 2)] = -2.0;
+    a[(3, 3)] = -3.0;
+    let b = Vector4::new(1.5, 0.0, 0.0, 0.0);
+    let q = Matrix4::from_diagonal(&Vector4::new(3.0, 1.0, 1.0, 1.0));
+    let r = 0.5;
+    let p = care_hamiltonian(&a, &b, &q, r).unwrap();
+    let want = r * (2.0 + (4.0 + 2.25 * 3.0 / r).sqrt()) / 2.25;
+    assert!((p[(0, 0)] - want).abs() < 1e-9, "{} vs {want}", p[(0, 0)]);
+    // Uncontrolled stable states: 2 a_i p_i + 1 = 0.
+    assert!((p[(1, 1)] - 0.5).abs() < 1e-9);
+    assert!((p[(3, 3)] - 1.0 / 6.0).abs() < 1e-9);
+}
+
+#[test]
+fn lyapunov_by_hand() {
+    let a = Matrix4::from_diagonal(&Vector4::new(-1.0, -2.0, -4.0, -0.5));
+    let q = Matrix4::identity();
+    let p = lyapunov(&a, &q).unwrap();
+    for (i, ai) in [-1.0, -2.0, -4.0, -0.5].iter().enumerate() {
+        assert!((p[(i, i)] + 1.0 / (2.0 * ai)).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn capture_ellipsoid_is_unsaturated() {
+    for method in [BalanceMethod::Lqr, BalanceMethod::Poles] {
+        let mut rig = gymnast_rig();
+        if let rig_model::config::ControllerConfig::Gymnast(c) = &mut rig.controller {
+            c.balance.method = method;
+        }
+        let c = Controller::from_rig(&rig).unwrap();
+        let Law::Gymnast(g) = &c.law else { panic!() };
+        let d = g.design;
+        // The maximiser of |Kx| on xᵀPx = c_sat is x* = sqrt(c_sat) P⁻¹Kᵀ / sqrt(K P⁻¹ Kᵀ).
+        let pinv = d.p.try_inverse().unwrap();
+        let v = pinv * d.k.transpose();
+        let x = v * (d.c_sat / (d.k * v)[(0, 0)]).sqrt();
+        assert!(((d.k * x)[(0, 0)].abs() - rig.safety.torque_limit_nm).abs() < 1e-9);
+        assert!((g.capture_metric(&x) - 1.0).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn idle_until_valid_and_on_garbage() {
+    for rig in [RigFile::default_gymnast(), RigFile::default_iwip()] {
+        let mut c = Controller::from_rig(&rig).unwrap();
+        let mut s = State {
+            theta: 0.1,
+            valid: 0,
+            ..Default::default()
+        };
+        let cmd = c.step(&s);
+        assert_eq!(
+            (cmd.tau_request, cmd.mode),
+            (0.0, ControllerMode::Idle as u8)
+        );
+        s.valid = 1;
+        s.theta_dot = f64::NAN;
+        let cmd = c.step(&s);
+        assert_eq!(
+            (cmd.tau_request, cmd.mode),
+            (0.0, ControllerMode::Idle as u8)
+        );
+        s.theta_dot = 1e300;
+        s.phi = 1e300;
+        let cmd = c.step(&s);
+        assert!(cmd.tau_request.is_finite());
+        assert!(cmd.tau_request.abs() <= rig.safety.torque_limit_nm);
+    }
+}
+
+#[test]
+fn mismatched_rig_is_an_error() {
+    let mut g = RigFile::default_gymnast();
+    g.controller = RigFile::default_iwip().controller;
+    assert!(Controller::from_rig(&g).is_err());
+}

@@ -1,0 +1,78 @@
+//! The `rig-estimator` process: wakes on each measurement, runs [`crate::Estimator::step`],
+//! publishes `rig/state`. Newest measurement wins if it ever falls behind.
+
+use crate::Estimator;
+use core::time::Duration;
+use rig_bus::heartbeat::HeartbeatSender;
+use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::msg::{Measurement, ProcessKind, State};
+use rig_bus::now_ns;
+use rig_bus::poll::wait_readable;
+use rig_bus::process::{start, CommonArgs};
+use rig_bus::rt::RealtimeRequest;
+use rig_model::config::ProcessName;
+use rig_model::RigFile;
+
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "rig-estimator",
+    version,
+    about = "Joint rates (and accelerations) from measured angles"
+)]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+/// Loads the rig file named on the command line, or the compiled-in gymnast.
+pub fn load_rig(common: &CommonArgs) -> Result<RigFile, String> {
+    match &common.rig {
+        Some(p) => RigFile::from_path(p).map_err(|e| e.to_string()),
+        None => Ok(RigFile::default_gymnast()),
+    }
+}
+
+pub fn run(args: Args) -> Result<(), String> {
+    let rig = load_rig(&args.common)?;
+    let mut estimator = Estimator::from_rig(&rig)?;
+    let rt = RealtimeRequest::new(
+        rig.realtime.priority_for(ProcessName::Estimator),
+        &rig.realtime.cpu_affinity,
+        rig.realtime.mlockall,
+    );
+    let s = start(ProcessKind::Estimator, &args.common, &rt)?;
+    let e = |e: rig_bus::BusError| e.to_string();
+    let measurements = s.bus.subscriber::<Measurement>(4).map_err(e)?;
+    let states = s.bus.publisher::<State>().map_err(e)?;
+    let mut heartbeat = HeartbeatSender::new(&s.bus, ProcessKind::Estimator).map_err(e)?;
+    let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Estimator).map_err(e)?;
+    let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
+    let mut latency = LatencyRecorder::new("estimator", deadline_ns);
+    let mut cycles = 0u64;
+    let mut last_seq = 0u64;
+    while !s.shutdown.requested() {
+        let now = now_ns();
+        let timeout = heartbeat
+            .due_in_ns(now)
+            .min(reporter.due_in_ns(now))
+            .max(1_000_000);
+        if wait_readable(&[measurements.fd()], Duration::from_nanos(timeout)) != 0 {
+            measurements.clear_events();
+            if let Some(m) = measurements.latest() {
+                // A restarted rig-io numbers frames from 1 again: start the estimate afresh.
+                if m.stamp.seq <= last_seq {
+                    estimator.reset();
+                }
+                let state = estimator.step(&m);
+                states.send(&state).map_err(e)?;
+                latency.record_since(m.stamp.t_rx_ns);
+                cycles += 1;
+                last_seq = m.stamp.seq;
+            }
+        }
+        let now = now_ns();
+        heartbeat.tick(now, cycles, last_seq, 0);
+        reporter.tick(now, &mut [&mut latency]);
+    }
+    Ok(())
+}

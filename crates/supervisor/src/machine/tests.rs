@@ -1,0 +1,369 @@
+//! Every transition and every refusal reason of the state machine, on a hand-driven clock.
+
+use super::*;
+use rig_bus::msg::{operator, ProcessKind};
+
+const MS: u64 = 1_000_000;
+
+fn gymnast() -> Supervisor {
+    Supervisor::new(Limits::from_rig(&RigFile::default_gymnast()))
+}
+
+fn iwip() -> Supervisor {
+    Supervisor::new(Limits::from_rig(&RigFile::default_iwip()))
+}
+
+struct Rig {
+    sup: Supervisor,
+    seq: u64,
+    now: u64,
+    theta: f64,
+    events: Vec<SafetyEvent>,
+    actuations: Vec<Actuation>,
+}
+
+impl Rig {
+    fn new(sup: Supervisor, theta: f64) -> Self {
+        Self {
+            sup,
+            seq: 0,
+            now: 1_000 * MS,
+            theta,
+            events: vec![],
+            actuations: vec![],
+        }
+    }
+    fn collect(&mut self) {
+        if let Some(a) = self.sup.take_actuation() {
+            self.actuations.push(a);
+        }
+        let mut evs = vec![];
+        self.sup.drain_events(|e| evs.push(*e));
+        self.events.extend(evs);
+    }
+    fn beat(&mut self, kind: ProcessKind, pid: u32) {
+        let hb = Heartbeat {
+            t_ns: self.now,
+            pid,
+            process: kind as u8,
+            ..Default::default()
+        };
+        self.sup.on_heartbeat(&hb, self.now);
+    }
+    fn beats(&mut self) {
+        for k in [ProcessKind::Io, ProcessKind::Estimator, ProcessKind::Controller] {
+            self.beat(k, 100 + k as u32);
+        }
+    }
+    /// One full frame: measurement, state, command (if `tau` is Some), tick. 4 ms per frame.
+    fn frame(&mut self, tau: Option<f64>) {
+        self.now += 4 * MS;
+        self.seq += 1;
+        let stamp = Stamp {
+            seq: self.seq,
+            t_rx_ns: self.now,
+        };
+        let m = Measurement {
+            stamp,
+            theta: self.theta,
+            ..Default::default()
+        };
+        self.sup.on_measurement(&m, self.now);
+        let s = State {
+            stamp,
+            theta: self.theta,
+            valid: 1,
+            ..Default::default()
+        };
+        self.sup.on_state(&s, self.now + 100_000);
+        if let Some(tau) = tau {
+            let c = Command {
+                stamp,
+                tau_request: tau,
+                ..Default::default()
+            };
+            self.sup.on_command(&c, self.now + 200_000);
+        }
+        self.sup.tick(self.now + 3 * MS);
+        self.collect();
+    }
+    fn request(&mut self, code: u8, id: u64) -> SafetyEvent {
+        let req = OperatorRequest {
+            t_ns: self.now,
+            id,
+            request: code,
+            _pad: [0; 7],
+        };
+        self.sup.on_operator(&req, self.now);
+        self.collect();
+        *self
+            .events
+            .iter()
+            .rev()
+            .find(|e| e.request_id == id)
+            .expect("every request is answered")
+    }
+    fn armed_rig() -> Rig {
+        let mut r = Rig::new(gymnast(), 0.0);
+        r.beats();
+        r.frame(Some(0.0));
+        let a = r.request(operator::ARM, 1);
+        assert_eq!(a.refused, 0, "arm refused: {}", a.detail.as_str());
+        assert_eq!(r.sup.state(), arm_state::ARMED);
+        r
+    }
+}
+
+#[test]
+fn starts_disarmed_and_sends_zero() {
+    let mut r = Rig::new(gymnast(), 0.0);
+    r.beats();
+    r.frame(Some(2.0));
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    let a = r.actuations.last().unwrap();
+    assert_eq!((a.tau, a.armed), (0.0, 0));
+}
+
+#[test]
+fn arms_on_request_and_passes_limited_torque() {
+    let mut r = Rig::armed_rig();
+    r.frame(Some(1.5));
+    assert_eq!(r.actuations.last().unwrap().tau, 1.5);
+    r.frame(Some(10.0));
+    let a = *r.actuations.last().unwrap();
+    assert!((a.tau - 3.823).abs() < 1e-12);
+    assert_eq!(a.reason, reason::TORQUE_LIMITED);
+    r.frame(Some(-10.0));
+    assert!((r.actuations.last().unwrap().tau + 3.823).abs() < 1e-12);
+    assert_eq!(r.sup.counters().limited, 2);
+}
+
+#[test]
+fn refuses_without_processes() {
+    let mut r = Rig::new(gymnast(), 0.0);
+    r.frame(Some(0.0));
+    let a = r.request(operator::ARM, 7);
+    assert_eq!(a.refused, 1);
+    assert_eq!(a.reason, reason::PROCESS_MISSING, "{}", a.detail.as_str());
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+}
+
+#[test]
+fn refuses_without_fresh_data() {
+    let mut r = Rig::new(gymnast(), 0.0);
+    r.beats();
+    let a = r.request(operator::ARM, 3);
+    assert_eq!((a.refused, a.reason), (1, reason::STALE_MEASUREMENT));
+    r.frame(Some(0.0));
+    r.now += 50 * MS;
+    r.beats();
+    let a = r.request(operator::ARM, 4);
+    assert_eq!((a.refused, a.reason), (1, reason::STALE_MEASUREMENT));
+}
+
+#[test]
+fn refuses_outside_envelope() {
+    let mut r = Rig::new(gymnast(), 1.5);
+    r.beats();
+    r.frame(Some(0.0));
+    let a = r.request(operator::ARM, 5);
+    assert_eq!((a.refused, a.reason), (1, reason::OUTSIDE_ENVELOPE));
+}
+
+#[test]
+fn refuses_unsettled_estimator() {
+    let mut r = Rig::new(gymnast(), 0.0);
+    r.beats();
+    r.now += 4 * MS;
+    let stamp = Stamp { seq: 1, t_rx_ns: r.now };
+    r.sup.on_measurement(&Measurement { stamp, ..Default::default() }, r.now);
+    r.sup.on_state(&State { stamp, valid: 0, ..Default::default() }, r.now);
+    let a = r.request(operator::ARM, 9);
+    assert_eq!((a.refused, a.reason), (1, reason::STALE_STATE));
+}
+
+#[test]
+fn repeated_request_is_answered_once_acted_once() {
+    let mut r = Rig::armed_rig();
+    let arms = r.sup.counters().arms;
+    let again = r.request(operator::ARM, 1);
+    assert_eq!(again.refused, 0);
+    assert_eq!(r.sup.counters().arms, arms);
+    let other = r.request(operator::ARM, 2);
+    assert_eq!(other.reason, reason::ALREADY);
+}
+
+#[test]
+fn disarms_on_operator_request() {
+    let mut r = Rig::armed_rig();
+    let a = r.request(operator::DISARM, 2);
+    assert_eq!((a.from, a.to, a.reason), (arm_state::ARMED, arm_state::DISARMED, reason::OPERATOR_DISARM));
+    r.frame(Some(2.0));
+    assert_eq!(r.actuations.last().unwrap().tau, 0.0);
+}
+
+#[test]
+fn disarms_on_missing_commands_and_blames_controller() {
+    let mut r = Rig::armed_rig();
+    for _ in 0..4 {
+        r.frame(None);
+        assert_eq!(r.actuations.last().unwrap().reason, reason::NO_COMMAND);
+        assert_eq!(r.actuations.last().unwrap().tau, 0.0);
+    }
+    assert_eq!(r.sup.state(), arm_state::ARMED);
+    r.frame(None);
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    assert_eq!(r.sup.last_reason(), reason::CONTROLLER_LOST);
+}
+
+#[test]
+fn blames_estimator_when_states_stop() {
+    let mut r = Rig::armed_rig();
+    for _ in 0..6 {
+        r.now += 4 * MS;
+        r.seq += 1;
+        let stamp = Stamp { seq: r.seq, t_rx_ns: r.now };
+        r.sup.on_measurement(&Measurement { stamp, ..Default::default() }, r.now);
+        r.sup.tick(r.now + 3 * MS);
+        r.collect();
+    }
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    assert!(matches!(r.sup.last_reason(), reason::ESTIMATOR_LOST | reason::STALE_STATE));
+}
+
+#[test]
+fn disarms_on_stale_measurement() {
+    let mut r = Rig::armed_rig();
+    r.now += 13 * MS;
+    r.beats();
+    r.sup.tick(r.now);
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    assert_eq!(r.sup.last_reason(), reason::STALE_MEASUREMENT);
+}
+
+#[test]
+fn disarms_on_lost_heartbeat() {
+    let mut r = Rig::armed_rig();
+    for _ in 0..30 {
+        r.beat(ProcessKind::Io, 101);
+        r.beat(ProcessKind::Estimator, 102);
+        r.frame(Some(0.1));
+    }
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    assert_eq!(r.sup.last_reason(), reason::CONTROLLER_LOST);
+}
+
+#[test]
+fn disarms_when_required_process_restarts() {
+    let mut r = Rig::armed_rig();
+    r.beat(ProcessKind::Estimator, 999);
+    r.collect();
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    assert_eq!(r.sup.last_reason(), reason::PROCESS_MISSING);
+}
+
+#[test]
+fn disarms_on_non_finite_values() {
+    for which in 0..3 {
+        let mut r = Rig::armed_rig();
+        match which {
+            0 => {
+                r.theta = f64::NAN;
+                r.frame(Some(0.0));
+            }
+            1 => {
+                r.frame(Some(f64::INFINITY));
+                assert_eq!(r.actuations.last().unwrap().tau, 0.0);
+            }
+            _ => {
+                let s = State { theta_dot: f64::NAN, valid: 1, ..Default::default() };
+                r.sup.on_state(&s, r.now);
+                r.collect();
+            }
+        }
+        assert_eq!(r.sup.state(), arm_state::DISARMED, "case {which}");
+        assert_eq!(r.sup.last_reason(), reason::NON_FINITE, "case {which}");
+    }
+}
+
+#[test]
+fn iwip_disarms_at_mechanical_stop_margin() {
+    let mut r = Rig::new(iwip(), 0.0);
+    r.beats();
+    r.frame(Some(0.0));
+    assert_eq!(r.request(operator::ARM, 1).refused, 0);
+    r.theta = 0.17;
+    r.frame(Some(0.0));
+    assert_eq!(r.sup.state(), arm_state::ARMED);
+    r.theta = 0.185;
+    r.frame(Some(0.0));
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    assert_eq!(r.sup.last_reason(), reason::MECHANICAL_STOP);
+}
+
+#[test]
+fn estop_latches() {
+    let mut r = Rig::armed_rig();
+    let a = r.request(operator::ESTOP, 2);
+    assert_eq!(a.to, arm_state::ESTOPPED);
+    r.frame(Some(1.0));
+    let act = *r.actuations.last().unwrap();
+    assert_eq!((act.tau, act.estop, act.armed), (0.0, 1, 0));
+    let a = r.request(operator::ARM, 3);
+    assert_eq!((a.refused, a.reason), (1, reason::ESTOP));
+    r.request(operator::DISARM, 4);
+    assert_eq!(r.sup.state(), arm_state::ESTOPPED);
+}
+
+#[test]
+fn no_auto_rearm_by_default() {
+    let mut r = Rig::armed_rig();
+    for _ in 0..6 {
+        r.frame(None);
+    }
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    for _ in 0..10 {
+        r.beats();
+        r.frame(Some(0.0));
+    }
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+}
+
+#[test]
+fn auto_rearm_when_allowed() {
+    let mut limits = Limits::from_rig(&RigFile::default_gymnast());
+    limits.auto_rearm = true;
+    let mut r = Rig::new(Supervisor::new(limits), 0.0);
+    r.beats();
+    r.frame(Some(0.0));
+    assert_eq!(r.request(operator::ARM, 1).refused, 0);
+    for _ in 0..6 {
+        r.frame(None);
+    }
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    r.beats();
+    r.frame(Some(0.0));
+    assert_eq!(r.sup.state(), arm_state::ARMED);
+    assert_eq!(r.sup.last_reason(), reason::AUTO_REARM);
+    // ...but never after an operator disarm.
+    r.request(operator::DISARM, 2);
+    r.frame(Some(0.0));
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+}
+
+#[test]
+fn late_command_for_expired_frame_is_ignored() {
+    let mut r = Rig::armed_rig();
+    r.now += 4 * MS;
+    r.seq += 1;
+    let stamp = Stamp { seq: r.seq, t_rx_ns: r.now };
+    r.sup.on_measurement(&Measurement { stamp, ..Default::default() }, r.now);
+    r.sup.tick(r.now + 3 * MS);
+    r.collect();
+    assert_eq!(r.actuations.last().unwrap().reason, reason::NO_COMMAND);
+    let n = r.actuations.len();
+    let c = Command { stamp, tau_request: 2.0, ..Default::default() };
+    r.sup.on_command(&c, r.now + 3 * MS + 1);
+    r.collect();
+    assert_eq!(r.actuations.len(), n, "no second actuation for the same frame");
+}

@@ -1,0 +1,120 @@
+//! The `rig-supervisor` process: waits on measurement, state, command, operator and heartbeat
+//! notifications plus the current frame's deadline, feeds [`Supervisor`], publishes
+//! `rig/actuation` and `rig/safety`.
+
+use crate::machine::{Limits, Supervisor};
+use core::time::Duration;
+use rig_bus::heartbeat::HeartbeatSender;
+use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::msg::*;
+use rig_bus::now_ns;
+use rig_bus::poll::wait_readable;
+use rig_bus::process::{start, CommonArgs};
+use rig_bus::rt::RealtimeRequest;
+use rig_model::config::ProcessName;
+use rig_model::RigFile;
+
+#[derive(Debug, clap::Parser)]
+#[command(name = "rig-supervisor", version, about = "Arm/disarm, torque limit, liveness, e-stop")]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+/// Housekeeping period (staleness and liveness checks when nothing else wakes us).
+const HOUSEKEEPING_NS: u64 = 2_000_000;
+
+pub fn run(args: Args) -> Result<(), String> {
+    let rig = match &args.common.rig {
+        Some(p) => RigFile::from_path(p).map_err(|e| e.to_string())?,
+        None => RigFile::default_gymnast(),
+    };
+    let rt = RealtimeRequest::new(
+        rig.realtime.priority_for(ProcessName::Supervisor),
+        &rig.realtime.cpu_affinity,
+        rig.realtime.mlockall,
+    );
+    let s = start(ProcessKind::Supervisor, &args.common, &rt)?;
+    let e = |e: rig_bus::BusError| e.to_string();
+    let measurements = s.bus.subscriber::<Measurement>(4).map_err(e)?;
+    let states = s.bus.subscriber::<State>(4).map_err(e)?;
+    let commands = s.bus.subscriber::<Command>(4).map_err(e)?;
+    let operators = s.bus.subscriber::<OperatorRequest>(16).map_err(e)?;
+    let heartbeats = s.bus.subscriber::<Heartbeat>(64).map_err(e)?;
+    let actuations = s.bus.publisher::<Actuation>().map_err(e)?;
+    let safety = s.bus.publisher::<SafetyEvent>().map_err(e)?;
+    let mut heartbeat = HeartbeatSender::new(&s.bus, ProcessKind::Supervisor).map_err(e)?;
+    let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Supervisor).map_err(e)?;
+    let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
+    let mut latency = LatencyRecorder::new("supervisor", deadline_ns);
+    let mut sup = Supervisor::new(Limits::from_rig(&rig));
+    // Old operator requests queued before we started are not for us.
+    operators.latest();
+    let fds = [
+        commands.fd(),
+        measurements.fd(),
+        states.fd(),
+        operators.fd(),
+        heartbeats.fd(),
+    ];
+    let mut last_seq = 0;
+    while !s.shutdown.requested() {
+        let now = now_ns();
+        let until = sup
+            .next_deadline_ns()
+            .saturating_sub(now)
+            .min(HOUSEKEEPING_NS)
+            .min(heartbeat.due_in_ns(now))
+            .max(50_000);
+        let ready = wait_readable(&fds, Duration::from_nanos(until));
+        if ready != 0 {
+            for sub_fd in 0..fds.len() {
+                if ready & (1 << sub_fd) == 0 {
+                    continue;
+                }
+                match sub_fd {
+                    0 => commands.clear_events(),
+                    1 => measurements.clear_events(),
+                    2 => states.clear_events(),
+                    3 => operators.clear_events(),
+                    _ => heartbeats.clear_events(),
+                }
+            }
+        }
+        // Order matters: a new frame first (it expires the previous one), then its state and
+        // command; heartbeats and operator requests in between are harmless.
+        let now = now_ns();
+        heartbeats.drain(|hb| sup.on_heartbeat(hb, now));
+        measurements.drain(|m| sup.on_measurement(m, now));
+        states.drain(|st| sup.on_state(st, now));
+        commands.drain(|c| sup.on_command(c, now));
+        operators.drain(|r| sup.on_operator(r, now));
+        sup.tick(now_ns());
+        if let Some(act) = sup.take_actuation() {
+            actuations.send(&act).map_err(e)?;
+            latency.record_since(act.stamp.t_rx_ns);
+            last_seq = act.stamp.seq;
+        }
+        sup.drain_events(|ev| {
+            eprintln!(
+                "rig-supervisor: {} -> {}: {}{}{}",
+                arm_state::name(ev.from),
+                arm_state::name(ev.to),
+                reason::name(ev.reason),
+                if ev.refused == 1 { " (refused)" } else { "" },
+                if ev.detail.as_str().is_empty() {
+                    String::new()
+                } else {
+                    format!(" — {}", ev.detail.as_str())
+                }
+            );
+            let _ = safety.send(ev);
+        });
+        let now = now_ns();
+        heartbeat.tick(now, sup.counters().frames, last_seq, sup.state());
+        reporter.tick(now, &mut [&mut latency]);
+    }
+    // Leave the motor at zero on the way out (rig-io's watchdog would do it anyway).
+    let _ = actuations.send(&sup.idle_actuation());
+    Ok(())
+}

@@ -1,0 +1,411 @@
+//! `rig scenario NAME`: the whole stack — every process, the simulated board over its
+//! pseudo-terminal, lock-step — through a named scenario, scored from `rig/truth`.
+//!
+//! Lock-step makes the outcome a property of the software, not of the machine's load, so the
+//! targets can be asserted. The plant is held at its initial state until the first non-zero
+//! duty (the stack is armed first); scenario time counts from that release.
+
+use crate::stack::StackRun;
+use rig_bus::msg::{operator, Command, ControllerMode, State, Truth};
+use rig_bus::{Bus, Instance};
+use rig_controller::closed_loop::{Sample, Trace};
+use rig_model::config::{EstimatorKind, Push};
+use rig_model::sim::State as SimState;
+use rig_model::{RigFile, RigKind};
+use std::f64::consts::PI;
+use std::fmt::Write as _;
+use std::time::{Duration, Instant};
+
+/// Scenario names, for the command line.
+pub const NAMES: [&str; 5] = [
+    "gymnast-swingup",
+    "gymnast-balance",
+    "iwip-recover",
+    "iwip-push",
+    "iwip-chatter",
+];
+
+/// What the user may change.
+#[derive(Debug, Clone, Default)]
+pub struct ScenarioOptions {
+    pub estimator: Option<EstimatorKind>,
+    /// Initial [passive, active, passive rate, active rate], rad and rad/s.
+    pub initial: Option<[f64; 4]>,
+    /// Scenario length after release, s (default per scenario).
+    pub seconds: Option<f64>,
+    /// Base rig file (default: the compiled-in one of the scenario's kind).
+    pub rig: Option<RigFile>,
+    pub verbose: bool,
+}
+
+/// The outcome.
+#[derive(Debug, Clone)]
+pub struct ScenarioReport {
+    pub name: String,
+    pub passed: bool,
+    pub text: String,
+    pub trace: Trace,
+}
+
+struct Spec {
+    kind: RigKind,
+    initial: [f64; 4],
+    seconds: f64,
+    pushes: Vec<Push>,
+    /// Extra ADC noise on the passive pot, counts (chatter comparison).
+    passive_noise_counts: Option<f64>,
+}
+
+fn spec(name: &str) -> Result<Spec, String> {
+    let deg = PI / 180.0;
+    Ok(match name {
+        "gymnast-swingup" => Spec {
+            kind: RigKind::Gymnast,
+            initial: [0.0, 0.0, 0.5, 0.0],
+            seconds: 50.0,
+            pushes: vec![],
+            passive_noise_counts: None,
+        },
+        "gymnast-balance" => Spec {
+            kind: RigKind::Gymnast,
+            initial: [183.6 * deg, -9.0 * deg, 0.0, 0.0],
+            seconds: 10.0,
+            pushes: vec![],
+            passive_noise_counts: None,
+        },
+        "iwip-recover" => Spec {
+            kind: RigKind::Iwip,
+            initial: [0.16, 0.0, 0.0, 0.0],
+            seconds: 10.0,
+            pushes: vec![],
+            passive_noise_counts: None,
+        },
+        "iwip-push" => Spec {
+            kind: RigKind::Iwip,
+            initial: [0.16, 0.0, 0.0, 0.0],
+            seconds: 30.0,
+            pushes: RigFile::default_iwip().simulation.pushes,
+            passive_noise_counts: None,
+        },
+        "iwip-chatter" => Spec {
+            kind: RigKind::Iwip,
+            initial: [0.16, 0.0, 0.0, 0.0],
+            seconds: 10.0,
+            pushes: vec![],
+            passive_noise_counts: Some(2.0),
+        },
+        other => {
+            return Err(format!(
+                "unknown scenario {other:?}; known: {}",
+                NAMES.join(", ")
+            ))
+        }
+    })
+}
+
+/// Runs scenario `name`; Ok(report) whether or not targets were met (see `passed`).
+pub fn run(name: &str, opts: &ScenarioOptions) -> Result<ScenarioReport, String> {
+    let s = spec(name)?;
+    if name == "iwip-chatter" {
+        return chatter(&s, opts);
+    }
+    let trace = run_stack(&s, opts, opts.estimator, name)?;
+    let mut text = String::new();
+    let passed = score(name, &s, &trace, &mut text);
+    Ok(ScenarioReport {
+        name: name.into(),
+        passed,
+        text,
+        trace,
+    })
+}
+
+fn base_rig(s: &Spec, opts: &ScenarioOptions) -> Result<RigFile, String> {
+    let rig = match &opts.rig {
+        Some(r) => r.clone(),
+        None => match s.kind {
+            RigKind::Gymnast => RigFile::default_gymnast(),
+            RigKind::Iwip => RigFile::default_iwip(),
+        },
+    };
+    if rig.kind() != s.kind {
+        return Err(format!(
+            "this scenario needs a {:?} rig file, got {:?}",
+            s.kind,
+            rig.kind()
+        ));
+    }
+    Ok(rig)
+}
+
+/// Starts the stack for one run, arms it, records truth until `seconds` after release.
+fn run_stack(
+    s: &Spec,
+    opts: &ScenarioOptions,
+    estimator: Option<EstimatorKind>,
+    tag: &str,
+) -> Result<Trace, String> {
+    let mut rig = base_rig(s, opts)?;
+    let initial = opts.initial.unwrap_or(s.initial);
+    let seconds = opts.seconds.unwrap_or(s.seconds);
+    rig.simulation.initial_q_rad = [initial[0], initial[1]];
+    rig.simulation.initial_qd_rad_s = [initial[2], initial[3]];
+    rig.simulation.pushes = s.pushes.clone();
+    rig.simulation.lock_step = true;
+    rig.simulation.hold_until_command = true;
+    if let Some(k) = estimator {
+        rig.estimator.kind = k;
+        rig.estimator.passive_kind = None;
+        rig.estimator.active_kind = None;
+    }
+    if let Some(n) = s.passive_noise_counts {
+        rig.sensors.passive_pot.noise_std_counts = n;
+    }
+    let instance = Instance::new(&format!(
+        "scn{}{}",
+        std::process::id(),
+        tag.replace('-', "").chars().take(12).collect::<String>()
+    ))
+    .map_err(|e| e.to_string())?;
+    rig.logging.directory = instance.runtime_dir().join("logs");
+    let bus = Bus::open(&instance, "rig-scenario").map_err(|e| e.to_string())?;
+    let truth = bus.subscriber::<Truth>(256).map_err(|e| e.to_string())?;
+    let states = bus.subscriber::<State>(16).map_err(|e| e.to_string())?;
+    let commands = bus.subscriber::<Command>(256).map_err(|e| e.to_string())?;
+    let stack = StackRun::start(
+        instance.clone(),
+        &rig,
+        &[],
+        vec![],
+        opts.verbose,
+    )?;
+    // Wait for a settled estimate, then arm (the supervisor checks the arm envelope).
+    let ready = wait(Duration::from_secs(30), || {
+        states.latest().filter(|st| st.valid == 1).map(|_| ())
+    });
+    if ready.is_none() {
+        return Err("no valid state estimate within 30 s: the stack did not come up".into());
+    }
+    let mut armed = Err(String::new());
+    for _ in 0..20 {
+        armed = crate::operator::request(&bus, operator::ARM, Duration::from_millis(500));
+        if armed.is_ok() {
+            break;
+        }
+    }
+    armed.map_err(|e| format!("could not arm: {e}"))?;
+    let mut samples: Vec<Sample> = Vec::new();
+    let mut released_at: Option<f64> = None;
+    let mut mode = ControllerMode::Idle as u8;
+    let mut last_frame_ms: Option<u32> = None;
+    let mut lost = 0u64;
+    let wall = Instant::now();
+    let wall_limit = Duration::from_secs_f64(seconds * 6.0 + 60.0);
+    loop {
+        if wall.elapsed() > wall_limit {
+            return Err(format!(
+                "scenario did not reach {seconds} s of simulated time within {} s of wall time",
+                wall_limit.as_secs()
+            ));
+        }
+        let _ = rig_bus::poll::wait_readable(&[truth.fd()], Duration::from_millis(20));
+        truth.clear_events();
+        commands.drain(|c| mode = c.mode);
+        let mut done = false;
+        truth.drain(|t| {
+            if let Some(prev) = last_frame_ms {
+                let step = (rig.link.stream_period_us / 1000).max(1);
+                let gap = t.t_board_ms.wrapping_sub(prev) / step;
+                lost += gap.saturating_sub(1) as u64;
+            }
+            last_frame_ms = Some(t.t_board_ms);
+            if released_at.is_none() && t.duty != 0 {
+                released_at = Some(t.t_sim_s);
+            }
+            let Some(t0) = released_at else { return };
+            let rel = t.t_sim_s - t0;
+            samples.push(Sample {
+                t: rel,
+                truth: SimState::new(nalgebra::Vector2::new(t.theta, t.phi), nalgebra::Vector2::new(t.theta_dot, t.phi_dot)),
+                est: Default::default(),
+                tau: t.tau_applied,
+                tau_request: t.tau_applied,
+                mode,
+                signals: [t.energy, t.tau_push, 0.0, 0.0, 0.0, 0.0],
+            });
+            if rel >= seconds {
+                done = true;
+            }
+        });
+        if done {
+            break;
+        }
+    }
+    stack.stop();
+    if opts.verbose && lost > 0 {
+        eprintln!("rig scenario: {lost} truth samples not received (scoring uses the rest)");
+    }
+    Ok(Trace {
+        period_s: rig.link.period_s(),
+        samples,
+    })
+}
+
+fn wait<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    None
+}
+
+fn check(out: &mut String, ok: bool, what: &str) -> bool {
+    let _ = writeln!(out, "  [{}] {what}", if ok { "ok" } else { "FAIL" });
+    ok
+}
+
+/// Scores a trace against the scenario's targets (issue 5); writes the figures to `out`.
+fn score(name: &str, s: &Spec, trace: &Trace, out: &mut String) -> bool {
+    let limit = RigFile::default_gymnast().safety.torque_limit_nm + 1e-9;
+    let max_tau = trace.max_abs_tau();
+    let mut ok = true;
+    let _ = writeln!(out, "scenario {name}: {:.1} s simulated after release", trace.samples.last().map_or(0.0, |x| x.t));
+    match name {
+        "gymnast-swingup" => {
+            let tb = trace.gymnast_time_to_balance(0.15, 0.6, 20.0);
+            ok &= check(
+                out,
+                tb.is_some_and(|t| t <= 30.0),
+                &format!(
+                    "balanced within 30 s and held >= 20 s: {}",
+                    tb.map_or("never".to_string(), |t| format!("balanced at {t:.2} s"))
+                ),
+            );
+        }
+        "gymnast-balance" => {
+            let err = |x: &Sample| rig_model::calibration::wrap_pi(x.truth.q[0] - PI);
+            let (overshoot, settle) = trace.step_figures(err, 0.05);
+            let worst_after_1s = trace
+                .samples
+                .iter()
+                .filter(|x| x.t >= 1.0)
+                .map(|x| err(x).abs())
+                .fold(0.0, f64::max);
+            let saturated = trace
+                .samples
+                .iter()
+                .filter(|x| x.t >= 0.5 && x.tau.abs() >= limit - 0.08)
+                .count() as f64
+                / trace.samples.len().max(1) as f64;
+            let _ = writeln!(
+                out,
+                "  overshoot {:.1} %, settling (5 % band) {settle:.2} s",
+                overshoot * 100.0
+            );
+            ok &= check(
+                out,
+                worst_after_1s < 5f64.to_radians(),
+                &format!("|theta - pi| after 1 s <= 5 deg: worst {:.2} deg", worst_after_1s.to_degrees()),
+            );
+            ok &= check(
+                out,
+                saturated < 0.02,
+                &format!("motor not saturated after 0.5 s: {:.1} % of frames at the limit", saturated * 100.0),
+            );
+        }
+        "iwip-recover" | "iwip-push" => {
+            let max_q1 = trace.samples.iter().map(|x| x.truth.q[0].abs()).fold(0.0, f64::max);
+            ok &= check(
+                out,
+                max_q1 < 0.2 - 1e-6,
+                &format!("never at the +-0.2 rad stops: max |q1| {max_q1:.4} rad"),
+            );
+            let t_in = first_time_within(trace, 0.0, 0.01);
+            ok &= check(
+                out,
+                t_in.is_some_and(|t| t <= 3.0),
+                &format!(
+                    "|q1| < 0.01 rad within 3 s of release: {}",
+                    t_in.map_or("never".into(), |t| format!("{t:.2} s"))
+                ),
+            );
+            for p in &s.pushes {
+                let t_in = first_time_within(trace, p.t_s + p.duration_s, 0.01);
+                ok &= check(
+                    out,
+                    t_in.is_some_and(|t| t - p.t_s <= 3.0),
+                    &format!(
+                        "push {:+.2} N·m at {:.1} s recovered (|q1| < 0.01 rad): {}",
+                        p.torque_nm,
+                        p.t_s,
+                        t_in.map_or("never".into(), |t| format!("after {:.2} s", t - p.t_s))
+                    ),
+                );
+            }
+        }
+        _ => {}
+    }
+    ok &= check(out, max_tau <= limit, &format!("|tau| <= 3.823 N·m throughout: max {max_tau:.3} N·m"));
+    ok
+}
+
+/// First time >= t0 from which |q1| stays below `tol` until the next push or the end.
+fn first_time_within(trace: &Trace, t0: f64, tol: f64) -> Option<f64> {
+    let window: Vec<&Sample> = trace.samples.iter().filter(|x| x.t >= t0).collect();
+    // End the window at the next push (signals[1] is the push torque).
+    let end = window
+        .iter()
+        .skip(1)
+        .position(|x| x.signals[1] != 0.0 && x.t > t0 + 0.1)
+        .map_or(window.len(), |i| i + 1);
+    let window = &window[..end];
+    let last_bad = window.iter().rposition(|x| x.truth.q[0].abs() >= tol);
+    match last_bad {
+        None => window.first().map(|x| x.t),
+        Some(i) if i + 1 < window.len() => Some(window[i + 1].t),
+        Some(_) => None,
+    }
+}
+
+/// The chattering comparison: the same noisy q1 through numerical differentiation and through
+/// the Levant differentiator; the torque's total variation per second must drop >= 5x.
+fn chatter(s: &Spec, opts: &ScenarioOptions) -> Result<ScenarioReport, String> {
+    let numeric = run_stack(s, opts, Some(EstimatorKind::Backward3), "chatnum")?;
+    let levant = run_stack(s, opts, Some(EstimatorKind::Levant), "chatlev")?;
+    let tv_num = numeric.torque_tv_per_s(1.0);
+    let tv_lev = levant.torque_tv_per_s(1.0);
+    let ratio = tv_num / tv_lev.max(1e-12);
+    let mut text = String::new();
+    let _ = writeln!(text, "scenario iwip-chatter: q1 with {} counts of ADC noise", s.passive_noise_counts.unwrap_or(0.0));
+    let _ = writeln!(text, "  torque total variation, numerical differentiation: {tv_num:.3} N·m/s");
+    let _ = writeln!(text, "  torque total variation, Levant differentiator:     {tv_lev:.3} N·m/s");
+    let mut passed = check(&mut text, ratio >= 5.0, &format!("Levant chatters >= 5x less: ratio {ratio:.1}"));
+    let max_q1 = levant.samples.iter().map(|x| x.truth.q[0].abs()).fold(0.0, f64::max);
+    passed &= check(&mut text, max_q1 < 0.2, &format!("Levant run never at the stops: max |q1| {max_q1:.4} rad"));
+    Ok(ScenarioReport {
+        name: "iwip-chatter".into(),
+        passed,
+        text,
+        trace: levant,
+    })
+}
+
+/// For `--initial` parsing: "a,b[,c,d]" in rad (or degrees with `deg`).
+pub fn parse_initial(text: &str, degrees: bool) -> Result<[f64; 4], String> {
+    let vals: Result<Vec<f64>, _> = text.split(',').map(|v| v.trim().parse::<f64>()).collect();
+    let vals = vals.map_err(|e| format!("--initial {text:?}: {e}"))?;
+    if vals.len() != 2 && vals.len() != 4 {
+        return Err(format!(
+            "--initial {text:?}: give THETA,PHI or THETA,PHI,THETA_DOT,PHI_DOT"
+        ));
+    }
+    let k = if degrees { PI / 180.0 } else { 1.0 };
+    let mut out = [0.0; 4];
+    for (o, v) in out.iter_mut().zip(vals) {
+        *o = v * k;
+    }
+    Ok(out)
+}

@@ -1,0 +1,211 @@
+//! End-to-end tests of the bus between real processes: a real `rig-estimator` process turns
+//! measurements published by this test process into states, through real iceoryx2 services.
+//! Covers delivery, SIGKILL + restart without manual cleanup, the launcher's respawn, `rig
+//! status`, and isolation of two stack instances.
+
+mod common;
+
+use common::{instance, wait_for, Proc};
+use rig_bus::msg::{Heartbeat, Measurement, ProcessKind, Stamp, State};
+use rig_bus::{now_ns, Bus, Instance, Pub, Sub};
+use std::time::Duration;
+
+/// Publishes measurements of a ramp θ = 0.5 rad/s · t at 250 Hz board time.
+struct Feeder {
+    publisher: Pub<Measurement>,
+    seq: u64,
+    theta0: f64,
+}
+
+impl Feeder {
+    fn new(bus: &Bus, theta0: f64) -> Self {
+        Self {
+            publisher: bus.publisher::<Measurement>().unwrap(),
+            seq: 0,
+            theta0,
+        }
+    }
+    fn send(&mut self) -> Measurement {
+        self.seq += 1;
+        let t = self.seq as f64 * 0.004;
+        let m = Measurement {
+            stamp: Stamp {
+                seq: self.seq,
+                t_rx_ns: now_ns(),
+            },
+            t_board_s: t,
+            theta: self.theta0 + 0.5 * t,
+            phi: -0.25 * t,
+            t_board_ms: (t * 1000.0).round() as u32,
+            ..Default::default()
+        };
+        self.publisher.send(&m).unwrap();
+        m
+    }
+}
+
+/// Sends frames every 4 ms until `n` states came back (or 5 s); returns the states.
+fn exchange(feeder: &mut Feeder, states: &Sub<State>, n: usize) -> Vec<State> {
+    let mut got = Vec::new();
+    let start = std::time::Instant::now();
+    while got.len() < n && start.elapsed() < Duration::from_secs(5) {
+        feeder.send();
+        std::thread::sleep(Duration::from_millis(4));
+        states.drain(|s| got.push(*s));
+    }
+    got
+}
+
+fn join(name: &str) -> Bus {
+    Bus::open(&Instance::new(name).unwrap(), "rig-test").unwrap()
+}
+
+#[test]
+fn estimator_process_turns_measurements_into_states() {
+    let inst = instance("est");
+    let bus = join(&inst);
+    let states = bus.subscriber::<State>(64).unwrap();
+    let mut feeder = Feeder::new(&bus, 0.1);
+    let _est = Proc::start("rig-estimator", &["--instance", &inst]);
+    let got = exchange(&mut feeder, &states, 100);
+    assert!(got.len() >= 100, "only {} states came back", got.len());
+    for w in got.windows(2) {
+        assert!(w[1].stamp.seq > w[0].stamp.seq, "seq must increase");
+    }
+    let last = got.last().unwrap();
+    assert!(last.stamp.seq <= feeder.seq);
+    let t = last.stamp.seq as f64 * 0.004;
+    assert!((last.theta - (0.1 + 0.5 * t)).abs() < 1e-9, "theta {}", last.theta);
+    assert_eq!(last.valid, 1);
+    assert!((last.theta_dot - 0.5).abs() < 0.05, "theta_dot {}", last.theta_dot);
+    assert!((last.phi_dot + 0.25).abs() < 0.05, "phi_dot {}", last.phi_dot);
+}
+
+#[test]
+fn killed_publisher_is_restarted_and_subscriber_receives_again() {
+    let inst = instance("kill");
+    let bus = join(&inst);
+    let states = bus.subscriber::<State>(64).unwrap();
+    let mut feeder = Feeder::new(&bus, 0.0);
+    let mut est = Proc::start("rig-estimator", &["--instance", &inst]);
+    assert!(exchange(&mut feeder, &states, 20).len() >= 20);
+    for round in 0..3 {
+        est.kill9();
+        // Nothing comes while it is dead.
+        states.latest();
+        for _ in 0..10 {
+            feeder.send();
+            std::thread::sleep(Duration::from_millis(4));
+        }
+        assert!(states.latest().is_none(), "states from a dead process");
+        // No `rig clean`, no manual step: a plain restart must work (stale node and publisher
+        // port of the killed process are cleaned up at start).
+        est = Proc::start("rig-estimator", &["--instance", &inst]);
+        let got = exchange(&mut feeder, &states, 20);
+        assert!(got.len() >= 20, "round {round}: {} states after restart", got.len());
+        assert!(got.last().unwrap().stamp.seq > 10 * (round as u64 + 1));
+    }
+}
+
+#[test]
+fn launcher_respawns_a_killed_process_and_status_reports_it() {
+    let inst = instance("up");
+    let bus = join(&inst);
+    let states = bus.subscriber::<State>(64).unwrap();
+    let heartbeats = bus.subscriber::<Heartbeat>(64).unwrap();
+    let mut feeder = Feeder::new(&bus, 0.0);
+    let mut up = Proc::start("rig", &["--instance", &inst, "up", "--only", "estimator"]);
+    assert!(exchange(&mut feeder, &states, 20).len() >= 20, "no states via rig up");
+    let first = wait_for(Duration::from_secs(2), || {
+        let mut hb = None;
+        heartbeats.drain(|h| {
+            if h.process == ProcessKind::Estimator as u8 {
+                hb = Some(*h)
+            }
+        });
+        hb
+    })
+    .expect("estimator heartbeat");
+    unsafe { libc::kill(first.pid as i32, libc::SIGKILL) };
+    let second = wait_for(Duration::from_secs(5), || {
+        let mut hb = None;
+        heartbeats.drain(|h| {
+            if h.process == ProcessKind::Estimator as u8 && h.pid != first.pid {
+                hb = Some(*h)
+            }
+        });
+        hb
+    })
+    .expect("restarted estimator heartbeat");
+    assert_eq!(second.restarts, 1);
+    assert!(exchange(&mut feeder, &states, 20).len() >= 20, "no states after respawn");
+
+    // `rig status` sees the estimator alive with one restart, and states flowing.
+    let feeding = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let flag = feeding.clone();
+    let inst2 = inst.clone();
+    let t = std::thread::spawn(move || {
+        let bus = join(&inst2);
+        let mut f = Feeder::new(&bus, 0.0);
+        f.seq = 100_000;
+        while flag.load(std::sync::atomic::Ordering::Relaxed) {
+            f.send();
+            std::thread::sleep(Duration::from_millis(4));
+        }
+    });
+    let out = std::process::Command::new(common::bin("rig"))
+        .args(["--instance", &inst, "status", "--window", "1"])
+        .output()
+        .unwrap();
+    feeding.store(false, std::sync::atomic::Ordering::Relaxed);
+    t.join().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "rig status failed: {text}");
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("estimator"))
+        .unwrap_or_else(|| panic!("no estimator line in:\n{text}"));
+    let cols: Vec<&str> = line.split_whitespace().collect();
+    assert_eq!(cols[1], second.pid.to_string(), "{line}");
+    assert_eq!(cols[2], "yes", "{line}");
+    assert_eq!(cols[3], "1", "{line}");
+    let rate_line = text.lines().find(|l| l.starts_with("rig/state")).unwrap();
+    let rate: f64 = rate_line.split_whitespace().nth(1).unwrap().parse().unwrap();
+    assert!(rate > 100.0, "state rate {rate} Hz in:\n{text}");
+    assert!(up.terminate(Duration::from_secs(5)).is_some_and(|s| s.success()));
+}
+
+#[test]
+fn two_instances_do_not_see_each_other() {
+    let a = instance("isoA");
+    let b = instance("isoB");
+    let bus_a = join(&a);
+    let bus_b = join(&b);
+    let states_a = bus_a.subscriber::<State>(64).unwrap();
+    let states_b = bus_b.subscriber::<State>(64).unwrap();
+    let mut feed_a = Feeder::new(&bus_a, 1.0);
+    let mut feed_b = Feeder::new(&bus_b, -1.0);
+    let _est_a = Proc::start("rig-estimator", &["--instance", &a]);
+    let _est_b = Proc::start("rig-estimator", &["--instance", &b]);
+    // Only A is fed: B's estimator must produce nothing.
+    assert!(exchange(&mut feed_a, &states_a, 30).len() >= 30);
+    assert!(states_b.latest().is_none(), "instance B saw instance A's data");
+    // Both fed with different data: each sees only its own.
+    for _ in 0..50 {
+        feed_a.send();
+        feed_b.send();
+        std::thread::sleep(Duration::from_millis(4));
+    }
+    std::thread::sleep(Duration::from_millis(20));
+    let mut na = 0;
+    states_a.drain(|s| {
+        na += 1;
+        assert!(s.theta > 0.5, "A got theta {}", s.theta);
+    });
+    let mut nb = 0;
+    states_b.drain(|s| {
+        nb += 1;
+        assert!(s.theta < -0.5, "B got theta {}", s.theta);
+    });
+    assert!(na > 10 && nb > 10, "A {na} B {nb}");
+}
