@@ -1,7 +1,10 @@
 //! The `rig` command: launcher with respawn, operator commands, status and latency reports.
 //! `main.rs` only parses the command line; everything is here so tests can drive it.
 
+pub mod bench;
+pub mod chaos;
 pub mod clean;
+pub mod logtools;
 pub mod operator;
 pub mod scenario;
 pub mod stack;

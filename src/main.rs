@@ -72,6 +72,63 @@ enum Cmd {
     },
     /// List serial ports.
     Ports,
+    /// Kill processes of a running (simulated) stack at random moments and check that the
+    /// motor goes to zero torque and the stack comes back (exit 1 if not).
+    Chaos {
+        /// How long to keep killing, s.
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        /// Processes to kill (default: controller, estimator, supervisor, io, logger).
+        #[arg(long, num_args = 1.., value_delimiter = ',')]
+        kill: Vec<String>,
+        /// Seed of the kill schedule.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Rig file (default: the compiled-in gymnast).
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        /// Let the supervisor re-arm by itself (rig file's auto_rearm) instead of `rig arm`.
+        #[arg(long)]
+        auto_rearm: bool,
+        #[arg(long, short)]
+        verbose: bool,
+    },
+    /// Latency of the whole stack against rig-simplant in real time, per stage, against a
+    /// bare-transport floor measured in the same run.
+    Bench {
+        /// Measuring window after the warm-up, s.
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        /// Warm-up excluded from the figures, s.
+        #[arg(long, default_value_t = 3.0)]
+        warmup: f64,
+        /// Frame rate, Hz (250 = the board's default link; faster uses 921600 baud).
+        #[arg(long, default_value_t = 250.0)]
+        rate: f64,
+        /// Run a CPU hog on every core meanwhile.
+        #[arg(long)]
+        hog: bool,
+        /// Write the full percentile distributions here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long, short)]
+        verbose: bool,
+    },
+    /// (internal) one relay of the benchmark's bare-transport floor.
+    #[command(hide = true)]
+    BenchHop {
+        #[arg(long)]
+        from: String,
+        #[arg(long)]
+        to: String,
+    },
+    /// Inspect, repair or export MCAP logs.
+    Log {
+        #[command(subcommand)]
+        cmd: rig::logtools::LogCmd,
+    },
+    /// θ, φ (q1, q2), rates and τ against time with armed spans shaded, as a PNG.
+    Plot(rig::logtools::PlotArgs),
     /// Run the whole stack in lock-step through a named scenario and score it (exit 1 if a
     /// target is missed). Names: gymnast-swingup, gymnast-balance, iwip-recover, iwip-push,
     /// iwip-chatter.
@@ -209,6 +266,70 @@ fn run() -> Result<ExitCode, String> {
             print!("{}", report.text);
             println!("{}", if report.passed { "PASSED" } else { "FAILED" });
             Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+        Cmd::Chaos {
+            seconds,
+            kill,
+            seed,
+            rig,
+            auto_rearm,
+            verbose,
+        } => {
+            let kill = if kill.is_empty() {
+                vec![
+                    ProcessKind::Controller,
+                    ProcessKind::Estimator,
+                    ProcessKind::Supervisor,
+                    ProcessKind::Io,
+                    ProcessKind::Logger,
+                ]
+            } else {
+                parse_processes(&kill)?
+            };
+            let rig = rig
+                .map(|p| rig_model::RigFile::from_path(&p).map_err(|e| e.to_string()))
+                .transpose()?;
+            let report = rig::chaos::run(&rig::chaos::ChaosOptions {
+                seconds,
+                kill,
+                seed,
+                rig,
+                auto_rearm,
+                verbose,
+            })?;
+            print!("{}", report.text);
+            Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+        Cmd::Bench {
+            seconds,
+            warmup,
+            rate,
+            hog,
+            json,
+            verbose,
+        } => {
+            let report = rig::bench::run(&rig::bench::BenchOptions {
+                seconds,
+                warmup_s: warmup,
+                rate_hz: rate,
+                hog,
+                json,
+                verbose,
+            })?;
+            print!("{}", report.text);
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::BenchHop { from, to } => {
+            rig::bench::relay(&instance, &from, &to)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Log { cmd } => {
+            print!("{}", rig::logtools::run_log(&cmd)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Plot(a) => {
+            print!("{}", rig::logtools::plot(&a)?);
+            Ok(ExitCode::SUCCESS)
         }
         Cmd::Ports => {
             let ports = serialport::available_ports().map_err(|e| e.to_string())?;

@@ -1,11 +1,12 @@
-//! Heartbeats: every process says it is alive ten times a second on `rig/heartbeat`.
+//! Heartbeats: every process says it is alive on `rig/heartbeat`, every 20 ms by default
+//! (the rig file's `timing.heartbeat_period_ms` through [`HeartbeatSender::set_period_ms`]).
 
 use crate::bus::{Bus, BusError, Pub};
 use crate::clock::now_ns;
 use crate::msg::{Heartbeat, ProcessKind};
 
-/// Heartbeat period, ns.
-pub const HEARTBEAT_PERIOD_NS: u64 = 100_000_000;
+/// Default heartbeat period, ns. The supervisor's liveness time-out must be several of these.
+pub const HEARTBEAT_PERIOD_NS: u64 = 20_000_000;
 
 /// Environment variable through which `rig up` tells a process how often it was restarted.
 pub const RESTART_COUNT_ENV: &str = "RIG_RESTART_COUNT";
@@ -15,6 +16,7 @@ pub struct HeartbeatSender {
     publisher: Pub<Heartbeat>,
     beat: Heartbeat,
     next_ns: u64,
+    period_ns: u64,
 }
 
 impl HeartbeatSender {
@@ -34,7 +36,13 @@ impl HeartbeatSender {
                 ..Default::default()
             },
             next_ns: now,
+            period_ns: HEARTBEAT_PERIOD_NS,
         })
+    }
+
+    /// Sets the period (from the rig file), at least 1 ms.
+    pub fn set_period_ms(&mut self, ms: u32) {
+        self.period_ns = ms.max(1) as u64 * 1_000_000;
     }
 
     /// Nanoseconds until the next beat is due.
@@ -47,7 +55,7 @@ impl HeartbeatSender {
         if now < self.next_ns {
             return;
         }
-        self.next_ns = now + HEARTBEAT_PERIOD_NS;
+        self.next_ns = now + self.period_ns;
         self.beat.t_ns = now_ns();
         self.beat.cycles = cycles;
         self.beat.last_seq = last_seq;

@@ -52,10 +52,18 @@ pub struct Options {
     pub seed: u64,
     /// Time from the frame to the torque taking effect, s (0 ≤ delay < period).
     pub actuation_delay_s: f64,
+    /// The simulated plant, if not the rig file's model (e.g. with friction the controller
+    /// does not know about).
+    pub plant: Option<AnyPlant>,
 }
 
+/// The actuation delay of [`Options::board`]: the 14-byte answer at 115200 baud (1.2 ms) plus
+/// the board's reaction, s.
+pub const BOARD_ACTUATION_DELAY_S: f64 = 0.0015;
+
 impl Options {
-    /// Board sensors, integer duty, no extra noise or pushes, the rig file's noise seed.
+    /// Board sensors, integer duty, [`BOARD_ACTUATION_DELAY_S`], no extra noise or pushes, the
+    /// rig file's noise seed.
     pub fn board(rig: &RigFile, initial: State, duration_s: f64) -> Self {
         Options {
             initial,
@@ -65,7 +73,8 @@ impl Options {
             extra_passive_noise_rad: 0.0,
             pushes: Vec::new(),
             seed: rig.sensors.noise_seed,
-            actuation_delay_s: 0.0,
+            actuation_delay_s: BOARD_ACTUATION_DELAY_S,
+            plant: None,
         }
     }
 
@@ -80,6 +89,7 @@ impl Options {
             pushes: Vec::new(),
             seed: 0,
             actuation_delay_s: 0.0,
+            plant: None,
         }
     }
 }
@@ -216,7 +226,7 @@ pub fn run_with(
     est: &mut Estimator,
     ctl: &mut Controller,
 ) -> Result<Trace, String> {
-    let plant: AnyPlant = rig.plant_model();
+    let plant: AnyPlant = opts.plant.clone().unwrap_or_else(|| rig.plant_model());
     let period = rig.link.period_s();
     let h_max = rig.simulation.step_s;
     let tau_max = rig.safety.torque_limit_nm;

@@ -30,10 +30,13 @@
 use nalgebra::{Matrix2, Matrix4, RowVector4, Vector2, Vector4};
 use rig_bus::msg::ControllerMode;
 use rig_model::calibration::wrap_pi;
-use rig_model::config::{BalanceMethod, GymnastControllerConfig, SwingUpConfig, SwitchConfig};
+use rig_model::config::{
+    BalanceMethod, GymnastControllerConfig, ObserverKind, SwingUpConfig, SwitchConfig,
+};
 use rig_model::{Gymnast, Plant};
 
 use crate::linalg;
+use crate::observer::ModelObserver;
 
 /// Torque τ (N·m) on the actuated joint that makes its acceleration exactly `v2` (rad/s²) on
 /// the model: collocated partial feedback linearisation, friction included.
@@ -139,12 +142,12 @@ pub struct BalanceObserver {
 
 impl BalanceObserver {
     /// Discretise at `period_s` (s) and iterate the discrete Riccati equation to the steady
-    /// gain; `torque_std` (N·m) is the unmodelled torque per joint, `meas_std` the angle noise
+    /// gain; `torque_std` (N·m) is the unmodelled torque on [passive, active], `meas_std` the angle noise
     /// [θ, φ] (rad).
     pub fn new(
         plant: &Gymnast,
         period_s: f64,
-        torque_std: f64,
+        torque_std: [f64; 2],
         meas_std: [f64; 2],
     ) -> Result<Self, String> {
         let (a, b) = plant.linearize();
@@ -159,7 +162,8 @@ impl BalanceObserver {
         g.fixed_view_mut::<2, 2>(0, 0)
             .copy_from(&(dinv * (0.5 * period_s * period_s)));
         g.fixed_view_mut::<2, 2>(2, 0).copy_from(&(dinv * period_s));
-        let qd = g * g.transpose() * (torque_std * torque_std) + Matrix4::identity() * 1e-14;
+        let w = Matrix2::new(torque_std[0].powi(2), 0.0, 0.0, torque_std[1].powi(2));
+        let qd = g * w * g.transpose() + Matrix4::identity() * 1e-14;
         let r = Matrix2::new(meas_std[0].powi(2), 0.0, 0.0, meas_std[1].powi(2));
         let c = nalgebra::Matrix2x4::<f64>::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
         let mut p = Matrix4::<f64>::identity();
@@ -241,10 +245,21 @@ pub struct GymnastController {
     tau_max: f64,
     e_top: f64,
     mode: GymnastMode,
-    observer: Option<BalanceObserver>,
+    observer: Observer,
     motor: rig_model::calibration::MotorConfig,
     /// Torque applied since the last step (as `rig-io` quantises it), N·m.
     u_prev: f64,
+}
+
+/// The observer the laws run on (`[controller.observer]`).
+#[derive(Debug, Clone)]
+pub enum Observer {
+    /// The estimator's state.
+    None,
+    /// Linearised, balance only.
+    Linear(BalanceObserver),
+    /// Full nonlinear model, both laws.
+    Ekf(ModelObserver<Gymnast>),
 }
 
 /// Output of one step: torque (N·m), mode and plotting signals.
@@ -267,16 +282,26 @@ impl GymnastController {
     ) -> Result<Self, String> {
         let design = BalanceDesign::new(&plant, &cfg.balance, tau_max)?;
         let e_top = plant.potential_energy(&plant.upright());
-        let observer = if cfg.balance.observer {
-            let k = &rig.estimator.kalman;
-            Some(BalanceObserver::new(
+        let o = &cfg.observer;
+        let k = &rig.estimator.kalman;
+        let meas = [k.passive_meas_std_rad, k.active_meas_std_rad];
+        let torque_std = [o.passive_torque_std_nm, o.active_torque_std_nm];
+        let observer = match o.kind {
+            ObserverKind::None => Observer::None,
+            ObserverKind::Linear => Observer::Linear(BalanceObserver::new(
                 &plant,
                 rig.link.period_s(),
-                cfg.balance.observer_torque_std_nm,
-                [k.passive_meas_std_rad, k.active_meas_std_rad],
-            )?)
-        } else {
-            None
+                torque_std,
+                meas,
+            )?),
+            ObserverKind::Ekf => Observer::Ekf(ModelObserver::new(
+                plant,
+                rig.link.period_s(),
+                torque_std,
+                meas,
+                o.actuation_delay_s,
+                o.substeps,
+            )),
         };
         Ok(GymnastController {
             plant,
@@ -296,9 +321,27 @@ impl GymnastController {
     pub fn reset(&mut self) {
         self.mode = GymnastMode::SwingUp;
         self.u_prev = 0.0;
-        if let Some(o) = &mut self.observer {
-            o.reset();
+        match &mut self.observer {
+            Observer::None => {}
+            Observer::Linear(o) => o.reset(),
+            Observer::Ekf(o) => o.reset(),
         }
+    }
+
+    /// The torque actually applied since the last step (N·m, as the supervisor limited it and
+    /// `rig-io` quantised it; 0 when disarmed). Replaces the controller's own request as the
+    /// observer's input for the next step.
+    pub fn set_applied(&mut self, tau_applied: f64) {
+        self.u_prev = if tau_applied.is_finite() {
+            tau_applied
+        } else {
+            0.0
+        };
+    }
+
+    /// The observer in use.
+    pub fn observer(&self) -> &Observer {
+        &self.observer
     }
 
     /// Current mode.
@@ -365,9 +408,17 @@ impl GymnastController {
         let mut alpha = self.alpha(q[0]);
         if s.energy_band_j > 0.0 {
             let e = self.plant.energy(q, qd);
-            alpha *= ((self.e_top + s.energy_offset_j - e) / s.energy_band_j).clamp(-1.0, 1.0);
+            let lo = if std::env::var("NOREV").map_or(false, |v| v == "1") { 0.0 } else { -1.0 };
+            alpha *= ((self.e_top + s.energy_offset_j - e) / s.energy_band_j).clamp(lo, 1.0);
         }
-        let phi_d = alpha * (s.atan_gain_s * qd[0]).atan();
+        let w = if std::env::var("MOM").map_or(false, |v| v == "1") {
+            let d = self.plant.mass_matrix(q);
+            (d[(0, 0)] * qd[0] + d[(0, 1)] * qd[1]) / d[(0, 0)]
+        } else {
+            qd[0]
+        };
+        let sign: f64 = if std::env::var("NEG").map_or(false, |v| v == "1") { -1.0 } else { 1.0 };
+        let phi_d = sign * alpha * (s.atan_gain_s * w).atan();
         let v2 = s.kp * (phi_d - q[1]) - s.kd * qd[1];
         (pfl_torque(&self.plant, q, qd, v2), phi_d, v2, alpha)
     }
@@ -382,6 +433,15 @@ impl GymnastController {
     }
 
     fn step_inner(&mut self, t: f64, q: &Vector2<f64>, qd: &Vector2<f64>) -> Output {
+        // The full-model observer replaces the estimator's state for both laws.
+        let (q, qd) = match &mut self.observer {
+            Observer::Ekf(o) => {
+                let x = o.update(t, q, qd, self.u_prev);
+                (Vector2::new(x[0], x[1]), Vector2::new(x[2], x[3]))
+            }
+            _ => (*q, *qd),
+        };
+        let (q, qd) = (&q, &qd);
         let x = Self::balance_state(q, qd);
         let metric = self.predicted_peak_torque(&x) / self.tau_max;
         match self.mode {
@@ -392,12 +452,12 @@ impl GymnastController {
             _ => {}
         }
         let x = match (&mut self.observer, self.mode) {
-            (Some(o), GymnastMode::Balance) => o.update(t, &x, self.u_prev),
-            (Some(o), GymnastMode::SwingUp) => {
+            (Observer::Linear(o), GymnastMode::Balance) => o.update(t, &x, self.u_prev),
+            (Observer::Linear(o), GymnastMode::SwingUp) => {
                 o.reset();
                 x
             }
-            (None, _) => x,
+            _ => x,
         };
         let de = self.plant.energy(q, qd) - self.e_top;
         match self.mode {

@@ -22,6 +22,7 @@ pub mod closed_loop;
 pub mod gymnast;
 pub mod iwip;
 pub mod linalg;
+pub mod observer;
 pub mod process;
 
 use nalgebra::Vector2;

@@ -4,7 +4,7 @@
 
 use nalgebra::Vector2;
 use rig_controller::closed_loop::{run, Options};
-use rig_model::config::{BalanceMethod, ControllerConfig, EstimatorKind, RigFile};
+use rig_model::config::{BalanceMethod, ControllerConfig, EstimatorKind, ObserverKind, RigFile};
 use rig_model::sim::State;
 use std::f64::consts::PI;
 
@@ -30,7 +30,7 @@ fn gymnast_balance_from_the_capture_box() {
         // Ideal sensors: the exact state, so no observer.
         let mut ideal = rig.clone();
         if let ControllerConfig::Gymnast(c) = &mut ideal.controller {
-            c.balance.observer = false;
+            c.observer.kind = ObserverKind::None;
         }
         let tr = run(&ideal, &Options::ideal(balance_start(), 3.0)).unwrap();
         let (os, ts) = tr.step_figures(|s| s.truth.q[0] - PI, 0.02);

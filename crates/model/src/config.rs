@@ -434,19 +434,52 @@ pub struct BalanceConfig {
     pub lqr_q_diag: [f64; 4],
     /// LQR input weight, 1/(N·m)².
     pub lqr_r: f64,
-    /// Not in the report: run the balance law on a steady-state Kalman observer of the
-    /// linearised model driven by the controller's own (duty-quantised) torque, fed with the
-    /// measured angles only. Needed with the board's quantised sensors (CONTROL.md).
-    #[serde(default)]
-    pub observer: bool,
-    /// Observer process noise: standard deviation of the unmodelled torque on each joint per
-    /// stream period, N·m.
-    #[serde(default = "default_observer_torque_std")]
-    pub observer_torque_std_nm: f64,
 }
 
-fn default_observer_torque_std() -> f64 {
-    0.05
+/// Which state the gymnast laws run on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObserverKind {
+    /// The estimator's state as published.
+    None,
+    /// Balance only: a steady-state Kalman observer of the linearisation at the handstand; the
+    /// swing-up runs on the estimator's state.
+    Linear,
+    /// Both laws: an extended Kalman filter on the full nonlinear model.
+    Ekf,
+}
+
+/// `[controller.observer]` (gymnast, not in the report): a model-based observer inside the
+/// controller, driven by the torque actually applied (duty-quantised, zero when disarmed) and
+/// corrected with the measured angles only; its rates replace the estimator's. Needed with the
+/// board's quantised sensors (CONTROL.md). The measurement noise is `[estimator.kalman]`'s.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObserverConfig {
+    /// `"none"`, `"linear"` or `"ekf"`.
+    pub kind: ObserverKind,
+    /// Unmodelled torque on the passive joint (bar bearing), standard deviation per stream
+    /// period, N·m.
+    pub passive_torque_std_nm: f64,
+    /// Unmodelled torque on the actuated joint (gearbox friction, duty-to-torque error),
+    /// standard deviation per stream period, N·m.
+    pub active_torque_std_nm: f64,
+    /// From a frame to its torque taking effect at the motor (the answer's wire time), s.
+    pub actuation_delay_s: f64,
+    /// `"ekf"`: RK4 steps per stream period of the prediction, 1…100.
+    pub substeps: u32,
+}
+
+impl Default for ObserverConfig {
+    fn default() -> Self {
+        ObserverConfig {
+            kind: ObserverKind::None,
+            passive_torque_std_nm: 0.05,
+            active_torque_std_nm: 0.05,
+            actuation_delay_s: 0.0,
+            substeps: 4,
+        }
+    }
 }
 
 /// `[controller.switching]` (gymnast): swing-up → balance capture and release.
@@ -482,6 +515,9 @@ pub struct GymnastControllerConfig {
     pub balance: BalanceConfig,
     /// `[controller.switching]`.
     pub switching: SwitchConfig,
+    /// `[controller.observer]` (optional; default: none).
+    #[serde(default)]
+    pub observer: ObserverConfig,
 }
 
 /// How the RISE output μ becomes the wheel acceleration command u.
@@ -1254,11 +1290,24 @@ impl RigFile {
                     v.range(&format!("controller.balance.lqr_q_diag[{i}]"), *q, 0.0, 1e9);
                 }
                 v.pos_max("controller.balance.lqr_r", b.lqr_r, 1e9);
+                let o = &c.observer;
                 v.pos_max(
-                    "controller.balance.observer_torque_std_nm",
-                    b.observer_torque_std_nm,
+                    "controller.observer.passive_torque_std_nm",
+                    o.passive_torque_std_nm,
                     1e3,
                 );
+                v.pos_max(
+                    "controller.observer.active_torque_std_nm",
+                    o.active_torque_std_nm,
+                    1e3,
+                );
+                v.range(
+                    "controller.observer.actuation_delay_s",
+                    o.actuation_delay_s,
+                    0.0,
+                    self.link.period_s(),
+                );
+                v.urange("controller.observer.substeps", o.substeps as u64, 1, 100);
                 let w = &c.switching;
                 v.range("controller.switching.capture_level", w.capture_level, 0.0, 1.0);
                 v.range("controller.swing_up.energy_band_j", s.energy_band_j, 0.0, 1e3);

@@ -44,6 +44,7 @@ pub fn run(args: Args) -> Result<(), String> {
     let actuations = s.bus.publisher::<Actuation>().map_err(e)?;
     let safety = s.bus.publisher::<SafetyEvent>().map_err(e)?;
     let mut heartbeat = HeartbeatSender::new(&s.bus, ProcessKind::Supervisor).map_err(e)?;
+    heartbeat.set_period_ms(rig.timing.heartbeat_period_ms);
     let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Supervisor).map_err(e)?;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("supervisor", deadline_ns);

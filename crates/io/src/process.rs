@@ -1,0 +1,397 @@
+//! The `rig-io` process: the serial port on one side, `rig/measurement` and `rig/actuation` on
+//! the other, [`Link`] in between.
+//!
+//! One thread, one `ppoll` on the port and the actuation listener, with a time-out at the next
+//! thing due (the pending frame's deadline, the silent-board check, heartbeat, latency and
+//! status reports, the next reopen attempt). Per frame: read → [`Link::on_bytes`] → publish the
+//! measurement → wait → [`Link::on_actuation`] or, at the deadline, [`Link::poll_timers`] →
+//! one `write(2)`. Nothing in that path allocates.
+//!
+//! Port loss (read error, EOF, hang-up, a failed write) is reported on stderr in one line and
+//! in `rig/io/status` and the heartbeat (state 0); the port is closed and reopened *by path*
+//! with back-off (50 ms doubling to 1 s, waiting in `ppoll`): a restarted simulator makes a new
+//! pseudo-terminal and points the same symlink at it; a replugged adapter reappears at its path.
+
+use core::time::Duration;
+
+use rig_bus::heartbeat::HeartbeatSender;
+use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::msg::{Actuation, IoStatus, Measurement, ProcessKind, Text};
+use rig_bus::poll::wait_readable;
+use rig_bus::process::{start, CommonArgs};
+use rig_bus::rt::RealtimeRequest;
+use rig_bus::{now_ns, Pub};
+use rig_model::config::ProcessName;
+use rig_model::RigFile;
+
+use crate::link::{Answer, Link, LinkParams, Outgoing};
+use crate::port::{Port, ReadOutcome};
+
+/// First reopen delay after the port is lost, ns.
+pub const REOPEN_MIN_NS: u64 = 50_000_000;
+/// Longest reopen delay, ns.
+pub const REOPEN_MAX_NS: u64 = 1_000_000_000;
+/// `rig/io/status` period, ns.
+pub const STATUS_PERIOD_NS: u64 = 1_000_000_000;
+/// Longest single wait (keeps the shutdown flag checked even if a signal is missed), ns.
+const MAX_WAIT_NS: u64 = 100_000_000;
+/// Reads that find nothing although poll said "readable", in a row, before the port is taken
+/// as broken (a hung-up descriptor that does not report an error would otherwise spin).
+const MAX_SPURIOUS_WAKEUPS: u32 = 16;
+/// Shortest wait for the answer to the link test sent at open (it queues behind the `$F,0`
+/// echo and possibly a stream line), ns.
+const IDENTIFY_WAIT_MIN_NS: u64 = 100_000_000;
+
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "rig-io",
+    version,
+    about = "The board link: serial port <-> rig/measurement, rig/actuation"
+)]
+pub struct Args {
+    /// Serial device (default: the rig file's link.port, else the instance's simulated board,
+    /// /tmp/rig/<instance>/board).
+    #[arg(long)]
+    pub port: Option<String>,
+    /// Baud rate (default: the rig file's link.baud).
+    #[arg(long)]
+    pub baud: Option<u32>,
+    /// List the serial ports the system knows and exit.
+    #[arg(long)]
+    pub list_ports: bool,
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+/// Loads the rig file named on the command line, or the compiled-in gymnast.
+pub fn load_rig(common: &CommonArgs) -> Result<RigFile, String> {
+    match &common.rig {
+        Some(p) => RigFile::from_path(p).map_err(|e| e.to_string()),
+        None => Ok(RigFile::default_gymnast()),
+    }
+}
+
+/// Asks for fine timer slack so a 2.5 ms deadline is not stretched by the default 50 µs
+/// (best effort).
+fn fine_timer_slack() {
+    // SAFETY: PR_SET_TIMERSLACK takes an unsigned long and affects only this thread.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 10_000 as libc::c_ulong, 0, 0, 0);
+    }
+}
+
+/// Everything the loop owns.
+struct Io {
+    link: Link,
+    port: Option<Port>,
+    path: String,
+    baud: u32,
+    out: Outgoing,
+    next_open_ns: u64,
+    backoff_ns: u64,
+    open_failures: u64,
+    link_losses: u64,
+    spurious: u32,
+    loop_latency: LatencyRecorder,
+    meas_latency: LatencyRecorder,
+    measurements: Pub<Measurement>,
+    status: Pub<IoStatus>,
+    was_up: bool,
+    cut_reported: bool,
+    /// (time by which the link test should have been answered, answers counted at open).
+    identify_due: Option<(u64, u64)>,
+}
+
+impl Io {
+    /// Writes `self.out` (if anything is in it) and tells the link. Returns false if the port
+    /// broke.
+    fn flush(&mut self, now: u64) -> bool {
+        if self.out.is_empty() {
+            return true;
+        }
+        let ok = match &self.port {
+            Some(p) => p.write_all(self.out.bytes()).is_ok(),
+            None => false,
+        };
+        self.link.written(&self.out, now, ok);
+        self.out.clear();
+        ok
+    }
+
+    fn try_open(&mut self, now: u64) {
+        match Port::open(&self.path, self.baud) {
+            Ok(p) => {
+                eprintln!("rig-io: {} open at {} baud", self.path, self.baud);
+                self.port = Some(p);
+                self.backoff_ns = REOPEN_MIN_NS;
+                self.open_failures = 0;
+                self.spurious = 0;
+                self.out.clear();
+                self.link.on_open(now, &mut self.out);
+                let wait = (self.link.params().echo_timeout_ns).max(IDENTIFY_WAIT_MIN_NS);
+                self.identify_due = Some((now + wait, self.link.counters().identified));
+                if !self.flush(now) {
+                    self.lost(now, "write failed right after opening");
+                }
+            }
+            Err(e) => {
+                if self.open_failures == 0 {
+                    eprintln!("rig-io: {e}; retrying (up to every 1 s)");
+                }
+                self.open_failures += 1;
+                self.next_open_ns = now.saturating_add(self.backoff_ns);
+                self.backoff_ns = (self.backoff_ns * 2).min(REOPEN_MAX_NS);
+            }
+        }
+    }
+
+    fn lost(&mut self, now: u64, why: &str) {
+        eprintln!("rig-io: link down: {} lost ({why}); reopening", self.path);
+        self.port = None;
+        self.link.on_close();
+        self.link_losses += 1;
+        self.backoff_ns = REOPEN_MIN_NS;
+        self.next_open_ns = now.saturating_add(REOPEN_MIN_NS);
+        self.open_failures = 0;
+    }
+
+    /// Reads what the port has, publishing a measurement per frame.
+    fn read_port(&mut self) {
+        let mut buf = [0u8; 256];
+        let Some(port) = &self.port else {
+            return;
+        };
+        match port.read(&mut buf) {
+            Ok(ReadOutcome::Data(n)) => {
+                // The lines completed by this read had their last byte read just now.
+                let t_rx = now_ns();
+                self.spurious = 0;
+                let (pubm, lat) = (&self.measurements, &mut self.meas_latency);
+                self.link.on_bytes(&buf[..n], t_rx, |m| {
+                    // A publish failure (shared memory trouble) loses this frame's
+                    // measurement; the watchdog then answers the frame with duty 0.
+                    if pubm.send(m).is_ok() {
+                        lat.record_since(m.stamp.t_rx_ns);
+                    }
+                });
+            }
+            Ok(ReadOutcome::Empty) => {
+                self.spurious += 1;
+                if self.spurious >= MAX_SPURIOUS_WAKEUPS {
+                    self.lost(now_ns(), "readable but nothing to read");
+                }
+            }
+            Err(e) => self.lost(now_ns(), &e.to_string()),
+        }
+    }
+
+    fn on_actuation(&mut self, a: &Actuation) {
+        let now = now_ns();
+        self.out.clear();
+        match self.link.on_actuation(a, now, &mut self.out) {
+            Answer::Commanded { t_rx_ns, .. } => {
+                if self.flush(now) {
+                    self.loop_latency.record_since(t_rx_ns);
+                    self.cut_reported = false;
+                } else {
+                    self.lost(now_ns(), "write failed");
+                }
+            }
+            Answer::EStop => {
+                eprintln!("rig-io: e-stop: sending X to the board; commanding nothing more");
+                if !self.flush(now) {
+                    self.lost(now_ns(), "write failed");
+                }
+            }
+            Answer::Ignored => {}
+        }
+    }
+
+    fn timers(&mut self, now: u64) {
+        if let Some((due, before)) = self.identify_due {
+            if self.link.counters().identified > before {
+                self.identify_due = None;
+            } else if now >= due && self.port.is_some() {
+                // Diagnostic only: a board that does not answer `$A` may still stream.
+                eprintln!(
+                    "rig-io: no answer to the link test from {} (is it the board, at {} baud?)",
+                    self.path, self.baud
+                );
+                self.identify_due = None;
+            }
+        }
+        self.out.clear();
+        let ev = self.link.poll_timers(now, &mut self.out);
+        if ev.went_silent {
+            eprintln!(
+                "rig-io: board silent for {} ms: duty 0, asking it to stream again",
+                self.link.params().silent_ns / 1_000_000
+            );
+        }
+        if ev.cut && !self.cut_reported {
+            // Once per streak, not per frame.
+            self.cut_reported = true;
+            match ev.deadline_missed {
+                Some(seq) => eprintln!(
+                    "rig-io: watchdog: no actuation for frame {seq} within {} us: duty 0",
+                    self.link.params().deadline_ns / 1000
+                ),
+                None => eprintln!("rig-io: watchdog: board silent: duty 0"),
+            }
+        }
+        if !self.flush(now) {
+            self.lost(now, "write failed");
+        }
+    }
+
+    fn publish_status(&self) {
+        let c = self.link.counters();
+        let lc = self.link.link_counters();
+        let s = IoStatus {
+            t_ns: now_ns(),
+            frames: c.frames,
+            echoes: c.echoes,
+            malformed: lc.malformed + lc.unknown,
+            overlong: lc.overlong,
+            garbage_bytes: lc.garbage_bytes,
+            out_of_range: lc.out_of_range,
+            missed_frames: self.link.tracker().missing(),
+            time_wraps: c.time_wraps,
+            deadline_misses: c.deadline_misses,
+            watchdog_zero: c.watchdog_zero,
+            commands_sent: c.commands_sent,
+            link_losses: self.link_losses,
+            link_up: u8::from(self.link.link_up()),
+            _pad: [0; 7],
+            port: Text::new(&self.path),
+        };
+        let _ = self.status.send(&s);
+    }
+}
+
+pub fn run(args: Args) -> Result<(), String> {
+    if args.list_ports {
+        for p in crate::port::list_ports()? {
+            println!("{p}");
+        }
+        return Ok(());
+    }
+    let rig = load_rig(&args.common)?;
+    let params = LinkParams::from_rig(&rig)?;
+    let rt = RealtimeRequest::new(
+        rig.realtime.priority_for(ProcessName::Io),
+        &rig.realtime.cpu_affinity,
+        rig.realtime.mlockall,
+    );
+    let s = start(ProcessKind::Io, &args.common, &rt)?;
+    fine_timer_slack();
+    let e = |e: rig_bus::BusError| e.to_string();
+    let path = args
+        .port
+        .clone()
+        .or_else(|| rig.link.port.clone())
+        .unwrap_or_else(|| s.instance.board_link().display().to_string());
+    let baud = args.baud.unwrap_or(rig.link.baud);
+    if baud == 0 {
+        return Err("--baud: must be > 0".into());
+    }
+    let actuations = s.bus.subscriber::<Actuation>(4).map_err(e)?;
+    let mut heartbeat = HeartbeatSender::new(&s.bus, ProcessKind::Io).map_err(e)?;
+    let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Io).map_err(e)?;
+    let mut io = Io {
+        link: Link::new(params),
+        port: None,
+        path,
+        baud,
+        out: Outgoing::new(),
+        next_open_ns: 0,
+        backoff_ns: REOPEN_MIN_NS,
+        open_failures: 0,
+        link_losses: 0,
+        spurious: 0,
+        loop_latency: LatencyRecorder::new("io.loop", params.deadline_ns),
+        meas_latency: LatencyRecorder::new("io.measurement", params.deadline_ns),
+        measurements: s.bus.publisher::<Measurement>().map_err(e)?,
+        status: s.bus.publisher::<IoStatus>().map_err(e)?,
+        was_up: false,
+        cut_reported: false,
+        identify_due: None,
+    };
+    let mut next_status_ns = now_ns();
+
+    while !s.shutdown.requested() {
+        let now = now_ns();
+        if io.port.is_none() && now >= io.next_open_ns {
+            io.try_open(now);
+        }
+        let mut due = now.saturating_add(MAX_WAIT_NS);
+        due = due.min(now + heartbeat.due_in_ns(now));
+        due = due.min(now + reporter.due_in_ns(now));
+        due = due.min(next_status_ns);
+        if let Some(t) = io.link.next_deadline_ns() {
+            due = due.min(t);
+        }
+        if io.port.is_none() {
+            due = due.min(io.next_open_ns);
+        }
+        let fds = [actuations.fd(), io.port.as_ref().map_or(-1, Port::fd)];
+        let n = if io.port.is_some() { 2 } else { 1 };
+        let mask = wait_readable(&fds[..n], Duration::from_nanos(due.saturating_sub(now)));
+
+        if mask & 0b10 != 0 {
+            io.read_port();
+        }
+        if mask & 0b01 != 0 {
+            actuations.clear_events();
+            // Oldest first: only the one for the pending frame is acted upon. Without a port
+            // they are still drained, so stale ones do not pile up.
+            actuations.drain(|a| io.on_actuation(a));
+        }
+        let now = now_ns();
+        io.timers(now);
+
+        let up = io.link.link_up();
+        if up != io.was_up {
+            io.was_up = up;
+            if up {
+                eprintln!("rig-io: link up: frames arriving from {}", io.path);
+            }
+            io.publish_status();
+            next_status_ns = now + STATUS_PERIOD_NS;
+        }
+        if now >= next_status_ns {
+            io.publish_status();
+            next_status_ns = now + STATUS_PERIOD_NS;
+        }
+        heartbeat.tick(
+            now,
+            io.link.counters().frames,
+            io.link.last_seq(),
+            u8::from(up),
+        );
+        reporter.tick(now, &mut [&mut io.loop_latency, &mut io.meas_latency]);
+    }
+
+    // SIGTERM/SIGINT: duty 0, then streaming off.
+    if io.port.is_some() {
+        io.out.clear();
+        io.link.on_shutdown(&mut io.out);
+        let _ = io.flush(now_ns());
+    }
+    io.publish_status();
+    reporter.publish(&mut [&mut io.loop_latency, &mut io.meas_latency]);
+    let c = io.link.counters();
+    eprintln!(
+        "rig-io: stopped after {} frames: {} deadline misses ({} superseded), {} watchdog \
+         zero-duty, {} stale actuations, {} echo mismatches, {} echoes missing, {} link losses",
+        c.frames,
+        c.deadline_misses,
+        c.superseded,
+        c.watchdog_zero,
+        c.stale_actuations,
+        c.echo_mismatches,
+        c.echo_missing,
+        io.link_losses
+    );
+    Ok(())
+}

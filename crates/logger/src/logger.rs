@@ -1,0 +1,483 @@
+//! The `rig-logger` process: a wake-up thread that drains shared memory, and a writer thread
+//! that serialises and writes MCAP.
+//!
+//! # Why two threads
+//!
+//! The control loop must never wait for the logger. Publishers already never wait (iceoryx2
+//! safe overflow: a subscriber that falls behind loses its oldest samples). On top of that,
+//! the logger's wake-up thread does nothing but copy samples out of shared memory into a
+//! fixed-capacity queue ([`crate::queue`]): no serialisation, no file I/O, no allocation. It
+//! sleeps in `poll(2)` on the listeners' fds (event-driven, no busy polling), with a timeout
+//! only for its heartbeat and latency snapshots, and after a wake-up that found data it waits
+//! at least 2 ms before the next, so one wake-up takes a whole cycle's samples rather than
+//! one each (the subscriber buffers hold a second of data; this halves the logger's CPU). The writer thread sleeps until the wake-up
+//! thread unparks it (once per batch: 512 items or 20 ms, whichever comes first, so the two
+//! threads do not ping-pong per sample) or until the next flush is due, then
+//! encodes JSON, compresses and writes. A backlog beyond the queue capacity is counted as
+//! dropped, reported on stderr and in the file (`/log` and `logger_stats`), never waited for.
+//!
+//! Latency stages published on `rig/latency/logger`: `logger.drain` (measurement `t_rx_ns` →
+//! copied off the bus) and `logger.write` (`t_rx_ns` → handed to the MCAP writer).
+
+use crate::queue::{queue, Consumer, Item, Producer, QUEUE_CAPACITY};
+use crate::sink::{self, McapSink, SinkConfig};
+use rig_bus::heartbeat::HeartbeatSender;
+use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::msg::*;
+use rig_bus::topic::{latency_service, Topic};
+use rig_bus::{now_ns, Bus, Instance, Shutdown, Sub};
+use rig_model::config::RigFile;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// What `rig-logger` was asked to do.
+#[derive(Debug, Clone)]
+pub struct LoggerOptions {
+    pub instance: Instance,
+    /// Rig file path (None: the compiled-in gymnast).
+    pub rig: Option<PathBuf>,
+    /// Overrides the rig file's `logging.directory`.
+    pub log_dir: Option<PathBuf>,
+    /// Queue capacity (items).
+    pub queue_capacity: usize,
+}
+
+impl LoggerOptions {
+    pub fn new(instance: Instance) -> Self {
+        Self {
+            instance,
+            rig: None,
+            log_dir: None,
+            queue_capacity: QUEUE_CAPACITY,
+        }
+    }
+}
+
+/// A subscriber of one topic, type-erased for the wake-up loop.
+trait Source {
+    fn fd(&self) -> i32;
+    fn clear(&self);
+    /// Copies every pending sample into the queue; returns how many.
+    fn drain(&self, ctx: &mut DrainCtx) -> usize;
+}
+
+struct DrainCtx {
+    producer: Producer,
+    now: u64,
+    last_seq: u64,
+    drain_latency: LatencyRecorder,
+}
+
+struct TopicSource<T: Topic> {
+    sub: Sub<T>,
+    wrap: fn(&T) -> Item,
+}
+
+impl<T: Topic> Source for TopicSource<T> {
+    fn fd(&self) -> i32 {
+        self.sub.fd()
+    }
+    fn clear(&self) {
+        self.sub.clear_events();
+    }
+    fn drain(&self, ctx: &mut DrainCtx) -> usize {
+        self.sub.drain(|m| {
+            let item = (self.wrap)(m);
+            if let Item::Measurement(m) = &item {
+                ctx.last_seq = ctx.last_seq.max(m.stamp.seq);
+                ctx.drain_latency
+                    .record(ctx.now.saturating_sub(m.stamp.t_rx_ns));
+            }
+            ctx.producer.push(ctx.now, item);
+        })
+    }
+}
+
+struct LatencySource {
+    sub: Sub<LatencySnapshot>,
+    process: u8,
+}
+
+impl Source for LatencySource {
+    fn fd(&self) -> i32 {
+        self.sub.fd()
+    }
+    fn clear(&self) {
+        self.sub.clear_events();
+    }
+    fn drain(&self, ctx: &mut DrainCtx) -> usize {
+        self.sub.drain(|s| {
+            ctx.producer.push_latency(ctx.now, self.process, s);
+        })
+    }
+}
+
+fn topic<T: Topic>(bus: &Bus, wrap: fn(&T) -> Item) -> Result<Box<dyn Source>, String> {
+    let sub = bus
+        .subscriber::<T>(T::MAX_BUFFER)
+        .map_err(|e| e.to_string())?;
+    Ok(Box::new(TopicSource { sub, wrap }))
+}
+
+/// Shortest time between two wake-ups that found data, ns.
+const MIN_WAKE_INTERVAL_NS: u64 = 2_000_000;
+
+/// The writer is woken when this many items are queued …
+const WRITER_BATCH_ITEMS: usize = 512;
+/// … or when the oldest unannounced item is this old, ns.
+const WRITER_BATCH_NS: u64 = 20_000_000;
+
+/// Most fds polled at once (the 10 fixed topics and 6 latency services).
+const MAX_FDS: usize = 32;
+
+/// poll(2) over up to [`MAX_FDS`] fds; returns the readable mask, 0 on time-out or a signal.
+fn wait_readable(fds: &[i32], timeout: Duration) -> u64 {
+    let n = fds.len().min(MAX_FDS);
+    let mut set = [libc::pollfd {
+        fd: -1,
+        events: 0,
+        revents: 0,
+    }; MAX_FDS];
+    for (slot, fd) in set.iter_mut().zip(fds) {
+        slot.fd = *fd;
+        slot.events = libc::POLLIN;
+    }
+    let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32;
+    // SAFETY: `set` holds `n` initialised pollfds on our stack.
+    let rc = unsafe { libc::poll(set.as_mut_ptr(), n as libc::nfds_t, ms) };
+    if rc <= 0 {
+        return 0;
+    }
+    let mut mask = 0u64;
+    for (i, slot) in set.iter().take(n).enumerate() {
+        if slot.revents & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) != 0 {
+            mask |= 1 << i;
+        }
+    }
+    mask
+}
+
+fn resolve_rig(opts: &LoggerOptions) -> Result<(RigFile, String, String), String> {
+    match &opts.rig {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| format!("cannot read rig file {}: {e}", p.display()))?;
+            let rig = RigFile::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+            Ok((rig, text, p.display().to_string()))
+        }
+        None => Ok((
+            RigFile::default_gymnast(),
+            rig_model::config::GYMNAST_TOML.to_string(),
+            "compiled-in rigs/gymnast.toml".to_string(),
+        )),
+    }
+}
+
+/// Shared between the two threads.
+struct Shared {
+    dropped: AtomicU64,
+    written: AtomicU64,
+    writer_failed: AtomicBool,
+    write_latency: Mutex<LatencyRecorder>,
+}
+
+/// Runs the logger until SIGINT/SIGTERM (or `shutdown` is requested). Returns the files written.
+pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, String> {
+    let (rig, rig_text, rig_source) = resolve_rig(opts)?;
+    let dir = opts
+        .log_dir
+        .clone()
+        .unwrap_or_else(|| rig.logging.directory.clone());
+    std::fs::create_dir_all(&dir)
+        .map_err(|e| format!("cannot create log directory {}: {e}", dir.display()))?;
+    let start_wall = sink::wall_ns();
+    let start_mono = now_ns();
+    let cfg = SinkConfig {
+        dir: dir.clone(),
+        instance: opts.instance.name().to_string(),
+        rig_text,
+        rig_source,
+        start: sink::next_start_number(&dir, opts.instance.name()),
+        start_wall_ns: start_wall,
+        clock_offset_ns: start_wall as i64 - start_mono as i64,
+        rotate_bytes: rig.logging.rotate_mb as u64 * 1024 * 1024,
+        rotate_ns: rig.logging.rotate_s as u64 * 1_000_000_000,
+        compression_level: 0,
+    };
+    let flush_ns = (rig.logging.flush_ms.clamp(1, 1000)) as u64 * 1_000_000;
+
+    // Open the first file before subscribing, so a bad directory fails at once.
+    let first = McapSink::open(&cfg, 1, None)?;
+    eprintln!("rig-logger: writing {}", first.path().display());
+
+    let bus = Bus::open(&opts.instance, "rig-logger").map_err(|e| e.to_string())?;
+    let mut sources: Vec<Box<dyn Source>> = vec![
+        topic::<Measurement>(&bus, |m| Item::Measurement(*m))?,
+        topic::<State>(&bus, |m| Item::State(*m))?,
+        topic::<Command>(&bus, |m| Item::Command(*m))?,
+        topic::<Actuation>(&bus, |m| Item::Actuation(*m))?,
+        topic::<SafetyEvent>(&bus, |m| Item::Safety(*m))?,
+        topic::<OperatorRequest>(&bus, |m| Item::Operator(*m))?,
+        topic::<Truth>(&bus, |m| Item::Truth(*m))?,
+        topic::<Heartbeat>(&bus, |m| Item::Heartbeat(*m))?,
+        topic::<IoStatus>(&bus, |m| Item::IoStatus(*m))?,
+        topic::<Lifecycle>(&bus, |m| Item::Lifecycle(*m))?,
+    ];
+    for (i, p) in crate::queue::LATENCY_PROCESSES.into_iter().enumerate() {
+        let sub = bus
+            .subscriber_named::<LatencySnapshot>(&latency_service(p), LatencySnapshot::MAX_BUFFER)
+            .map_err(|e| e.to_string())?;
+        sources.push(Box::new(LatencySource {
+            sub,
+            process: i as u8,
+        }));
+    }
+    let fds: Vec<i32> = sources.iter().map(|s| s.fd()).collect();
+    let mut heartbeat =
+        HeartbeatSender::new(&bus, ProcessKind::Logger).map_err(|e| e.to_string())?;
+    let mut reporter =
+        LatencyReporter::new(&bus, ProcessKind::Logger).map_err(|e| e.to_string())?;
+
+    let (producer, consumer) = queue(opts.queue_capacity);
+    let shared = Arc::new(Shared {
+        dropped: AtomicU64::new(0),
+        written: AtomicU64::new(0),
+        writer_failed: AtomicBool::new(false),
+        write_latency: Mutex::new(LatencyRecorder::new("logger.write", 0)),
+    });
+    let writer = {
+        let shared = shared.clone();
+        std::thread::Builder::new()
+            .name("rig-logger-writer".into())
+            .spawn(move || writer_loop(cfg, first, consumer, flush_ns, &shared))
+            .map_err(|e| format!("cannot start the writer thread: {e}"))?
+    };
+
+    let mut ctx = DrainCtx {
+        producer,
+        now: now_ns(),
+        last_seq: 0,
+        drain_latency: LatencyRecorder::new("logger.drain", 0),
+    };
+    let mut reported_dropped = 0u64;
+    let mut next_report = 0u64;
+    let mut cycles = 0u64;
+    let mut pending = 0usize;
+    let mut last_unpark = now_ns();
+    while !shutdown.requested() {
+        let now = now_ns();
+        let mut due = heartbeat.due_in_ns(now).min(reporter.due_in_ns(now));
+        if pending > 0 {
+            due = due.min((last_unpark + WRITER_BATCH_NS).saturating_sub(now));
+        }
+        let due = due.max(1_000_000);
+        let mask = wait_readable(&fds, Duration::from_nanos(due));
+        ctx.now = now_ns();
+        // Clear first, then drain: a sample published after the drain notifies again.
+        for (i, s) in sources.iter().enumerate() {
+            if mask & (1 << i) != 0 {
+                s.clear();
+            }
+        }
+        // Only the readable ones (a sample is in its queue before its notification is sent);
+        // on a time-out, all of them, as a safety net against a lost notification.
+        let mut n = 0;
+        for (i, s) in sources.iter().enumerate() {
+            if mask == 0 || mask & (1 << i) != 0 {
+                n += s.drain(&mut ctx);
+            }
+        }
+        if n > 0 {
+            cycles += 1;
+            pending += n;
+        }
+        // Wake the writer per batch, not per sample: two context switches saved per message.
+        if pending > 0
+            && (pending >= WRITER_BATCH_ITEMS || ctx.now >= last_unpark + WRITER_BATCH_NS)
+        {
+            shared
+                .dropped
+                .store(ctx.producer.dropped, Ordering::Relaxed);
+            writer.thread().unpark();
+            pending = 0;
+            last_unpark = ctx.now;
+        }
+        if ctx.producer.dropped > reported_dropped && ctx.now >= next_report {
+            next_report = ctx.now + 1_000_000_000;
+            eprintln!(
+                "rig-logger: writer backlog: {} messages dropped so far (queue of {} full)",
+                ctx.producer.dropped, opts.queue_capacity
+            );
+            reported_dropped = ctx.producer.dropped;
+        }
+        let now = now_ns();
+        heartbeat.tick(now, cycles, ctx.last_seq, 0);
+        if reporter.due_in_ns(now) == 0 {
+            let mut write = shared
+                .write_latency
+                .lock()
+                .unwrap_or_else(|e| e.into_inner());
+            reporter.tick(now, &mut [&mut ctx.drain_latency, &mut write]);
+        }
+        if writer.is_finished() {
+            break;
+        }
+        // Rate-limit wake-ups: the four control topics of one cycle arrive within a fraction
+        // of a millisecond of each other, and the subscriber buffers hold a second of data, so
+        // waiting a little lets one wake-up take them all instead of one each.
+        if n > 0 {
+            rig_bus::clock::sleep_until_ns(ctx.now + MIN_WAKE_INTERVAL_NS);
+        }
+    }
+    // Take what is still pending, then let the writer finish the file.
+    ctx.now = now_ns();
+    for s in &sources {
+        s.drain(&mut ctx);
+    }
+    shared
+        .dropped
+        .store(ctx.producer.dropped, Ordering::Relaxed);
+    drop(ctx);
+    writer.thread().unpark();
+    let files = writer
+        .join()
+        .map_err(|_| "the writer thread panicked".to_string())??;
+    let dropped = shared.dropped.load(Ordering::Relaxed);
+    eprintln!(
+        "rig-logger: stopped; {} messages written, {dropped} dropped",
+        shared.written.load(Ordering::Relaxed)
+    );
+    if shared.writer_failed.load(Ordering::Relaxed) {
+        return Err("the writer failed; see the messages above".into());
+    }
+    Ok(files)
+}
+
+/// The writer thread: serialise, write, flush every `flush_ns`, rotate, finish.
+fn writer_loop(
+    cfg: SinkConfig,
+    first: McapSink,
+    consumer: Consumer,
+    flush_ns: u64,
+    shared: &Shared,
+) -> Result<Vec<PathBuf>, String> {
+    use std::sync::mpsc::TryRecvError;
+    let mut files = Vec::new();
+    let mut part = 1u64;
+    let mut sink = Some(first);
+    let mut next_flush = now_ns() + flush_ns;
+    let mut reported_dropped = 0u64;
+    let mut dirty = false;
+    let mut retry_at = 0u64;
+    loop {
+        let mut disconnected = false;
+        // Take everything queued.
+        loop {
+            match consumer.rx.try_recv() {
+                Ok(q) => {
+                    if sink.is_none() && now_ns() >= retry_at {
+                        match McapSink::open(
+                            &cfg,
+                            part + 1,
+                            files.last().map(|p: &PathBuf| p.as_path()),
+                        ) {
+                            Ok(s) => {
+                                part += 1;
+                                eprintln!("rig-logger: writing {}", s.path().display());
+                                sink = Some(s);
+                            }
+                            Err(e) => {
+                                eprintln!("rig-logger: {e}; retrying in 1 s");
+                                retry_at = now_ns() + 1_000_000_000;
+                            }
+                        }
+                    }
+                    if let Some(s) = sink.as_mut() {
+                        match s.write(&q) {
+                            Ok(()) => {
+                                dirty = true;
+                                shared.written.fetch_add(1, Ordering::Relaxed);
+                                if let Some(t) = q.item.t_rx_ns() {
+                                    if let Ok(mut l) = shared.write_latency.lock() {
+                                        l.record_since(t);
+                                    }
+                                }
+                            }
+                            Err(e) => {
+                                eprintln!("rig-logger: {e}; abandoning this file");
+                                shared.writer_failed.store(true, Ordering::Relaxed);
+                                if let Some(s) = sink.take() {
+                                    files.push(s.path().to_path_buf());
+                                    drop(s);
+                                }
+                                retry_at = now_ns() + 1_000_000_000;
+                            }
+                        }
+                    }
+                    consumer.recycle(q);
+                }
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    disconnected = true;
+                    break;
+                }
+            }
+        }
+        let now = now_ns();
+        let dropped = shared.dropped.load(Ordering::Relaxed);
+        if let Some(s) = sink.as_mut() {
+            if dropped > reported_dropped {
+                let text =
+                    format!("writer backlog: {dropped} messages dropped so far (queue full)");
+                let _ = s.log(now, crate::schema::log_level::WARNING, "rig-logger", &text);
+                reported_dropped = dropped;
+            }
+        }
+        if disconnected {
+            if let Some(s) = sink.take() {
+                let path = s.finish("logger stopped", dropped)?;
+                eprintln!("rig-logger: finished {}", path.display());
+                files.push(path);
+            }
+            return Ok(files);
+        }
+        if now >= next_flush {
+            next_flush = now + flush_ns;
+            if dirty {
+                dirty = false;
+                if let Some(s) = sink.as_mut() {
+                    if let Err(e) = s.flush() {
+                        eprintln!("rig-logger: {e}");
+                        shared.writer_failed.store(true, Ordering::Relaxed);
+                    }
+                }
+            }
+        }
+        let rotate = sink
+            .as_mut()
+            .is_some_and(|s| s.bytes() >= cfg.rotate_bytes || s.age_ns(now) >= cfg.rotate_ns);
+        if rotate {
+            if let Some(s) = sink.take() {
+                let path = s.finish("rotation", dropped)?;
+                eprintln!("rig-logger: finished {} (rotation)", path.display());
+                match McapSink::open(&cfg, part + 1, Some(&path)) {
+                    Ok(s) => {
+                        eprintln!("rig-logger: writing {}", s.path().display());
+                        part += 1;
+                        sink = Some(s);
+                    }
+                    Err(e) => {
+                        eprintln!("rig-logger: {e}; retrying in 1 s");
+                        retry_at = now + 1_000_000_000;
+                    }
+                }
+                files.push(path);
+            }
+        }
+        std::thread::park_timeout(Duration::from_nanos(
+            next_flush.saturating_sub(now_ns()).max(1),
+        ));
+    }
+}

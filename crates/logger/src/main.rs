@@ -1,0 +1,42 @@
+//! `rig-logger [--instance NAME] [--rig FILE] [--log-dir DIR]`: writes every topic of the stack
+//! instance to MCAP until SIGINT/SIGTERM, then finishes the file. See the library docs.
+
+use clap::Parser;
+use std::path::PathBuf;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "rig-logger",
+    version,
+    about = "Writes every topic of a rig stack to MCAP"
+)]
+struct Args {
+    /// Stack instance (default: $RIG_INSTANCE, else "default").
+    #[arg(long)]
+    instance: Option<String>,
+    /// Rig file (default: the compiled-in rigs/gymnast.toml).
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Output directory (default: the rig file's logging.directory, "logs").
+    #[arg(long)]
+    log_dir: Option<PathBuf>,
+}
+
+fn main() {
+    let args = Args::parse();
+    let shutdown = rig_bus::Shutdown::install();
+    let instance = match rig_bus::Instance::resolve(args.instance.as_deref()) {
+        Ok(i) => i,
+        Err(e) => {
+            eprintln!("rig-logger: {e}");
+            std::process::exit(2);
+        }
+    };
+    let mut opts = rig_logger::LoggerOptions::new(instance);
+    opts.rig = args.rig;
+    opts.log_dir = args.log_dir;
+    if let Err(e) = rig_logger::run(&opts, &shutdown) {
+        eprintln!("rig-logger: {e}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,417 @@
+//! `rig plot FILE -o out.png`: the figure of the source documents from a log — the passive and
+//! actuated angles (θ, φ for the gymnast; q1, q2 for the IWIP), their rates and the torque
+//! against time in stacked panels, with the spans where the stack was armed shaded green.
+//!
+//! Drawn with plotters' bitmap backend. Text uses the `ab_glyph` rasteriser with DejaVu Sans
+//! compiled in (from the `dejavu` crate), so no system font, fontconfig or freetype is needed.
+//! Long runs are reduced to a min/max envelope per pixel column, which keeps every spike
+//! visible while drawing a few thousand points per series.
+
+use crate::read::{self, Rec};
+use plotters::prelude::*;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+/// Size of the picture.
+#[derive(Debug, Clone)]
+pub struct PlotOptions {
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Default for PlotOptions {
+    fn default() -> Self {
+        Self {
+            width: 1400,
+            height: 1500,
+        }
+    }
+}
+
+/// What `plot` drew.
+#[derive(Debug, Clone)]
+pub struct PlotReport {
+    pub output: PathBuf,
+    /// Samples of state (or measurement when there is no state), actuation, command.
+    pub samples: usize,
+    pub duration_s: f64,
+    /// Armed spans found, (start, end) in s from the start of the plot.
+    pub armed: Vec<(f64, f64)>,
+}
+
+#[derive(Deserialize)]
+struct Row {
+    theta: Option<f64>,
+    phi: Option<f64>,
+    theta_dot: Option<f64>,
+    phi_dot: Option<f64>,
+    tau: Option<f64>,
+    tau_request: Option<f64>,
+    tau_measured: Option<f64>,
+    armed: Option<u8>,
+}
+
+#[derive(Default)]
+struct Series {
+    t: Vec<u64>,
+    v: Vec<[f64; 4]>,
+}
+
+fn nan(x: Option<f64>) -> f64 {
+    x.unwrap_or(f64::NAN)
+}
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The compiled-in font is valid; if it were not, text would be missing, not a crash.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
+/// Reduces (x, y) to at most ~2 × `buckets` points: the min and max of each x bucket, in order.
+fn envelope(points: &[(f64, f64)], x0: f64, x1: f64, buckets: usize) -> Vec<(f64, f64)> {
+    if points.len() <= 2 * buckets || x1 <= x0 {
+        return points.to_vec();
+    }
+    let mut out = Vec::with_capacity(2 * buckets + 2);
+    let width = (x1 - x0) / buckets as f64;
+    let mut i = 0;
+    while i < points.len() {
+        let b = ((points[i].0 - x0) / width).floor();
+        let mut lo = points[i];
+        let mut hi = points[i];
+        let mut j = i;
+        while j < points.len() && ((points[j].0 - x0) / width).floor() == b {
+            if points[j].1 < lo.1 {
+                lo = points[j];
+            }
+            if points[j].1 > hi.1 {
+                hi = points[j];
+            }
+            j += 1;
+        }
+        if lo.0 <= hi.0 {
+            out.push(lo);
+            if hi != lo {
+                out.push(hi);
+            }
+        } else {
+            out.push(hi);
+            out.push(lo);
+        }
+        i = j;
+    }
+    out
+}
+
+/// Splits a series at non-finite values into runs of finite points.
+fn runs(points: impl Iterator<Item = (f64, f64)>) -> Vec<Vec<(f64, f64)>> {
+    let mut out = vec![Vec::new()];
+    for (x, y) in points {
+        if y.is_finite() {
+            if let Some(last) = out.last_mut() {
+                last.push((x, y));
+            }
+        } else if out.last().is_some_and(|l| !l.is_empty()) {
+            out.push(Vec::new());
+        }
+    }
+    out.retain(|r| !r.is_empty());
+    out
+}
+
+fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in values.filter(|v| v.is_finite()) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        return (-1.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.08).max(1e-3);
+    (lo - pad, hi + pad)
+}
+
+/// One curve: legend label, colour, points (s, value).
+type Line<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+
+struct Panel<'a> {
+    label: String,
+    lines: Vec<Line<'a>>,
+}
+
+/// Draws `input`'s θ/φ (or q1/q2), their rates and τ against time into the PNG `output`.
+pub fn plot(input: &Path, output: &Path, opts: &PlotOptions) -> Result<PlotReport, String> {
+    let bytes = read::read_file(input)?;
+    let mut state = Series::default();
+    let mut meas = Series::default();
+    let mut act = Series::default();
+    let mut cmd = Series::default();
+    let mut rig_text = String::new();
+    let scan = read::scan(&bytes, |rec| {
+        match rec {
+            Rec::Message {
+                channel,
+                header,
+                data,
+            } => {
+                let target = match channel.topic.as_str() {
+                    "/rig/state" => &mut state,
+                    "/rig/measurement" => &mut meas,
+                    "/rig/actuation" => &mut act,
+                    "/rig/command" => &mut cmd,
+                    _ => return Ok(()),
+                };
+                let Ok(r) = serde_json::from_slice::<Row>(data) else {
+                    return Ok(());
+                };
+                // publish_time is the message's own stamp (t_rx_ns of its measurement) on
+                // the wall clock: the same time base for every topic.
+                target.t.push(header.publish_time);
+                target.v.push(match channel.topic.as_str() {
+                    "/rig/state" => [nan(r.theta), nan(r.phi), nan(r.theta_dot), nan(r.phi_dot)],
+                    "/rig/measurement" => [nan(r.theta), nan(r.phi), nan(r.tau_measured), f64::NAN],
+                    "/rig/actuation" => [
+                        nan(r.tau),
+                        r.armed.map_or(f64::NAN, f64::from),
+                        f64::NAN,
+                        f64::NAN,
+                    ],
+                    _ => [nan(r.tau_request), f64::NAN, f64::NAN, f64::NAN],
+                });
+            }
+            Rec::Metadata(m) if m.name == "rig" => {
+                rig_text = m.metadata.get("text").cloned().unwrap_or_default();
+            }
+            _ => {}
+        }
+        Ok(())
+    })
+    .map_err(|e| format!("{}: {e}", input.display()))?;
+
+    let positions = if state.t.is_empty() { &meas } else { &state };
+    if positions.t.is_empty() {
+        return Err(format!(
+            "{}: no /rig/state or /rig/measurement messages to plot{}",
+            input.display(),
+            scan.stopped.map(|s| format!(" ({s})")).unwrap_or_default()
+        ));
+    }
+    let t0 = [&state, &meas, &act, &cmd]
+        .iter()
+        .filter_map(|s| s.t.iter().min())
+        .min()
+        .copied()
+        .unwrap_or(0);
+    let t1 = [&state, &meas, &act, &cmd]
+        .iter()
+        .filter_map(|s| s.t.iter().max())
+        .max()
+        .copied()
+        .unwrap_or(t0);
+    let secs = |t: u64| t.saturating_sub(t0) as f64 * 1e-9;
+    let x1 = secs(t1).max(1e-3);
+    let col = |s: &Series, k: usize| -> Vec<(f64, f64)> {
+        let mut p: Vec<(f64, f64)> =
+            s.t.iter()
+                .zip(&s.v)
+                .map(|(t, v)| (secs(*t), v[k]))
+                .collect();
+        p.sort_by(|a, b| a.0.total_cmp(&b.0));
+        p
+    };
+
+    // Armed spans from actuation.armed.
+    let mut armed = Vec::new();
+    let mut start: Option<f64> = None;
+    for (x, a) in col(&act, 1) {
+        match (a >= 0.5, start) {
+            (true, None) => start = Some(x),
+            (false, Some(s)) => {
+                armed.push((s, x));
+                start = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some(s) = start {
+        armed.push((s, x1));
+    }
+
+    let iwip = rig_model::config::RigFile::parse_unvalidated(&rig_text)
+        .map(|r| r.kind() == rig_model::config::RigKind::Iwip)
+        .unwrap_or(false);
+    let (p, a) = if iwip { ("q1", "q2") } else { ("θ", "φ") };
+    let blue = RGBColor(31, 90, 180);
+    let red = RGBColor(200, 40, 40);
+    let grey = RGBColor(110, 110, 110);
+    let mut panels = vec![
+        Panel {
+            label: format!("{p} (rad)"),
+            lines: vec![(p, blue, col(positions, 0))],
+        },
+        Panel {
+            label: format!("{a} (rad)"),
+            lines: vec![(a, blue, col(positions, 1))],
+        },
+    ];
+    if !state.t.is_empty() {
+        panels.push(Panel {
+            label: format!("d{p}/dt (rad/s)"),
+            lines: vec![("rate", blue, col(&state, 2))],
+        });
+        panels.push(Panel {
+            label: format!("d{a}/dt (rad/s)"),
+            lines: vec![("rate", blue, col(&state, 3))],
+        });
+    }
+    let mut tau = Vec::new();
+    if !cmd.t.is_empty() {
+        tau.push(("requested", grey, col(&cmd, 0)));
+    }
+    if !meas.t.is_empty() {
+        tau.push(("measured", RGBColor(230, 150, 30), col(&meas, 2)));
+    }
+    if !act.t.is_empty() {
+        tau.push(("applied", red, col(&act, 0)));
+    }
+    panels.push(Panel {
+        label: "τ (N·m)".into(),
+        lines: tau,
+    });
+
+    register_font();
+    draw(output, opts, &panels, &armed, x1, input, iwip)
+        .map_err(|e| format!("cannot draw {}: {e}", output.display()))?;
+    Ok(PlotReport {
+        output: output.to_path_buf(),
+        samples: positions.t.len() + act.t.len() + cmd.t.len(),
+        duration_s: x1,
+        armed,
+    })
+}
+
+fn draw(
+    output: &Path,
+    opts: &PlotOptions,
+    panels: &[Panel],
+    armed: &[(f64, f64)],
+    x1: f64,
+    input: &Path,
+    iwip: bool,
+) -> Result<(), String> {
+    let e = |e: &dyn std::fmt::Display| e.to_string();
+    let root =
+        BitMapBackend::new(output, (opts.width.max(200), opts.height.max(200))).into_drawing_area();
+    root.fill(&WHITE).map_err(|x| e(&x))?;
+    let (top, rest) = root.split_vertically(44);
+    let name = input
+        .file_name()
+        .map_or("log".into(), |n| n.to_string_lossy().into_owned());
+    top.draw_text(
+        &format!(
+            "{name} — {} — green: armed",
+            if iwip { "IWIP" } else { "gymnast" }
+        ),
+        &("sans-serif", 22).into_font().color(&BLACK),
+        (80, 12),
+    )
+    .map_err(|x| e(&x))?;
+    let areas = rest.split_evenly((panels.len(), 1));
+    let buckets = (opts.width as usize).max(200);
+    let shade = RGBColor(205, 240, 205);
+    for (i, (panel, area)) in panels.iter().zip(areas.iter()).enumerate() {
+        let last = i + 1 == panels.len();
+        let (y0, y1) = range(panel.lines.iter().flat_map(|l| l.2.iter().map(|p| p.1)));
+        let mut chart = ChartBuilder::on(area)
+            .margin_left(10)
+            .margin_right(20)
+            .margin_top(6)
+            .margin_bottom(4)
+            .x_label_area_size(if last { 40 } else { 18 })
+            .y_label_area_size(80)
+            .build_cartesian_2d(0.0..x1, y0..y1)
+            .map_err(|x| e(&x))?;
+        let mut mesh = chart.configure_mesh();
+        mesh.y_desc(panel.label.as_str())
+            .label_style(("sans-serif", 14))
+            .axis_desc_style(("sans-serif", 16))
+            .light_line_style(RGBColor(235, 235, 235));
+        if last {
+            mesh.x_desc("t (s)");
+        }
+        mesh.draw().map_err(|x| e(&x))?;
+        chart
+            .draw_series(
+                armed
+                    .iter()
+                    .map(|(a, b)| Rectangle::new([(*a, y0), (*b, y1)], shade.filled())),
+            )
+            .map_err(|x| e(&x))?;
+        let mut legend = false;
+        for (label, color, points) in &panel.lines {
+            let color = *color;
+            let mut first = true;
+            for run in runs(points.iter().copied()) {
+                let pts = envelope(&run, 0.0, x1, buckets);
+                let s = chart
+                    .draw_series(LineSeries::new(pts, color.stroke_width(1)))
+                    .map_err(|x| e(&x))?;
+                if first && panel.lines.len() > 1 {
+                    s.label(*label).legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+                    });
+                    legend = true;
+                }
+                first = false;
+            }
+        }
+        if legend {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .label_font(("sans-serif", 14))
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|x| e(&x))?;
+        }
+    }
+    root.present().map_err(|x| e(&x))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn envelope_keeps_extremes() {
+        let pts: Vec<(f64, f64)> = (0..100_000)
+            .map(|i| {
+                (
+                    i as f64 * 1e-3,
+                    if i == 54_321 { 50.0 } else { (i as f64).sin() },
+                )
+            })
+            .collect();
+        let e = envelope(&pts, 0.0, 100.0, 500);
+        assert!(e.len() <= 1002);
+        assert!(e.iter().any(|p| p.1 == 50.0));
+        assert!(e.windows(2).all(|w| w[0].0 <= w[1].0));
+    }
+
+    #[test]
+    fn runs_split_at_nan() {
+        let r = runs([(0.0, 1.0), (1.0, f64::NAN), (2.0, 2.0), (3.0, 3.0)].into_iter());
+        assert_eq!(r.len(), 2);
+        assert_eq!(r[1].len(), 2);
+    }
+}

@@ -1,0 +1,193 @@
+//! Compiles the root package's `src/logtools.rs` (the `rig log` / `rig plot` wrappers) against
+//! this crate and drives it through its clap definitions, on a file written by the sink itself
+//! (no processes needed), and on garbage (an error that names the problem, no panic).
+
+#[path = "../../../src/logtools.rs"]
+mod logtools;
+
+use clap::{Parser, Subcommand};
+use rig_bus::msg::*;
+use rig_logger::queue::{Item, Queued};
+use rig_logger::sink::{McapSink, SinkConfig};
+
+#[derive(Parser)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    Log {
+        #[command(subcommand)]
+        cmd: logtools::LogCmd,
+    },
+    Plot(logtools::PlotArgs),
+}
+
+fn write_file(dir: &std::path::Path) -> std::path::PathBuf {
+    let cfg = SinkConfig {
+        dir: dir.to_path_buf(),
+        instance: "wrap".into(),
+        rig_text: rig_model::config::IWIP_TOML.into(),
+        rig_source: "iwip".into(),
+        start: 1,
+        start_wall_ns: rig_logger::sink::wall_ns(),
+        clock_offset_ns: 0,
+        rotate_bytes: u64::MAX,
+        rotate_ns: u64::MAX,
+        compression_level: 0,
+    };
+    let mut sink = McapSink::open(&cfg, 1, None).unwrap();
+    for seq in 1..=300u64 {
+        let t = 1_000_000_000 + seq * 2_000_000;
+        let stamp = Stamp { seq, t_rx_ns: t };
+        let x = seq as f64 * 0.002;
+        let items = [
+            Item::Measurement(Measurement {
+                stamp,
+                theta: x.sin() * 0.1,
+                phi: 3.0 * x,
+                ..Default::default()
+            }),
+            Item::State(State {
+                stamp,
+                theta: x.sin() * 0.1,
+                phi: 3.0 * x,
+                theta_dot: x.cos() * 0.1,
+                phi_dot: 3.0,
+                ..Default::default()
+            }),
+            Item::Actuation(Actuation {
+                stamp,
+                tau: 0.05 * x.cos(),
+                armed: (seq > 100) as u8,
+                ..Default::default()
+            }),
+        ];
+        for item in items {
+            sink.write(&Queued {
+                rx_ns: t + 1000,
+                item,
+            })
+            .unwrap();
+        }
+        if seq == 150 {
+            sink.write(&Queued {
+                rx_ns: t,
+                item: Item::Safety(SafetyEvent {
+                    t_ns: t,
+                    to: arm_state::ARMED,
+                    reason: reason::OPERATOR_ARM,
+                    ..Default::default()
+                }),
+            })
+            .unwrap();
+        }
+    }
+    sink.finish("test", 0).unwrap()
+}
+
+fn run(args: &[&str]) -> Result<String, String> {
+    let cli = Cli::try_parse_from(std::iter::once("rig").chain(args.iter().copied()))
+        .map_err(|e| e.to_string())?;
+    match cli.cmd {
+        Cmd::Log { cmd } => logtools::run_log(&cmd),
+        Cmd::Plot(a) => logtools::plot(&a),
+    }
+}
+
+#[test]
+fn wrappers_work_on_a_file_and_fail_cleanly_on_garbage() {
+    let dir = std::env::temp_dir().join(format!("rig-logtools-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = write_file(&dir);
+    let f = file.to_str().unwrap();
+
+    let info = run(&["log", "info", f]).unwrap();
+    assert!(info.contains("complete"), "{info}");
+    assert!(info.contains("/rig/state"), "{info}");
+    assert!(info.contains("1..300, no gaps"), "{info}");
+
+    let csv_path = dir.join("a.csv");
+    let out = run(&[
+        "log",
+        "csv",
+        f,
+        "actuation",
+        "-o",
+        csv_path.to_str().unwrap(),
+    ])
+    .unwrap();
+    assert!(out.contains("300 rows"), "{out}");
+    let text = std::fs::read_to_string(&csv_path).unwrap();
+    assert!(
+        text.starts_with(
+            "log_time_ns,stamp.seq,stamp.t_rx_ns,tau,armed,estop,reason,reason_name\n"
+        ),
+        "{text}"
+    );
+    let log_csv = dir.join("log.csv");
+    run(&["log", "csv", f, "/log", "-o", log_csv.to_str().unwrap()]).unwrap();
+    assert!(std::fs::read_to_string(&log_csv)
+        .unwrap()
+        .contains("disarmed -> armed"));
+    let e = run(&["log", "csv", f, "nosuch"]).unwrap_err();
+    assert!(
+        e.contains("no topic /rig/nosuch") && e.contains("/rig/state"),
+        "{e}"
+    );
+
+    let rec = dir.join("r.mcap");
+    let out = run(&["log", "recover", f, "-o", rec.to_str().unwrap()]).unwrap();
+    // 300 × 3 control messages, 1 safety event, its /log line and the logger's start line.
+    assert!(out.contains("903 messages"), "{out}");
+
+    let png = dir.join("p.png");
+    let out = run(&[
+        "plot",
+        f,
+        "-o",
+        png.to_str().unwrap(),
+        "--width",
+        "900",
+        "--height",
+        "1000",
+    ])
+    .unwrap();
+    assert!(out.contains("1 armed span"), "{out}");
+    assert_eq!(&std::fs::read(&png).unwrap()[..4], b"\x89PNG");
+    if let Ok(keep) = std::env::var("RIG_KEEP_PLOT_IWIP") {
+        std::fs::copy(&png, keep).unwrap();
+    }
+
+    // Garbage and truncation: errors or truncated reports, never panics.
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, b"this is not an mcap file at all").unwrap();
+    let e = run(&["log", "info", junk.to_str().unwrap()]).unwrap_err();
+    assert!(e.contains("not an MCAP file"), "{e}");
+    assert!(run(&["plot", junk.to_str().unwrap(), "-o", png.to_str().unwrap()]).is_err());
+    let bytes = std::fs::read(&file).unwrap();
+    for cut in [9, 100, bytes.len() / 3, bytes.len() / 2, bytes.len() - 30] {
+        let t = dir.join(format!("cut{cut}.mcap"));
+        std::fs::write(&t, &bytes[..cut]).unwrap();
+        let info = run(&["log", "info", t.to_str().unwrap()]).unwrap();
+        assert!(info.contains("TRUNCATED"), "cut at {cut}: {info}");
+        let r = dir.join(format!("cut{cut}.rec.mcap"));
+        run(&[
+            "log",
+            "recover",
+            t.to_str().unwrap(),
+            "-o",
+            r.to_str().unwrap(),
+        ])
+        .unwrap();
+        assert!(run(&["log", "info", r.to_str().unwrap()])
+            .unwrap()
+            .contains("complete"));
+    }
+    let e = run(&["log", "info", dir.join("missing.mcap").to_str().unwrap()]).unwrap_err();
+    assert!(e.contains("cannot read"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

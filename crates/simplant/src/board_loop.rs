@@ -1,0 +1,421 @@
+//! The simulated board on its pseudo-terminal: the loop that joins [`Board`], [`Pacer`] and
+//! [`Pty`], and the hook through which the physics feeds it.
+//!
+//! Once per stream period the loop asks the physics ([`PlantHook::sample`]) for the raw
+//! readings and, if the board is streaming, queues a stream line; whenever a command changes
+//! duty or direction it tells the physics ([`PlantHook::actuation`]) with the time the command's
+//! last byte arrived on the (virtual) wire. Bytes from the PC are read as soon as `ppoll` says
+//! so, staged, and handed to the board at their wire arrival times; bytes to the PC are written
+//! no earlier than their wire times. Events are processed in time order (stream ticks and
+//! command arrivals interleave as they would on the board).
+//!
+//! The loop sleeps in `ppoll` until the next thing is due (tick, outgoing burst, incoming line),
+//! never spins, and allocates nothing after [`BoardLoop::new`].
+//!
+//! A real UART never blocks: when the pty's buffer is full (nobody reading the port), due bytes
+//! are dropped and counted, as they would be lost on a wire nobody listens to.
+
+use std::io;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use crate::board::{Board, RxOutcome, StreamSample};
+use crate::pty::{monotonic_ns, set_timer_slack_ns, Pacer, Pty, DEFAULT_MAX_BURST};
+
+/// Incoming staging capacity (bytes read from the pty, not yet arrived at the board).
+pub const RX_STAGE_CAPACITY: usize = 4096;
+
+/// Longest the loop sleeps before re-checking its stop flag.
+const MAX_WAIT_NS: u64 = 20_000_000;
+
+/// If the loop falls more than this many periods behind (the host stalled it), it skips ahead,
+/// counting overruns, instead of sending a long burst of stale lines. Shorter stalls are caught
+/// up: every period's sample is taken and its line sent (late, as fast as the wire allows).
+/// Virtual machines stall threads for ~60 ms now and then; 100 ms rides those out.
+pub const MAX_CATCH_UP_PERIODS: u64 = 25;
+
+/// The physics side of the simulated board.
+pub trait PlantHook {
+    /// A stream period elapsed at `now_ns` (CLOCK_MONOTONIC, the period's scheduled time, which
+    /// may be a little in the past): the raw readings for it. Called every period, streaming or
+    /// not, so the physics can follow the board's clock. Periods are at `start + k · period`;
+    /// after a host stall longer than [`MAX_CATCH_UP_PERIODS`] some `k` are skipped, so the
+    /// physics should advance to `now_ns` rather than by one fixed step per call.
+    fn sample(&mut self, now_ns: u64) -> StreamSample;
+
+    /// The board applied a new duty cycle (percent) and direction (`true` = positive torque)
+    /// at `t_ns`, the wire arrival time of the command's last byte.
+    fn actuation(&mut self, t_ns: u64, duty: u8, direction: bool);
+
+    /// Called just before [`PlantHook::sample`] with the board's streaming and `X`-latched
+    /// flags, for hooks that report them (the truth). Default: ignored.
+    fn board_state(&mut self, _streaming: bool, _stopped: bool) {}
+
+    /// Lock-step only ([`crate::lockstep`]): the PC's answer to the last frame completed after
+    /// `wait_ns` of wall-clock time, or the wait `timed_out`. For statistics only; never feeds
+    /// the physics. Default: ignored.
+    fn answered(&mut self, _wait_ns: u64, _timed_out: bool) {}
+}
+
+/// A [`PlantHook`] from two closures: `sample(now_ns)` and `actuation(t_ns, duty, direction)`.
+pub struct FnHook<S, A>(pub S, pub A);
+
+impl<S, A> PlantHook for FnHook<S, A>
+where
+    S: FnMut(u64) -> StreamSample,
+    A: FnMut(u64, u8, bool),
+{
+    fn sample(&mut self, now_ns: u64) -> StreamSample {
+        (self.0)(now_ns)
+    }
+
+    fn actuation(&mut self, t_ns: u64, duty: u8, direction: bool) {
+        (self.1)(t_ns, duty, direction)
+    }
+}
+
+/// Link settings of the simulated board.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BoardLoopConfig {
+    /// Baud rate (10 bits per byte).
+    pub baud: u32,
+    /// Stream period, ns.
+    pub period_ns: u64,
+    /// Most bytes written to the pty at once (see [`Pacer`]).
+    pub max_burst: usize,
+}
+
+impl Default for BoardLoopConfig {
+    fn default() -> Self {
+        Self {
+            baud: 115_200,
+            period_ns: 4_000_000,
+            max_burst: DEFAULT_MAX_BURST,
+        }
+    }
+}
+
+/// What the loop has done.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LoopStats {
+    /// Times the loop woke up.
+    pub wakeups: u64,
+    /// Stream periods elapsed (samples taken).
+    pub periods: u64,
+    /// Periods skipped because the loop fell too far behind.
+    pub overruns: u64,
+    /// Latest a period was processed after its due time, ns.
+    pub max_tick_late_ns: u64,
+    /// Bytes read from the PC.
+    pub rx_bytes: u64,
+    /// Bytes written to the PC.
+    pub tx_bytes: u64,
+    /// Bytes that were due but could not be written (pty full: nobody reading).
+    pub tx_lost_bytes: u64,
+}
+
+/// Bytes read from the pty that have not yet reached the board (linear buffer, compacted).
+pub(crate) struct RxStage {
+    buf: Box<[u8; RX_STAGE_CAPACITY]>,
+    start: usize,
+    end: usize,
+}
+
+impl RxStage {
+    pub(crate) fn new() -> Self {
+        Self {
+            buf: Box::new([0; RX_STAGE_CAPACITY]),
+            start: 0,
+            end: 0,
+        }
+    }
+
+    pub(crate) fn staged(&self) -> &[u8] {
+        &self.buf[self.start..self.end]
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        self.end - self.start
+    }
+
+    pub(crate) fn free(&mut self) -> &mut [u8] {
+        if self.start > 0 && self.end == RX_STAGE_CAPACITY {
+            self.buf.copy_within(self.start..self.end, 0);
+            self.end -= self.start;
+            self.start = 0;
+        }
+        &mut self.buf[self.end..]
+    }
+
+    pub(crate) fn commit(&mut self, n: usize) {
+        self.end = (self.end + n).min(RX_STAGE_CAPACITY);
+    }
+
+    pub(crate) fn pop(&mut self) -> Option<u8> {
+        if self.start == self.end {
+            return None;
+        }
+        let b = self.buf[self.start];
+        self.start += 1;
+        if self.start == self.end {
+            self.start = 0;
+            self.end = 0;
+        }
+        Some(b)
+    }
+}
+
+/// The simulated board serving its pty.
+pub struct BoardLoop<H> {
+    pty: Pty,
+    board: Board,
+    pacer: Pacer,
+    rx: RxStage,
+    hook: H,
+    cfg: BoardLoopConfig,
+    next_tick_ns: Option<u64>,
+    stats: LoopStats,
+}
+
+impl<H: PlantHook> BoardLoop<H> {
+    /// A powered-up board on `pty`, fed by `hook`. The first period starts when
+    /// [`BoardLoop::run`] does.
+    pub fn new(pty: Pty, cfg: BoardLoopConfig, hook: H) -> Self {
+        let cfg = BoardLoopConfig {
+            period_ns: cfg.period_ns.max(1),
+            ..cfg
+        };
+        Self {
+            pty,
+            board: Board::new(),
+            pacer: Pacer::new(cfg.baud, cfg.max_burst),
+            rx: RxStage::new(),
+            hook,
+            cfg,
+            next_tick_ns: None,
+            stats: LoopStats::default(),
+        }
+    }
+
+    /// The board.
+    pub fn board(&self) -> &Board {
+        &self.board
+    }
+
+    /// The board, e.g. to power-cycle it.
+    pub fn board_mut(&mut self) -> &mut Board {
+        &mut self.board
+    }
+
+    /// The physics hook.
+    pub fn hook(&self) -> &H {
+        &self.hook
+    }
+
+    /// The physics hook, mutably.
+    pub fn hook_mut(&mut self) -> &mut H {
+        &mut self.hook
+    }
+
+    /// The pty.
+    pub fn pty(&self) -> &Pty {
+        &self.pty
+    }
+
+    /// The wire's clock.
+    pub fn pacer(&self) -> &Pacer {
+        &self.pacer
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &BoardLoopConfig {
+        &self.cfg
+    }
+
+    /// What the loop has done so far.
+    pub fn stats(&self) -> &LoopStats {
+        &self.stats
+    }
+
+    /// Serves the pty until `stop` is set (checked at least every 20 ms). Returns only on
+    /// `stop` or an unexpected pty error.
+    pub fn run(&mut self, stop: &AtomicBool) -> io::Result<()> {
+        set_timer_slack_ns(1_000);
+        self.run_until(u64::MAX, || stop.load(Ordering::Relaxed))
+    }
+
+    /// Serves the pty until CLOCK_MONOTONIC reaches `until_ns` or `stop()` says so (checked
+    /// after every wake-up, at least every 20 ms, and after a signal interrupted the wait), so
+    /// a process can do its housekeeping (heartbeats) between calls. Returns early only on an
+    /// unexpected pty error.
+    pub fn run_until(&mut self, until_ns: u64, stop: impl Fn() -> bool) -> io::Result<()> {
+        loop {
+            let now = monotonic_ns();
+            if now >= until_ns || stop() {
+                return Ok(());
+            }
+            let deadline = self.poll_once(now)?.min(until_ns);
+            let want_read = self.rx.len() < RX_STAGE_CAPACITY;
+            self.pty.wait(want_read, false, deadline)?;
+        }
+    }
+
+    /// Schedules the first stream period at `t_ns` (CLOCK_MONOTONIC) instead of one period
+    /// after the first pass, so the caller can line the board's clock up with its own.
+    pub fn set_first_tick(&mut self, t_ns: u64) {
+        self.next_tick_ns = Some(t_ns);
+    }
+
+    /// One pass at `now_ns`: read what the PC sent, process everything due (command arrivals,
+    /// stream ticks), write what is due. Returns when the loop should next wake up (absent
+    /// input). [`BoardLoop::run`] calls this between `ppoll`s; tests may call it directly.
+    pub fn poll_once(&mut self, now_ns: u64) -> io::Result<u64> {
+        self.stats.wakeups += 1;
+        if self.next_tick_ns.is_none() {
+            self.next_tick_ns = Some(now_ns + self.cfg.period_ns);
+        }
+        self.read_master(now_ns)?;
+        self.process_due(now_ns);
+        self.write_due(now_ns)?;
+        Ok(self.next_deadline(now_ns))
+    }
+
+    fn read_master(&mut self, now: u64) -> io::Result<()> {
+        loop {
+            let staged_before = self.rx.len();
+            let free = self.rx.free();
+            if free.is_empty() {
+                return Ok(());
+            }
+            match self.pty.read(free) {
+                Ok(0) => return Ok(()),
+                Ok(n) => {
+                    self.pacer.rx_received(now, staged_before);
+                    self.rx.commit(n);
+                    self.stats.rx_bytes += n as u64;
+                }
+                Err(e) if is_transient(&e) => return Ok(()),
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    /// Delivers due incoming bytes and stream ticks in time order.
+    fn process_due(&mut self, now: u64) {
+        let period = self.cfg.period_ns;
+        loop {
+            let rx_at = (self.rx.len() > 0)
+                .then(|| self.pacer.rx_arrival_ns(1))
+                .filter(|&t| t <= now);
+            let tick_at = self.next_tick_ns.filter(|&t| t <= now);
+            match (rx_at, tick_at) {
+                (Some(tr), tt) if tt.is_none_or(|tt| tr <= tt) => self.deliver_byte(tr),
+                (_, Some(tt)) => {
+                    let behind = (now - tt) / period;
+                    if behind > MAX_CATCH_UP_PERIODS {
+                        self.stats.overruns += behind;
+                        self.next_tick_ns = Some(tt + behind * period);
+                        continue;
+                    }
+                    self.stats.max_tick_late_ns = self.stats.max_tick_late_ns.max(now - tt);
+                    self.tick(tt);
+                    self.next_tick_ns = Some(tt + period);
+                }
+                _ => return,
+            }
+        }
+    }
+
+    fn deliver_byte(&mut self, t: u64) {
+        let Some(byte) = self.rx.pop() else {
+            return;
+        };
+        self.pacer.rx_taken(1);
+        let was_empty = self.board.tx_len() == 0;
+        let before = (self.board.duty(), self.board.direction());
+        if let Some(RxOutcome::Executed(_)) = self.board.on_rx_byte(byte, t) {
+            self.pacer.tx_enqueued(t, was_empty);
+            let after = (self.board.duty(), self.board.direction());
+            if after != before {
+                self.hook.actuation(t, after.0, after.1);
+            }
+        }
+    }
+
+    fn tick(&mut self, t: u64) {
+        self.stats.periods += 1;
+        self.hook
+            .board_state(self.board.streaming(), self.board.stopped());
+        let sample = self.hook.sample(t);
+        let was_empty = self.board.tx_len() == 0;
+        if self.board.on_stream_period(&sample) {
+            self.pacer.tx_enqueued(t, was_empty);
+        }
+    }
+
+    fn write_due(&mut self, now: u64) -> io::Result<()> {
+        loop {
+            let front = self.board.tx_front();
+            let k = self.pacer.tx_due(now, front);
+            if k == 0 {
+                return Ok(());
+            }
+            let written = match self.pty.write(&front[..k]) {
+                Ok(n) => n,
+                Err(e) if is_transient(&e) => 0,
+                Err(e) => return Err(e),
+            };
+            // The UART sent all k bytes; what the pty did not take is lost.
+            self.stats.tx_bytes += written as u64;
+            self.stats.tx_lost_bytes += (k - written.min(k)) as u64;
+            self.pacer.tx_written(k);
+            self.board.tx_consume(k);
+        }
+    }
+
+    fn next_deadline(&self, now: u64) -> u64 {
+        let mut deadline = now + MAX_WAIT_NS;
+        if let Some(t) = self.next_tick_ns {
+            deadline = deadline.min(t);
+        }
+        if let Some(t) = self.pacer.rx_next_at(self.rx.staged()) {
+            deadline = deadline.min(t);
+        }
+        if let Some(t) = self.pacer.tx_next_at(self.board.tx_front()) {
+            deadline = deadline.min(t);
+        }
+        deadline
+    }
+}
+
+/// Errors that mean "nothing now" rather than a broken pty: no data / buffer full, and EIO
+/// (no slave open; cannot happen while we hold one, but harmless).
+pub(crate) fn is_transient(e: &io::Error) -> bool {
+    e.kind() == io::ErrorKind::WouldBlock || e.raw_os_error() == Some(libc::EIO)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rx_stage_compacts_without_losing_bytes() {
+        let mut s = RxStage::new();
+        let free = s.free();
+        assert_eq!(free.len(), RX_STAGE_CAPACITY);
+        free[..RX_STAGE_CAPACITY].fill(b'a');
+        s.commit(RX_STAGE_CAPACITY);
+        assert!(s.free().is_empty());
+        for _ in 0..10 {
+            assert_eq!(s.pop(), Some(b'a'));
+        }
+        let free = s.free();
+        assert_eq!(free.len(), 10);
+        free.fill(b'b');
+        s.commit(10);
+        assert_eq!(s.len(), RX_STAGE_CAPACITY);
+        assert_eq!(s.staged()[RX_STAGE_CAPACITY - 10..], [b'b'; 10]);
+        while s.pop().is_some() {}
+        assert_eq!(s.len(), 0);
+        assert_eq!(s.free().len(), RX_STAGE_CAPACITY);
+    }
+}

@@ -1,0 +1,9 @@
+//! `rig-simplant`: thin entry point; everything is in the library ([`rig_simplant::process`]).
+
+use clap::Parser;
+use rig_bus::msg::ProcessKind;
+
+fn main() -> std::process::ExitCode {
+    let args = rig_simplant::cli::Args::parse();
+    rig_bus::process::exit_on_error(ProcessKind::Simplant, || rig_simplant::process::run(args))
+}

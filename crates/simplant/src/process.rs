@@ -1,0 +1,346 @@
+//! The `rig-simplant` process (default mode): the simulated board on a pty, the plant behind
+//! it, and the bus side — `rig/truth` once per stream period, heartbeats, and latency
+//! histograms (`simplant.tick`: how late each real-time period was processed; in lock-step
+//! `simplant.answer`: the PC's wall-clock answer time per frame).
+//!
+//! Everything runs on one thread: the board loop serves the pty in slices of at most 100 ms
+//! (`run_until`), and between slices the process sends its heartbeat and latency snapshots and
+//! checks for SIGTERM/SIGINT (which also interrupt the loop's `ppoll`). On exit the pty and its
+//! symlink are removed and the truth CSV is flushed.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::Path;
+
+use rig_bus::heartbeat::HeartbeatSender;
+use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::msg::{ProcessKind, Truth};
+use rig_bus::process::{start, CommonArgs};
+use rig_bus::rt::RealtimeRequest;
+use rig_bus::Pub;
+use rig_model::config::ProcessName;
+use rig_model::RigFile;
+
+use crate::board::StreamSample;
+use crate::board_loop::{BoardLoop, BoardLoopConfig};
+use crate::cli::{load_rig, Args, BoardArgs, Cmd};
+use crate::hook::{CsvTruth, SimHook, TruthSink};
+use crate::lockstep::{LockStepConfig, LockStepLoop};
+use crate::physics::SimPlant;
+use crate::pty::{monotonic_ns, set_timer_slack_ns, Pty, DEFAULT_MAX_BURST};
+use crate::sensors::Sensors;
+
+/// Heartbeat `state` of `rig-simplant`: 0 = idle (not streaming), 1 = streaming, 2 = `X`
+/// latched; +4 in lock-step.
+pub mod heartbeat_state {
+    /// Not streaming.
+    pub const IDLE: u8 = 0;
+    /// Streaming.
+    pub const STREAMING: u8 = 1;
+    /// `X` latched.
+    pub const STOPPED: u8 = 2;
+    /// Added in lock-step mode.
+    pub const LOCK_STEP: u8 = 4;
+}
+
+/// Longest slice between housekeeping passes, ns.
+const SLICE_NS: u64 = 100_000_000;
+
+/// Runs the command line.
+pub fn run(args: Args) -> Result<(), String> {
+    match args.cmd {
+        Some(Cmd::Check(a)) => crate::check::run(&a),
+        Some(Cmd::BenchLockstep(a)) => crate::bench::run(&a),
+        None => run_board(&args.common, &args.board),
+    }
+}
+
+/// The mode, pacing and lock-step settings a run uses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mode {
+    /// Lock-step (else real time).
+    pub lock_step: bool,
+    /// Bytes paced at the baud rate.
+    pub pace: bool,
+    /// Lock-step settings (also used for baud and period in real time).
+    pub lock: LockStepConfig,
+}
+
+impl Mode {
+    /// From the rig file and the flags.
+    pub fn from_args(rig: &RigFile, a: &BoardArgs) -> Result<Mode, String> {
+        let lock_step = if a.lockstep {
+            true
+        } else if a.realtime {
+            false
+        } else {
+            rig.simulation.lock_step
+        };
+        let pace = if a.pace {
+            true
+        } else if a.no_pace {
+            false
+        } else {
+            !lock_step
+        };
+        let period_ns = u64::from(rig.link.stream_period_us) * 1000;
+        let end_ns = match a.duration {
+            Some(d) if !(d.is_finite() && d > 0.0) => {
+                return Err(format!(
+                    "--duration {d}: must be a positive number of seconds"
+                ))
+            }
+            Some(d) => Some((d * 1e9).round() as u64),
+            None => None,
+        };
+        let timeout_ms = a
+            .lock_step_timeout_ms
+            .unwrap_or(rig.simulation.lock_step_timeout_ms)
+            .max(1);
+        Ok(Mode {
+            lock_step,
+            pace,
+            lock: LockStepConfig {
+                baud: rig.link.baud,
+                period_ns,
+                timeout_ns: u64::from(timeout_ms) * 1_000_000,
+                answer_delay_ns: a.answer_delay_us.map(|us| us * 1000),
+                pc_latency_ns: a.pc_latency_us * 1000,
+                pace,
+                end_ns,
+                max_burst: DEFAULT_MAX_BURST,
+            },
+        })
+    }
+}
+
+/// The process's truth sink: bus, optional CSV, latency recorders.
+pub struct ProcessSink {
+    publisher: Option<Pub<Truth>>,
+    csv: Option<CsvTruth<File>>,
+    /// `simplant.tick` (real time) or `simplant.answer` (lock-step).
+    pub latency: LatencyRecorder,
+    /// Frames published.
+    pub published: u64,
+    /// Publish errors.
+    pub publish_errors: u64,
+}
+
+impl ProcessSink {
+    fn finish(&mut self) -> Result<(), String> {
+        match self.csv.as_mut() {
+            Some(c) => c.finish().map_err(|e| format!("truth CSV: {e}")),
+            None => Ok(()),
+        }
+    }
+}
+
+impl TruthSink for ProcessSink {
+    fn frame(&mut self, truth: &Truth, raw: &StreamSample) {
+        if let Some(p) = &self.publisher {
+            match p.send(truth) {
+                Ok(()) => self.published += 1,
+                Err(_) => self.publish_errors += 1,
+            }
+        }
+        if let Some(c) = &mut self.csv {
+            c.frame(truth, raw);
+        }
+    }
+
+    fn tick_late(&mut self, late_ns: u64) {
+        self.latency.record(late_ns);
+    }
+
+    fn answered(&mut self, wait_ns: u64, _timed_out: bool) {
+        self.latency.record(wait_ns);
+    }
+}
+
+/// Opens the truth CSV.
+pub fn open_csv(path: &Path) -> Result<CsvTruth<File>, String> {
+    let f = File::create(path).map_err(|e| format!("--truth-out {}: {e}", path.display()))?;
+    Ok(CsvTruth::new(f))
+}
+
+/// Either board loop, as the process drives it.
+enum Served {
+    RealTime(BoardLoop<SimHook<ProcessSink>>),
+    LockStep(LockStepLoop<SimHook<ProcessSink>>),
+}
+
+impl Served {
+    fn hook_mut(&mut self) -> &mut SimHook<ProcessSink> {
+        match self {
+            Served::RealTime(l) => l.hook_mut(),
+            Served::LockStep(l) => l.hook_mut(),
+        }
+    }
+
+    fn hook(&self) -> &SimHook<ProcessSink> {
+        match self {
+            Served::RealTime(l) => l.hook(),
+            Served::LockStep(l) => l.hook(),
+        }
+    }
+
+    fn run_until(&mut self, until_ns: u64, stop: impl Fn() -> bool) -> std::io::Result<()> {
+        match self {
+            Served::RealTime(l) => l.run_until(until_ns, stop),
+            Served::LockStep(l) => l.run_until(until_ns, stop),
+        }
+    }
+
+    fn board_state(&self) -> u8 {
+        use heartbeat_state::*;
+        let (board, lock) = match self {
+            Served::RealTime(l) => (l.board(), 0),
+            Served::LockStep(l) => (l.board(), LOCK_STEP),
+        };
+        lock + if board.stopped() {
+            STOPPED
+        } else if board.streaming() {
+            STREAMING
+        } else {
+            IDLE
+        }
+    }
+
+    fn summary(&self) -> String {
+        match self {
+            Served::RealTime(l) => {
+                let s = l.stats();
+                format!(
+                    "real time: {} periods, {} overruns, max tick late {:.3} ms, {} bytes in, \
+                     {} out, {} lost",
+                    s.periods,
+                    s.overruns,
+                    s.max_tick_late_ns as f64 / 1e6,
+                    s.rx_bytes,
+                    s.tx_bytes,
+                    s.tx_lost_bytes
+                )
+            }
+            Served::LockStep(l) => {
+                let s = l.stats();
+                format!(
+                    "lock-step: {} frames, {} answered, {} timeouts, max answer wait {:.3} ms, \
+                     simulated {:.3} s, {} bytes in, {} out",
+                    s.frames,
+                    s.answers,
+                    s.timeouts,
+                    s.max_answer_wait_ns as f64 / 1e6,
+                    l.virtual_now_ns() as f64 / 1e9,
+                    s.rx_bytes,
+                    s.tx_bytes
+                )
+            }
+        }
+    }
+}
+
+fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
+    let mut rig = load_rig(common.rig.as_deref())?;
+    a.scenario.apply(&mut rig);
+    let mode = Mode::from_args(&rig, a)?;
+    let rt = RealtimeRequest::new(
+        rig.realtime.priority_for(ProcessName::Simplant),
+        &rig.realtime.cpu_affinity,
+        rig.realtime.mlockall,
+    );
+    let started = start(ProcessKind::Simplant, common, &rt)?;
+    let e = |e: rig_bus::BusError| e.to_string();
+    let link = a
+        .link
+        .clone()
+        .unwrap_or_else(|| started.instance.board_link());
+    let pty = Pty::open(rig.link.baud, Some(&link))
+        .map_err(|err| format!("pseudo-terminal at {}: {err}", link.display()))?;
+    println!(
+        "rig-simplant: board on {} (link {}), {} baud, period {} us, {}{}",
+        pty.slave_path().display(),
+        link.display(),
+        rig.link.baud,
+        rig.link.stream_period_us,
+        if mode.lock_step {
+            "lock-step"
+        } else {
+            "real time"
+        },
+        if mode.pace { ", paced" } else { ", unpaced" }
+    );
+    let _ = std::io::stdout().flush();
+
+    let csv = a.truth_out.as_deref().map(open_csv).transpose()?;
+    let period_ns = mode.lock.period_ns;
+    let sink = ProcessSink {
+        publisher: Some(started.bus.publisher::<Truth>().map_err(e)?),
+        csv,
+        latency: if mode.lock_step {
+            LatencyRecorder::new("simplant.answer", mode.lock.timeout_ns)
+        } else {
+            LatencyRecorder::new("simplant.tick", period_ns)
+        },
+        published: 0,
+        publish_errors: 0,
+    };
+    let mut heartbeat = HeartbeatSender::new(&started.bus, ProcessKind::Simplant).map_err(e)?;
+    heartbeat.set_period_ms(rig.timing.heartbeat_period_ms);
+    let mut reporter = LatencyReporter::new(&started.bus, ProcessKind::Simplant).map_err(e)?;
+    let plant = SimPlant::new(&rig);
+    let sensors = Sensors::from_rig(&rig);
+    set_timer_slack_ns(1_000);
+
+    let mut served = if mode.lock_step {
+        let hook = SimHook::new(plant, sensors, 0, false, sink);
+        Served::LockStep(LockStepLoop::new(pty, mode.lock, hook))
+    } else {
+        let origin = monotonic_ns();
+        let hook = SimHook::new(plant, sensors, origin, true, sink);
+        let cfg = BoardLoopConfig {
+            // Unpaced real time: a wire so fast that every byte is due at once.
+            baud: if mode.pace { rig.link.baud } else { u32::MAX },
+            period_ns,
+            max_burst: DEFAULT_MAX_BURST,
+        };
+        let mut lp = BoardLoop::new(pty, cfg, hook);
+        lp.set_first_tick(origin + period_ns);
+        Served::RealTime(lp)
+    };
+
+    let shutdown = started.shutdown.clone();
+    let stop = || shutdown.requested();
+    let end_s = a.duration;
+    let mut result = Ok(());
+    loop {
+        let now = monotonic_ns();
+        let slice = heartbeat
+            .due_in_ns(now)
+            .min(reporter.due_in_ns(now))
+            .clamp(1_000_000, SLICE_NS);
+        if let Err(err) = served.run_until(now + slice, stop) {
+            result = Err(format!("pseudo-terminal: {err}"));
+            break;
+        }
+        let now = monotonic_ns();
+        let frames = served.hook().frames();
+        let state = served.board_state();
+        heartbeat.tick(now, frames, frames, state);
+        reporter.tick(now, &mut [&mut served.hook_mut().sink_mut().latency]);
+        if shutdown.requested() {
+            break;
+        }
+        let done = match &served {
+            Served::LockStep(l) => l.finished(),
+            Served::RealTime(l) => end_s.is_some_and(|d| l.hook().sim_time_s() >= d),
+        };
+        if done {
+            break;
+        }
+    }
+    reporter.publish(&mut [&mut served.hook_mut().sink_mut().latency]);
+    eprintln!("rig-simplant: {}", served.summary());
+    let finish = served.hook_mut().sink_mut().finish();
+    drop(served); // closes the pty and removes the symlink
+    result.and(finish)
+}

@@ -1,0 +1,445 @@
+//! The simulated board over a real pseudo-terminal, seen from the PC side like a serial port.
+//!
+//! A [`BoardLoop`] runs in a thread with a fake plant (fixed readings, 4 ms period, 115200
+//! baud); the test opens the pty's symlink, puts it in raw mode and checks the protocol
+//! (`shared/PROTOCOL.md`) end to end, and the wire pacing of stream lines.
+
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use rig_io::protocol::{parse_line, BoardLine, FrameTracker, LineFramer, IDENTIFY_LINE};
+use rig_simplant::board::StreamSample;
+use rig_simplant::board_loop::{BoardLoop, BoardLoopConfig, FnHook};
+use rig_simplant::pty::{monotonic_ns, set_raw, Pacer, Pty};
+
+const BAUD: u32 = 115_200;
+const THETA: u16 = 2048;
+const PHI: i32 = -1234;
+const TAU: u16 = 100;
+
+/// The two tests share two cores with the rest of the machine; running them one at a time keeps
+/// the timing measurement honest.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+type Actuations = Arc<Mutex<Vec<(u64, u8, bool)>>>;
+type Hook =
+    FnHook<Box<dyn FnMut(u64) -> StreamSample + Send>, Box<dyn FnMut(u64, u8, bool) + Send>>;
+
+struct Sim {
+    stop: Arc<AtomicBool>,
+    handle: Option<JoinHandle<BoardLoop<Hook>>>,
+    actuations: Actuations,
+    link: PathBuf,
+}
+
+impl Sim {
+    fn start(name: &str) -> Sim {
+        let dir = test_dir(name);
+        let link = dir.join("board");
+        let pty = Pty::open(BAUD, Some(&link)).expect("open pty");
+        println!(
+            "board pty: {} -> {}",
+            link.display(),
+            pty.slave_path().display()
+        );
+        let actuations: Actuations = Arc::default();
+        let log = actuations.clone();
+        let mut t_ms = 0u32;
+        let hook: Hook = FnHook(
+            Box::new(move |_now| {
+                t_ms = t_ms.wrapping_add(4);
+                StreamSample {
+                    t_ms,
+                    theta_raw: THETA,
+                    phi_raw: PHI,
+                    tau_raw: TAU,
+                }
+            }),
+            Box::new(move |t, duty, dir| log.lock().unwrap().push((t, duty, dir))),
+        );
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let handle = std::thread::spawn(move || {
+            let mut lp = BoardLoop::new(pty, BoardLoopConfig::default(), hook);
+            lp.run(&stop2).expect("board loop");
+            lp
+        });
+        Sim {
+            stop,
+            handle: Some(handle),
+            actuations,
+            link,
+        }
+    }
+
+    fn finish(mut self) -> BoardLoop<Hook> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.handle.take().unwrap().join().expect("loop thread")
+    }
+}
+
+fn test_dir(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("rig-test-{}-{name}", std::process::id()))
+}
+
+/// Removes a test's directory when the test ends (declared first, so dropped last: after the
+/// pty has removed its link).
+struct Cleanup(PathBuf);
+
+impl Drop for Cleanup {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+impl Drop for Sim {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// A line as the PC saw it: bytes, and when its first and last bytes were read.
+struct RxLine {
+    bytes: Vec<u8>,
+    t_first: u64,
+    t_last: u64,
+}
+
+/// The PC side: the port opened like a serial device.
+struct Port {
+    fd: OwnedFd,
+    framer: LineFramer,
+    line_start: u64,
+    lines: std::collections::VecDeque<RxLine>,
+    raw_bytes: usize,
+}
+
+impl Port {
+    fn open(path: &Path) -> Port {
+        let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()).unwrap();
+        // SAFETY: valid C string; the returned descriptor is checked and then owned.
+        let fd = unsafe { libc::open(c.as_ptr(), libc::O_RDWR | libc::O_NOCTTY | libc::O_CLOEXEC) };
+        assert!(
+            fd >= 0,
+            "open {}: {}",
+            path.display(),
+            std::io::Error::last_os_error()
+        );
+        // SAFETY: fresh descriptor.
+        let fd = unsafe { OwnedFd::from_raw_fd(fd) };
+        set_raw(fd.as_raw_fd(), BAUD).expect("raw termios");
+        Port {
+            fd,
+            framer: LineFramer::new(),
+            line_start: 0,
+            lines: Default::default(),
+            raw_bytes: 0,
+        }
+    }
+
+    fn send(&self, bytes: &[u8]) -> u64 {
+        let t = monotonic_ns();
+        // SAFETY: valid buffer.
+        let n = unsafe { libc::write(self.fd.as_raw_fd(), bytes.as_ptr().cast(), bytes.len()) };
+        assert_eq!(n, bytes.len() as isize);
+        t
+    }
+
+    /// Reads whatever arrives until `deadline` (or until a line is available, if `until_line`).
+    fn pump(&mut self, deadline: u64, until_line: bool) {
+        let mut buf = [0u8; 256];
+        loop {
+            if until_line && !self.lines.is_empty() {
+                return;
+            }
+            let now = monotonic_ns();
+            if now >= deadline {
+                return;
+            }
+            let mut pfd = libc::pollfd {
+                fd: self.fd.as_raw_fd(),
+                events: libc::POLLIN,
+                revents: 0,
+            };
+            let ms = ((deadline - now) / 1_000_000).max(1) as libc::c_int;
+            // SAFETY: one valid pollfd.
+            if unsafe { libc::poll(&mut pfd, 1, ms) } <= 0 {
+                continue;
+            }
+            // SAFETY: valid buffer.
+            let n = unsafe { libc::read(self.fd.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
+            let t = monotonic_ns();
+            if n <= 0 {
+                continue;
+            }
+            self.raw_bytes += n as usize;
+            for &b in &buf[..n as usize] {
+                if b == b'$' {
+                    self.line_start = t;
+                }
+                if let Some(line) = self.framer.push_byte(b) {
+                    self.lines.push_back(RxLine {
+                        bytes: line.to_vec(),
+                        t_first: self.line_start,
+                        t_last: t,
+                    });
+                }
+            }
+        }
+    }
+
+    /// The next line, waiting at most `timeout_ms`.
+    fn line(&mut self, timeout_ms: u64) -> Option<RxLine> {
+        self.pump(monotonic_ns() + timeout_ms * 1_000_000, true);
+        self.lines.pop_front()
+    }
+
+    fn expect_line(&mut self, want: &[u8]) -> RxLine {
+        let got = self
+            .line(500)
+            .unwrap_or_else(|| panic!("no line, wanted {:?}", String::from_utf8_lossy(want)));
+        assert_eq!(
+            String::from_utf8_lossy(&got.bytes),
+            String::from_utf8_lossy(want)
+        );
+        got
+    }
+
+    /// Collects everything for `ms` and returns the lines.
+    fn quiet_for(&mut self, ms: u64) -> Vec<Vec<u8>> {
+        self.pump(monotonic_ns() + ms * 1_000_000, false);
+        self.lines.drain(..).map(|l| l.bytes).collect()
+    }
+}
+
+fn lossy(lines: &[Vec<u8>]) -> Vec<String> {
+    lines
+        .iter()
+        .map(|l| String::from_utf8_lossy(l).into_owned())
+        .collect()
+}
+
+#[test]
+fn protocol_over_pty() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _cleanup = Cleanup(test_dir("protocol"));
+    let sim = Sim::start("protocol");
+    let mut port = Port::open(&sim.link);
+    let byte_ns = Pacer::new(BAUD, 1).byte_time_ns();
+
+    // Power-up: nothing streamed before B,1.
+    assert!(port.quiet_for(60).is_empty());
+    assert_eq!(port.raw_bytes, 0);
+
+    // Link test; the round trip takes at least the wire time both ways.
+    let t_sent = port.send(b"$A\r\n");
+    let identify = port.expect_line(IDENTIFY_LINE);
+    let round_trip = (identify.t_last - t_sent) as f64;
+    let wire = (4 + IDENTIFY_LINE.len()) as f64 * byte_ns;
+    println!(
+        "$A round trip {:.0} us (wire time in + out {:.0} us)",
+        round_trip / 1e3,
+        wire / 1e3
+    );
+    assert!(round_trip >= wire - 1_000.0);
+
+    // Commands are carried out and echoed as received.
+    for cmd in [&b"$F,37\r\n"[..], b"$I,0\r\n", b"$F,0\r\n", b"$F,007\r\n"] {
+        port.send(cmd);
+        port.expect_line(cmd);
+    }
+
+    // Malformed, unknown and out-of-range lines: no echo, no effect. A following link test
+    // proves they were all processed (the board answers in order).
+    for bad in [
+        &b"$F,101\r\n"[..],
+        b"$B,2\r\n",
+        b"$I,3\r\n",
+        b"$Q,1\r\n",
+        b"$F,5x\r\n",
+        b"$F\r\n",
+        b"$X,1\r\n",
+        b"garbage\r\n",
+        b"$F,12$",
+    ] {
+        port.send(bad);
+    }
+    port.send(b"$A\r\n");
+    port.expect_line(IDENTIFY_LINE);
+    let changes: Vec<(u8, bool)> = sim
+        .actuations
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|&(_, d, dir)| (d, dir))
+        .collect();
+    assert_eq!(
+        changes,
+        vec![(37, true), (37, false), (0, false), (7, false)]
+    );
+
+    // Still nothing streamed.
+    assert!(port.quiet_for(20).is_empty());
+
+    // The PC side closes and reopens the port (rig-io restarting): the board is still there.
+    drop(port);
+    let mut port = Port::open(&sim.link);
+    port.send(b"$A\r\n");
+    port.expect_line(IDENTIFY_LINE);
+
+    // Streaming on: the echo, then stream lines every 4 ms with the plant's values.
+    port.send(b"$B,1\r\n");
+    port.expect_line(b"$B,1\r\n");
+    let mut tracker = FrameTracker::new(4);
+    let mut frames = 0;
+    while frames < 50 {
+        let l = port.line(100).expect("stream line");
+        match parse_line(&l.bytes) {
+            Ok(BoardLine::Stream {
+                t_ms,
+                theta_raw,
+                phi_raw,
+                tau_raw,
+            }) => {
+                assert_eq!((theta_raw, phi_raw, tau_raw), (THETA, PHI, TAU));
+                if let Some(step) = tracker.on_frame(t_ms) {
+                    assert_eq!(step.dt_ms, 4);
+                }
+                frames += 1;
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert_eq!(tracker.missing(), 0);
+
+    // A command while streaming: its echo comes between stream lines, whole.
+    port.send(b"$F,50\r\n");
+    let mut seen_echo = false;
+    for _ in 0..10 {
+        let l = port.line(100).expect("line");
+        match parse_line(&l.bytes) {
+            Ok(BoardLine::Echo(_)) => {
+                assert_eq!(l.bytes, b"$F,50\r\n");
+                seen_echo = true;
+                break;
+            }
+            Ok(BoardLine::Stream { .. }) => {}
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert!(seen_echo);
+
+    // Stop: `$X`, and nothing after it, whatever is sent.
+    port.send(b"$X\r\n");
+    loop {
+        let l = port.line(100).expect("$X echo");
+        if l.bytes == b"$X\r\n" {
+            break;
+        }
+        assert!(matches!(parse_line(&l.bytes), Ok(BoardLine::Stream { .. })));
+    }
+    for later in [
+        &b"$A\r\n"[..],
+        b"$B,1\r\n",
+        b"$F,10\r\n",
+        b"$I,1\r\n",
+        b"$X\r\n",
+    ] {
+        port.send(later);
+    }
+    let after = port.quiet_for(80);
+    assert!(after.is_empty(), "after X: {:?}", lossy(&after));
+
+    let actuations = sim.actuations.clone();
+    let lp = sim.finish();
+    let board = lp.board();
+    assert!(board.stopped());
+    assert_eq!(
+        (board.duty(), board.direction(), board.streaming()),
+        (0, false, false)
+    );
+    let c = board.link_counters();
+    println!("board link counters: {c:?}");
+    println!("board counters: {:?}", board.counters());
+    println!("loop stats: {:?}", lp.stats());
+    assert_eq!(c.out_of_range, 3);
+    assert_eq!(c.unknown, 1);
+    assert_eq!(board.counters().ignored_stopped, 5);
+    // A ×3, F,37, I,0, F,0, F,007, B,1, F,50, X.
+    assert_eq!(board.counters().executed, 10);
+    assert_eq!(lp.stats().tx_lost_bytes, 0);
+    // X zeroed the duty: the hook heard it, and the board logged it.
+    let last = board.changes().last().map(|c| (c.duty, c.direction));
+    assert_eq!(last, Some((0, false)));
+    let hook_last = actuations
+        .lock()
+        .unwrap()
+        .last()
+        .map(|&(_, d, dir)| (d, dir));
+    assert_eq!(hook_last, Some((0, false)));
+}
+
+#[test]
+fn stream_lines_take_their_wire_time() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _cleanup = Cleanup(test_dir("pacing"));
+    let sim = Sim::start("pacing");
+    let mut port = Port::open(&sim.link);
+    let pacer = Pacer::new(BAUD, 1);
+
+    port.send(b"$B,1\r\n");
+    port.expect_line(b"$B,1\r\n");
+    // Skip the first few lines (the reader's thread settling), then measure.
+    for _ in 0..5 {
+        port.line(100).expect("stream line");
+    }
+    let mut spans = Vec::new();
+    let mut periods = Vec::new();
+    let mut last_first: Option<u64> = None;
+    let mut len = 0;
+    while spans.len() < 60 {
+        let l = port.line(100).expect("stream line");
+        assert!(matches!(parse_line(&l.bytes), Ok(BoardLine::Stream { .. })));
+        len = l.bytes.len();
+        // First byte to last byte: (len - 1) byte times on the wire.
+        let expect = pacer.wire_time_ns(len as u64 - 1) as f64;
+        spans.push(((l.t_last - l.t_first) as f64, expect));
+        if let Some(prev) = last_first {
+            periods.push((l.t_first - prev) as f64);
+        }
+        last_first = Some(l.t_first);
+    }
+    port.send(b"$B,0\r\n");
+    let mut durations: Vec<f64> = spans.iter().map(|s| s.0).collect();
+    durations.sort_by(|a, b| a.total_cmp(b));
+    periods.sort_by(|a, b| a.total_cmp(b));
+    let median = durations[durations.len() / 2];
+    let expect = spans[spans.len() / 2].1;
+    let period_median = periods[periods.len() / 2];
+    println!(
+        "stream line of {len} bytes at {BAUD} baud: first->last byte median {:.1} us \
+         (min {:.1}, max {:.1}, n={}), wire time (len-1 bytes) {:.1} us, full line {:.1} us; \
+         error {:+.2} %; median period {:.3} ms",
+        median / 1e3,
+        durations[0] / 1e3,
+        durations[durations.len() - 1] / 1e3,
+        durations.len(),
+        expect / 1e3,
+        pacer.wire_time_ns(len as u64) as f64 / 1e3,
+        (median - expect) / expect * 100.0,
+        period_median / 1e6,
+    );
+    assert!(
+        ((median - expect) / expect).abs() < 0.05,
+        "median {median} ns vs wire {expect} ns"
+    );
+    assert!((period_median - 4e6).abs() < 0.2e6);
+    let lp = sim.finish();
+    println!("loop stats: {:?}", lp.stats());
+    // With bursts of 8 the loop wakes ~4 times per line, not once per byte.
+    let stats = lp.stats();
+    assert!(stats.wakeups < stats.tx_bytes, "{stats:?}");
+}

@@ -1,0 +1,190 @@
+//! Tests of the plant physics (`physics.rs`) and the sensor models (`sensors.rs`): energy,
+//! held torque, pushes, stops, backlash, calibration round trips and seeded noise.
+
+use nalgebra::Vector2;
+use rig_model::calibration::MotorCommand;
+use rig_model::config::Push;
+use rig_model::sim::State;
+use rig_model::{Plant, RigFile};
+use rig_simplant::physics::SimPlant;
+use rig_simplant::sensors::{current_counts, encoder_edges, pot_counts, Sensors};
+
+#[test]
+fn free_plant_conserves_energy_and_lands_on_time() {
+    let rig = RigFile::default_gymnast();
+    let mut p = SimPlant::new(&rig);
+    let e0 = p.energy();
+    for k in 1..=2500 {
+        p.step_to(k as f64 * 0.004);
+    }
+    assert!((p.time() - 10.0).abs() < 1e-9);
+    assert!((p.energy() - e0).abs() < 1e-8, "{} vs {e0}", p.energy());
+}
+
+#[test]
+fn duty_and_direction_give_held_torque() {
+    let rig = RigFile::default_gymnast();
+    let mut p = SimPlant::new(&rig);
+    p.set_direction(false);
+    p.set_duty(50);
+    assert!((p.motor_torque() + 3.823).abs() < 1e-12);
+    p.set_duty(250);
+    assert_eq!(p.command().duty_percent, 100);
+    p.stop_motor();
+    assert_eq!(p.motor_torque(), 0.0);
+    // Constant torque from rest: the work done equals the energy gained (to RK4 accuracy).
+    p.set_state(State::new(Vector2::new(0.0, 0.0), Vector2::zeros()));
+    p.set_command(MotorCommand {
+        duty_percent: 5,
+        positive: true,
+    });
+    let tau = p.motor_torque();
+    let e0 = p.energy();
+    p.step_to(0.5);
+    let work = tau * p.state().q[1];
+    assert!((p.energy() - e0 - work).abs() < 1e-8);
+}
+
+#[test]
+fn pushes_act_on_the_passive_joint_at_their_times() {
+    let rig = RigFile::default_iwip();
+    let mut p = SimPlant::new(&rig);
+    assert!(p.is_held());
+    p.step_to(7.0);
+    // Held: nothing moves, pushes do not count yet.
+    assert_eq!(p.state().q, Vector2::new(0.16, 0.0));
+    p.set_duty(1);
+    p.set_duty(0);
+    assert!(!p.is_held());
+    let t0 = p.time();
+    assert_eq!(p.push_torque_at(t0 + 6.01), 0.3);
+    assert_eq!(p.push_torque_at(t0 + 14.02), -0.3);
+    assert_eq!(p.push_torque_at(t0 + 5.99), 0.0);
+    assert_eq!(p.push_torque_at(t0 + 6.06), 0.0);
+
+    // An impulse J on the passive joint of a frictionless IWIP changes the total angular
+    // momentum d11 q̇1 + I2 q̇2 by J (gravity adds ∫ m̄ g sin q1 dt, small near upright).
+    let mut q = SimPlant::new(&rig);
+    q.set_stops(None, 0.0);
+    q.release();
+    q.set_state(State::new(Vector2::zeros(), Vector2::zeros()));
+    q.set_pushes(vec![Push {
+        t_s: 0.0,
+        torque_nm: 0.5,
+        duration_s: 0.01,
+    }]);
+    q.step_to(0.01);
+    let s = q.state();
+    let d = q.plant().mass_matrix(&s.q);
+    let momentum = (d * s.qd)[0];
+    assert!((momentum - 0.005).abs() < 1e-5, "{momentum}");
+}
+
+#[test]
+fn stops_hold_the_pendulum_and_keep_the_wheel_speed() {
+    let rig = RigFile::default_iwip();
+    let mut p = SimPlant::new(&rig);
+    p.release();
+    p.set_state(State::new(Vector2::new(0.19, 0.0), Vector2::new(5.0, 20.0)));
+    p.step_to(0.01);
+    let s = p.state();
+    assert_eq!(s.q[0], 0.2);
+    assert_eq!(s.qd[0], 0.0);
+    // Absolute wheel speed q̇1 + q̇2 is unchanged by the impact (about 25 rad/s).
+    assert!((s.qd[0] + s.qd[1] - 25.0).abs() < 0.05, "{:?}", s.qd);
+    p.step_to(2.0);
+    assert!(p.state().q[0] <= 0.2 && p.state().q[0] > 0.19);
+}
+
+#[test]
+fn backlash_delays_torque_after_reversal() {
+    let mut rig = RigFile::default_gymnast();
+    rig.motor.backlash_rad = 0.02;
+    let mut p = SimPlant::new(&rig);
+    p.set_state(State::new(Vector2::new(0.0, 0.0), Vector2::zeros()));
+    p.set_command(MotorCommand {
+        duty_percent: 10,
+        positive: true,
+    });
+    // Gap 0.01 rad to cross at 10 % × 40 rad/s = 4 rad/s → 2.5 ms with no torque.
+    p.step_to(0.002);
+    assert_eq!(p.transmitted_torque(), 0.0);
+    p.step_to(0.004);
+    assert!((p.transmitted_torque() - 0.7646).abs() < 1e-12);
+    p.set_direction(false);
+    p.step_to(0.006);
+    assert_eq!(p.transmitted_torque(), 0.0);
+    p.step_to(0.012);
+    assert!((p.transmitted_torque() + 0.7646).abs() < 1e-12);
+}
+
+#[test]
+fn sensor_round_trips_through_calibration() {
+    let rig = RigFile::default_gymnast();
+    let c = &rig.sensors;
+    for i in -300..=300 {
+        let a = i as f64 * 0.021;
+        let n = pot_counts(&c.passive_pot, a, 0.0);
+        assert!(n <= 4095);
+        let back = c.passive_pot.counts_to_angle(n);
+        let err = rig_model::calibration::wrap_pi(back - a).abs();
+        assert!(
+            err <= c.passive_pot.rad_per_count() * 0.5 + 1e-12,
+            "{a} {n} {back}"
+        );
+        let e = encoder_edges(&c.active_encoder, a);
+        let back = c.active_encoder.edges_to_angle(e);
+        assert!(a - back >= -1e-12 && a - back < c.active_encoder.rad_per_edge() + 1e-12);
+    }
+    // Hanging reads 1024, upright 3072, a full turn wraps.
+    assert_eq!(pot_counts(&c.passive_pot, 0.0, 0.0), 1024);
+    assert_eq!(pot_counts(&c.passive_pot, std::f64::consts::PI, 0.0), 3072);
+    assert_eq!(
+        pot_counts(&c.passive_pot, -std::f64::consts::FRAC_PI_2 - 1e-9, 0.0),
+        0
+    );
+    assert_eq!(
+        pot_counts(&c.passive_pot, -std::f64::consts::FRAC_PI_2 - 0.002, 0.0),
+        4095
+    );
+    assert_eq!(encoder_edges(&c.active_encoder, std::f64::consts::TAU), 896);
+    assert_eq!(encoder_edges(&c.active_encoder, f64::NAN), 0);
+    assert_eq!(encoder_edges(&c.active_encoder, 1e12), i32::MAX);
+    // Current: magnitude with the direction's sign; saturates at 4095 (about 2.2 N·m).
+    for &t in &[-2.0, -0.5, 0.0, 0.7, 2.1] {
+        let n = current_counts(&c.current, t, 0.0);
+        let back = c.current.counts_to_torque(n, t >= 0.0);
+        assert!((back - t).abs() <= c.current.nm_per_count * 0.5 + 1e-12);
+    }
+    assert_eq!(current_counts(&c.current, 3.823, 0.0), 4095);
+    assert_eq!(current_counts(&c.current, f64::NAN, 0.0), 0);
+    // IWIP: upright is mid-scale.
+    let i = RigFile::default_iwip();
+    assert_eq!(pot_counts(&i.sensors.passive_pot, 0.0, 0.0), 2048);
+}
+
+#[test]
+fn noise_is_seeded_and_has_the_configured_spread() {
+    let rig = RigFile::default_gymnast();
+    let s = State::new(Vector2::new(0.3, 0.0), Vector2::zeros());
+    let mut a = Sensors::from_rig(&rig);
+    let mut b = Sensors::from_rig(&rig);
+    let xa: Vec<_> = (0..1000).map(|_| a.sample(&s, 1.0)).collect();
+    let xb: Vec<_> = (0..1000).map(|_| b.sample(&s, 1.0)).collect();
+    assert_eq!(xa, xb);
+    let ideal = rig.sensors.passive_pot.angle_to_counts(0.3);
+    let var: f64 = xa
+        .iter()
+        .map(|r| (r.theta_raw as f64 - ideal).powi(2))
+        .sum::<f64>()
+        / xa.len() as f64;
+    // 0.5-count Gaussian plus rounding (1/12): about 0.33.
+    assert!(var > 0.2 && var < 0.5, "{var}");
+    let mut quiet = rig.sensors;
+    quiet.passive_pot.noise_std_counts = 0.0;
+    quiet.current.noise_std_counts = 0.0;
+    let mut q = Sensors::new(&quiet);
+    let r = q.sample(&s, 1.0);
+    assert_eq!(r.theta_raw as f64, ideal.round());
+    assert_eq!(r.phi_raw, 0);
+}
