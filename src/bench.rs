@@ -43,11 +43,31 @@ pub struct BenchReport {
 
 /// The stages in pipeline order, as (process, stage name, label).
 const STAGES: [(ProcessKind, &str, &str); 5] = [
-    (ProcessKind::Io, "io.measurement", "frame rx -> measurement published"),
-    (ProcessKind::Estimator, "estimator", "frame rx -> state published"),
-    (ProcessKind::Controller, "controller", "frame rx -> command published"),
-    (ProcessKind::Supervisor, "supervisor", "frame rx -> actuation published"),
-    (ProcessKind::Io, "io.loop", "frame rx -> command bytes written (end to end)"),
+    (
+        ProcessKind::Io,
+        "io.measurement",
+        "frame rx -> measurement published",
+    ),
+    (
+        ProcessKind::Estimator,
+        "estimator",
+        "frame rx -> state published",
+    ),
+    (
+        ProcessKind::Controller,
+        "controller",
+        "frame rx -> command published",
+    ),
+    (
+        ProcessKind::Supervisor,
+        "supervisor",
+        "frame rx -> actuation published",
+    ),
+    (
+        ProcessKind::Io,
+        "io.loop",
+        "frame rx -> command bytes written (end to end)",
+    ),
 ];
 
 /// The rig file for a benchmark at `rate_hz`: the gymnast, with a faster link above 250 Hz.
@@ -65,7 +85,8 @@ pub fn bench_rig(rate_hz: f64) -> Result<RigFile, String> {
         rig.safety.stale_measurement_ms = (3 * period_us / 1000).max(3);
         rig.safety.stale_state_ms = rig.safety.stale_measurement_ms;
     }
-    rig.validate().map_err(|e| format!("benchmark rig at {rate_hz} Hz: {e}"))?;
+    rig.validate()
+        .map_err(|e| format!("benchmark rig at {rate_hz} Hz: {e}"))?;
     Ok(rig)
 }
 
@@ -77,17 +98,29 @@ struct Snapshots {
 impl Snapshots {
     fn new(bus: &Bus) -> Result<Self, String> {
         let mut subs = Vec::new();
-        for p in [ProcessKind::Io, ProcessKind::Estimator, ProcessKind::Controller, ProcessKind::Supervisor] {
+        for p in [
+            ProcessKind::Io,
+            ProcessKind::Estimator,
+            ProcessKind::Controller,
+            ProcessKind::Supervisor,
+        ] {
             subs.push((
                 p,
                 bus.subscriber_named::<LatencySnapshot>(&latency_service(p), 16)
                     .map_err(|e| e.to_string())?,
             ));
         }
-        Ok(Self { subs, newest: BTreeMap::new() })
+        Ok(Self {
+            subs,
+            newest: BTreeMap::new(),
+        })
     }
     /// Waits until every stage has a snapshot taken after `after_ns`.
-    fn fresh(&mut self, after_ns: u64, timeout: Duration) -> BTreeMap<(u8, String), (Histogram<u64>, u64)> {
+    fn fresh(
+        &mut self,
+        after_ns: u64,
+        timeout: Duration,
+    ) -> BTreeMap<(u8, String), (Histogram<u64>, u64)> {
         let end = now_ns() + timeout.as_nanos() as u64;
         let mut got: BTreeMap<(u8, String), (Histogram<u64>, u64)> = BTreeMap::new();
         while now_ns() < end {
@@ -95,12 +128,18 @@ impl Snapshots {
                 sub.drain(|s| {
                     if s.t_ns >= after_ns {
                         if let Ok(h) = decode_snapshot(s) {
-                            got.insert((*p as u8, s.stage.as_str().to_string()), (h, s.deadline_misses));
+                            got.insert(
+                                (*p as u8, s.stage.as_str().to_string()),
+                                (h, s.deadline_misses),
+                            );
                         }
                     }
                 });
             }
-            if STAGES.iter().all(|(p, st, _)| got.contains_key(&(*p as u8, st.to_string()))) {
+            if STAGES
+                .iter()
+                .all(|(p, st, _)| got.contains_key(&(*p as u8, st.to_string())))
+            {
                 break;
             }
             std::thread::sleep(Duration::from_millis(20));
@@ -130,7 +169,9 @@ fn clock_ticks_per_s() -> f64 {
     }
 }
 
-fn start_hog(stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> Vec<std::thread::JoinHandle<()>> {
+fn start_hog(
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Vec<std::thread::JoinHandle<()>> {
     let n = std::thread::available_parallelism().map_or(2, |n| n.get());
     (0..n)
         .map(|_| {
@@ -184,15 +225,22 @@ fn distribution_json(h: &Histogram<u64>) -> serde_json::Value {
 /// Runs the stack benchmark and then the floor, returns the report.
 pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     let rig = bench_rig(opts.rate_hz)?;
-    let instance = Instance::new(&format!("bench{}", std::process::id())).map_err(|e| e.to_string())?;
+    let instance =
+        Instance::new(&format!("bench{}", std::process::id())).map_err(|e| e.to_string())?;
     let mut rig = rig;
     rig.logging.directory = instance.runtime_dir().join("logs");
     let bus = Bus::open(&instance, "rig-bench").map_err(|e| e.to_string())?;
     let mut snaps = Snapshots::new(&bus)?;
-    let heartbeats = bus.subscriber::<Heartbeat>(128).map_err(|e| e.to_string())?;
+    let heartbeats = bus
+        .subscriber::<Heartbeat>(128)
+        .map_err(|e| e.to_string())?;
     let io_status = bus.subscriber::<IoStatus>(16).map_err(|e| e.to_string())?;
     let hog_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let hogs = if opts.hog { start_hog(hog_stop.clone()) } else { vec![] };
+    let hogs = if opts.hog {
+        start_hog(hog_stop.clone())
+    } else {
+        vec![]
+    };
     let stack = StackRun::start(instance.clone(), &rig, &[], vec![], opts.verbose)?;
     // Warm-up, then the baseline snapshots.
     std::thread::sleep(Duration::from_secs_f64(opts.warmup_s.max(1.0)));
@@ -202,13 +250,19 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     heartbeats.drain(|h| {
         pids.insert(h.process, h.pid);
     });
-    let cpu0: BTreeMap<u8, u64> = pids.iter().filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t))).collect();
+    let cpu0: BTreeMap<u8, u64> = pids
+        .iter()
+        .filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t)))
+        .collect();
     let io0 = io_status.latest();
     let wall0 = now_ns();
     std::thread::sleep(Duration::from_secs_f64(opts.seconds));
     let t_end = now_ns();
     let wall_s = (t_end - wall0) as f64 / 1e9;
-    let cpu1: BTreeMap<u8, u64> = pids.iter().filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t))).collect();
+    let cpu1: BTreeMap<u8, u64> = pids
+        .iter()
+        .filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t)))
+        .collect();
     let end = snaps.fresh(t_end, Duration::from_secs(5));
     let io1 = io_status.latest();
     stack.stop();
@@ -220,7 +274,11 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         opts.rate_hz,
         opts.seconds,
         opts.warmup_s,
-        if opts.hog { ", CPU hog on every core" } else { "" }
+        if opts.hog {
+            ", CPU hog on every core"
+        } else {
+            ""
+        }
     );
     let _ = writeln!(
         text,
@@ -282,12 +340,20 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         }
     }
     // The floor: same hop count, same wake-up mechanism, no work.
-    let floor = floor(&instance, opts.rate_hz, opts.seconds.min(30.0), opts.warmup_s)?;
+    let floor = floor(
+        &instance,
+        opts.rate_hz,
+        opts.seconds.min(30.0),
+        opts.warmup_s,
+    )?;
     hog_stop.store(true, std::sync::atomic::Ordering::Relaxed);
     for h in hogs {
         let _ = h.join();
     }
-    let _ = writeln!(text, "floor: 4 bare iceoryx2 hops between minimal processes (notify + poll), same rate:");
+    let _ = writeln!(
+        text,
+        "floor: 4 bare iceoryx2 hops between minimal processes (notify + poll), same rate:"
+    );
     row(&mut text, "floor.4hops", &floor, 0);
     if let Some(h) = &e2e {
         let r50 = h.value_at_quantile(0.5) as f64 / floor.value_at_quantile(0.5).max(1) as f64;
@@ -316,21 +382,39 @@ fn hop(i: usize) -> String {
 
 /// Three relay processes and this one: publish on hop0, they relay hop0→1→2→3, we receive
 /// hop3; records publish→receive over the 4 hops.
-fn floor(instance: &Instance, rate_hz: f64, seconds: f64, warmup_s: f64) -> Result<Histogram<u64>, String> {
+fn floor(
+    instance: &Instance,
+    rate_hz: f64,
+    seconds: f64,
+    warmup_s: f64,
+) -> Result<Histogram<u64>, String> {
     let bus = Bus::open(instance, "rig-bench-floor").map_err(|e| e.to_string())?;
-    let out = bus.publisher_named::<Measurement>(&hop(0)).map_err(|e| e.to_string())?;
-    let back = bus.subscriber_named::<Measurement>(&hop(3), 4).map_err(|e| e.to_string())?;
+    let out = bus
+        .publisher_named::<Measurement>(&hop(0))
+        .map_err(|e| e.to_string())?;
+    let back = bus
+        .subscriber_named::<Measurement>(&hop(3), 4)
+        .map_err(|e| e.to_string())?;
     let exe = crate::up::bin_dir().join("rig");
     let mut relays = Vec::new();
     for i in 0..3 {
         relays.push(
             std::process::Command::new(&exe)
-                .args(["--instance", instance.name(), "bench-hop", "--from", &hop(i), "--to", &hop(i + 1)])
+                .args([
+                    "--instance",
+                    instance.name(),
+                    "bench-hop",
+                    "--from",
+                    &hop(i),
+                    "--to",
+                    &hop(i + 1),
+                ])
                 .spawn()
                 .map_err(|e| format!("cannot start the floor relay: {e}"))?,
         );
     }
-    let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).map_err(|e| e.to_string())?;
+    let mut hist =
+        Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).map_err(|e| e.to_string())?;
     let period_ns = (1e9 / rate_hz) as u64;
     let t_start = now_ns();
     let t_measure = t_start + (warmup_s.max(1.0) * 1e9) as u64;
@@ -342,7 +426,10 @@ fn floor(instance: &Instance, rate_hz: f64, seconds: f64, warmup_s: f64) -> Resu
         rig_bus::clock::sleep_until_ns(next);
         seq += 1;
         let t0 = now_ns();
-        let _ = out.send(&Measurement { stamp: Stamp { seq, t_rx_ns: t0 }, ..Default::default() });
+        let _ = out.send(&Measurement {
+            stamp: Stamp { seq, t_rx_ns: t0 },
+            ..Default::default()
+        });
         // Wait for this seq to come round (or the period to end).
         loop {
             let left = (next + period_ns).saturating_sub(now_ns());
@@ -374,12 +461,20 @@ fn floor(instance: &Instance, rate_hz: f64, seconds: f64, warmup_s: f64) -> Resu
 pub fn relay(instance: &Instance, from: &str, to: &str) -> Result<(), String> {
     let shutdown = rig_bus::Shutdown::install();
     let bus = Bus::open(instance, "rig-bench-hop").map_err(|e| e.to_string())?;
-    let rx = bus.subscriber_named::<Measurement>(from, 4).map_err(|e| e.to_string())?;
-    let tx = bus.publisher_named::<Measurement>(to).map_err(|e| e.to_string())?;
+    let rx = bus
+        .subscriber_named::<Measurement>(from, 4)
+        .map_err(|e| e.to_string())?;
+    let tx = bus
+        .publisher_named::<Measurement>(to)
+        .map_err(|e| e.to_string())?;
     let rt = RigFile::default_gymnast().realtime;
     rig_bus::rt::apply(
         "rig-bench-hop",
-        &rig_bus::rt::RealtimeRequest::new(rt.priority_for(rig_model::config::ProcessName::Estimator), &rt.cpu_affinity, rt.mlockall),
+        &rig_bus::rt::RealtimeRequest::new(
+            rt.priority_for(rig_model::config::ProcessName::Estimator),
+            &rt.cpu_affinity,
+            rt.mlockall,
+        ),
     );
     while !shutdown.requested() {
         if rig_bus::poll::wait_readable(&[rx.fd()], Duration::from_millis(100)) != 0 {

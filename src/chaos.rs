@@ -41,6 +41,8 @@ pub struct KillOutcome {
     pub max_passive_rad: f64,
     /// The supervisor disarmed during this kill's window.
     pub disarmed: bool,
+    /// Duty the board applied when the kill happened, percent.
+    pub duty_at_kill: u8,
 }
 
 #[derive(Debug, Clone)]
@@ -83,7 +85,12 @@ impl Watch {
     fn pump(&mut self) {
         let now = now_ns();
         let seen = &mut self.seen;
-        self.truth.drain(|t| seen.push(Seen { wall_ns: now, truth: *t }));
+        self.truth.drain(|t| {
+            seen.push(Seen {
+                wall_ns: now,
+                truth: *t,
+            })
+        });
         let pids = &mut self.pids;
         self.heartbeats.drain(|h| {
             pids.insert(h.process, (h.pid, h.t_ns));
@@ -127,7 +134,8 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
     }
     let limit = rig.safety.torque_limit_nm;
     let period_s = rig.link.period_s();
-    let instance = Instance::new(&format!("chaos{}", std::process::id())).map_err(|e| e.to_string())?;
+    let instance =
+        Instance::new(&format!("chaos{}", std::process::id())).map_err(|e| e.to_string())?;
     rig.logging.directory = instance.runtime_dir().join("logs");
     let bus = Bus::open(&instance, "rig-chaos").map_err(|e| e.to_string())?;
     let e = |e: rig_bus::BusError| e.to_string();
@@ -156,6 +164,13 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
             let _ = writeln!(text, "no heartbeat from {} yet; skipping", target.name());
             continue;
         };
+        // Kill while the motor is driven, so the measurement means something (the swing-up
+        // passes through zero duty often).
+        let wait_end = now_ns() + 2_000_000_000;
+        while now_ns() < wait_end && w.seen.last().is_none_or(|s| s.truth.duty == 0) {
+            w.pump_for(Duration::from_millis(2));
+        }
+        let duty_at_kill = w.seen.last().map_or(0, |s| s.truth.duty);
         let first = w.seen.len();
         let disarms_before = w.disarms;
         let t_kill = now_ns();
@@ -172,7 +187,8 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
                 .is_some_and(|(p, t)| *p != pid && now_ns().saturating_sub(*t) < 300_000_000);
             if restarted {
                 if !w.armed_and_flowing() && !opts.auto_rearm {
-                    let _ = crate::operator::request(&bus, operator::ARM, Duration::from_millis(300));
+                    let _ =
+                        crate::operator::request(&bus, operator::ARM, Duration::from_millis(300));
                 }
                 w.pump_for(Duration::from_millis(20));
                 if w.armed_and_flowing() {
@@ -183,8 +199,14 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         }
         let window = &w.seen[first..];
         let torque_after_s = torque_after(window, t_kill);
-        let max_tau = window.iter().map(|s| s.truth.tau_applied.abs()).fold(0.0, f64::max);
-        let max_passive = window.iter().map(|s| s.truth.theta.abs()).fold(0.0, f64::max);
+        let max_tau = window
+            .iter()
+            .map(|s| s.truth.tau_applied.abs())
+            .fold(0.0, f64::max);
+        let max_passive = window
+            .iter()
+            .map(|s| s.truth.theta.abs())
+            .fold(0.0, f64::max);
         let outcome = KillOutcome {
             process: target,
             pid,
@@ -195,12 +217,14 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
             max_tau_nm: max_tau,
             max_passive_rad: max_passive,
             disarmed: w.disarms > disarms_before,
+            duty_at_kill,
         };
         let _ = writeln!(
             text,
-            "kill {:<10} pid {:<7} torque on after kill {:>7.1} ms ({:>4.1} periods)  back after {:>8}  max |tau| {:.3} N·m  max |passive| {:.3} rad{}{}",
+            "kill {:<10} pid {:<7} duty {:>3} % at kill, torque on after kill {:>7.1} ms ({:>4.1} periods)  back after {:>8}  max |tau| {:.3} N·m  max |passive| {:.3} rad{}{}",
             target.name(),
             pid,
+            duty_at_kill,
             torque_after_s * 1e3,
             outcome.torque_after_periods,
             back.map_or("never".to_string(), |b| format!("{:.0} ms", b * 1e3)),
@@ -229,12 +253,32 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         text,
         "{} kills: {}{}{}{}",
         kills.len(),
-        if broken { "a torque limit was broken; " } else { "" },
-        if not_back { "the stack did not come back after every kill; " } else { "" },
-        if slow_zero { "torque stayed on longer than 3 periods after a kill; " } else { "" },
-        if passed { "every kill handled" } else { "FAILED" }
+        if broken {
+            "a torque limit was broken; "
+        } else {
+            ""
+        },
+        if not_back {
+            "the stack did not come back after every kill; "
+        } else {
+            ""
+        },
+        if slow_zero {
+            "torque stayed on longer than 3 periods after a kill; "
+        } else {
+            ""
+        },
+        if passed {
+            "every kill handled"
+        } else {
+            "FAILED"
+        }
     );
-    Ok(ChaosReport { kills, passed, text })
+    Ok(ChaosReport {
+        kills,
+        passed,
+        text,
+    })
 }
 
 fn arm(bus: &Bus, w: &mut Watch, timeout: Duration) -> bool {
@@ -253,7 +297,12 @@ fn arm(bus: &Bus, w: &mut Watch, timeout: Duration) -> bool {
 /// Board time from the kill until the duty was zero, s. Uses the truth sample received at or
 /// before the kill as the reference and the first later sample with duty 0.
 fn torque_after(window: &[Seen], t_kill_ns: u64) -> f64 {
-    let Some(at_kill) = window.iter().rev().find(|s| s.wall_ns <= t_kill_ns).or(window.first()) else {
+    let Some(at_kill) = window
+        .iter()
+        .rev()
+        .find(|s| s.wall_ns <= t_kill_ns)
+        .or(window.first())
+    else {
         return 0.0;
     };
     // Board time at the kill, interpolated from the sample's receive time.
@@ -263,6 +312,8 @@ fn torque_after(window: &[Seen], t_kill_ns: u64) -> f64 {
         .find(|s| s.truth.t_sim_s >= at_kill.truth.t_sim_s && s.truth.duty == 0)
     {
         Some(s) => (s.truth.t_sim_s - t0).max(0.0),
-        None => window.last().map_or(0.0, |s| (s.truth.t_sim_s - t0).max(0.0)),
+        None => window
+            .last()
+            .map_or(0.0, |s| (s.truth.t_sim_s - t0).max(0.0)),
     }
 }

@@ -9,7 +9,11 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 #[derive(Parser)]
-#[command(name = "rig", version, about = "Multi-process real-time control stack for pendulum rigs")]
+#[command(
+    name = "rig",
+    version,
+    about = "Multi-process real-time control stack for pendulum rigs"
+)]
 struct Cli {
     /// Stack instance (isolates stacks on one machine); default: $RIG_INSTANCE or "default".
     #[arg(long, global = true)]
@@ -203,7 +207,10 @@ fn run() -> Result<ExitCode, String> {
         }
         Cmd::Status { window } => {
             let bus = Bus::open(&instance, "rig-status").map_err(|e| e.to_string())?;
-            print!("{}", rig::status::status(&bus, Duration::from_secs_f64(window))?);
+            print!(
+                "{}",
+                rig::status::status(&bus, Duration::from_secs_f64(window))?
+            );
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Latency { window } => {
@@ -265,7 +272,11 @@ fn run() -> Result<ExitCode, String> {
             )?;
             print!("{}", report.text);
             println!("{}", if report.passed { "PASSED" } else { "FAILED" });
-            Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(1) })
+            Ok(if report.passed {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
         }
         Cmd::Chaos {
             seconds,
@@ -298,7 +309,11 @@ fn run() -> Result<ExitCode, String> {
                 verbose,
             })?;
             print!("{}", report.text);
-            Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(1) })
+            Ok(if report.passed {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
         }
         Cmd::Bench {
             seconds,

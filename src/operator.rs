@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 /// Sends `request` and waits up to `timeout` for the answer. Ok(text) if done, Err(text) if
 /// refused or unanswered.
 pub fn request(bus: &Bus, request: u8, timeout: Duration) -> Result<String, String> {
-    let answers = bus.subscriber::<SafetyEvent>(64).map_err(|e| e.to_string())?;
+    let answers = bus
+        .subscriber::<SafetyEvent>(64)
+        .map_err(|e| e.to_string())?;
     let publisher = bus
         .publisher::<OperatorRequest>()
         .map_err(|e| e.to_string())?;

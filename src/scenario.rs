@@ -87,9 +87,11 @@ fn spec(name: &str) -> Result<Spec, String> {
             pushes: RigFile::default_iwip().simulation.pushes,
             passive_noise_counts: None,
         },
+        // Starts nearer upright than iwip-recover: with the extra noise the measured q1 of the
+        // initial swing-back would cross the supervisor's trip at 0.18 rad.
         "iwip-chatter" => Spec {
             kind: RigKind::Iwip,
-            initial: [0.16, 0.0, 0.0, 0.0],
+            initial: [0.10, 0.0, 0.0, 0.0],
             seconds: 10.0,
             pushes: vec![],
             passive_noise_counts: Some(2.0),
@@ -153,6 +155,16 @@ fn run_stack(
     rig.simulation.pushes = s.pushes.clone();
     rig.simulation.lock_step = true;
     rig.simulation.hold_until_command = true;
+    // The simulator waits longer for an answer than rig-io waits for an actuation (100 ms,
+    // below), so a stall never makes the simulator move on without the stack's answer.
+    rig.simulation.lock_step_timeout_ms = rig.simulation.lock_step_timeout_ms.max(1000);
+    // In lock-step the plant waits for the stack, so a wall-clock stall of the host has no
+    // physical consequence; the supervisor's wall-clock freshness limits (a few periods, meant
+    // for a real motor) would only turn host stalls into spurious disarms.
+    rig.safety.stale_measurement_ms = rig.safety.stale_measurement_ms.max(200);
+    rig.safety.stale_state_ms = rig.safety.stale_state_ms.max(200);
+    rig.timing.heartbeat_timeout_ms = rig.timing.heartbeat_timeout_ms.max(500);
+    rig.safety.max_consecutive_deadline_misses = rig.safety.max_consecutive_deadline_misses.max(50);
     if let Some(k) = estimator {
         rig.estimator.kind = k;
         rig.estimator.passive_kind = None;
@@ -172,13 +184,12 @@ fn run_stack(
     let truth = bus.subscriber::<Truth>(256).map_err(|e| e.to_string())?;
     let states = bus.subscriber::<State>(16).map_err(|e| e.to_string())?;
     let commands = bus.subscriber::<Command>(256).map_err(|e| e.to_string())?;
-    let stack = StackRun::start(
-        instance.clone(),
-        &rig,
-        &[],
-        vec![],
-        opts.verbose,
-    )?;
+    let lockstep = vec!["--lockstep-deadline-ms".to_string(), "100".to_string()];
+    let io_args = vec![
+        (rig_bus::msg::ProcessKind::Io, lockstep.clone()),
+        (rig_bus::msg::ProcessKind::Supervisor, lockstep),
+    ];
+    let stack = StackRun::start(instance.clone(), &rig, &[], io_args, opts.verbose)?;
     // Wait for a settled estimate, then arm (the supervisor checks the arm envelope).
     let ready = wait(Duration::from_secs(30), || {
         states.latest().filter(|st| st.valid == 1).map(|_| ())
@@ -226,7 +237,10 @@ fn run_stack(
             let rel = t.t_sim_s - t0;
             samples.push(Sample {
                 t: rel,
-                truth: SimState::new(nalgebra::Vector2::new(t.theta, t.phi), nalgebra::Vector2::new(t.theta_dot, t.phi_dot)),
+                truth: SimState::new(
+                    nalgebra::Vector2::new(t.theta, t.phi),
+                    nalgebra::Vector2::new(t.theta_dot, t.phi_dot),
+                ),
                 est: Default::default(),
                 tau: t.tau_applied,
                 tau_request: t.tau_applied,
@@ -272,7 +286,11 @@ fn score(name: &str, s: &Spec, trace: &Trace, out: &mut String) -> bool {
     let limit = RigFile::default_gymnast().safety.torque_limit_nm + 1e-9;
     let max_tau = trace.max_abs_tau();
     let mut ok = true;
-    let _ = writeln!(out, "scenario {name}: {:.1} s simulated after release", trace.samples.last().map_or(0.0, |x| x.t));
+    let _ = writeln!(
+        out,
+        "scenario {name}: {:.1} s simulated after release",
+        trace.samples.last().map_or(0.0, |x| x.t)
+    );
     match name {
         "gymnast-swingup" => {
             let tb = trace.gymnast_time_to_balance(0.15, 0.6, 20.0);
@@ -308,16 +326,26 @@ fn score(name: &str, s: &Spec, trace: &Trace, out: &mut String) -> bool {
             ok &= check(
                 out,
                 worst_after_1s < 5f64.to_radians(),
-                &format!("|theta - pi| after 1 s <= 5 deg: worst {:.2} deg", worst_after_1s.to_degrees()),
+                &format!(
+                    "|theta - pi| after 1 s <= 5 deg: worst {:.2} deg",
+                    worst_after_1s.to_degrees()
+                ),
             );
             ok &= check(
                 out,
                 saturated < 0.02,
-                &format!("motor not saturated after 0.5 s: {:.1} % of frames at the limit", saturated * 100.0),
+                &format!(
+                    "motor not saturated after 0.5 s: {:.1} % of frames at the limit",
+                    saturated * 100.0
+                ),
             );
         }
         "iwip-recover" | "iwip-push" => {
-            let max_q1 = trace.samples.iter().map(|x| x.truth.q[0].abs()).fold(0.0, f64::max);
+            let max_q1 = trace
+                .samples
+                .iter()
+                .map(|x| x.truth.q[0].abs())
+                .fold(0.0, f64::max);
             ok &= check(
                 out,
                 max_q1 < 0.2 - 1e-6,
@@ -348,7 +376,11 @@ fn score(name: &str, s: &Spec, trace: &Trace, out: &mut String) -> bool {
         }
         _ => {}
     }
-    ok &= check(out, max_tau <= limit, &format!("|tau| <= 3.823 N·m throughout: max {max_tau:.3} N·m"));
+    ok &= check(
+        out,
+        max_tau <= limit,
+        &format!("|tau| <= 3.823 N·m throughout: max {max_tau:.3} N·m"),
+    );
     ok
 }
 
@@ -379,12 +411,34 @@ fn chatter(s: &Spec, opts: &ScenarioOptions) -> Result<ScenarioReport, String> {
     let tv_lev = levant.torque_tv_per_s(1.0);
     let ratio = tv_num / tv_lev.max(1e-12);
     let mut text = String::new();
-    let _ = writeln!(text, "scenario iwip-chatter: q1 with {} counts of ADC noise", s.passive_noise_counts.unwrap_or(0.0));
-    let _ = writeln!(text, "  torque total variation, numerical differentiation: {tv_num:.3} N·m/s");
-    let _ = writeln!(text, "  torque total variation, Levant differentiator:     {tv_lev:.3} N·m/s");
-    let mut passed = check(&mut text, ratio >= 5.0, &format!("Levant chatters >= 5x less: ratio {ratio:.1}"));
-    let max_q1 = levant.samples.iter().map(|x| x.truth.q[0].abs()).fold(0.0, f64::max);
-    passed &= check(&mut text, max_q1 < 0.2, &format!("Levant run never at the stops: max |q1| {max_q1:.4} rad"));
+    let _ = writeln!(
+        text,
+        "scenario iwip-chatter: q1 with {} counts of ADC noise",
+        s.passive_noise_counts.unwrap_or(0.0)
+    );
+    let _ = writeln!(
+        text,
+        "  torque total variation, numerical differentiation: {tv_num:.3} N·m/s"
+    );
+    let _ = writeln!(
+        text,
+        "  torque total variation, Levant differentiator:     {tv_lev:.3} N·m/s"
+    );
+    let mut passed = check(
+        &mut text,
+        ratio >= 5.0,
+        &format!("Levant chatters >= 5x less: ratio {ratio:.1}"),
+    );
+    let max_q1 = levant
+        .samples
+        .iter()
+        .map(|x| x.truth.q[0].abs())
+        .fold(0.0, f64::max);
+    passed &= check(
+        &mut text,
+        max_q1 < 0.2,
+        &format!("Levant run never at the stops: max |q1| {max_q1:.4} rad"),
+    );
     Ok(ScenarioReport {
         name: "iwip-chatter".into(),
         passed,

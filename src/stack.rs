@@ -92,7 +92,10 @@ impl StackRun {
 
     fn stop_inner(&mut self) -> i32 {
         self.shutdown.request();
-        self.thread.take().map(|t| t.join().unwrap_or(2)).unwrap_or(0)
+        self.thread
+            .take()
+            .map(|t| t.join().unwrap_or(2))
+            .unwrap_or(0)
     }
 }
 

@@ -32,11 +32,31 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
     let truth = bus.subscriber::<Truth>(256).map_err(e)?;
     let io = bus.subscriber::<IoStatus>(16).map_err(e)?;
     let mut stats = [
-        TopicStat { name: Measurement::NAME, count: 0, newest_seq: 0 },
-        TopicStat { name: State::NAME, count: 0, newest_seq: 0 },
-        TopicStat { name: Command::NAME, count: 0, newest_seq: 0 },
-        TopicStat { name: Actuation::NAME, count: 0, newest_seq: 0 },
-        TopicStat { name: Truth::NAME, count: 0, newest_seq: 0 },
+        TopicStat {
+            name: Measurement::NAME,
+            count: 0,
+            newest_seq: 0,
+        },
+        TopicStat {
+            name: State::NAME,
+            count: 0,
+            newest_seq: 0,
+        },
+        TopicStat {
+            name: Command::NAME,
+            count: 0,
+            newest_seq: 0,
+        },
+        TopicStat {
+            name: Actuation::NAME,
+            count: 0,
+            newest_seq: 0,
+        },
+        TopicStat {
+            name: Truth::NAME,
+            count: 0,
+            newest_seq: 0,
+        },
     ];
     let mut beats: BTreeMap<u8, Heartbeat> = BTreeMap::new();
     let mut last_act: Option<Actuation> = None;
@@ -106,7 +126,11 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
             "{:<18} {:>9.1}  {}\n",
             s.name,
             s.count as f64 / secs,
-            if s.count > 0 { s.newest_seq.to_string() } else { "-".into() }
+            if s.count > 0 {
+                s.newest_seq.to_string()
+            } else {
+                "-".into()
+            }
         ));
     }
     let armed = match (&last_act, beats.get(&(ProcessKind::Supervisor as u8))) {

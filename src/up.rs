@@ -56,12 +56,22 @@ struct Managed {
     gave_up: bool,
 }
 
-/// Directory holding the `rig-*` binaries: next to the running `rig`.
+/// Directory holding the `rig-*` binaries: `$RIG_BIN_DIR`, else next to the running
+/// executable (for a test binary in `target/<profile>/deps/`, its parent).
 pub fn bin_dir() -> PathBuf {
-    std::env::current_exe()
+    if let Some(dir) = std::env::var_os("RIG_BIN_DIR") {
+        return PathBuf::from(dir);
+    }
+    let dir = std::env::current_exe()
         .ok()
         .and_then(|p| p.parent().map(Path::to_path_buf))
-        .unwrap_or_else(|| PathBuf::from("."))
+        .unwrap_or_else(|| PathBuf::from("."));
+    if dir.file_name().is_some_and(|n| n == "deps") {
+        if let Some(up) = dir.parent() {
+            return up.to_path_buf();
+        }
+    }
+    dir
 }
 
 /// Path of a process binary, with a clear error if it was not built.
@@ -90,17 +100,18 @@ impl ServiceOwner {
         use rig_bus::msg::*;
         let mut bus = Bus::open(instance, "rig-launcher")?;
         bus.set_owner(true);
-        let mut held: Vec<Box<dyn std::any::Any>> = Vec::new();
-        held.push(Box::new(bus.service::<Measurement>()?));
-        held.push(Box::new(bus.service::<State>()?));
-        held.push(Box::new(bus.service::<rig_bus::msg::Command>()?));
-        held.push(Box::new(bus.service::<Actuation>()?));
-        held.push(Box::new(bus.service::<SafetyEvent>()?));
-        held.push(Box::new(bus.service::<OperatorRequest>()?));
-        held.push(Box::new(bus.service::<Truth>()?));
-        held.push(Box::new(bus.service::<Heartbeat>()?));
-        held.push(Box::new(bus.service::<IoStatus>()?));
-        held.push(Box::new(bus.service::<Lifecycle>()?));
+        let mut held: Vec<Box<dyn std::any::Any>> = vec![
+            Box::new(bus.service::<Measurement>()?),
+            Box::new(bus.service::<State>()?),
+            Box::new(bus.service::<rig_bus::msg::Command>()?),
+            Box::new(bus.service::<Actuation>()?),
+            Box::new(bus.service::<SafetyEvent>()?),
+            Box::new(bus.service::<OperatorRequest>()?),
+            Box::new(bus.service::<Truth>()?),
+            Box::new(bus.service::<Heartbeat>()?),
+            Box::new(bus.service::<IoStatus>()?),
+            Box::new(bus.service::<Lifecycle>()?),
+        ];
         for p in ProcessKind::STACK {
             held.push(Box::new(bus.service_named::<LatencySnapshot>(
                 &rig_bus::topic::latency_service(p),
@@ -114,7 +125,10 @@ fn describe(status: ExitStatus) -> (String, i32) {
     if let Some(code) = status.code() {
         (format!("exited with status {code}"), code)
     } else if let Some(sig) = status.signal() {
-        (format!("killed by signal {sig} ({})", signal_name(sig)), -sig)
+        (
+            format!("killed by signal {sig} ({})", signal_name(sig)),
+            -sig,
+        )
     } else {
         ("exited".to_string(), 0)
     }
@@ -254,11 +268,17 @@ impl Launcher {
                 m.started_at = Instant::now();
                 m.next_start = None;
                 let (event, line) = if restarts == 0 {
-                    (lifecycle_event::STARTED, format!("{} started (pid {pid})", kind.binary()))
+                    (
+                        lifecycle_event::STARTED,
+                        format!("{} started (pid {pid})", kind.binary()),
+                    )
                 } else {
                     (
                         lifecycle_event::RESTARTED,
-                        format!("{} restarted (pid {pid}, restart {restarts})", kind.binary()),
+                        format!(
+                            "{} restarted (pid {pid}, restart {restarts})",
+                            kind.binary()
+                        ),
                     )
                 };
                 self.say(kind, event, pid, 0, restarts, &line);

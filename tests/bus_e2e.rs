@@ -75,10 +75,22 @@ fn estimator_process_turns_measurements_into_states() {
     let last = got.last().unwrap();
     assert!(last.stamp.seq <= feeder.seq);
     let t = last.stamp.seq as f64 * 0.004;
-    assert!((last.theta - (0.1 + 0.5 * t)).abs() < 1e-9, "theta {}", last.theta);
+    assert!(
+        (last.theta - (0.1 + 0.5 * t)).abs() < 1e-9,
+        "theta {}",
+        last.theta
+    );
     assert_eq!(last.valid, 1);
-    assert!((last.theta_dot - 0.5).abs() < 0.05, "theta_dot {}", last.theta_dot);
-    assert!((last.phi_dot + 0.25).abs() < 0.05, "phi_dot {}", last.phi_dot);
+    assert!(
+        (last.theta_dot - 0.5).abs() < 0.05,
+        "theta_dot {}",
+        last.theta_dot
+    );
+    assert!(
+        (last.phi_dot + 0.25).abs() < 0.05,
+        "phi_dot {}",
+        last.phi_dot
+    );
 }
 
 #[test]
@@ -102,7 +114,11 @@ fn killed_publisher_is_restarted_and_subscriber_receives_again() {
         // port of the killed process are cleaned up at start).
         est = Proc::start("rig-estimator", &["--instance", &inst]);
         let got = exchange(&mut feeder, &states, 20);
-        assert!(got.len() >= 20, "round {round}: {} states after restart", got.len());
+        assert!(
+            got.len() >= 20,
+            "round {round}: {} states after restart",
+            got.len()
+        );
         assert!(got.last().unwrap().stamp.seq > 10 * (round as u64 + 1));
     }
 }
@@ -115,7 +131,10 @@ fn launcher_respawns_a_killed_process_and_status_reports_it() {
     let heartbeats = bus.subscriber::<Heartbeat>(64).unwrap();
     let mut feeder = Feeder::new(&bus, 0.0);
     let mut up = Proc::start("rig", &["--instance", &inst, "up", "--only", "estimator"]);
-    assert!(exchange(&mut feeder, &states, 20).len() >= 20, "no states via rig up");
+    assert!(
+        exchange(&mut feeder, &states, 20).len() >= 20,
+        "no states via rig up"
+    );
     let first = wait_for(Duration::from_secs(2), || {
         let mut hb = None;
         heartbeats.drain(|h| {
@@ -138,7 +157,10 @@ fn launcher_respawns_a_killed_process_and_status_reports_it() {
     })
     .expect("restarted estimator heartbeat");
     assert_eq!(second.restarts, 1);
-    assert!(exchange(&mut feeder, &states, 20).len() >= 20, "no states after respawn");
+    assert!(
+        exchange(&mut feeder, &states, 20).len() >= 20,
+        "no states after respawn"
+    );
 
     // `rig status` sees the estimator alive with one restart, and states flowing.
     let feeding = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
@@ -170,9 +192,16 @@ fn launcher_respawns_a_killed_process_and_status_reports_it() {
     assert_eq!(cols[2], "yes", "{line}");
     assert_eq!(cols[3], "1", "{line}");
     let rate_line = text.lines().find(|l| l.starts_with("rig/state")).unwrap();
-    let rate: f64 = rate_line.split_whitespace().nth(1).unwrap().parse().unwrap();
+    let rate: f64 = rate_line
+        .split_whitespace()
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
     assert!(rate > 100.0, "state rate {rate} Hz in:\n{text}");
-    assert!(up.terminate(Duration::from_secs(5)).is_some_and(|s| s.success()));
+    assert!(up
+        .terminate(Duration::from_secs(5))
+        .is_some_and(|s| s.success()));
 }
 
 #[test]
@@ -189,7 +218,10 @@ fn two_instances_do_not_see_each_other() {
     let _est_b = Proc::start("rig-estimator", &["--instance", &b]);
     // Only A is fed: B's estimator must produce nothing.
     assert!(exchange(&mut feed_a, &states_a, 30).len() >= 30);
-    assert!(states_b.latest().is_none(), "instance B saw instance A's data");
+    assert!(
+        states_b.latest().is_none(),
+        "instance B saw instance A's data"
+    );
     // Both fed with different data: each sees only its own.
     for _ in 0..50 {
         feed_a.send();

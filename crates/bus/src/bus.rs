@@ -63,8 +63,8 @@ impl Bus {
     pub fn open(instance: &Instance, name: &str) -> Result<Bus, BusError> {
         crate::instance::quiet_iceoryx_logs();
         let config = instance.iceoryx_config()?;
-        let node_name = NodeName::new(name)
-            .map_err(|e| err(format!("invalid node name {name:?}: {e:?}")))?;
+        let node_name =
+            NodeName::new(name).map_err(|e| err(format!("invalid node name {name:?}: {e:?}")))?;
         let node = NodeBuilder::new()
             .name(&node_name)
             .config(&config)
@@ -118,7 +118,13 @@ impl Bus {
                     .as_ref()
                     .map(|d| d.name().to_string())
                     .unwrap_or_default();
-                out.push((name, view.id().pid::<ipc::Service>().map(|p| p.value() as u32).unwrap_or(0)));
+                out.push((
+                    name,
+                    view.id()
+                        .pid::<ipc::Service>()
+                        .map(|p| p.value() as u32)
+                        .unwrap_or(0),
+                ));
             }
             CallbackProgression::Continue
         });
@@ -254,7 +260,11 @@ impl Bus {
         self.subscriber_named::<T>(T::NAME, buffer)
     }
 
-    pub fn subscriber_named<T: Topic>(&self, name: &str, buffer: usize) -> Result<Sub<T>, BusError> {
+    pub fn subscriber_named<T: Topic>(
+        &self,
+        name: &str,
+        buffer: usize,
+    ) -> Result<Sub<T>, BusError> {
         let handle = self.service_named::<T>(name)?;
         let buffer = buffer.clamp(1, T::MAX_BUFFER.max(1));
         let subscriber = handle
@@ -292,7 +302,10 @@ fn pubsub_retryable(e: &PublishSubscribeOpenOrCreateError) -> bool {
         ),
         PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(c) => matches!(
             c,
-            C::Interrupt | C::IsBeingCreatedByAnotherInstance | C::HangsInCreation | C::AlreadyExists
+            C::Interrupt
+                | C::IsBeingCreatedByAnotherInstance
+                | C::HangsInCreation
+                | C::AlreadyExists
         ),
         PublishSubscribeOpenOrCreateError::SystemInFlux => true,
     }
@@ -310,10 +323,9 @@ fn event_retryable(e: &EventOpenOrCreateError) -> bool {
                 | O::ServiceInCorruptedState
                 | O::DoesNotExist
         ),
-        EventOpenOrCreateError::EventCreateError(c) => matches!(
-            c,
-            C::IsBeingCreatedByAnotherInstance | C::AlreadyExists
-        ),
+        EventOpenOrCreateError::EventCreateError(c) => {
+            matches!(c, C::IsBeingCreatedByAnotherInstance | C::AlreadyExists)
+        }
         EventOpenOrCreateError::SystemInFlux => true,
     }
 }

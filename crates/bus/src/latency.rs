@@ -106,7 +106,10 @@ impl LatencyRecorder {
 pub fn decode_snapshot(s: &LatencySnapshot) -> Result<Histogram<u64>, String> {
     let len = (s.len as usize).min(LATENCY_SNAPSHOT_BYTES);
     if len == 0 {
-        return Err(format!("snapshot of {} carries no histogram", s.stage.as_str()));
+        return Err(format!(
+            "snapshot of {} carries no histogram",
+            s.stage.as_str()
+        ));
     }
     let mut reader = &s.data[..len];
     Deserializer::new()

@@ -45,7 +45,10 @@ pub fn start(
 }
 
 /// Runs `body` and turns an error into one line on stderr and exit status 1.
-pub fn exit_on_error(kind: ProcessKind, body: impl FnOnce() -> Result<(), String>) -> std::process::ExitCode {
+pub fn exit_on_error(
+    kind: ProcessKind,
+    body: impl FnOnce() -> Result<(), String>,
+) -> std::process::ExitCode {
     match body() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

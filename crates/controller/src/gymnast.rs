@@ -5,13 +5,29 @@
 //! * Collocated PFL (report eq. 3.5–3.7, with (3.5)'s `v2 d22 φ̈` read as `d22 v2`): from the
 //!   passive row, θ̈ = −(d12 v2 + h1 + ψ1 + f1)/d11, and τ = d21 θ̈ + d22 v2 + h2 + ψ2 + f2 gives
 //!   φ̈ = v2 exactly on the model ([`pfl_torque`], shared with the IWIP law).
-//! * Reference (eq. 3.8–3.9): φ_d = α(θ) atan(k θ̇) (report: k = 1; `atan_gain_s`), v2 = Kp(φ_d − φ) − Kd φ̇ with the report's α
-//!   schedule. Departure: the report's literal law pumps energy without bound and the passive link
-//!   spins over the top with link 2 folded (CONTROL.md). Here α is additionally multiplied by
-//!   clamp((E_top − E)/`energy_band_j`, −1, 1): pumping fades as the total energy E approaches
-//!   that of the handstand E_top (and reverses above it), so link 2 straightens and the now rigid
-//!   pendulum, carrying almost exactly E_top, coasts up its homoclinic orbit into the capture
-//!   region. With φ held at 0 the motor does no work (τ φ̇ = 0), so the energy then stays put.
+//! * Reference (eq. 3.8–3.9): φ_d = α(θ) atan(k w) (report: w = θ̇, k = 1; `atan_gain_s`),
+//!   v2 = Kp(φ_d − φ) − Kd φ̇ with the report's α schedule. Departures (measured with
+//!   `tests/scenarios.rs`, board sensors, 12 starts):
+//!   - Energy shaping: the report's literal law pumps energy without bound and the passive link
+//!     spins over the top with link 2 folded (CONTROL.md). Here α is multiplied by
+//!     clamp((E_top + `energy_offset_j` − E)/`energy_band_j`, −1, 1): pumping fades as the total
+//!     energy E approaches that of the handstand E_top (and reverses above it), link 2
+//!     straightens, and the nearly rigid pendulum coasts up into the capture region.
+//!   - `reference_rate = "momentum"` (the shipped default): w = (d11 θ̇ + d12 φ̇)/d11, the
+//!     angular momentum of both links about the bar over d11. With w = θ̇ the reaction of
+//!     link 1 to link 2's own swing (θ̈ ∝ −d12 φ̈) feeds back into the reference, and from small
+//!     swings the loop settles into a mode where link 2 wags and the bar hardly moves: pumping
+//!     from ±0.3 rad/s took > 30 s (k = 1) or never happened (k ≥ 3, the colleague's "larger
+//!     atan gain stops pumping"). The momentum is changed by gravity only, never by the motor, so
+//!     the reference follows the real swing: E reaches E_top within ~3–5 s from any start we
+//!     tried, and with k = 3, band 2.5 J, offset 0.08 J every start balances in 6–11 s. Bands
+//!     ≤ 2 J overshoot (spin over the top) and ≥ 3 J take longer; offsets > 0.1 J at band 2 J
+//!     spin over. The report's law stays available with `reference_rate = "theta_dot"`.
+//!   - Optional (`energy_offset_step_j`, off by default): the aim adapts at turning points near
+//!     the top. Unmodelled friction (0.0025 N·m Coulomb + 0.0005 N·m·s viscous on the bar,
+//!     0.015 + 0.005 on the hip) leaves the fixed aim short of the capture box (no start
+//!     balances); a 0.02 J step recovers all 16 starts we swept in ≤ 16 s at that friction, but
+//!     costs 4 of 16 without friction, so it is not the default.
 //! * Balance: τ = −K x, x = [wrap(θ − π), φ, θ̇, φ̇], with K from LQR (Riccati solved by the
 //!   Hamiltonian sign method, checked against Newton–Kleinman in the tests) or from Ackermann's
 //!   formula at the report's poles.
@@ -24,6 +40,15 @@
 //!   [`GymnastController::capture_metric`], but it is far too conservative: the swing-up
 //!   approaches the top along directions where Kx nearly cancels, and the inscribed ellipsoid
 //!   never contained them. Release back to swing-up when |θ − π| > `release_theta_rad`.
+//! * State (`[controller.observer]`, not in the report): `"ekf"` (shipped) runs both laws and the
+//!   capture test on [`ModelObserver`], the full nonlinear model driven by the applied torque
+//!   (RMS rate errors during the swing-up with the board's sensors: 0.014 rad/s on θ̇ and
+//!   0.03 rad/s on φ̇, against ≥ 0.14 / 0.23 for the best kinematic estimator — see the
+//!   `observer_rate_errors_during_swing_up` test; with the kinematic rates most swing-ups
+//!   failed). The handover needs no care: balance continues on the same observer state.
+//!   `"linear"` is the colleague's [`BalanceObserver`] (balance only, restarted at each capture).
+//!   The torque the observer integrates is the controller's own duty-quantised request unless
+//!   [`GymnastController::set_applied`] reports what the supervisor really let through.
 //!
 //! Units: rad, rad/s, rad/s², N·m, J.
 
@@ -31,7 +56,8 @@ use nalgebra::{Matrix2, Matrix4, RowVector4, Vector2, Vector4};
 use rig_bus::msg::ControllerMode;
 use rig_model::calibration::wrap_pi;
 use rig_model::config::{
-    BalanceMethod, GymnastControllerConfig, ObserverKind, SwingUpConfig, SwitchConfig,
+    BalanceMethod, GymnastControllerConfig, ObserverKind, ReferenceRate, SwingUpConfig,
+    SwitchConfig,
 };
 use rig_model::{Gymnast, Plant};
 
@@ -249,6 +275,10 @@ pub struct GymnastController {
     motor: rig_model::calibration::MotorConfig,
     /// Torque applied since the last step (as `rig-io` quantises it), N·m.
     u_prev: f64,
+    /// Learnt addition to `energy_offset_j`, J.
+    offset_adapt: f64,
+    /// Previous swing-up sample's θ̇ (for turning points) and wrap(θ − π).
+    last_swing: Option<(f64, f64)>,
 }
 
 /// The observer the laws run on (`[controller.observer]`).
@@ -314,6 +344,8 @@ impl GymnastController {
             observer,
             motor: rig.motor,
             u_prev: 0.0,
+            offset_adapt: 0.0,
+            last_swing: None,
         })
     }
 
@@ -321,10 +353,20 @@ impl GymnastController {
     pub fn reset(&mut self) {
         self.mode = GymnastMode::SwingUp;
         self.u_prev = 0.0;
+        self.offset_adapt = 0.0;
+        self.last_swing = None;
         match &mut self.observer {
             Observer::None => {}
             Observer::Linear(o) => o.reset(),
             Observer::Ekf(o) => o.reset(),
+        }
+    }
+
+    /// Back to (or stay in) swing-up without touching the observer.
+    pub fn hold_swing_up(&mut self) {
+        self.mode = GymnastMode::SwingUp;
+        if let Observer::Linear(o) = &mut self.observer {
+            o.reset();
         }
     }
 
@@ -337,6 +379,11 @@ impl GymnastController {
         } else {
             0.0
         };
+    }
+
+    /// The torque the observer takes as applied since the last step, N·m.
+    pub fn applied_torque(&self) -> f64 {
+        self.u_prev
     }
 
     /// The observer in use.
@@ -408,19 +455,45 @@ impl GymnastController {
         let mut alpha = self.alpha(q[0]);
         if s.energy_band_j > 0.0 {
             let e = self.plant.energy(q, qd);
-            let lo = if std::env::var("NOREV").map_or(false, |v| v == "1") { 0.0 } else { -1.0 };
-            alpha *= ((self.e_top + s.energy_offset_j - e) / s.energy_band_j).clamp(lo, 1.0);
+            let off = s.energy_offset_j + self.offset_adapt;
+            alpha *= ((self.e_top + off - e) / s.energy_band_j).clamp(-1.0, 1.0);
         }
-        let w = if std::env::var("MOM").map_or(false, |v| v == "1") {
-            let d = self.plant.mass_matrix(q);
-            (d[(0, 0)] * qd[0] + d[(0, 1)] * qd[1]) / d[(0, 0)]
-        } else {
-            qd[0]
-        };
-        let sign: f64 = if std::env::var("NEG").map_or(false, |v| v == "1") { -1.0 } else { 1.0 };
-        let phi_d = sign * alpha * (s.atan_gain_s * w).atan();
+        let w = self.reference_rate(q, qd);
+        let phi_d = alpha * (s.atan_gain_s * w).atan();
         let v2 = s.kp * (phi_d - q[1]) - s.kd * qd[1];
         (pfl_torque(&self.plant, q, qd, v2), phi_d, v2, alpha)
+    }
+
+    /// Turning-point adaptation of the energy aim (`energy_offset_step_j` > 0): a swing that
+    /// turns back within 1 rad of the top raises the aim by one step, a pass over the top
+    /// lowers it; the learnt part stays within ±0.5 J and is forgotten on reset.
+    fn adapt_offset(&mut self, q: &Vector2<f64>, qd: &Vector2<f64>) {
+        let step = self.swing.energy_offset_step_j;
+        let xt = wrap_pi(q[0] - std::f64::consts::PI);
+        if let Some((td, xt_prev)) = self.last_swing {
+            if step > 0.0 {
+                let near = xt.abs() < 1.0;
+                if near && td * qd[0] < 0.0 {
+                    self.offset_adapt = (self.offset_adapt + step).min(0.5);
+                }
+                if xt.abs() < 0.5 && xt_prev.abs() < 0.5 && xt * xt_prev < 0.0 {
+                    self.offset_adapt = (self.offset_adapt - step).max(-0.5);
+                }
+            }
+        }
+        self.last_swing = Some((qd[0], xt));
+    }
+
+    /// The rate the arctan reference is shaped by, rad/s: θ̇ (the report) or the angular
+    /// momentum of both links about the bar per unit d11, (d11 θ̇ + d12 φ̇)/d11 (`"momentum"`).
+    pub fn reference_rate(&self, q: &Vector2<f64>, qd: &Vector2<f64>) -> f64 {
+        match self.swing.reference_rate {
+            ReferenceRate::ThetaDot => qd[0],
+            ReferenceRate::Momentum => {
+                let d = self.plant.mass_matrix(q);
+                (d[(0, 0)] * qd[0] + d[(0, 1)] * qd[1]) / d[(0, 0)]
+            }
+        }
     }
 
     /// One control step on the state (q rad, qd rad/s).
@@ -472,6 +545,7 @@ impl GymnastController {
                 }
             }
             GymnastMode::SwingUp => {
+                self.adapt_offset(q, qd);
                 let (tau, phi_d, v2, alpha) = self.swing_up(q, qd);
                 Output {
                     tau: tau.clamp(-self.tau_max, self.tau_max),

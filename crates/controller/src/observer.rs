@@ -130,11 +130,12 @@ impl<P: Plant> ModelObserver<P> {
         u_last: f64,
     ) -> Vector4<f64> {
         let dt = t - self.last_t;
-        if !self.active || !(dt > 0.0 && dt <= MAX_STEP_S) || !self.x.iter().all(|v| v.is_finite())
-        {
+        let usable = dt > 0.0 && dt <= MAX_STEP_S && self.x.iter().all(|v| v.is_finite());
+        if !(self.active && usable) {
             self.x = Vector4::new(y[0], y[1], seed_rates[0], seed_rates[1]);
             // Rates from the estimator are rough: a wide prior on them.
-            self.p = Matrix4::from_diagonal(&Vector4::new(self.r[(0, 0)], self.r[(1, 1)], 1.0, 1.0));
+            self.p =
+                Matrix4::from_diagonal(&Vector4::new(self.r[(0, 0)], self.r[(1, 1)], 1.0, 1.0));
             self.active = true;
             self.last_t = t;
             self.u_older = u_last;

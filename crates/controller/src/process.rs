@@ -1,11 +1,18 @@
 //! The `rig-controller` process: wakes on each state estimate, runs
 //! [`crate::Controller::step`], publishes `rig/command`.
+//!
+//! It also reads `rig/actuation` (what the supervisor let through: limited, zero when disarmed)
+//! before each step: when the newest actuation is for the frame of the previous command, it is
+//! handed to [`crate::Controller::applied`], so the observer integrates the torque the motor
+//! really got and a disarm puts the law back to its start. If that frame's actuation has not
+//! come (late or missed), the controller keeps its own quantised request as the input, unless
+//! the last actuation seen said disarmed.
 
 use crate::Controller;
 use core::time::Duration;
 use rig_bus::heartbeat::HeartbeatSender;
 use rig_bus::latency::{LatencyRecorder, LatencyReporter};
-use rig_bus::msg::{Command, ProcessKind, State};
+use rig_bus::msg::{Actuation, Command, ProcessKind, State};
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{start, CommonArgs};
@@ -31,6 +38,20 @@ fn load_rig(common: &CommonArgs) -> Result<RigFile, String> {
     }
 }
 
+/// What to hand to [`Controller::applied`] before the step after the command for frame
+/// `last_seq`, given the newest actuation seen: (τ N·m, armed). None: no news, keep the
+/// controller's own request.
+pub fn feed_actuation(newest: Option<&Actuation>, last_seq: u64) -> Option<(f64, bool)> {
+    let a = newest?;
+    if last_seq != 0 && a.stamp.seq == last_seq {
+        Some((a.tau, a.armed != 0))
+    } else if a.armed == 0 {
+        Some((0.0, false))
+    } else {
+        None
+    }
+}
+
 pub fn run(args: Args) -> Result<(), String> {
     let rig = load_rig(&args.common)?;
     let mut controller = Controller::from_rig(&rig)?;
@@ -42,7 +63,9 @@ pub fn run(args: Args) -> Result<(), String> {
     let s = start(ProcessKind::Controller, &args.common, &rt)?;
     let e = |e: rig_bus::BusError| e.to_string();
     let states = s.bus.subscriber::<State>(4).map_err(e)?;
+    let actuations = s.bus.subscriber::<Actuation>(4).map_err(e)?;
     let commands = s.bus.publisher::<Command>().map_err(e)?;
+    let mut last_actuation: Option<Actuation> = None;
     let mut heartbeat = HeartbeatSender::new(&s.bus, ProcessKind::Controller).map_err(e)?;
     let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Controller).map_err(e)?;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
@@ -60,6 +83,12 @@ pub fn run(args: Args) -> Result<(), String> {
             if let Some(state) = states.latest() {
                 if state.stamp.seq <= last_seq {
                     controller.reset();
+                }
+                if let Some(a) = actuations.latest() {
+                    last_actuation = Some(a);
+                }
+                if let Some(a) = feed_actuation(last_actuation.as_ref(), last_seq) {
+                    controller.applied(a.0, a.1);
                 }
                 let command = controller.step(&state);
                 commands.send(&command).map_err(e)?;

@@ -203,3 +203,180 @@ fn mismatched_rig_is_an_error() {
     g.controller = RigFile::default_iwip().controller;
     assert!(Controller::from_rig(&g).is_err());
 }
+
+fn gymnast_of(c: &Controller) -> &gymnast::GymnastController {
+    match &c.law {
+        Law::Gymnast(g) => g,
+        Law::Iwip(_) => panic!("not a gymnast"),
+    }
+}
+
+fn state_at(seq: u64, t: f64, q: [f64; 2], qd: [f64; 2]) -> State {
+    State {
+        stamp: rig_bus::msg::Stamp {
+            seq,
+            t_rx_ns: (t * 1e9) as u64,
+        },
+        t_board_s: t,
+        theta: q[0],
+        phi: q[1],
+        theta_dot: qd[0],
+        phi_dot: qd[1],
+        valid: 1,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn applied_torque_is_quantised_like_rig_io_and_replaces_the_request() {
+    let rig = gymnast_rig();
+    let mut c = Controller::from_rig(&rig).unwrap();
+    let cmd = c.step(&state_at(1, 0.0, [0.2, 0.0], [0.5, 0.0]));
+    let own = rig
+        .motor
+        .command_to_torque(rig.motor.torque_to_command(cmd.tau_request));
+    assert_eq!(gymnast_of(&c).applied_torque(), own);
+    // The supervisor let 1.234 N·m through: rig-io sends duty 16 % → 1.22336 N·m.
+    c.applied(1.234, true);
+    let q = rig
+        .motor
+        .command_to_torque(rig.motor.torque_to_command(1.234));
+    assert!((q - 0.16 * rig.motor.stall_torque_nm).abs() < 1e-12);
+    assert_eq!(gymnast_of(&c).applied_torque(), q);
+    // Beyond the limit (cannot happen after the supervisor, but rig-io clamps too).
+    c.applied(100.0, true);
+    assert_eq!(
+        gymnast_of(&c).applied_torque(),
+        rig.motor
+            .command_to_torque(rig.motor.torque_to_command(rig.safety.torque_limit_nm))
+    );
+    c.applied(f64::NAN, true);
+    assert_eq!(gymnast_of(&c).applied_torque(), 0.0);
+    assert_eq!(c.armed(), Some(true));
+}
+
+#[test]
+fn disarm_puts_the_gymnast_back_to_swing_up_with_a_fresh_observer() {
+    let rig = gymnast_rig();
+    let mut c = Controller::from_rig(&rig).unwrap();
+    // Near the handstand and still: captured at once.
+    let mut t = 0.0;
+    let cmd = c.step(&state_at(
+        1,
+        t,
+        [std::f64::consts::PI + 0.005, 0.0],
+        [0.0, 0.0],
+    ));
+    c.applied(cmd.tau_request, true);
+    t += 0.004;
+    assert_eq!(gymnast_of(&c).mode(), gymnast::GymnastMode::Balance);
+    let gymnast::Observer::Ekf(o) = gymnast_of(&c).observer() else {
+        panic!("the shipped rig runs the EKF")
+    };
+    assert!(o.is_active());
+    c.applied(0.0, false);
+    assert_eq!(gymnast_of(&c).mode(), gymnast::GymnastMode::SwingUp);
+    assert_eq!(gymnast_of(&c).applied_torque(), 0.0);
+    let gymnast::Observer::Ekf(o) = gymnast_of(&c).observer() else {
+        panic!()
+    };
+    assert!(!o.is_active(), "observer restarted");
+    // While disarmed it stays in swing-up (the supervisor zeroes the torque) but the observer
+    // runs on τ = 0 from the next state on, and is not restarted again.
+    for k in 1..10 {
+        c.step(&state_at(k + 1, t, [0.1, 0.0], [0.0, 0.0]));
+        c.applied(2.0, false);
+        assert_eq!(gymnast_of(&c).applied_torque(), 0.0);
+        assert_eq!(gymnast_of(&c).mode(), gymnast::GymnastMode::SwingUp);
+        t += 0.004;
+    }
+    let gymnast::Observer::Ekf(o) = gymnast_of(&c).observer() else {
+        panic!()
+    };
+    assert!(o.is_active());
+    assert_eq!(c.armed(), Some(false));
+}
+
+#[test]
+fn disarm_resets_rise() {
+    let rig = RigFile::default_iwip();
+    let mut c = Controller::from_rig(&rig).unwrap();
+    let mut t = 0.0;
+    for k in 0..50 {
+        c.step(&state_at(k + 1, t, [0.1, 0.0], [0.2, 0.0]));
+        t += 0.004;
+    }
+    let cmd = c.step(&state_at(51, t, [0.1, 0.0], [0.2, 0.0]));
+    assert!(cmd.signals[2] != 0.0, "nu integrated");
+    c.applied(0.0, false);
+    let cmd = c.step(&state_at(52, t + 0.004, [0.1, 0.0], [0.2, 0.0]));
+    // Fresh start: ν = 0 and μ = (ks + 1)(e2 − e2(0)) = 0.
+    assert_eq!((cmd.signals[2], cmd.signals[3]), (0.0, 0.0));
+}
+
+#[test]
+fn process_feeds_the_actuation_of_the_previous_frame_only() {
+    use crate::process::feed_actuation;
+    use rig_bus::msg::Actuation;
+    let a = |seq, tau, armed| Actuation {
+        stamp: rig_bus::msg::Stamp { seq, t_rx_ns: 0 },
+        tau,
+        armed,
+        ..Default::default()
+    };
+    assert_eq!(feed_actuation(None, 5), None);
+    assert_eq!(feed_actuation(Some(&a(5, 1.5, 1)), 5), Some((1.5, true)));
+    // Older frame: no news while armed; still disarmed otherwise.
+    assert_eq!(feed_actuation(Some(&a(4, 1.5, 1)), 5), None);
+    assert_eq!(feed_actuation(Some(&a(4, 0.0, 0)), 5), Some((0.0, false)));
+    assert_eq!(feed_actuation(Some(&a(5, 0.0, 0)), 5), Some((0.0, false)));
+}
+
+#[test]
+fn model_observer_tracks_the_rates_from_quantised_angles() {
+    use crate::observer::ModelObserver;
+    use rig_model::sim::{rk4_step, State as SimState};
+    let plant = Gymnast::new(rig_model::GymnastParams::default());
+    let period = 0.004;
+    let delay = 0.0015;
+    let mut obs = ModelObserver::new(plant, period, [0.05, 0.05], [0.0009, 0.002], delay, 4);
+    let mut x = SimState::new(Vector2::new(1.0, -0.5), Vector2::new(0.0, 2.0));
+    let q_th = std::f64::consts::TAU / 4096.0;
+    let q_ph = std::f64::consts::TAU / 896.0;
+    let (mut u_prev, mut u_older) = (0.0, 0.0);
+    let mut worst: [f64; 2] = [0.0, 0.0];
+    for k in 0..1000 {
+        let t = k as f64 * period;
+        let y = Vector2::new(
+            (x.q[0] / q_th).round() * q_th,
+            (x.q[1] / q_ph).round() * q_ph,
+        );
+        // Rates seeded badly on purpose.
+        let est = obs.update(t, &y, &Vector2::new(0.0, 0.0), u_prev);
+        if k > 50 {
+            worst[0] = worst[0].max((est[2] - x.qd[0]).abs());
+            worst[1] = worst[1].max((est[3] - x.qd[1]).abs());
+        }
+        // A torque that varies every frame, applied after the delay.
+        let u = 1.5 * (3.0 * t).sin() + if k % 2 == 0 { 0.3 } else { -0.3 };
+        let h = delay / 4.0;
+        for _ in 0..4 {
+            x = rk4_step(&plant, &x, u_prev, 0.0, h);
+        }
+        let h = (period - delay) / 8.0;
+        for _ in 0..8 {
+            x = rk4_step(&plant, &x, u, 0.0, h);
+        }
+        u_older = u_prev;
+        u_prev = u;
+    }
+    let _ = u_older;
+    assert!(
+        worst[0] < 0.05 && worst[1] < 0.2,
+        "worst rate errors {worst:?}"
+    );
+    // A gap restarts it from the measurement.
+    let y = Vector2::new(0.3, 0.1);
+    let est = obs.update(10.0, &y, &Vector2::new(0.7, -0.2), 0.0);
+    assert_eq!([est[0], est[1], est[2], est[3]], [0.3, 0.1, 0.7, -0.2]);
+}

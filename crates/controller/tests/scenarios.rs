@@ -39,27 +39,38 @@ fn gymnast_balance_from_the_capture_box() {
             os * 100.0,
             tr.max_abs_tau()
         );
-        let tb = run(&rig, &Options::board(&rig, balance_start(), 10.0)).unwrap();
-        let dev = tb
-            .samples
-            .iter()
-            .filter(|s| s.t > 1.5)
-            .map(|s| (s.truth.q[0] - PI).abs())
-            .fold(0.0, f64::max);
-        let devp = tb
-            .samples
-            .iter()
-            .filter(|s| s.t > 1.5)
-            .map(|s| s.truth.q[1].abs())
-            .fold(0.0, f64::max);
-        println!(
-            "{m:?} board sensors: after 1.5 s |theta - pi| <= {:.2} deg, |phi| <= {:.2} deg, max |tau| {:.2} N*m",
-            dev.to_degrees(),
-            devp.to_degrees(),
-            tb.max_abs_tau_after(1.5)
-        );
-        assert!(dev < 3f64.to_radians(), "{m:?}");
-        assert!(tb.max_abs_tau() < rig.safety.torque_limit_nm - 0.5, "{m:?}");
+        // Board sensors (quantised, integer duty, 1.5 ms actuation delay) with each observer.
+        for kind in [ObserverKind::Ekf, ObserverKind::Linear] {
+            let mut rig = rig.clone();
+            if let ControllerConfig::Gymnast(c) = &mut rig.controller {
+                c.observer.kind = kind;
+            }
+            let tb = run(&rig, &Options::board(&rig, balance_start(), 10.0)).unwrap();
+            let dev = tb
+                .samples
+                .iter()
+                .filter(|s| s.t > 1.5)
+                .map(|s| (s.truth.q[0] - PI).abs())
+                .fold(0.0, f64::max);
+            let devp = tb
+                .samples
+                .iter()
+                .filter(|s| s.t > 1.5)
+                .map(|s| s.truth.q[1].abs())
+                .fold(0.0, f64::max);
+            println!(
+                "{m:?} board sensors, {kind:?} observer: after 1.5 s |theta - pi| <= {:.2} deg, |phi| <= {:.2} deg, max |tau| {:.2} N*m (after 1.5 s {:.2})",
+                dev.to_degrees(),
+                devp.to_degrees(),
+                tb.max_abs_tau(),
+                tb.max_abs_tau_after(1.5)
+            );
+            assert!(dev < 3f64.to_radians(), "{m:?} {kind:?}");
+            assert!(
+                tb.max_abs_tau() < rig.safety.torque_limit_nm - 0.5,
+                "{m:?} {kind:?}"
+            );
+        }
         match m {
             BalanceMethod::Lqr => assert!(os <= 0.10 && ts <= 1.0, "LQR {os} {ts}"),
             // The report's poles overshoot more than 10 % on this model (CONTROL.md).
@@ -137,26 +148,261 @@ fn closed_loop_is_deterministic() {
         .all(|(x, y)| x.tau == y.tau && x.truth == y.truth));
 }
 
-/// The swing-up does not yet meet the target for every push (see the report); this prints the
-/// time to balance for each. `cargo test -- --ignored --nocapture`.
+/// The initial conditions of the swing-up target: 8 pushes θ̇0 = ±{0.3, 0.5, 0.8, 1.0} rad/s
+/// from hanging, and 4 small offsets θ0 (with or without a push). (θ0 rad, θ̇0 rad/s).
+const SWING_UP_STARTS: [(f64, f64); 12] = [
+    (0.0, 0.3),
+    (0.0, -0.3),
+    (0.0, 0.5),
+    (0.0, -0.5),
+    (0.0, 0.8),
+    (0.0, -0.8),
+    (0.0, 1.0),
+    (0.0, -1.0),
+    (0.1, 0.0),
+    (-0.15, 0.0),
+    (0.05, 0.2),
+    (-0.2, -0.4),
+];
+
+/// Time to balance (s, None if never or not held to the end) and max |τ| (N·m) of one swing-up.
+fn swing_up(rig: &RigFile, opts: &Options) -> (Option<f64>, f64) {
+    let tr = run(rig, opts).unwrap();
+    // Balanced: within 0.1 rad of the handstand, |φ| < 0.2 rad, in balance mode, for 20 s and
+    // to the end of the run.
+    (tr.gymnast_time_to_balance(0.1, 0.2, 20.0), tr.max_abs_tau())
+}
+
+fn hanging(theta0: f64, theta_dot0: f64) -> State {
+    State::new(Vector2::new(theta0, 0.0), Vector2::new(theta_dot0, 0.0))
+}
+
+/// The target: from every start, with the board's quantised sensors, integer duty, 250 Hz and
+/// a 1.5 ms actuation delay, balanced well within 30 s (asserted: 15 s) and held for 20 s,
+/// |τ| ≤ 3.823 N·m throughout.
 #[test]
-#[ignore]
 fn gymnast_swing_up_from_small_pushes() {
     let rig = RigFile::default_gymnast();
-    for board in [false, true] {
-        for td in [0.3, -0.3, 0.5, -0.5, 0.8, -0.8, 1.0, -1.0] {
-            let x0 = State::new(Vector2::zeros(), Vector2::new(td, 0.0));
-            let opts = if board {
-                Options::board(&rig, x0, 55.0)
+    let limit = rig.safety.torque_limit_nm;
+    let mut worst: f64 = 0.0;
+    for (th, td) in SWING_UP_STARTS {
+        let opts = Options::board(&rig, hanging(th, td), 36.0);
+        assert!(opts.quantise_duty && opts.actuation_delay_s >= 0.0015);
+        let (t, tau) = swing_up(&rig, &opts);
+        println!(
+            "swing-up, board sensors, theta0 = {th:+.2} rad, theta_dot0 = {td:+.1} rad/s: balanced from {} s, max |tau| {tau:.3} N*m",
+            t.map_or("never".into(), |t| format!("{t:.2}"))
+        );
+        let t = t.unwrap_or_else(|| panic!("theta0 {th}, theta_dot0 {td}: not balanced"));
+        assert!(t <= 15.0, "theta0 {th}, theta_dot0 {td}: {t} s");
+        assert!(
+            tau <= limit + 1e-9,
+            "theta0 {th}, theta_dot0 {td}: {tau} N*m"
+        );
+        worst = worst.max(t);
+    }
+    println!("  worst {worst:.2} s");
+}
+
+/// Wider sweep (≈ 11 s in the dev profile): ideal sensors, other noise seeds, more starts
+/// (θ̇0 = 0.1, 2, −3 rad/s, θ0 = 0.3 rad), ±5 % model errors — all asserted within 20 s — and,
+/// printed only (not met yet), unmodelled friction with and without the adaptive energy aim.
+#[test]
+fn gymnast_swing_up_sweep() {
+    let rig = RigFile::default_gymnast();
+    let limit = rig.safety.torque_limit_nm;
+    let mut adaptive = rig.clone();
+    if let ControllerConfig::Gymnast(c) = &mut adaptive.controller {
+        c.swing_up.energy_offset_step_j = 0.02;
+    }
+    let mut ideal_rig = rig.clone();
+    if let ControllerConfig::Gymnast(c) = &mut ideal_rig.controller {
+        c.observer.kind = ObserverKind::None;
+    }
+    let mut starts = SWING_UP_STARTS.to_vec();
+    starts.extend([(0.0, 0.1), (0.0, 2.0), (0.0, -3.0), (0.3, 0.0)]);
+    let gp = match rig.plant {
+        rig_model::config::PlantConfig::Gymnast(p) => p,
+        _ => unreachable!(),
+    };
+    let with = |f: &dyn Fn(&mut rig_model::GymnastParams)| {
+        let mut p = gp;
+        f(&mut p);
+        Some(rig_model::AnyPlant::Gymnast(rig_model::Gymnast::new(p)))
+    };
+    let friction = with(&|p| {
+        p.friction.passive_viscous_nm_s = 0.0005;
+        p.friction.passive_coulomb_nm = 0.0025;
+        p.friction.active_viscous_nm_s = 0.005;
+        p.friction.active_coulomb_nm = 0.015;
+    });
+    type Case = (&'static str, bool, u64, Option<rig_model::AnyPlant>, bool);
+    let cases: Vec<Case> = vec![
+        ("ideal sensors", true, 0, None, true),
+        ("board, seed 2", false, 2, None, true),
+        ("board, seed 3", false, 3, None, true),
+        ("board, seed 4", false, 4, None, true),
+        (
+            "board, m2 and I_A +5 %",
+            false,
+            1,
+            with(&|p| {
+                p.link2_mass_kg *= 1.05;
+                p.link1_inertia_kg_m2 *= 1.05;
+            }),
+            true,
+        ),
+        (
+            "board, m2 and I_A -5 %",
+            false,
+            1,
+            with(&|p| {
+                p.link2_mass_kg *= 0.95;
+                p.link1_inertia_kg_m2 *= 0.95;
+            }),
+            true,
+        ),
+        (
+            "board, unmodelled friction",
+            false,
+            1,
+            friction.clone(),
+            false,
+        ),
+        (
+            "board, unmodelled friction, energy_offset_step_j = 0.02",
+            false,
+            1,
+            friction,
+            false,
+        ),
+    ];
+    for (name, ideal, seed, plant, must) in cases {
+        let mut times = Vec::new();
+        for &(th, td) in &starts {
+            let mut opts = if ideal {
+                Options::ideal(hanging(th, td), 40.0)
             } else {
-                Options::ideal(x0, 55.0)
+                Options::board(&rig, hanging(th, td), 40.0)
             };
-            let tr = run(&rig, &opts).unwrap();
-            let t = tr.gymnast_time_to_balance(0.1, 0.2, 20.0);
-            println!(
-                "swing-up board={board} theta_dot0 = {td:+.1} rad/s: balanced from {t:?} s, max |tau| {:.2} N*m",
-                tr.max_abs_tau()
-            );
+            opts.seed = seed;
+            opts.plant = plant.clone();
+            let r = if ideal {
+                &ideal_rig
+            } else if name.contains("step") {
+                &adaptive
+            } else {
+                &rig
+            };
+            let (t, tau) = swing_up(r, &opts);
+            assert!(tau <= limit + 1e-9);
+            if must {
+                assert!(t.is_some_and(|t| t <= 20.0), "{name}: {th} {td}: {t:?}");
+            }
+            times.push(t);
         }
+        let fmt: Vec<String> = times
+            .iter()
+            .map(|t| t.map_or("-".into(), |t| format!("{t:.1}")))
+            .collect();
+        println!("{name}: {}", fmt.join(" "));
+    }
+}
+
+/// Rate errors during the swing-up (board sensors): the controller's full-model observer
+/// against the estimator's kinematic choices, on the same measurements and applied torques.
+#[test]
+fn observer_rate_errors_during_swing_up() {
+    use rig_controller::observer::ModelObserver;
+    use rig_estimator::Estimator;
+    use rig_model::config::{EstimatorConfig, KalmanModel};
+    let rig = RigFile::default_gymnast();
+    let tr = run(&rig, &Options::board(&rig, hanging(0.0, 0.5), 8.0)).unwrap();
+    let k = rig.estimator.kalman;
+    let c = rig.gymnast_controller().unwrap().observer;
+    let mut ekf = ModelObserver::new(
+        rig_model::Gymnast::new(match rig.plant {
+            rig_model::config::PlantConfig::Gymnast(p) => p,
+            _ => unreachable!(),
+        }),
+        rig.link.period_s(),
+        [c.passive_torque_std_nm, c.active_torque_std_nm],
+        [k.passive_meas_std_rad, k.active_meas_std_rad],
+        c.actuation_delay_s,
+        c.substeps,
+    );
+    let kinds: Vec<(&str, EstimatorConfig)> = {
+        let e = rig.estimator;
+        let mut kal = e;
+        kal.kind = EstimatorKind::Kalman;
+        kal.kalman.model = KalmanModel::ConstantAcceleration;
+        let mut lev = e;
+        lev.kind = EstimatorKind::Levant;
+        vec![
+            ("backward3 + 20 Hz low-pass", e),
+            ("kinematic Kalman (const. accel.)", kal),
+            ("Levant", lev),
+        ]
+    };
+    let mut ests: Vec<Estimator> = kinds
+        .iter()
+        .map(|(_, e)| {
+            let mut r = rig.clone();
+            r.estimator = *e;
+            Estimator::from_rig(&r).unwrap()
+        })
+        .collect();
+    let mut err = vec![[0.0f64; 2]; kinds.len() + 1];
+    let mut n = 0.0;
+    let mut u_last = 0.0;
+    for (i, s) in tr.samples.iter().enumerate() {
+        // The measurement the estimator saw (its angles pass through unchanged).
+        let m = rig_bus::msg::Measurement {
+            stamp: s.est.stamp,
+            t_board_s: s.t,
+            theta: rig_model::calibration::wrap_pi(s.est.theta),
+            phi: s.est.phi,
+            flags: if i == 0 {
+                rig_bus::msg::measurement_flags::FIRST
+            } else {
+                0
+            },
+            ..Default::default()
+        };
+        let y = Vector2::new(s.est.theta, s.est.phi);
+        let x = ekf.update(
+            s.t,
+            &y,
+            &Vector2::new(s.est.theta_dot, s.est.phi_dot),
+            u_last,
+        );
+        u_last = s.tau;
+        let mut rates = vec![[x[2], x[3]]];
+        for e in ests.iter_mut() {
+            let st = e.step(&m);
+            rates.push([st.theta_dot, st.phi_dot]);
+        }
+        if s.t < 0.5 || s.mode != rig_bus::msg::ControllerMode::SwingUp as u8 {
+            continue;
+        }
+        n += 1.0;
+        for (j, r) in rates.iter().enumerate() {
+            err[j][0] += (r[0] - s.truth.qd[0]).powi(2);
+            err[j][1] += (r[1] - s.truth.qd[1]).powi(2);
+        }
+    }
+    let rms: Vec<[f64; 2]> = err
+        .iter()
+        .map(|e| [(e[0] / n).sqrt(), (e[1] / n).sqrt()])
+        .collect();
+    println!(
+        "swing-up rate errors (RMS, rad/s) [theta-dot, phi-dot]: full-model EKF {:.3} {:.3}",
+        rms[0][0], rms[0][1]
+    );
+    for (j, (name, _)) in kinds.iter().enumerate() {
+        println!("  {name}: {:.3} {:.3}", rms[j + 1][0], rms[j + 1][1]);
+    }
+    for r in &rms[1..] {
+        assert!(rms[0][0] < 0.5 * r[0] && rms[0][1] < 0.5 * r[1], "{rms:?}");
     }
 }

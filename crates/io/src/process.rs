@@ -59,6 +59,12 @@ pub struct Args {
     /// List the serial ports the system knows and exit.
     #[arg(long)]
     pub list_ports: bool,
+    /// Simulator lock-step only (`rig scenario`): wait up to this long for each frame's
+    /// actuation, and for the board, instead of the rig file's real-time deadlines. The
+    /// simulated plant waits for the answer, so a host stall must not become a zero-duty
+    /// frame. Never use it with a real board.
+    #[arg(long, value_name = "MS")]
+    pub lockstep_deadline_ms: Option<u32>,
     #[command(flatten)]
     pub common: CommonArgs,
 }
@@ -277,7 +283,12 @@ pub fn run(args: Args) -> Result<(), String> {
         return Ok(());
     }
     let rig = load_rig(&args.common)?;
-    let params = LinkParams::from_rig(&rig)?;
+    let mut params = LinkParams::from_rig(&rig)?;
+    if let Some(ms) = args.lockstep_deadline_ms {
+        params.deadline_ns = u64::from(ms.max(1)) * 1_000_000;
+        params.silent_ns = params.silent_ns.max(params.deadline_ns * 2);
+        eprintln!("rig-io: lock-step deadlines: {ms} ms per frame (simulator only)");
+    }
     let rt = RealtimeRequest::new(
         rig.realtime.priority_for(ProcessName::Io),
         &rig.realtime.cpu_affinity,
@@ -297,6 +308,7 @@ pub fn run(args: Args) -> Result<(), String> {
     }
     let actuations = s.bus.subscriber::<Actuation>(4).map_err(e)?;
     let mut heartbeat = HeartbeatSender::new(&s.bus, ProcessKind::Io).map_err(e)?;
+    heartbeat.set_period_ms(rig.timing.heartbeat_period_ms);
     let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Io).map_err(e)?;
     let mut io = Io {
         link: Link::new(params),

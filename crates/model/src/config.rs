@@ -402,6 +402,28 @@ pub struct SwingUpConfig {
     /// from small swings on, so small initial pushes swing up sooner.
     #[serde(default = "default_atan_gain")]
     pub atan_gain_s: f64,
+    /// What shapes the reference (not in the report's default): `"theta_dot"` (θ̇, the
+    /// report) or `"momentum"` — (d11 θ̇ + d12 φ̇)/d11, the angular momentum of both links about
+    /// the bar divided by d11. It equals θ̇ while link 2 is still, but the motor cannot change it
+    /// (only gravity does), so link 2's own swing does not feed back into its reference.
+    #[serde(default)]
+    pub reference_rate: ReferenceRate,
+    /// Experimental, off by default: adapt the energy aim at each turning point near the top
+    /// (up when a swing turns back within 1 rad of the handstand, down when it passes over), to
+    /// make up for unmodelled friction; 0 disables, J per turning point.
+    #[serde(default)]
+    pub energy_offset_step_j: f64,
+}
+
+/// The rate in the swing-up reference φ_d = α atan(k w).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReferenceRate {
+    /// w = θ̇ (report eq. 3.8).
+    #[default]
+    ThetaDot,
+    /// w = (d11 θ̇ + d12 φ̇)/d11.
+    Momentum,
 }
 
 fn default_atan_gain() -> f64 {
@@ -557,6 +579,8 @@ pub struct IwipControllerConfig {
 /// `[controller]`: control-law gains of the rig's kind.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(untagged)]
+// Built once at start; boxing the gymnast's variant would only complicate every match.
+#[allow(clippy::large_enum_variant)]
 pub enum ControllerConfig {
     /// Gymnast swing-up + balance.
     Gymnast(GymnastControllerConfig),
@@ -1309,10 +1333,31 @@ impl RigFile {
                 );
                 v.urange("controller.observer.substeps", o.substeps as u64, 1, 100);
                 let w = &c.switching;
-                v.range("controller.switching.capture_level", w.capture_level, 0.0, 1.0);
-                v.range("controller.swing_up.energy_band_j", s.energy_band_j, 0.0, 1e3);
-                v.range("controller.swing_up.energy_offset_j", s.energy_offset_j, -1e3, 1e3);
+                v.range(
+                    "controller.switching.capture_level",
+                    w.capture_level,
+                    0.0,
+                    1.0,
+                );
+                v.range(
+                    "controller.swing_up.energy_band_j",
+                    s.energy_band_j,
+                    0.0,
+                    1e3,
+                );
+                v.range(
+                    "controller.swing_up.energy_offset_j",
+                    s.energy_offset_j,
+                    -1e3,
+                    1e3,
+                );
                 v.pos_max("controller.swing_up.atan_gain_s", s.atan_gain_s, 1e3);
+                v.range(
+                    "controller.swing_up.energy_offset_step_j",
+                    s.energy_offset_step_j,
+                    0.0,
+                    0.5,
+                );
                 v.pos_max(
                     "controller.switching.capture_theta_rad",
                     w.capture_theta_rad,

@@ -239,7 +239,10 @@ impl Supervisor {
             }
         }
         self.pending = Some(m.stamp);
-        self.pending_deadline_ns = m.stamp.t_rx_ns.saturating_add(self.limits.command_deadline_ns);
+        self.pending_deadline_ns = m
+            .stamp
+            .t_rx_ns
+            .saturating_add(self.limits.command_deadline_ns);
     }
 
     pub fn on_state(&mut self, s: &State, now: u64) {
@@ -311,9 +314,7 @@ impl Supervisor {
             self.out_actuation = Some(self.actuation(pending, 0.0, reason::NO_COMMAND));
         }
         if self.consecutive_misses >= self.limits.max_consecutive_misses {
-            let state_has_frame = self
-                .last_state
-                .is_some_and(|s| s.stamp.seq >= pending.seq);
+            let state_has_frame = self.last_state.is_some_and(|s| s.stamp.seq >= pending.seq);
             let (why, who) = if state_has_frame {
                 (reason::CONTROLLER_LOST, "controller")
             } else {
@@ -343,7 +344,12 @@ impl Supervisor {
             )
             && self.arm_refusal(now).is_none()
         {
-            self.transition(now, arm_state::ARMED, reason::AUTO_REARM, "conditions restored");
+            self.transition(
+                now,
+                arm_state::ARMED,
+                reason::AUTO_REARM,
+                "conditions restored",
+            );
         }
     }
 
@@ -355,7 +361,10 @@ impl Supervisor {
             Some(m) => {
                 return Some((
                     reason::STALE_MEASUREMENT,
-                    format!("newest measurement {:.1} ms old", age(m.stamp.t_rx_ns) as f64 / 1e6),
+                    format!(
+                        "newest measurement {:.1} ms old",
+                        age(m.stamp.t_rx_ns) as f64 / 1e6
+                    ),
                 ))
             }
             None => return Some((reason::STALE_MEASUREMENT, "no measurement yet".into())),
@@ -365,7 +374,10 @@ impl Supervisor {
             Some(s) => {
                 return Some((
                     reason::STALE_STATE,
-                    format!("newest state {:.1} ms old", age(s.stamp.t_rx_ns) as f64 / 1e6),
+                    format!(
+                        "newest state {:.1} ms old",
+                        age(s.stamp.t_rx_ns) as f64 / 1e6
+                    ),
                 ))
             }
             None => return Some((reason::STALE_STATE, "no state yet".into())),
@@ -402,7 +414,10 @@ impl Supervisor {
         if self.consecutive_misses > 0 {
             return Some((
                 reason::CONTROLLER_LOST,
-                format!("no command for the last {} frame(s)", self.consecutive_misses),
+                format!(
+                    "no command for the last {} frame(s)",
+                    self.consecutive_misses
+                ),
             ));
         }
         let s = self.last_state?;
@@ -441,7 +456,11 @@ impl Supervisor {
         let mut answer = match req.request {
             operator::ARM => {
                 if self.state == arm_state::ESTOPPED {
-                    self.refusal(now, reason::ESTOP, "e-stop is latched: power-cycle the board")
+                    self.refusal(
+                        now,
+                        reason::ESTOP,
+                        "e-stop is latched: power-cycle the board",
+                    )
                 } else if self.state == arm_state::ARMED {
                     self.event(now, self.state, reason::ALREADY, "")
                 } else if let Some((why, detail)) = self.arm_refusal(now) {

@@ -15,14 +15,24 @@ use rig_model::config::ProcessName;
 use rig_model::RigFile;
 
 #[derive(Debug, clap::Parser)]
-#[command(name = "rig-supervisor", version, about = "Arm/disarm, torque limit, liveness, e-stop")]
+#[command(
+    name = "rig-supervisor",
+    version,
+    about = "Arm/disarm, torque limit, liveness, e-stop"
+)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,
+    /// Simulator lock-step only (`rig scenario`): wait up to this long for each frame's
+    /// command instead of the real-time deadline, since the simulated plant waits for the
+    /// answer. Never use it with a real board.
+    #[arg(long, value_name = "MS")]
+    pub lockstep_deadline_ms: Option<u32>,
 }
 
-/// Housekeeping period (staleness and liveness checks when nothing else wakes us).
-const HOUSEKEEPING_NS: u64 = 2_000_000;
+/// Housekeeping period (staleness and liveness checks when nothing else wakes us); frames
+/// wake us every period anyway while the stack runs.
+const HOUSEKEEPING_NS: u64 = 4_000_000;
 
 pub fn run(args: Args) -> Result<(), String> {
     let rig = match &args.common.rig {
@@ -48,16 +58,19 @@ pub fn run(args: Args) -> Result<(), String> {
     let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Supervisor).map_err(e)?;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("supervisor", deadline_ns);
-    let mut sup = Supervisor::new(Limits::from_rig(&rig));
+    let mut limits = Limits::from_rig(&rig);
+    if let Some(ms) = args.lockstep_deadline_ms {
+        // rig-io gets the same flag and waits a little longer than we do.
+        limits.command_deadline_ns = u64::from(ms.max(1)) * 800_000;
+        eprintln!("rig-supervisor: lock-step deadlines: {ms} ms per frame (simulator only)");
+    }
+    let mut sup = Supervisor::new(limits);
     // Old operator requests queued before we started are not for us.
     operators.latest();
-    let fds = [
-        commands.fd(),
-        measurements.fd(),
-        states.fd(),
-        operators.fd(),
-        heartbeats.fd(),
-    ];
+    // States and heartbeats are read on every wake-up but do not wake us themselves: a state
+    // always precedes its frame's command, and heartbeats only matter at the housekeeping
+    // rate. Fewer wake-ups on two cores.
+    let fds = [commands.fd(), measurements.fd(), operators.fd()];
     let mut last_seq = 0;
     while !s.shutdown.requested() {
         let now = now_ns();
@@ -76,14 +89,15 @@ pub fn run(args: Args) -> Result<(), String> {
                 match sub_fd {
                     0 => commands.clear_events(),
                     1 => measurements.clear_events(),
-                    2 => states.clear_events(),
-                    3 => operators.clear_events(),
-                    _ => heartbeats.clear_events(),
+                    _ => operators.clear_events(),
                 }
             }
         }
         // Order matters: a new frame first (it expires the previous one), then its state and
         // command; heartbeats and operator requests in between are harmless.
+        // Their notifications must not pile up in the listener's socket.
+        states.clear_events();
+        heartbeats.clear_events();
         let now = now_ns();
         heartbeats.drain(|hb| sup.on_heartbeat(hb, now));
         measurements.drain(|m| sup.on_measurement(m, now));

@@ -51,7 +51,11 @@ impl Rig {
         self.sup.on_heartbeat(&hb, self.now);
     }
     fn beats(&mut self) {
-        for k in [ProcessKind::Io, ProcessKind::Estimator, ProcessKind::Controller] {
+        for k in [
+            ProcessKind::Io,
+            ProcessKind::Estimator,
+            ProcessKind::Controller,
+        ] {
             self.beat(k, 100 + k as u32);
         }
     }
@@ -175,9 +179,25 @@ fn refuses_unsettled_estimator() {
     let mut r = Rig::new(gymnast(), 0.0);
     r.beats();
     r.now += 4 * MS;
-    let stamp = Stamp { seq: 1, t_rx_ns: r.now };
-    r.sup.on_measurement(&Measurement { stamp, ..Default::default() }, r.now);
-    r.sup.on_state(&State { stamp, valid: 0, ..Default::default() }, r.now);
+    let stamp = Stamp {
+        seq: 1,
+        t_rx_ns: r.now,
+    };
+    r.sup.on_measurement(
+        &Measurement {
+            stamp,
+            ..Default::default()
+        },
+        r.now,
+    );
+    r.sup.on_state(
+        &State {
+            stamp,
+            valid: 0,
+            ..Default::default()
+        },
+        r.now,
+    );
     let a = r.request(operator::ARM, 9);
     assert_eq!((a.refused, a.reason), (1, reason::STALE_STATE));
 }
@@ -197,7 +217,14 @@ fn repeated_request_is_answered_once_acted_once() {
 fn disarms_on_operator_request() {
     let mut r = Rig::armed_rig();
     let a = r.request(operator::DISARM, 2);
-    assert_eq!((a.from, a.to, a.reason), (arm_state::ARMED, arm_state::DISARMED, reason::OPERATOR_DISARM));
+    assert_eq!(
+        (a.from, a.to, a.reason),
+        (
+            arm_state::ARMED,
+            arm_state::DISARMED,
+            reason::OPERATOR_DISARM
+        )
+    );
     r.frame(Some(2.0));
     assert_eq!(r.actuations.last().unwrap().tau, 0.0);
 }
@@ -222,13 +249,25 @@ fn blames_estimator_when_states_stop() {
     for _ in 0..6 {
         r.now += 4 * MS;
         r.seq += 1;
-        let stamp = Stamp { seq: r.seq, t_rx_ns: r.now };
-        r.sup.on_measurement(&Measurement { stamp, ..Default::default() }, r.now);
+        let stamp = Stamp {
+            seq: r.seq,
+            t_rx_ns: r.now,
+        };
+        r.sup.on_measurement(
+            &Measurement {
+                stamp,
+                ..Default::default()
+            },
+            r.now,
+        );
         r.sup.tick(r.now + 3 * MS);
         r.collect();
     }
     assert_eq!(r.sup.state(), arm_state::DISARMED);
-    assert!(matches!(r.sup.last_reason(), reason::ESTIMATOR_LOST | reason::STALE_STATE));
+    assert!(matches!(
+        r.sup.last_reason(),
+        reason::ESTIMATOR_LOST | reason::STALE_STATE
+    ));
 }
 
 #[test]
@@ -276,7 +315,11 @@ fn disarms_on_non_finite_values() {
                 assert_eq!(r.actuations.last().unwrap().tau, 0.0);
             }
             _ => {
-                let s = State { theta_dot: f64::NAN, valid: 1, ..Default::default() };
+                let s = State {
+                    theta_dot: f64::NAN,
+                    valid: 1,
+                    ..Default::default()
+                };
                 r.sup.on_state(&s, r.now);
                 r.collect();
             }
@@ -356,14 +399,31 @@ fn late_command_for_expired_frame_is_ignored() {
     let mut r = Rig::armed_rig();
     r.now += 4 * MS;
     r.seq += 1;
-    let stamp = Stamp { seq: r.seq, t_rx_ns: r.now };
-    r.sup.on_measurement(&Measurement { stamp, ..Default::default() }, r.now);
+    let stamp = Stamp {
+        seq: r.seq,
+        t_rx_ns: r.now,
+    };
+    r.sup.on_measurement(
+        &Measurement {
+            stamp,
+            ..Default::default()
+        },
+        r.now,
+    );
     r.sup.tick(r.now + 3 * MS);
     r.collect();
     assert_eq!(r.actuations.last().unwrap().reason, reason::NO_COMMAND);
     let n = r.actuations.len();
-    let c = Command { stamp, tau_request: 2.0, ..Default::default() };
+    let c = Command {
+        stamp,
+        tau_request: 2.0,
+        ..Default::default()
+    };
     r.sup.on_command(&c, r.now + 3 * MS + 1);
     r.collect();
-    assert_eq!(r.actuations.len(), n, "no second actuation for the same frame");
+    assert_eq!(
+        r.actuations.len(),
+        n,
+        "no second actuation for the same frame"
+    );
 }

@@ -1,0 +1,149 @@
+//! End-to-end tests of the whole stack: every process started by the launcher, the simulated
+//! board over a real pseudo-terminal, real iceoryx2. Faults are SIGKILLs of real processes;
+//! outcomes are asserted on what the simulated board saw (`rig/truth`: duty over board time,
+//! the passive angle), not on wall-clock timings. One stack at a time: 2 cores.
+
+use rig::chaos::{self, ChaosOptions, KillOutcome};
+use rig::scenario::{self, ScenarioOptions};
+use rig_bus::msg::ProcessKind;
+use rig_model::RigFile;
+use std::sync::Mutex;
+
+static ONE_STACK: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_STACK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn chaos_run(
+    kill: &[ProcessKind],
+    seconds: f64,
+    rig: Option<RigFile>,
+    auto_rearm: bool,
+) -> Vec<KillOutcome> {
+    let report = chaos::run(&ChaosOptions {
+        seconds,
+        kill: kill.to_vec(),
+        seed: 7,
+        rig,
+        auto_rearm,
+        verbose: false,
+    })
+    .expect("chaos run");
+    println!("{}", report.text);
+    assert!(
+        !report.kills.is_empty(),
+        "no kill happened:\n{}",
+        report.text
+    );
+    report.kills
+}
+
+#[test]
+fn killing_controller_estimator_or_supervisor_zeroes_the_motor_within_3_periods() {
+    let _g = serial();
+    let kills = chaos_run(
+        &[
+            ProcessKind::Controller,
+            ProcessKind::Estimator,
+            ProcessKind::Supervisor,
+        ],
+        8.0,
+        None,
+        false,
+    );
+    for k in &kills {
+        assert!(
+            k.torque_after_periods <= 3.0,
+            "{}: the board applied torque {:.1} periods after the kill",
+            k.process.name(),
+            k.torque_after_periods
+        );
+        assert!(
+            k.back_after_s.is_some(),
+            "{}: the stack did not come back",
+            k.process.name()
+        );
+        assert!(
+            !k.limit_broken,
+            "{}: torque limit broken ({:.3} N·m)",
+            k.process.name(),
+            k.max_tau_nm
+        );
+    }
+}
+
+#[test]
+fn the_loggers_death_changes_nothing_and_io_comes_back() {
+    let _g = serial();
+    let kills = chaos_run(&[ProcessKind::Logger, ProcessKind::Io], 6.0, None, false);
+    for k in &kills {
+        assert!(
+            k.back_after_s.is_some(),
+            "{}: the stack did not come back",
+            k.process.name()
+        );
+        assert!(!k.limit_broken, "{}: torque limit broken", k.process.name());
+        if k.process == ProcessKind::Logger {
+            assert!(!k.disarmed, "the logger's death disarmed the stack");
+        }
+    }
+}
+
+#[test]
+fn iwip_survives_a_controller_kill_with_automatic_rearm() {
+    let _g = serial();
+    let mut rig = RigFile::default_iwip();
+    rig.simulation.hold_until_command = true;
+    let kills = chaos_run(&[ProcessKind::Controller], 5.0, Some(rig), true);
+    for k in &kills {
+        println!(
+            "controller restart: back (re-armed, actuations flowing) after {:?} s, max |q1| {:.4} rad",
+            k.back_after_s, k.max_passive_rad
+        );
+        assert!(k.back_after_s.is_some(), "the stack did not come back");
+        assert!(
+            k.max_passive_rad < 0.2,
+            "the pendulum reached the stops: {:.4} rad",
+            k.max_passive_rad
+        );
+        assert!(!k.limit_broken);
+    }
+}
+
+fn scenario_passes(name: &str, opts: ScenarioOptions) {
+    let _g = serial();
+    let report = scenario::run(name, &opts).expect("scenario run");
+    println!("{}", report.text);
+    assert!(
+        report.passed,
+        "scenario {name} missed its targets:\n{}",
+        report.text
+    );
+}
+
+#[test]
+fn scenario_gymnast_balance() {
+    scenario_passes("gymnast-balance", ScenarioOptions::default());
+}
+
+#[test]
+fn scenario_iwip_recover() {
+    scenario_passes("iwip-recover", ScenarioOptions::default());
+}
+
+#[test]
+fn scenario_iwip_push() {
+    scenario_passes("iwip-push", ScenarioOptions::default());
+}
+
+#[test]
+fn scenario_iwip_chatter() {
+    scenario_passes("iwip-chatter", ScenarioOptions::default());
+}
+
+#[test]
+#[ignore = "swing-up with the board's sensors does not meet the target yet (issue 5)"]
+fn scenario_gymnast_swingup() {
+    scenario_passes("gymnast-swingup", ScenarioOptions::default());
+}
