@@ -43,6 +43,8 @@ pub struct KillOutcome {
     pub disarmed: bool,
     /// Duty the board applied when the kill happened, percent.
     pub duty_at_kill: u8,
+    /// Wall time until the killed process's successor sent its first heartbeat, s.
+    pub restarted_after_s: Option<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -131,6 +133,10 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         // pendulum to calm down: on the simulator the whole circle is the arm envelope.
         rig.safety.arm_passive_ranges_rad = vec![[-std::f64::consts::PI, std::f64::consts::PI]];
         rig.safety.arm_max_rate_rad_s = 1000.0;
+    } else {
+        // Faults are the subject, not the recovery from 0.16 rad: start near upright.
+        rig.simulation.initial_q_rad = [0.02, 0.0];
+        rig.simulation.hold_until_command = true;
     }
     let limit = rig.safety.torque_limit_nm;
     let period_s = rig.link.period_s();
@@ -158,7 +164,7 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
     let mut kills = Vec::new();
     let t_end = now_ns() + (opts.seconds * 1e9) as u64;
     while now_ns() < t_end && !opts.kill.is_empty() {
-        w.pump_for(Duration::from_secs_f64(0.5 + 1.5 * rng.next()));
+        w.pump_for(Duration::from_secs_f64(1.0 + 1.5 * rng.next()));
         let target = opts.kill[(rng.next() * opts.kill.len() as f64) as usize % opts.kill.len()];
         let Some(&(pid, _)) = w.pids.get(&(target as u8)) else {
             let _ = writeln!(text, "no heartbeat from {} yet; skipping", target.name());
@@ -178,6 +184,7 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         unsafe { libc::kill(pid as i32, libc::SIGKILL) };
         // Watch until the process is back with a new pid and the stack re-armed.
         let mut back = None;
+        let mut restarted_after = None;
         let give_up = t_kill + 10_000_000_000;
         while now_ns() < give_up {
             w.pump_for(Duration::from_millis(20));
@@ -186,6 +193,7 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
                 .get(&(target as u8))
                 .is_some_and(|(p, t)| *p != pid && now_ns().saturating_sub(*t) < 300_000_000);
             if restarted {
+                restarted_after.get_or_insert((now_ns() - t_kill) as f64 / 1e9);
                 if !w.armed_and_flowing() && !opts.auto_rearm {
                     let _ =
                         crate::operator::request(&bus, operator::ARM, Duration::from_millis(300));
@@ -218,15 +226,17 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
             max_passive_rad: max_passive,
             disarmed: w.disarms > disarms_before,
             duty_at_kill,
+            restarted_after_s: restarted_after,
         };
         let _ = writeln!(
             text,
-            "kill {:<10} pid {:<7} duty {:>3} % at kill, torque on after kill {:>7.1} ms ({:>4.1} periods)  back after {:>8}  max |tau| {:.3} N·m  max |passive| {:.3} rad{}{}",
+            "kill {:<10} pid {:<7} duty {:>3} % at kill, torque on after kill {:>7.1} ms ({:>4.1} periods)  restarted after {:>8}  back after {:>8}  max |tau| {:.3} N·m  max |passive| {:.3} rad{}{}",
             target.name(),
             pid,
             duty_at_kill,
             torque_after_s * 1e3,
             outcome.torque_after_periods,
+            restarted_after.map_or("never".to_string(), |b| format!("{:.0} ms", b * 1e3)),
             back.map_or("never".to_string(), |b| format!("{:.0} ms", b * 1e3)),
             max_tau,
             max_passive,

@@ -49,6 +49,9 @@ pub struct ScenarioReport {
 
 struct Spec {
     kind: RigKind,
+    /// Hold the plant still until the first non-zero duty (false: it moves from the start,
+    /// e.g. a push that the controller must see).
+    hold: bool,
     initial: [f64; 4],
     seconds: f64,
     pushes: Vec<Push>,
@@ -61,6 +64,7 @@ fn spec(name: &str) -> Result<Spec, String> {
     Ok(match name {
         "gymnast-swingup" => Spec {
             kind: RigKind::Gymnast,
+            hold: false,
             initial: [0.0, 0.0, 0.5, 0.0],
             seconds: 50.0,
             pushes: vec![],
@@ -68,6 +72,7 @@ fn spec(name: &str) -> Result<Spec, String> {
         },
         "gymnast-balance" => Spec {
             kind: RigKind::Gymnast,
+            hold: true,
             initial: [183.6 * deg, -9.0 * deg, 0.0, 0.0],
             seconds: 10.0,
             pushes: vec![],
@@ -75,6 +80,7 @@ fn spec(name: &str) -> Result<Spec, String> {
         },
         "iwip-recover" => Spec {
             kind: RigKind::Iwip,
+            hold: true,
             initial: [0.16, 0.0, 0.0, 0.0],
             seconds: 10.0,
             pushes: vec![],
@@ -82,6 +88,7 @@ fn spec(name: &str) -> Result<Spec, String> {
         },
         "iwip-push" => Spec {
             kind: RigKind::Iwip,
+            hold: true,
             initial: [0.16, 0.0, 0.0, 0.0],
             seconds: 30.0,
             pushes: RigFile::default_iwip().simulation.pushes,
@@ -91,6 +98,7 @@ fn spec(name: &str) -> Result<Spec, String> {
         // initial swing-back would cross the supervisor's trip at 0.18 rad.
         "iwip-chatter" => Spec {
             kind: RigKind::Iwip,
+            hold: true,
             initial: [0.10, 0.0, 0.0, 0.0],
             seconds: 10.0,
             pushes: vec![],
@@ -154,7 +162,7 @@ fn run_stack(
     rig.simulation.initial_qd_rad_s = [initial[2], initial[3]];
     rig.simulation.pushes = s.pushes.clone();
     rig.simulation.lock_step = true;
-    rig.simulation.hold_until_command = true;
+    rig.simulation.hold_until_command = s.hold;
     // The simulator waits longer for an answer than rig-io waits for an actuation (100 ms,
     // below), so a stall never makes the simulator move on without the stack's answer.
     rig.simulation.lock_step_timeout_ms = rig.simulation.lock_step_timeout_ms.max(1000);
@@ -211,6 +219,7 @@ fn run_stack(
     let mut last_frame_ms: Option<u32> = None;
     let mut lost = 0u64;
     let wall = Instant::now();
+    let mut last_progress = Instant::now();
     let wall_limit = Duration::from_secs_f64(seconds * 6.0 + 60.0);
     loop {
         if wall.elapsed() > wall_limit {
@@ -219,7 +228,11 @@ fn run_stack(
                 wall_limit.as_secs()
             ));
         }
-        let _ = rig_bus::poll::wait_readable(&[truth.fd()], Duration::from_millis(20));
+        if rig_bus::poll::wait_readable(&[truth.fd()], Duration::from_millis(20)) != 0 {
+            last_progress = Instant::now();
+        } else if last_progress.elapsed() > Duration::from_secs(10) {
+            return Err("the simulator stopped advancing (no rig/truth for 10 s)".into());
+        }
         truth.clear_events();
         commands.drain(|c| mode = c.mode);
         let mut done = false;
@@ -230,7 +243,9 @@ fn run_stack(
                 lost += gap.saturating_sub(1) as u64;
             }
             last_frame_ms = Some(t.t_board_ms);
-            if released_at.is_none() && t.duty != 0 {
+            // Scenario time starts when the armed stack first drives the motor (a held plant
+            // is released then), or at the first frame after arming for a moving one.
+            if released_at.is_none() && (t.duty != 0 || !s.hold) {
                 released_at = Some(t.t_sim_s);
             }
             let Some(t0) = released_at else { return };
@@ -293,6 +308,25 @@ fn score(name: &str, s: &Spec, trace: &Trace, out: &mut String) -> bool {
     );
     match name {
         "gymnast-swingup" => {
+            let balance = ControllerMode::Balance as u8;
+            let first_balance = trace
+                .samples
+                .iter()
+                .find(|x| x.mode == balance)
+                .map(|x| x.t);
+            let entries = trace
+                .samples
+                .windows(2)
+                .filter(|w| w[0].mode != balance && w[1].mode == balance)
+                .count();
+            let last = trace.samples.last();
+            let _ = writeln!(
+                out,
+                "  first balance mode at {}, {entries} entries into balance; final theta {:.3} rad, phi {:.3} rad",
+                first_balance.map_or("never".to_string(), |t| format!("{t:.2} s")),
+                last.map_or(f64::NAN, |x| rig_model::calibration::wrap_pi(x.truth.q[0])),
+                last.map_or(f64::NAN, |x| x.truth.q[1]),
+            );
             let tb = trace.gymnast_time_to_balance(0.15, 0.6, 20.0);
             ok &= check(
                 out,

@@ -37,10 +37,12 @@ pub struct UpOptions {
 
 /// Window over which restarts are counted for the limit.
 pub const RESTART_WINDOW: Duration = Duration::from_secs(60);
-const BACKOFF_MIN: Duration = Duration::from_millis(100);
+// The first restart is quick: an IWIP falls onto its stops in well under a second.
+const BACKOFF_MIN: Duration = Duration::from_millis(20);
 const BACKOFF_MAX: Duration = Duration::from_secs(5);
-/// A process that ran this long without dying gets its back-off reset.
-const STABLE_AFTER: Duration = Duration::from_secs(10);
+/// A process that ran this long without dying gets its back-off reset: a crash loop dies
+/// within milliseconds of starting; a process killed after half a second of work is not one.
+const STABLE_AFTER: Duration = Duration::from_millis(500);
 /// Launcher loop period: child exits are noticed within this.
 const TICK: Duration = Duration::from_millis(10);
 

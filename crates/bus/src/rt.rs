@@ -61,8 +61,12 @@ pub fn apply(process: &str, req: &RealtimeRequest) -> RealtimeOutcome {
         return out;
     }
     if req.mlockall {
+        // MCL_ONFAULT: lock pages as they are touched instead of faulting whole mappings in
+        // when they appear — a subscriber connecting later (a restarted logger) maps shared
+        // memory into every publisher, and prefaulting that stalled the control loop.
         // SAFETY: plain syscall with constant flags.
-        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        let rc =
+            unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) };
         if rc == 0 {
             out.locked = true;
         } else {

@@ -57,9 +57,10 @@ pub struct Options {
     pub plant: Option<AnyPlant>,
 }
 
-/// The actuation delay of [`Options::board`]: the 14-byte answer at 115200 baud (1.2 ms) plus
-/// the board's reaction, s.
-pub const BOARD_ACTUATION_DELAY_S: f64 = 0.0015;
+/// The actuation delay of [`Options::board`], s: from the board sampling a frame to the new
+/// duty at the motor — the stream line on the wire (1.8 ms at 115200 baud), the PC's answer
+/// (≈ 0.5 ms) and the `$F` line on the wire (0.6 ms); what `rig-simplant` models in lock-step.
+pub const BOARD_ACTUATION_DELAY_S: f64 = 0.0029;
 
 impl Options {
     /// Board sensors, integer duty, [`BOARD_ACTUATION_DELAY_S`], no extra noise or pushes, the

@@ -6,7 +6,11 @@
 //! * Virtual control (eq. 43–44): x2d = −atan(x1), ẋ2d = −m̄ g sin(x2) / (1 + x1²).
 //! * Errors (eq. 45–47): e1 = x2 − x2d, e2 = ė1 + α1 e1 with ė1 = q̇1 − ẋ2d.
 //! * RISE (eq. 48–50): μ = (ks + 1)(e2 − e2(0)) + ν, ν̇ = (ks + 1) α2 e2 + β sgn(e2); ν is
-//!   integrated with explicit Euler over the board-time step.
+//!   integrated with explicit Euler over the board-time step. Departure: e2(0) is taken as 0,
+//!   not as the error at the first step. The paper's choice only makes μ(0) = 0; here the law
+//!   is (re)started mid-motion — after a controller restart or a re-arm, with the pendulum
+//!   already falling — and with e2(0) = e2 it would ignore that error until ν had wound up,
+//!   long enough for the pendulum to reach its stops.
 //! * Output: u = (d11/I2) μ (`output_scale = "d11_over_i2"`) or u = μ (`"literal"`). Departure
 //!   from the paper: used literally the Table 2 gains do not stabilise this plant; ë1 contains
 //!   −(I2/d11) u, so scaling by d11/I2 makes ė2 = N − μ, the form RISE is designed for.
@@ -75,7 +79,7 @@ impl RiseController {
         let k = c.ks + 1.0;
         if !self.started {
             self.started = true;
-            self.e2_0 = e2;
+            self.e2_0 = 0.0;
             self.nu = 0.0;
         } else {
             // Board-time step, bounded so a long gap cannot wind ν up.

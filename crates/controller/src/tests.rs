@@ -310,8 +310,13 @@ fn disarm_resets_rise() {
     assert!(cmd.signals[2] != 0.0, "nu integrated");
     c.applied(0.0, false);
     let cmd = c.step(&state_at(52, t + 0.004, [0.1, 0.0], [0.2, 0.0]));
-    // Fresh start: ν = 0 and μ = (ks + 1)(e2 − e2(0)) = 0.
-    assert_eq!((cmd.signals[2], cmd.signals[3]), (0.0, 0.0));
+    // Fresh start: ν = 0 and, with e2(0) = 0, μ = (ks + 1) e2 acts on the error at once.
+    let ks = match &rig.controller {
+        rig_model::config::ControllerConfig::Iwip(c) => c.rise.ks,
+        _ => unreachable!(),
+    };
+    assert_eq!(cmd.signals[2], 0.0);
+    assert!((cmd.signals[3] - (ks + 1.0) * cmd.signals[1]).abs() < 1e-12);
 }
 
 #[test]

@@ -621,8 +621,12 @@ pub struct SafetyConfig {
     /// Arming is allowed only with the passive angle in one of these `[min, max]` ranges, rad
     /// (an angle matches if it does modulo 2π).
     pub arm_passive_ranges_rad: Vec<[f64; 2]>,
-    /// … and both joint rates below this, rad/s.
+    /// … and the passive joint's rate below this, rad/s.
     pub arm_max_rate_rad_s: f64,
+    /// … and the actuated joint's rate below this, rad/s (default: `arm_max_rate_rad_s`).
+    /// The IWIP's wheel spins fast while balancing, so its limit must be far wider.
+    #[serde(default)]
+    pub arm_max_active_rate_rad_s: Option<f64>,
     /// Disarm when the newest measurement is older than this, ms.
     pub stale_measurement_ms: u32,
     /// Disarm when the newest state estimate is older than this, ms.
@@ -647,10 +651,10 @@ impl SafetyConfig {
         if !passive_rad.is_finite() || rates_rad_s.iter().any(|r| !r.is_finite()) {
             return false;
         }
-        if rates_rad_s
-            .iter()
-            .any(|r| r.abs() > self.arm_max_rate_rad_s)
-        {
+        let active_max = self
+            .arm_max_active_rate_rad_s
+            .unwrap_or(self.arm_max_rate_rad_s);
+        if rates_rad_s[0].abs() > self.arm_max_rate_rad_s || rates_rad_s[1].abs() > active_max {
             return false;
         }
         if let Some(trip) = self.stop_trip_rad() {
@@ -1440,6 +1444,9 @@ impl RigFile {
             }
         }
         v.pos_max("safety.arm_max_rate_rad_s", sf.arm_max_rate_rad_s, 1e3);
+        if let Some(r) = sf.arm_max_active_rate_rad_s {
+            v.pos_max("safety.arm_max_active_rate_rad_s", r, 1e4);
+        }
         v.urange(
             "safety.stale_measurement_ms",
             sf.stale_measurement_ms as u64,

@@ -318,7 +318,8 @@ fn protocol_over_pty() {
     // A command while streaming: its echo comes between stream lines, whole.
     port.send(b"$F,50\r\n");
     let mut seen_echo = false;
-    for _ in 0..10 {
+    // The echo may queue behind several stream lines when the machine is loaded.
+    for _ in 0..50 {
         let l = port.line(100).expect("line");
         match parse_line(&l.bytes) {
             Ok(BoardLine::Echo(_)) => {
@@ -416,11 +417,14 @@ fn stream_lines_take_their_wire_time() {
     let mut durations: Vec<f64> = spans.iter().map(|s| s.0).collect();
     durations.sort_by(|a, b| a.total_cmp(b));
     periods.sort_by(|a, b| a.total_cmp(b));
-    let median = durations[durations.len() / 2];
+    // The reader stamps a line's first byte when its read returns: a late wake-up makes a
+    // line look shorter than it was, never longer unless the writer stalled (rarer). So the
+    // upper quartile, not the median, estimates the wire time robustly on a loaded machine.
+    let median = durations[durations.len() * 3 / 4];
     let expect = spans[spans.len() / 2].1;
     let period_median = periods[periods.len() / 2];
     println!(
-        "stream line of {len} bytes at {BAUD} baud: first->last byte median {:.1} us \
+        "stream line of {len} bytes at {BAUD} baud: first->last byte p75 {:.1} us \
          (min {:.1}, max {:.1}, n={}), wire time (len-1 bytes) {:.1} us, full line {:.1} us; \
          error {:+.2} %; median period {:.3} ms",
         median / 1e3,
