@@ -32,10 +32,7 @@ pub struct Args {
 }
 
 fn load_rig(common: &CommonArgs) -> Result<RigFile, String> {
-    match &common.rig {
-        Some(p) => RigFile::from_path(p).map_err(|e| e.to_string()),
-        None => Ok(RigFile::default_gymnast()),
-    }
+    RigFile::load(common.rig.as_deref())
 }
 
 /// What to hand to [`Controller::applied`] before the step after the command for frame

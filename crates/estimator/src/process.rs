@@ -26,10 +26,7 @@ pub struct Args {
 
 /// Loads the rig file named on the command line, or the compiled-in gymnast.
 pub fn load_rig(common: &CommonArgs) -> Result<RigFile, String> {
-    match &common.rig {
-        Some(p) => RigFile::from_path(p).map_err(|e| e.to_string()),
-        None => Ok(RigFile::default_gymnast()),
-    }
+    RigFile::load(common.rig.as_deref())
 }
 
 pub fn run(args: Args) -> Result<(), String> {

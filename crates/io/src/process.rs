@@ -71,10 +71,7 @@ pub struct Args {
 
 /// Loads the rig file named on the command line, or the compiled-in gymnast.
 pub fn load_rig(common: &CommonArgs) -> Result<RigFile, String> {
-    match &common.rig {
-        Some(p) => RigFile::from_path(p).map_err(|e| e.to_string()),
-        None => Ok(RigFile::default_gymnast()),
-    }
+    RigFile::load(common.rig.as_deref())
 }
 
 /// Asks for fine timer slack so a 2.5 ms deadline is not stretched by the default 50 µs

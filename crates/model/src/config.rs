@@ -964,6 +964,15 @@ impl RigFile {
         .map_err(|e| parse_error(text, e))
     }
 
+    /// The rig file at `path`, or the compiled-in gymnast when none is given — what every
+    /// process does with its `--rig` flag. The error names the file and the key.
+    pub fn load(path: Option<&Path>) -> Result<Self, String> {
+        match path {
+            Some(p) => Self::from_path(p).map_err(|e| e.to_string()),
+            None => Ok(Self::default_gymnast()),
+        }
+    }
+
     /// The compiled-in `rigs/gymnast.toml`.
     pub fn default_gymnast() -> Self {
         // The shipped file is fixed at compile time and checked by the unit tests, so this

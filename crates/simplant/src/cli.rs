@@ -189,10 +189,7 @@ pub fn parse_initial(s: &str) -> Result<Initial, String> {
 
 /// Loads `--rig` or the compiled-in gymnast.
 pub fn load_rig(path: Option<&std::path::Path>) -> Result<RigFile, String> {
-    match path {
-        Some(p) => RigFile::from_path(p).map_err(|e| e.to_string()),
-        None => Ok(RigFile::default_gymnast()),
-    }
+    RigFile::load(path)
 }
 
 impl ScenarioArgs {

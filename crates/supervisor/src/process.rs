@@ -35,10 +35,7 @@ pub struct Args {
 const HOUSEKEEPING_NS: u64 = 4_000_000;
 
 pub fn run(args: Args) -> Result<(), String> {
-    let rig = match &args.common.rig {
-        Some(p) => RigFile::from_path(p).map_err(|e| e.to_string())?,
-        None => RigFile::default_gymnast(),
-    };
+    let rig = RigFile::load(args.common.rig.as_deref())?;
     let rt = RealtimeRequest::new(
         rig.realtime.priority_for(ProcessName::Supervisor),
         &rig.realtime.cpu_affinity,
