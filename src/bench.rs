@@ -84,6 +84,14 @@ pub fn bench_rig(rate_hz: f64) -> Result<RigFile, String> {
         rig.timing.io_watchdog_ms = (5 * period_us / 1000).max(5);
         rig.safety.stale_measurement_ms = (3 * period_us / 1000).max(3);
         rig.safety.stale_state_ms = rig.safety.stale_measurement_ms;
+        // The faster link answers within the period: the observer's modelled delay follows
+        // (stream line + PC + answer at 921600 baud ≈ 0.2 ms + 0.5 ms).
+        if let rig_model::config::ControllerConfig::Gymnast(c) = &mut rig.controller {
+            c.observer.actuation_delay_s = c
+                .observer
+                .actuation_delay_s
+                .min(0.7 * period_us as f64 * 1e-6);
+        }
     }
     rig.validate()
         .map_err(|e| format!("benchmark rig at {rate_hz} Hz: {e}"))?;
