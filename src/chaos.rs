@@ -300,7 +300,6 @@ fn arm(bus: &Bus, w: &mut Watch, timeout: Duration) -> bool {
             return true;
         }
     }
-    let _ = arm_state::ARMED;
     false
 }
 

@@ -385,7 +385,8 @@ fn score(name: &str, s: &Spec, trace: &Trace, out: &mut String) -> bool {
                 max_q1 < 0.2 - 1e-6,
                 &format!("never at the +-0.2 rad stops: max |q1| {max_q1:.4} rad"),
             );
-            let t_in = first_time_within(trace, 0.0, 0.01);
+            let first_push = s.pushes.first().map(|p| p.t_s);
+            let t_in = first_time_within(trace, 0.0, first_push, 0.01);
             ok &= check(
                 out,
                 t_in.is_some_and(|t| t <= 3.0),
@@ -394,8 +395,9 @@ fn score(name: &str, s: &Spec, trace: &Trace, out: &mut String) -> bool {
                     t_in.map_or("never".into(), |t| format!("{t:.2} s"))
                 ),
             );
-            for p in &s.pushes {
-                let t_in = first_time_within(trace, p.t_s + p.duration_s, 0.01);
+            for (i, p) in s.pushes.iter().enumerate() {
+                let next = s.pushes.get(i + 1).map(|n| n.t_s);
+                let t_in = first_time_within(trace, p.t_s + p.duration_s, next, 0.01);
                 ok &= check(
                     out,
                     t_in.is_some_and(|t| t - p.t_s <= 3.0),
@@ -418,16 +420,14 @@ fn score(name: &str, s: &Spec, trace: &Trace, out: &mut String) -> bool {
     ok
 }
 
-/// First time >= t0 from which |q1| stays below `tol` until the next push or the end.
-fn first_time_within(trace: &Trace, t0: f64, tol: f64) -> Option<f64> {
-    let window: Vec<&Sample> = trace.samples.iter().filter(|x| x.t >= t0).collect();
-    // End the window at the next push (signals[1] is the push torque).
-    let end = window
+/// First time >= t0 from which |q1| stays below `tol` until `until` (the next push) or the end.
+fn first_time_within(trace: &Trace, t0: f64, until: Option<f64>, tol: f64) -> Option<f64> {
+    let until = until.unwrap_or(f64::INFINITY);
+    let window: Vec<&Sample> = trace
+        .samples
         .iter()
-        .skip(1)
-        .position(|x| x.signals[1] != 0.0 && x.t > t0 + 0.1)
-        .map_or(window.len(), |i| i + 1);
-    let window = &window[..end];
+        .filter(|x| x.t >= t0 && x.t < until)
+        .collect();
     let last_bad = window.iter().rposition(|x| x.truth.q[0].abs() >= tol);
     match last_bad {
         None => window.first().map(|x| x.t),

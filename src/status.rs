@@ -61,20 +61,14 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
     let mut beats: BTreeMap<u8, Heartbeat> = BTreeMap::new();
     let mut last_act: Option<Actuation> = None;
     let mut last_io: Option<IoStatus> = None;
-    let start = Instant::now();
-    // First drain discards samples that queued before the window opened, so the rate is honest.
-    let mut first = true;
-    let mut t0 = Instant::now();
-    while start.elapsed() < window + Duration::from_millis(50) {
-        if first {
-            meas.latest();
-            state.latest();
-            cmd.latest();
-            act.latest();
-            truth.latest();
-            first = false;
-            t0 = Instant::now();
-        }
+    // Discard samples that queued before the window opened, so the rate is honest.
+    meas.latest();
+    state.latest();
+    cmd.latest();
+    act.latest();
+    truth.latest();
+    let t0 = Instant::now();
+    while t0.elapsed() < window + Duration::from_millis(50) {
         sample(&meas, &mut stats[0], |m| m.stamp.seq);
         sample(&state, &mut stats[1], |m| m.stamp.seq);
         sample(&cmd, &mut stats[2], |m| m.stamp.seq);

@@ -1,12 +1,9 @@
-//! Heartbeats: every process says it is alive on `rig/heartbeat`, every 20 ms by default
-//! (the rig file's `timing.heartbeat_period_ms` through [`HeartbeatSender::set_period_ms`]).
+//! Heartbeats: every process says it is alive on `rig/heartbeat` at the rig file's
+//! `timing.heartbeat_period_ms` (the supervisor's liveness time-out is several of these).
 
 use crate::bus::{Bus, BusError, Pub};
 use crate::clock::now_ns;
 use crate::msg::{Heartbeat, ProcessKind};
-
-/// Default heartbeat period, ns. The supervisor's liveness time-out must be several of these.
-pub const HEARTBEAT_PERIOD_NS: u64 = 20_000_000;
 
 /// Environment variable through which `rig up` tells a process how often it was restarted.
 pub const RESTART_COUNT_ENV: &str = "RIG_RESTART_COUNT";
@@ -20,7 +17,8 @@ pub struct HeartbeatSender {
 }
 
 impl HeartbeatSender {
-    pub fn new(bus: &Bus, process: ProcessKind) -> Result<Self, BusError> {
+    /// `period_ms`: the rig file's `timing.heartbeat_period_ms` (at least 1 ms).
+    pub fn new(bus: &Bus, process: ProcessKind, period_ms: u32) -> Result<Self, BusError> {
         let restarts = std::env::var(RESTART_COUNT_ENV)
             .ok()
             .and_then(|v| v.parse().ok())
@@ -36,13 +34,8 @@ impl HeartbeatSender {
                 ..Default::default()
             },
             next_ns: now,
-            period_ns: HEARTBEAT_PERIOD_NS,
+            period_ns: period_ms.max(1) as u64 * 1_000_000,
         })
-    }
-
-    /// Sets the period (from the rig file), at least 1 ms.
-    pub fn set_period_ms(&mut self, ms: u32) {
-        self.period_ns = ms.max(1) as u64 * 1_000_000;
     }
 
     /// Nanoseconds until the next beat is due.

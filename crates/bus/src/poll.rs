@@ -19,13 +19,11 @@ pub fn wait_readable(fds: &[i32], timeout: Duration) -> u32 {
         slot.fd = *fd;
         slot.events = libc::POLLIN;
     }
-    // Round up so a 300 µs deadline does not become a 0 ms spin.
-    let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32;
+    // ppoll takes a timespec: a 300 µs deadline stays 300 µs (poll's ms would spin at 0).
     let ts = libc::timespec {
         tv_sec: timeout.as_secs() as libc::time_t,
         tv_nsec: timeout.subsec_nanos() as libc::c_long,
     };
-    let _ = ms;
     // SAFETY: `set` holds `n` initialised pollfds; ppoll gives µs-precise time-outs.
     let rc = unsafe { libc::ppoll(set.as_mut_ptr(), n as libc::nfds_t, &ts, core::ptr::null()) };
     if rc <= 0 {

@@ -1,8 +1,10 @@
 //! What every process does at start: common flags, joining the instance, real-time setup,
 //! signal handlers. Keeps each process's `main` thin and their start-up identical.
 
-use crate::bus::Bus;
+use crate::bus::{Bus, BusError};
+use crate::heartbeat::HeartbeatSender;
 use crate::instance::Instance;
+use crate::latency::{LatencyRecorder, LatencyReporter};
 use crate::msg::ProcessKind;
 use crate::rt::{self, RealtimeRequest};
 use crate::shutdown::Shutdown;
@@ -55,5 +57,43 @@ pub fn exit_on_error(
             eprintln!("{}: error: {e}", kind.binary());
             std::process::ExitCode::from(1)
         }
+    }
+}
+
+/// What every process does besides its work: heartbeats and once-a-second latency snapshots,
+/// and how long it may sleep before one of them is due.
+pub struct Housekeeping {
+    heartbeat: HeartbeatSender,
+    reporter: LatencyReporter,
+}
+
+impl Housekeeping {
+    /// `heartbeat_period_ms`: the rig file's `timing.heartbeat_period_ms`.
+    pub fn new(bus: &Bus, kind: ProcessKind, heartbeat_period_ms: u32) -> Result<Self, BusError> {
+        Ok(Self {
+            heartbeat: HeartbeatSender::new(bus, kind, heartbeat_period_ms)?,
+            reporter: LatencyReporter::new(bus, kind)?,
+        })
+    }
+
+    /// Nanoseconds until a heartbeat or snapshot is due, at least `min_ns` (no spinning).
+    pub fn due_in_ns(&self, now: u64, min_ns: u64) -> u64 {
+        self.heartbeat
+            .due_in_ns(now)
+            .min(self.reporter.due_in_ns(now))
+            .max(min_ns)
+    }
+
+    /// Sends what is due. `state` is process-specific (see `Heartbeat::state`).
+    pub fn tick(
+        &mut self,
+        now: u64,
+        cycles: u64,
+        last_seq: u64,
+        state: u8,
+        recorders: &mut [&mut LatencyRecorder],
+    ) {
+        self.heartbeat.tick(now, cycles, last_seq, state);
+        self.reporter.tick(now, recorders);
     }
 }

@@ -10,12 +10,11 @@
 
 use crate::Controller;
 use core::time::Duration;
-use rig_bus::heartbeat::HeartbeatSender;
-use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::{Actuation, Command, ProcessKind, State};
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
-use rig_bus::process::{start, CommonArgs};
+use rig_bus::process::{start, CommonArgs, Housekeeping};
 use rig_bus::rt::RealtimeRequest;
 use rig_model::config::ProcessName;
 use rig_model::RigFile;
@@ -29,10 +28,6 @@ use rig_model::RigFile;
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,
-}
-
-fn load_rig(common: &CommonArgs) -> Result<RigFile, String> {
-    RigFile::load(common.rig.as_deref())
 }
 
 /// What to hand to [`Controller::applied`] before the step after the command for frame
@@ -50,7 +45,7 @@ pub fn feed_actuation(newest: Option<&Actuation>, last_seq: u64) -> Option<(f64,
 }
 
 pub fn run(args: Args) -> Result<(), String> {
-    let rig = load_rig(&args.common)?;
+    let rig = RigFile::load(args.common.rig.as_deref())?;
     let mut controller = Controller::from_rig(&rig)?;
     let rt = RealtimeRequest::new(
         rig.realtime.priority_for(ProcessName::Controller),
@@ -63,18 +58,19 @@ pub fn run(args: Args) -> Result<(), String> {
     let actuations = s.bus.subscriber::<Actuation>(4).map_err(e)?;
     let commands = s.bus.publisher::<Command>().map_err(e)?;
     let mut last_actuation: Option<Actuation> = None;
-    let mut heartbeat = HeartbeatSender::new(&s.bus, ProcessKind::Controller).map_err(e)?;
-    let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Controller).map_err(e)?;
+    let mut housekeeping = Housekeeping::new(
+        &s.bus,
+        ProcessKind::Controller,
+        rig.timing.heartbeat_period_ms,
+    )
+    .map_err(e)?;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("controller", deadline_ns);
     let mut cycles = 0u64;
     let mut last_seq = 0u64;
     while !s.shutdown.requested() {
         let now = now_ns();
-        let timeout = heartbeat
-            .due_in_ns(now)
-            .min(reporter.due_in_ns(now))
-            .max(1_000_000);
+        let timeout = housekeeping.due_in_ns(now, 1_000_000);
         if wait_readable(&[states.fd()], Duration::from_nanos(timeout)) != 0 {
             states.clear_events();
             if let Some(state) = states.latest() {
@@ -95,8 +91,7 @@ pub fn run(args: Args) -> Result<(), String> {
             }
         }
         let now = now_ns();
-        heartbeat.tick(now, cycles, last_seq, 0);
-        reporter.tick(now, &mut [&mut latency]);
+        housekeeping.tick(now, cycles, last_seq, 0, &mut [&mut latency]);
     }
     Ok(())
 }

@@ -3,12 +3,11 @@
 
 use crate::Estimator;
 use core::time::Duration;
-use rig_bus::heartbeat::HeartbeatSender;
-use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::{Measurement, ProcessKind, State};
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
-use rig_bus::process::{start, CommonArgs};
+use rig_bus::process::{start, CommonArgs, Housekeeping};
 use rig_bus::rt::RealtimeRequest;
 use rig_model::config::ProcessName;
 use rig_model::RigFile;
@@ -24,13 +23,8 @@ pub struct Args {
     pub common: CommonArgs,
 }
 
-/// Loads the rig file named on the command line, or the compiled-in gymnast.
-pub fn load_rig(common: &CommonArgs) -> Result<RigFile, String> {
-    RigFile::load(common.rig.as_deref())
-}
-
 pub fn run(args: Args) -> Result<(), String> {
-    let rig = load_rig(&args.common)?;
+    let rig = RigFile::load(args.common.rig.as_deref())?;
     let mut estimator = Estimator::from_rig(&rig)?;
     let rt = RealtimeRequest::new(
         rig.realtime.priority_for(ProcessName::Estimator),
@@ -41,18 +35,19 @@ pub fn run(args: Args) -> Result<(), String> {
     let e = |e: rig_bus::BusError| e.to_string();
     let measurements = s.bus.subscriber::<Measurement>(4).map_err(e)?;
     let states = s.bus.publisher::<State>().map_err(e)?;
-    let mut heartbeat = HeartbeatSender::new(&s.bus, ProcessKind::Estimator).map_err(e)?;
-    let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Estimator).map_err(e)?;
+    let mut housekeeping = Housekeeping::new(
+        &s.bus,
+        ProcessKind::Estimator,
+        rig.timing.heartbeat_period_ms,
+    )
+    .map_err(e)?;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("estimator", deadline_ns);
     let mut cycles = 0u64;
     let mut last_seq = 0u64;
     while !s.shutdown.requested() {
         let now = now_ns();
-        let timeout = heartbeat
-            .due_in_ns(now)
-            .min(reporter.due_in_ns(now))
-            .max(1_000_000);
+        let timeout = housekeeping.due_in_ns(now, 1_000_000);
         if wait_readable(&[measurements.fd()], Duration::from_nanos(timeout)) != 0 {
             measurements.clear_events();
             if let Some(m) = measurements.latest() {
@@ -68,8 +63,7 @@ pub fn run(args: Args) -> Result<(), String> {
             }
         }
         let now = now_ns();
-        heartbeat.tick(now, cycles, last_seq, 0);
-        reporter.tick(now, &mut [&mut latency]);
+        housekeeping.tick(now, cycles, last_seq, 0, &mut [&mut latency]);
     }
     Ok(())
 }

@@ -69,11 +69,6 @@ pub struct Args {
     pub common: CommonArgs,
 }
 
-/// Loads the rig file named on the command line, or the compiled-in gymnast.
-pub fn load_rig(common: &CommonArgs) -> Result<RigFile, String> {
-    RigFile::load(common.rig.as_deref())
-}
-
 /// Asks for fine timer slack so a 2.5 ms deadline is not stretched by the default 50 µs
 /// (best effort).
 fn fine_timer_slack() {
@@ -279,7 +274,7 @@ pub fn run(args: Args) -> Result<(), String> {
         }
         return Ok(());
     }
-    let rig = load_rig(&args.common)?;
+    let rig = RigFile::load(args.common.rig.as_deref())?;
     let mut params = LinkParams::from_rig(&rig)?;
     if let Some(ms) = args.lockstep_deadline_ms {
         params.deadline_ns = u64::from(ms.max(1)) * 1_000_000;
@@ -304,8 +299,8 @@ pub fn run(args: Args) -> Result<(), String> {
         return Err("--baud: must be > 0".into());
     }
     let actuations = s.bus.subscriber::<Actuation>(4).map_err(e)?;
-    let mut heartbeat = HeartbeatSender::new(&s.bus, ProcessKind::Io).map_err(e)?;
-    heartbeat.set_period_ms(rig.timing.heartbeat_period_ms);
+    let mut heartbeat =
+        HeartbeatSender::new(&s.bus, ProcessKind::Io, rig.timing.heartbeat_period_ms).map_err(e)?;
     let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Io).map_err(e)?;
     let mut io = Io {
         link: Link::new(params),

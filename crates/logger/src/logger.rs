@@ -236,7 +236,8 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
     }
     let fds: Vec<i32> = sources.iter().map(|s| s.fd()).collect();
     let mut heartbeat =
-        HeartbeatSender::new(&bus, ProcessKind::Logger).map_err(|e| e.to_string())?;
+        HeartbeatSender::new(&bus, ProcessKind::Logger, rig.timing.heartbeat_period_ms)
+            .map_err(|e| e.to_string())?;
     let mut reporter =
         LatencyReporter::new(&bus, ProcessKind::Logger).map_err(|e| e.to_string())?;
 

@@ -11,13 +11,14 @@ use std::time::Instant;
 
 use rig_io::protocol::{parse_line, BoardLine};
 
-use crate::cli::{load_rig, BenchArgs};
+use crate::cli::BenchArgs;
 use crate::client::{encode_answer, PdLaw, Port};
 use crate::hook::SimHook;
 use crate::lockstep::{LockStepConfig, LockStepLoop};
 use crate::physics::SimPlant;
 use crate::pty::{set_timer_slack_ns, Pty, DEFAULT_MAX_BURST};
 use crate::sensors::Sensors;
+use rig_model::RigFile;
 
 /// What one benchmark run measured.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -105,7 +106,7 @@ pub fn run(a: &BenchArgs) -> Result<(), String> {
             a.seconds
         ));
     }
-    let rig = load_rig(a.rig.as_deref())?;
+    let rig = RigFile::load(a.rig.as_deref())?;
     let r = bench(&rig, a.seconds, a.pace)?;
     println!(
         "lock-step bench ({}, {} baud, period {} us{}): {:.3} simulated s in {:.3} wall s = \

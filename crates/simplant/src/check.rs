@@ -24,7 +24,7 @@ use rig_model::plant::Plant;
 use rig_model::sim::State;
 use rig_model::{RigFile, RigKind};
 
-use crate::cli::{load_rig, CheckArgs};
+use crate::cli::CheckArgs;
 use crate::physics::SimPlant;
 use crate::pty::Pacer;
 use crate::sensors::Sensors;
@@ -390,7 +390,7 @@ pub fn run(a: &CheckArgs) -> Result<(), String> {
             a.seconds
         ));
     }
-    let mut rig = load_rig(a.rig.as_deref())?;
+    let mut rig = RigFile::load(a.rig.as_deref())?;
     let initial = match a.scenario.initial {
         Some(i) => State::new(i.q.into(), i.qd.into()),
         None => default_initial(&rig),

@@ -187,11 +187,6 @@ pub fn parse_initial(s: &str) -> Result<Initial, String> {
     })
 }
 
-/// Loads `--rig` or the compiled-in gymnast.
-pub fn load_rig(path: Option<&std::path::Path>) -> Result<RigFile, String> {
-    RigFile::load(path)
-}
-
 impl ScenarioArgs {
     /// Applies the overrides to `rig`'s scenario and sensors.
     pub fn apply(&self, rig: &mut RigFile) {

@@ -23,7 +23,7 @@ use rig_model::RigFile;
 
 use crate::board::StreamSample;
 use crate::board_loop::{BoardLoop, BoardLoopConfig};
-use crate::cli::{load_rig, Args, BoardArgs, Cmd};
+use crate::cli::{Args, BoardArgs, Cmd};
 use crate::hook::{CsvTruth, SimHook, TruthSink};
 use crate::lockstep::{LockStepConfig, LockStepLoop};
 use crate::physics::SimPlant;
@@ -240,7 +240,7 @@ impl Served {
 }
 
 fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
-    let mut rig = load_rig(common.rig.as_deref())?;
+    let mut rig = RigFile::load(common.rig.as_deref())?;
     a.scenario.apply(&mut rig);
     let mode = Mode::from_args(&rig, a)?;
     let rt = RealtimeRequest::new(
@@ -284,8 +284,12 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
         published: 0,
         publish_errors: 0,
     };
-    let mut heartbeat = HeartbeatSender::new(&started.bus, ProcessKind::Simplant).map_err(e)?;
-    heartbeat.set_period_ms(rig.timing.heartbeat_period_ms);
+    let mut heartbeat = HeartbeatSender::new(
+        &started.bus,
+        ProcessKind::Simplant,
+        rig.timing.heartbeat_period_ms,
+    )
+    .map_err(e)?;
     let mut reporter = LatencyReporter::new(&started.bus, ProcessKind::Simplant).map_err(e)?;
     let plant = SimPlant::new(&rig);
     let sensors = Sensors::from_rig(&rig);

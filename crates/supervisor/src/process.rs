@@ -4,12 +4,11 @@
 
 use crate::machine::{Limits, Supervisor};
 use core::time::Duration;
-use rig_bus::heartbeat::HeartbeatSender;
-use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::*;
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
-use rig_bus::process::{start, CommonArgs};
+use rig_bus::process::{start, CommonArgs, Housekeeping};
 use rig_bus::rt::RealtimeRequest;
 use rig_model::config::ProcessName;
 use rig_model::RigFile;
@@ -50,9 +49,12 @@ pub fn run(args: Args) -> Result<(), String> {
     let heartbeats = s.bus.subscriber::<Heartbeat>(64).map_err(e)?;
     let actuations = s.bus.publisher::<Actuation>().map_err(e)?;
     let safety = s.bus.publisher::<SafetyEvent>().map_err(e)?;
-    let mut heartbeat = HeartbeatSender::new(&s.bus, ProcessKind::Supervisor).map_err(e)?;
-    heartbeat.set_period_ms(rig.timing.heartbeat_period_ms);
-    let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Supervisor).map_err(e)?;
+    let mut housekeeping = Housekeeping::new(
+        &s.bus,
+        ProcessKind::Supervisor,
+        rig.timing.heartbeat_period_ms,
+    )
+    .map_err(e)?;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("supervisor", deadline_ns);
     let mut limits = Limits::from_rig(&rig);
@@ -75,7 +77,7 @@ pub fn run(args: Args) -> Result<(), String> {
             .next_deadline_ns()
             .saturating_sub(now)
             .min(HOUSEKEEPING_NS)
-            .min(heartbeat.due_in_ns(now))
+            .min(housekeeping.due_in_ns(now, 50_000))
             .max(50_000);
         let ready = wait_readable(&fds, Duration::from_nanos(until));
         if ready != 0 {
@@ -123,8 +125,13 @@ pub fn run(args: Args) -> Result<(), String> {
             let _ = safety.send(ev);
         });
         let now = now_ns();
-        heartbeat.tick(now, sup.counters().frames, last_seq, sup.state());
-        reporter.tick(now, &mut [&mut latency]);
+        housekeeping.tick(
+            now,
+            sup.counters().frames,
+            last_seq,
+            sup.state(),
+            &mut [&mut latency],
+        );
     }
     // Leave the motor at zero on the way out (rig-io's watchdog would do it anyway).
     let _ = actuations.send(&sup.idle_actuation());
