@@ -6,12 +6,13 @@
 //! duty (the stack is armed first); scenario time counts from that release.
 
 use crate::stack::StackRun;
-use rig_bus::msg::{operator, Command, ControllerMode, State, Truth};
+use rig_bus::msg::{operator, Command, ControllerMode, Heartbeat, ProcessKind, State, Truth};
 use rig_bus::{Bus, Instance};
 use rig_controller::closed_loop::{Sample, Trace};
 use rig_model::config::{EstimatorKind, Push};
 use rig_model::sim::State as SimState;
 use rig_model::{RigFile, RigKind};
+use std::collections::HashMap;
 use std::f64::consts::PI;
 use std::fmt::Write as _;
 use std::time::{Duration, Instant};
@@ -148,6 +149,13 @@ fn base_rig(s: &Spec, opts: &ScenarioOptions) -> Result<RigFile, String> {
     Ok(rig)
 }
 
+/// rig-io's and the supervisor's wall-clock wait for a frame's answer in a scenario, ms.
+const LOCKSTEP_DEADLINE_MS: u32 = 2000;
+
+/// Simulated time at which the simulator waits for the stack to be armed, s (the estimator
+/// settles in a few frames).
+const ARM_GATE_S: f64 = 0.2;
+
 /// Starts the stack for one run, arms it, records truth until `seconds` after release.
 fn run_stack(
     s: &Spec,
@@ -163,15 +171,18 @@ fn run_stack(
     rig.simulation.pushes = s.pushes.clone();
     rig.simulation.lock_step = true;
     rig.simulation.hold_until_command = s.hold;
-    // The simulator waits longer for an answer than rig-io waits for an actuation (100 ms,
-    // below), so a stall never makes the simulator move on without the stack's answer.
-    rig.simulation.lock_step_timeout_ms = rig.simulation.lock_step_timeout_ms.max(1000);
     // In lock-step the plant waits for the stack, so a wall-clock stall of the host has no
-    // physical consequence; the supervisor's wall-clock freshness limits (a few periods, meant
-    // for a real motor) would only turn host stalls into spurious disarms.
-    rig.safety.stale_measurement_ms = rig.safety.stale_measurement_ms.max(200);
-    rig.safety.stale_state_ms = rig.safety.stale_state_ms.max(200);
-    rig.timing.heartbeat_timeout_ms = rig.timing.heartbeat_timeout_ms.max(500);
+    // physical consequence; the wall-clock limits (a few periods, meant for a real motor) would
+    // only turn host stalls into spurious disarms — this VM stalls processes for up to 0.4 s,
+    // which disarmed 3 of 6 swing-ups under the earlier 200 ms limits. Every wall-clock limit
+    // is therefore far beyond any stall: rig-io and the supervisor wait LOCKSTEP_DEADLINE_MS for
+    // a frame's answer, the freshness and heartbeat limits exceed that, and the simulator waits
+    // longest, so it never moves on without the stack's answer.
+    let d = LOCKSTEP_DEADLINE_MS;
+    rig.simulation.lock_step_timeout_ms = rig.simulation.lock_step_timeout_ms.max(3 * d);
+    rig.safety.stale_measurement_ms = rig.safety.stale_measurement_ms.max(2 * d);
+    rig.safety.stale_state_ms = rig.safety.stale_state_ms.max(2 * d);
+    rig.timing.heartbeat_timeout_ms = rig.timing.heartbeat_timeout_ms.max(2 * d);
     rig.safety.max_consecutive_deadline_misses = rig.safety.max_consecutive_deadline_misses.max(50);
     if let Some(k) = estimator {
         rig.estimator.kind = k;
@@ -190,20 +201,42 @@ fn run_stack(
     rig.logging.directory = instance.runtime_dir().join("logs");
     let bus = Bus::open(&instance, "rig-scenario").map_err(|e| e.to_string())?;
     let truth = bus.subscriber::<Truth>(256).map_err(|e| e.to_string())?;
-    let states = bus.subscriber::<State>(16).map_err(|e| e.to_string())?;
+    let states = bus.subscriber::<State>(256).map_err(|e| e.to_string())?;
     let commands = bus.subscriber::<Command>(256).map_err(|e| e.to_string())?;
-    let lockstep = vec!["--lockstep-deadline-ms".to_string(), "100".to_string()];
+    let beats = bus.subscriber::<Heartbeat>(64).map_err(|e| e.to_string())?;
+    let lockstep = vec!["--lockstep-deadline-ms".to_string(), d.to_string()];
     let io_args = vec![
         (rig_bus::msg::ProcessKind::Io, lockstep.clone()),
         (rig_bus::msg::ProcessKind::Supervisor, lockstep),
+        (
+            rig_bus::msg::ProcessKind::Simplant,
+            vec!["--arm-gate-s".to_string(), ARM_GATE_S.to_string()],
+        ),
     ];
     let stack = StackRun::start(instance.clone(), &rig, &[], io_args, opts.verbose)?;
-    // Wait for a settled estimate, then arm (the supervisor checks the arm envelope).
+    // Wait until simulated time stands at the arming gate with a settled estimate, then arm
+    // (the supervisor checks the arm envelope): the stack is armed at the gate's frame in every
+    // run, so the run repeats exactly.
+    let gate_ms = (ARM_GATE_S * 1000.0).round() as u32;
+    let step_ms = (rig.link.stream_period_us / 1000).max(1);
+    let (mut at_gate, mut gate_beat, mut valid) = (false, false, false);
     let ready = wait(Duration::from_secs(30), || {
-        states.latest().filter(|st| st.valid == 1).map(|_| ())
+        truth.drain(|t| at_gate |= t.t_board_ms + step_ms > gate_ms);
+        truth.clear_events();
+        // The simulator's heartbeat says so too (it keeps beating while time stands still).
+        beats.drain(|b| {
+            gate_beat |= b.process == ProcessKind::Simplant as u8
+                && b.state & rig_bus::msg::simplant_state::AT_GATE != 0
+        });
+        beats.clear_events();
+        valid |= states.latest().is_some_and(|st| st.valid == 1);
+        ((at_gate || gate_beat) && valid).then_some(())
     });
     if ready.is_none() {
-        return Err("no valid state estimate within 30 s: the stack did not come up".into());
+        return Err(format!(
+            "the stack did not come up within 30 s: arming gate ({ARM_GATE_S} s) reached: \
+             truth {at_gate}, simulator heartbeat {gate_beat}; valid state estimate: {valid}"
+        ));
     }
     let mut armed = Err(String::new());
     for _ in 0..20 {
@@ -215,7 +248,12 @@ fn run_stack(
     armed.map_err(|e| format!("could not arm: {e}"))?;
     let mut samples: Vec<Sample> = Vec::new();
     let mut released_at: Option<f64> = None;
-    let mut mode = ControllerMode::Idle as u8;
+    // Modes are joined to truth after the run by frame (board ms -> seq from rig/state, seq ->
+    // mode from rig/command): commands arrive after their frame's truth, and taking the newest
+    // at hand would make the mode sequence depend on wall-clock timing.
+    let mut seq_of_ms: HashMap<u32, u64> = HashMap::new();
+    let mut mode_of_seq: HashMap<u64, u8> = HashMap::new();
+    let mut sample_ms: Vec<u32> = Vec::new();
     let mut last_frame_ms: Option<u32> = None;
     let mut lost = 0u64;
     let wall = Instant::now();
@@ -234,7 +272,12 @@ fn run_stack(
             return Err("the simulator stopped advancing (no rig/truth for 10 s)".into());
         }
         truth.clear_events();
-        commands.drain(|c| mode = c.mode);
+        states.drain(|st| {
+            seq_of_ms.insert((st.t_board_s * 1000.0).round() as u32, st.stamp.seq);
+        });
+        commands.drain(|c| {
+            mode_of_seq.insert(c.stamp.seq, c.mode);
+        });
         let mut done = false;
         truth.drain(|t| {
             if let Some(prev) = last_frame_ms {
@@ -244,12 +287,13 @@ fn run_stack(
             }
             last_frame_ms = Some(t.t_board_ms);
             // Scenario time starts when the armed stack first drives the motor (a held plant
-            // is released then), or at the first frame after arming for a moving one.
-            if released_at.is_none() && (t.duty != 0 || !s.hold) {
+            // is released then), or at the first frame after the gate for a moving one.
+            if released_at.is_none() && (t.duty != 0 || !s.hold) && t.t_sim_s > ARM_GATE_S {
                 released_at = Some(t.t_sim_s);
             }
             let Some(t0) = released_at else { return };
             let rel = t.t_sim_s - t0;
+            sample_ms.push(t.t_board_ms);
             samples.push(Sample {
                 t: rel,
                 truth: SimState::new(
@@ -259,7 +303,7 @@ fn run_stack(
                 est: Default::default(),
                 tau: t.tau_applied,
                 tau_request: t.tau_applied,
-                mode,
+                mode: ControllerMode::Idle as u8,
                 signals: [t.energy, t.tau_push, 0.0, 0.0, 0.0, 0.0],
             });
             if rel >= seconds {
@@ -271,6 +315,19 @@ fn run_stack(
         }
     }
     stack.stop();
+    states.drain(|st| {
+        seq_of_ms.insert((st.t_board_s * 1000.0).round() as u32, st.stamp.seq);
+    });
+    commands.drain(|c| {
+        mode_of_seq.insert(c.stamp.seq, c.mode);
+    });
+    let mut mode = ControllerMode::Idle as u8;
+    for (x, ms) in samples.iter_mut().zip(&sample_ms) {
+        if let Some(m) = seq_of_ms.get(ms).and_then(|q| mode_of_seq.get(q)) {
+            mode = *m;
+        }
+        x.mode = mode;
+    }
     if opts.verbose && lost > 0 {
         eprintln!("rig scenario: {lost} truth samples not received (scoring uses the rest)");
     }

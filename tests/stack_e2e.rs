@@ -158,13 +158,12 @@ fn scenario_iwip_chatter() {
     scenario_passes("iwip-chatter", ScenarioOptions::default());
 }
 
-/// Every one of 8 small pushes from hanging, not a lucky one. Ignored in CI: through the
-/// whole stack about 1 run in 16 circles just short of the capture region and never
-/// balances (the arming moment, hence the trajectory, varies with wall-clock timing); the
-/// in-process harness (crates/controller/tests/scenarios.rs) passes all 16 starts.
-/// Run: `cargo test -p rig --test stack_e2e -- --ignored`.
+/// Every one of 8 small pushes from hanging, not a lucky one (issue 5's target), through the
+/// whole stack in lock-step. Each run is deterministic (the simulator waits at its arming gate
+/// until the stack is armed), so this checks the same 8 trajectories every time; the wider
+/// sweep behind the shipped capture box (20 starts × 6 noise seeds, all balanced) is in the
+/// issue 5 note.
 #[test]
-#[ignore = "about 1 in 16 stack runs never captures (issue 5 note)"]
 fn scenario_gymnast_swingup_from_8_pushes() {
     for theta_dot0 in [0.3, -0.3, 0.5, -0.5, 0.8, -0.8, 1.0, -1.0] {
         scenario_passes(
@@ -173,6 +172,68 @@ fn scenario_gymnast_swingup_from_8_pushes() {
                 initial: Some([0.0, 0.0, theta_dot0, 0.0]),
                 ..Default::default()
             },
+        );
+    }
+}
+
+/// A scenario is a deterministic simulation: the same run twice — the second with both cores
+/// loaded by busy threads — gives bit-identical truth, torque and mode sequences.
+#[test]
+fn scenario_repeats_exactly_under_load() {
+    let _g = serial();
+    let opts = ScenarioOptions {
+        initial: Some([0.0, 0.0, 0.5, 0.0]),
+        seconds: Some(12.0),
+        ..Default::default()
+    };
+    let first = scenario::run("gymnast-swingup", &opts).expect("first run");
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let hogs: Vec<_> = (0..2)
+        .map(|_| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                // Lowest priority: the hogs load the cores without starving this test's own
+                // reader of rig/truth (the stack itself runs SCHED_FIFO where allowed).
+                // SAFETY: setpriority on the calling thread (tid 0 = self) has no memory effects.
+                unsafe {
+                    libc::setpriority(libc::PRIO_PROCESS, 0, 19);
+                }
+                let mut x = 0u64;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                }
+                x
+            })
+        })
+        .collect();
+    let second = scenario::run("gymnast-swingup", &opts);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    for h in hogs {
+        let _ = h.join();
+    }
+    let second = second.expect("second run");
+    let (a, b) = (&first.trace.samples, &second.trace.samples);
+    println!(
+        "{} and {} samples; first run: {}",
+        a.len(),
+        b.len(),
+        first.text.lines().nth(1).unwrap_or("")
+    );
+    assert!(a.len() > 2500, "only {} samples", a.len());
+    assert_eq!(a.len(), b.len(), "different lengths");
+    for (i, (x, y)) in a.iter().zip(b.iter()).enumerate() {
+        let same = x.t.to_bits() == y.t.to_bits()
+            && x.tau.to_bits() == y.tau.to_bits()
+            && x.mode == y.mode
+            && x.truth
+                .to_vector()
+                .iter()
+                .zip(y.truth.to_vector().iter())
+                .all(|(p, q)| p.to_bits() == q.to_bits());
+        assert!(
+            same,
+            "runs differ at sample {i} (t = {:.3} s): {x:?} vs {y:?}",
+            x.t
         );
     }
 }

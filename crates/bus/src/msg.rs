@@ -496,6 +496,21 @@ pub struct Heartbeat {
     pub _pad: [u8; 6],
 }
 
+/// Heartbeat `state` of `rig-simplant`: 0 = idle (not streaming), 1 = streaming, 2 = `X`
+/// latched; +4 in lock-step.
+pub mod simplant_state {
+    /// Not streaming.
+    pub const IDLE: u8 = 0;
+    /// Streaming.
+    pub const STREAMING: u8 = 1;
+    /// `X` latched.
+    pub const STOPPED: u8 = 2;
+    /// Added in lock-step mode.
+    pub const LOCK_STEP: u8 = 4;
+    /// Added while simulated time stands at the arming gate (`--arm-gate-s`).
+    pub const AT_GATE: u8 = 8;
+}
+
 /// Counters of the board link, from `rig-io`, once a second and on link changes. `rig/io/status`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]

@@ -40,6 +40,13 @@
 //!   [`GymnastController::capture_metric`], but it is far too conservative: the swing-up
 //!   approaches the top along directions where Kx nearly cancels, and the inscribed ellipsoid
 //!   never contained them. Release back to swing-up when |θ − π| > `release_theta_rad`.
+//!   The shipped box is |θ − π| < 0.4 rad, wider than the report's 0.3: the swing-up arrives
+//!   along a path whose predicted peak falls as it climbs, and at 0.3 rad the box edge cut off
+//!   approaches whose peak was 0.79–0.85 τ_max there (and lower just outside); the pendulum then
+//!   circled over the top for ever. Through the whole stack (`rig scenario gymnast-swingup`, 20
+//!   starts × 6 noise seeds) 0.3 rad balanced 107 of 120, 0.4 rad all 120 (mean 8.4 s, worst
+//!   11.1 s). The in-process harness missed this (0 of 256 failed at 0.3): it does not model
+//!   the board taking `$I` before `$F`, nor the answer's length in the actuation delay.
 //! * State (`[controller.observer]`, not in the report): `"ekf"` (shipped) runs both laws and the
 //!   capture test on [`ModelObserver`], the full nonlinear model driven by the applied torque
 //!   (RMS rate errors during the swing-up with the board's sensors: 0.014 rad/s on θ̇ and

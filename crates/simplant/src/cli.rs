@@ -96,6 +96,10 @@ pub struct BoardArgs {
     /// Lock-step: wall-clock wait for an answer, ms (overrides `lock_step_timeout_ms`).
     #[arg(long, value_name = "MS")]
     pub lock_step_timeout_ms: Option<u32>,
+    /// Lock-step: stop simulated time at S seconds until the supervisor reports the stack armed
+    /// on `rig/safety`, so a scripted run is armed at the same frame every time.
+    #[arg(long, value_name = "S")]
+    pub arm_gate_s: Option<f64>,
     #[command(flatten)]
     pub scenario: ScenarioArgs,
 }

@@ -22,6 +22,10 @@
 //! * While the board is not streaming (before `$B,1`, after `$B,0` or `$X`) simulated time is
 //!   frozen; commands then take effect at the frozen time. Streaming restarts on the next period
 //!   boundary.
+//! * Optional arming gate ([`LockStepConfig::gate_ns`]): no frame after that simulated time is
+//!   taken until [`LockStepLoop::open_gate`]. A scripted run (`rig scenario`) arms the stack
+//!   while time stands at the gate, so the stack is armed at the same frame in every run, however
+//!   long the operator's request took on the wall clock.
 //! * Bytes go to the PC as fast as the pty takes them, unless pacing is asked for
 //!   ([`LockStepConfig::pace`]): then both directions are paced at the baud rate on the wall
 //!   clock, as in real time (the virtual times above do not change). Outgoing bytes are never
@@ -65,6 +69,8 @@ pub struct LockStepConfig {
     pub end_ns: Option<u64>,
     /// Most bytes written at once when pacing (see [`Pacer`]).
     pub max_burst: usize,
+    /// Arming gate, ns of simulated time: frames after it wait for [`LockStepLoop::open_gate`].
+    pub gate_ns: Option<u64>,
 }
 
 impl Default for LockStepConfig {
@@ -78,6 +84,7 @@ impl Default for LockStepConfig {
             pace: false,
             end_ns: None,
             max_burst: DEFAULT_MAX_BURST,
+            gate_ns: None,
         }
     }
 }
@@ -125,6 +132,7 @@ pub struct LockStepLoop<H> {
     window: Option<Window>,
     tx_blocked: bool,
     finished: bool,
+    gate_open: bool,
     stats: LockStepStats,
 }
 
@@ -147,6 +155,7 @@ impl<H: PlantHook> LockStepLoop<H> {
             window: None,
             tx_blocked: false,
             finished: false,
+            gate_open: cfg.gate_ns.is_none(),
             stats: LockStepStats::default(),
         }
     }
@@ -184,6 +193,20 @@ impl<H: PlantHook> LockStepLoop<H> {
     /// Simulated time reached, ns.
     pub fn virtual_now_ns(&self) -> u64 {
         self.vnow_ns
+    }
+
+    /// Lets frames after [`LockStepConfig::gate_ns`] be taken (the next pass takes one).
+    pub fn open_gate(&mut self) {
+        self.gate_open = true;
+    }
+
+    /// True while simulated time stands at the arming gate, waiting for [`Self::open_gate`].
+    pub fn at_gate(&self) -> bool {
+        !self.gate_open
+            && self.window.is_none()
+            && self
+                .last_tick_ns
+                .is_some_and(|t| self.cfg.gate_ns.is_some_and(|g| t + self.cfg.period_ns > g))
     }
 
     /// True once the frame at [`LockStepConfig::end_ns`] has been answered (or timed out).
@@ -315,6 +338,9 @@ impl<H: PlantHook> LockStepLoop<H> {
             self.finished = true;
             return;
         }
+        if !self.gate_open && self.cfg.gate_ns.is_some_and(|g| t > g) {
+            return;
+        }
         // Streaming restarted after a pause: resume on the next period boundary.
         let t = if t < self.vnow_ns {
             (self.vnow_ns / period + 1) * period
@@ -387,5 +413,75 @@ impl<H: PlantHook> LockStepLoop<H> {
             }
         }
         deadline
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::board::StreamSample;
+    use crate::board_loop::FnHook;
+    use crate::client::Port;
+    use rig_io::protocol::{parse_line, BoardLine};
+
+    /// The arming gate: frames stop at the gate's time whatever the PC does, and the next one
+    /// is taken only after `open_gate`; then streaming goes on to the end.
+    #[test]
+    fn frames_wait_at_the_gate_until_it_opens() {
+        let period = 4_000_000;
+        let cfg = LockStepConfig {
+            period_ns: period,
+            gate_ns: Some(5 * period),
+            end_ns: Some(8 * period),
+            ..LockStepConfig::default()
+        };
+        let pty = Pty::open(cfg.baud, None).expect("pty");
+        let slave = pty.slave_path().to_path_buf();
+        let hook = FnHook(
+            |t: u64| StreamSample {
+                t_ms: (t / 1_000_000) as u32,
+                theta_raw: 2048,
+                phi_raw: 0,
+                tau_raw: 2048,
+            },
+            |_: u64, _: u8, _: bool| {},
+        );
+        let mut lp = LockStepLoop::new(pty, cfg, hook);
+        // The PC: stream on, then answer every line with duty 0 and report its board time.
+        let (tx, rx) = std::sync::mpsc::channel::<u32>();
+        let pc = std::thread::spawn(move || {
+            let mut port = Port::open(&slave, 115_200).expect("open slave");
+            port.send(b"$B,1\r\n").unwrap();
+            while let Ok(Some(line)) = port.next_line(3_000_000_000) {
+                if let Ok(BoardLine::Stream { t_ms, .. }) = parse_line(line) {
+                    port.send(b"$F,0\r\n").unwrap();
+                    if tx.send(t_ms).is_err() {
+                        return;
+                    }
+                }
+            }
+        });
+        let soon = |ms: u64| monotonic_ns() + ms * 1_000_000;
+        lp.run_until(soon(300), || false).unwrap();
+        let before: Vec<u32> = rx.try_iter().collect();
+        assert_eq!(before, vec![4, 8, 12, 16, 20], "frames before the gate");
+        assert!(lp.at_gate(), "not waiting at the gate");
+        lp.run_until(soon(100), || false).unwrap();
+        assert_eq!(
+            rx.try_iter().count(),
+            0,
+            "a frame went past the closed gate"
+        );
+        lp.open_gate();
+        assert!(!lp.at_gate());
+        lp.run_until(soon(2000), || false).unwrap();
+        let after: Vec<u32> = (0..3)
+            .filter_map(|_| rx.recv_timeout(std::time::Duration::from_secs(1)).ok())
+            .collect();
+        assert_eq!(after, vec![24, 28, 32], "frames after the gate opened");
+        assert!(lp.finished());
+        assert_eq!(lp.stats().timeouts, 0);
+        drop(lp);
+        pc.join().unwrap();
     }
 }

@@ -14,7 +14,7 @@ use std::path::Path;
 
 use rig_bus::heartbeat::HeartbeatSender;
 use rig_bus::latency::{LatencyRecorder, LatencyReporter};
-use rig_bus::msg::{ProcessKind, Truth};
+use rig_bus::msg::{arm_state, ProcessKind, SafetyEvent, Truth};
 use rig_bus::process::{start, CommonArgs};
 use rig_bus::rt::RealtimeRequest;
 use rig_bus::Pub;
@@ -30,21 +30,14 @@ use crate::physics::SimPlant;
 use crate::pty::{monotonic_ns, set_timer_slack_ns, Pty, DEFAULT_MAX_BURST};
 use crate::sensors::Sensors;
 
-/// Heartbeat `state` of `rig-simplant`: 0 = idle (not streaming), 1 = streaming, 2 = `X`
-/// latched; +4 in lock-step.
-pub mod heartbeat_state {
-    /// Not streaming.
-    pub const IDLE: u8 = 0;
-    /// Streaming.
-    pub const STREAMING: u8 = 1;
-    /// `X` latched.
-    pub const STOPPED: u8 = 2;
-    /// Added in lock-step mode.
-    pub const LOCK_STEP: u8 = 4;
-}
+/// Heartbeat `state` of `rig-simplant` (defined with the message in `rig-bus`).
+pub use rig_bus::msg::simplant_state as heartbeat_state;
 
 /// Longest slice between housekeeping passes, ns.
 const SLICE_NS: u64 = 100_000_000;
+
+/// Slice while waiting at the arming gate, ns (how soon an arm is noticed).
+const GATE_POLL_NS: u64 = 2_000_000;
 
 /// Runs the command line.
 pub fn run(args: Args) -> Result<(), String> {
@@ -93,6 +86,20 @@ impl Mode {
             Some(d) => Some((d * 1e9).round() as u64),
             None => None,
         };
+        let gate_ns = match a.arm_gate_s {
+            Some(g) if !(g.is_finite() && g >= 0.0) => {
+                return Err(format!(
+                    "--arm-gate-s {g}: must be a non-negative number of seconds"
+                ))
+            }
+            Some(_) if !lock_step => {
+                return Err(
+                    "--arm-gate-s needs lock-step (--lockstep or simulation.lock_step)".into(),
+                )
+            }
+            Some(g) => Some((g * 1e9).round() as u64),
+            None => None,
+        };
         let timeout_ms = a
             .lock_step_timeout_ms
             .unwrap_or(rig.simulation.lock_step_timeout_ms)
@@ -109,6 +116,7 @@ impl Mode {
                 pace,
                 end_ns,
                 max_burst: DEFAULT_MAX_BURST,
+                gate_ns,
             },
         })
     }
@@ -195,6 +203,7 @@ impl Served {
         use heartbeat_state::*;
         let (board, lock) = match self {
             Served::RealTime(l) => (l.board(), 0),
+            Served::LockStep(l) if l.at_gate() => (l.board(), LOCK_STEP + AT_GATE),
             Served::LockStep(l) => (l.board(), LOCK_STEP),
         };
         lock + if board.stopped() {
@@ -312,15 +321,22 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
         Served::RealTime(lp)
     };
 
+    // The arming gate: watch the supervisor's transitions while simulated time waits.
+    let safety = match mode.lock.gate_ns {
+        Some(_) => Some(started.bus.subscriber::<SafetyEvent>(16).map_err(e)?),
+        None => None,
+    };
     let shutdown = started.shutdown.clone();
     let stop = || shutdown.requested();
     let end_s = a.duration;
     let mut result = Ok(());
     loop {
         let now = monotonic_ns();
+        let gated = matches!(&served, Served::LockStep(l) if l.at_gate());
         let slice = heartbeat
             .due_in_ns(now)
             .min(reporter.due_in_ns(now))
+            .min(if gated { GATE_POLL_NS } else { SLICE_NS })
             .clamp(1_000_000, SLICE_NS);
         if let Err(err) = served.run_until(now + slice, stop) {
             result = Err(format!("pseudo-terminal: {err}"));
@@ -333,6 +349,14 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
         reporter.tick(now, &mut [&mut served.hook_mut().sink_mut().latency]);
         if shutdown.requested() {
             break;
+        }
+        if let (Served::LockStep(l), Some(sub)) = (&mut served, &safety) {
+            let mut armed = false;
+            sub.drain(|ev| armed |= ev.to == arm_state::ARMED && ev.refused == 0);
+            sub.clear_events();
+            if armed {
+                l.open_gate();
+            }
         }
         let done = match &served {
             Served::LockStep(l) => l.finished(),
