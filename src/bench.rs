@@ -242,7 +242,8 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     let heartbeats = bus
         .subscriber::<Heartbeat>(128)
         .map_err(|e| e.to_string())?;
-    let io_status = bus.subscriber::<IoStatus>(16).map_err(|e| e.to_string())?;
+    let io_status = bus.subscriber::<IoStatus>(64).map_err(|e| e.to_string())?;
+    let probe = crate::probe::Probe::start();
     let hog_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let hogs = if opts.hog {
         start_hog(hog_stop.clone())
@@ -264,7 +265,21 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         .collect();
     let io0 = io_status.latest();
     let wall0 = now_ns();
-    std::thread::sleep(Duration::from_secs_f64(opts.seconds));
+    probe.record(true);
+    // Every status in the window: rig-io publishes one soon after each new deadline miss, so
+    // each miss can be set against what the probe saw at that moment.
+    let mut statuses: Vec<IoStatus> = io0.into_iter().collect();
+    let t_stop = wall0 + (opts.seconds * 1e9) as u64;
+    while now_ns() < t_stop {
+        let left = Duration::from_nanos(t_stop.saturating_sub(now_ns()));
+        if rig_bus::poll::wait_readable(&[io_status.fd()], left.min(Duration::from_millis(200)))
+            != 0
+        {
+            io_status.clear_events();
+            io_status.drain(|s| statuses.push(*s));
+        }
+    }
+    probe.record(false);
     let t_end = now_ns();
     let wall_s = (t_end - wall0) as f64 / 1e9;
     let cpu1: BTreeMap<u8, u64> = pids
@@ -272,8 +287,11 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         .filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t)))
         .collect();
     let end = snaps.fresh(t_end, Duration::from_secs(5));
-    let io1 = io_status.latest();
+    let io1 = statuses.last().copied().filter(|_| statuses.len() > 1);
     stack.stop();
+    let host = probe.finish();
+    let deadline_ns = u64::from(rig.timing.actuation_deadline_us) * 1000;
+    let period_ns = u64::from(rig.link.stream_period_us) * 1000;
 
     let mut text = String::new();
     let _ = writeln!(
@@ -314,29 +332,68 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
             e2e = Some(h);
         }
     }
-    let misses = match (io0, io1) {
-        (Some(a), Some(b)) => b.deadline_misses.saturating_sub(a.deadline_misses),
+    let delta = |f: fn(&IoStatus) -> u64| match (io0, io1) {
+        (Some(a), Some(b)) => f(&b).saturating_sub(f(&a)),
         _ => 0,
     };
-    let frames = match (io0, io1) {
-        (Some(a), Some(b)) => b.frames.saturating_sub(a.frames),
-        _ => 0,
-    };
+    let misses = delta(|s| s.deadline_misses);
+    let frames = delta(|s| s.frames);
+    let superseded = delta(|s| s.superseded);
+    let timeouts = delta(|s| s.answer_timeouts);
+    let late = delta(|s| s.late_actuations);
+    // Each status that brought new misses: was there a host stall of at least half a period
+    // in the time the missed frame(s) could have been handled (a deadline and a period before
+    // the status, or since the previous status)?
+    let mut miss_events = 0u64;
+    let mut explained = 0u64;
+    for w in statuses.windows(2) {
+        if w[1].deadline_misses > w[0].deadline_misses {
+            miss_events += 1;
+            let t0 = w[0]
+                .t_ns
+                .max(w[1].t_ns.saturating_sub(deadline_ns + 2 * period_ns));
+            if host.stalls_within(t0, w[1].t_ns, period_ns / 2) > 0 {
+                explained += 1;
+            }
+        }
+    }
     if let Some(h) = &e2e {
         let _ = writeln!(
             text,
-            "T: 0 rig-io  I:{}µs C:{:>8} Min:{:>7.1} Avg:{:>7.1} Max:{:>8.1}  p99:{:.1} µs  deadline misses:{} (io status: {} frames, {} misses)",
+            "T: 0 rig-io  I:{}µs C:{:>8} Min:{:>7.1} Avg:{:>7.1} Max:{:>8.1}  p99:{:.1} µs",
             (1e6 / opts.rate_hz).round(),
             h.len(),
             us(h.min()),
             h.mean() / 1000.0,
             us(h.max()),
             us(h.value_at_quantile(0.99)),
-            json_stages.get("io.loop").and_then(|j| j["deadline_misses"].as_u64()).unwrap_or(0),
-            frames,
-            misses
         );
     }
+    let _ = writeln!(
+        text,
+        "deadline misses (rig-io: frames without an actuation by the {:.1} ms deadline): {misses} of {frames} \
+         = {superseded} superseded (two frames in one read) + {timeouts} timed out; {late} answers came late",
+        deadline_ns as f64 / 1e6
+    );
+    let _ = writeln!(
+        text,
+        "host probe ({} CPUs, {}, 1 kHz): wake-up p50 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs; stalls >= {:.1} ms: {}, >= 1 ms: {}, >= {:.1} ms: {}",
+        host.cpus,
+        if host.realtime { "SCHED_FIFO 99, pinned" } else { "normal scheduling: refused SCHED_FIFO" },
+        us(host.hist.value_at_quantile(0.5)),
+        us(host.hist.value_at_quantile(0.999)),
+        us(host.hist.max()),
+        period_ns as f64 / 2e6,
+        host.count_at_least(period_ns / 2),
+        host.count_at_least(1_000_000),
+        deadline_ns as f64 / 1e6,
+        host.count_at_least(deadline_ns),
+    );
+    let _ = writeln!(
+        text,
+        "  {miss_events} moments with new misses; {explained} of them coincide with a probe stall >= {:.1} ms (the host's, not the stack's)",
+        period_ns as f64 / 2e6
+    );
     let _ = writeln!(text, "CPU per process (% of one core):");
     let tck = clock_ticks_per_s();
     let mut json_cpu = serde_json::Map::new();
@@ -348,12 +405,17 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         }
     }
     // The floor: same hop count, same wake-up mechanism, no work.
-    let floor = floor(
+    let floor_probe = crate::probe::Probe::start();
+    floor_probe.record(true);
+    let fl = floor(
         &instance,
         opts.rate_hz,
         opts.seconds.min(30.0),
         opts.warmup_s,
+        deadline_ns,
     )?;
+    let floor_host = floor_probe.finish();
+    let floor = &fl.hist;
     hog_stop.store(true, std::sync::atomic::Ordering::Relaxed);
     for h in hogs {
         let _ = h.join();
@@ -362,7 +424,15 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         text,
         "floor: 4 bare iceoryx2 hops between minimal processes (notify + poll), same rate:"
     );
-    row(&mut text, "floor.4hops", &floor, 0);
+    row(&mut text, "floor.4hops", floor, fl.missed);
+    let _ = writeln!(
+        text,
+        "  floor periods not completed within the deadline: {} of {} (host probe meanwhile: {} stalls >= {:.1} ms)",
+        fl.missed,
+        fl.periods,
+        floor_host.count_at_least(period_ns / 2),
+        period_ns as f64 / 2e6
+    );
     if let Some(h) = &e2e {
         let r50 = h.value_at_quantile(0.5) as f64 / floor.value_at_quantile(0.5).max(1) as f64;
         let r99 = h.value_at_quantile(0.99) as f64 / floor.value_at_quantile(0.99).max(1) as f64;
@@ -373,8 +443,14 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     }
     let json = serde_json::json!({
         "rate_hz": opts.rate_hz, "seconds": opts.seconds, "warmup_s": opts.warmup_s, "hog": opts.hog,
-        "stages": json_stages, "cpu_percent": json_cpu, "floor_4hops": distribution_json(&floor),
-        "io_deadline_misses": misses, "frames": frames,
+        "stages": json_stages, "cpu_percent": json_cpu, "floor_4hops": distribution_json(floor),
+        "floor_periods": fl.periods, "floor_missed": fl.missed,
+        "io_deadline_misses": misses, "frames": frames, "superseded": superseded,
+        "answer_timeouts": timeouts, "late_actuations": late, "miss_moments": miss_events,
+        "miss_moments_with_host_stall": explained,
+        "host_probe": distribution_json(&host.hist),
+        "host_stalls_ge_half_period": host.count_at_least(period_ns / 2),
+        "host_stalls_ge_deadline": host.count_at_least(deadline_ns),
     })
     .to_string();
     if let Some(path) = &opts.json {
@@ -390,12 +466,21 @@ fn hop(i: usize) -> String {
 
 /// Three relay processes and this one: publish on hop0, they relay hop0→1→2→3, we receive
 /// hop3; records publish→receive over the 4 hops.
+/// The floor's result: the 4-hop latency, and how many measured periods did not complete their
+/// 4 hops within `deadline_ns`.
+struct Floor {
+    hist: Histogram<u64>,
+    periods: u64,
+    missed: u64,
+}
+
 fn floor(
     instance: &Instance,
     rate_hz: f64,
     seconds: f64,
     warmup_s: f64,
-) -> Result<Histogram<u64>, String> {
+    deadline_ns: u64,
+) -> Result<Floor, String> {
     let bus = Bus::open(instance, "rig-bench-floor").map_err(|e| e.to_string())?;
     let out = bus
         .publisher_named::<Measurement>(&hop(0))
@@ -421,6 +506,13 @@ fn floor(
                 .map_err(|e| format!("cannot start the floor relay: {e}"))?,
         );
     }
+    // The sender/receiver runs at rig-io's priority, as the stack's end points do.
+    let rt = RigFile::default_gymnast().realtime;
+    rig_bus::rt::apply_quiet(&rig_bus::rt::RealtimeRequest::new(
+        rt.priority_for(rig_model::config::ProcessName::Io),
+        &[],
+        false,
+    ));
     let mut hist =
         Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).map_err(|e| e.to_string())?;
     let period_ns = (1e9 / rate_hz) as u64;
@@ -429,11 +521,14 @@ fn floor(
     let t_stop = t_measure + (seconds * 1e9) as u64;
     let mut next = t_start;
     let mut seq = 0;
+    let (mut periods, mut missed) = (0u64, 0u64);
     while now_ns() < t_stop {
         next += period_ns;
         rig_bus::clock::sleep_until_ns(next);
         seq += 1;
         let t0 = now_ns();
+        let measured = t0 >= t_measure;
+        let mut on_time = false;
         let _ = out.send(&Measurement {
             stamp: Stamp { seq, t_rx_ns: t0 },
             ..Default::default()
@@ -448,13 +543,19 @@ fn floor(
                 back.clear_events();
                 if let Some(m) = back.latest() {
                     if m.stamp.seq == seq {
-                        if t0 >= t_measure {
-                            hist.saturating_record(now_ns() - m.stamp.t_rx_ns);
+                        let d = now_ns() - m.stamp.t_rx_ns;
+                        on_time = d <= deadline_ns;
+                        if measured {
+                            hist.saturating_record(d);
                         }
                         break;
                     }
                 }
             }
+        }
+        if measured {
+            periods += 1;
+            missed += u64::from(!on_time);
         }
     }
     for mut r in relays {
@@ -462,7 +563,11 @@ fn floor(
         unsafe { libc::kill(r.id() as i32, libc::SIGTERM) };
         let _ = r.wait();
     }
-    Ok(hist)
+    Ok(Floor {
+        hist,
+        periods,
+        missed,
+    })
 }
 
 /// `rig bench-hop`: the floor's relay: receive on `from`, publish the same message on `to`.

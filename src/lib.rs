@@ -6,6 +6,7 @@ pub mod chaos;
 pub mod clean;
 pub mod logtools;
 pub mod operator;
+pub mod probe;
 pub mod scenario;
 pub mod stack;
 pub mod status;

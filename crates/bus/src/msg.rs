@@ -511,7 +511,8 @@ pub mod simplant_state {
     pub const AT_GATE: u8 = 8;
 }
 
-/// Counters of the board link, from `rig-io`, once a second and on link changes. `rig/io/status`.
+/// Counters of the board link, from `rig-io`, once a second, on link changes and (at most every
+/// 50 ms) when a frame misses its deadline. `rig/io/status`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 pub struct IoStatus {
@@ -533,10 +534,26 @@ pub struct IoStatus {
     pub missed_frames: u64,
     /// Board time wrap-arounds seen.
     pub time_wraps: u64,
-    /// Frames whose actuation did not arrive before the deadline.
+    /// Frames whose actuation did not arrive before the deadline:
+    /// `superseded + answer_timeouts`.
     pub deadline_misses: u64,
+    /// Of `deadline_misses`: frames a newer frame replaced before they were answered (two
+    /// frames in one read — the board, or the simulator after a stall of its own, sent them
+    /// back to back, or rig-io read the port late).
+    pub superseded: u64,
+    /// Of `deadline_misses`: frames whose deadline passed with no actuation.
+    pub answer_timeouts: u64,
+    /// Actuations for a frame that had already missed its deadline (the stack was late, not
+    /// silent).
+    pub late_actuations: u64,
+    /// Echoes that matched no command waiting for its echo.
+    pub echo_mismatches: u64,
+    /// Commands whose echo did not come within the echo timeout.
+    pub echo_missing: u64,
     /// Times the watchdog sent duty 0 on its own.
     pub watchdog_zero: u64,
+    /// Of `watchdog_zero`: those that took non-zero (or unknown) duty away.
+    pub watchdog_cuts: u64,
     /// Commands written to the board.
     pub commands_sent: u64,
     /// Times the link went down.

@@ -56,6 +56,18 @@ pub struct RealtimeOutcome {
 
 /// Applies `req` to the calling thread/process, printing at most one warning line.
 pub fn apply(process: &str, req: &RealtimeRequest) -> RealtimeOutcome {
+    let out = apply_silently(req);
+    report(process, &out);
+    out
+}
+
+/// Applies `req` to the calling thread without printing; true if everything was granted
+/// (for helper threads whose owner reports once, e.g. the benchmark's probes).
+pub fn apply_quiet(req: &RealtimeRequest) -> bool {
+    apply_silently(req).refused.is_empty()
+}
+
+fn apply_silently(req: &RealtimeRequest) -> RealtimeOutcome {
     let mut out = RealtimeOutcome::default();
     if !req.enabled {
         return out;
@@ -94,7 +106,6 @@ pub fn apply(process: &str, req: &RealtimeRequest) -> RealtimeOutcome {
         }
     }
     if req.priority == 0 {
-        report(process, &out);
         return out;
     }
     let prio = req.priority.clamp(1, 99);
@@ -109,7 +120,6 @@ pub fn apply(process: &str, req: &RealtimeRequest) -> RealtimeOutcome {
         },
         Err(e) => out.refused.push(format!("SCHED_FIFO {prio}: {e}")),
     }
-    report(process, &out);
     out
 }
 

@@ -84,8 +84,10 @@ pub fn run(args: Args) -> Result<(), String> {
                     controller.applied(a.0, a.1);
                 }
                 let command = controller.step(&state);
-                commands.send(&command).map_err(e)?;
+                // Recorded before the send: the notify wakes the supervisor, which may run
+                // first on this core and would otherwise be counted here too.
                 latency.record_since(state.stamp.t_rx_ns);
+                commands.send(&command).map_err(e)?;
                 cycles += 1;
                 last_seq = state.stamp.seq;
             }

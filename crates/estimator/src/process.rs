@@ -56,8 +56,9 @@ pub fn run(args: Args) -> Result<(), String> {
                     estimator.reset();
                 }
                 let state = estimator.step(&m);
-                states.send(&state).map_err(e)?;
+                // Recorded before the send (which may hand the core to the controller).
                 latency.record_since(m.stamp.t_rx_ns);
+                states.send(&state).map_err(e)?;
                 cycles += 1;
                 last_seq = m.stamp.seq;
             }

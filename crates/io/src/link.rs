@@ -176,8 +176,13 @@ pub struct Counters {
     /// Frames whose actuation did not arrive before the deadline (or never: superseded).
     pub deadline_misses: u64,
     /// Of `deadline_misses`: frames a newer frame replaced before their deadline was checked
-    /// (two frames in one read: `rig-io` was late reading the port).
+    /// (two frames in one read: `rig-io` was late reading the port, or the board sent them back
+    /// to back).
     pub superseded: u64,
+    /// Of `deadline_misses`: frames whose deadline passed with no actuation.
+    pub answer_timeouts: u64,
+    /// Actuations for the frame that had just missed its deadline (late, not lost).
+    pub late_actuations: u64,
     /// `$F,0` the watchdogs sent on their own.
     pub watchdog_zero: u64,
     /// Of `watchdog_zero`: those that took non-zero (or unknown) duty away.
@@ -329,6 +334,8 @@ pub struct Link {
     /// The next frame is the first since start, reopen or silence.
     first: bool,
     pending: Option<Pending>,
+    /// The newest frame that missed its deadline (0: none), to tell late actuations.
+    last_missed_seq: u64,
     open: bool,
     opened_ns: u64,
     last_frame_ns: Option<u64>,
@@ -356,6 +363,7 @@ impl Link {
             seq: 0,
             first: true,
             pending: None,
+            last_missed_seq: 0,
             open: false,
             opened_ns: 0,
             last_frame_ns: None,
@@ -491,6 +499,7 @@ impl Link {
             // A newer frame came before the older one was answered (or timed out): missed.
             self.c.deadline_misses += 1;
             self.c.superseded += 1;
+            self.last_missed_seq = self.pending.map_or(0, |p| p.seq);
         }
         self.seq += 1;
         self.c.frames += 1;
@@ -523,6 +532,13 @@ impl Link {
     /// An actuation arrived at `now`. Only the one for the pending frame, before its deadline,
     /// is acted upon.
     pub fn on_actuation(&mut self, a: &Actuation, now: u64, out: &mut Outgoing) -> Answer {
+        let late = (self.last_missed_seq != 0 && a.stamp.seq == self.last_missed_seq)
+            || self
+                .pending
+                .is_some_and(|p| p.seq == a.stamp.seq && now > p.deadline_ns);
+        if late {
+            self.c.late_actuations += 1;
+        }
         let Some(p) = self.pending else {
             self.c.stale_actuations += 1;
             return Answer::Ignored;
@@ -576,7 +592,9 @@ impl Link {
         if let Some(p) = self.pending {
             if now >= p.deadline_ns {
                 self.pending = None;
+                self.last_missed_seq = p.seq;
                 self.c.deadline_misses += 1;
+                self.c.answer_timeouts += 1;
                 ev.deadline_missed = Some(p.seq);
                 if !self.estop {
                     ev.cut |= self.zero(out);

@@ -33,6 +33,9 @@ pub const REOPEN_MIN_NS: u64 = 50_000_000;
 pub const REOPEN_MAX_NS: u64 = 1_000_000_000;
 /// `rig/io/status` period, ns.
 pub const STATUS_PERIOD_NS: u64 = 1_000_000_000;
+
+/// Shortest gap between two status messages published because of a new deadline miss, ns.
+pub const MISS_STATUS_GAP_NS: u64 = 50_000_000;
 /// Longest single wait (keeps the shutdown flag checked even if a signal is missed), ns.
 const MAX_WAIT_NS: u64 = 100_000_000;
 /// Reads that find nothing although poll said "readable", in a row, before the port is taken
@@ -168,8 +171,10 @@ impl Io {
                 self.link.on_bytes(&buf[..n], t_rx, |m| {
                     // A publish failure (shared memory trouble) loses this frame's
                     // measurement; the watchdog then answers the frame with duty 0.
+                    // Timed before the send, which may hand the core to the estimator.
+                    let ready_ns = now_ns().saturating_sub(m.stamp.t_rx_ns);
                     if pubm.send(m).is_ok() {
-                        lat.record_since(m.stamp.t_rx_ns);
+                        lat.record(ready_ns);
                     }
                 });
             }
@@ -256,7 +261,13 @@ impl Io {
             missed_frames: self.link.tracker().missing(),
             time_wraps: c.time_wraps,
             deadline_misses: c.deadline_misses,
+            superseded: c.superseded,
+            answer_timeouts: c.answer_timeouts,
+            late_actuations: c.late_actuations,
+            echo_mismatches: c.echo_mismatches,
+            echo_missing: c.echo_missing,
             watchdog_zero: c.watchdog_zero,
+            watchdog_cuts: c.watchdog_cuts,
             commands_sent: c.commands_sent,
             link_losses: self.link_losses,
             link_up: u8::from(self.link.link_up()),
@@ -322,6 +333,8 @@ pub fn run(args: Args) -> Result<(), String> {
         identify_due: None,
     };
     let mut next_status_ns = now_ns();
+    let mut last_status_ns = 0u64;
+    let mut status_misses = 0u64;
 
     while !s.shutdown.requested() {
         let now = now_ns();
@@ -363,8 +376,15 @@ pub fn run(args: Args) -> Result<(), String> {
             io.publish_status();
             next_status_ns = now + STATUS_PERIOD_NS;
         }
-        if now >= next_status_ns {
+        // A new deadline miss is reported at once (at most every MISS_STATUS_GAP_NS), so a
+        // monitor can tell when it happened; otherwise once a second.
+        let misses = io.link.counters().deadline_misses;
+        let miss_due =
+            misses != status_misses && now >= last_status_ns.saturating_add(MISS_STATUS_GAP_NS);
+        if now >= next_status_ns || miss_due {
             io.publish_status();
+            status_misses = misses;
+            last_status_ns = now;
             next_status_ns = now + STATUS_PERIOD_NS;
         }
         heartbeat.tick(
@@ -386,11 +406,14 @@ pub fn run(args: Args) -> Result<(), String> {
     reporter.publish(&mut [&mut io.loop_latency, &mut io.meas_latency]);
     let c = io.link.counters();
     eprintln!(
-        "rig-io: stopped after {} frames: {} deadline misses ({} superseded), {} watchdog \
-         zero-duty, {} stale actuations, {} echo mismatches, {} echoes missing, {} link losses",
+        "rig-io: stopped after {} frames: {} deadline misses ({} superseded, {} timed out; {} \
+         answers came late), {} watchdog zero-duty, {} stale actuations, {} echo mismatches, {} \
+         echoes missing, {} link losses",
         c.frames,
         c.deadline_misses,
         c.superseded,
+        c.answer_timeouts,
+        c.late_actuations,
         c.watchdog_zero,
         c.stale_actuations,
         c.echo_mismatches,

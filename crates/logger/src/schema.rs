@@ -360,9 +360,35 @@ impl Logged for IoStatus {
             self.deadline_misses,
         );
         v.u64(
+            "superseded",
+            "misses: replaced by a newer frame",
+            self.superseded,
+        );
+        v.u64(
+            "answer_timeouts",
+            "misses: no actuation by the deadline",
+            self.answer_timeouts,
+        );
+        v.u64(
+            "late_actuations",
+            "actuations after their frame's deadline",
+            self.late_actuations,
+        );
+        v.u64(
+            "echo_mismatches",
+            "echoes matching no command",
+            self.echo_mismatches,
+        );
+        v.u64("echo_missing", "commands without echo", self.echo_missing);
+        v.u64(
             "watchdog_zero",
             "watchdog zero-duty commands",
             self.watchdog_zero,
+        );
+        v.u64(
+            "watchdog_cuts",
+            "watchdog zero-duty that took duty away",
+            self.watchdog_cuts,
         );
         v.u64(
             "commands_sent",

@@ -105,8 +105,9 @@ pub fn run(args: Args) -> Result<(), String> {
         operators.drain(|r| sup.on_operator(r, now));
         sup.tick(now_ns());
         if let Some(act) = sup.take_actuation() {
-            actuations.send(&act).map_err(e)?;
+            // Recorded before the send (which may hand the core to rig-io).
             latency.record_since(act.stamp.t_rx_ns);
+            actuations.send(&act).map_err(e)?;
             last_seq = act.stamp.seq;
         }
         sup.drain_events(|ev| {

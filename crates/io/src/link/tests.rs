@@ -209,6 +209,16 @@ fn only_the_pending_frames_actuation_counts_and_only_before_its_deadline() {
     let ev = l.poll_timers(late, &mut out);
     assert_eq!(ev.deadline_missed, Some(2));
     assert_eq!(cmds(&out), [Command::Duty(0)]);
+    // Misses split by cause; the answers to frames 1 and 2 came, but late.
+    let c = l.counters();
+    assert_eq!(
+        (c.deadline_misses, c.superseded, c.answer_timeouts),
+        (2, 1, 1)
+    );
+    assert_eq!(c.late_actuations, 2);
+    // Once more for frame 2 after the watchdog: still late, counted again.
+    l.on_actuation(&act(2, 1.0), late + MS, &mut out);
+    assert_eq!(l.counters().late_actuations, 3);
 }
 
 #[test]

@@ -1,0 +1,202 @@
+//! A cyclictest-style host probe for `rig bench`: one thread per CPU, pinned, at the highest
+//! SCHED_FIFO priority, sleeping to absolute 1 ms deadlines and recording how late it woke.
+//!
+//! Nothing on the machine outranks the probe, so a late wake-up is time the CPU was not given
+//! to anyone on it — the hypervisor descheduled the vCPU, or the kernel ran with interrupts or
+//! preemption off. Deadline misses of the stack that coincide with such stalls are the host's,
+//! not the stack's; [`Probe::stalls_within`] does that attribution.
+
+use hdrhistogram::Histogram;
+use rig_bus::now_ns;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+/// Probe period, ns.
+const PERIOD_NS: u64 = 1_000_000;
+/// Wake-ups later than this are kept as stall episodes, ns.
+const EPISODE_NS: u64 = 500_000;
+/// Episodes kept per CPU (allocated up front).
+const MAX_EPISODES: usize = 100_000;
+
+/// One late wake-up: when the probe should have woken and how late it was, ns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stall {
+    pub cpu: usize,
+    pub due_ns: u64,
+    pub late_ns: u64,
+}
+
+struct PerCpu {
+    hist: Histogram<u64>,
+    stalls: Vec<Stall>,
+}
+
+/// The running probe.
+pub struct Probe {
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+    data: Arc<Vec<Mutex<PerCpu>>>,
+    /// SCHED_FIFO was granted on every probe thread.
+    pub realtime: Arc<AtomicBool>,
+    recording: Arc<AtomicBool>,
+}
+
+/// What the probe saw while recording.
+pub struct ProbeResult {
+    /// Wake-up latency over all CPUs.
+    pub hist: Histogram<u64>,
+    /// Wake-ups later than 0.5 ms, in time order.
+    pub stalls: Vec<Stall>,
+    pub cpus: usize,
+    pub realtime: bool,
+}
+
+impl Probe {
+    /// Starts one probe thread per available CPU (not yet recording).
+    pub fn start() -> Probe {
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let stop = Arc::new(AtomicBool::new(false));
+        let recording = Arc::new(AtomicBool::new(false));
+        let realtime = Arc::new(AtomicBool::new(true));
+        let data: Arc<Vec<Mutex<PerCpu>>> = Arc::new(
+            (0..cpus)
+                .map(|_| {
+                    Mutex::new(PerCpu {
+                        hist: Histogram::new_with_bounds(1, 10_000_000_000, 3)
+                            .expect("static histogram bounds"),
+                        stalls: Vec::with_capacity(MAX_EPISODES),
+                    })
+                })
+                .collect(),
+        );
+        let threads = (0..cpus)
+            .map(|cpu| {
+                let (stop, recording, realtime, data) = (
+                    stop.clone(),
+                    recording.clone(),
+                    realtime.clone(),
+                    data.clone(),
+                );
+                std::thread::spawn(move || {
+                    let granted = rig_bus::rt::apply_quiet(&rig_bus::rt::RealtimeRequest::new(
+                        Some(99),
+                        &[cpu],
+                        false,
+                    ));
+                    if !granted {
+                        realtime.store(false, Ordering::Relaxed);
+                    }
+                    let mut due = now_ns() + PERIOD_NS;
+                    while !stop.load(Ordering::Relaxed) {
+                        rig_bus::clock::sleep_until_ns(due);
+                        let late = now_ns().saturating_sub(due);
+                        if recording.load(Ordering::Relaxed) {
+                            // Uncontended: the report locks it only after recording stops.
+                            if let Ok(mut d) = data[cpu].lock() {
+                                d.hist.saturating_record(late.max(1));
+                                if late > EPISODE_NS && d.stalls.len() < MAX_EPISODES {
+                                    d.stalls.push(Stall {
+                                        cpu,
+                                        due_ns: due,
+                                        late_ns: late,
+                                    });
+                                }
+                            }
+                        }
+                        // After a stall, the next deadline is a period from now (no burst of
+                        // catch-up wake-ups, as cyclictest).
+                        due = (due + PERIOD_NS).max(now_ns() + PERIOD_NS / 2);
+                    }
+                })
+            })
+            .collect();
+        Probe {
+            stop,
+            threads,
+            data,
+            realtime,
+            recording,
+        }
+    }
+
+    /// Start or stop recording.
+    pub fn record(&self, on: bool) {
+        self.recording.store(on, Ordering::Relaxed);
+    }
+
+    /// Stops the threads and returns what they recorded.
+    pub fn finish(mut self) -> ProbeResult {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+        let mut hist =
+            Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("static histogram bounds");
+        let mut stalls = Vec::new();
+        for d in self.data.iter() {
+            if let Ok(d) = d.lock() {
+                let _ = hist.add(&d.hist);
+                stalls.extend_from_slice(&d.stalls);
+            }
+        }
+        stalls.sort_by_key(|s| s.due_ns);
+        ProbeResult {
+            hist,
+            stalls,
+            cpus: self.data.len(),
+            realtime: self.realtime.load(Ordering::Relaxed),
+        }
+    }
+}
+
+impl ProbeResult {
+    /// Stalls of at least `min_late_ns` overlapping [t0, t1] (a stall covers
+    /// [due, due + late]).
+    pub fn stalls_within(&self, t0: u64, t1: u64, min_late_ns: u64) -> usize {
+        self.stalls
+            .iter()
+            .filter(|s| s.late_ns >= min_late_ns && s.due_ns <= t1 && s.due_ns + s.late_ns >= t0)
+            .count()
+    }
+
+    /// Stalls of at least `min_late_ns`.
+    pub fn count_at_least(&self, min_late_ns: u64) -> usize {
+        self.stalls
+            .iter()
+            .filter(|s| s.late_ns >= min_late_ns)
+            .count()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stall_overlap() {
+        let r = ProbeResult {
+            hist: Histogram::new(3).unwrap(),
+            stalls: vec![
+                Stall {
+                    cpu: 0,
+                    due_ns: 100,
+                    late_ns: 50,
+                },
+                Stall {
+                    cpu: 1,
+                    due_ns: 1000,
+                    late_ns: 3000,
+                },
+            ],
+            cpus: 2,
+            realtime: true,
+        };
+        assert_eq!(r.stalls_within(0, 99, 0), 0);
+        assert_eq!(r.stalls_within(140, 160, 0), 1);
+        assert_eq!(r.stalls_within(151, 999, 0), 0);
+        assert_eq!(r.stalls_within(3500, 4000, 0), 1);
+        assert_eq!(r.stalls_within(0, 10_000, 100), 1);
+        assert_eq!(r.count_at_least(50), 2);
+    }
+}
