@@ -111,6 +111,7 @@ impl Snapshots {
             ProcessKind::Estimator,
             ProcessKind::Controller,
             ProcessKind::Supervisor,
+            ProcessKind::Simplant,
         ] {
             subs.push((
                 p,
@@ -243,7 +244,8 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         .subscriber::<Heartbeat>(128)
         .map_err(|e| e.to_string())?;
     let io_status = bus.subscriber::<IoStatus>(64).map_err(|e| e.to_string())?;
-    let probe = crate::probe::Probe::start();
+    let probe = crate::probe::Probe::start(true);
+    let probe_normal = crate::probe::Probe::start(false);
     let hog_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let hogs = if opts.hog {
         start_hog(hog_stop.clone())
@@ -266,6 +268,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     let io0 = io_status.latest();
     let wall0 = now_ns();
     probe.record(true);
+    probe_normal.record(true);
     // Every status in the window: rig-io publishes one soon after each new deadline miss, so
     // each miss can be set against what the probe saw at that moment.
     let mut statuses: Vec<IoStatus> = io0.into_iter().collect();
@@ -280,6 +283,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         }
     }
     probe.record(false);
+    probe_normal.record(false);
     let t_end = now_ns();
     let wall_s = (t_end - wall0) as f64 / 1e9;
     let cpu1: BTreeMap<u8, u64> = pids
@@ -290,6 +294,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     let io1 = statuses.last().copied().filter(|_| statuses.len() > 1);
     stack.stop();
     let host = probe.finish();
+    let host_normal = probe_normal.finish();
     let deadline_ns = u64::from(rig.timing.actuation_deadline_us) * 1000;
     let period_ns = u64::from(rig.link.stream_period_us) * 1000;
 
@@ -346,14 +351,20 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     // the status, or since the previous status)?
     let mut miss_events = 0u64;
     let mut explained = 0u64;
+    let mut explained_normal = 0u64;
     for w in statuses.windows(2) {
         if w[1].deadline_misses > w[0].deadline_misses {
             miss_events += 1;
             let t0 = w[0]
                 .t_ns
                 .max(w[1].t_ns.saturating_sub(deadline_ns + 2 * period_ns));
-            if host.stalls_within(t0, w[1].t_ns, period_ns / 2) > 0 {
+            // A stall that delays a frame past its deadline shows in the probe as at least
+            // the stall minus the probe's 1 ms sleep, so 1 ms is the threshold.
+            if host.stalls_within(t0, w[1].t_ns, 1_000_000) > 0 {
                 explained += 1;
+            }
+            if host_normal.stalls_within(t0, w[1].t_ns, 1_000_000) > 0 {
+                explained_normal += 1;
             }
         }
     }
@@ -391,9 +402,32 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     );
     let _ = writeln!(
         text,
-        "  {miss_events} moments with new misses; {explained} of them coincide with a probe stall >= {:.1} ms (the host's, not the stack's)",
-        period_ns as f64 / 2e6
+        "  {miss_events} moments with new misses; {explained} of them coincide with a probe stall >= 1 ms (the host's, not the stack's)"
     );
+    let _ = writeln!(
+        text,
+        "  the same probe with normal scheduling (what the tty layer's kernel worker gets): max {:.1} ms, stalls >= 1 ms: {}; {explained_normal} of the miss moments coincide with one",
+        host_normal.hist.max() as f64 / 1e6,
+        host_normal.count_at_least(1_000_000),
+    );
+    // The simulated board's own lateness: a tick late by half a period or more sends its line
+    // together with the next one, which rig-io counts as superseded.
+    let sim_key = (ProcessKind::Simplant as u8, "simplant.tick".to_string());
+    let mut sim_late = None;
+    if let (Some((h1, _)), Some((h0, _))) = (end.get(&sim_key), base.get(&sim_key)) {
+        let mut h = h1.clone();
+        if h.subtract(h0).is_ok() {
+            let late = h.count_between(period_ns / 2, u64::MAX);
+            let _ = writeln!(
+                text,
+                "simulated board: {} periods, {late} ticked >= {:.1} ms late (max {:.1} ms): each sends two lines at once",
+                h.len(),
+                period_ns as f64 / 2e6,
+                h.max() as f64 / 1e6
+            );
+            sim_late = Some(late);
+        }
+    }
     let _ = writeln!(text, "CPU per process (% of one core):");
     let tck = clock_ticks_per_s();
     let mut json_cpu = serde_json::Map::new();
@@ -405,7 +439,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         }
     }
     // The floor: same hop count, same wake-up mechanism, no work.
-    let floor_probe = crate::probe::Probe::start();
+    let floor_probe = crate::probe::Probe::start(true);
     floor_probe.record(true);
     let fl = floor(
         &instance,
@@ -448,6 +482,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         "io_deadline_misses": misses, "frames": frames, "superseded": superseded,
         "answer_timeouts": timeouts, "late_actuations": late, "miss_moments": miss_events,
         "miss_moments_with_host_stall": explained,
+        "miss_moments_with_normal_priority_stall": explained_normal, "simulator_ticks_late": sim_late,
         "host_probe": distribution_json(&host.hist),
         "host_stalls_ge_half_period": host.count_at_least(period_ns / 2),
         "host_stalls_ge_deadline": host.count_at_least(deadline_ns),

@@ -53,8 +53,11 @@ pub struct ProbeResult {
 }
 
 impl Probe {
-    /// Starts one probe thread per available CPU (not yet recording).
-    pub fn start() -> Probe {
+    /// Starts one probe thread per available CPU (not yet recording): at SCHED_FIFO 99 when
+    /// `realtime`, else with normal scheduling — what kernel workers (e.g. the tty layer's
+    /// flip-buffer work, which moves bytes from a pty or USB adapter to the reader) experience.
+    pub fn start(realtime: bool) -> Probe {
+        let want_rt = realtime;
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
         let stop = Arc::new(AtomicBool::new(false));
         let recording = Arc::new(AtomicBool::new(false));
@@ -80,10 +83,10 @@ impl Probe {
                 );
                 std::thread::spawn(move || {
                     let granted = rig_bus::rt::apply_quiet(&rig_bus::rt::RealtimeRequest::new(
-                        Some(99),
+                        want_rt.then_some(99),
                         &[cpu],
                         false,
-                    ));
+                    )) && want_rt;
                     if !granted {
                         realtime.store(false, Ordering::Relaxed);
                     }

@@ -40,6 +40,7 @@ pub fn run(args: Args) -> Result<(), String> {
         &rig.realtime.cpu_affinity,
         rig.realtime.mlockall,
     );
+    let printer = spawn_printer();
     let s = start(ProcessKind::Supervisor, &args.common, &rt)?;
     let e = |e: rig_bus::BusError| e.to_string();
     let measurements = s.bus.subscriber::<Measurement>(4).map_err(e)?;
@@ -111,19 +112,9 @@ pub fn run(args: Args) -> Result<(), String> {
             last_seq = act.stamp.seq;
         }
         sup.drain_events(|ev| {
-            eprintln!(
-                "rig-supervisor: {} -> {}: {}{}{}",
-                arm_state::name(ev.from),
-                arm_state::name(ev.to),
-                reason::name(ev.reason),
-                if ev.refused == 1 { " (refused)" } else { "" },
-                if ev.detail.as_str().is_empty() {
-                    String::new()
-                } else {
-                    format!(" — {}", ev.detail.as_str())
-                }
-            );
             let _ = safety.send(ev);
+            // Printed by another thread: a slow or full stderr must never hold up this loop.
+            let _ = printer.0.try_send(*ev);
         });
         let now = now_ns();
         housekeeping.tick(
@@ -136,5 +127,51 @@ pub fn run(args: Args) -> Result<(), String> {
     }
     // Leave the motor at zero on the way out (rig-io's watchdog would do it anyway).
     let _ = actuations.send(&sup.idle_actuation());
+    // Let the printer finish the lines still queued.
+    drop(printer.0);
+    if let Some(t) = printer.1 {
+        let _ = t.join();
+    }
     Ok(())
+}
+
+/// Events kept for printing when stderr is slow, before new ones are dropped.
+const PRINT_QUEUE: usize = 64;
+
+/// A thread that prints each transition or refusal as one line on stderr. Created before the
+/// real-time setup, so it keeps normal scheduling; the bounded channel's buffer is allocated
+/// here, so sending from the loop does not allocate and never blocks (`try_send`; a full queue
+/// drops the line, `rig/safety` has it).
+type Printer = (
+    std::sync::mpsc::SyncSender<SafetyEvent>,
+    Option<std::thread::JoinHandle<()>>,
+);
+
+fn spawn_printer() -> Printer {
+    let (tx, rx) = std::sync::mpsc::sync_channel::<SafetyEvent>(PRINT_QUEUE);
+    let handle = std::thread::Builder::new()
+        .name("safety-print".into())
+        .spawn(move || {
+            for ev in rx {
+                eprintln!("rig-supervisor: {}", describe(&ev));
+            }
+        })
+        .ok();
+    (tx, handle)
+}
+
+/// One line for people: "armed -> disarmed: stale state — newest state 13.1 ms old".
+pub fn describe(ev: &SafetyEvent) -> String {
+    format!(
+        "{} -> {}: {}{}{}",
+        arm_state::name(ev.from),
+        arm_state::name(ev.to),
+        reason::name(ev.reason),
+        if ev.refused == 1 { " (refused)" } else { "" },
+        if ev.detail.as_str().is_empty() {
+            String::new()
+        } else {
+            format!(" — {}", ev.detail.as_str())
+        }
+    )
 }
