@@ -156,6 +156,10 @@ enum Cmd {
         /// Print the stack's lifecycle lines.
         #[arg(long, short)]
         verbose: bool,
+        /// gymnast-swingup only: run 20 small pushes from hanging with sensor-noise seeds
+        /// 1..=N and print one line per run and a summary (exit 1 if any run fails).
+        #[arg(long, value_name = "N", conflicts_with = "initial")]
+        sweep: Option<u64>,
     },
 }
 
@@ -242,6 +246,7 @@ fn run() -> Result<ExitCode, String> {
             seconds,
             rig,
             verbose,
+            sweep,
         } => {
             let estimator = match estimator.as_deref() {
                 None => None,
@@ -260,16 +265,22 @@ fn run() -> Result<ExitCode, String> {
             let rig = rig
                 .map(|p| rig_model::RigFile::from_path(&p).map_err(|e| e.to_string()))
                 .transpose()?;
-            let report = rig::scenario::run(
-                &name,
-                &rig::scenario::ScenarioOptions {
-                    estimator,
-                    initial,
-                    seconds,
-                    rig,
-                    verbose,
-                },
-            )?;
+            let opts = rig::scenario::ScenarioOptions {
+                estimator,
+                initial,
+                seconds,
+                rig,
+                verbose,
+            };
+            if let Some(n) = sweep {
+                let ok = rig::scenario::sweep(&name, &opts, n)?;
+                return Ok(if ok {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(1)
+                });
+            }
+            let report = rig::scenario::run(&name, &opts)?;
             print!("{}", report.text);
             println!("{}", if report.passed { "PASSED" } else { "FAILED" });
             Ok(if report.passed {

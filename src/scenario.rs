@@ -538,6 +538,79 @@ fn chatter(s: &Spec, opts: &ScenarioOptions) -> Result<ScenarioReport, String> {
     })
 }
 
+/// The swing-up sweep's starts: θ̇0 = ±0.2 … ±1.2 rad/s from hanging and θ0 = ±0.1, ±0.2 rad at
+/// rest (rad, rad/s).
+pub const SWEEP_STARTS: [(f64, f64); 20] = [
+    (0.0, 0.2),
+    (0.0, -0.2),
+    (0.0, 0.3),
+    (0.0, -0.3),
+    (0.0, 0.4),
+    (0.0, -0.4),
+    (0.0, 0.5),
+    (0.0, -0.5),
+    (0.0, 0.6),
+    (0.0, -0.6),
+    (0.0, 0.8),
+    (0.0, -0.8),
+    (0.0, 1.0),
+    (0.0, -1.0),
+    (0.0, 1.2),
+    (0.0, -1.2),
+    (0.1, 0.0),
+    (-0.1, 0.0),
+    (0.2, 0.0),
+    (-0.2, 0.0),
+];
+
+/// `rig scenario gymnast-swingup --sweep N`: every start of [`SWEEP_STARTS`] with sensor-noise
+/// seeds 1…N, one line per run on stdout as it finishes, then a summary. Returns whether every
+/// run met the scenario's targets.
+pub fn sweep(name: &str, opts: &ScenarioOptions, seeds: u64) -> Result<bool, String> {
+    if name != "gymnast-swingup" {
+        return Err(format!(
+            "--sweep is for gymnast-swingup (its starts are small pushes from hanging), not {name}"
+        ));
+    }
+    if opts.initial.is_some() {
+        return Err("--sweep sets the initial states itself: drop --initial".into());
+    }
+    let s = spec(name)?;
+    let base = base_rig(&s, opts)?;
+    let (mut passed, mut total) = (0u32, 0u32);
+    let mut times: Vec<f64> = Vec::new();
+    let mut max_tau: f64 = 0.0;
+    for seed in 1..=seeds.max(1) {
+        for (theta0, theta_dot0) in SWEEP_STARTS {
+            let mut rig = base.clone();
+            rig.sensors.noise_seed = seed;
+            let o = ScenarioOptions {
+                initial: Some([theta0, 0.0, theta_dot0, 0.0]),
+                rig: Some(rig),
+                ..opts.clone()
+            };
+            let r = run(name, &o)?;
+            let t = r.trace.gymnast_time_to_balance(0.15, 0.6, 20.0);
+            let tau = r.trace.max_abs_tau();
+            total += 1;
+            passed += u32::from(r.passed);
+            max_tau = max_tau.max(tau);
+            times.extend(t);
+            println!(
+                "seed {seed} theta0 {theta0:+.2} rad theta_dot0 {theta_dot0:+.2} rad/s: {} max |tau| {tau:.3} N·m{}",
+                t.map_or("never balanced".into(), |t| format!("balanced at {t:.2} s,")),
+                if r.passed { "" } else { "  FAILED" }
+            );
+        }
+    }
+    let mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
+    let worst = times.iter().copied().fold(0.0, f64::max);
+    println!(
+        "sweep: {passed} of {total} met the targets; time to balance mean {mean:.2} s, worst {worst:.2} s; max |tau| {max_tau:.3} N·m"
+    );
+    Ok(passed == total)
+}
+
 /// For `--initial` parsing: "a,b[,c,d]" in rad (or degrees with `deg`).
 pub fn parse_initial(text: &str, degrees: bool) -> Result<[f64; 4], String> {
     let vals: Result<Vec<f64>, _> = text.split(',').map(|v| v.trim().parse::<f64>()).collect();
