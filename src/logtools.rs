@@ -106,9 +106,13 @@ pub fn plot(args: &PlotArgs) -> Result<String, String> {
     };
     let r = rig_logger::tools::plot(&args.file, &args.output, &opts)?;
     Ok(format!(
-        "wrote {}: {:.1} s, {} samples, {} armed span(s)\n",
+        "wrote {}: {:.1} s on the {} clock, {} samples, {} armed span(s)\n",
         r.output.display(),
         r.duration_s,
+        match r.time_base {
+            rig_logger::tools::TimeBase::Board => "board",
+            rig_logger::tools::TimeBase::Wall => "wall",
+        },
         r.samples,
         r.armed.len()
     ))

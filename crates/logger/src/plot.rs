@@ -32,6 +32,8 @@ impl Default for PlotOptions {
 /// What `plot` drew.
 #[derive(Debug, Clone)]
 pub struct PlotReport {
+    /// The clock of the time axis.
+    pub time_base: TimeBase,
     pub output: PathBuf,
     /// Samples of state (or measurement when there is no state), actuation, command.
     pub samples: usize,
@@ -50,12 +52,66 @@ struct Row {
     tau_request: Option<f64>,
     tau_measured: Option<f64>,
     armed: Option<u8>,
+    t_board_s: Option<f64>,
+    stamp: Option<RowStamp>,
+}
+
+#[derive(Deserialize)]
+struct RowStamp {
+    seq: Option<u64>,
 }
 
 #[derive(Default)]
 struct Series {
+    /// Wall-clock publish time, ns.
     t: Vec<u64>,
+    /// Measurement seq the message descends from.
+    seq: Vec<Option<u64>>,
+    /// Board time, s (measurement and state carry it).
+    board: Vec<Option<f64>>,
     v: Vec<[f64; 4]>,
+}
+
+/// The clock a plot's time axis follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TimeBase {
+    /// The board's time stamps (measurement/state `t_board_s`).
+    Board,
+    /// Publish times on the PC's clock.
+    Wall,
+}
+
+/// Replaces every series' times by board times (ns) if all messages can be placed on the
+/// board's clock, and says which clock the times now follow.
+fn board_times(series: &mut [&mut Series]) -> TimeBase {
+    let mut by_seq: std::collections::HashMap<u64, f64> = std::collections::HashMap::new();
+    for s in series.iter() {
+        for (q, b) in s.seq.iter().zip(&s.board) {
+            if let (Some(q), Some(b)) = (q, b) {
+                match by_seq.insert(*q, *b) {
+                    // The same seq at two board times: rig-io restarted and numbered again.
+                    Some(old) if (old - b).abs() > 1e-9 => return TimeBase::Wall,
+                    _ => {}
+                }
+            }
+        }
+    }
+    let mut placed: Vec<Vec<u64>> = Vec::with_capacity(series.len());
+    for s in series.iter() {
+        let mut t = Vec::with_capacity(s.t.len());
+        for (q, b) in s.seq.iter().zip(&s.board) {
+            let board = b.or_else(|| q.and_then(|q| by_seq.get(&q).copied()));
+            match board {
+                Some(x) if x >= 0.0 => t.push((x * 1e9).round() as u64),
+                _ => return TimeBase::Wall,
+            }
+        }
+        placed.push(t);
+    }
+    for (s, t) in series.iter_mut().zip(placed) {
+        s.t = t;
+    }
+    TimeBase::Board
 }
 
 fn nan(x: Option<f64>) -> f64 {
@@ -175,6 +231,8 @@ pub fn plot(input: &Path, output: &Path, opts: &PlotOptions) -> Result<PlotRepor
                 // publish_time is the message's own stamp (t_rx_ns of its measurement) on
                 // the wall clock: the same time base for every topic.
                 target.t.push(header.publish_time);
+                target.seq.push(r.stamp.as_ref().and_then(|s| s.seq));
+                target.board.push(r.t_board_s.filter(|x| x.is_finite()));
                 target.v.push(match channel.topic.as_str() {
                     "/rig/state" => [nan(r.theta), nan(r.phi), nan(r.theta_dot), nan(r.phi_dot)],
                     "/rig/measurement" => [nan(r.theta), nan(r.phi), nan(r.tau_measured), f64::NAN],
@@ -196,6 +254,11 @@ pub fn plot(input: &Path, output: &Path, opts: &PlotOptions) -> Result<PlotRepor
     })
     .map_err(|e| format!("{}: {e}", input.display()))?;
 
+    // The board's clock is the time axis when every message can be placed on it (command and
+    // actuation through their measurement's seq): a lock-step run's wall clock runs at
+    // whatever speed the machine allowed. Otherwise (seqs reused after a rig-io restart,
+    // messages without a measurement), the wall clock.
+    let time_base = board_times(&mut [&mut state, &mut meas, &mut act, &mut cmd]);
     let positions = if state.t.is_empty() { &meas } else { &state };
     if positions.t.is_empty() {
         return Err(format!(
@@ -288,9 +351,14 @@ pub fn plot(input: &Path, output: &Path, opts: &PlotOptions) -> Result<PlotRepor
     });
 
     register_font();
-    draw(output, opts, &panels, &armed, x1, input, iwip)
+    let x_desc = match time_base {
+        TimeBase::Board => "t (s), board clock",
+        TimeBase::Wall => "t (s), wall clock",
+    };
+    draw(output, opts, &panels, &armed, x1, input, iwip, x_desc)
         .map_err(|e| format!("cannot draw {}: {e}", output.display()))?;
     Ok(PlotReport {
+        time_base,
         output: output.to_path_buf(),
         samples: positions.t.len() + act.t.len() + cmd.t.len(),
         duration_s: x1,
@@ -306,6 +374,7 @@ fn draw(
     x1: f64,
     input: &Path,
     iwip: bool,
+    x_desc: &str,
 ) -> Result<(), String> {
     let e = |e: &dyn std::fmt::Display| e.to_string();
     let root =
@@ -345,7 +414,7 @@ fn draw(
             .axis_desc_style(("sans-serif", 16))
             .light_line_style(RGBColor(235, 235, 235));
         if last {
-            mesh.x_desc("t (s)");
+            mesh.x_desc(x_desc);
         }
         mesh.draw().map_err(|x| e(&x))?;
         chart

@@ -263,6 +263,37 @@ fn plot_draws_a_png_from_a_real_file() {
     }
 }
 
+/// A run faster than real time (as in lock-step): the plot follows the board's clock, not the
+/// wall clock the messages were published on.
+#[test]
+fn plot_uses_board_time() {
+    let env = Env::new("plotfast");
+    let bus = Bus::open(&env.instance, "logger-test").unwrap();
+    let pubs = Publishers::new(&bus);
+    let logger = env.start_logger(&bus, &[]);
+    // 500 frames of 4 ms board time published every 0.5 ms of wall time.
+    pubs.run(1, 500, Duration::from_micros(500), |seq| {
+        (150..350).contains(&seq)
+    });
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(logger.stop(), 0);
+    let files = env.files();
+    let png = env.dir.join("out.png");
+    let report = rig_logger::tools::plot(&files[0], &png, &Default::default()).unwrap();
+    assert_eq!(report.time_base, rig_logger::tools::TimeBase::Board);
+    assert!(
+        (report.duration_s - 1.996).abs() < 0.01,
+        "duration {} s (the wall clock took about 0.25 s)",
+        report.duration_s
+    );
+    assert_eq!(report.armed.len(), 1, "{:?}", report.armed);
+    let (a, b) = report.armed[0];
+    assert!(
+        (a - 0.596).abs() < 0.005 && (b - 1.396).abs() < 0.005,
+        "armed {a}..{b}"
+    );
+}
+
 /// CPU of the logger over 10 s of the four control topics at 250 Hz (run by hand:
 /// `cargo test -p rig-logger --test logger_process -- --ignored --nocapture cpu`).
 #[test]
