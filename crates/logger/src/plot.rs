@@ -114,6 +114,14 @@ fn board_times(series: &mut [&mut Series]) -> TimeBase {
     TimeBase::Board
 }
 
+/// What the figure's title and time axis say.
+#[derive(Clone, Copy)]
+struct Labels<'a> {
+    input: &'a Path,
+    iwip: bool,
+    x_desc: &'a str,
+}
+
 fn nan(x: Option<f64>) -> f64 {
     x.unwrap_or(f64::NAN)
 }
@@ -355,7 +363,12 @@ pub fn plot(input: &Path, output: &Path, opts: &PlotOptions) -> Result<PlotRepor
         TimeBase::Board => "t (s), board clock",
         TimeBase::Wall => "t (s), wall clock",
     };
-    draw(output, opts, &panels, &armed, x1, input, iwip, x_desc)
+    let labels = Labels {
+        input,
+        iwip,
+        x_desc,
+    };
+    draw(output, opts, &panels, &armed, x1, &labels)
         .map_err(|e| format!("cannot draw {}: {e}", output.display()))?;
     Ok(PlotReport {
         time_base,
@@ -372,10 +385,13 @@ fn draw(
     panels: &[Panel],
     armed: &[(f64, f64)],
     x1: f64,
-    input: &Path,
-    iwip: bool,
-    x_desc: &str,
+    labels: &Labels,
 ) -> Result<(), String> {
+    let Labels {
+        input,
+        iwip,
+        x_desc,
+    } = *labels;
     let e = |e: &dyn std::fmt::Display| e.to_string();
     let root =
         BitMapBackend::new(output, (opts.width.max(200), opts.height.max(200))).into_drawing_area();
