@@ -86,7 +86,14 @@ fn tolerant(mut rig: RigFile) -> RigFile {
 #[test]
 fn the_loggers_death_changes_nothing_and_io_comes_back() {
     let _g = serial();
-    let rig = tolerant(RigFile::default_gymnast());
+    // "No disarm" is the assertion here, and the logger is not a required process, so every
+    // wall-clock limit is set beyond the host stalls this VM shows (up to ~0.3 s, measured by
+    // `rig bench`'s probe): a disarm can then only come from the logger's death itself.
+    let mut rig = tolerant(RigFile::default_gymnast());
+    rig.safety.stale_measurement_ms = 1000;
+    rig.safety.stale_state_ms = 1000;
+    rig.timing.heartbeat_timeout_ms = 2000;
+    rig.safety.max_consecutive_deadline_misses = 250;
     let kills = chaos_run(
         &[ProcessKind::Logger, ProcessKind::Io],
         6.0,
