@@ -59,8 +59,8 @@ impl Rig {
             self.beat(k, 100 + k as u32);
         }
     }
-    /// One full frame: measurement, state, command (if `tau` is Some), tick. 4 ms per frame.
-    fn frame(&mut self, tau: Option<f64>) {
+    /// The next frame's measurement only (4 ms later); its stamp.
+    fn measurement(&mut self) -> Stamp {
         self.now += 4 * MS;
         self.seq += 1;
         let stamp = Stamp {
@@ -73,6 +73,11 @@ impl Rig {
             ..Default::default()
         };
         self.sup.on_measurement(&m, self.now);
+        stamp
+    }
+    /// One full frame: measurement, state, command (if `tau` is Some), tick. 4 ms per frame.
+    fn frame(&mut self, tau: Option<f64>) {
+        let stamp = self.measurement();
         let s = State {
             stamp,
             theta: self.theta,
@@ -247,19 +252,7 @@ fn disarms_on_missing_commands_and_blames_controller() {
 fn blames_estimator_when_states_stop() {
     let mut r = Rig::armed_rig();
     for _ in 0..6 {
-        r.now += 4 * MS;
-        r.seq += 1;
-        let stamp = Stamp {
-            seq: r.seq,
-            t_rx_ns: r.now,
-        };
-        r.sup.on_measurement(
-            &Measurement {
-                stamp,
-                ..Default::default()
-            },
-            r.now,
-        );
+        r.measurement();
         r.sup.tick(r.now + 3 * MS);
         r.collect();
     }
@@ -397,19 +390,7 @@ fn auto_rearm_when_allowed() {
 #[test]
 fn late_command_for_expired_frame_is_ignored() {
     let mut r = Rig::armed_rig();
-    r.now += 4 * MS;
-    r.seq += 1;
-    let stamp = Stamp {
-        seq: r.seq,
-        t_rx_ns: r.now,
-    };
-    r.sup.on_measurement(
-        &Measurement {
-            stamp,
-            ..Default::default()
-        },
-        r.now,
-    );
+    let stamp = r.measurement();
     r.sup.tick(r.now + 3 * MS);
     r.collect();
     assert_eq!(r.actuations.last().unwrap().reason, reason::NO_COMMAND);
