@@ -9,7 +9,7 @@
 use hdrhistogram::Histogram;
 use rig_bus::now_ns;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 
 /// Probe period, ns.
@@ -30,16 +30,16 @@ pub struct Stall {
 struct PerCpu {
     hist: Histogram<u64>,
     stalls: Vec<Stall>,
+    /// SCHED_FIFO and pinning were granted.
+    realtime: bool,
 }
 
 /// The running probe.
 pub struct Probe {
     stop: Arc<AtomicBool>,
-    threads: Vec<JoinHandle<()>>,
-    data: Arc<Vec<Mutex<PerCpu>>>,
-    /// SCHED_FIFO was granted on every probe thread.
-    pub realtime: Arc<AtomicBool>,
     recording: Arc<AtomicBool>,
+    /// Each thread owns its data and hands it back when joined (nothing shared per wake-up).
+    threads: Vec<JoinHandle<PerCpu>>,
 }
 
 /// What the probe saw while recording.
@@ -49,7 +49,12 @@ pub struct ProbeResult {
     /// Wake-ups later than 0.5 ms, in time order.
     pub stalls: Vec<Stall>,
     pub cpus: usize,
+    /// Every probe thread got SCHED_FIFO 99 and its CPU.
     pub realtime: bool,
+}
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("static histogram bounds")
 }
 
 impl Probe {
@@ -57,69 +62,49 @@ impl Probe {
     /// `realtime`, else with normal scheduling — what kernel workers (e.g. the tty layer's
     /// flip-buffer work, which moves bytes from a pty or USB adapter to the reader) experience.
     pub fn start(realtime: bool) -> Probe {
-        let want_rt = realtime;
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
         let stop = Arc::new(AtomicBool::new(false));
         let recording = Arc::new(AtomicBool::new(false));
-        let realtime = Arc::new(AtomicBool::new(true));
-        let data: Arc<Vec<Mutex<PerCpu>>> = Arc::new(
-            (0..cpus)
-                .map(|_| {
-                    Mutex::new(PerCpu {
-                        hist: Histogram::new_with_bounds(1, 10_000_000_000, 3)
-                            .expect("static histogram bounds"),
-                        stalls: Vec::with_capacity(MAX_EPISODES),
-                    })
-                })
-                .collect(),
-        );
         let threads = (0..cpus)
             .map(|cpu| {
-                let (stop, recording, realtime, data) = (
-                    stop.clone(),
-                    recording.clone(),
-                    realtime.clone(),
-                    data.clone(),
-                );
+                let (stop, recording) = (stop.clone(), recording.clone());
                 std::thread::spawn(move || {
                     let granted = rig_bus::rt::apply_quiet(&rig_bus::rt::RealtimeRequest::new(
-                        want_rt.then_some(99),
+                        realtime.then_some(99),
                         &[cpu],
                         false,
-                    )) && want_rt;
-                    if !granted {
-                        realtime.store(false, Ordering::Relaxed);
-                    }
+                    ));
+                    let mut d = PerCpu {
+                        hist: histogram(),
+                        stalls: Vec::with_capacity(MAX_EPISODES),
+                        realtime: granted && realtime,
+                    };
                     let mut due = now_ns() + PERIOD_NS;
                     while !stop.load(Ordering::Relaxed) {
                         rig_bus::clock::sleep_until_ns(due);
                         let late = now_ns().saturating_sub(due);
                         if recording.load(Ordering::Relaxed) {
-                            // Uncontended: the report locks it only after recording stops.
-                            if let Ok(mut d) = data[cpu].lock() {
-                                d.hist.saturating_record(late.max(1));
-                                if late > EPISODE_NS && d.stalls.len() < MAX_EPISODES {
-                                    d.stalls.push(Stall {
-                                        cpu,
-                                        due_ns: due,
-                                        late_ns: late,
-                                    });
-                                }
+                            d.hist.saturating_record(late.max(1));
+                            if late > EPISODE_NS && d.stalls.len() < MAX_EPISODES {
+                                d.stalls.push(Stall {
+                                    cpu,
+                                    due_ns: due,
+                                    late_ns: late,
+                                });
                             }
                         }
                         // After a stall, the next deadline is a period from now (no burst of
                         // catch-up wake-ups, as cyclictest).
                         due = (due + PERIOD_NS).max(now_ns() + PERIOD_NS / 2);
                     }
+                    d
                 })
             })
             .collect();
         Probe {
             stop,
-            threads,
-            data,
-            realtime,
             recording,
+            threads,
         }
     }
 
@@ -129,27 +114,26 @@ impl Probe {
     }
 
     /// Stops the threads and returns what they recorded.
-    pub fn finish(mut self) -> ProbeResult {
+    pub fn finish(self) -> ProbeResult {
         self.stop.store(true, Ordering::Relaxed);
-        for t in self.threads.drain(..) {
-            let _ = t.join();
-        }
-        let mut hist =
-            Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("static histogram bounds");
-        let mut stalls = Vec::new();
-        for d in self.data.iter() {
-            if let Ok(d) = d.lock() {
-                let _ = hist.add(&d.hist);
-                stalls.extend_from_slice(&d.stalls);
+        let mut r = ProbeResult {
+            hist: histogram(),
+            stalls: Vec::new(),
+            cpus: self.threads.len(),
+            realtime: true,
+        };
+        for t in self.threads {
+            match t.join() {
+                Ok(d) => {
+                    let _ = r.hist.add(&d.hist);
+                    r.stalls.extend_from_slice(&d.stalls);
+                    r.realtime &= d.realtime;
+                }
+                Err(_) => r.realtime = false,
             }
         }
-        stalls.sort_by_key(|s| s.due_ns);
-        ProbeResult {
-            hist,
-            stalls,
-            cpus: self.data.len(),
-            realtime: self.realtime.load(Ordering::Relaxed),
-        }
+        r.stalls.sort_by_key(|s| s.due_ns);
+        r
     }
 }
 
