@@ -217,25 +217,22 @@ fn run_stack(
     // Wait until simulated time stands at the arming gate with a settled estimate, then arm
     // (the supervisor checks the arm envelope): the stack is armed at the gate's frame in every
     // run, so the run repeats exactly.
-    let gate_ms = (ARM_GATE_S * 1000.0).round() as u32;
-    let step_ms = (rig.link.stream_period_us / 1000).max(1);
-    let (mut at_gate, mut gate_beat, mut valid) = (false, false, false);
+    // The simulator's heartbeat says when time stands at the gate (it keeps beating while time
+    // stands still; the last frame's rig/truth may have gone out before we connected).
+    let (mut at_gate, mut valid) = (false, false);
     let ready = wait(Duration::from_secs(30), || {
-        truth.drain(|t| at_gate |= t.t_board_ms + step_ms > gate_ms);
-        truth.clear_events();
-        // The simulator's heartbeat says so too (it keeps beating while time stands still).
         beats.drain(|b| {
-            gate_beat |= b.process == ProcessKind::Simplant as u8
+            at_gate |= b.process == ProcessKind::Simplant as u8
                 && b.state & rig_bus::msg::simplant_state::AT_GATE != 0
         });
         beats.clear_events();
         valid |= states.latest().is_some_and(|st| st.valid == 1);
-        ((at_gate || gate_beat) && valid).then_some(())
+        (at_gate && valid).then_some(())
     });
     if ready.is_none() {
         return Err(format!(
-            "the stack did not come up within 30 s: arming gate ({ARM_GATE_S} s) reached: \
-             truth {at_gate}, simulator heartbeat {gate_beat}; valid state estimate: {valid}"
+            "the stack did not come up within 30 s: simulator at the arming gate \
+             ({ARM_GATE_S} s): {at_gate}; valid state estimate: {valid}"
         ));
     }
     let mut armed = Err(String::new());
@@ -432,11 +429,7 @@ fn score(name: &str, s: &Spec, trace: &Trace, out: &mut String) -> bool {
             );
         }
         "iwip-recover" | "iwip-push" => {
-            let max_q1 = trace
-                .samples
-                .iter()
-                .map(|x| x.truth.q[0].abs())
-                .fold(0.0, f64::max);
+            let max_q1 = trace.max_abs_passive();
             ok &= check(
                 out,
                 max_q1 < 0.2 - 1e-6,
@@ -520,11 +513,7 @@ fn chatter(s: &Spec, opts: &ScenarioOptions) -> Result<ScenarioReport, String> {
         ratio >= 5.0,
         &format!("Levant chatters >= 5x less: ratio {ratio:.1}"),
     );
-    let max_q1 = levant
-        .samples
-        .iter()
-        .map(|x| x.truth.q[0].abs())
-        .fold(0.0, f64::max);
+    let max_q1 = levant.max_abs_passive();
     passed &= check(
         &mut text,
         max_q1 < 0.2,

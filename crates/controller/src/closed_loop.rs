@@ -319,6 +319,14 @@ impl Trace {
         self.samples.iter().map(|s| s.tau.abs()).fold(0.0, f64::max)
     }
 
+    /// Largest |true passive angle| (θ or q1), rad.
+    pub fn max_abs_passive(&self) -> f64 {
+        self.samples
+            .iter()
+            .map(|s| s.truth.q[0].abs())
+            .fold(0.0, f64::max)
+    }
+
     /// Largest |applied τ| from time `t0` on, N·m.
     pub fn max_abs_tau_after(&self, t0: f64) -> f64 {
         self.samples
