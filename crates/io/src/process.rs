@@ -225,6 +225,10 @@ impl Io {
         }
         self.out.clear();
         let ev = self.link.poll_timers(now, &mut self.out);
+        // The watchdog's duty 0 goes out first; only then is it reported (stderr may block).
+        if !self.flush(now) {
+            self.lost(now, "write failed");
+        }
         if ev.went_silent {
             eprintln!(
                 "rig-io: board silent for {} ms: duty 0, asking it to stream again",
@@ -241,9 +245,6 @@ impl Io {
                 ),
                 None => eprintln!("rig-io: watchdog: board silent: duty 0"),
             }
-        }
-        if !self.flush(now) {
-            self.lost(now, "write failed");
         }
     }
 
