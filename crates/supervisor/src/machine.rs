@@ -6,6 +6,7 @@
 //! frame arrives by its deadline, it sends zero torque for that frame and counts a miss.
 //! Time is CLOCK_MONOTONIC ns passed in by the caller, so tests control the clock.
 
+use core::fmt;
 use rig_bus::msg::{
     arm_state, operator, reason, Actuation, Command, Heartbeat, Measurement, OperatorRequest,
     ProcessKind, SafetyEvent, Stamp, State, Text,
@@ -83,6 +84,156 @@ pub struct Counters {
     pub refusals: u64,
     pub dropped_events: u64,
 }
+
+/// The words of an event's detail, with the numbers they quote: `Copy` and allocation-free,
+/// so the per-cycle checks can carry a reason around; the text is written (into the event's
+/// fixed-size [`Text`], on the stack) only when an event is made.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Detail {
+    /// Fixed words ("" for none).
+    Fixed(&'static str),
+    /// The newest measurement is this old, ns.
+    MeasurementAge(u64),
+    /// The newest state estimate is this old, ns.
+    StateAge(u64),
+    /// No heartbeat ever from this [`ProcessKind`] code.
+    NoHeartbeat(u8),
+    /// The newest heartbeat of this [`ProcessKind`] code is `age_ns` old.
+    HeartbeatAge { kind: u8, age_ns: u64 },
+    /// A required process came back with another pid.
+    Restarted {
+        kind: u8,
+        old_pid: u32,
+        new_pid: u32,
+    },
+    /// |passive angle| at or beyond the trip angle, rad.
+    MechanicalStop { theta_abs: f64, trip: f64 },
+    /// This many frames in a row missed their command; `who` produced no output.
+    ConsecutiveMisses { frames: u32, who: &'static str },
+    /// The last frames missed their command (refusing to arm).
+    RecentMisses(u32),
+    /// The state estimate is outside the arm envelope.
+    OutsideEnvelope {
+        theta: f64,
+        theta_dot: f64,
+        phi_dot: f64,
+    },
+    /// An operator request code it does not know.
+    UnknownRequest(u8),
+}
+
+fn kind_name(code: u8) -> &'static str {
+    ProcessKind::from_code(code).map_or("?", |k| k.name())
+}
+
+impl fmt::Display for Detail {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let ms = |ns: u64| ns as f64 / 1e6;
+        match *self {
+            Detail::Fixed(s) => f.write_str(s),
+            Detail::MeasurementAge(ns) => write!(f, "newest measurement {:.1} ms old", ms(ns)),
+            Detail::StateAge(ns) => write!(f, "newest state {:.1} ms old", ms(ns)),
+            Detail::NoHeartbeat(kind) => write!(f, "no heartbeat from {}", kind_name(kind)),
+            Detail::HeartbeatAge { kind, age_ns } => {
+                write!(f, "{} heartbeat {:.0} ms old", kind_name(kind), ms(age_ns))
+            }
+            Detail::Restarted {
+                kind,
+                old_pid,
+                new_pid,
+            } => write!(
+                f,
+                "{} restarted (pid {old_pid} -> {new_pid})",
+                kind_name(kind)
+            ),
+            Detail::MechanicalStop { theta_abs, trip } => {
+                write!(f, "|theta| = {theta_abs:.3} rad >= {trip:.3} rad")
+            }
+            Detail::ConsecutiveMisses { frames, who } => write!(
+                f,
+                "{frames} consecutive frames without a command (no {who} output)"
+            ),
+            Detail::RecentMisses(frames) => {
+                write!(f, "no command for the last {frames} frame(s)")
+            }
+            Detail::OutsideEnvelope {
+                theta,
+                theta_dot,
+                phi_dot,
+            } => write!(
+                f,
+                "theta {theta:.3} rad, rates {theta_dot:.2}/{phi_dot:.2} rad/s"
+            ),
+            Detail::UnknownRequest(code) => write!(f, "unknown request code {code}"),
+        }
+    }
+}
+
+/// A reason to disarm or to refuse arming: a [`reason`] code and its detail.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Refusal {
+    reason: u8,
+    detail: Detail,
+}
+
+impl Refusal {
+    fn new(reason: u8, detail: Detail) -> Self {
+        Self { reason, detail }
+    }
+}
+
+/// Room for a detail's text before it goes into the event's [`Text`] (which keeps fewer bytes
+/// and cuts at a character boundary itself, so what it keeps does not depend on this size).
+const DETAIL_ROOM: usize = 128;
+
+/// A stack buffer that keeps the first bytes written to it, cut at a character boundary.
+struct DetailBuf {
+    bytes: [u8; DETAIL_ROOM],
+    len: usize,
+    full: bool,
+}
+
+impl DetailBuf {
+    fn new() -> Self {
+        Self {
+            bytes: [0; DETAIL_ROOM],
+            len: 0,
+            full: false,
+        }
+    }
+    fn as_str(&self) -> &str {
+        // Only whole characters are ever copied in.
+        core::str::from_utf8(&self.bytes[..self.len]).unwrap_or("")
+    }
+}
+
+impl fmt::Write for DetailBuf {
+    fn write_str(&mut self, s: &str) -> fmt::Result {
+        if self.full {
+            return Ok(());
+        }
+        let mut end = s.len().min(DETAIL_ROOM - self.len);
+        if end < s.len() {
+            self.full = true;
+            while !s.is_char_boundary(end) {
+                end -= 1;
+            }
+        }
+        self.bytes[self.len..self.len + end].copy_from_slice(&s.as_bytes()[..end]);
+        self.len += end;
+        Ok(())
+    }
+}
+
+/// The event text of a detail, written without allocating.
+fn detail_text(detail: Detail) -> DetailBuf {
+    let mut buf = DetailBuf::new();
+    let _ = fmt::write(&mut buf, format_args!("{detail}"));
+    buf
+}
+
+const NO_DETAIL: Detail = Detail::Fixed("");
+const STATE_NOT_FINITE: Detail = Detail::Fixed("state estimate not finite");
 
 /// The state machine.
 pub struct Supervisor {
@@ -176,7 +327,7 @@ impl Supervisor {
         self.last_meas.map(|m| m.stamp).unwrap_or_default()
     }
 
-    fn event(&self, now: u64, to: u8, why: u8, detail: &str) -> SafetyEvent {
+    fn event(&self, now: u64, to: u8, why: u8, detail: Detail) -> SafetyEvent {
         SafetyEvent {
             t_ns: now,
             stamp: self.stamp(),
@@ -186,11 +337,11 @@ impl Supervisor {
             reason: why,
             refused: 0,
             _pad: [0; 4],
-            detail: Text::new(detail),
+            detail: Text::new(detail_text(detail).as_str()),
         }
     }
 
-    fn transition(&mut self, now: u64, to: u8, why: u8, detail: &str) {
+    fn transition(&mut self, now: u64, to: u8, why: u8, detail: Detail) {
         if self.state == to {
             return;
         }
@@ -207,9 +358,9 @@ impl Supervisor {
     }
 
     /// Disarms for a fault (no-op unless armed).
-    fn fault(&mut self, now: u64, why: u8, detail: &str) {
+    fn fault(&mut self, now: u64, f: Refusal) {
         if self.state == arm_state::ARMED {
-            self.transition(now, arm_state::DISARMED, why, detail);
+            self.transition(now, arm_state::DISARMED, f.reason, f.detail);
         }
     }
 
@@ -230,12 +381,18 @@ impl Supervisor {
         self.counters.frames += 1;
         self.last_meas = Some(*m);
         if !finite(&[m.theta, m.phi, m.tau_measured]) {
-            self.fault(now, reason::NON_FINITE, "measurement not finite");
+            self.fault(
+                now,
+                Refusal::new(reason::NON_FINITE, Detail::Fixed("measurement not finite")),
+            );
         }
         if let Some(trip) = self.limits.stop_trip_rad {
             if m.theta.abs() >= trip {
-                let detail = format!("|theta| = {:.3} rad >= {:.3} rad", m.theta.abs(), trip);
-                self.fault(now, reason::MECHANICAL_STOP, &detail);
+                let detail = Detail::MechanicalStop {
+                    theta_abs: m.theta.abs(),
+                    trip,
+                };
+                self.fault(now, Refusal::new(reason::MECHANICAL_STOP, detail));
             }
         }
         self.pending = Some(m.stamp);
@@ -248,7 +405,7 @@ impl Supervisor {
     pub fn on_state(&mut self, s: &State, now: u64) {
         self.last_state = Some(*s);
         if !finite(&[s.theta, s.phi, s.theta_dot, s.phi_dot]) {
-            self.fault(now, reason::NON_FINITE, "state estimate not finite");
+            self.fault(now, Refusal::new(reason::NON_FINITE, STATE_NOT_FINITE));
         }
     }
 
@@ -259,9 +416,12 @@ impl Supervisor {
         }
         let old_pid = self.heartbeat_pid[idx];
         if old_pid != 0 && old_pid != hb.pid && self.limits.required[idx] {
-            let name = ProcessKind::from_code(hb.process).map_or("?", |k| k.name());
-            let detail = format!("{name} restarted (pid {old_pid} -> {})", hb.pid);
-            self.fault(now, reason::PROCESS_MISSING, &detail);
+            let detail = Detail::Restarted {
+                kind: hb.process,
+                old_pid,
+                new_pid: hb.pid,
+            };
+            self.fault(now, Refusal::new(reason::PROCESS_MISSING, detail));
         }
         self.heartbeat_pid[idx] = hb.pid;
         self.heartbeat_ns[idx] = self.heartbeat_ns[idx].max(hb.t_ns);
@@ -282,7 +442,8 @@ impl Supervisor {
         let mut why = self.last_reason;
         if self.state == arm_state::ARMED {
             if !c.tau_request.is_finite() {
-                self.fault(now, reason::NON_FINITE, "commanded torque not finite");
+                let detail = Detail::Fixed("commanded torque not finite");
+                self.fault(now, Refusal::new(reason::NON_FINITE, detail));
                 why = reason::NON_FINITE;
             } else {
                 let lim = self.limits.torque_limit_nm;
@@ -320,11 +481,11 @@ impl Supervisor {
             } else {
                 (reason::ESTIMATOR_LOST, "estimator")
             };
-            let detail = format!(
-                "{} consecutive frames without a command (no {who} output)",
-                self.consecutive_misses
-            );
-            self.fault(now, why, &detail);
+            let detail = Detail::ConsecutiveMisses {
+                frames: self.consecutive_misses,
+                who,
+            };
+            self.fault(now, Refusal::new(why, detail));
         }
     }
 
@@ -332,8 +493,8 @@ impl Supervisor {
     pub fn tick(&mut self, now: u64) {
         self.expire(now, false);
         if self.state == arm_state::ARMED {
-            if let Some((why, detail)) = self.fault_now(now) {
-                self.fault(now, why, &detail);
+            if let Some(f) = self.fault_now(now) {
+                self.fault(now, f);
             }
         } else if self.state == arm_state::DISARMED
             && self.limits.auto_rearm
@@ -348,39 +509,43 @@ impl Supervisor {
                 now,
                 arm_state::ARMED,
                 reason::AUTO_REARM,
-                "conditions restored",
+                Detail::Fixed("conditions restored"),
             );
         }
     }
 
     /// A reason to disarm now, if any (staleness, liveness).
-    fn fault_now(&self, now: u64) -> Option<(u8, String)> {
+    fn fault_now(&self, now: u64) -> Option<Refusal> {
         let age = |t: u64| now.saturating_sub(t);
         match self.last_meas {
             Some(m) if age(m.stamp.t_rx_ns) <= self.limits.stale_measurement_ns => {}
             Some(m) => {
-                return Some((
+                return Some(Refusal::new(
                     reason::STALE_MEASUREMENT,
-                    format!(
-                        "newest measurement {:.1} ms old",
-                        age(m.stamp.t_rx_ns) as f64 / 1e6
-                    ),
+                    Detail::MeasurementAge(age(m.stamp.t_rx_ns)),
                 ))
             }
-            None => return Some((reason::STALE_MEASUREMENT, "no measurement yet".into())),
+            None => {
+                return Some(Refusal::new(
+                    reason::STALE_MEASUREMENT,
+                    Detail::Fixed("no measurement yet"),
+                ))
+            }
         }
         match self.last_state {
             Some(s) if age(s.stamp.t_rx_ns) <= self.limits.stale_state_ns => {}
             Some(s) => {
-                return Some((
+                return Some(Refusal::new(
                     reason::STALE_STATE,
-                    format!(
-                        "newest state {:.1} ms old",
-                        age(s.stamp.t_rx_ns) as f64 / 1e6
-                    ),
+                    Detail::StateAge(age(s.stamp.t_rx_ns)),
                 ))
             }
-            None => return Some((reason::STALE_STATE, "no state yet".into())),
+            None => {
+                return Some(Refusal::new(
+                    reason::STALE_STATE,
+                    Detail::Fixed("no state yet"),
+                ))
+            }
         }
         for (idx, required) in self.limits.required.iter().enumerate() {
             if !required {
@@ -388,56 +553,59 @@ impl Supervisor {
             }
             let hb_age = age(self.heartbeat_ns[idx]);
             if self.heartbeat_ns[idx] == 0 || hb_age > self.limits.heartbeat_timeout_ns {
-                let kind = ProcessKind::from_code(idx as u8);
-                let why = match kind {
+                let code = idx as u8;
+                let why = match ProcessKind::from_code(code) {
                     Some(ProcessKind::Controller) => reason::CONTROLLER_LOST,
                     Some(ProcessKind::Estimator) => reason::ESTIMATOR_LOST,
                     _ => reason::PROCESS_MISSING,
                 };
-                let name = kind.map_or("?", |k| k.name());
                 let detail = if self.heartbeat_ns[idx] == 0 {
-                    format!("no heartbeat from {name}")
+                    Detail::NoHeartbeat(code)
                 } else {
-                    format!("{name} heartbeat {:.0} ms old", hb_age as f64 / 1e6)
+                    Detail::HeartbeatAge {
+                        kind: code,
+                        age_ns: hb_age,
+                    }
                 };
-                return Some((why, detail));
+                return Some(Refusal::new(why, detail));
             }
         }
         None
     }
 
     /// Why arming would be refused now, if it would.
-    fn arm_refusal(&self, now: u64) -> Option<(u8, String)> {
+    fn arm_refusal(&self, now: u64) -> Option<Refusal> {
         if let Some(f) = self.fault_now(now) {
             return Some(f);
         }
         if self.consecutive_misses > 0 {
-            return Some((
+            return Some(Refusal::new(
                 reason::CONTROLLER_LOST,
-                format!(
-                    "no command for the last {} frame(s)",
-                    self.consecutive_misses
-                ),
+                Detail::RecentMisses(self.consecutive_misses),
             ));
         }
         let s = self.last_state?;
         if s.valid == 0 {
-            return Some((reason::STALE_STATE, "estimator not settled yet".into()));
+            return Some(Refusal::new(
+                reason::STALE_STATE,
+                Detail::Fixed("estimator not settled yet"),
+            ));
         }
         if !finite(&[s.theta, s.phi, s.theta_dot, s.phi_dot]) {
-            return Some((reason::NON_FINITE, "state estimate not finite".into()));
+            return Some(Refusal::new(reason::NON_FINITE, STATE_NOT_FINITE));
         }
         if !self
             .limits
             .safety
             .in_arm_envelope(s.theta, [s.theta_dot, s.phi_dot])
         {
-            return Some((
+            return Some(Refusal::new(
                 reason::OUTSIDE_ENVELOPE,
-                format!(
-                    "theta {:.3} rad, rates {:.2}/{:.2} rad/s",
-                    s.theta, s.theta_dot, s.phi_dot
-                ),
+                Detail::OutsideEnvelope {
+                    theta: s.theta,
+                    theta_dot: s.theta_dot,
+                    phi_dot: s.phi_dot,
+                },
             ));
         }
         None
@@ -456,18 +624,15 @@ impl Supervisor {
         let mut answer = match req.request {
             operator::ARM => {
                 if self.state == arm_state::ESTOPPED {
-                    self.refusal(
-                        now,
-                        reason::ESTOP,
-                        "e-stop is latched: power-cycle the board",
-                    )
+                    let detail = Detail::Fixed("e-stop is latched: power-cycle the board");
+                    self.refusal(now, Refusal::new(reason::ESTOP, detail))
                 } else if self.state == arm_state::ARMED {
-                    self.event(now, self.state, reason::ALREADY, "")
-                } else if let Some((why, detail)) = self.arm_refusal(now) {
-                    self.refusal(now, why, &detail)
+                    self.event(now, self.state, reason::ALREADY, NO_DETAIL)
+                } else if let Some(f) = self.arm_refusal(now) {
+                    self.refusal(now, f)
                 } else {
                     self.intent_armed = true;
-                    self.transition(now, arm_state::ARMED, reason::OPERATOR_ARM, "");
+                    self.transition(now, arm_state::ARMED, reason::OPERATOR_ARM, NO_DETAIL);
                     self.out_len = before; // the answer below is the transition event
                     self.event_after(now, arm_state::DISARMED, reason::OPERATOR_ARM)
                 }
@@ -475,38 +640,42 @@ impl Supervisor {
             operator::DISARM => {
                 self.intent_armed = false;
                 if self.state == arm_state::ARMED {
-                    self.transition(now, arm_state::DISARMED, reason::OPERATOR_DISARM, "");
+                    self.transition(now, arm_state::DISARMED, reason::OPERATOR_DISARM, NO_DETAIL);
                     self.out_len = before;
                     self.event_after(now, arm_state::ARMED, reason::OPERATOR_DISARM)
                 } else {
-                    self.event(now, self.state, reason::ALREADY, "")
+                    self.event(now, self.state, reason::ALREADY, NO_DETAIL)
                 }
             }
             operator::ESTOP => {
                 self.intent_armed = false;
                 let from = self.state;
-                self.transition(now, arm_state::ESTOPPED, reason::ESTOP, "operator e-stop");
+                let detail = Detail::Fixed("operator e-stop");
+                self.transition(now, arm_state::ESTOPPED, reason::ESTOP, detail);
                 self.out_len = before;
                 self.event_after(now, from, reason::ESTOP)
             }
-            operator::QUERY => self.event(now, self.state, reason::NONE, ""),
-            other => self.refusal(now, reason::NONE, &format!("unknown request code {other}")),
+            operator::QUERY => self.event(now, self.state, reason::NONE, NO_DETAIL),
+            other => self.refusal(
+                now,
+                Refusal::new(reason::NONE, Detail::UnknownRequest(other)),
+            ),
         };
         answer.request_id = req.id;
         self.last_request = Some((req.id, answer));
         self.emit(answer);
     }
 
-    fn refusal(&mut self, now: u64, why: u8, detail: &str) -> SafetyEvent {
+    fn refusal(&mut self, now: u64, f: Refusal) -> SafetyEvent {
         self.counters.refusals += 1;
-        let mut ev = self.event(now, self.state, why, detail);
+        let mut ev = self.event(now, self.state, f.reason, f.detail);
         ev.refused = 1;
         ev
     }
 
     /// The event for a transition that already happened (from `from` to the current state).
     fn event_after(&self, now: u64, from: u8, why: u8) -> SafetyEvent {
-        let mut ev = self.event(now, self.state, why, "");
+        let mut ev = self.event(now, self.state, why, NO_DETAIL);
         ev.from = from;
         ev
     }

@@ -96,6 +96,10 @@ impl Rig {
         self.sup.tick(self.now + 3 * MS);
         self.collect();
     }
+    /// The detail of the newest event.
+    fn last_detail(&self) -> &str {
+        self.events.last().map_or("", |e| e.detail.as_str())
+    }
     fn request(&mut self, code: u8, id: u64) -> SafetyEvent {
         let req = OperatorRequest {
             t_ns: self.now,
@@ -246,6 +250,10 @@ fn disarms_on_missing_commands_and_blames_controller() {
     r.frame(None);
     assert_eq!(r.sup.state(), arm_state::DISARMED);
     assert_eq!(r.sup.last_reason(), reason::CONTROLLER_LOST);
+    assert_eq!(
+        r.last_detail(),
+        "5 consecutive frames without a command (no controller output)"
+    );
 }
 
 #[test]
@@ -269,8 +277,10 @@ fn disarms_on_stale_measurement() {
     r.now += 13 * MS;
     r.beats();
     r.sup.tick(r.now);
+    r.collect();
     assert_eq!(r.sup.state(), arm_state::DISARMED);
     assert_eq!(r.sup.last_reason(), reason::STALE_MEASUREMENT);
+    assert_eq!(r.last_detail(), "newest measurement 13.0 ms old");
 }
 
 #[test]
@@ -283,6 +293,7 @@ fn disarms_on_lost_heartbeat() {
     }
     assert_eq!(r.sup.state(), arm_state::DISARMED);
     assert_eq!(r.sup.last_reason(), reason::CONTROLLER_LOST);
+    assert_eq!(r.last_detail(), "controller heartbeat 103 ms old");
 }
 
 #[test]
@@ -292,6 +303,7 @@ fn disarms_when_required_process_restarts() {
     r.collect();
     assert_eq!(r.sup.state(), arm_state::DISARMED);
     assert_eq!(r.sup.last_reason(), reason::PROCESS_MISSING);
+    assert_eq!(r.last_detail(), "estimator restarted (pid 102 -> 999)");
 }
 
 #[test]
@@ -319,6 +331,8 @@ fn disarms_on_non_finite_values() {
         }
         assert_eq!(r.sup.state(), arm_state::DISARMED, "case {which}");
         assert_eq!(r.sup.last_reason(), reason::NON_FINITE, "case {which}");
+        let what = ["measurement", "commanded torque", "state estimate"][which];
+        assert_eq!(r.last_detail(), format!("{what} not finite"));
     }
 }
 
@@ -331,10 +345,11 @@ fn iwip_disarms_at_mechanical_stop_margin() {
     r.theta = 0.17;
     r.frame(Some(0.0));
     assert_eq!(r.sup.state(), arm_state::ARMED);
-    r.theta = 0.185;
+    r.theta = -0.1856;
     r.frame(Some(0.0));
     assert_eq!(r.sup.state(), arm_state::DISARMED);
     assert_eq!(r.sup.last_reason(), reason::MECHANICAL_STOP);
+    assert_eq!(r.last_detail(), "|theta| = 0.186 rad >= 0.180 rad");
 }
 
 #[test]
@@ -342,11 +357,20 @@ fn estop_latches() {
     let mut r = Rig::armed_rig();
     let a = r.request(operator::ESTOP, 2);
     assert_eq!(a.to, arm_state::ESTOPPED);
+    assert_eq!(
+        a.detail.as_str(),
+        "",
+        "the answer is the transition: no detail"
+    );
     r.frame(Some(1.0));
     let act = *r.actuations.last().unwrap();
     assert_eq!((act.tau, act.estop, act.armed), (0.0, 1, 0));
     let a = r.request(operator::ARM, 3);
     assert_eq!((a.refused, a.reason), (1, reason::ESTOP));
+    assert_eq!(
+        a.detail.as_str(),
+        "e-stop is latched: power-cycle the board"
+    );
     r.request(operator::DISARM, 4);
     assert_eq!(r.sup.state(), arm_state::ESTOPPED);
 }
@@ -381,6 +405,7 @@ fn auto_rearm_when_allowed() {
     r.frame(Some(0.0));
     assert_eq!(r.sup.state(), arm_state::ARMED);
     assert_eq!(r.sup.last_reason(), reason::AUTO_REARM);
+    assert_eq!(r.last_detail(), "conditions restored");
     // ...but never after an operator disarm.
     r.request(operator::DISARM, 2);
     r.frame(Some(0.0));
@@ -407,4 +432,94 @@ fn late_command_for_expired_frame_is_ignored() {
         n,
         "no second actuation for the same frame"
     );
+}
+
+/// The text of every refusal's detail, to the letter (operators read them; the disarm texts
+/// are checked by the tests above).
+#[test]
+fn refusal_texts() {
+    let mut texts: Vec<String> = vec![];
+    let mut note = |e: &SafetyEvent| texts.push(format!("{}|{}", e.reason, e.detail.as_str()));
+    let mut r = Rig::new(gymnast(), 0.0);
+    note(&r.request(operator::ARM, 1));
+    r.measurement();
+    note(&r.request(operator::ARM, 2));
+    r.now += 20 * MS;
+    note(&r.request(operator::ARM, 3));
+    r.frame(Some(0.0));
+    for _ in 0..4 {
+        r.measurement();
+    }
+    note(&r.request(operator::ARM, 4));
+    r.frame(Some(0.0));
+    note(&r.request(operator::ARM, 5));
+    r.beat(ProcessKind::Io, 101);
+    r.beat(ProcessKind::Estimator, 102);
+    note(&r.request(operator::ARM, 6));
+    r.beats();
+    r.now += 110 * MS;
+    r.beat(ProcessKind::Io, 101);
+    r.beat(ProcessKind::Estimator, 102);
+    r.frame(Some(0.0));
+    note(&r.request(operator::ARM, 7));
+    r.beats();
+    r.frame(None);
+    r.frame(None);
+    note(&r.request(operator::ARM, 8));
+    r.frame(Some(0.0));
+    r.theta = 1.234_567;
+    r.frame(Some(0.0));
+    note(&r.request(operator::ARM, 9));
+    r.theta = 0.0;
+    r.frame(Some(0.0));
+    let s = State {
+        stamp: Stamp {
+            seq: r.seq,
+            t_rx_ns: r.now,
+        },
+        theta_dot: f64::NAN,
+        valid: 1,
+        ..Default::default()
+    };
+    r.sup.on_state(&s, r.now);
+    note(&r.request(operator::ARM, 10));
+    r.sup.on_state(&State { valid: 0, ..s }, r.now);
+    note(&r.request(operator::ARM, 11));
+    note(&r.request(77, 12));
+    let want = [
+        "4|no measurement yet",
+        "5|no state yet",
+        "4|newest measurement 20.0 ms old",
+        "5|newest state 16.0 ms old",
+        "12|no heartbeat from io",
+        "6|no heartbeat from controller",
+        "6|controller heartbeat 114 ms old",
+        "6|no command for the last 2 frame(s)",
+        "11|theta 1.235 rad, rates 0.00/0.00 rad/s",
+        "8|state estimate not finite",
+        "5|estimator not settled yet",
+        "0|unknown request code 77",
+    ];
+    assert_eq!(texts, want);
+}
+
+/// A detail written through the stack buffer ends up in the event exactly as the whole text
+/// would, long or short, cut inside a multi-byte character or not.
+#[test]
+fn long_detail_is_cut_like_the_whole_text() {
+    let long: &'static str = Box::leak(("é".repeat(40) + "x" + &"→".repeat(40)).into_boxed_str());
+    for start in 0..8 {
+        for detail in [
+            Detail::Fixed(&long[..0]),
+            Detail::Fixed(&long[2 * start..]),
+            Detail::ConsecutiveMisses {
+                frames: 7,
+                who: &long[2 * start..],
+            },
+        ] {
+            let whole = detail.to_string();
+            let ev: Text<96> = Text::new(detail_text(detail).as_str());
+            assert_eq!(ev.as_str(), Text::<96>::new(&whole).as_str(), "{whole}");
+        }
+    }
 }

@@ -1,0 +1,221 @@
+//! The per-cycle path of the state machine does not allocate.
+//!
+//! A counting global allocator (wrapping `System`) counts allocations made by this thread
+//! while the machine is driven frame by frame in the situations that re-check or refuse every
+//! cycle: disarmed with `auto_rearm` on and a refusal standing (missed commands, a silent
+//! controller, the plant outside the arm envelope, stale data), and the IWIP held against its
+//! mechanical stop while disarmed. Only this test lives in this binary, and only this thread's
+//! allocations are counted, so the harness's own threads cannot disturb the count.
+
+use rig_bus::msg::{
+    arm_state, operator, reason, Command, Heartbeat, Measurement, OperatorRequest, ProcessKind,
+    SafetyEvent, Stamp, State,
+};
+use rig_model::RigFile;
+use rig_supervisor::machine::{Limits, Supervisor};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+
+fn note() {
+    if COUNTING.try_with(Cell::get).unwrap_or(false) {
+        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+    }
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static ALLOC: Counting = Counting;
+
+/// Runs `f` `N` times and fails if this thread allocated meanwhile.
+fn assert_no_allocations(what: &str, mut f: impl FnMut()) {
+    COUNT.with(|c| c.set(0));
+    COUNTING.with(|c| c.set(true));
+    for _ in 0..N {
+        f();
+    }
+    COUNTING.with(|c| c.set(false));
+    let n = COUNT.with(Cell::get);
+    assert_eq!(n, 0, "{n} allocations in {N} {what}");
+}
+
+const MS: u64 = 1_000_000;
+
+/// A hand-driven stack around the machine; nothing in its per-frame methods allocates.
+struct Stack {
+    sup: Supervisor,
+    seq: u64,
+    now: u64,
+    theta: f64,
+    last_event: SafetyEvent,
+}
+
+impl Stack {
+    fn new(rig: &RigFile) -> Self {
+        let mut limits = Limits::from_rig(rig);
+        limits.auto_rearm = true;
+        Self {
+            sup: Supervisor::new(limits),
+            seq: 0,
+            now: 1_000 * MS,
+            theta: 0.0,
+            last_event: SafetyEvent::default(),
+        }
+    }
+    fn beat(&mut self, kind: ProcessKind) {
+        let hb = Heartbeat {
+            t_ns: self.now,
+            pid: 100 + kind as u32,
+            process: kind as u8,
+            ..Default::default()
+        };
+        self.sup.on_heartbeat(&hb, self.now);
+    }
+    fn drain(&mut self) {
+        let _ = self.sup.take_actuation();
+        let mut last = self.last_event;
+        self.sup.drain_events(|e| last = *e);
+        self.last_event = last;
+    }
+    /// One frame (4 ms): heartbeats of `beating`, measurement, state if `state`, command if
+    /// `command`, tick.
+    fn frame(&mut self, beating: &[ProcessKind], state: bool, command: bool) {
+        self.now += 4 * MS;
+        self.seq += 1;
+        for &k in beating {
+            self.beat(k);
+        }
+        let stamp = Stamp {
+            seq: self.seq,
+            t_rx_ns: self.now,
+        };
+        let m = Measurement {
+            stamp,
+            theta: self.theta,
+            ..Default::default()
+        };
+        self.sup.on_measurement(&m, self.now);
+        if state {
+            let s = State {
+                stamp,
+                theta: self.theta,
+                valid: 1,
+                ..Default::default()
+            };
+            self.sup.on_state(&s, self.now + 100_000);
+        }
+        if command {
+            let c = Command {
+                stamp,
+                tau_request: 0.0,
+                ..Default::default()
+            };
+            self.sup.on_command(&c, self.now + 200_000);
+        }
+        self.sup.tick(self.now + 3 * MS);
+        self.drain();
+    }
+    fn arm(&mut self, id: u64) -> SafetyEvent {
+        let req = OperatorRequest {
+            t_ns: self.now,
+            id,
+            request: operator::ARM,
+            _pad: [0; 7],
+        };
+        self.sup.on_operator(&req, self.now);
+        self.drain();
+        self.last_event
+    }
+}
+
+const ALL: [ProcessKind; 3] = [
+    ProcessKind::Io,
+    ProcessKind::Estimator,
+    ProcessKind::Controller,
+];
+const NO_CONTROLLER: [ProcessKind; 2] = [ProcessKind::Io, ProcessKind::Estimator];
+const N: usize = 500;
+
+#[test]
+fn per_cycle_path_does_not_allocate() {
+    // Arm the gymnast, then let its controller go quiet: it disarms and, with auto_rearm and
+    // the operator's intent standing, re-checks arming on every tick from then on.
+    let mut s = Stack::new(&RigFile::default_gymnast());
+    s.frame(&ALL, true, true);
+    let a = s.arm(1);
+    assert_eq!(a.refused, 0, "arm refused: {}", a.detail.as_str());
+    for _ in 0..6 {
+        s.frame(&ALL, true, false);
+    }
+    assert_eq!(s.sup.state(), arm_state::DISARMED);
+    assert_eq!(s.sup.last_reason(), reason::CONTROLLER_LOST);
+
+    // 1. Commands keep missing: every frame misses, every tick refuses for the misses.
+    assert_no_allocations("frames while commands miss", || {
+        s.frame(&ALL, true, false);
+    });
+    assert_eq!(s.sup.state(), arm_state::DISARMED);
+
+    // 2. The controller's heartbeat stops as well (it died): once it is older than the
+    // timeout (100 ms, 25 frames), refused for a lost controller.
+    for _ in 0..30 {
+        s.frame(&NO_CONTROLLER, true, false);
+    }
+    assert_no_allocations("frames without a controller heartbeat", || {
+        s.frame(&NO_CONTROLLER, true, false);
+    });
+    assert_eq!(s.sup.state(), arm_state::DISARMED);
+
+    // 3. All alive, but the plant is outside the arm envelope.
+    s.theta = 1.5;
+    assert_no_allocations("frames outside the envelope", || {
+        s.frame(&ALL, true, true);
+    });
+    assert_eq!(s.sup.state(), arm_state::DISARMED);
+
+    // 4. No frames at all: ticks alone, with the measurement going stale.
+    assert_no_allocations("ticks with stale data", || {
+        s.now += 4 * MS;
+        s.sup.tick(s.now);
+        s.drain();
+    });
+    assert_eq!(s.sup.state(), arm_state::DISARMED);
+
+    // Conditions restored: it re-arms by itself (so the ticks above really were refusals).
+    s.theta = 0.0;
+    s.frame(&ALL, true, true);
+    assert_eq!(s.sup.state(), arm_state::ARMED);
+    assert_eq!(s.sup.last_reason(), reason::AUTO_REARM);
+
+    // 5. The IWIP held at its mechanical stop while disarmed: every measurement trips.
+    let mut s = Stack::new(&RigFile::default_iwip());
+    s.theta = 0.19;
+    s.frame(&ALL, true, true);
+    assert_no_allocations("frames against the mechanical stop", || {
+        s.frame(&ALL, true, true);
+    });
+    assert_eq!(s.sup.state(), arm_state::DISARMED);
+}
