@@ -12,7 +12,7 @@
 //! measure timing).
 
 use std::io::{BufRead, BufReader};
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::os::fd::{AsRawFd, OwnedFd};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command as Proc, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -28,7 +28,8 @@ use rig_io::protocol::{parse_command, Command, LineFramer};
 use rig_model::RigFile;
 use rig_simplant::board::StreamSample;
 use rig_simplant::board_loop::{BoardLoop, BoardLoopConfig, FnHook, LoopStats};
-use rig_simplant::pty::{set_raw, Pty};
+use rig_simplant::client;
+use rig_simplant::pty::Pty;
 
 const BAUD: u32 = 115_200;
 const PERIOD_NS: u64 = 4_000_000;
@@ -169,20 +170,9 @@ impl Drop for Board {
     }
 }
 
+/// `path` opened raw and non-blocking (the tap must never wait on a side nobody reads).
 fn open_raw(path: &Path) -> OwnedFd {
-    let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()).unwrap();
-    // SAFETY: valid C string; a new descriptor or -1.
-    let fd = unsafe { libc::open(c.as_ptr(), libc::O_RDWR | libc::O_NOCTTY | libc::O_NONBLOCK) };
-    assert!(
-        fd >= 0,
-        "open {}: {}",
-        path.display(),
-        std::io::Error::last_os_error()
-    );
-    // SAFETY: fresh descriptor we own.
-    let fd = unsafe { OwnedFd::from_raw_fd(fd) };
-    set_raw(fd.as_raw_fd(), BAUD).expect("raw");
-    fd
+    client::open_raw(path, BAUD, true).unwrap_or_else(|e| panic!("open {}: {e}", path.display()))
 }
 
 fn raw_read(fd: i32, buf: &mut [u8]) -> usize {

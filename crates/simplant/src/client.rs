@@ -1,6 +1,7 @@
 //! A minimal PC side of the board link, for the benchmark and the tests: opens the board's
 //! port like a serial device (raw 8N1 termios), writes commands, reads whole lines with a
-//! timeout (`poll`, no busy waiting), and a deterministic answer law for stream lines.
+//! timeout (`poll`, no busy waiting) and when their bytes arrived, and a deterministic answer
+//! law for stream lines.
 //!
 //! This is not `rig-io` (which owns the real PC side); it is just enough of a PC to drive the
 //! simulated board from the outside, byte for byte over the real pty.
@@ -13,6 +14,27 @@ use rig_io::protocol::{LineFramer, MAX_LINE};
 
 use crate::pty::{monotonic_ns, set_raw};
 
+/// Opens a terminal (a pty slave, its symlink, a tty) like a serial device: read-write, not
+/// as the controlling terminal, close-on-exec, in raw 8N1 mode at `baud` ([`set_raw`]).
+/// `nonblocking`: reads and writes return at once instead of waiting (`O_NONBLOCK`).
+pub fn open_raw(path: &Path, baud: u32, nonblocking: bool) -> io::Result<OwnedFd> {
+    let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes())
+        .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "path contains NUL"))?;
+    let mut flags = libc::O_RDWR | libc::O_NOCTTY | libc::O_CLOEXEC;
+    if nonblocking {
+        flags |= libc::O_NONBLOCK;
+    }
+    // SAFETY: valid C string; the descriptor is checked and then owned.
+    let fd = unsafe { libc::open(c.as_ptr(), flags) };
+    if fd < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    // SAFETY: a fresh descriptor we own.
+    let fd = unsafe { OwnedFd::from_raw_fd(fd) };
+    set_raw(fd.as_raw_fd(), baud)?;
+    Ok(fd)
+}
+
 /// The PC's end of the board link.
 pub struct Port {
     fd: OwnedFd,
@@ -20,32 +42,45 @@ pub struct Port {
     buf: [u8; 512],
     pos: usize,
     len: usize,
+    /// When the read that filled `buf` returned, ns.
+    buf_t: u64,
     line: [u8; MAX_LINE],
     line_len: usize,
+    /// When the read holding the current line's `$` returned, ns.
+    line_start: u64,
+    /// (first, last): when the reads holding the last line's `$` and its end returned, ns.
+    line_times: (u64, u64),
+    bytes_read: u64,
 }
 
 impl Port {
-    /// Opens `path` (the pty slave or its symlink) in raw mode at `baud`.
+    /// Opens `path` (the pty slave or its symlink) in raw mode at `baud` ([`open_raw`]).
     pub fn open(path: &Path, baud: u32) -> io::Result<Port> {
-        let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes())
-            .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "path contains NUL"))?;
-        // SAFETY: valid C string; the descriptor is checked and then owned.
-        let fd = unsafe { libc::open(c.as_ptr(), libc::O_RDWR | libc::O_NOCTTY | libc::O_CLOEXEC) };
-        if fd < 0 {
-            return Err(io::Error::last_os_error());
-        }
-        // SAFETY: a fresh descriptor we own.
-        let fd = unsafe { OwnedFd::from_raw_fd(fd) };
-        set_raw(fd.as_raw_fd(), baud)?;
         Ok(Port {
-            fd,
+            fd: open_raw(path, baud, false)?,
             framer: LineFramer::new(),
             buf: [0; 512],
             pos: 0,
             len: 0,
+            buf_t: 0,
             line: [0; MAX_LINE],
             line_len: 0,
+            line_start: 0,
+            line_times: (0, 0),
+            bytes_read: 0,
         })
+    }
+
+    /// When the line [`Port::next_line`] returned last arrived: (first, last), the
+    /// [`monotonic_ns`] at which the reads that brought its `$` and its terminator returned
+    /// (first is 0 for a line without `$`).
+    pub fn line_times(&self) -> (u64, u64) {
+        self.line_times
+    }
+
+    /// Bytes read from the port so far (in lines or not).
+    pub fn bytes_read(&self) -> u64 {
+        self.bytes_read
     }
 
     /// Writes all of `bytes` (blocking).
@@ -73,10 +108,15 @@ impl Port {
             while self.pos < self.len {
                 let b = self.buf[self.pos];
                 self.pos += 1;
+                if b == b'$' {
+                    self.line_start = self.buf_t;
+                }
                 if let Some(line) = self.framer.push_byte(b) {
                     let n = line.len().min(MAX_LINE);
                     self.line[..n].copy_from_slice(&line[..n]);
                     self.line_len = n;
+                    self.line_times = (self.line_start, self.buf_t);
+                    self.line_start = 0;
                     return Ok(Some(&self.line[..self.line_len]));
                 }
             }
@@ -123,6 +163,8 @@ impl Port {
             if n == 0 {
                 return Err(io::Error::new(io::ErrorKind::UnexpectedEof, "board gone"));
             }
+            self.buf_t = monotonic_ns();
+            self.bytes_read += n as u64;
             self.pos = 0;
             self.len = n as usize;
         }

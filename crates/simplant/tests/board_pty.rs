@@ -4,16 +4,16 @@
 //! baud); the test opens the pty's symlink, puts it in raw mode and checks the protocol
 //! (`shared/PROTOCOL.md`) end to end, and the wire pacing of stream lines.
 
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
-use rig_io::protocol::{parse_line, BoardLine, FrameTracker, LineFramer, IDENTIFY_LINE};
+use rig_io::protocol::{parse_line, BoardLine, FrameTracker, IDENTIFY_LINE};
 use rig_simplant::board::StreamSample;
 use rig_simplant::board_loop::{BoardLoop, BoardLoopConfig, FnHook};
-use rig_simplant::pty::{monotonic_ns, set_raw, Pacer, Pty};
+use rig_simplant::client;
+use rig_simplant::pty::{monotonic_ns, Pacer, Pty};
 
 const BAUD: u32 = 115_200;
 const THETA: u16 = 2048;
@@ -108,93 +108,40 @@ struct RxLine {
     t_last: u64,
 }
 
-/// The PC side: the port opened like a serial device.
-struct Port {
-    fd: OwnedFd,
-    framer: LineFramer,
-    line_start: u64,
-    lines: std::collections::VecDeque<RxLine>,
-    raw_bytes: usize,
-}
+/// The PC side: the port opened like a serial device ([`client::Port`]).
+struct Port(client::Port);
 
 impl Port {
     fn open(path: &Path) -> Port {
-        let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()).unwrap();
-        // SAFETY: valid C string; the returned descriptor is checked and then owned.
-        let fd = unsafe { libc::open(c.as_ptr(), libc::O_RDWR | libc::O_NOCTTY | libc::O_CLOEXEC) };
-        assert!(
-            fd >= 0,
-            "open {}: {}",
-            path.display(),
-            std::io::Error::last_os_error()
-        );
-        // SAFETY: fresh descriptor.
-        let fd = unsafe { OwnedFd::from_raw_fd(fd) };
-        set_raw(fd.as_raw_fd(), BAUD).expect("raw termios");
-        Port {
-            fd,
-            framer: LineFramer::new(),
-            line_start: 0,
-            lines: Default::default(),
-            raw_bytes: 0,
-        }
+        let p = client::Port::open(path, BAUD)
+            .unwrap_or_else(|e| panic!("open {}: {e}", path.display()));
+        Port(p)
+    }
+
+    /// Bytes read so far.
+    fn raw_bytes(&self) -> u64 {
+        self.0.bytes_read()
     }
 
     fn send(&self, bytes: &[u8]) -> u64 {
         let t = monotonic_ns();
-        // SAFETY: valid buffer.
-        let n = unsafe { libc::write(self.fd.as_raw_fd(), bytes.as_ptr().cast(), bytes.len()) };
-        assert_eq!(n, bytes.len() as isize);
+        self.0.send(bytes).expect("write to the port");
         t
-    }
-
-    /// Reads whatever arrives until `deadline` (or until a line is available, if `until_line`).
-    fn pump(&mut self, deadline: u64, until_line: bool) {
-        let mut buf = [0u8; 256];
-        loop {
-            if until_line && !self.lines.is_empty() {
-                return;
-            }
-            let now = monotonic_ns();
-            if now >= deadline {
-                return;
-            }
-            let mut pfd = libc::pollfd {
-                fd: self.fd.as_raw_fd(),
-                events: libc::POLLIN,
-                revents: 0,
-            };
-            let ms = ((deadline - now) / 1_000_000).max(1) as libc::c_int;
-            // SAFETY: one valid pollfd.
-            if unsafe { libc::poll(&mut pfd, 1, ms) } <= 0 {
-                continue;
-            }
-            // SAFETY: valid buffer.
-            let n = unsafe { libc::read(self.fd.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
-            let t = monotonic_ns();
-            if n <= 0 {
-                continue;
-            }
-            self.raw_bytes += n as usize;
-            for &b in &buf[..n as usize] {
-                if b == b'$' {
-                    self.line_start = t;
-                }
-                if let Some(line) = self.framer.push_byte(b) {
-                    self.lines.push_back(RxLine {
-                        bytes: line.to_vec(),
-                        t_first: self.line_start,
-                        t_last: t,
-                    });
-                }
-            }
-        }
     }
 
     /// The next line, waiting at most `timeout_ms`.
     fn line(&mut self, timeout_ms: u64) -> Option<RxLine> {
-        self.pump(monotonic_ns() + timeout_ms * 1_000_000, true);
-        self.lines.pop_front()
+        let line = self
+            .0
+            .next_line(timeout_ms * 1_000_000)
+            .expect("read the port")?;
+        let bytes = line.to_vec();
+        let (t_first, t_last) = self.0.line_times();
+        Some(RxLine {
+            bytes,
+            t_first,
+            t_last,
+        })
     }
 
     fn expect_line(&mut self, want: &[u8]) -> RxLine {
@@ -210,8 +157,13 @@ impl Port {
 
     /// Collects everything for `ms` and returns the lines.
     fn quiet_for(&mut self, ms: u64) -> Vec<Vec<u8>> {
-        self.pump(monotonic_ns() + ms * 1_000_000, false);
-        self.lines.drain(..).map(|l| l.bytes).collect()
+        let deadline = monotonic_ns() + ms * 1_000_000;
+        let mut lines = vec![];
+        let wait = || deadline.saturating_sub(monotonic_ns());
+        while let Some(line) = self.0.next_line(wait()).expect("read the port") {
+            lines.push(line.to_vec());
+        }
+        lines
     }
 }
 
@@ -232,7 +184,7 @@ fn protocol_over_pty() {
 
     // Power-up: nothing streamed before B,1.
     assert!(port.quiet_for(60).is_empty());
-    assert_eq!(port.raw_bytes, 0);
+    assert_eq!(port.raw_bytes(), 0);
 
     // Link test; the round trip takes at least the wire time both ways.
     let t_sent = port.send(b"$A\r\n");
