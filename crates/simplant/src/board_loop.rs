@@ -150,6 +150,35 @@ impl RxStage {
         self.end = (self.end + n).min(RX_STAGE_CAPACITY);
     }
 
+    /// Reads what the PC sent from `pty` until it has nothing more or the stage is full,
+    /// telling the wire's clock (`pacer`) that it arrived at `now`; adds the bytes read to
+    /// `count`. Shared by the real-time and the lock-step loop.
+    pub(crate) fn read_from(
+        &mut self,
+        pty: &Pty,
+        pacer: &mut Pacer,
+        now: u64,
+        count: &mut u64,
+    ) -> io::Result<()> {
+        loop {
+            let staged_before = self.len();
+            let free = self.free();
+            if free.is_empty() {
+                return Ok(());
+            }
+            match pty.read(free) {
+                Ok(0) => return Ok(()),
+                Ok(n) => {
+                    pacer.rx_received(now, staged_before);
+                    self.commit(n);
+                    *count += n as u64;
+                }
+                Err(e) if is_transient(&e) => return Ok(()),
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
     pub(crate) fn pop(&mut self) -> Option<u8> {
         if self.start == self.end {
             return None;
@@ -273,30 +302,11 @@ impl<H: PlantHook> BoardLoop<H> {
         if self.next_tick_ns.is_none() {
             self.next_tick_ns = Some(now_ns + self.cfg.period_ns);
         }
-        self.read_master(now_ns)?;
+        self.rx
+            .read_from(&self.pty, &mut self.pacer, now_ns, &mut self.stats.rx_bytes)?;
         self.process_due(now_ns);
         self.write_due(now_ns)?;
         Ok(self.next_deadline(now_ns))
-    }
-
-    fn read_master(&mut self, now: u64) -> io::Result<()> {
-        loop {
-            let staged_before = self.rx.len();
-            let free = self.rx.free();
-            if free.is_empty() {
-                return Ok(());
-            }
-            match self.pty.read(free) {
-                Ok(0) => return Ok(()),
-                Ok(n) => {
-                    self.pacer.rx_received(now, staged_before);
-                    self.rx.commit(n);
-                    self.stats.rx_bytes += n as u64;
-                }
-                Err(e) if is_transient(&e) => return Ok(()),
-                Err(e) => return Err(e),
-            }
-        }
     }
 
     /// Delivers due incoming bytes and stream ticks in time order.
@@ -359,11 +369,7 @@ impl<H: PlantHook> BoardLoop<H> {
             if k == 0 {
                 return Ok(());
             }
-            let written = match self.pty.write(&front[..k]) {
-                Ok(n) => n,
-                Err(e) if is_transient(&e) => 0,
-                Err(e) => return Err(e),
-            };
+            let written = write_some(&self.pty, &front[..k])?;
             // The UART sent all k bytes; what the pty did not take is lost.
             self.stats.tx_bytes += written as u64;
             self.stats.tx_lost_bytes += (k - written.min(k)) as u64;
@@ -387,9 +393,19 @@ impl<H: PlantHook> BoardLoop<H> {
     }
 }
 
+/// Writes what `pty` takes of `bytes` now: the count, 0 when it takes nothing (full, or no
+/// slave open); an error only when the pty is broken.
+pub(crate) fn write_some(pty: &Pty, bytes: &[u8]) -> io::Result<usize> {
+    match pty.write(bytes) {
+        Ok(n) => Ok(n),
+        Err(e) if is_transient(&e) => Ok(0),
+        Err(e) => Err(e),
+    }
+}
+
 /// Errors that mean "nothing now" rather than a broken pty: no data / buffer full, and EIO
 /// (no slave open; cannot happen while we hold one, but harmless).
-pub(crate) fn is_transient(e: &io::Error) -> bool {
+fn is_transient(e: &io::Error) -> bool {
     e.kind() == io::ErrorKind::WouldBlock || e.raw_os_error() == Some(libc::EIO)
 }
 

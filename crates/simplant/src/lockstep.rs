@@ -40,7 +40,7 @@ use std::io;
 use rig_io::protocol::Command;
 
 use crate::board::{Board, RxOutcome};
-use crate::board_loop::{is_transient, PlantHook, RxStage, RX_STAGE_CAPACITY};
+use crate::board_loop::{write_some, PlantHook, RxStage, RX_STAGE_CAPACITY};
 use crate::pty::{monotonic_ns, Pacer, Pty, DEFAULT_MAX_BURST};
 
 /// Longest the loop sleeps before re-checking its stop condition, ns.
@@ -237,7 +237,8 @@ impl<H: PlantHook> LockStepLoop<H> {
     /// may go out. Returns when the loop should next wake up (absent input).
     pub fn poll_once(&mut self, now_ns: u64) -> io::Result<u64> {
         self.stats.wakeups += 1;
-        self.read_master(now_ns)?;
+        self.rx
+            .read_from(&self.pty, &mut self.pacer, now_ns, &mut self.stats.rx_bytes)?;
         self.advance(now_ns);
         while self.rx.len() > 0 && (!self.cfg.pace || self.pacer.rx_arrival_ns(1) <= now_ns) {
             self.deliver_byte(now_ns);
@@ -245,26 +246,6 @@ impl<H: PlantHook> LockStepLoop<H> {
         }
         self.write_due(now_ns)?;
         Ok(self.next_deadline(now_ns))
-    }
-
-    fn read_master(&mut self, now: u64) -> io::Result<()> {
-        loop {
-            let staged_before = self.rx.len();
-            let free = self.rx.free();
-            if free.is_empty() {
-                return Ok(());
-            }
-            match self.pty.read(free) {
-                Ok(0) => return Ok(()),
-                Ok(n) => {
-                    self.pacer.rx_received(now, staged_before);
-                    self.rx.commit(n);
-                    self.stats.rx_bytes += n as u64;
-                }
-                Err(e) if is_transient(&e) => return Ok(()),
-                Err(e) => return Err(e),
-            }
-        }
     }
 
     /// The virtual time at which the byte being delivered takes effect.
@@ -379,11 +360,7 @@ impl<H: PlantHook> LockStepLoop<H> {
             if k == 0 {
                 return Ok(());
             }
-            let written = match self.pty.write(&front[..k]) {
-                Ok(n) => n,
-                Err(e) if is_transient(&e) => 0,
-                Err(e) => return Err(e),
-            };
+            let written = write_some(&self.pty, &front[..k])?;
             self.stats.tx_bytes += written as u64;
             self.pacer.tx_written(written);
             self.board.tx_consume(written);
