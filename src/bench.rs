@@ -26,6 +26,8 @@ pub struct BenchOptions {
     /// Busy threads on every core at normal priority.
     pub hog: bool,
     pub json: Option<std::path::PathBuf>,
+    /// Record the kernel's scheduler and tty events meanwhile (root; see `crate::ktrace`).
+    pub trace: bool,
     pub verbose: bool,
 }
 
@@ -218,7 +220,7 @@ fn row(out: &mut String, name: &str, h: &Histogram<u64>, misses: u64) {
     );
 }
 
-fn distribution_json(h: &Histogram<u64>) -> serde_json::Value {
+pub(crate) fn distribution_json(h: &Histogram<u64>) -> serde_json::Value {
     let points: Vec<serde_json::Value> = h
         .iter_quantiles(2)
         .map(|v| serde_json::json!({"value_ns": v.value_iterated_to(), "quantile": v.quantile_iterated_to(), "count": v.count_since_last_iteration()}))
@@ -266,6 +268,17 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         .filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t)))
         .collect();
     let io0 = io_status.latest();
+    let ktrace = if opts.trace {
+        match crate::ktrace::KernelTrace::start(opts.seconds) {
+            Ok(t) => Some(t),
+            Err(e) => {
+                eprintln!("rig bench: --trace: {e}; reporting without the kernel trace");
+                None
+            }
+        }
+    } else {
+        None
+    };
     let wall0 = now_ns();
     probe.record(true);
     probe_normal.record(true);
@@ -293,6 +306,13 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     let end = snaps.fresh(t_end, Duration::from_secs(5));
     let io1 = statuses.last().copied().filter(|_| statuses.len() > 1);
     stack.stop();
+    let ktrace = ktrace.and_then(|t| match t.finish(wall0, t_end) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            eprintln!("rig bench: --trace: reading the trace failed: {e}");
+            None
+        }
+    });
     let host = probe.finish();
     let host_normal = probe_normal.finish();
     let deadline_ns = u64::from(rig.timing.actuation_deadline_us) * 1000;
@@ -346,18 +366,23 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     let superseded = delta(|s| s.superseded);
     let timeouts = delta(|s| s.answer_timeouts);
     let late = delta(|s| s.late_actuations);
-    // Each status that brought new misses: was there a host stall of at least half a period
-    // in the time the missed frame(s) could have been handled (a deadline and a period before
-    // the status, or since the previous status)?
+    // Each status that brought new misses: was there a host stall in the time the missed
+    // frame(s) could have been handled?
     let mut miss_events = 0u64;
     let mut explained = 0u64;
     let mut explained_normal = 0u64;
+    // With the kernel trace: moments with a silent CPU, and the rest with slow tty work.
+    let (mut silent_moments, mut tty_moments) = (0u64, 0u64);
     for w in statuses.windows(2) {
         if w[1].deadline_misses > w[0].deadline_misses {
             miss_events += 1;
-            let t0 = w[0]
-                .t_ns
-                .max(w[1].t_ns.saturating_sub(deadline_ns + 2 * period_ns));
+            // A miss is published at once unless the previous status went out less than
+            // MISS_STATUS_GAP_NS before; then it may have happened any time since that one.
+            // The frame itself arrived up to a deadline and a period before the count.
+            let slack = deadline_ns + 2 * period_ns;
+            let gap_limited =
+                w[1].t_ns.saturating_sub(w[0].t_ns) <= rig_bus::msg::MISS_STATUS_GAP_NS + period_ns;
+            let t0 = if gap_limited { w[0].t_ns } else { w[1].t_ns }.saturating_sub(slack);
             // A stall that delays a frame past its deadline shows in the probe as at least
             // the stall minus the probe's 1 ms sleep, so 1 ms is the threshold.
             if host.stalls_within(t0, w[1].t_ns, 1_000_000) > 0 {
@@ -365,6 +390,13 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
             }
             if host_normal.stalls_within(t0, w[1].t_ns, 1_000_000) > 0 {
                 explained_normal += 1;
+            }
+            if let Some(k) = &ktrace {
+                if k.silent_within(t0, w[1].t_ns, crate::ktrace::SILENT_NS) {
+                    silent_moments += 1;
+                } else if k.slow_work_within(t0, w[1].t_ns) {
+                    tty_moments += 1;
+                }
             }
         }
     }
@@ -410,6 +442,16 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         host_normal.hist.max() as f64 / 1e6,
         host_normal.count_at_least(1_000_000),
     );
+    if let Some(k) = &ktrace {
+        k.report(&mut text);
+        let _ = writeln!(
+            text,
+            "  of the {miss_events} miss moments: {silent_moments} with a CPU silent >= {:.1} ms (the host had it), {tty_moments} more with tty work waiting >= {:.0} ms, {} with neither (the stack's own, or a cause the trace does not show)",
+            crate::ktrace::SILENT_NS as f64 / 1e6,
+            crate::ktrace::SLOW_WORK_NS as f64 / 1e6,
+            miss_events - silent_moments - tty_moments
+        );
+    }
     // The simulated board's own lateness: a tick late by half a period or more sends its line
     // together with the next one, which rig-io counts as superseded.
     let sim_key = (ProcessKind::Simplant as u8, "simplant.tick".to_string());
@@ -486,6 +528,12 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         "host_probe": distribution_json(&host.hist),
         "host_stalls_ge_half_period": host.count_at_least(period_ns / 2),
         "host_stalls_ge_deadline": host.count_at_least(deadline_ns),
+        "kernel_trace": ktrace.as_ref().map(|k| {
+            let mut j = k.json();
+            j["miss_moments_with_silent_cpu"] = serde_json::json!(silent_moments);
+            j["miss_moments_with_slow_tty_work_only"] = serde_json::json!(tty_moments);
+            j
+        }),
     })
     .to_string();
     if let Some(path) = &opts.json {

@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod chaos;
 pub mod clean;
+pub mod ktrace;
 pub mod logtools;
 pub mod operator;
 pub mod probe;

@@ -115,6 +115,10 @@ enum Cmd {
         /// Write the full percentile distributions here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Also record the kernel's scheduler, timer and tty events (tracefs, needs root) and
+        /// say which deadline misses had a CPU taken away or the tty worker waiting.
+        #[arg(long)]
+        trace: bool,
         #[arg(long, short)]
         verbose: bool,
     },
@@ -332,6 +336,7 @@ fn run() -> Result<ExitCode, String> {
             rate,
             hog,
             json,
+            trace,
             verbose,
         } => {
             let report = rig::bench::run(&rig::bench::BenchOptions {
@@ -340,6 +345,7 @@ fn run() -> Result<ExitCode, String> {
                 rate_hz: rate,
                 hog,
                 json,
+                trace,
                 verbose,
             })?;
             print!("{}", report.text);

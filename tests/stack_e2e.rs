@@ -244,3 +244,77 @@ fn scenario_repeats_exactly_under_load() {
         );
     }
 }
+
+/// `rig bench` end to end, short: every stage, the floor and each process's CPU time are
+/// reported from a real run; as root, the kernel trace saw the pty's bytes go through the tty
+/// layer and left no tracefs instance behind. Figures are not judged (noisy machines).
+#[test]
+fn bench_reports_every_stage_the_floor_and_the_kernel_trace() {
+    let _one = serial();
+    let json = std::env::temp_dir().join(format!("rig-bench-test-{}.json", std::process::id()));
+    let seconds = 3.0;
+    let report = rig::bench::run(&rig::bench::BenchOptions {
+        seconds,
+        warmup_s: 1.0,
+        rate_hz: 250.0,
+        hog: false,
+        json: Some(json.clone()),
+        trace: true,
+        verbose: false,
+    })
+    .expect("bench run");
+    println!("{}", report.text);
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json written")).unwrap();
+    let _ = std::fs::remove_file(&json);
+    let frames = 250.0 * seconds;
+    for stage in [
+        "io.measurement",
+        "estimator",
+        "controller",
+        "supervisor",
+        "io.loop",
+    ] {
+        let n = j["stages"][stage]["count"].as_f64().unwrap_or(0.0);
+        assert!(
+            n > 0.5 * frames,
+            "stage {stage}: {n} samples in {seconds} s"
+        );
+    }
+    let floor = j["floor_4hops"]["count"].as_f64().unwrap_or(0.0);
+    assert!(floor > 0.5 * frames, "floor: {floor} samples");
+    let cpu = j["cpu_percent"].as_object().expect("cpu_percent");
+    for p in [
+        "io",
+        "estimator",
+        "controller",
+        "supervisor",
+        "logger",
+        "simplant",
+    ] {
+        assert!(cpu.contains_key(p), "no CPU time for {p}: {cpu:?}");
+    }
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    if root && std::path::Path::new("/sys/kernel/tracing").exists() {
+        let k = &j["kernel_trace"];
+        assert!(
+            k["events"].as_u64().unwrap_or(0) > 1000,
+            "kernel trace: {k}"
+        );
+        // Every frame crossed the pty: the tty layer's work ran for (nearly) every one.
+        let tty = k["tty_wait"]["count"].as_f64().unwrap_or(0.0);
+        assert!(tty > 0.5 * frames, "flush_to_ldisc runs: {tty}");
+        let left: Vec<_> = std::fs::read_dir("/sys/kernel/tracing/instances")
+            .map(|d| {
+                d.flatten()
+                    .filter(|e| e.file_name().to_string_lossy().starts_with("rig-bench-"))
+                    .map(|e| e.file_name())
+                    .collect()
+            })
+            .unwrap_or_default();
+        assert!(left.is_empty(), "tracefs instances left behind: {left:?}");
+    } else {
+        println!("not root or no tracefs: kernel trace not checked");
+    }
+}

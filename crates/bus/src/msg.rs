@@ -511,8 +511,12 @@ pub mod simplant_state {
     pub const AT_GATE: u8 = 8;
 }
 
+/// Shortest gap between two `IoStatus` messages published because of a new deadline miss, ns:
+/// a miss is on the bus within this time (plus a frame) of happening.
+pub const MISS_STATUS_GAP_NS: u64 = 50_000_000;
+
 /// Counters of the board link, from `rig-io`, once a second, on link changes and (at most every
-/// 50 ms) when a frame misses its deadline. `rig/io/status`.
+/// [`MISS_STATUS_GAP_NS`]) when a frame misses its deadline. `rig/io/status`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 pub struct IoStatus {
