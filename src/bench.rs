@@ -373,6 +373,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     let mut explained_normal = 0u64;
     // With the kernel trace: moments with a silent CPU, and the rest with slow tty work.
     let (mut silent_moments, mut tty_moments) = (0u64, 0u64);
+    let mut unexplained: Vec<String> = Vec::new();
     for w in statuses.windows(2) {
         if w[1].deadline_misses > w[0].deadline_misses {
             miss_events += 1;
@@ -396,6 +397,13 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
                     silent_moments += 1;
                 } else if k.slow_work_within(t0, w[1].t_ns) {
                     tty_moments += 1;
+                } else if unexplained.len() < 10 {
+                    unexplained.push(format!(
+                        "    +{:.3} s, {} new: {}",
+                        w[1].t_ns.saturating_sub(wall0) as f64 / 1e9,
+                        w[1].deadline_misses - w[0].deadline_misses,
+                        k.describe_window(t0, w[1].t_ns)
+                    ));
                 }
             }
         }
@@ -451,6 +459,9 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
             crate::ktrace::SLOW_WORK_NS as f64 / 1e6,
             miss_events - silent_moments - tty_moments
         );
+        for u in &unexplained {
+            let _ = writeln!(text, "{u}");
+        }
     }
     // The simulated board's own lateness: a tick late by half a period or more sends its line
     // together with the next one, which rig-io counts as superseded.

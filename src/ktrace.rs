@@ -348,6 +348,34 @@ impl TraceSummary {
             .any(|w| w.queued_ns <= t1 && w.started_ns >= t0)
     }
 
+    /// The longest CPU silence and tty wait overlapping [t0, t1], for a miss nothing explains.
+    pub fn describe_window(&self, t0: u64, t1: u64) -> String {
+        let silence = self
+            .silences
+            .iter()
+            .filter(|s| s.from_ns <= t1 && s.to_ns >= t0)
+            .max_by_key(|s| s.to_ns - s.from_ns);
+        let wait = self
+            .slow_work
+            .iter()
+            .filter(|w| w.queued_ns <= t1 && w.started_ns >= t0)
+            .map(|w| w.started_ns - w.queued_ns)
+            .max();
+        format!(
+            "{:.1} ms window: longest silence {}, longest tty wait {}",
+            (t1 - t0) as f64 / 1e6,
+            silence.map_or("none >= 1.5 ms".into(), |s| format!(
+                "{:.2} ms (cpu{})",
+                (s.to_ns - s.from_ns) as f64 / 1e6,
+                s.cpu
+            )),
+            wait.map_or("none >= 1 ms".into(), |w| format!(
+                "{:.2} ms",
+                w as f64 / 1e6
+            )),
+        )
+    }
+
     /// Report lines for `rig bench`.
     pub fn report(&self, text: &mut String) {
         let window_s = (self.t1 - self.t0) as f64 / 1e9;

@@ -34,8 +34,9 @@ pub const REOPEN_MAX_NS: u64 = 1_000_000_000;
 /// `rig/io/status` period, ns.
 pub const STATUS_PERIOD_NS: u64 = 1_000_000_000;
 
-/// Shortest gap between two status messages published because of a new deadline miss, ns.
-pub const MISS_STATUS_GAP_NS: u64 = 50_000_000;
+/// Shortest gap between two status messages published because of a new deadline miss (shared
+/// with the monitors that place misses in time).
+pub use rig_bus::msg::MISS_STATUS_GAP_NS;
 /// Longest single wait (keeps the shutdown flag checked even if a signal is missed), ns.
 const MAX_WAIT_NS: u64 = 100_000_000;
 /// Reads that find nothing although poll said "readable", in a row, before the port is taken
