@@ -267,7 +267,8 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         .iter()
         .filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t)))
         .collect();
-    let io0 = io_status.latest();
+    // Setting up the trace's buffers takes a while: before the baseline status, so that no
+    // status falls between the baseline and the recording.
     let ktrace = if opts.trace {
         match crate::ktrace::KernelTrace::start(opts.seconds) {
             Ok(t) => Some(t),
@@ -279,6 +280,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     } else {
         None
     };
+    let io0 = io_status.latest();
     let wall0 = now_ns();
     probe.record(true);
     probe_normal.record(true);
