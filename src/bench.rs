@@ -236,8 +236,10 @@ pub(crate) fn distribution_json(h: &Histogram<u64>) -> serde_json::Value {
 /// Runs the stack benchmark and then the floor, returns the report.
 pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     let rig = bench_rig(opts.rate_hz)?;
-    let instance =
-        Instance::new(&format!("bench{}", std::process::id())).map_err(|e| e.to_string())?;
+    // A benchmark's log (~20 MB a minute) is not kept.
+    let private =
+        crate::clean::PrivateInstance::new(&format!("bench{}", std::process::id()), true)?;
+    let instance = private.instance.clone();
     let mut rig = rig;
     rig.logging.directory = instance.runtime_dir().join("logs");
     let bus = Bus::open(&instance, "rig-bench").map_err(|e| e.to_string())?;
@@ -270,7 +272,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     // Setting up the trace's buffers takes a while: before the baseline status, so that no
     // status falls between the baseline and the recording.
     let ktrace = if opts.trace {
-        match crate::ktrace::KernelTrace::start(opts.seconds) {
+        match crate::ktrace::KernelTrace::start(opts.seconds, opts.rate_hz) {
             Ok(t) => Some(t),
             Err(e) => {
                 eprintln!("rig bench: --trace: {e}; reporting without the kernel trace");

@@ -5,7 +5,7 @@
 
 use crate::stack::StackRun;
 use rig_bus::msg::{arm_state, operator, Actuation, Heartbeat, ProcessKind, SafetyEvent, Truth};
-use rig_bus::{now_ns, Bus, Instance, Sub};
+use rig_bus::{now_ns, Bus, Sub};
 use rig_model::RigFile;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -140,8 +140,9 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
     }
     let limit = rig.safety.torque_limit_nm;
     let period_s = rig.link.period_s();
-    let instance =
-        Instance::new(&format!("chaos{}", std::process::id())).map_err(|e| e.to_string())?;
+    let private =
+        crate::clean::PrivateInstance::new(&format!("chaos{}", std::process::id()), false)?;
+    let instance = private.instance.clone();
     rig.logging.directory = instance.runtime_dir().join("logs");
     let bus = Bus::open(&instance, "rig-chaos").map_err(|e| e.to_string())?;
     let e = |e: rig_bus::BusError| e.to_string();

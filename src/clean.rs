@@ -27,6 +27,17 @@ pub fn clean(instance: &Instance, force: bool) -> Result<String, String> {
         ));
     }
     drop(bus);
+    let (root, removed, prefix) = remove_state(instance);
+    out.push_str(&format!(
+        "removed {} and {removed} shared-memory file(s) with prefix {prefix}\n",
+        root.display()
+    ));
+    Ok(out)
+}
+
+/// Removes an instance's iceoryx2 state and shared memory (no process may use it any more):
+/// (the state directory, shared-memory files removed, their prefix).
+fn remove_state(instance: &Instance) -> (std::path::PathBuf, usize, String) {
     let root = instance.runtime_dir().join("iox2");
     let _ = std::fs::remove_dir_all(&root);
     let prefix = format!("rig_{}_", instance.name());
@@ -40,9 +51,92 @@ pub fn clean(instance: &Instance, force: bool) -> Result<String, String> {
             }
         }
     }
+    (root, removed, prefix)
+}
+
+/// After a harness run (`rig bench`, `rig scenario`, `rig chaos`) has stopped its stack and
+/// dropped its own bus: its private instance's iceoryx2 state and shared memory go (they
+/// would otherwise pile up, one set per run); its logs stay unless `logs`, and the directory
+/// goes when nothing is left in it.
+pub fn finish_private_instance(instance: &Instance, logs: bool) -> usize {
+    let (_, removed, _) = remove_state(instance);
+    let dir = instance.runtime_dir();
+    for f in ["rig.toml", "board"] {
+        let _ = std::fs::remove_file(dir.join(f));
+    }
+    if logs {
+        let _ = std::fs::remove_dir_all(dir.join("logs"));
+    }
+    // Fails, as meant, while logs (or anything else) remain.
+    let _ = std::fs::remove_dir(&dir);
+    removed
+}
+
+/// `rig clean --stale`: every instance under /tmp/rig that no live process uses loses its
+/// iceoryx2 state and shared memory (and with `logs`, its logs). Instances in use are listed
+/// and left alone.
+pub fn clean_stale(logs: bool) -> Result<String, String> {
+    let mut out = String::new();
+    let (mut cleaned, mut busy, mut shm) = (0usize, Vec::new(), 0usize);
+    let mut names: Vec<String> = std::fs::read_dir("/tmp/rig")
+        .map_err(|e| format!("/tmp/rig: {e}"))?
+        .flatten()
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    for name in names {
+        let Ok(instance) = Instance::new(&name) else {
+            continue;
+        };
+        let live = {
+            let Ok(bus) = Bus::open(&instance, "rig-clean") else {
+                continue;
+            };
+            bus.cleanup_dead_nodes();
+            let me = std::process::id();
+            bus.live_nodes().into_iter().any(|(_, pid)| pid != me)
+        };
+        if live {
+            busy.push(name);
+            continue;
+        }
+        shm += finish_private_instance(&instance, logs);
+        cleaned += 1;
+    }
     out.push_str(&format!(
-        "removed {} and {removed} shared-memory file(s) with prefix {prefix}\n",
-        root.display()
+        "cleaned {cleaned} stopped instance(s) under /tmp/rig ({shm} shared-memory file(s)){}\n",
+        if logs {
+            ", logs included"
+        } else {
+            "; their logs stay (--logs removes them)"
+        }
     ));
+    if !busy.is_empty() {
+        out.push_str(&format!("in use, left alone: {}\n", busy.join(", ")));
+    }
     Ok(out)
+}
+
+/// A harness's private instance, finished ([`finish_private_instance`]) when dropped — on
+/// every path out of the run. Declare it before the run's bus and stack: locals drop in
+/// reverse order, so it goes after them.
+pub struct PrivateInstance {
+    pub instance: Instance,
+    remove_logs: bool,
+}
+
+impl PrivateInstance {
+    pub fn new(name: &str, remove_logs: bool) -> Result<Self, String> {
+        Ok(PrivateInstance {
+            instance: Instance::new(name).map_err(|e| e.to_string())?,
+            remove_logs,
+        })
+    }
+}
+
+impl Drop for PrivateInstance {
+    fn drop(&mut self) {
+        finish_private_instance(&self.instance, self.remove_logs);
+    }
 }

@@ -72,8 +72,9 @@ fn write(dir: &Path, file: &str, value: &str) -> Result<(), String> {
 }
 
 impl KernelTrace {
-    /// Starts recording into a fresh instance sized for `seconds` of events.
-    pub fn start(seconds: f64) -> Result<KernelTrace, String> {
+    /// Starts recording into a fresh instance sized for `seconds` of events at a frame rate
+    /// of `rate_hz`.
+    pub fn start(seconds: f64, rate_hz: f64) -> Result<KernelTrace, String> {
         let root = tracefs()?;
         let dir = root
             .join("instances")
@@ -82,8 +83,10 @@ impl KernelTrace {
         let t = KernelTrace { dir };
         let d = &t.dir;
         write(d, "trace_clock", "mono")?;
-        // ~30 000 events/s per CPU at 250 Hz on two CPUs, ~50 bytes each in the ring buffer.
-        let kb = (seconds * 2_000.0).clamp(16_384.0, 262_144.0) as u64;
+        // ~21 000 events/s per CPU at 250 Hz, about 100 bytes each in the ring buffer (60 s
+        // filled 120 MB per CPU); four times the events at 1 kHz. Capped at 1 GiB per CPU.
+        let kb = (seconds * 2_500.0 * (rate_hz / 250.0).max(1.0)).clamp(16_384.0, 1_048_576.0);
+        let kb = kb as u64;
         write(d, "buffer_size_kb", &kb.to_string())?;
         for ev in EVENTS {
             // Events a kernel lacks (local_timer_entry is x86-only) are simply not recorded.
@@ -263,7 +266,9 @@ impl Summariser {
                 if let Some(w) =
                     field(fields, "struct=").and_then(|w| u64::from_str_radix(w, 16).ok())
                 {
-                    self.queued.entry(w).or_insert(t);
+                    // Traced only when the work was not pending: any earlier entry for this
+                    // work ran or was cancelled (a pty closed), so this one replaces it.
+                    self.queued.insert(w, t);
                 }
             }
             "workqueue_execute_start" if fields.ends_with("flush_to_ldisc") => {

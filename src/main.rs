@@ -71,8 +71,16 @@ enum Cmd {
     Estop,
     /// Remove resources left by killed processes; --force wipes the instance (stack stopped).
     Clean {
+        /// Also remove the instance's iceoryx2 state and shared memory (nothing may run in it).
         #[arg(long)]
         force: bool,
+        /// Every stopped instance under /tmp/rig (runs of bench, scenario, chaos, tests):
+        /// remove its iceoryx2 state and shared memory; instances in use are left alone.
+        #[arg(long, conflicts_with = "force")]
+        stale: bool,
+        /// With --stale: their logs too.
+        #[arg(long, requires = "stale")]
+        logs: bool,
     },
     /// List serial ports.
     Ports,
@@ -238,7 +246,11 @@ fn run() -> Result<ExitCode, String> {
             println!("{answer}");
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Clean { force } => {
+        Cmd::Clean { force, stale, logs } => {
+            if stale {
+                print!("{}", rig::clean::clean_stale(logs)?);
+                return Ok(ExitCode::SUCCESS);
+            }
             print!("{}", rig::clean::clean(&instance, force)?);
             Ok(ExitCode::SUCCESS)
         }

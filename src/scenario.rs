@@ -7,7 +7,7 @@
 
 use crate::stack::StackRun;
 use rig_bus::msg::{operator, Command, ControllerMode, Heartbeat, ProcessKind, State, Truth};
-use rig_bus::{Bus, Instance};
+use rig_bus::Bus;
 use rig_controller::closed_loop::{Sample, Trace};
 use rig_model::config::{EstimatorKind, Push};
 use rig_model::sim::State as SimState;
@@ -192,12 +192,16 @@ fn run_stack(
     if let Some(n) = s.passive_noise_counts {
         rig.sensors.passive_pot.noise_std_counts = n;
     }
-    let instance = Instance::new(&format!(
-        "scn{}{}",
-        std::process::id(),
-        tag.replace('-', "").chars().take(12).collect::<String>()
-    ))
-    .map_err(|e| e.to_string())?;
+    // The run's MCAP log stays in /tmp/rig/<instance>/logs; the rest goes when the run ends.
+    let private = crate::clean::PrivateInstance::new(
+        &format!(
+            "scn{}{}",
+            std::process::id(),
+            tag.replace('-', "").chars().take(12).collect::<String>()
+        ),
+        false,
+    )?;
+    let instance = private.instance.clone();
     rig.logging.directory = instance.runtime_dir().join("logs");
     let bus = Bus::open(&instance, "rig-scenario").map_err(|e| e.to_string())?;
     let truth = bus.subscriber::<Truth>(256).map_err(|e| e.to_string())?;

@@ -264,6 +264,22 @@ fn bench_reports_every_stage_the_floor_and_the_kernel_trace() {
     })
     .expect("bench run");
     println!("{}", report.text);
+    // The run's private instance is gone: state, shared memory and (for a bench) the log.
+    let inst = format!("bench{}", std::process::id());
+    assert!(
+        !std::path::Path::new("/tmp/rig").join(&inst).exists(),
+        "/tmp/rig/{inst} left behind"
+    );
+    let shm: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with(&format!("rig_{inst}_"))
+        })
+        .collect();
+    assert!(shm.is_empty(), "{} shared-memory files left", shm.len());
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).expect("json written")).unwrap();
     let _ = std::fs::remove_file(&json);

@@ -1,0 +1,83 @@
+//! `rig clean --stale` against real processes: an instance whose process was SIGKILLed loses
+//! its iceoryx2 state and shared memory; an instance in use keeps everything and keeps working.
+//! Its own test binary: `--stale` looks at every instance on the machine, and cargo runs test
+//! binaries one after another, so no other test's instance is half set up meanwhile.
+
+mod common;
+
+use common::{bin, instance, wait_for, Proc};
+use rig_bus::msg::Heartbeat;
+use rig_bus::{Bus, Instance};
+use std::time::Duration;
+
+fn shm_files(instance: &str) -> usize {
+    let prefix = format!("rig_{instance}_");
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                .count()
+        })
+        .unwrap_or(0)
+}
+
+#[test]
+fn clean_stale_removes_killed_instances_and_spares_live_ones() {
+    let dead = instance("stale");
+    let live = instance("live");
+    let mut killed = Proc::start("rig-estimator", &["--instance", &dead]);
+    let running = Proc::start("rig-estimator", &["--instance", &live]);
+    let bus = Bus::open(&Instance::new(&live).unwrap(), "rig-test").unwrap();
+    let beats = bus.subscriber::<Heartbeat>(64).unwrap();
+    let up = |name: &str| {
+        wait_for(Duration::from_secs(10), || {
+            (shm_files(name) > 0).then_some(())
+        })
+    };
+    assert!(
+        up(&dead).is_some() && up(&live).is_some(),
+        "estimators did not come up"
+    );
+    // Let the estimator finish creating its services before it is killed (a process killed
+    // while creating a service can wedge it; that is not what this test is about).
+    std::thread::sleep(Duration::from_millis(500));
+    killed.kill9();
+    let live_before = shm_files(&live);
+
+    let out = std::process::Command::new(bin("rig"))
+        .args(["clean", "--stale"])
+        .output()
+        .expect("rig clean --stale");
+    let text = String::from_utf8_lossy(&out.stdout);
+    println!("{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "rig clean --stale failed");
+    assert!(
+        text.contains("in use, left alone:") && text.contains(&live),
+        "{text}"
+    );
+
+    assert_eq!(
+        shm_files(&dead),
+        0,
+        "shared memory of the killed instance left"
+    );
+    let dir = Instance::new(&dead).unwrap().runtime_dir();
+    assert!(!dir.exists(), "{} left behind", dir.display());
+    assert_eq!(
+        shm_files(&live),
+        live_before,
+        "the live instance lost shared memory"
+    );
+    // And the live one still works: a heartbeat from its estimator after the clean.
+    beats.drain(|_| {});
+    let pid = running.pid();
+    let beat = wait_for(Duration::from_secs(5), || {
+        let mut seen = false;
+        beats.drain(|h| seen |= h.pid == pid);
+        seen.then_some(())
+    });
+    assert!(
+        beat.is_some(),
+        "no heartbeat from the live instance after the clean"
+    );
+}
