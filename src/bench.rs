@@ -248,8 +248,15 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         .subscriber::<Heartbeat>(128)
         .map_err(|e| e.to_string())?;
     let io_status = bus.subscriber::<IoStatus>(64).map_err(|e| e.to_string())?;
-    let probe = crate::probe::Probe::start(true);
-    let probe_normal = crate::probe::Probe::start(false);
+    let deadline_ns = u64::from(rig.timing.actuation_deadline_us) * 1000;
+    let period_ns = u64::from(rig.link.stream_period_us) * 1000;
+    // The probes wake four times a frame period (1 ms at 250 Hz, as cyclictest; 250 µs at
+    // 1 kHz), so that a stall big enough to cost a 0.6 ms deadline shows; the same size is
+    // the threshold for "a stall coincides with a miss".
+    let probe_period_ns = (period_ns / 4).clamp(250_000, crate::probe::PERIOD_NS);
+    let stall_ns = probe_period_ns;
+    let probe = crate::probe::Probe::start(true, probe_period_ns);
+    let probe_normal = crate::probe::Probe::start(false, probe_period_ns);
     let hog_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let hogs = if opts.hog {
         start_hog(hog_stop.clone())
@@ -310,7 +317,9 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     let end = snaps.fresh(t_end, Duration::from_secs(5));
     let io1 = statuses.last().copied().filter(|_| statuses.len() > 1);
     stack.stop();
-    let ktrace = ktrace.and_then(|t| match t.finish(wall0, t_end) {
+    let silent_ns = crate::ktrace::silent_ns(probe_period_ns);
+    let slow_ns = (deadline_ns / 2).min(1_000_000);
+    let ktrace = ktrace.and_then(|t| match t.finish(wall0, t_end, silent_ns, slow_ns) {
         Ok(s) => Some(s),
         Err(e) => {
             eprintln!("rig bench: --trace: reading the trace failed: {e}");
@@ -319,8 +328,6 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     });
     let host = probe.finish();
     let host_normal = probe_normal.finish();
-    let deadline_ns = u64::from(rig.timing.actuation_deadline_us) * 1000;
-    let period_ns = u64::from(rig.link.stream_period_us) * 1000;
 
     let mut text = String::new();
     let _ = writeln!(
@@ -389,15 +396,15 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
                 w[1].t_ns.saturating_sub(w[0].t_ns) <= rig_bus::msg::MISS_STATUS_GAP_NS + period_ns;
             let t0 = if gap_limited { w[0].t_ns } else { w[1].t_ns }.saturating_sub(slack);
             // A stall that delays a frame past its deadline shows in the probe as at least
-            // the stall minus the probe's 1 ms sleep, so 1 ms is the threshold.
-            if host.stalls_within(t0, w[1].t_ns, 1_000_000) > 0 {
+            // the stall minus the probe's sleep, so its period is the threshold.
+            if host.stalls_within(t0, w[1].t_ns, stall_ns) > 0 {
                 explained += 1;
             }
-            if host_normal.stalls_within(t0, w[1].t_ns, 1_000_000) > 0 {
+            if host_normal.stalls_within(t0, w[1].t_ns, stall_ns) > 0 {
                 explained_normal += 1;
             }
             if let Some(k) = &ktrace {
-                if k.silent_within(t0, w[1].t_ns, crate::ktrace::SILENT_NS) {
+                if k.silent_within(t0, w[1].t_ns, silent_ns) {
                     silent_moments += 1;
                 } else if k.slow_work_within(t0, w[1].t_ns) {
                     tty_moments += 1;
@@ -432,9 +439,10 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     );
     let _ = writeln!(
         text,
-        "host probe ({} CPUs, {}, 1 kHz): wake-up p50 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs; stalls >= {:.1} ms: {}, >= 1 ms: {}, >= {:.1} ms: {}",
+        "host probe ({} CPUs, {}, every {:.0} µs): wake-up p50 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs; stalls >= {:.1} ms: {}, >= 1 ms: {}, >= {:.1} ms: {}",
         host.cpus,
         if host.realtime { "SCHED_FIFO 99, pinned" } else { "normal scheduling: refused SCHED_FIFO" },
+        probe_period_ns as f64 / 1e3,
         us(host.hist.value_at_quantile(0.5)),
         us(host.hist.value_at_quantile(0.999)),
         us(host.hist.max()),
@@ -446,21 +454,23 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     );
     let _ = writeln!(
         text,
-        "  {miss_events} moments with new misses; {explained} of them coincide with a probe stall >= 1 ms (the host's, not the stack's)"
+        "  {miss_events} moments with new misses; {explained} of them coincide with a probe stall >= {:.2} ms (the host's, not the stack's)",
+        stall_ns as f64 / 1e6
     );
     let _ = writeln!(
         text,
-        "  the same probe with normal scheduling (what the tty layer's kernel worker gets): max {:.1} ms, stalls >= 1 ms: {}; {explained_normal} of the miss moments coincide with one",
+        "  the same probe with normal scheduling (what the tty layer's kernel worker gets): max {:.1} ms, stalls >= {:.2} ms: {}; {explained_normal} of the miss moments coincide with one",
         host_normal.hist.max() as f64 / 1e6,
-        host_normal.count_at_least(1_000_000),
+        stall_ns as f64 / 1e6,
+        host_normal.count_at_least(stall_ns),
     );
     if let Some(k) = &ktrace {
         k.report(&mut text);
         let _ = writeln!(
             text,
-            "  of the {miss_events} miss moments: {silent_moments} with a CPU silent >= {:.1} ms (the host had it), {tty_moments} more with tty work waiting >= {:.0} ms, {} with neither (the stack's own, or a cause the trace does not show)",
-            crate::ktrace::SILENT_NS as f64 / 1e6,
-            crate::ktrace::SLOW_WORK_NS as f64 / 1e6,
+            "  of the {miss_events} miss moments: {silent_moments} with a CPU silent >= {:.2} ms (the host had it), {tty_moments} more with tty work waiting >= {:.2} ms, {} with neither (the stack's own, or a cause the trace does not show)",
+            silent_ns as f64 / 1e6,
+            slow_ns as f64 / 1e6,
             miss_events - silent_moments - tty_moments
         );
         for u in &unexplained {
@@ -496,7 +506,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         }
     }
     // The floor: same hop count, same wake-up mechanism, no work.
-    let floor_probe = crate::probe::Probe::start(true);
+    let floor_probe = crate::probe::Probe::start(true, probe_period_ns);
     floor_probe.record(true);
     let fl = floor(
         &instance,

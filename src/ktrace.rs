@@ -3,8 +3,8 @@
 //! questions the probes can only approximate:
 //!
 //! - **Was the CPU there at all?** While the bench's probe sleeps to 1 ms deadlines on every
-//!   CPU, each CPU takes a timer interrupt at least every millisecond. A stretch of 1.5 ms or
-//!   more in which a CPU logged no event at all — not even that interrupt — is time the vCPU was
+//!   CPU, each CPU takes a timer interrupt at least every probe period (1 ms at 250 Hz). A
+//!   stretch of 1.5 periods or more in which a CPU logged no event at all — not even that interrupt — is time the vCPU was
 //!   not running (the hypervisor had it) or ran with interrupts off. Nothing in the stack can
 //!   meet a deadline through that.
 //! - **How long did the tty layer hold the bytes?** A pty (and a USB serial adapter) hands
@@ -21,10 +21,10 @@ use std::fmt::Write as _;
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
 
-/// A CPU silent this long logged not even its 1 kHz timer interrupt, ns.
-pub const SILENT_NS: u64 = 1_500_000;
-/// tty work delayed this long is looked at individually, ns.
-pub const SLOW_WORK_NS: u64 = 1_000_000;
+/// A CPU silent for 1.5 probe periods logged not even the probe's timer interrupt.
+pub fn silent_ns(probe_period_ns: u64) -> u64 {
+    probe_period_ns * 3 / 2
+}
 
 const EVENTS: [&str; 5] = [
     "sched/sched_switch",
@@ -96,8 +96,16 @@ impl KernelTrace {
         Ok(t)
     }
 
-    /// Stops recording and summarises the events in [t0, t1] (ns, CLOCK_MONOTONIC).
-    pub fn finish(self, t0: u64, t1: u64) -> Result<TraceSummary, String> {
+    /// Stops recording and summarises the events in [t0, t1] (ns, CLOCK_MONOTONIC); a CPU
+    /// counts as silent after `silent_ns` without an event; tty work that waited `slow_ns` or
+    /// more is looked at individually.
+    pub fn finish(
+        self,
+        t0: u64,
+        t1: u64,
+        silent_ns: u64,
+        slow_ns: u64,
+    ) -> Result<TraceSummary, String> {
         write(&self.dir, "tracing_on", "0")?;
         let mut lost = 0u64;
         if let Ok(cpus) = std::fs::read_dir(self.dir.join("per_cpu")) {
@@ -113,7 +121,7 @@ impl KernelTrace {
         }
         let f = std::fs::File::open(self.dir.join("trace"))
             .map_err(|e| format!("{}: {e}", self.dir.join("trace").display()))?;
-        let mut s = Summariser::new(t0, t1);
+        let mut s = Summariser::new(t0, t1, silent_ns, slow_ns);
         for line in std::io::BufReader::with_capacity(1 << 20, f)
             .lines()
             .map_while(Result::ok)
@@ -141,7 +149,7 @@ pub struct Silence {
     pub to_ns: u64,
 }
 
-/// One `flush_to_ldisc` that waited at least [`SLOW_WORK_NS`] to start.
+/// One `flush_to_ldisc` that waited at least the slow threshold to start.
 #[derive(Debug, Clone, Copy)]
 pub struct SlowWork {
     pub queued_ns: u64,
@@ -154,6 +162,10 @@ pub struct SlowWork {
 pub struct TraceSummary {
     pub t0: u64,
     pub t1: u64,
+    /// A stretch without events this long is a silence, ns.
+    pub silent_ns: u64,
+    /// tty work that waited this long is slow, ns.
+    pub slow_ns: u64,
     pub events: u64,
     /// Events the ring buffer overwrote (the summary is then incomplete).
     pub lost: u64,
@@ -200,6 +212,8 @@ fn field<'a>(fields: &'a str, key: &str) -> Option<&'a str> {
 struct Summariser {
     t0: u64,
     t1: u64,
+    silent_ns: u64,
+    slow_ns: u64,
     events: u64,
     last: Vec<Option<u64>>,
     silences: Vec<Silence>,
@@ -212,10 +226,12 @@ struct Summariser {
 }
 
 impl Summariser {
-    fn new(t0: u64, t1: u64) -> Self {
+    fn new(t0: u64, t1: u64, silent_ns: u64, slow_ns: u64) -> Self {
         Summariser {
             t0,
             t1,
+            silent_ns,
+            slow_ns,
             events: 0,
             last: Vec::new(),
             silences: Vec::new(),
@@ -241,7 +257,7 @@ impl Summariser {
         }
         self.events += 1;
         if let Some(prev) = self.last[cpu] {
-            if t.saturating_sub(prev) >= SILENT_NS {
+            if t.saturating_sub(prev) >= self.silent_ns {
                 self.silences.push(Silence {
                     cpu,
                     from_ns: prev,
@@ -278,7 +294,7 @@ impl Summariser {
                 if let Some(q) = w.and_then(|w| self.queued.remove(&w)) {
                     let d = t.saturating_sub(q);
                     let _ = self.tty_wait.record(d.max(1));
-                    if d >= SLOW_WORK_NS {
+                    if d >= self.slow_ns {
                         self.slow.push((q, t, cpu));
                     }
                 }
@@ -327,6 +343,8 @@ impl Summariser {
         TraceSummary {
             t0: self.t0,
             t1: self.t1,
+            silent_ns: self.silent_ns,
+            slow_ns: self.slow_ns,
             events: self.events,
             lost: 0,
             cpus: self.last.len(),
@@ -346,7 +364,7 @@ impl TraceSummary {
             .any(|s| s.to_ns - s.from_ns >= min_ns && s.from_ns <= t1 && s.to_ns >= t0)
     }
 
-    /// Any tty work waiting at least [`SLOW_WORK_NS`] within [t0, t1].
+    /// Any slow tty work within [t0, t1].
     pub fn slow_work_within(&self, t0: u64, t1: u64) -> bool {
         self.slow_work
             .iter()
@@ -369,15 +387,18 @@ impl TraceSummary {
         format!(
             "{:.1} ms window: longest silence {}, longest tty wait {}",
             (t1 - t0) as f64 / 1e6,
-            silence.map_or("none >= 1.5 ms".into(), |s| format!(
-                "{:.2} ms (cpu{})",
-                (s.to_ns - s.from_ns) as f64 / 1e6,
-                s.cpu
-            )),
-            wait.map_or("none >= 1 ms".into(), |w| format!(
-                "{:.2} ms",
-                w as f64 / 1e6
-            )),
+            silence.map_or(
+                format!("none >= {:.2} ms", self.silent_ns as f64 / 1e6),
+                |s| format!(
+                    "{:.2} ms (cpu{})",
+                    (s.to_ns - s.from_ns) as f64 / 1e6,
+                    s.cpu
+                )
+            ),
+            wait.map_or(
+                format!("none >= {:.2} ms", self.slow_ns as f64 / 1e6),
+                |w| format!("{:.2} ms", w as f64 / 1e6)
+            ),
         )
     }
 
@@ -406,8 +427,8 @@ impl TraceSummary {
                 .collect();
             let _ = writeln!(
                 text,
-                "  cpu{cpu} silent (no event, not even its 1 kHz timer) >= {:.1} ms: {} times, {:.0} ms in all ({:.2} % of the window), longest {:.1} ms",
-                SILENT_NS as f64 / 1e6,
+                "  cpu{cpu} silent (no event, not even the probe's timer) >= {:.2} ms: {} times, {:.0} ms in all ({:.2} % of the window), longest {:.1} ms",
+                self.silent_ns as f64 / 1e6,
                 s.len(),
                 s.iter().sum::<u64>() as f64 / 1e6,
                 s.iter().sum::<u64>() as f64 / 1e7 / window_s,
@@ -422,14 +443,14 @@ impl TraceSummary {
             .count();
         let _ = writeln!(
             text,
-            "  tty flip-buffer work (flush_to_ldisc: pty bytes → reader), queued → running: {} runs, p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} ms; {} waited >= {:.0} ms, {mostly_silent} of them mostly while their CPU was silent",
+            "  tty flip-buffer work (flush_to_ldisc: pty bytes → reader), queued → running: {} runs, p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} ms; {} waited >= {:.2} ms, {mostly_silent} of them mostly while their CPU was silent",
             h.len(),
             h.value_at_quantile(0.5) as f64 / 1e3,
             h.value_at_quantile(0.99) as f64 / 1e3,
             h.value_at_quantile(0.999) as f64 / 1e3,
             h.max() as f64 / 1e6,
             self.slow_work.len(),
-            SLOW_WORK_NS as f64 / 1e6,
+            self.slow_ns as f64 / 1e6,
         );
         if !self.ran_instead.is_empty() {
             let top: Vec<String> = self
@@ -489,7 +510,7 @@ mod tests {
 ";
 
     fn summary(t0: u64, t1: u64) -> TraceSummary {
-        let mut s = Summariser::new(t0, t1);
+        let mut s = Summariser::new(t0, t1, silent_ns(1_000_000), 1_000_000);
         TRACE.lines().for_each(|l| s.line(l));
         s.finish()
     }

@@ -1,5 +1,5 @@
 //! A cyclictest-style host probe for `rig bench`: one thread per CPU, pinned, at the highest
-//! SCHED_FIFO priority, sleeping to absolute 1 ms deadlines and recording how late it woke.
+//! SCHED_FIFO priority, sleeping to absolute deadlines (1 ms by default) and recording how late it woke.
 //!
 //! Nothing on the machine outranks the probe, so a late wake-up is time the CPU was not given
 //! to anyone on it — the hypervisor descheduled the vCPU, or the kernel ran with interrupts or
@@ -12,10 +12,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-/// Probe period, ns.
-const PERIOD_NS: u64 = 1_000_000;
-/// Wake-ups later than this are kept as stall episodes, ns.
-const EPISODE_NS: u64 = 500_000;
+/// Default probe period (cyclictest's), ns.
+pub const PERIOD_NS: u64 = 1_000_000;
 /// Episodes kept per CPU (allocated up front).
 const MAX_EPISODES: usize = 100_000;
 
@@ -61,7 +59,8 @@ impl Probe {
     /// Starts one probe thread per available CPU (not yet recording): at SCHED_FIFO 99 when
     /// `realtime`, else with normal scheduling — what kernel workers (e.g. the tty layer's
     /// flip-buffer work, which moves bytes from a pty or USB adapter to the reader) experience.
-    pub fn start(realtime: bool) -> Probe {
+    /// Wakes every `period_ns`; wake-ups later than half of it are kept as stall episodes.
+    pub fn start(realtime: bool, period_ns: u64) -> Probe {
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
         let stop = Arc::new(AtomicBool::new(false));
         let recording = Arc::new(AtomicBool::new(false));
@@ -79,13 +78,13 @@ impl Probe {
                         stalls: Vec::with_capacity(MAX_EPISODES),
                         realtime: granted && realtime,
                     };
-                    let mut due = now_ns() + PERIOD_NS;
+                    let mut due = now_ns() + period_ns;
                     while !stop.load(Ordering::Relaxed) {
                         rig_bus::clock::sleep_until_ns(due);
                         let late = now_ns().saturating_sub(due);
                         if recording.load(Ordering::Relaxed) {
                             d.hist.saturating_record(late.max(1));
-                            if late > EPISODE_NS && d.stalls.len() < MAX_EPISODES {
+                            if late > period_ns / 2 && d.stalls.len() < MAX_EPISODES {
                                 d.stalls.push(Stall {
                                     cpu,
                                     due_ns: due,
@@ -95,7 +94,7 @@ impl Probe {
                         }
                         // After a stall, the next deadline is a period from now (no burst of
                         // catch-up wake-ups, as cyclictest).
-                        due = (due + PERIOD_NS).max(now_ns() + PERIOD_NS / 2);
+                        due = (due + period_ns).max(now_ns() + period_ns / 2);
                     }
                     d
                 })
