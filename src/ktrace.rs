@@ -402,6 +402,15 @@ impl TraceSummary {
         )
     }
 
+    /// One CPU's silences: (how many, their total, the longest), ns.
+    pub fn cpu_silences(&self, cpu: usize) -> (usize, u64, u64) {
+        self.silences
+            .iter()
+            .filter(|s| s.cpu == cpu)
+            .map(|s| s.to_ns - s.from_ns)
+            .fold((0, 0, 0), |(n, t, m), d| (n + 1, t + d, m.max(d)))
+    }
+
     /// Report lines for `rig bench`.
     pub fn report(&self, text: &mut String) {
         let window_s = (self.t1 - self.t0) as f64 / 1e9;
@@ -419,20 +428,15 @@ impl TraceSummary {
             }
         );
         for cpu in 0..self.cpus {
-            let s: Vec<u64> = self
-                .silences
-                .iter()
-                .filter(|s| s.cpu == cpu)
-                .map(|s| s.to_ns - s.from_ns)
-                .collect();
+            let (n, total, longest) = self.cpu_silences(cpu);
             let _ = writeln!(
                 text,
                 "  cpu{cpu} silent (no event, not even the probe's timer) >= {:.2} ms: {} times, {:.0} ms in all ({:.2} % of the window), longest {:.1} ms",
                 self.silent_ns as f64 / 1e6,
-                s.len(),
-                s.iter().sum::<u64>() as f64 / 1e6,
-                s.iter().sum::<u64>() as f64 / 1e7 / window_s,
-                s.iter().max().copied().unwrap_or(0) as f64 / 1e6,
+                n,
+                total as f64 / 1e6,
+                total as f64 / 1e7 / window_s,
+                longest as f64 / 1e6,
             );
         }
         let h = &self.tty_wait;
@@ -470,14 +474,8 @@ impl TraceSummary {
     pub fn json(&self) -> serde_json::Value {
         let per_cpu: Vec<serde_json::Value> = (0..self.cpus)
             .map(|cpu| {
-                let s: Vec<u64> = self
-                    .silences
-                    .iter()
-                    .filter(|s| s.cpu == cpu)
-                    .map(|s| s.to_ns - s.from_ns)
-                    .collect();
-                serde_json::json!({"cpu": cpu, "silences": s.len(), "silent_ns": s.iter().sum::<u64>(),
-                    "longest_ns": s.iter().max().copied().unwrap_or(0)})
+                let (n, total, longest) = self.cpu_silences(cpu);
+                serde_json::json!({"cpu": cpu, "silences": n, "silent_ns": total, "longest_ns": longest})
             })
             .collect();
         serde_json::json!({
