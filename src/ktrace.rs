@@ -537,6 +537,8 @@ mod tests {
             .map(|x| (x.cpu, x.to_ns - x.from_ns))
             .collect();
         assert_eq!(gaps, vec![(1, 3_100_000), (0, 4_060_000), (1, 2_900_000)]);
+        assert_eq!(s.cpu_silences(1), (2, 6_000_000, 3_100_000));
+        assert_eq!(s.cpu_silences(0), (1, 4_060_000, 4_060_000));
         assert_eq!(s.tty_wait.len(), 2);
         assert_eq!(s.slow_work.len(), 1);
         let w = s.slow_work[0];
