@@ -11,4 +11,5 @@ pub mod probe;
 pub mod scenario;
 pub mod stack;
 pub mod status;
+pub mod top;
 pub mod up;

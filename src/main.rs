@@ -63,6 +63,9 @@ enum Cmd {
         #[arg(long, default_value_t = 1.5)]
         window: f64,
     },
+    /// Live terminal view: processes, safety, plant, link counters, latency; keys arm,
+    /// disarm and e-stop.
+    Top,
     /// Ask the supervisor to arm.
     Arm,
     /// Ask the supervisor to disarm (torque 0).
@@ -233,6 +236,10 @@ fn run() -> Result<ExitCode, String> {
             let bus = Bus::open(&instance, "rig-latency").map_err(|e| e.to_string())?;
             let rows = rig::status::collect_latency(&bus, Duration::from_secs_f64(window))?;
             print!("{}", rig::status::format_latency(&rows));
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Top => {
+            rig::top::run(&instance)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Arm | Cmd::Disarm | Cmd::Estop => {

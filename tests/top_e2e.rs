@@ -1,0 +1,184 @@
+//! `rig top` against a whole simulated stack (real processes, real iceoryx2, the simulated
+//! gymnast over a pty): the model is fed from the bus, drawn into ratatui's `TestBackend`, and
+//! the keys go through `on_key`, the same path as in the terminal.
+
+use ratatui::backend::TestBackend;
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use ratatui::Terminal;
+use rig::clean::PrivateInstance;
+use rig::stack::StackRun;
+use rig::top::{self, Flow, Model};
+use rig_bus::msg::ProcessKind;
+use rig_bus::{now_ns, Bus};
+use rig_model::RigFile;
+use std::time::{Duration, Instant};
+
+fn screen(model: &Model) -> String {
+    let mut terminal = Terminal::new(TestBackend::new(120, 40)).expect("test terminal");
+    terminal
+        .draw(|f| top::draw(f, model))
+        .expect("draw into the test backend");
+    let buf = terminal.backend().buffer();
+    let mut out = String::new();
+    for y in 0..buf.area.height {
+        for x in 0..buf.area.width {
+            out.push_str(buf[(x, y)].symbol());
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// Updates the model every 100 ms (as the UI loop does) for `d`.
+fn run_for(model: &mut Model, d: Duration) {
+    let t0 = Instant::now();
+    while t0.elapsed() < d {
+        model.update(now_ns());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    model.update(now_ns());
+}
+
+/// Updates until `done` holds for the drawn screen, or fails after `limit` with the screen.
+fn until(model: &mut Model, limit: Duration, what: &str, done: impl Fn(&str) -> bool) -> String {
+    let t0 = Instant::now();
+    loop {
+        model.update(now_ns());
+        let s = screen(model);
+        if done(&s) {
+            return s;
+        }
+        assert!(
+            t0.elapsed() < limit,
+            "{what} not shown within {limit:?}:\n{s}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn key(model: &mut Model, c: char) -> Flow {
+    top::on_key(model, KeyEvent::new(KeyCode::Char(c), KeyModifiers::NONE))
+}
+
+/// The row of process `name` in the processes table says `alive` (name, pid, alive).
+fn shown_alive(screen: &str, name: &str) -> bool {
+    screen.lines().any(|l| {
+        let t: Vec<&str> = l
+            .split(|c: char| c.is_whitespace() || c == '│')
+            .filter(|t| !t.is_empty())
+            .collect();
+        t.windows(3)
+            .any(|w| w[0] == name && w[1].parse::<u32>().is_ok() && w[2] == "alive")
+    })
+}
+
+fn measurement_rate_hz(screen: &str) -> f64 {
+    let line = screen
+        .lines()
+        .find(|l| l.contains("rig/measurement"))
+        .unwrap_or_else(|| panic!("no rig/measurement row:\n{screen}"));
+    let after = line.split("rig/measurement").nth(1).unwrap();
+    let mut t = after.split_whitespace();
+    let (n, unit) = (t.next().unwrap_or(""), t.next().unwrap_or(""));
+    assert_eq!(unit, "Hz", "rate without its unit: {line}");
+    n.parse()
+        .unwrap_or_else(|_| panic!("no rate number in: {line}"))
+}
+
+#[test]
+fn top_shows_the_running_stack_and_its_keys_arm_disarm_and_estop() {
+    // Locals drop in reverse: the stack stops first, then the bus, then the instance's state.
+    let private = PrivateInstance::new(&format!("t{}top", std::process::id()), true)
+        .expect("private instance");
+    let instance = private.instance.clone();
+    // The shipped freshness limits are 3 stream periods; this shared VM stalls processes for
+    // tens of ms now and then, and a stale-measurement disarm a second after arming would
+    // say nothing about the view. Wider limits, as in stack_e2e's tolerant().
+    let mut rig = RigFile::default_gymnast();
+    rig.safety.stale_measurement_ms = 1000;
+    rig.safety.stale_state_ms = 1000;
+    rig.timing.heartbeat_timeout_ms = 2000;
+    rig.safety.max_consecutive_deadline_misses = 250;
+    rig.logging.directory = instance.runtime_dir().join("logs");
+    let bus = Bus::open(&instance, "rig-top-test").expect("bus");
+    let mut model = Model::new(&bus).expect("model");
+    let stack = StackRun::start(instance.clone(), &rig, &[], vec![], false).expect("stack");
+
+    // Every process alive, then 2.5 s more so the 1 s rate window is full and steady.
+    let names: Vec<&str> = ProcessKind::STACK.iter().map(|k| k.binary()).collect();
+    until(
+        &mut model,
+        Duration::from_secs(30),
+        "all six processes alive",
+        |s| names.iter().all(|n| shown_alive(s, n)),
+    );
+    run_for(&mut model, Duration::from_millis(2500));
+    let s = screen(&model);
+    println!("{s}");
+    for n in &names {
+        assert!(shown_alive(&s, n), "{n} not shown alive:\n{s}");
+    }
+    assert!(s.contains("safety state: disarmed"), "not disarmed:\n{s}");
+    let hz = measurement_rate_hz(&s);
+    assert!(
+        (200.0..=300.0).contains(&hz),
+        "measurement rate {hz} Hz, expected ~250 Hz:\n{s}"
+    );
+    let meas = s.lines().find(|l| l.contains("rig/measurement")).unwrap();
+    assert!(
+        meas.contains("θ ") && meas.contains(" rad"),
+        "θ not shown in rad: {meas}"
+    );
+    assert!(s.contains("θ̇ ") && s.contains("rad/s"), "θ̇ not shown:\n{s}");
+    assert!(s.contains("link up"), "rig-io's link not up:\n{s}");
+    assert!(s.contains("io/io.loop"), "no rig-io latency row:\n{s}");
+
+    // e asks first; any key but y cancels, and nothing is sent.
+    assert_eq!(key(&mut model, 'e'), Flow::Continue);
+    let s = screen(&model);
+    assert!(
+        s.contains("E-STOP?") && s.contains("Press y"),
+        "no e-stop prompt:\n{s}"
+    );
+    assert_eq!(key(&mut model, 'n'), Flow::Continue);
+    assert!(!model.request_pending());
+    let s = screen(&model);
+    assert!(
+        !s.contains("E-STOP?") && s.contains("e-stop cancelled"),
+        "{s}"
+    );
+
+    // a: the default gymnast starts at θ = 0.19 rad and swings freely, well inside its arm
+    // envelope (|θ| ≤ 0.35 rad, rates ≤ 2 rad/s), so the supervisor arms.
+    key(&mut model, 'a');
+    assert!(model.request_pending());
+    let s = until(&mut model, Duration::from_secs(5), "the arm answer", |s| {
+        s.contains("arm: disarmed -> armed")
+    });
+    println!("{s}");
+    assert!(s.contains("safety state: armed"), "not armed:\n{s}");
+    run_for(&mut model, Duration::from_secs(1));
+    let s = screen(&model);
+    println!("{s}");
+    assert!(s.contains("safety state: armed"), "not armed:\n{s}");
+    assert!(
+        s.contains("disarmed → armed: operator arm"),
+        "no arm transition:\n{s}"
+    );
+    assert!(s.contains("armed yes"), "actuation not armed:\n{s}");
+
+    key(&mut model, 'd');
+    until(&mut model, Duration::from_secs(5), "disarmed", |s| {
+        s.contains("disarm: armed -> disarmed") && s.contains("safety state: disarmed")
+    });
+
+    // e, y: the e-stop is latched (the simulated board in this private instance only).
+    key(&mut model, 'e');
+    key(&mut model, 'y');
+    let s = until(&mut model, Duration::from_secs(5), "e-stopped", |s| {
+        s.contains("safety state: e-stopped")
+    });
+    println!("{s}");
+    assert_eq!(key(&mut model, 'q'), Flow::Quit);
+    drop(stack);
+}
