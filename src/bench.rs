@@ -278,9 +278,15 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         .collect();
     // Setting up the trace's buffers takes a while: before the baseline status, so that no
     // status falls between the baseline and the recording.
+    let lookback_ns = rig_bus::msg::MISS_STATUS_GAP_NS + deadline_ns + 2 * period_ns;
     let ktrace = if opts.trace {
         match crate::ktrace::KernelTrace::start(opts.seconds, opts.rate_hz) {
-            Ok(t) => Some(t),
+            Ok(t) => {
+                // The first miss moment's window reaches back before the baseline status:
+                // record that long before it.
+                std::thread::sleep(Duration::from_nanos(lookback_ns));
+                Some(t)
+            }
             Err(e) => {
                 eprintln!("rig bench: --trace: {e}; reporting without the kernel trace");
                 None
@@ -319,7 +325,8 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     stack.stop();
     let silent_ns = crate::ktrace::silent_ns(probe_period_ns);
     let slow_ns = (deadline_ns / 2).min(1_000_000);
-    let ktrace = ktrace.and_then(|t| match t.finish(wall0, t_end, silent_ns, slow_ns) {
+    let trace_from = wall0.saturating_sub(lookback_ns);
+    let ktrace = ktrace.and_then(|t| match t.finish(trace_from, t_end, silent_ns, slow_ns) {
         Ok(s) => Some(s),
         Err(e) => {
             eprintln!("rig bench: --trace: reading the trace failed: {e}");
