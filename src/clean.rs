@@ -42,16 +42,24 @@ fn remove_state(instance: &Instance) -> (std::path::PathBuf, usize, String) {
     let _ = std::fs::remove_dir_all(&root);
     let prefix = format!("rig_{}_", instance.name());
     let mut removed = 0;
-    if let Ok(dir) = std::fs::read_dir("/dev/shm") {
-        for entry in dir.flatten() {
-            if entry.file_name().to_string_lossy().starts_with(&prefix)
-                && std::fs::remove_file(entry.path()).is_ok()
-            {
-                removed += 1;
-            }
+    for path in shm_files_of(instance.name()) {
+        if std::fs::remove_file(path).is_ok() {
+            removed += 1;
         }
     }
     (root, removed, prefix)
+}
+
+/// The instance's shared-memory files (exactly its own: `rig_a_` also begins `rig_a_b_…`).
+fn shm_files_of(instance: &str) -> Vec<std::path::PathBuf> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .filter(|e| shm_instance(&e.file_name().to_string_lossy()) == Some(instance))
+                .map(|e| e.path())
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 /// After a harness run (`rig bench`, `rig scenario`, `rig chaos`) has stopped its stack and
@@ -89,6 +97,17 @@ pub fn clean_stale(logs: bool) -> Result<String, String> {
         let Ok(instance) = Instance::new(&name) else {
             continue;
         };
+        // Nothing to clean (a finished run's logs only): don't open a bus, which would create
+        // state just to remove it.
+        let has_state =
+            instance.runtime_dir().join("iox2").exists() || !shm_files_of(&name).is_empty();
+        if !has_state {
+            if logs && instance.runtime_dir().join("logs").exists() {
+                finish_private_instance(&instance, true);
+                cleaned += 1;
+            }
+            continue;
+        }
         let live = {
             let Ok(bus) = Bus::open(&instance, "rig-clean") else {
                 continue;
@@ -104,6 +123,20 @@ pub fn clean_stale(logs: bool) -> Result<String, String> {
         shm += finish_private_instance(&instance, logs);
         cleaned += 1;
     }
+    // Shared memory whose instance directory is gone: nothing can use it any more.
+    let mut orphans = 0usize;
+    if let Ok(dir) = std::fs::read_dir("/dev/shm") {
+        for entry in dir.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if let Some(inst) = shm_instance(&name) {
+                if !std::path::Path::new("/tmp/rig").join(inst).exists()
+                    && std::fs::remove_file(entry.path()).is_ok()
+                {
+                    orphans += 1;
+                }
+            }
+        }
+    }
     out.push_str(&format!(
         "cleaned {cleaned} stopped instance(s) under /tmp/rig ({shm} shared-memory file(s)){}\n",
         if logs {
@@ -112,6 +145,11 @@ pub fn clean_stale(logs: bool) -> Result<String, String> {
             "; their logs stay (--logs removes them)"
         }
     ));
+    if orphans > 0 {
+        out.push_str(&format!(
+            "removed {orphans} shared-memory file(s) of instances whose directory is gone\n"
+        ));
+    }
     if !busy.is_empty() {
         out.push_str(&format!("in use, left alone: {}\n", busy.join(", ")));
     }
@@ -138,5 +176,43 @@ impl PrivateInstance {
 impl Drop for PrivateInstance {
     fn drop(&mut self) {
         finish_private_instance(&self.instance, self.remove_logs);
+    }
+}
+
+/// The instance a shared-memory file belongs to: iceoryx2 names them
+/// `rig_<instance>_<40 hex digits>_…` (our prefix, then its own hash), and an instance name may
+/// itself contain `_`, so the hash marks the end of the name.
+fn shm_instance(file: &str) -> Option<&str> {
+    let rest = file.strip_prefix("rig_")?;
+    rest.char_indices()
+        .filter(|(_, c)| *c == '_')
+        .map(|(i, _)| i)
+        .find(|&i| {
+            let hash = rest.get(i + 1..i + 41);
+            hash.is_some_and(|h| h.bytes().all(|b| b.is_ascii_hexdigit()))
+                && rest.as_bytes().get(i + 41) == Some(&b'_')
+        })
+        .map(|i| &rest[..i])
+        .filter(|name| !name.is_empty())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::shm_instance;
+
+    #[test]
+    fn instance_of_a_shared_memory_file() {
+        let h = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5";
+        assert_eq!(
+            shm_instance(&format!("rig_bench10676_{h}_node.0_10_0.global_mgmt")),
+            Some("bench10676")
+        );
+        assert_eq!(
+            shm_instance(&format!("rig_my_rig_{h}_7130537216")),
+            Some("my_rig")
+        );
+        assert_eq!(shm_instance("rig_default_short_hash_x"), None);
+        assert_eq!(shm_instance(&format!("other_{h}_x")), None);
+        assert_eq!(shm_instance(&format!("rig__{h}_x")), None);
     }
 }

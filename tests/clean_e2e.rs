@@ -1,5 +1,6 @@
 //! `rig clean --stale` against real processes: an instance whose process was SIGKILLed loses
-//! its iceoryx2 state and shared memory; an instance in use keeps everything and keeps working.
+//! its iceoryx2 state and shared memory, and so does shared memory whose instance directory is
+//! gone; an instance in use keeps everything and keeps working.
 //! Its own test binary: `--stale` looks at every instance on the machine, and cargo runs test
 //! binaries one after another, so no other test's instance is half set up meanwhile.
 
@@ -43,6 +44,12 @@ fn clean_stale_removes_killed_instances_and_spares_live_ones() {
     std::thread::sleep(Duration::from_millis(500));
     killed.kill9();
     let live_before = shm_files(&live);
+    // Shared memory of an instance whose directory is already gone (as after `rm -rf /tmp/rig`).
+    let orphan = instance("orphan");
+    let orphan_file = std::path::Path::new("/dev/shm").join(format!(
+        "rig_{orphan}_9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt"
+    ));
+    std::fs::write(&orphan_file, [0u8; 16]).unwrap();
 
     let out = std::process::Command::new(bin("rig"))
         .args(["clean", "--stale"])
@@ -61,6 +68,8 @@ fn clean_stale_removes_killed_instances_and_spares_live_ones() {
         0,
         "shared memory of the killed instance left"
     );
+    assert!(!orphan_file.exists(), "orphaned shared memory left");
+    assert!(text.contains("whose directory is gone"), "{text}");
     let dir = Instance::new(&dead).unwrap().runtime_dir();
     assert!(!dir.exists(), "{} left behind", dir.display());
     assert_eq!(
