@@ -431,6 +431,23 @@ fn score(name: &str, s: &Spec, trace: &Trace, out: &mut String) -> bool {
                     saturated * 100.0
                 ),
             );
+            // Held at the handstand, not beside it: the encoder's half-edge bias alone held it
+            // 1.2 deg off before the balance integral on phi (rig file).
+            let late: Vec<f64> = trace
+                .samples
+                .iter()
+                .filter(|x| x.t >= 5.0)
+                .map(err)
+                .collect();
+            let mean_late = late.iter().sum::<f64>() / late.len().max(1) as f64;
+            ok &= check(
+                out,
+                !late.is_empty() && mean_late.abs() < 0.5f64.to_radians(),
+                &format!(
+                    "mean theta - pi from 5 s on within 0.5 deg: {:+.2} deg",
+                    mean_late.to_degrees()
+                ),
+            );
         }
         "iwip-recover" | "iwip-push" => {
             let max_q1 = trace.max_abs_passive();

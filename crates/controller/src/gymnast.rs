@@ -97,6 +97,8 @@ pub struct BalanceDesign {
     /// K e^{(A−BK) t_i} for t_i = i · [`PEAK_DT_S`], i < [`PEAK_STEPS`]: the torque the linear
     /// closed loop will ask for at t_i from a state x is `peak_rows[i] · x`.
     pub peak_rows: [RowVector4<f64>; PEAK_STEPS],
+    /// Static closed-loop response of φ to a constant torque added to −Kx, rad per N·m.
+    pub phi_per_nm: f64,
 }
 
 /// Samples of the predicted closed-loop torque used by the capture test.
@@ -145,11 +147,17 @@ impl BalanceDesign {
             *row = k * m;
             m = step * m;
         }
+        // (A − BK) x + B u = 0 at rest: x = −(A − BK)⁻¹ B u.
+        let acl_inv = acl
+            .try_inverse()
+            .ok_or_else(|| "controller.balance: closed loop is singular".to_string())?;
+        let phi_per_nm = -(acl_inv * b)[1];
         Ok(BalanceDesign {
             k,
             p,
             c_sat: tau_max * tau_max / kpk,
             peak_rows,
+            phi_per_nm,
         })
     }
 }
@@ -262,6 +270,10 @@ pub enum GymnastMode {
     Balance,
 }
 
+/// The balance integral on φ runs only while |θ − π| and |φ| are below these, rad.
+const INTEGRAL_THETA_RAD: f64 = 0.035;
+const INTEGRAL_PHI_RAD: f64 = 0.12;
+
 /// The gymnast controller (swing-up + balance + switch).
 ///
 /// `signals` per mode: swing-up `[E − E_top (J), φ_d (rad), v2 (rad/s²), effective α (rad),
@@ -286,6 +298,12 @@ pub struct GymnastController {
     offset_adapt: f64,
     /// Previous swing-up sample's θ̇ (for turning points) and wrap(θ − π).
     last_swing: Option<(f64, f64)>,
+    /// Balance: ∫φ dt since capture (rad·s) and the time of the last balance step (s).
+    phi_integral: f64,
+    last_balance_t: Option<f64>,
+    /// Balance integral gain (N·m per rad·s, from `phi_integral_time_s`) and its limit (N·m).
+    phi_ki: f64,
+    phi_i_limit_nm: f64,
 }
 
 /// The observer the laws run on (`[controller.observer]`).
@@ -353,6 +371,15 @@ impl GymnastController {
             u_prev: 0.0,
             offset_adapt: 0.0,
             last_swing: None,
+            phi_integral: 0.0,
+            last_balance_t: None,
+            // u_i = −∫φ dt / (φ_per_nm · T): quasi-statically φ̇ = −φ / T.
+            phi_ki: if cfg.balance.phi_integral_time_s > 0.0 && design.phi_per_nm != 0.0 {
+                -1.0 / (design.phi_per_nm * cfg.balance.phi_integral_time_s)
+            } else {
+                0.0
+            },
+            phi_i_limit_nm: cfg.balance.phi_integral_limit_nm,
         })
     }
 
@@ -362,6 +389,8 @@ impl GymnastController {
         self.u_prev = 0.0;
         self.offset_adapt = 0.0;
         self.last_swing = None;
+        self.phi_integral = 0.0;
+        self.last_balance_t = None;
         match &mut self.observer {
             Observer::None => {}
             Observer::Linear(o) => o.reset(),
@@ -527,7 +556,9 @@ impl GymnastController {
         match self.mode {
             GymnastMode::SwingUp if self.can_capture(&x) => self.mode = GymnastMode::Balance,
             GymnastMode::Balance if x[0].abs() > self.switch.release_theta_rad => {
-                self.mode = GymnastMode::SwingUp
+                self.mode = GymnastMode::SwingUp;
+                self.phi_integral = 0.0;
+                self.last_balance_t = None;
             }
             _ => {}
         }
@@ -544,7 +575,24 @@ impl GymnastController {
             GymnastMode::Balance => {
                 let k = &self.design.k;
                 let terms = [-k[0] * x[0], -k[1] * x[1], -k[2] * x[2], -k[3] * x[3]];
-                let tau: f64 = terms.iter().sum();
+                // Integral action on φ (see BalanceConfig): clamped so that it never adds more
+                // than its limit (anti-windup); a long gap between frames adds at most 50 ms.
+                let ki = self.phi_ki;
+                // Only near the handstand: the capture transient would wind it up and leave a
+                // slow tail; a bias-held equilibrium (≈ 1.2°, 0.06 rad) is well inside.
+                let near = x[0].abs() < INTEGRAL_THETA_RAD && x[1].abs() < INTEGRAL_PHI_RAD;
+                if let (Some(t0), true) = (self.last_balance_t, near) {
+                    self.phi_integral += x[1] * (t - t0).clamp(0.0, 0.05);
+                }
+                self.last_balance_t = Some(t);
+                let tau_i = if ki != 0.0 {
+                    let lim = self.phi_i_limit_nm / ki.abs();
+                    self.phi_integral = self.phi_integral.clamp(-lim, lim);
+                    ki * self.phi_integral
+                } else {
+                    0.0
+                };
+                let tau: f64 = terms.iter().sum::<f64>() + tau_i;
                 Output {
                     tau: tau.clamp(-self.tau_max, self.tau_max),
                     mode: ControllerMode::Balance,

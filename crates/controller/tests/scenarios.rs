@@ -27,10 +27,12 @@ fn with_method(m: BalanceMethod) -> RigFile {
 fn gymnast_balance_from_the_capture_box() {
     for m in [BalanceMethod::Lqr, BalanceMethod::Poles] {
         let rig = with_method(m);
-        // Ideal sensors: the exact state, so no observer.
+        // Ideal sensors: the exact state, so no observer, and no measurement bias for the
+        // balance integral to take out: the figures are the linear design's own.
         let mut ideal = rig.clone();
         if let ControllerConfig::Gymnast(c) = &mut ideal.controller {
             c.observer.kind = ObserverKind::None;
+            c.balance.phi_integral_time_s = 0.0;
         }
         let tr = run(&ideal, &Options::ideal(balance_start(), 3.0)).unwrap();
         let (os, ts) = tr.step_figures(|s| s.truth.q[0] - PI, 0.02);

@@ -456,6 +456,17 @@ pub struct BalanceConfig {
     pub lqr_q_diag: [f64; 4],
     /// LQR input weight, 1/(N·m)².
     pub lqr_r: f64,
+    /// Integral action on φ while balancing: the time constant with which it takes a constant
+    /// φ offset out, s (0: none). The balance is soft along its equilibrium manifold, so a
+    /// constant bias of the measured φ (the encoder's half edge, the power-up zero) moves the
+    /// equilibrium by about 12 times the bias; the integral drives the measured φ to zero
+    /// instead. Its gain follows from the design's static φ response to torque. Reset at
+    /// capture; runs only near the handstand.
+    #[serde(default)]
+    pub phi_integral_time_s: f64,
+    /// Largest torque the integral may contribute, N·m.
+    #[serde(default)]
+    pub phi_integral_limit_nm: f64,
 }
 
 /// Which state the gymnast laws run on.
@@ -1327,6 +1338,20 @@ impl RigFile {
                     v.range(&format!("controller.balance.lqr_q_diag[{i}]"), *q, 0.0, 1e9);
                 }
                 v.pos_max("controller.balance.lqr_r", b.lqr_r, 1e9);
+                if b.phi_integral_time_s != 0.0 {
+                    v.range(
+                        "controller.balance.phi_integral_time_s",
+                        b.phi_integral_time_s,
+                        0.05,
+                        1e3,
+                    );
+                }
+                v.range(
+                    "controller.balance.phi_integral_limit_nm",
+                    b.phi_integral_limit_nm,
+                    0.0,
+                    self.safety.torque_limit_nm.max(0.0),
+                );
                 let o = &c.observer;
                 v.pos_max(
                     "controller.observer.passive_torque_std_nm",
@@ -1734,6 +1759,18 @@ mod tests {
         assert!(
             e.starts_with("safety.torque_limit_nm: must be > 0 and <= motor.stall_torque_nm"),
             "{e}"
+        );
+        let t = GYMNAST_TOML.replace("phi_integral_time_s = 3.0", "phi_integral_time_s = 0.01");
+        assert_eq!(
+            err_of(&t),
+            "controller.balance.phi_integral_time_s: must be in [0.05, 1000], got 0.01"
+        );
+        let t = GYMNAST_TOML.replace("phi_integral_limit_nm = 0.3", "phi_integral_limit_nm = 5");
+        assert!(
+            err_of(&t)
+                .starts_with("controller.balance.phi_integral_limit_nm: must be in [0, 3.823]"),
+            "{}",
+            err_of(&t)
         );
         let t = GYMNAST_TOML.replace("flush_ms = 500", "flush_ms = 5000");
         assert_eq!(
