@@ -281,6 +281,11 @@ fn run_stack(
         });
         let mut done = false;
         truth.drain(|t| {
+            // The frames after the last one taken (a late reader finds several at once) are
+            // not part of the run: its length must not depend on wall-clock timing.
+            if done {
+                return;
+            }
             if let Some(prev) = last_frame_ms {
                 let step = (rig.link.stream_period_us / 1000).max(1);
                 let gap = t.t_board_ms.wrapping_sub(prev) / step;
