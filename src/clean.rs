@@ -12,12 +12,7 @@ pub fn clean(instance: &Instance, force: bool) -> Result<String, String> {
     if !force {
         return Ok(out);
     }
-    let me = std::process::id();
-    let live: Vec<_> = bus
-        .live_nodes()
-        .into_iter()
-        .filter(|(_, pid)| *pid != me)
-        .collect();
+    let live = other_live_nodes(&bus);
     if !live.is_empty() {
         let names: Vec<String> = live.iter().map(|(n, p)| format!("{n} (pid {p})")).collect();
         return Err(format!(
@@ -33,6 +28,15 @@ pub fn clean(instance: &Instance, force: bool) -> Result<String, String> {
         root.display()
     ));
     Ok(out)
+}
+
+/// The instance's live nodes (name, pid) other than this process's own.
+fn other_live_nodes(bus: &Bus) -> Vec<(String, u32)> {
+    let me = std::process::id();
+    bus.live_nodes()
+        .into_iter()
+        .filter(|(_, pid)| *pid != me)
+        .collect()
 }
 
 /// Removes an instance's iceoryx2 state and shared memory (no process may use it any more):
@@ -113,8 +117,7 @@ pub fn clean_stale(logs: bool) -> Result<String, String> {
                 continue;
             };
             bus.cleanup_dead_nodes();
-            let me = std::process::id();
-            bus.live_nodes().into_iter().any(|(_, pid)| pid != me)
+            !other_live_nodes(&bus).is_empty()
         };
         if live {
             busy.push(name);

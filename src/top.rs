@@ -493,26 +493,20 @@ fn draw_processes(frame: &mut Frame, area: Rect, model: &Model) {
                 Cell::from(""),
             ]),
         });
-    let table = Table::new(
+    let table = titled_table(
         rows,
-        [
-            Constraint::Length(14),
-            Constraint::Length(7),
-            Constraint::Length(5),
-            Constraint::Length(7),
-            Constraint::Length(3),
-            Constraint::Length(7),
-            Constraint::Length(8),
-            Constraint::Fill(1),
+        &[
+            ("process", Constraint::Length(14)),
+            ("pid", Constraint::Length(7)),
+            ("beat", Constraint::Length(5)),
+            ("age", Constraint::Length(7)),
+            ("rst", Constraint::Length(3)),
+            ("up", Constraint::Length(7)),
+            ("cycles", Constraint::Length(8)),
+            ("state", Constraint::Fill(1)),
         ],
-    )
-    .header(
-        Row::new(vec![
-            "process", "pid", "beat", "age", "rst", "up", "cycles", "state",
-        ])
-        .style(header_style()),
-    )
-    .block(Block::bordered().title(" processes (heartbeats) "));
+        " processes (heartbeats) ".to_string(),
+    );
     frame.render_widget(table, area);
 }
 
@@ -647,17 +641,16 @@ fn draw_plant(frame: &mut Frame, area: Rect, model: &Model) {
         ])
         .style(t[i].map(stale).unwrap_or_default())
     });
-    let table = Table::new(
+    let table = titled_table(
         rows,
-        [
-            Constraint::Length(16),
-            Constraint::Length(9),
-            Constraint::Length(7),
-            Constraint::Fill(1),
+        &[
+            ("topic", Constraint::Length(16)),
+            ("rate", Constraint::Length(9)),
+            ("age", Constraint::Length(7)),
+            ("latest", Constraint::Fill(1)),
         ],
-    )
-    .header(Row::new(vec!["topic", "rate", "age", "latest"]).style(header_style()))
-    .block(Block::bordered().title(" plant "));
+        " plant ".to_string(),
+    );
     frame.render_widget(table, area);
 }
 
@@ -744,26 +737,31 @@ fn draw_latency(frame: &mut Frame, area: Rect, model: &Model) {
     } else {
         " latency (rig/latency/*, since each process started) ".to_string()
     };
-    let table = Table::new(
+    let table = titled_table(
         rows,
-        [
-            Constraint::Length(24),
-            Constraint::Length(9),
-            Constraint::Length(9),
-            Constraint::Length(9),
-            Constraint::Length(9),
-            Constraint::Length(7),
-            Constraint::Length(9),
+        &[
+            ("stage", Constraint::Length(24)),
+            ("count", Constraint::Length(9)),
+            ("p50 µs", Constraint::Length(9)),
+            ("p99 µs", Constraint::Length(9)),
+            ("max µs", Constraint::Length(9)),
+            ("misses", Constraint::Length(7)),
+            ("snapshot", Constraint::Length(9)),
         ],
-    )
-    .header(
-        Row::new(vec![
-            "stage", "count", "p50 µs", "p99 µs", "max µs", "misses", "snapshot",
-        ])
-        .style(header_style()),
-    )
-    .block(Block::bordered().title(title));
+        title,
+    );
     frame.render_widget(table, area);
+}
+
+/// A bordered table with a styled header: (header, width) per column.
+fn titled_table<'a>(
+    rows: impl IntoIterator<Item = Row<'a>>,
+    columns: &[(&'a str, Constraint)],
+    title: String,
+) -> Table<'a> {
+    Table::new(rows, columns.iter().map(|c| c.1))
+        .header(Row::new(columns.iter().map(|c| c.0)).style(header_style()))
+        .block(Block::bordered().title(title))
 }
 
 fn draw_footer(frame: &mut Frame, area: Rect, model: &Model) {
