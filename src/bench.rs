@@ -254,7 +254,10 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     // 1 kHz), so that a stall big enough to cost a 0.6 ms deadline shows; the same size is
     // the threshold for "a stall coincides with a miss".
     let probe_period_ns = (period_ns / 4).clamp(250_000, crate::probe::PERIOD_NS);
-    let stall_ns = probe_period_ns;
+    // A missed frame arrived up to a deadline and two periods before rig-io counted it; its
+    // count is published at most MISS_STATUS_GAP_NS after the previous status.
+    let slack_ns = deadline_ns + 2 * period_ns;
+    let lookback_ns = rig_bus::msg::MISS_STATUS_GAP_NS + slack_ns;
     let probe = crate::probe::Probe::start(true, probe_period_ns);
     let probe_normal = crate::probe::Probe::start(false, probe_period_ns);
     let hog_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -278,7 +281,6 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         .collect();
     // Setting up the trace's buffers takes a while: before the baseline status, so that no
     // status falls between the baseline and the recording.
-    let lookback_ns = rig_bus::msg::MISS_STATUS_GAP_NS + deadline_ns + 2 * period_ns;
     let ktrace = if opts.trace {
         match crate::ktrace::KernelTrace::start(opts.seconds, opts.rate_hz) {
             Ok(t) => {
@@ -397,17 +399,15 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
             miss_events += 1;
             // A miss is published at once unless the previous status went out less than
             // MISS_STATUS_GAP_NS before; then it may have happened any time since that one.
-            // The frame itself arrived up to a deadline and a period before the count.
-            let slack = deadline_ns + 2 * period_ns;
             let gap_limited =
                 w[1].t_ns.saturating_sub(w[0].t_ns) <= rig_bus::msg::MISS_STATUS_GAP_NS + period_ns;
-            let t0 = if gap_limited { w[0].t_ns } else { w[1].t_ns }.saturating_sub(slack);
+            let t0 = if gap_limited { w[0].t_ns } else { w[1].t_ns }.saturating_sub(slack_ns);
             // A stall that delays a frame past its deadline shows in the probe as at least
             // the stall minus the probe's sleep, so its period is the threshold.
-            if host.stalls_within(t0, w[1].t_ns, stall_ns) > 0 {
+            if host.stalls_within(t0, w[1].t_ns, probe_period_ns) > 0 {
                 explained += 1;
             }
-            if host_normal.stalls_within(t0, w[1].t_ns, stall_ns) > 0 {
+            if host_normal.stalls_within(t0, w[1].t_ns, probe_period_ns) > 0 {
                 explained_normal += 1;
             }
             if let Some(k) = &ktrace {
@@ -462,14 +462,14 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     let _ = writeln!(
         text,
         "  {miss_events} moments with new misses; {explained} of them coincide with a probe stall >= {:.2} ms (the host's, not the stack's)",
-        stall_ns as f64 / 1e6
+        probe_period_ns as f64 / 1e6
     );
     let _ = writeln!(
         text,
         "  the same probe with normal scheduling (what the tty layer's kernel worker gets): max {:.1} ms, stalls >= {:.2} ms: {}; {explained_normal} of the miss moments coincide with one",
         host_normal.hist.max() as f64 / 1e6,
-        stall_ns as f64 / 1e6,
-        host_normal.count_at_least(stall_ns),
+        probe_period_ns as f64 / 1e6,
+        host_normal.count_at_least(probe_period_ns),
     );
     if let Some(k) = &ktrace {
         k.report(&mut text);

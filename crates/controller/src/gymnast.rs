@@ -389,8 +389,6 @@ impl GymnastController {
         self.u_prev = 0.0;
         self.offset_adapt = 0.0;
         self.last_swing = None;
-        self.phi_integral = 0.0;
-        self.last_balance_t = None;
         match &mut self.observer {
             Observer::None => {}
             Observer::Linear(o) => o.reset(),
@@ -554,11 +552,13 @@ impl GymnastController {
         let x = Self::balance_state(q, qd);
         let metric = self.predicted_peak_torque(&x) / self.tau_max;
         match self.mode {
-            GymnastMode::SwingUp if self.can_capture(&x) => self.mode = GymnastMode::Balance,
-            GymnastMode::Balance if x[0].abs() > self.switch.release_theta_rad => {
-                self.mode = GymnastMode::SwingUp;
+            GymnastMode::SwingUp if self.can_capture(&x) => {
+                self.mode = GymnastMode::Balance;
                 self.phi_integral = 0.0;
                 self.last_balance_t = None;
+            }
+            GymnastMode::Balance if x[0].abs() > self.switch.release_theta_rad => {
+                self.mode = GymnastMode::SwingUp
             }
             _ => {}
         }
