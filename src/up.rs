@@ -113,6 +113,7 @@ impl ServiceOwner {
             Box::new(bus.service::<Heartbeat>()?),
             Box::new(bus.service::<IoStatus>()?),
             Box::new(bus.service::<Lifecycle>()?),
+            Box::new(bus.service::<SimControl>()?),
         ];
         for p in ProcessKind::STACK {
             held.push(Box::new(bus.service_named::<LatencySnapshot>(

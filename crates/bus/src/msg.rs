@@ -380,7 +380,8 @@ pub struct Truth {
     pub direction: u8,
     /// 1 once `X` has latched the simulated board.
     pub stopped: u8,
-    pub _pad: u8,
+    /// 1 while the board's port exists (0 while `rig chaos` or `rig sim unplug` has pulled it).
+    pub linked: u8,
     /// Passive joint angle, rad.
     pub theta: f64,
     /// Actuated joint angle, rad.
@@ -597,4 +598,33 @@ pub mod lifecycle_event {
     pub const RESTARTED: u8 = 3;
     pub const GAVE_UP: u8 = 4;
     pub const STOPPED: u8 = 5;
+    /// Its heartbeat was older than the rig file's `timing.heartbeat_timeout_ms`: killed.
+    pub const HUNG: u8 = 6;
+}
+
+/// A fault the simulated board is asked to act out (`rig chaos`, `rig sim`). Only
+/// `rig-simplant` listens; a real board never sees it. `rig/sim/control`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct SimControl {
+    /// CLOCK_MONOTONIC, ns, when it was sent.
+    pub t_ns: u64,
+    /// Request id (the simulator acts once per id).
+    pub id: u64,
+    /// For [`sim_action::UNPLUG`]: how long the port stays away, ms.
+    pub duration_ms: u32,
+    /// A [`sim_action`] code.
+    pub action: u8,
+    pub _pad: [u8; 3],
+}
+
+/// Codes of [`SimControl::action`].
+pub mod sim_action {
+    /// The board power-cycles: duty 0, streaming off, board clock back to 0, `X` released.
+    /// The plant keeps moving.
+    pub const POWER_CYCLE: u8 = 1;
+    /// The port disappears (pty closed, link removed) for `duration_ms`, then comes back at
+    /// the same link. The board keeps running, and keeps its duty, as a real board whose USB
+    /// cable was pulled.
+    pub const UNPLUG: u8 = 2;
 }

@@ -57,6 +57,11 @@ impl Topic for Lifecycle {
     const HISTORY: usize = 8;
     const MAX_BUFFER: usize = 64;
 }
+impl Topic for SimControl {
+    const NAME: &'static str = "rig/sim/control";
+    const MAX_BUFFER: usize = 16;
+    const MAX_PUBLISHERS: usize = 8;
+}
 impl Topic for LatencySnapshot {
     /// Placeholder: latency services are per process, see [`latency_service`].
     const NAME: &'static str = "rig/latency";
@@ -71,7 +76,7 @@ pub fn latency_service(process: ProcessKind) -> String {
 }
 
 /// Every fixed service, for `rig up` (which creates and holds them) and `rig clean`.
-pub const FIXED_SERVICES: [&str; 10] = [
+pub const FIXED_SERVICES: [&str; 11] = [
     Measurement::NAME,
     State::NAME,
     Command::NAME,
@@ -82,4 +87,5 @@ pub const FIXED_SERVICES: [&str; 10] = [
     Heartbeat::NAME,
     IoStatus::NAME,
     Lifecycle::NAME,
+    SimControl::NAME,
 ];

@@ -293,6 +293,7 @@ impl Logged for Truth {
         v.u64("duty", "applied duty, percent", self.duty as u64);
         v.u64("direction", "1 = positive torque", self.direction as u64);
         v.u64("stopped", "1 once X latched the board", self.stopped as u64);
+        v.u64("linked", "1 while the board's port exists", self.linked as u64);
         v.f64("theta", "passive joint angle, rad", self.theta);
         v.f64("phi", "actuated joint angle, rad", self.phi);
         v.f64("theta_dot", "passive joint rate, rad/s", self.theta_dot);

@@ -246,7 +246,7 @@ impl<S: TruthSink> PlantHook for SimHook<S> {
             duty: cmd.duty_percent,
             direction: u8::from(cmd.positive),
             stopped: u8::from(self.stopped),
-            _pad: 0,
+            linked: 1,
             theta: state.q[0],
             phi: state.q[1],
             theta_dot: state.qd[0],
