@@ -9,7 +9,7 @@
 //!   v2 = Kp(φ_d − φ) − Kd φ̇ with the report's α schedule. Departures (measured with
 //!   `tests/scenarios.rs`, board sensors, 12 starts):
 //!   - Energy shaping: the report's literal law pumps energy without bound and the passive link
-//!     spins over the top with link 2 folded (CONTROL.md). Here α is multiplied by
+//!     spins over the top with link 2 folded (docs/CONTROL.md "Swing-up"). Here α is multiplied by
 //!     clamp((E_top + `energy_offset_j` − E)/`energy_band_j`, −1, 1): pumping fades as the total
 //!     energy E approaches that of the handstand E_top (and reverses above it), link 2
 //!     straightens, and the nearly rigid pendulum coasts up into the capture region.

@@ -1,5 +1,5 @@
 //! IWIP control: RISE on the strict-feedback form (IWIP paper eq. 37–50, as reconstructed in
-//! CONTROL.md), torque through collocated partial feedback linearisation.
+//! docs/CONTROL.md "IWIP control"), torque through collocated partial feedback linearisation.
 //!
 //! * Coordinates (eq. 37–42): x1 = d11 q̇1 + I2 q̇2 (angular momentum about the pivot, kg·m²/s),
 //!   x2 = q1 (rad), x3 = q̇2 (rad/s); ẋ1 = m̄ g sin x2, ẋ2 = x1/d11 − (I2/d11) x3, ẋ3 = u.

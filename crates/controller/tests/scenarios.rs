@@ -75,7 +75,7 @@ fn gymnast_balance_from_the_capture_box() {
         }
         match m {
             BalanceMethod::Lqr => assert!(os <= 0.10 && ts <= 1.0, "LQR {os} {ts}"),
-            // The report's poles overshoot more than 10 % on this model (CONTROL.md).
+            // The report's poles overshoot more than 10 % on this model (docs/CONTROL.md "Balance").
             BalanceMethod::Poles => assert!(os > 0.10 && ts <= 1.0, "poles {os} {ts}"),
         }
     }

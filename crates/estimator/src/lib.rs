@@ -9,8 +9,9 @@
 //!   is the same formula for equal spacing and stays exact on quadratics when a frame is missing.
 //!   An optional first-order low-pass (`estimator.backward3.cutoff_hz`) follows it.
 //! * [`Levant`] — the second-order robust exact differentiator (IWIP paper eq. 28–32, as written
-//!   in CONTROL.md), integrated with `estimator.levant.substeps` explicit-Euler sub-steps between
-//!   samples, the input interpolated linearly between the two samples.
+//!   in docs/CONTROL.md "Estimators"), integrated with `estimator.levant.substeps`
+//!   explicit-Euler sub-steps between samples, the input interpolated linearly between the two
+//!   samples.
 //! * [`KinematicKalman`] — a per-joint constant-acceleration (or constant-velocity) Kalman filter
 //!   with time-varying covariance. The measurement noise is the sensor quantisation
 //!   (step²/12: 1.53 mrad pot steps on θ, 7.0 mrad encoder steps on φ) plus ADC noise. We chose a
@@ -489,7 +490,8 @@ impl Estimator {
             phi_ddot,
             estimator: self.kind_code,
             valid: u8::from(self.samples >= VALID_AFTER_SAMPLES),
-            _pad: [0; 6],
+            flags: 0,
+            _pad: [0; 5],
         };
         self.last
     }

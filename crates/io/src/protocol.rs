@@ -1,4 +1,4 @@
-//! The board's serial protocol (`shared/PROTOCOL.md`), as pure byte-level code.
+//! The board's serial protocol (`docs/PROTOCOL.md`), as pure byte-level code.
 //!
 //! Both ends of the link use this module: `rig-io` (the PC side) frames and parses what the
 //! board streams and encodes the commands it sends; `rig-simplant` (the simulated board) frames
@@ -356,7 +356,7 @@ impl core::fmt::Display for ParseError {
 
 impl std::error::Error for ParseError {}
 
-/// A PC → board command (`shared/PROTOCOL.md`, report table A.1).
+/// A PC → board command (`docs/PROTOCOL.md` "PC → board: commands", report table A.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Command {
     /// `$A`: link test; the board answers [`IDENTIFY_LINE`].

@@ -13,8 +13,8 @@
 //!   voltage; linear in counts, `τ = (counts − offset) · nm_per_count`. The MC33887 senses the
 //!   high-side current, so by default the reading is a magnitude and the sign is the commanded
 //!   direction (`bipolar = false`).
-//! * PWM (PROTOCOL.md, report fig. 4.14): torque linear in duty, 100 % = stall torque, sign by the
-//!   direction bit.
+//! * PWM (docs/PROTOCOL.md "Duty and torque", report fig. 4.14): torque linear in duty,
+//!   100 % = stall torque, sign by the direction bit.
 
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};

@@ -1,6 +1,6 @@
-//! The robotic gymnast (acrobot) of the gymnast report (`seeds/001_…`, chapter 2, Table 2.1).
+//! The robotic gymnast (acrobot) of the gymnast report (chapter 2, Table 2.1; `docs/CONTROL.md`).
 //!
-//! Conventions (CONTROL.md): θ = `q[0]` is link 1 (passive bar joint) from hanging straight
+//! Conventions (docs/CONTROL.md): θ = `q[0]` is link 1 (passive bar joint) from hanging straight
 //! down, counter-clockwise positive, so the handstand is θ = π (the report writes 2π in places);
 //! φ = `q[1]` is link 2 relative to link 1, driven by the motor torque τ. `I_A`, `I_B` are about
 //! each link's own centre of mass.
@@ -12,7 +12,7 @@
 //! * h1 = −m2 L1 l2 sin φ (2 θ̇ φ̇ + φ̇²), h2 = m2 L1 l2 sin φ θ̇²
 //! * ψ1 = (m1 l1 + m2 L1) g sin θ + m2 l2 g sin(θ + φ), ψ2 = m2 l2 g sin(θ + φ)
 //!
-//! Departures from the report (its typos, see CONTROL.md): d11 and the kinetic energy include
+//! Departures from the report (docs/CONTROL.md "Corrections"): d11 and the kinetic energy include
 //! m1 l1² (missing in the report); d12 (2.6) is written with its missing `+` and equals d21
 //! (2.9); ψ1 uses m1 l1 where the report has m2 l1; the gravity terms are sines because θ is
 //! measured from hanging down (the report has cosines); the hinge friction acts on φ̇ itself,

@@ -1,4 +1,4 @@
-//! The inertia-wheel inverted pendulum (IWIP) of the IWIP paper (`seeds/000_…`, eq. 33–36).
+//! The inertia-wheel inverted pendulum (IWIP) of the IWIP paper (eq. 33–36; `docs/CONTROL.md`).
 //!
 //! q1 = `q[0]` is the pendulum angle from upright (passive), q2 = `q[1]` the wheel angle relative
 //! to the pendulum, driven by the motor torque τ:
@@ -11,8 +11,8 @@
 //! Coriolis terms. The paper's equations were damaged in text extraction; these were re-derived
 //! from the Lagrangian `T = ½(m1 l1² + m2 l2² + I1) q̇1² + ½ I2 (q̇1 + q̇2)²`,
 //! `V = m̄ g cos q1`. Table 1 gives no body parameters: the defaults are the assumed set of
-//! CONTROL.md (d11 = 0.0468 kg·m², m̄ = 0.213 kg·m, I2 = 0.013 kg·m²). Friction is optional
-//! and zero by default (the paper has none).
+//! docs/CONTROL.md "IWIP model" (d11 = 0.0468 kg·m², m̄ = 0.213 kg·m, I2 = 0.013 kg·m²).
+//! Friction is optional and zero by default (the paper has none).
 
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
@@ -43,7 +43,7 @@ pub struct IwipParams {
 }
 
 impl Default for IwipParams {
-    /// The assumed set of CONTROL.md, g = 9.8 m/s², no friction.
+    /// The assumed set of docs/CONTROL.md "IWIP model", g = 9.8 m/s², no friction.
     fn default() -> Self {
         IwipParams {
             g_m_s2: 9.8,

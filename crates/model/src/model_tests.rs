@@ -259,7 +259,7 @@ fn eigen_report(name: &str, p: &dyn Plant) -> Vec<(f64, f64)> {
 fn open_loop_eigenvalues_at_the_top() {
     let g = eigen_report("gymnast", &gymnast());
     // Both links up with the hip free: two real ± pairs (the report lists −12.06, −5.05, 10.64,
-    // 5.01; this model gives ±10.55, ±4.80 — CONTROL.md: the report used other inertias).
+    // 5.01; this model gives ±10.55, ±4.80 — docs/CONTROL.md: the report used other inertias).
     assert_eq!(g.iter().filter(|e| e.0 > 1e-9).count(), 2);
     assert!(g.iter().all(|e| e.1.abs() < 1e-9));
     assert!((g[3].0 - 10.5526).abs() < 1e-3 && (g[2].0 - 4.8028).abs() < 1e-3);

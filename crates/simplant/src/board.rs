@@ -1,4 +1,4 @@
-//! The gymnast board's firmware, emulated as a pure state machine (`shared/PROTOCOL.md`).
+//! The gymnast board's firmware, emulated as a pure state machine (`docs/PROTOCOL.md`).
 //!
 //! [`Board`] takes PC → board bytes one at a time with their arrival time, carries out and
 //! echoes the commands they form, and queues the bytes the board would send (echoes, the

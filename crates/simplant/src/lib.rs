@@ -1,5 +1,5 @@
 //! `rig-simplant`: the simulated rig — plant physics, sensor and motor models, and an
-//! emulation of the board (`shared/PROTOCOL.md`) over a pseudo-terminal, so that `rig-io`
+//! emulation of the board (`docs/PROTOCOL.md`) over a pseudo-terminal, so that `rig-io`
 //! cannot tell it from the real board.
 //!
 //! * [`board`] — the board firmware as a pure state machine (commands, echoes, stream lines).

@@ -2,7 +2,7 @@
 //!
 //! A [`BoardLoop`] runs in a thread with a fake plant (fixed readings, 4 ms period, 115200
 //! baud); the test opens the pty's symlink, puts it in raw mode and checks the protocol
-//! (`shared/PROTOCOL.md`) end to end, and the wire pacing of stream lines.
+//! (`docs/PROTOCOL.md`) end to end, and the wire pacing of stream lines.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
