@@ -1,12 +1,30 @@
 //! `rig up`: creates the services once and holds them, starts the processes, restarts one that
-//! dies (back-off, limit), prints one line per lifecycle event, stops everything on Ctrl-C.
+//! dies (back-off, limit) or hangs, prints one line per lifecycle event, stops everything on
+//! Ctrl-C.
+//!
+//! - **Deaths** are noticed at once: the loop waits on a pidfd per child.
+//! - **Hangs**: every child's heartbeat is watched; one older than the rig file's
+//!   `timing.heartbeat_timeout_ms` (or none within [`STARTUP_GRACE`] of its start) is hung:
+//!   SIGKILLed, reported (`rig/lifecycle` event `HUNG`), and restarted like a death.
+//! - **The port**: when it runs `rig-io`, `rig up` opens the board's port itself, first, and
+//!   hands each `rig-io` a duplicate (`--port-fd`). The moment `rig-io` is lost — dead, or hung
+//!   and about to be killed — `rig up` writes the zero-duty command on its own descriptor, so the
+//!   motor never keeps its last duty because `rig-io` is gone. A `rig-io` whose port was lost
+//!   exits with `EXIT_PORT_LOST`; `rig up` reopens the port (the simulator's new pty, a
+//!   replugged adapter) and starts it again. See docs/FAULTS.md "Who owns the port".
+//! - Lines are printed by a thread of their own: a terminal frozen with Ctrl-S stalls the
+//!   printing, never the watching.
 
 use rig_bus::clock::now_ns;
 use rig_bus::heartbeat::RESTART_COUNT_ENV;
-use rig_bus::msg::{lifecycle_event, Lifecycle, ProcessKind, Text};
-use rig_bus::{Bus, BusError, Instance, Pub, Shutdown};
+use rig_bus::msg::{lifecycle_event, Heartbeat, Lifecycle, ProcessKind, Text};
+use rig_bus::process::EXIT_PORT_LOST;
+use rig_bus::{Bus, BusError, Instance, Pub, Shutdown, Sub};
+use rig_model::RigFile;
+use rig_port::Port;
 use std::collections::VecDeque;
-use std::os::unix::process::ExitStatusExt;
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant};
@@ -43,12 +61,29 @@ const BACKOFF_MAX: Duration = Duration::from_secs(5);
 /// A process that ran this long without dying gets its back-off reset: a crash loop dies
 /// within milliseconds of starting; a process killed after half a second of work is not one.
 const STABLE_AFTER: Duration = Duration::from_millis(500);
-/// Launcher loop period: child exits are noticed within this.
+/// Longest wait of the launcher loop (restarts, the port, dead-node clean-up). Deaths wake it
+/// at once (pidfd) and hang checks are timed to the heartbeat deadline.
 const TICK: Duration = Duration::from_millis(10);
+/// A child that has sent no heartbeat this long after its start is hung (start-up takes
+/// real-time setup and shared-memory work; a debug build on a loaded 2-core runner is slow).
+pub const STARTUP_GRACE: Duration = Duration::from_secs(10);
+/// Port reopen back-off.
+const PORT_RETRY_MIN: Duration = Duration::from_millis(20);
+const PORT_RETRY_MAX: Duration = Duration::from_secs(1);
 
 struct Managed {
     kind: ProcessKind,
     child: Option<Child>,
+    /// Readable when the child has exited (None where pidfds are not available: the loop's
+    /// tick then notices exits).
+    pidfd: Option<OwnedFd>,
+    /// CLOCK_MONOTONIC of its newest heartbeat, ns (0: none yet).
+    last_beat_ns: u64,
+    /// When it was started, CLOCK_MONOTONIC ns.
+    started_ns: u64,
+    /// It was SIGKILLed as hung; its exit is reported as such.
+    hung: bool,
+    hangs: u32,
     pid: u32,
     restarts: u32,
     started_at: Instant,
@@ -137,6 +172,137 @@ fn describe(status: ExitStatus) -> (String, i32) {
     }
 }
 
+/// A pidfd for `pid` (Linux ≥ 5.3), readable once it exits.
+fn pidfd_open(pid: u32) -> Option<OwnedFd> {
+    // SAFETY: plain syscall; a non-negative result is a new descriptor we own.
+    let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, pid as libc::pid_t, 0) };
+    if fd < 0 {
+        return None;
+    }
+    // SAFETY: `fd` was just returned by pidfd_open and is owned by nobody else.
+    Some(unsafe { OwnedFd::from_raw_fd(fd as RawFd) })
+}
+
+/// `rig up`'s own descriptor of the board's port: opened before `rig-io`, handed to it,
+/// written on only to zero the duty when `rig-io` is lost, never read.
+pub struct PortGuard {
+    path: String,
+    baud: u32,
+    port: Option<Port>,
+    next_try: Instant,
+    backoff: Duration,
+    failures: u64,
+    /// Zero-duty commands written.
+    pub zeroed: u64,
+}
+
+impl PortGuard {
+    pub fn new(path: String, baud: u32) -> Self {
+        Self {
+            path,
+            baud,
+            port: None,
+            next_try: Instant::now(),
+            backoff: PORT_RETRY_MIN,
+            failures: 0,
+            zeroed: 0,
+        }
+    }
+
+    /// The descriptor to hand to `rig-io`, if the port is open.
+    pub fn fd(&self) -> Option<RawFd> {
+        self.port.as_ref().map(Port::fd)
+    }
+
+    /// Drops a port whose other side is gone; (re)opens it when due. Returns a line to print.
+    fn maintain(&mut self) -> Option<String> {
+        if self.port.as_ref().is_some_and(Port::hung_up) {
+            self.port = None;
+            self.next_try = Instant::now();
+            self.backoff = PORT_RETRY_MIN;
+            return Some(format!("{}: port gone; reopening", self.path));
+        }
+        if self.port.is_some() || Instant::now() < self.next_try {
+            return None;
+        }
+        match Port::open(&self.path, self.baud) {
+            Ok(p) => {
+                self.port = Some(p);
+                self.failures = 0;
+                self.backoff = PORT_RETRY_MIN;
+                Some(format!("{} open, held for rig-io", self.path))
+            }
+            Err(e) => {
+                self.failures += 1;
+                self.next_try = Instant::now() + self.backoff;
+                self.backoff = (self.backoff * 2).min(PORT_RETRY_MAX);
+                // A simulator's link appears a moment after its start: not worth a line.
+                (self.failures == 50).then(|| format!("{e}; still trying"))
+            }
+        }
+    }
+
+    /// Writes the zero-duty command. Err says why the board was not reached.
+    pub fn zero_duty(&mut self) -> Result<(), String> {
+        let Some(p) = &self.port else {
+            return Err(format!("{} is not open", self.path));
+        };
+        p.write_all(rig_port::ZERO_DUTY)
+            .map_err(|e| format!("{}: {e}", self.path))?;
+        self.zeroed += 1;
+        Ok(())
+    }
+
+    fn close(&mut self) {
+        self.port = None;
+        self.next_try = Instant::now();
+        self.backoff = PORT_RETRY_MIN;
+    }
+}
+
+/// Prints launcher lines from a thread of its own (bounded queue; a full one drops lines):
+/// a stdout that blocks — a terminal frozen with Ctrl-S — must not stop the watching.
+struct Printer {
+    tx: Option<std::sync::mpsc::SyncSender<String>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Printer {
+    fn new() -> Self {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<String>(256);
+        let thread = std::thread::Builder::new()
+            .name("rig-up-print".into())
+            .spawn(move || {
+                use std::io::Write;
+                for line in rx {
+                    let mut out = std::io::stdout().lock();
+                    let _ = writeln!(out, "rig: {line}");
+                    let _ = out.flush();
+                }
+            })
+            .ok();
+        Self {
+            tx: Some(tx),
+            thread,
+        }
+    }
+
+    fn line(&self, line: String) {
+        if let Some(tx) = &self.tx {
+            let _ = tx.try_send(line);
+        }
+    }
+}
+
+impl Drop for Printer {
+    fn drop(&mut self) {
+        self.tx = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
 pub fn signal_name(sig: i32) -> &'static str {
     match sig {
         libc::SIGKILL => "SIGKILL",
@@ -155,8 +321,13 @@ pub struct Launcher {
     opts: UpOptions,
     owner: ServiceOwner,
     lifecycle: Pub<Lifecycle>,
+    heartbeats: Sub<Heartbeat>,
     procs: Vec<Managed>,
     board_link: PathBuf,
+    /// The port, held when `rig-io` is one of the processes.
+    guard: Option<PortGuard>,
+    hang_timeout_ns: u64,
+    printer: Printer,
 }
 
 impl Launcher {
@@ -164,18 +335,35 @@ impl Launcher {
         for p in &opts.processes {
             binary(*p)?;
         }
+        let rig = RigFile::load(opts.rig.as_deref())?;
         let owner = ServiceOwner::create(&opts.instance).map_err(|e| e.to_string())?;
         let lifecycle = owner
             .bus
             .publisher::<Lifecycle>()
             .map_err(|e| e.to_string())?;
+        let heartbeats = owner
+            .bus
+            .subscriber::<Heartbeat>(128)
+            .map_err(|e| e.to_string())?;
         let board_link = opts.instance.board_link();
+        let guard = opts.processes.contains(&ProcessKind::Io).then(|| {
+            let path = opts
+                .port
+                .clone()
+                .unwrap_or_else(|| board_link.display().to_string());
+            PortGuard::new(path, rig.link.baud)
+        });
         let procs = opts
             .processes
             .iter()
             .map(|&kind| Managed {
                 kind,
                 child: None,
+                pidfd: None,
+                last_beat_ns: 0,
+                started_ns: 0,
+                hung: false,
+                hangs: 0,
                 pid: 0,
                 restarts: 0,
                 started_at: Instant::now(),
@@ -189,15 +377,23 @@ impl Launcher {
             opts,
             owner,
             lifecycle,
+            heartbeats,
             procs,
             board_link,
+            guard,
+            hang_timeout_ns: u64::from(rig.timing.heartbeat_timeout_ms) * 1_000_000,
+            printer: Printer::new(),
         })
     }
 
-    fn say(&self, kind: ProcessKind, event: u8, pid: u32, status: i32, restarts: u32, line: &str) {
+    fn note(&self, line: String) {
         if self.opts.verbose {
-            println!("rig: {line}");
+            self.printer.line(line);
         }
+    }
+
+    fn say(&self, kind: ProcessKind, event: u8, pid: u32, status: i32, restarts: u32, line: &str) {
+        self.note(line.to_string());
         let _ = self.lifecycle.send(&Lifecycle {
             t_ns: now_ns(),
             pid,
@@ -228,6 +424,10 @@ impl Launcher {
                         .clone()
                         .unwrap_or_else(|| self.board_link.display().to_string()),
                 );
+                if let Some(fd) = self.guard.as_ref().and_then(PortGuard::fd) {
+                    args.push("--port-fd".into());
+                    args.push(fd.to_string());
+                }
             }
             ProcessKind::Simplant => {
                 args.push("--link".into());
@@ -262,13 +462,32 @@ impl Launcher {
         for (k, v) in &self.opts.env {
             cmd.env(k, v);
         }
+        if kind == ProcessKind::Io {
+            if let Some(fd) = self.guard.as_ref().and_then(PortGuard::fd) {
+                // Only rig-io inherits the port: its copy loses close-on-exec in the child.
+                // SAFETY: fcntl on a descriptor that exists in the forked child; nothing
+                // allocates.
+                unsafe {
+                    cmd.pre_exec(move || {
+                        if libc::fcntl(fd, libc::F_SETFD, 0) == -1 {
+                            return Err(std::io::Error::last_os_error());
+                        }
+                        Ok(())
+                    });
+                }
+            }
+        }
         match cmd.spawn() {
             Ok(child) => {
                 let pid = child.id();
                 let m = &mut self.procs[idx];
                 m.child = Some(child);
+                m.pidfd = pidfd_open(pid);
                 m.pid = pid;
                 m.started_at = Instant::now();
+                m.started_ns = now_ns();
+                m.last_beat_ns = 0;
+                m.hung = false;
                 m.next_start = None;
                 let (event, line) = if restarts == 0 {
                     (
@@ -337,25 +556,160 @@ impl Launcher {
             };
             if let Some(status) = exited {
                 any = true;
+                let kind = self.procs[idx].kind;
+                let zero = if kind == ProcessKind::Io {
+                    // First, before any line is written: the board must not keep the duty.
+                    self.zero_duty()
+                } else {
+                    String::new()
+                };
                 let m = &mut self.procs[idx];
                 m.child = None;
-                let (kind, pid, restarts) = (m.kind, m.pid, m.restarts);
+                m.pidfd = None;
+                let (pid, restarts, hung) = (m.pid, m.restarts, m.hung);
                 let (text, code) = describe(status);
-                let line = format!("{} (pid {pid}) {text}", kind.binary());
+                let port_lost =
+                    kind == ProcessKind::Io && status.code() == Some(EXIT_PORT_LOST.into());
+                let line = if hung {
+                    format!("{} (pid {pid}) killed as hung{zero}", kind.binary())
+                } else if port_lost {
+                    format!(
+                        "{} (pid {pid}) lost the port{zero}; starting it once the port is back",
+                        kind.binary()
+                    )
+                } else {
+                    format!("{} (pid {pid}) {text}{zero}", kind.binary())
+                };
                 self.say(kind, lifecycle_event::EXITED, pid, code, restarts, &line);
-                self.schedule_restart(idx);
+                if port_lost {
+                    // Not a crash: the port went away (simulator restarted, cable pulled).
+                    if let Some(g) = &mut self.guard {
+                        g.close();
+                    }
+                    let m = &mut self.procs[idx];
+                    m.restarts += 1;
+                    m.backoff = BACKOFF_MIN;
+                    m.next_start = Some(Instant::now());
+                } else {
+                    self.schedule_restart(idx);
+                }
             }
         }
         any
     }
 
-    /// Waits for the simulated board's pseudo-terminal before starting `rig-io`, so the first
-    /// open succeeds (rig-io would retry anyway, this just keeps the log quiet).
+    /// `rig-io` starts on the port `rig up` holds: only once it is open.
     fn io_may_start(&self) -> bool {
-        if self.opts.port.is_some() || !self.opts.processes.contains(&ProcessKind::Simplant) {
-            return true;
+        self.guard.as_ref().is_none_or(|g| g.fd().is_some())
+    }
+
+    /// Zero duty on `rig up`'s own descriptor of the port: the text to append to the line
+    /// that reports the loss of `rig-io`.
+    fn zero_duty(&mut self) -> String {
+        match self.guard.as_mut().map(PortGuard::zero_duty) {
+            Some(Ok(())) => ": duty 0 written to the board".into(),
+            Some(Err(e)) => format!(": duty 0 not written ({e})"),
+            None => String::new(),
         }
-        self.board_link.exists()
+    }
+
+    /// Newest heartbeat per child (matched by pid: a dead predecessor's beats do not count).
+    fn pump_heartbeats(&mut self) {
+        let procs = &mut self.procs;
+        self.heartbeats.drain(|hb| {
+            if let Some(m) = procs
+                .iter_mut()
+                .find(|m| m.kind as u8 == hb.process && m.pid == hb.pid && m.child.is_some())
+            {
+                m.last_beat_ns = m.last_beat_ns.max(hb.t_ns);
+            }
+        });
+    }
+
+    /// When the next hang check falls due, CLOCK_MONOTONIC ns.
+    fn next_hang_check_ns(&self) -> u64 {
+        self.procs
+            .iter()
+            .filter(|m| m.child.is_some() && !m.hung)
+            .map(|m| self.hang_deadline_ns(m))
+            .min()
+            .unwrap_or(u64::MAX)
+    }
+
+    fn hang_deadline_ns(&self, m: &Managed) -> u64 {
+        if m.last_beat_ns == 0 {
+            m.started_ns
+                .saturating_add(STARTUP_GRACE.as_nanos() as u64)
+                .max(m.started_ns.saturating_add(self.hang_timeout_ns))
+        } else {
+            m.last_beat_ns.saturating_add(self.hang_timeout_ns)
+        }
+    }
+
+    /// SIGKILLs every child whose heartbeat is overdue (rig-io: duty 0 first).
+    fn check_hangs(&mut self) {
+        let now = now_ns();
+        for idx in 0..self.procs.len() {
+            let m = &self.procs[idx];
+            if m.child.is_none() || m.hung || now <= self.hang_deadline_ns(m) {
+                continue;
+            }
+            let kind = m.kind;
+            let zero = if kind == ProcessKind::Io {
+                self.zero_duty()
+            } else {
+                String::new()
+            };
+            let m = &mut self.procs[idx];
+            // SAFETY: kill(2) on our own child's pid, not yet reaped.
+            unsafe { libc::kill(m.pid as i32, libc::SIGKILL) };
+            m.hung = true;
+            m.hangs += 1;
+            let (pid, restarts) = (m.pid, m.restarts);
+            let age = if m.last_beat_ns == 0 {
+                format!(
+                    "no heartbeat {:.1} s after its start",
+                    now.saturating_sub(m.started_ns) as f64 / 1e9
+                )
+            } else {
+                format!(
+                    "heartbeat {:.0} ms old (limit {} ms)",
+                    now.saturating_sub(m.last_beat_ns) as f64 / 1e6,
+                    self.hang_timeout_ns / 1_000_000
+                )
+            };
+            let line = format!("{} (pid {pid}) hung: {age}: killed{zero}", kind.binary());
+            self.say(kind, lifecycle_event::HUNG, pid, 0, restarts, &line);
+        }
+    }
+
+    /// Waits until a child exits, the port hangs up, a hang check or `limit` is due.
+    fn wait(&self, limit: Duration) {
+        let now = now_ns();
+        let until_hang = self.next_hang_check_ns().saturating_sub(now);
+        let timeout = limit.min(Duration::from_nanos(until_hang));
+        let mut fds: Vec<libc::pollfd> = self
+            .procs
+            .iter()
+            .filter_map(|m| m.pidfd.as_ref())
+            .map(|fd| libc::pollfd {
+                fd: fd.as_raw_fd(),
+                events: libc::POLLIN,
+                revents: 0,
+            })
+            .collect();
+        if let Some(fd) = self.guard.as_ref().and_then(PortGuard::fd) {
+            // Events 0: only a hang-up wakes us; the bytes are rig-io's.
+            fds.push(libc::pollfd {
+                fd,
+                events: 0,
+                revents: 0,
+            });
+        }
+        // Round up so a due check is not missed by a sub-millisecond remainder.
+        let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32;
+        // SAFETY: `fds` is a valid array of pollfds for the duration of the call.
+        unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, ms) };
     }
 
     /// Runs until Ctrl-C/SIGTERM (or the configured duration), then stops everything.
@@ -371,7 +725,16 @@ impl Launcher {
                     break;
                 }
             }
-            if self.reap() || last_clean.elapsed() > Duration::from_secs(1) {
+            self.wait(TICK);
+            // Heartbeats before judging: a launcher that was itself late must not take its
+            // own lateness for a hang.
+            self.pump_heartbeats();
+            let died = self.reap();
+            self.check_hangs();
+            if let Some(line) = self.guard.as_mut().and_then(PortGuard::maintain) {
+                self.note(line);
+            }
+            if died || last_clean.elapsed() > Duration::from_secs(1) {
                 // Dead nodes hold publisher slots and keep listeners from hearing that the
                 // publisher is gone: clean them as soon as a child dies.
                 self.owner.bus.cleanup_dead_nodes();
@@ -394,7 +757,6 @@ impl Launcher {
                 eprintln!("rig: every process has stopped; exiting");
                 return 1;
             }
-            std::thread::sleep(TICK);
         }
         self.stop_all();
         0
@@ -436,9 +798,7 @@ impl Launcher {
                 let _ = child.wait();
             }
         }
-        if self.opts.verbose {
-            println!("rig: stopped");
-        }
+        self.note("stopped".into());
     }
 
     fn wait_exit(&mut self, kind: ProcessKind, timeout: Duration) {
@@ -465,10 +825,16 @@ impl Launcher {
         };
         let m = &mut self.procs[idx];
         m.child = None;
+        m.pidfd = None;
         let (kind, pid, restarts) = (m.kind, m.pid, m.restarts);
         let (text, code) = describe(status);
         let line = format!("{} (pid {pid}) stopped: {text}", kind.binary());
         self.say(kind, lifecycle_event::STOPPED, pid, code, restarts, &line);
+    }
+
+    /// Children killed as hung so far, per process.
+    pub fn hangs(&self) -> Vec<(ProcessKind, u32)> {
+        self.procs.iter().map(|m| (m.kind, m.hangs)).collect()
     }
 
     /// pids of the running children, for tools that kill them (`rig chaos`).

@@ -400,6 +400,17 @@ impl<T: Topic> Sub<T> {
         newest
     }
 
+    /// The newest sample and how many were unread (all of them are consumed). Non-blocking.
+    pub fn latest_counted(&self) -> Option<(T, usize)> {
+        let mut newest = None;
+        let mut n = 0;
+        while let Ok(Some(sample)) = self.subscriber.receive() {
+            newest = Some(*sample.payload());
+            n += 1;
+        }
+        newest.map(|v| (v, n))
+    }
+
     /// Hands every unread sample, oldest first, to `f`. Non-blocking. Returns how many.
     pub fn drain(&self, mut f: impl FnMut(&T)) -> usize {
         let mut n = 0;

@@ -4,11 +4,13 @@
 //! - [`topic`]: service names and the settings each service is opened with;
 //! - [`bus`]: node setup with dead-node cleanup, typed publish/subscribe with event wake-up;
 //! - [`instance`]: isolation of stacks that share a machine;
-//! - [`latency`], [`heartbeat`]: per-cycle latency histograms and liveness;
+//! - [`latency`], [`heartbeat`], [`stall`]: per-cycle latency histograms, liveness, stalls;
+//! - [`estop`]: the durable e-stop record of an instance;
 //! - [`rt`], [`shutdown`], [`poll`], [`clock`]: real-time setup, signals, waiting, time.
 
 pub mod bus;
 pub mod clock;
+pub mod estop;
 pub mod heartbeat;
 pub mod instance;
 pub mod latency;
@@ -17,6 +19,7 @@ pub mod poll;
 pub mod process;
 pub mod rt;
 pub mod shutdown;
+pub mod stall;
 pub mod topic;
 
 pub use bus::{Bus, BusError, Pub, Sub};

@@ -26,6 +26,18 @@ pub mod measurement_flags {
     pub const TIME_WRAP: u32 = 1 << 1;
     /// First frame after `rig-io` (re)started or the link came back.
     pub const FIRST: u32 = 1 << 2;
+    /// The board's clock went back: it was reset (power-cycled, browned out) since the
+    /// previous frame. The supervisor disarms and waits for `rig arm`.
+    pub const BOARD_RESET: u32 = 1 << 3;
+}
+
+/// Bits of [`State::flags`] and [`Command::flags`].
+pub mod output_flags {
+    /// The producer woke to a jump of more frames than the rig file's stall limit
+    /// (`safety.max_consecutive_deadline_misses`): it stood still (SIGSTOP, a stuck call, a
+    /// suspended machine) and this output is its first since. The supervisor disarms and
+    /// never re-arms by itself after it.
+    pub const STALLED: u8 = 1 << 0;
 }
 
 /// One stream frame from the board, converted to SI units. `rig/measurement`.
@@ -106,7 +118,9 @@ pub struct State {
     pub estimator: u8,
     /// 1 once the estimator has enough history for its rates to mean something.
     pub valid: u8,
-    pub _pad: [u8; 6],
+    /// See [`output_flags`].
+    pub flags: u8,
+    pub _pad: [u8; 5],
 }
 
 /// Controller modes carried in [`Command::mode`].
@@ -160,7 +174,9 @@ pub struct Command {
     pub signals: [f64; COMMAND_SIGNALS],
     /// [`ControllerMode`] code.
     pub mode: u8,
-    pub _pad: [u8; 7],
+    /// See [`output_flags`].
+    pub flags: u8,
+    pub _pad: [u8; 6],
 }
 
 /// Reason codes for [`Actuation::reason`] and [`SafetyEvent::reason`].
@@ -183,6 +199,12 @@ pub mod reason {
     pub const STARTUP: u8 = 15;
     pub const ALREADY: u8 = 16;
     pub const NO_COMMAND: u8 = 17;
+    /// A process of the control path stood still for longer than the stall limit.
+    pub const STALL: u8 = 18;
+    /// The board was reset (its clock went back).
+    pub const BOARD_RESET: u8 = 19;
+    /// The operator cleared a latched e-stop (`rig estop --clear`).
+    pub const ESTOP_CLEARED: u8 = 20;
 
     /// Human-readable name of a reason code.
     pub fn name(code: u8) -> &'static str {
@@ -205,6 +227,9 @@ pub mod reason {
             STARTUP => "start-up",
             ALREADY => "already in that state",
             NO_COMMAND => "no command for this frame",
+            STALL => "stall",
+            BOARD_RESET => "board reset",
+            ESTOP_CLEARED => "e-stop cleared",
             _ => "unknown",
         }
     }
@@ -315,6 +340,8 @@ pub mod operator {
     pub const ESTOP: u8 = 3;
     /// Ask for the current state without changing it.
     pub const QUERY: u8 = 4;
+    /// Clear a latched e-stop (after the board was power-cycled): e-stopped -> disarmed.
+    pub const ESTOP_CLEAR: u8 = 5;
 }
 
 /// From `rig arm|disarm|estop` to the supervisor. `rig/operator`.
@@ -565,9 +592,33 @@ pub struct IoStatus {
     pub link_losses: u64,
     /// 1 when the port is open and frames arrive.
     pub link_up: u8,
-    pub _pad: [u8; 7],
+    /// An [`io_estop`] code: where the e-stop stands at the board.
+    pub estop: u8,
+    pub _pad: [u8; 6],
     /// Port path.
     pub port: Text<62>,
+}
+
+/// Codes of [`IoStatus::estop`].
+pub mod io_estop {
+    /// No e-stop latched.
+    pub const NONE: u8 = 0;
+    /// Latched, `X` not written yet (the link is down): it goes out as soon as the link is back.
+    pub const PENDING: u8 = 1;
+    /// `X` written to the port.
+    pub const SENT: u8 = 2;
+    /// The board echoed `$X`: it is stopped.
+    pub const CONFIRMED: u8 = 3;
+
+    pub fn name(code: u8) -> &'static str {
+        match code {
+            NONE => "none",
+            PENDING => "latched, not yet sent (link down)",
+            SENT => "X sent",
+            CONFIRMED => "X confirmed by the board",
+            _ => "unknown",
+        }
+    }
 }
 
 /// Lifecycle events of processes, from `rig up`. `rig/lifecycle`.

@@ -46,6 +46,10 @@ pub fn start(
     })
 }
 
+/// Exit status of a `rig-io` whose port, inherited from `rig up`, was lost: `rig up` reopens
+/// the port and starts it again (not a crash).
+pub const EXIT_PORT_LOST: u8 = 3;
+
 /// Runs `body` and turns an error into one line on stderr and exit status 1.
 pub fn exit_on_error(
     kind: ProcessKind,

@@ -270,7 +270,8 @@ pub fn run_with(
                 phi_ddot: f64::NAN,
                 estimator: 0,
                 valid: 1,
-                _pad: [0; 6],
+                flags: 0,
+                _pad: [0; 5],
             },
             Sensors::Board => {
                 let m = measure(rig, &x, k + 1, tk, opts.extra_passive_noise_rad, &mut noise);

@@ -11,11 +11,12 @@
 use crate::Controller;
 use core::time::Duration;
 use rig_bus::latency::LatencyRecorder;
-use rig_bus::msg::{Actuation, Command, ProcessKind, State};
+use rig_bus::msg::{output_flags, Actuation, Command, ProcessKind, State};
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{start, CommonArgs, Housekeeping};
 use rig_bus::rt::RealtimeRequest;
+use rig_bus::stall::SeqJump;
 use rig_model::config::ProcessName;
 use rig_model::RigFile;
 
@@ -68,12 +69,17 @@ pub fn run(args: Args) -> Result<(), String> {
     let mut latency = LatencyRecorder::new("controller", deadline_ns);
     let mut cycles = 0u64;
     let mut last_seq = 0u64;
+    // A jump in the states we are handed is a stall of ours only if states piled up while
+    // we stood still (a restarted estimator also jumps, but leaves one state; see
+    // docs/FAULTS.md "Stalls").
+    let mut jump = SeqJump::new(rig.safety.max_consecutive_deadline_misses);
     while !s.shutdown.requested() {
         let now = now_ns();
         let timeout = housekeeping.due_in_ns(now, 1_000_000);
         if wait_readable(&[states.fd()], Duration::from_nanos(timeout)) != 0 {
             states.clear_events();
-            if let Some(state) = states.latest() {
+            if let Some((state, queued)) = states.latest_counted() {
+                let stalled = jump.on_seq(state.stamp.seq, false).is_some() && queued > 1;
                 if state.stamp.seq <= last_seq {
                     controller.reset();
                 }
@@ -83,7 +89,10 @@ pub fn run(args: Args) -> Result<(), String> {
                 if let Some(a) = feed_actuation(last_actuation.as_ref(), last_seq) {
                     controller.applied(a.0, a.1);
                 }
-                let command = controller.step(&state);
+                let mut command = controller.step(&state);
+                if stalled {
+                    command.flags |= output_flags::STALLED;
+                }
                 // Recorded before the send: the notify wakes the supervisor, which may run
                 // first on this core and would otherwise be counted here too.
                 latency.record_since(state.stamp.t_rx_ns);

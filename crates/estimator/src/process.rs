@@ -4,11 +4,12 @@
 use crate::Estimator;
 use core::time::Duration;
 use rig_bus::latency::LatencyRecorder;
-use rig_bus::msg::{Measurement, ProcessKind, State};
+use rig_bus::msg::{measurement_flags, output_flags, Measurement, ProcessKind, State};
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{start, CommonArgs, Housekeeping};
 use rig_bus::rt::RealtimeRequest;
+use rig_bus::stall::SeqJump;
 use rig_model::config::ProcessName;
 use rig_model::RigFile;
 
@@ -45,6 +46,9 @@ pub fn run(args: Args) -> Result<(), String> {
     let mut latency = LatencyRecorder::new("estimator", deadline_ns);
     let mut cycles = 0u64;
     let mut last_seq = 0u64;
+    // Frames that came while we stood still are skipped by `latest()`: a jump of more than
+    // the stall limit says so to the supervisor (docs/FAULTS.md "Stalls").
+    let mut jump = SeqJump::new(rig.safety.max_consecutive_deadline_misses);
     while !s.shutdown.requested() {
         let now = now_ns();
         let timeout = housekeeping.due_in_ns(now, 1_000_000);
@@ -55,7 +59,11 @@ pub fn run(args: Args) -> Result<(), String> {
                 if m.stamp.seq <= last_seq {
                     estimator.reset();
                 }
-                let state = estimator.step(&m);
+                let mut state = estimator.step(&m);
+                let first = m.flags & measurement_flags::FIRST != 0;
+                if jump.on_seq(m.stamp.seq, first).is_some() {
+                    state.flags |= output_flags::STALLED;
+                }
                 // Recorded before the send (which may hand the core to the controller).
                 latency.record_since(m.stamp.t_rx_ns);
                 states.send(&state).map_err(e)?;

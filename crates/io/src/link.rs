@@ -1,9 +1,10 @@
 //! The board link's logic, without a port or a bus: bytes and actuations in, measurements and
 //! command bytes out.
 //!
-//! [`Link`] is what `rig-io` does per frame (DESIGN.md "Timing" and "Safety", PROTOCOL.md "Per
-//! cycle"), as a plain state machine driven by the caller with CLOCK_MONOTONIC times, so tests
-//! can drive it exhaustively without shared memory or a serial port:
+//! [`Link`] is what `rig-io` does per frame (`docs/DESIGN.md` "Timing" and "Safety",
+//! `docs/PROTOCOL.md` "Per cycle"), as a plain state machine driven by the caller with
+//! CLOCK_MONOTONIC times, so tests can drive it exhaustively without shared memory or a serial
+//! port:
 //!
 //! - [`Link::on_open`]: the port was (re)opened. Duty 0 goes out *first* — a restarted `rig-io`
 //!   does not know what the board was left doing — then a link test, then streaming on.
@@ -16,11 +17,19 @@
 //!   change, and never for duty 0) plus `$F` — the `$F` every frame is the board's keep-alive.
 //!   An actuation for any other frame than the pending one is ignored. `estop` sends `$X` once
 //!   and latches: nothing is commanded after it.
+//! - [`Link::latch_estop`]: an e-stop that did not come through an actuation (`rig estop`
+//!   straight to `rig-io`, or the instance's e-stop record at start). `$X` goes out now if the
+//!   port is open, else at the next open; every open while latched sends `$X` again (the board
+//!   may have been power-cycled meanwhile). [`Link::clear_estop`] ends it (`rig estop
+//!   --clear`): duty 0, link test, streaming on, as at open.
 //! - [`Link::poll_timers`]: the watchdogs. A frame whose actuation has not arrived by
 //!   `actuation_deadline_us` after its receive time gets `$F,0` on its own (this is what stops
 //!   the motor when the supervisor, controller or estimator dies). A board silent for
 //!   `io_watchdog_ms` is made sure to hold duty 0 and is asked to stream again (a board that was
 //!   reset powers up with streaming off).
+//! - A board that was reset (its clock went back) or went silent may have lost the direction
+//!   it was told: the link forgets it, so `$I` is sent again before the next non-zero duty. The
+//!   frame after a reset carries `BOARD_RESET`, on which the supervisor disarms.
 //! - [`Link::on_shutdown`]: duty 0, then streaming off.
 //!
 //! Commands are collected in an [`Outgoing`] (fixed buffer) which the caller writes with one
@@ -195,6 +204,8 @@ pub struct Counters {
     pub time_wraps: u64,
     /// Board time went backwards (board reset).
     pub board_resets: u64,
+    /// `$X` echoes: the board confirmed the e-stop.
+    pub estop_echoes: u64,
     /// Commands written to the board.
     pub commands_sent: u64,
 }
@@ -347,6 +358,8 @@ pub struct Link {
     /// An e-stop was asked for: `$X` goes out once, then nothing.
     estop: bool,
     estop_sent: bool,
+    /// The board echoed `$X`.
+    estop_confirmed: bool,
     echoes: EchoQueue,
     c: Counters,
 }
@@ -373,6 +386,7 @@ impl Link {
             last_dir: None,
             estop: false,
             estop_sent: false,
+            estop_confirmed: false,
             echoes: EchoQueue::new(),
             c: Counters::default(),
         }
@@ -400,12 +414,49 @@ impl Link {
         self.last_dir = None;
         self.echoes.clear();
         if self.estop {
-            // Latched: command nothing, not even streaming.
+            // Latched: nothing but `$X` (again: the board may have been power-cycled).
+            out.push(Command::Stop);
             return;
         }
         out.push(Command::Duty(0));
         out.push(Command::LinkTest);
         out.push(Command::Stream(true));
+    }
+
+    /// Latches the e-stop from outside the actuation path. Queues `$X` if the port is open
+    /// (else [`Link::on_open`] sends it). Returns true if something was queued.
+    pub fn latch_estop(&mut self, out: &mut Outgoing) -> bool {
+        self.estop = true;
+        self.pending = None;
+        if self.open && !self.estop_sent {
+            return out.push(Command::Stop);
+        }
+        false
+    }
+
+    /// Ends a latched e-stop (the operator cleared it after power-cycling the board): queues
+    /// what an open queues — duty 0, the link test, streaming on — so a fresh board streams
+    /// again. Returns true if it was latched.
+    pub fn clear_estop(&mut self, now: u64, out: &mut Outgoing) -> bool {
+        if !self.estop {
+            return false;
+        }
+        self.estop = false;
+        self.estop_sent = false;
+        self.estop_confirmed = false;
+        if self.open {
+            self.first = true;
+            self.silent = true;
+            self.last_frame_ns = None;
+            self.opened_ns = now;
+            self.last_duty = None;
+            self.last_dir = None;
+            self.next_stream_retry_ns = now.saturating_add(STREAM_RETRY_NS);
+            out.push(Command::Duty(0));
+            out.push(Command::LinkTest);
+            out.push(Command::Stream(true));
+        }
+        true
     }
 
     /// The port was lost or closed.
@@ -418,6 +469,9 @@ impl Link {
         self.last_duty = None;
         self.last_dir = None;
         self.echoes.clear();
+        // A latched e-stop is sent again at the next open.
+        self.estop_sent = false;
+        self.estop_confirmed = false;
     }
 
     /// Bytes read from the port, the read having returned at `t_rx_ns`. Calls `on_measurement`
@@ -444,6 +498,10 @@ impl Link {
                 }
                 Ok(BoardLine::Echo(cmd)) => {
                     self.c.echoes += 1;
+                    if cmd == Command::Stop {
+                        self.c.estop_echoes += 1;
+                        self.estop_confirmed = true;
+                    }
                     let (matched, skipped) = self.echoes.take(cmd);
                     if matched {
                         self.c.echo_missing += skipped;
@@ -477,6 +535,11 @@ impl Link {
         }
         if reset {
             self.c.board_resets += 1;
+            flags |= measurement_flags::BOARD_RESET;
+            // A board that powered up holds duty 0 and its power-up direction, whatever it
+            // was told before: tell it again before the next non-zero duty.
+            self.last_dir = None;
+            self.last_duty = None;
         }
         // A reset board is a new link as far as the estimator is concerned.
         if self.first || reset {
@@ -608,6 +671,8 @@ impl Link {
                     self.silent = true;
                     self.first = true;
                     ev.went_silent = true;
+                    // It may have reset while silent: the direction it holds is unknown.
+                    self.last_dir = None;
                 }
                 if self.last_duty != Some(0) && !out.commands().contains(&Command::Duty(0)) {
                     ev.cut |= self.zero(out);
@@ -710,6 +775,17 @@ impl Link {
     /// Whether `$X` was written.
     pub fn estop_sent(&self) -> bool {
         self.estop_sent
+    }
+
+    /// Where the e-stop stands, as an `io_estop` code of `rig/io/status`.
+    pub fn estop_code(&self) -> u8 {
+        use rig_bus::msg::io_estop;
+        match (self.estop, self.estop_sent, self.estop_confirmed) {
+            (false, _, _) => io_estop::NONE,
+            (true, false, _) => io_estop::PENDING,
+            (true, true, false) => io_estop::SENT,
+            (true, true, true) => io_estop::CONFIRMED,
+        }
     }
 
     /// Sequence number of the newest frame (0 before the first).

@@ -8,15 +8,26 @@
 //! one `write(2)`. Nothing in that path allocates.
 //!
 //! Port loss (read error, EOF, hang-up, a failed write) is reported on stderr in one line and
-//! in `rig/io/status` and the heartbeat (state 0); the port is closed and reopened *by path*
-//! with back-off (50 ms doubling to 1 s, waiting in `ppoll`): a restarted simulator makes a new
-//! pseudo-terminal and points the same symlink at it; a replugged adapter reappears at its path.
+//! in `rig/io/status` and the heartbeat (state 0). Run on its own, `rig-io` closes the port and
+//! reopens it *by path* with back-off (50 ms doubling to 1 s, waiting in `ppoll`): a restarted
+//! simulator makes a new pseudo-terminal and points the same symlink at it; a replugged adapter
+//! reappears at its path. Started by `rig up` with `--port-fd`, it works on the descriptor
+//! `rig up` opened and keeps a duplicate of (so `rig up` can write duty 0 the moment `rig-io`
+//! dies or hangs): on its loss it exits with [`EXIT_PORT_LOST`] and `rig up` reopens the port
+//! and starts it again (docs/FAULTS.md "Who owns the port").
+//!
+//! The e-stop reaches `rig-io` three ways: the supervisor's actuation, `rig estop` on
+//! `rig/operator` directly (so a dead or hung supervisor cannot hold it up), and the
+//! instance's e-stop record, read at start and once a second. While it is latched nothing but
+//! `$X` is written; `rig estop --clear` (with the record gone) ends it.
 
 use core::time::Duration;
 
 use rig_bus::heartbeat::HeartbeatSender;
 use rig_bus::latency::{LatencyRecorder, LatencyReporter};
-use rig_bus::msg::{Actuation, IoStatus, Measurement, ProcessKind, Text};
+use rig_bus::msg::{
+    operator, Actuation, IoStatus, Measurement, OperatorRequest, ProcessKind, Text,
+};
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{start, CommonArgs};
 use rig_bus::rt::RealtimeRequest;
@@ -25,7 +36,7 @@ use rig_model::config::ProcessName;
 use rig_model::RigFile;
 
 use crate::link::{Answer, Link, LinkParams, Outgoing};
-use crate::port::{Port, ReadOutcome};
+use rig_port::{Port, ReadOutcome};
 
 /// First reopen delay after the port is lost, ns.
 pub const REOPEN_MIN_NS: u64 = 50_000_000;
@@ -37,6 +48,13 @@ pub const STATUS_PERIOD_NS: u64 = 1_000_000_000;
 /// Shortest gap between two status messages published because of a new deadline miss (shared
 /// with the monitors that place misses in time).
 pub use rig_bus::msg::MISS_STATUS_GAP_NS;
+/// Exit status of a `rig-io` whose inherited port (`--port-fd`) was lost: `rig up` reopens
+/// the port and starts it again, without counting a crash.
+pub use rig_bus::process::EXIT_PORT_LOST;
+
+/// How often the instance's e-stop record is looked at, ns.
+const ESTOP_CHECK_NS: u64 = 1_000_000_000;
+
 /// Longest single wait (keeps the shutdown flag checked even if a signal is missed), ns.
 const MAX_WAIT_NS: u64 = 100_000_000;
 /// Reads that find nothing although poll said "readable", in a row, before the port is taken
@@ -57,6 +75,11 @@ pub struct Args {
     /// /tmp/rig/<instance>/board).
     #[arg(long)]
     pub port: Option<String>,
+    /// Use this already-open descriptor of the port (inherited from `rig up`, which keeps a
+    /// duplicate) instead of opening `--port`, which then only names it. On its loss rig-io
+    /// exits with status 3 and `rig up` reopens the port.
+    #[arg(long, value_name = "FD")]
+    pub port_fd: Option<i32>,
     /// Baud rate (default: the rig file's link.baud).
     #[arg(long)]
     pub baud: Option<u32>,
@@ -86,6 +109,8 @@ fn fine_timer_slack() {
 struct Io {
     link: Link,
     port: Option<Port>,
+    /// `--port-fd`, until adopted; then `Adopted` and never reopened by path.
+    inherited: Inherited,
     path: String,
     baud: u32,
     out: Outgoing,
@@ -102,6 +127,17 @@ struct Io {
     cut_reported: bool,
     /// (time by which the link test should have been answered, answers counted at open).
     identify_due: Option<(u64, u64)>,
+}
+
+/// Where the port comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Inherited {
+    /// Opened by path (run on its own).
+    No,
+    /// A descriptor from `rig up`, not yet taken over.
+    Fd(i32),
+    /// Taken over; once lost, rig-io exits for `rig up` to reopen it.
+    Adopted,
 }
 
 impl Io {
@@ -121,7 +157,17 @@ impl Io {
     }
 
     fn try_open(&mut self, now: u64) {
-        match Port::open(&self.path, self.baud) {
+        let opened = match self.inherited {
+            Inherited::No => Port::open(&self.path, self.baud),
+            Inherited::Fd(fd) => {
+                self.inherited = Inherited::Adopted;
+                // SAFETY: `--port-fd` is a descriptor `rig up` opened for us and nothing else
+                // in this process touches.
+                unsafe { Port::adopt(fd, &self.path, self.baud) }
+            }
+            Inherited::Adopted => return,
+        };
+        match opened {
             Ok(p) => {
                 eprintln!("rig-io: {} open at {} baud", self.path, self.baud);
                 self.port = Some(p);
@@ -186,6 +232,44 @@ impl Io {
                 }
             }
             Err(e) => self.lost(now_ns(), &e.to_string()),
+        }
+    }
+
+    /// Latches the e-stop (from `rig estop` or the record) and writes `$X` now if it can.
+    fn estop(&mut self, by: &str) {
+        let now = now_ns();
+        self.out.clear();
+        if self.link.latch_estop(&mut self.out) {
+            if !self.flush(now) {
+                self.lost(now, "write failed");
+            }
+            eprintln!("rig-io: e-stop ({by}): X sent to the board");
+        } else if !self.link.is_open() {
+            eprintln!("rig-io: e-stop ({by}): link down, X goes out as soon as it is back");
+        }
+    }
+
+    /// `rig/operator`: only the e-stop and its clearing concern rig-io.
+    fn on_operator(&mut self, r: &OperatorRequest, instance: &rig_bus::Instance) {
+        match r.request {
+            operator::ESTOP if !self.link.estopped() => self.estop("rig estop"),
+            operator::ESTOP_CLEAR => {
+                if !self.link.estopped() {
+                    return;
+                }
+                if let Some(text) = rig_bus::estop::latched(instance) {
+                    eprintln!("rig-io: e-stop not cleared: still recorded ({text})");
+                    return;
+                }
+                let now = now_ns();
+                self.out.clear();
+                self.link.clear_estop(now, &mut self.out);
+                if !self.flush(now) {
+                    self.lost(now, "write failed");
+                }
+                eprintln!("rig-io: e-stop cleared: duty 0, asking the board to stream again");
+            }
+            _ => {}
         }
     }
 
@@ -273,7 +357,8 @@ impl Io {
             commands_sent: c.commands_sent,
             link_losses: self.link_losses,
             link_up: u8::from(self.link.link_up()),
-            _pad: [0; 7],
+            estop: self.link.estop_code(),
+            _pad: [0; 6],
             port: Text::new(&self.path),
         };
         let _ = self.status.send(&s);
@@ -282,7 +367,7 @@ impl Io {
 
 pub fn run(args: Args) -> Result<(), String> {
     if args.list_ports {
-        for p in crate::port::list_ports()? {
+        for p in rig_port::list_ports()? {
             println!("{p}");
         }
         return Ok(());
@@ -312,12 +397,16 @@ pub fn run(args: Args) -> Result<(), String> {
         return Err("--baud: must be > 0".into());
     }
     let actuations = s.bus.subscriber::<Actuation>(4).map_err(e)?;
+    let operators = s.bus.subscriber::<OperatorRequest>(16).map_err(e)?;
+    // Old requests queued before we started are not for us (the record says what holds).
+    operators.latest();
     let mut heartbeat =
         HeartbeatSender::new(&s.bus, ProcessKind::Io, rig.timing.heartbeat_period_ms).map_err(e)?;
     let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Io).map_err(e)?;
     let mut io = Io {
         link: Link::new(params),
         port: None,
+        inherited: args.port_fd.map_or(Inherited::No, Inherited::Fd),
         path,
         baud,
         out: Outgoing::new(),
@@ -337,10 +426,22 @@ pub fn run(args: Args) -> Result<(), String> {
     let mut next_status_ns = now_ns();
     let mut last_status_ns = 0u64;
     let mut status_misses = 0u64;
+    if let Some(text) = rig_bus::estop::latched(&s.instance) {
+        eprintln!("rig-io: {text}: sending nothing but X until `rig estop --clear`");
+        io.link.latch_estop(&mut io.out);
+    }
+    let mut next_estop_check_ns = now_ns() + ESTOP_CHECK_NS;
+    let mut estop_code = io.link.estop_code();
+    let mut port_lost = false;
 
     while !s.shutdown.requested() {
         let now = now_ns();
         if io.port.is_none() && now >= io.next_open_ns {
+            if io.inherited == Inherited::Adopted {
+                // The descriptor from `rig up` is gone: it reopens the port, not us.
+                port_lost = true;
+                break;
+            }
             io.try_open(now);
         }
         let mut due = now.saturating_add(MAX_WAIT_NS);
@@ -353,12 +454,21 @@ pub fn run(args: Args) -> Result<(), String> {
         if io.port.is_none() {
             due = due.min(io.next_open_ns);
         }
-        let fds = [actuations.fd(), io.port.as_ref().map_or(-1, Port::fd)];
-        let n = if io.port.is_some() { 2 } else { 1 };
+        due = due.min(next_estop_check_ns);
+        let fds = [
+            actuations.fd(),
+            operators.fd(),
+            io.port.as_ref().map_or(-1, Port::fd),
+        ];
+        let n = if io.port.is_some() { 3 } else { 2 };
         let mask = wait_readable(&fds[..n], Duration::from_nanos(due.saturating_sub(now)));
 
-        if mask & 0b10 != 0 {
+        if mask & 0b100 != 0 {
             io.read_port();
+        }
+        if mask & 0b010 != 0 {
+            operators.clear_events();
+            operators.drain(|r| io.on_operator(r, &s.instance));
         }
         if mask & 0b01 != 0 {
             actuations.clear_events();
@@ -368,6 +478,18 @@ pub fn run(args: Args) -> Result<(), String> {
         }
         let now = now_ns();
         io.timers(now);
+        if now >= next_estop_check_ns {
+            // Once a second, off the per-frame path: a record written while a request was lost.
+            next_estop_check_ns = now + ESTOP_CHECK_NS;
+            if !io.link.estopped() && rig_bus::estop::latched(&s.instance).is_some() {
+                io.estop("the instance's e-stop record");
+            }
+        }
+        if io.link.estop_code() != estop_code {
+            // `rig estop` waits for this to say whether the board was reached.
+            estop_code = io.link.estop_code();
+            io.publish_status();
+        }
 
         let up = io.link.link_up();
         if up != io.was_up {
@@ -406,6 +528,14 @@ pub fn run(args: Args) -> Result<(), String> {
     }
     io.publish_status();
     reporter.publish(&mut [&mut io.loop_latency, &mut io.meas_latency]);
+    if port_lost {
+        eprintln!(
+            "rig-io: the port from rig up ({}) is gone: exiting with status {EXIT_PORT_LOST} so \
+             that it reopens it",
+            io.path
+        );
+        std::process::exit(i32::from(EXIT_PORT_LOST));
+    }
     let c = io.link.counters();
     eprintln!(
         "rig-io: stopped after {} frames: {} deadline misses ({} superseded, {} timed out; {} \

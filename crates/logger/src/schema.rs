@@ -164,6 +164,11 @@ impl Logged for State {
             EstimatorKind::from_code(self.estimator).map_or("unknown", |k| k.name()),
         );
         v.u64("valid", "1 once rates are meaningful", self.valid as u64);
+        v.u64(
+            "flags",
+            "1 = stalled: first output after standing still",
+            self.flags as u64,
+        );
     }
     fn seq(&self) -> Option<u64> {
         Some(self.stamp.seq)
@@ -192,6 +197,11 @@ impl Logged for Command {
             "mode",
             "0 idle, 1 swing-up, 2 balance, 3 rise, 4 test",
             self.mode as u64,
+        );
+        v.u64(
+            "flags",
+            "1 = stalled: first output after standing still",
+            self.flags as u64,
         );
         v.str(
             "mode_name",
@@ -293,7 +303,11 @@ impl Logged for Truth {
         v.u64("duty", "applied duty, percent", self.duty as u64);
         v.u64("direction", "1 = positive torque", self.direction as u64);
         v.u64("stopped", "1 once X latched the board", self.stopped as u64);
-        v.u64("linked", "1 while the board's port exists", self.linked as u64);
+        v.u64(
+            "linked",
+            "1 while the board's port exists",
+            self.linked as u64,
+        );
         v.f64("theta", "passive joint angle, rad", self.theta);
         v.f64("phi", "actuated joint angle, rad", self.phi);
         v.f64("theta_dot", "passive joint rate, rad/s", self.theta_dot);

@@ -485,7 +485,8 @@ pub enum ObserverKind {
 /// `[controller.observer]` (gymnast, not in the report): a model-based observer inside the
 /// controller, driven by the torque actually applied (duty-quantised, zero when disarmed) and
 /// corrected with the measured angles only; its rates replace the estimator's. Needed with the
-/// board's quantised sensors (CONTROL.md). The measurement noise is `[estimator.kalman]`'s.
+/// board's quantised sensors (docs/CONTROL.md "State observer"). The measurement noise is
+/// `[estimator.kalman]`'s.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ObserverConfig {
@@ -642,14 +643,34 @@ pub struct SafetyConfig {
     pub stale_measurement_ms: u32,
     /// Disarm when the newest state estimate is older than this, ms.
     pub stale_state_ms: u32,
-    /// Disarm after this many consecutive deadline misses.
+    /// Disarm after this many consecutive deadline misses. Also the stall limit: a process
+    /// that wakes to a jump of more frames than this (or whose own loop stood still for
+    /// longer) says it stalled, and the supervisor disarms.
     pub max_consecutive_deadline_misses: u32,
+    /// Disarm when more than `max_misses_in_window` of the last `miss_window_frames` frames
+    /// had no fresh command (a controller that answers only some frames), frames (≤ 1024).
+    #[serde(default = "default_miss_window_frames")]
+    pub miss_window_frames: u32,
+    /// See `miss_window_frames`.
+    #[serde(default = "default_max_misses_in_window")]
+    pub max_misses_in_window: u32,
     /// Re-arm by itself after a process restart (simulator hot-restart tests only).
     #[serde(default)]
     pub auto_rearm: bool,
     /// Processes that must be alive to arm and stay armed.
     pub required_processes: Vec<ProcessName>,
 }
+
+fn default_miss_window_frames() -> u32 {
+    50
+}
+
+fn default_max_misses_in_window() -> u32 {
+    10
+}
+
+/// Largest `safety.miss_window_frames` (the supervisor keeps the window in a fixed bit set).
+pub const MAX_MISS_WINDOW_FRAMES: u32 = 1024;
 
 impl SafetyConfig {
     /// The angle (rad) beyond which the supervisor disarms for the mechanical stops.
@@ -1494,6 +1515,21 @@ impl RigFile {
             1,
             100_000,
         );
+        v.urange(
+            "safety.miss_window_frames",
+            sf.miss_window_frames as u64,
+            1,
+            MAX_MISS_WINDOW_FRAMES as u64,
+        );
+        if sf.max_misses_in_window >= sf.miss_window_frames {
+            v.err(
+                "safety.max_misses_in_window",
+                format!(
+                    "must be below safety.miss_window_frames ({}), got {}",
+                    sf.miss_window_frames, sf.max_misses_in_window
+                ),
+            );
+        }
         for (i, p) in sf.required_processes.iter().enumerate() {
             if sf.required_processes[..i].contains(p) {
                 v.err(

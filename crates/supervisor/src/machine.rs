@@ -8,10 +8,12 @@
 
 use core::fmt;
 use rig_bus::msg::{
-    arm_state, operator, reason, Actuation, Command, Heartbeat, Measurement, OperatorRequest,
-    ProcessKind, SafetyEvent, Stamp, State, Text,
+    arm_state, lifecycle_event, measurement_flags, operator, output_flags, reason, Actuation,
+    Command, Heartbeat, Lifecycle, Measurement, OperatorRequest, ProcessKind, SafetyEvent, Stamp,
+    State, Text,
 };
-use rig_model::config::{ProcessName, SafetyConfig};
+use rig_bus::stall::SeqJump;
+use rig_model::config::{ProcessName, SafetyConfig, MAX_MISS_WINDOW_FRAMES};
 use rig_model::RigFile;
 
 /// Most events one call can emit (more is a bug; extra ones are dropped and counted).
@@ -32,6 +34,15 @@ pub struct Limits {
     /// After t_rx, by when the command for the frame must have arrived, ns.
     pub command_deadline_ns: u64,
     pub max_consecutive_misses: u32,
+    /// Disarm when more than `max_misses_in_window` of the last `miss_window` frames missed.
+    pub miss_window: u32,
+    pub max_misses_in_window: u32,
+    /// A jump of more frames than this in the measurements (or a flagged output of the
+    /// estimator or controller) is a stall.
+    pub stall_frames: u32,
+    /// The supervisor's own loop standing still longer than this is a stall, ns (None: not
+    /// judged by the wall clock, as in lock-step, where the plant waits too).
+    pub stall_gap_ns: Option<u64>,
     pub auto_rearm: bool,
     /// Required processes by [`ProcessKind`] code.
     pub required: [bool; KINDS],
@@ -65,6 +76,14 @@ impl Limits {
             // Leave rig-io a fifth of its deadline to write the bytes.
             command_deadline_ns: rig.timing.actuation_deadline_us as u64 * 800,
             max_consecutive_misses: s.max_consecutive_deadline_misses.max(1),
+            miss_window: s.miss_window_frames.clamp(1, MAX_MISS_WINDOW_FRAMES),
+            max_misses_in_window: s.max_misses_in_window,
+            stall_frames: s.max_consecutive_deadline_misses.max(1),
+            stall_gap_ns: Some(
+                u64::from(s.max_consecutive_deadline_misses.max(1))
+                    * u64::from(rig.link.stream_period_us)
+                    * 1000,
+            ),
             auto_rearm: s.auto_rearm,
             required,
             safety: s.clone(),
@@ -112,6 +131,16 @@ enum Detail {
     ConsecutiveMisses { frames: u32, who: &'static str },
     /// The last frames missed their command (refusing to arm).
     RecentMisses(u32),
+    /// More than the allowed share of the last frames had no fresh command.
+    WindowMisses { misses: u32, window: u32 },
+    /// `who` stood still: the frames it consumed jumped by `skipped`.
+    Stalled { who: &'static str, skipped: u64 },
+    /// The supervisor's own loop stood still this long, ns.
+    LoopGap(u64),
+    /// `rig up` killed this [`ProcessKind`] code as hung.
+    Hung(u8),
+    /// The board's clock went back at this frame.
+    BoardReset { seq: u64, t_board_ms: u32 },
     /// The state estimate is outside the arm envelope.
     OutsideEnvelope {
         theta: f64,
@@ -156,6 +185,21 @@ impl fmt::Display for Detail {
             Detail::RecentMisses(frames) => {
                 write!(f, "no command for the last {frames} frame(s)")
             }
+            Detail::WindowMisses { misses, window } => write!(
+                f,
+                "{misses} of the last {window} frames without a fresh command"
+            ),
+            Detail::Stalled { who, skipped } => {
+                write!(f, "{who} stood still: woke {skipped} frames later")
+            }
+            Detail::Hung(kind) => write!(f, "{} hung: rig up killed it", kind_name(kind)),
+            Detail::LoopGap(ns) => {
+                write!(f, "supervisor stood still for {:.1} ms", ms(ns))
+            }
+            Detail::BoardReset { seq, t_board_ms } => write!(
+                f,
+                "board clock went back to {t_board_ms} ms at frame {seq}: the board was reset"
+            ),
             Detail::OutsideEnvelope {
                 theta,
                 theta_dot,
@@ -233,6 +277,64 @@ fn detail_text(detail: Detail) -> DetailBuf {
 }
 
 const NO_DETAIL: Detail = Detail::Fixed("");
+
+/// Reasons after which the supervisor never re-arms by itself, whatever `auto_rearm` says:
+/// each is a fault a person must look at (a pendulum on its stops, a non-finite value, a
+/// board that reset, a process that stood still, an e-stop).
+fn blocks_auto_rearm(why: u8) -> bool {
+    matches!(
+        why,
+        reason::MECHANICAL_STOP
+            | reason::NON_FINITE
+            | reason::BOARD_RESET
+            | reason::STALL
+            | reason::ESTOP
+    )
+}
+
+/// Words of a [`MissWindow`].
+const WINDOW_WORDS: usize = MAX_MISS_WINDOW_FRAMES as usize / 64;
+
+/// The outcome (fresh command or miss) of the last `len` frames, in a fixed bit set.
+#[derive(Debug, Clone, Copy)]
+struct MissWindow {
+    bits: [u64; WINDOW_WORDS],
+    len: u32,
+    pos: u32,
+    misses: u32,
+}
+
+impl MissWindow {
+    fn new(len: u32) -> Self {
+        Self {
+            bits: [0; WINDOW_WORDS],
+            len: len.clamp(1, MAX_MISS_WINDOW_FRAMES),
+            pos: 0,
+            misses: 0,
+        }
+    }
+
+    /// Records one frame; returns the misses now in the window.
+    fn push(&mut self, miss: bool) -> u32 {
+        let (w, b) = ((self.pos / 64) as usize, self.pos % 64);
+        let old = (self.bits[w] >> b) & 1 == 1;
+        if old {
+            self.misses -= 1;
+        }
+        if miss {
+            self.bits[w] |= 1 << b;
+            self.misses += 1;
+        } else {
+            self.bits[w] &= !(1 << b);
+        }
+        self.pos = (self.pos + 1) % self.len;
+        self.misses
+    }
+
+    fn clear(&mut self) {
+        *self = Self::new(self.len);
+    }
+}
 const STATE_NOT_FINITE: Detail = Detail::Fixed("state estimate not finite");
 
 /// The state machine.
@@ -247,6 +349,13 @@ pub struct Supervisor {
     pending: Option<Stamp>,
     pending_deadline_ns: u64,
     consecutive_misses: u32,
+    window: MissWindow,
+    meas_seq: SeqJump,
+    last_tick_ns: u64,
+    /// The first fault since the operator's last arm after which auto re-arm is not allowed.
+    rearm_block: Option<u8>,
+    /// An e-stop record exists in the instance (the process keeps this up to date).
+    estop_recorded: bool,
     heartbeat_ns: [u64; KINDS],
     heartbeat_pid: [u32; KINDS],
     last_request: Option<(u64, SafetyEvent)>,
@@ -262,6 +371,7 @@ fn finite(xs: &[f64]) -> bool {
 
 impl Supervisor {
     pub fn new(limits: Limits) -> Self {
+        let (window, stall_frames) = (limits.miss_window, limits.stall_frames);
         Self {
             limits,
             state: arm_state::DISARMED,
@@ -272,6 +382,11 @@ impl Supervisor {
             pending: None,
             pending_deadline_ns: 0,
             consecutive_misses: 0,
+            window: MissWindow::new(window),
+            meas_seq: SeqJump::new(stall_frames),
+            last_tick_ns: 0,
+            rearm_block: None,
+            estop_recorded: false,
             heartbeat_ns: [0; KINDS],
             heartbeat_pid: [0; KINDS],
             last_request: None,
@@ -351,14 +466,19 @@ impl Supervisor {
         if to == arm_state::ARMED {
             self.counters.arms += 1;
             self.consecutive_misses = 0;
+            self.window.clear();
         } else {
             self.counters.disarms += 1;
         }
         self.emit(ev);
     }
 
-    /// Disarms for a fault (no-op unless armed).
+    /// Disarms for a fault (no-op unless armed). A fault that needs a person blocks auto
+    /// re-arm even when it comes while disarmed (the stack may be waiting to re-arm).
     fn fault(&mut self, now: u64, f: Refusal) {
+        if blocks_auto_rearm(f.reason) && self.rearm_block.is_none() {
+            self.rearm_block = Some(f.reason);
+        }
         if self.state == arm_state::ARMED {
             self.transition(now, arm_state::DISARMED, f.reason, f.detail);
         }
@@ -380,6 +500,21 @@ impl Supervisor {
         self.expire(now, true);
         self.counters.frames += 1;
         self.last_meas = Some(*m);
+        if m.flags & measurement_flags::BOARD_RESET != 0 {
+            let detail = Detail::BoardReset {
+                seq: m.stamp.seq,
+                t_board_ms: m.t_board_ms,
+            };
+            self.fault(now, Refusal::new(reason::BOARD_RESET, detail));
+        }
+        let first = m.flags & measurement_flags::FIRST != 0;
+        if let Some(skipped) = self.meas_seq.on_seq(m.stamp.seq, first) {
+            let detail = Detail::Stalled {
+                who: "supervisor",
+                skipped,
+            };
+            self.fault(now, Refusal::new(reason::STALL, detail));
+        }
         if !finite(&[m.theta, m.phi, m.tau_measured]) {
             self.fault(
                 now,
@@ -404,6 +539,10 @@ impl Supervisor {
 
     pub fn on_state(&mut self, s: &State, now: u64) {
         self.last_state = Some(*s);
+        if s.flags & output_flags::STALLED != 0 {
+            let detail = Detail::Fixed("estimator woke to a jump in its input: it stood still");
+            self.fault(now, Refusal::new(reason::STALL, detail));
+        }
         if !finite(&[s.theta, s.phi, s.theta_dot, s.phi_dot]) {
             self.fault(now, Refusal::new(reason::NON_FINITE, STATE_NOT_FINITE));
         }
@@ -427,8 +566,29 @@ impl Supervisor {
         self.heartbeat_ns[idx] = self.heartbeat_ns[idx].max(hb.t_ns);
     }
 
+    /// A lifecycle event from `rig up`: a process of the control path killed as hung is a
+    /// stall (a restarted one would otherwise look like a plain restart and be re-armed).
+    pub fn on_lifecycle(&mut self, ev: &Lifecycle, now: u64) {
+        if ev.event != lifecycle_event::HUNG {
+            return;
+        }
+        let idx = ev.process as usize;
+        let control_path = matches!(
+            ProcessKind::from_code(ev.process),
+            Some(ProcessKind::Io | ProcessKind::Estimator | ProcessKind::Controller)
+        );
+        if control_path || (idx < KINDS && self.limits.required[idx]) {
+            let detail = Detail::Hung(ev.process);
+            self.fault(now, Refusal::new(reason::STALL, detail));
+        }
+    }
+
     /// The controller's command: becomes this frame's actuation.
     pub fn on_command(&mut self, c: &Command, now: u64) {
+        if c.flags & output_flags::STALLED != 0 {
+            let detail = Detail::Fixed("controller woke to a jump in its input: it stood still");
+            self.fault(now, Refusal::new(reason::STALL, detail));
+        }
         let Some(pending) = self.pending else {
             return; // no frame waiting (late command for an expired frame)
         };
@@ -438,6 +598,7 @@ impl Supervisor {
         self.pending = None;
         self.counters.commands += 1;
         self.consecutive_misses = 0;
+        self.window.push(false);
         let mut tau = 0.0;
         let mut why = self.last_reason;
         if self.state == arm_state::ARMED {
@@ -471,8 +632,16 @@ impl Supervisor {
         self.pending = None;
         self.counters.misses += 1;
         self.consecutive_misses += 1;
+        let misses = self.window.push(true);
         if !force {
             self.out_actuation = Some(self.actuation(pending, 0.0, reason::NO_COMMAND));
+        }
+        if misses > self.limits.max_misses_in_window {
+            let detail = Detail::WindowMisses {
+                misses,
+                window: self.window.len,
+            };
+            self.fault(now, Refusal::new(reason::DEADLINE_MISSES, detail));
         }
         if self.consecutive_misses >= self.limits.max_consecutive_misses {
             let state_has_frame = self.last_state.is_some_and(|s| s.stamp.seq >= pending.seq);
@@ -491,6 +660,11 @@ impl Supervisor {
 
     /// Liveness and staleness checks; call after every wake-up.
     pub fn tick(&mut self, now: u64) {
+        let gap = now.saturating_sub(self.last_tick_ns);
+        if self.last_tick_ns != 0 && self.limits.stall_gap_ns.is_some_and(|g| gap > g) {
+            self.fault(now, Refusal::new(reason::STALL, Detail::LoopGap(gap)));
+        }
+        self.last_tick_ns = now;
         self.expire(now, false);
         if self.state == arm_state::ARMED {
             if let Some(f) = self.fault_now(now) {
@@ -499,6 +673,7 @@ impl Supervisor {
         } else if self.state == arm_state::DISARMED
             && self.limits.auto_rearm
             && self.intent_armed
+            && self.rearm_block.is_none()
             && !matches!(
                 self.last_reason,
                 reason::OPERATOR_DISARM | reason::ESTOP | reason::STARTUP
@@ -632,6 +807,7 @@ impl Supervisor {
                     self.refusal(now, f)
                 } else {
                     self.intent_armed = true;
+                    self.rearm_block = None;
                     self.transition(now, arm_state::ARMED, reason::OPERATOR_ARM, NO_DETAIL);
                     self.out_len = before; // the answer below is the transition event
                     self.event_after(now, arm_state::DISARMED, reason::OPERATOR_ARM)
@@ -649,11 +825,25 @@ impl Supervisor {
             }
             operator::ESTOP => {
                 self.intent_armed = false;
+                self.rearm_block.get_or_insert(reason::ESTOP);
                 let from = self.state;
                 let detail = Detail::Fixed("operator e-stop");
                 self.transition(now, arm_state::ESTOPPED, reason::ESTOP, detail);
                 self.out_len = before;
                 self.event_after(now, from, reason::ESTOP)
+            }
+            operator::ESTOP_CLEAR => {
+                if self.estop_recorded {
+                    let detail = Detail::Fixed("the e-stop is still recorded: rig estop --clear");
+                    self.refusal(now, Refusal::new(reason::ESTOP, detail))
+                } else if self.state == arm_state::ESTOPPED {
+                    let detail = Detail::Fixed("the board must have been power-cycled");
+                    self.transition(now, arm_state::DISARMED, reason::ESTOP_CLEARED, detail);
+                    self.out_len = before;
+                    self.event_after(now, arm_state::ESTOPPED, reason::ESTOP_CLEARED)
+                } else {
+                    self.event(now, self.state, reason::ALREADY, NO_DETAIL)
+                }
             }
             operator::QUERY => self.event(now, self.state, reason::NONE, NO_DETAIL),
             other => self.refusal(
@@ -678,6 +868,24 @@ impl Supervisor {
         let mut ev = self.event(now, self.state, why, NO_DETAIL);
         ev.from = from;
         ev
+    }
+
+    /// Whether the instance holds an e-stop record (`rig_bus::estop`), as the process last
+    /// found it. A record latches the e-stop (a supervisor started after `rig estop` stays
+    /// stopped); while it exists the e-stop cannot be cleared.
+    pub fn set_estop_recorded(&mut self, recorded: bool, now: u64) {
+        self.estop_recorded = recorded;
+        if recorded && self.state != arm_state::ESTOPPED {
+            self.intent_armed = false;
+            self.rearm_block.get_or_insert(reason::ESTOP);
+            let detail = Detail::Fixed("e-stop recorded in the instance");
+            self.transition(now, arm_state::ESTOPPED, reason::ESTOP, detail);
+        }
+    }
+
+    /// The fault that now keeps the supervisor from re-arming by itself, if any.
+    pub fn rearm_block(&self) -> Option<u8> {
+        self.rearm_block
     }
 
     /// The actuation to send when nothing else is known (start-up, e-stop): zero torque.

@@ -33,6 +33,9 @@ pub struct Args {
 /// wake us every period anyway while the stack runs.
 const HOUSEKEEPING_NS: u64 = 4_000_000;
 
+/// How often the instance's e-stop record is looked at, ns.
+const ESTOP_CHECK_NS: u64 = 1_000_000_000;
+
 pub fn run(args: Args) -> Result<(), String> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
     let rt = RealtimeRequest::new(
@@ -48,6 +51,9 @@ pub fn run(args: Args) -> Result<(), String> {
     let commands = s.bus.subscriber::<Command>(4).map_err(e)?;
     let operators = s.bus.subscriber::<OperatorRequest>(16).map_err(e)?;
     let heartbeats = s.bus.subscriber::<Heartbeat>(64).map_err(e)?;
+    let lifecycle = s.bus.subscriber::<Lifecycle>(16).map_err(e)?;
+    // The history is the past: a hang before we started is not ours to judge.
+    lifecycle.latest();
     let actuations = s.bus.publisher::<Actuation>().map_err(e)?;
     let safety = s.bus.publisher::<SafetyEvent>().map_err(e)?;
     let mut housekeeping = Housekeeping::new(
@@ -62,9 +68,18 @@ pub fn run(args: Args) -> Result<(), String> {
     if let Some(ms) = args.lockstep_deadline_ms {
         // rig-io gets the same flag and waits a little longer than we do.
         limits.command_deadline_ns = u64::from(ms.max(1)) * 800_000;
+        // The simulated plant waits for the stack, so a wall-clock gap is no stall there.
+        limits.stall_gap_ns = None;
         eprintln!("rig-supervisor: lock-step deadlines: {ms} ms per frame (simulator only)");
     }
     let mut sup = Supervisor::new(limits);
+    // A latched e-stop outlives every process: one recorded before we started holds.
+    let mut estop_recorded = rig_bus::estop::latched(&s.instance);
+    if let Some(text) = &estop_recorded {
+        eprintln!("rig-supervisor: {text}: staying e-stopped until `rig estop --clear`");
+    }
+    sup.set_estop_recorded(estop_recorded.is_some(), now_ns());
+    let mut next_estop_check_ns = now_ns() + ESTOP_CHECK_NS;
     // Old operator requests queued before we started are not for us.
     operators.latest();
     // States and heartbeats are read on every wake-up but do not wake us themselves: a state
@@ -100,10 +115,19 @@ pub fn run(args: Args) -> Result<(), String> {
         heartbeats.clear_events();
         let now = now_ns();
         heartbeats.drain(|hb| sup.on_heartbeat(hb, now));
+        lifecycle.clear_events();
+        lifecycle.drain(|ev| sup.on_lifecycle(ev, now));
         measurements.drain(|m| sup.on_measurement(m, now));
         states.drain(|st| sup.on_state(st, now));
         commands.drain(|c| sup.on_command(c, now));
-        operators.drain(|r| sup.on_operator(r, now));
+        operators.drain(|r| {
+            if r.request == operator::ESTOP_CLEAR {
+                // `rig estop --clear` removes the record first: look again before judging.
+                estop_recorded = rig_bus::estop::latched(&s.instance);
+                sup.set_estop_recorded(estop_recorded.is_some(), now);
+            }
+            sup.on_operator(r, now)
+        });
         sup.tick(now_ns());
         if let Some(act) = sup.take_actuation() {
             // Recorded before the send (which may hand the core to rig-io).
@@ -117,6 +141,23 @@ pub fn run(args: Args) -> Result<(), String> {
             let _ = printer.0.try_send(*ev);
         });
         let now = now_ns();
+        if sup.state() == arm_state::ESTOPPED && estop_recorded.is_none() {
+            // Latched here (an operator request that did not come through `rig estop`):
+            // record it, so a restarted supervisor or rig-io stays stopped too. Once per
+            // e-stop, never per cycle.
+            if let Err(err) = rig_bus::estop::latch(&s.instance, "rig-supervisor") {
+                eprintln!("rig-supervisor: cannot record the e-stop: {err}");
+            }
+            estop_recorded = rig_bus::estop::latched(&s.instance);
+            next_estop_check_ns = now + ESTOP_CHECK_NS;
+        }
+        if now >= next_estop_check_ns {
+            // Once a second, off the per-frame path: `rig estop --clear` removed the record,
+            // or something wrote one while our operator requests were lost.
+            next_estop_check_ns = now + ESTOP_CHECK_NS;
+            estop_recorded = rig_bus::estop::latched(&s.instance);
+            sup.set_estop_recorded(estop_recorded.is_some(), now);
+        }
         housekeeping.tick(
             now,
             sup.counters().frames,

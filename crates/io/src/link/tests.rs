@@ -305,8 +305,109 @@ fn estop_sends_x_once_then_nothing() {
     );
     l.poll_timers(10 * STREAM_RETRY_NS, &mut out);
     l.on_shutdown(&mut out);
-    l.on_open(20 * STREAM_RETRY_NS, &mut out);
     assert!(out.is_empty(), "{:?}", cmds(&out));
+    // A reopened port gets `$X` again (the board may have been power-cycled), and only that.
+    l.on_close();
+    l.on_open(20 * STREAM_RETRY_NS, &mut out);
+    assert_eq!(cmds(&out), [Command::Stop]);
+}
+
+#[test]
+fn a_board_reset_is_flagged_and_the_direction_is_sent_again() {
+    let mut l = opened();
+    let mut out = Outgoing::new();
+    let mut answer = |l: &mut Link, t_board: u32, t: u64| {
+        let m = feed(l, &line(t_board, 1024, 0, 0), t)[0];
+        out.clear();
+        l.on_actuation(&act(m.stamp.seq, 2.0), t, &mut out);
+        l.written(&out, t, true);
+        (m, cmds(&out))
+    };
+    let (_, c) = answer(&mut l, 5000, MS);
+    assert_eq!(c, [Command::Direction(true), Command::Duty(26)]);
+    let (m, c) = answer(&mut l, 5004, 5 * MS);
+    assert_eq!((m.flags, c), (0, vec![Command::Duty(26)]));
+    // Power-cycled: its clock restarts, and it holds its power-up direction.
+    let (m, c) = answer(&mut l, 3, 9 * MS);
+    assert_eq!(
+        m.flags & measurement_flags::BOARD_RESET,
+        measurement_flags::BOARD_RESET
+    );
+    assert_eq!(c, [Command::Direction(true), Command::Duty(26)]);
+    assert_eq!(l.counters().board_resets, 1);
+    let (m, c) = answer(&mut l, 7, 13 * MS);
+    assert_eq!((m.flags, c), (0, vec![Command::Duty(26)]));
+}
+
+#[test]
+fn silence_forgets_the_direction() {
+    let mut l = opened();
+    let mut out = Outgoing::new();
+    let p = params();
+    let m = feed(&mut l, &line(4, 1024, 0, 0), MS)[0];
+    l.on_actuation(&act(m.stamp.seq, -1.0), MS, &mut out);
+    assert_eq!(cmds(&out), [Command::Direction(false), Command::Duty(13)]);
+    l.written(&out, MS, true);
+    out.clear();
+    let t = MS + p.silent_ns;
+    assert!(l.poll_timers(t, &mut out).went_silent);
+    l.written(&out, t, true);
+    assert_eq!(l.last_direction(), None);
+    out.clear();
+    // Back, with a clock that did not go back (no reset seen): the direction goes out anyway.
+    let m = feed(&mut l, &line(100, 1024, 0, 0), t + MS)[0];
+    l.on_actuation(&act(m.stamp.seq, -1.0), t + MS, &mut out);
+    assert_eq!(cmds(&out), [Command::Direction(false), Command::Duty(13)]);
+}
+
+#[test]
+fn an_estop_from_outside_latches_goes_out_at_open_and_clears() {
+    use rig_bus::msg::io_estop;
+    let mut l = Link::new(params());
+    let mut out = Outgoing::new();
+    // Latched before the port is open (the instance's record at start): nothing to send yet.
+    assert!(!l.latch_estop(&mut out));
+    assert!(out.is_empty());
+    assert_eq!(l.estop_code(), io_estop::PENDING);
+    l.on_open(0, &mut out);
+    assert_eq!(cmds(&out), [Command::Stop], "only X at open");
+    l.written(&out, 0, true);
+    assert_eq!(l.estop_code(), io_estop::SENT);
+    out.clear();
+    feed(&mut l, b"$X\r\n", MS);
+    assert_eq!(l.estop_code(), io_estop::CONFIRMED);
+    // Frames (a power-cycled board told to stream by someone) get no answer but silence.
+    let m = feed(&mut l, &line(4, 1024, 0, 0), 2 * MS)[0];
+    assert_eq!(
+        l.on_actuation(&act(m.stamp.seq, 2.0), 2 * MS, &mut out),
+        Answer::Ignored
+    );
+    l.poll_timers(2 * MS + params().deadline_ns, &mut out);
+    assert!(out.is_empty(), "{:?}", cmds(&out));
+    // Latched while open: X at once.
+    let mut l2 = opened();
+    assert!(l2.latch_estop(&mut out));
+    assert_eq!(cmds(&out), [Command::Stop]);
+    out.clear();
+    // Cleared: what an open sends, then actuations count again.
+    assert!(l.clear_estop(3 * MS, &mut out));
+    assert_eq!(
+        cmds(&out),
+        [Command::Duty(0), Command::LinkTest, Command::Stream(true)]
+    );
+    assert_eq!(l.estop_code(), io_estop::NONE);
+    l.written(&out, 3 * MS, true);
+    out.clear();
+    let m = feed(&mut l, &line(8, 1024, 0, 0), 4 * MS)[0];
+    l.on_actuation(&act(m.stamp.seq, 2.0), 4 * MS, &mut out);
+    assert_eq!(cmds(&out), [Command::Direction(true), Command::Duty(26)]);
+}
+
+#[test]
+fn the_launchers_zero_duty_bytes_are_the_protocols() {
+    let mut b = [0u8; crate::protocol::COMMAND_MAX_LEN];
+    let n = Command::Duty(0).encode(&mut b);
+    assert_eq!(&b[..n], rig_port::ZERO_DUTY);
 }
 
 #[test]
@@ -528,7 +629,9 @@ mod prop {
                     }
                 }
                 if estop_before {
-                    prop_assert_eq!(wire.got.len(), sent_before, "nothing after X");
+                    // Nothing but X again (at a reopen) once X went out.
+                    prop_assert!(wire.got[sent_before..].iter().all(|c| *c == Command::Stop),
+                        "after X: {:?}", &wire.got[sent_before..]);
                 }
                 // The board is never told more than the torque limit allows.
                 for c in &wire.got[sent_before..] {

@@ -235,14 +235,16 @@ pub fn samples(seq: u64, t_rx_ns: u64, armed: bool) -> (Measurement, State, Comm
         },
         estimator: 1,
         valid: 1,
-        _pad: [0; 6],
+        flags: 0,
+        _pad: [0; 5],
     };
     let c = Command {
         stamp,
         tau_request: if armed { 2.5 * (7.0 * x).sin() } else { 0.0 },
         signals: [x, -x, 1e-9 * seq as f64, 0.0, f64::NAN, 42.0],
         mode: ControllerMode::SwingUp as u8,
-        _pad: [0; 7],
+        flags: 0,
+        _pad: [0; 6],
     };
     let a = Actuation {
         stamp,

@@ -523,3 +523,323 @@ fn long_detail_is_cut_like_the_whole_text() {
         }
     }
 }
+
+/// A supervisor on the gymnast rig with auto re-arm allowed, armed by the operator.
+fn armed_auto_rearm(sup: fn(Limits) -> Supervisor, rig: RigFile) -> Rig {
+    let mut limits = Limits::from_rig(&rig);
+    limits.auto_rearm = true;
+    let mut r = Rig::new(sup(limits), 0.0);
+    r.beats();
+    r.frame(Some(0.0));
+    assert_eq!(r.request(operator::ARM, 1).refused, 0);
+    r
+}
+
+/// Frames with everything in order, long enough for auto re-arm to have happened if allowed.
+fn calm_frames(r: &mut Rig, n: usize) {
+    for _ in 0..n {
+        r.beats();
+        r.frame(Some(0.0));
+    }
+}
+
+#[test]
+fn disarms_when_too_many_frames_of_the_window_miss() {
+    // Two frames of every three without a command: never 5 in a row, but 11 of the last 50
+    // after 16 frames.
+    let mut r = Rig::armed_rig();
+    let mut frames = 0;
+    while r.sup.state() == arm_state::ARMED && frames < 60 {
+        r.beats();
+        r.frame(if frames % 3 == 2 { Some(0.1) } else { None });
+        frames += 1;
+    }
+    assert_eq!(
+        r.sup.state(),
+        arm_state::DISARMED,
+        "still armed after 60 frames"
+    );
+    assert_eq!(r.sup.last_reason(), reason::DEADLINE_MISSES);
+    assert_eq!(
+        r.last_detail(),
+        "11 of the last 50 frames without a fresh command"
+    );
+    assert_eq!(frames, 16);
+}
+
+#[test]
+fn misses_up_to_the_window_limit_are_tolerated() {
+    // One frame in five misses: 10 of every 50, the limit itself.
+    let mut r = Rig::armed_rig();
+    for i in 0..200 {
+        r.beats();
+        r.frame(if i % 5 == 0 { None } else { Some(0.1) });
+    }
+    assert_eq!(r.sup.state(), arm_state::ARMED);
+}
+
+#[test]
+fn a_jump_in_measurements_is_a_stall() {
+    let mut r = Rig::armed_rig();
+    r.frame(Some(0.1));
+    // Six frames never seen (more than max_consecutive_deadline_misses = 5), then one.
+    r.seq += 6;
+    r.beats();
+    r.frame(Some(0.1));
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    assert_eq!(r.sup.last_reason(), reason::STALL);
+    assert_eq!(
+        r.last_detail(),
+        "supervisor stood still: woke 6 frames later"
+    );
+    // Five is within the limit.
+    let mut r = Rig::armed_rig();
+    r.seq += 5;
+    r.beats();
+    r.frame(Some(0.1));
+    assert_eq!(r.sup.state(), arm_state::ARMED);
+}
+
+#[test]
+fn a_gap_in_its_own_loop_is_a_stall() {
+    // Freshness limits out of the way: only the gap is judged here.
+    let mut limits = Limits::from_rig(&RigFile::default_gymnast());
+    limits.stale_measurement_ns = u64::MAX / 4;
+    limits.stale_state_ns = u64::MAX / 4;
+    limits.heartbeat_timeout_ns = u64::MAX / 4;
+    let mut r = Rig::new(Supervisor::new(limits), 0.0);
+    r.beats();
+    r.frame(Some(0.0));
+    assert_eq!(r.request(operator::ARM, 1).refused, 0);
+    // Last tick at now + 3 ms; 5 periods of 4 ms is the limit.
+    r.sup.tick(r.now + 3 * MS + 20 * MS);
+    r.collect();
+    assert_eq!(r.sup.state(), arm_state::ARMED, "20 ms is the limit itself");
+    r.sup.tick(r.now + 3 * MS + 40 * MS + 1);
+    r.collect();
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    assert_eq!(r.sup.last_reason(), reason::STALL);
+    assert_eq!(r.last_detail(), "supervisor stood still for 20.0 ms");
+}
+
+#[test]
+fn no_loop_gap_stall_when_not_judged_by_the_wall_clock() {
+    let mut limits = Limits::from_rig(&RigFile::default_gymnast());
+    limits.stall_gap_ns = None;
+    limits.stale_measurement_ns = u64::MAX / 4;
+    limits.stale_state_ns = u64::MAX / 4;
+    limits.heartbeat_timeout_ns = u64::MAX / 4;
+    let mut r = Rig::new(Supervisor::new(limits), 0.0);
+    r.beats();
+    r.frame(Some(0.0));
+    assert_eq!(r.request(operator::ARM, 1).refused, 0);
+    r.sup.tick(r.now + 3 * MS + 500 * MS);
+    r.collect();
+    assert_eq!(r.sup.state(), arm_state::ARMED);
+}
+
+#[test]
+fn a_stalled_estimator_or_controller_disarms() {
+    for who in ["estimator", "controller"] {
+        let mut r = Rig::armed_rig();
+        let stamp = r.measurement();
+        let s = State {
+            stamp,
+            valid: 1,
+            flags: if who == "estimator" {
+                output_flags::STALLED
+            } else {
+                0
+            },
+            ..Default::default()
+        };
+        r.sup.on_state(&s, r.now);
+        let c = Command {
+            stamp,
+            flags: if who == "controller" {
+                output_flags::STALLED
+            } else {
+                0
+            },
+            ..Default::default()
+        };
+        r.sup.on_command(&c, r.now);
+        r.collect();
+        assert_eq!(r.sup.state(), arm_state::DISARMED, "{who}");
+        assert_eq!(r.sup.last_reason(), reason::STALL, "{who}");
+        assert_eq!(
+            r.last_detail(),
+            format!("{who} woke to a jump in its input: it stood still")
+        );
+    }
+}
+
+#[test]
+fn a_board_reset_disarms() {
+    let mut r = Rig::armed_rig();
+    r.now += 4 * MS;
+    r.seq += 1;
+    let m = Measurement {
+        stamp: Stamp {
+            seq: r.seq,
+            t_rx_ns: r.now,
+        },
+        t_board_ms: 3,
+        flags: measurement_flags::BOARD_RESET | measurement_flags::FIRST,
+        ..Default::default()
+    };
+    r.sup.on_measurement(&m, r.now);
+    r.collect();
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    assert_eq!(r.sup.last_reason(), reason::BOARD_RESET);
+    assert_eq!(
+        r.last_detail(),
+        format!(
+            "board clock went back to 3 ms at frame {}: the board was reset",
+            r.seq
+        )
+    );
+}
+
+/// Auto re-arm follows a restart, and never one of the faults that need a person.
+#[test]
+fn auto_rearm_never_follows_a_fault_that_needs_a_person() {
+    // The control case: a restarted controller is re-armed by itself.
+    let mut r = armed_auto_rearm(Supervisor::new, RigFile::default_gymnast());
+    r.beat(ProcessKind::Controller, 999);
+    r.collect();
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    calm_frames(&mut r, 1);
+    assert_eq!(r.sup.state(), arm_state::ARMED, "restart: auto re-arm");
+
+    type Fault = fn(&mut Rig);
+    let faults: [(&str, u8, Fault); 4] = [
+        ("non-finite command", reason::NON_FINITE, |r| {
+            r.frame(Some(f64::NAN))
+        }),
+        ("stall", reason::STALL, |r| {
+            r.seq += 50;
+            r.frame(Some(0.0))
+        }),
+        ("board reset", reason::BOARD_RESET, |r| {
+            r.now += 4 * MS;
+            r.seq += 1;
+            let m = Measurement {
+                stamp: Stamp {
+                    seq: r.seq,
+                    t_rx_ns: r.now,
+                },
+                flags: measurement_flags::BOARD_RESET,
+                ..Default::default()
+            };
+            r.sup.on_measurement(&m, r.now);
+            r.collect();
+        }),
+        ("loop gap", reason::STALL, |r| {
+            r.sup.tick(r.now + 100 * MS);
+            r.now += 100 * MS;
+            r.collect();
+        }),
+    ];
+    for (name, why, fault) in faults {
+        let mut r = armed_auto_rearm(Supervisor::new, RigFile::default_gymnast());
+        fault(&mut r);
+        assert_eq!(r.sup.state(), arm_state::DISARMED, "{name}");
+        assert_eq!(r.sup.last_reason(), why, "{name}");
+        calm_frames(&mut r, 20);
+        assert_eq!(
+            r.sup.state(),
+            arm_state::DISARMED,
+            "{name}: re-armed by itself"
+        );
+        assert_eq!(r.sup.rearm_block(), Some(why), "{name}");
+        // The operator may arm again, and that clears the block.
+        assert_eq!(r.request(operator::ARM, 77).refused, 0, "{name}");
+        assert_eq!(r.sup.rearm_block(), None, "{name}");
+    }
+
+    // The IWIP on its stops.
+    let mut r = armed_auto_rearm(Supervisor::new, RigFile::default_iwip());
+    r.theta = 0.19;
+    r.frame(Some(0.0));
+    assert_eq!(r.sup.last_reason(), reason::MECHANICAL_STOP);
+    r.theta = 0.0;
+    calm_frames(&mut r, 20);
+    assert_eq!(
+        r.sup.state(),
+        arm_state::DISARMED,
+        "re-armed after the stops"
+    );
+
+    // An e-stop, cleared: disarmed, not re-armed.
+    let mut r = armed_auto_rearm(Supervisor::new, RigFile::default_gymnast());
+    r.request(operator::ESTOP, 5);
+    assert_eq!(r.request(operator::ESTOP_CLEAR, 6).refused, 0);
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    calm_frames(&mut r, 20);
+    assert_eq!(
+        r.sup.state(),
+        arm_state::DISARMED,
+        "re-armed after an e-stop"
+    );
+}
+
+#[test]
+fn an_estop_record_latches_and_must_go_before_the_clear() {
+    let mut r = Rig::armed_rig();
+    r.sup.set_estop_recorded(true, r.now);
+    r.collect();
+    assert_eq!(r.sup.state(), arm_state::ESTOPPED);
+    assert_eq!(r.last_detail(), "e-stop recorded in the instance");
+    r.frame(Some(1.0));
+    assert_eq!(r.actuations.last().unwrap().estop, 1);
+    let a = r.request(operator::ESTOP_CLEAR, 2);
+    assert_eq!((a.refused, a.reason), (1, reason::ESTOP));
+    assert_eq!(
+        a.detail.as_str(),
+        "the e-stop is still recorded: rig estop --clear"
+    );
+    assert_eq!(r.request(operator::ARM, 3).refused, 1);
+    r.sup.set_estop_recorded(false, r.now);
+    let a = r.request(operator::ESTOP_CLEAR, 4);
+    assert_eq!(
+        (a.refused, a.from, a.to),
+        (0, arm_state::ESTOPPED, arm_state::DISARMED)
+    );
+    assert_eq!(a.reason, reason::ESTOP_CLEARED);
+    r.beats();
+    r.frame(Some(0.0));
+    assert_eq!(r.request(operator::ARM, 5).refused, 0);
+}
+
+#[test]
+fn a_process_killed_as_hung_is_a_stall() {
+    let mut limits = Limits::from_rig(&RigFile::default_gymnast());
+    limits.auto_rearm = true;
+    let mut r = Rig::new(Supervisor::new(limits), 0.0);
+    r.beats();
+    r.frame(Some(0.0));
+    assert_eq!(r.request(operator::ARM, 1).refused, 0);
+    let ev = Lifecycle {
+        process: ProcessKind::Controller as u8,
+        event: lifecycle_event::HUNG,
+        ..Default::default()
+    };
+    r.sup.on_lifecycle(&ev, r.now);
+    r.collect();
+    assert_eq!(r.sup.state(), arm_state::DISARMED);
+    assert_eq!(r.sup.last_reason(), reason::STALL);
+    assert_eq!(r.last_detail(), "controller hung: rig up killed it");
+    r.beat(ProcessKind::Controller, 555);
+    calm_frames(&mut r, 20);
+    assert_eq!(r.sup.state(), arm_state::DISARMED, "re-armed after a hang");
+    // The logger is not on the control path: its hang changes nothing.
+    let mut r = Rig::armed_rig();
+    let ev = Lifecycle {
+        process: ProcessKind::Logger as u8,
+        event: lifecycle_event::HUNG,
+        ..Default::default()
+    };
+    r.sup.on_lifecycle(&ev, r.now);
+    assert_eq!(r.sup.state(), arm_state::ARMED);
+}

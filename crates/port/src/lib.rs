@@ -1,10 +1,18 @@
-//! The serial port: opened with `serialport` (8N1, no flow control), then used through its raw
-//! descriptor, non-blocking, with `poll(2)` deciding when to read — so no read ever blocks and
-//! nothing spins.
+//! `rig-port`: the board's serial port, opened with `serialport` (8N1, no flow control,
+//! exclusive: `TIOCEXCL` and an exclusive `flock`), then used through its raw descriptor,
+//! non-blocking, with `poll(2)` deciding when to read — so no read ever blocks and nothing
+//! spins.
 //!
 //! The same code serves a USB serial adapter and `rig-simplant`'s pseudo-terminal. Stale input
 //! is thrown away at open (`tcflush(TCIFLUSH)`): a pty keeps what the board wrote while nobody
 //! was reading, and those old frames must not be taken for new ones.
+//!
+//! Two users: `rig-io` ([`Port::open`] by path when run on its own, or [`Port::adopt`] of a
+//! descriptor inherited from `rig up`), and `rig up`, which opens the port first, hands a
+//! duplicate to each `rig-io` it starts and keeps its own, on which it writes [`ZERO_DUTY`] the
+//! moment `rig-io` dies or hangs (docs/FAULTS.md "Who owns the port"). Both descriptors share
+//! one open file description, so the exclusive lock holds for as long as either is open and no
+//! other program (a terminal, ModemManager) can open the port meanwhile.
 
 use std::io;
 use std::os::fd::{AsRawFd, RawFd};
@@ -39,19 +47,49 @@ impl Port {
             .map_err(|e| format!("cannot open {path} at {baud} baud: {e}"))?;
         port.clear(ClearBuffer::Input)
             .map_err(|e| format!("cannot flush {path}: {e}"))?;
-        let fd = port.as_raw_fd();
-        // SAFETY: F_GETFL/F_SETFL on a descriptor `port` owns.
-        let ok = unsafe {
-            let flags = libc::fcntl(fd, libc::F_GETFL);
-            flags != -1 && libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) != -1
-        };
-        if !ok {
-            return Err(format!(
-                "cannot make {path} non-blocking: {}",
-                io::Error::last_os_error()
-            ));
-        }
+        set_nonblocking(port.as_raw_fd())
+            .map_err(|e| format!("cannot make {path} non-blocking: {e}"))?;
         Ok(Port { port })
+    }
+
+    /// Takes over `fd`, a descriptor of an open serial port (inherited from `rig up`), and
+    /// configures it like [`Port::open`]: `baud`, 8N1, no flow control, stale input dropped,
+    /// non-blocking. `name` is for messages. The descriptor is closed when the port is dropped.
+    ///
+    /// # Safety
+    /// `fd` must be an open descriptor that nothing else in this process uses or closes.
+    pub unsafe fn adopt(fd: RawFd, name: &str, baud: u32) -> Result<Port, String> {
+        // SAFETY: the caller hands over `fd`; TTYPort closes it on drop.
+        let mut port = unsafe { <TTYPort as std::os::fd::FromRawFd>::from_raw_fd(fd) };
+        let e =
+            |what: &str, err: serialport::Error| format!("{name} (descriptor {fd}): {what}: {err}");
+        port.set_baud_rate(baud)
+            .map_err(|err| e("baud rate", err))?;
+        port.set_data_bits(DataBits::Eight)
+            .map_err(|err| e("data bits", err))?;
+        port.set_parity(Parity::None)
+            .map_err(|err| e("parity", err))?;
+        port.set_stop_bits(StopBits::One)
+            .map_err(|err| e("stop bits", err))?;
+        port.set_flow_control(FlowControl::None)
+            .map_err(|err| e("flow control", err))?;
+        port.clear(ClearBuffer::Input)
+            .map_err(|err| e("flush", err))?;
+        set_nonblocking(fd).map_err(|err| format!("{name}: cannot make it non-blocking: {err}"))?;
+        Ok(Port { port })
+    }
+
+    /// Whether the other side is gone (`POLLHUP`/`POLLERR`: a pty whose simulator exited, a
+    /// pulled USB adapter). Never reads: the bytes are `rig-io`'s.
+    pub fn hung_up(&self) -> bool {
+        let mut p = libc::pollfd {
+            fd: self.fd(),
+            events: 0,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd, zero timeout.
+        let n = unsafe { libc::poll(&mut p, 1, 0) };
+        n > 0 && p.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0
     }
 
     /// The descriptor, for poll(2).
@@ -103,6 +141,24 @@ impl Port {
             return Err(e);
         }
         Ok(())
+    }
+}
+
+/// The board's zero-duty command, `$F,0` (docs/PROTOCOL.md "PC → board"): what `rig up`
+/// writes on its own descriptor when `rig-io` is lost. `rig-io`'s tests check that its
+/// protocol encoder gives the same bytes.
+pub const ZERO_DUTY: &[u8] = b"$F,0\r\n";
+
+fn set_nonblocking(fd: RawFd) -> io::Result<()> {
+    // SAFETY: F_GETFL/F_SETFL on a descriptor the caller owns.
+    let ok = unsafe {
+        let flags = libc::fcntl(fd, libc::F_GETFL);
+        flags != -1 && libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) != -1
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
     }
 }
 
