@@ -14,12 +14,27 @@
 //!
 //! A real UART never blocks: when the pty's buffer is full (nobody reading the port), due bytes
 //! are dropped and counted, as they would be lost on a wire nobody listens to.
+//!
+//! Two faults of a real board can be acted out (`rig-simplant` does so on `rig/sim/control`):
+//!
+//! * [`BoardLoop::power_cycle`]: the board browns out and restarts while its USB adapter stays
+//!   up — [`Board::power_cycle`], the plant told duty 0, the board's clock and encoder counter
+//!   restarted ([`PlantHook::power_cycle`]), the stream period timer restarted. The pty stays.
+//! * [`BoardLoop::unplug`] / [`BoardLoop::replug`]: the USB cable is pulled — the pty is
+//!   closed and its symlink removed, while the board keeps running (ticks, physics, its duty);
+//!   bytes it sends meanwhile are lost (counted in [`LoopStats::tx_lost_bytes`]). Replugging
+//!   hands the loop a fresh [`Pty`] (the caller opens it at the same link).
+//!
+//! [`BoardLoop::set_wake_fd`] adds a descriptor to the loop's `ppoll`, so that a caller's
+//! request (a bus listener) ends [`BoardLoop::run_until`] at once instead of at the end of the
+//! slice.
 
 use std::io;
+use std::os::fd::RawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::board::{Board, RxOutcome, StreamSample};
-use crate::pty::{monotonic_ns, set_timer_slack_ns, Pacer, Pty, DEFAULT_MAX_BURST};
+use crate::pty::{monotonic_ns, set_timer_slack_ns, wait_any, Pacer, Pty, DEFAULT_MAX_BURST};
 
 /// Incoming staging capacity (bytes read from the pty, not yet arrived at the board).
 pub const RX_STAGE_CAPACITY: usize = 4096;
@@ -49,6 +64,16 @@ pub trait PlantHook {
     /// Called just before [`PlantHook::sample`] with the board's streaming and `X`-latched
     /// flags, for hooks that report them (the truth). Default: ignored.
     fn board_state(&mut self, _streaming: bool, _stopped: bool) {}
+
+    /// The board power-cycled at `t_ns` (the loop's clock): from now on its millisecond stamp
+    /// and its encoder count start again from 0, as a real board's RAM counters do after a
+    /// brown-out. The plant itself goes on (its duty change came through
+    /// [`PlantHook::actuation`] just before). Default: ignored.
+    fn power_cycle(&mut self, _t_ns: u64) {}
+
+    /// The board's port appeared (`true`) or disappeared (`false`, the USB cable pulled).
+    /// Default: ignored.
+    fn link_state(&mut self, _linked: bool) {}
 
     /// Lock-step only ([`crate::lockstep`]): the PC's answer to the last frame completed after
     /// `wait_ns` of wall-clock time, or the wait `timed_out`. For statistics only; never feeds
@@ -109,8 +134,12 @@ pub struct LoopStats {
     pub rx_bytes: u64,
     /// Bytes written to the PC.
     pub tx_bytes: u64,
-    /// Bytes that were due but could not be written (pty full: nobody reading).
+    /// Bytes that were due but could not be written (pty full: nobody reading; or unplugged).
     pub tx_lost_bytes: u64,
+    /// Times the board was power-cycled ([`BoardLoop::power_cycle`]).
+    pub power_cycles: u64,
+    /// Times the port was unplugged ([`BoardLoop::unplug`]).
+    pub unplugs: u64,
 }
 
 /// Bytes read from the pty that have not yet reached the board (linear buffer, compacted).
@@ -179,6 +208,12 @@ impl RxStage {
         }
     }
 
+    /// Forgets every staged byte (they were on a wire that went away).
+    pub(crate) fn clear(&mut self) {
+        self.start = 0;
+        self.end = 0;
+    }
+
     pub(crate) fn pop(&mut self) -> Option<u8> {
         if self.start == self.end {
             return None;
@@ -195,7 +230,10 @@ impl RxStage {
 
 /// The simulated board serving its pty.
 pub struct BoardLoop<H> {
-    pty: Pty,
+    /// `None` while unplugged.
+    pty: Option<Pty>,
+    /// Ends [`BoardLoop::run_until`] when readable.
+    wake_fd: Option<RawFd>,
     board: Board,
     pacer: Pacer,
     rx: RxStage,
@@ -214,7 +252,8 @@ impl<H: PlantHook> BoardLoop<H> {
             ..cfg
         };
         Self {
-            pty,
+            pty: Some(pty),
+            wake_fd: None,
             board: Board::new(),
             pacer: Pacer::new(cfg.baud, cfg.max_burst),
             rx: RxStage::new(),
@@ -245,9 +284,21 @@ impl<H: PlantHook> BoardLoop<H> {
         &mut self.hook
     }
 
-    /// The pty.
-    pub fn pty(&self) -> &Pty {
-        &self.pty
+    /// The pty (`None` while unplugged).
+    pub fn pty(&self) -> Option<&Pty> {
+        self.pty.as_ref()
+    }
+
+    /// Whether the port exists (not unplugged).
+    pub fn linked(&self) -> bool {
+        self.pty.is_some()
+    }
+
+    /// Adds `fd` to the loop's `ppoll`: when it becomes readable, [`BoardLoop::run_until`]
+    /// returns at once. The caller must then consume what made it readable (otherwise every
+    /// following call returns at once). `None` removes it.
+    pub fn set_wake_fd(&mut self, fd: Option<RawFd>) {
+        self.wake_fd = fd;
     }
 
     /// The wire's clock.
@@ -274,8 +325,10 @@ impl<H: PlantHook> BoardLoop<H> {
 
     /// Serves the pty until CLOCK_MONOTONIC reaches `until_ns` or `stop()` says so (checked
     /// after every wake-up, at least every 20 ms, and after a signal interrupted the wait), so
-    /// a process can do its housekeeping (heartbeats) between calls. Returns early only on an
-    /// unexpected pty error.
+    /// a process can do its housekeeping (heartbeats) between calls. Also returns as soon as
+    /// the wake descriptor ([`BoardLoop::set_wake_fd`]) is readable, and on an unexpected pty
+    /// error. While unplugged it keeps the board's time (ticks, outgoing bytes lost) with only
+    /// the wake descriptor to watch.
     pub fn run_until(&mut self, until_ns: u64, stop: impl Fn() -> bool) -> io::Result<()> {
         loop {
             let now = monotonic_ns();
@@ -284,8 +337,65 @@ impl<H: PlantHook> BoardLoop<H> {
             }
             let deadline = self.poll_once(now)?.min(until_ns);
             let want_read = self.rx.len() < RX_STAGE_CAPACITY;
-            self.pty.wait(want_read, false, deadline)?;
+            let ready = wait_any(self.pty.as_ref(), want_read, false, self.wake_fd, deadline)?;
+            if ready.woken {
+                return Ok(());
+            }
         }
+    }
+
+    /// Power-cycles the board at `now_ns` (CLOCK_MONOTONIC, not in the past): first everything
+    /// due until then is processed, then [`Board::power_cycle`] (duty 0, streaming off, `X`
+    /// released, queued output and any partial command lost), the plant told the new duty, the
+    /// hook told to restart the board's clock and encoder count ([`PlantHook::power_cycle`]),
+    /// and the stream period timer restarted (first period one period after power-up, as on a
+    /// board whose timer starts at reset). The pty, and bytes on the wire towards the board,
+    /// stay: the USB adapter did not lose power.
+    pub fn power_cycle(&mut self, now_ns: u64) -> io::Result<()> {
+        self.catch_up(now_ns)?;
+        let before = (self.board.duty(), self.board.direction());
+        self.board.power_cycle();
+        let after = (self.board.duty(), self.board.direction());
+        if after != before {
+            self.hook.actuation(now_ns, after.0, after.1);
+        }
+        self.hook.power_cycle(now_ns);
+        self.next_tick_ns = Some(now_ns + self.cfg.period_ns);
+        self.stats.power_cycles += 1;
+        Ok(())
+    }
+
+    /// Unplugs the port at `now_ns` (CLOCK_MONOTONIC, not in the past): everything due until
+    /// then is processed, then the pty is closed (the PC side's descriptor hangs up: EIO) and
+    /// its symlink removed. Bytes staged from the PC but not yet arrived are lost. The board
+    /// keeps running: [`BoardLoop::run_until`] goes on ticking, with its duty and direction,
+    /// and what it sends is lost. Does nothing if already unplugged.
+    pub fn unplug(&mut self, now_ns: u64) -> io::Result<()> {
+        if self.pty.is_none() {
+            return Ok(());
+        }
+        self.catch_up(now_ns)?;
+        self.pty = None; // Pty's drop removes the link, then closes master and slave
+        self.rx.clear();
+        self.hook.link_state(false);
+        self.stats.unplugs += 1;
+        Ok(())
+    }
+
+    /// Plugs the port back in: the loop serves `pty` (freshly opened by the caller, normally at
+    /// the same link) from now on. Replaces the current pty if there is one.
+    pub fn replug(&mut self, pty: Pty) {
+        self.pty = Some(pty);
+        self.hook.link_state(true);
+    }
+
+    /// Processes and writes what is due at `now`, without reading the pty.
+    fn catch_up(&mut self, now: u64) -> io::Result<()> {
+        if self.next_tick_ns.is_none() {
+            self.next_tick_ns = Some(now + self.cfg.period_ns);
+        }
+        self.process_due(now);
+        self.write_due(now)
     }
 
     /// Schedules the first stream period at `t_ns` (CLOCK_MONOTONIC) instead of one period
@@ -302,8 +412,10 @@ impl<H: PlantHook> BoardLoop<H> {
         if self.next_tick_ns.is_none() {
             self.next_tick_ns = Some(now_ns + self.cfg.period_ns);
         }
-        self.rx
-            .read_from(&self.pty, &mut self.pacer, now_ns, &mut self.stats.rx_bytes)?;
+        if let Some(pty) = &self.pty {
+            self.rx
+                .read_from(pty, &mut self.pacer, now_ns, &mut self.stats.rx_bytes)?;
+        }
         self.process_due(now_ns);
         self.write_due(now_ns)?;
         Ok(self.next_deadline(now_ns))
@@ -369,7 +481,10 @@ impl<H: PlantHook> BoardLoop<H> {
             if k == 0 {
                 return Ok(());
             }
-            let written = write_some(&self.pty, &front[..k])?;
+            let written = match &self.pty {
+                Some(pty) => write_some(pty, &front[..k])?,
+                None => 0, // unplugged: the UART sends into a cable that is not there
+            };
             // The UART sent all k bytes; what the pty did not take is lost.
             self.stats.tx_bytes += written as u64;
             self.stats.tx_lost_bytes += (k - written.min(k)) as u64;

@@ -17,6 +17,13 @@ use rig_model::RigFile;
     name = "rig-simplant",
     version,
     about = "Simulated rig: plant physics, sensors and the board protocol on a pseudo-terminal",
+    after_help = "Board faults, on request on rig/sim/control (rig_simplant::control::request), \
+real time only\n(lock-step refuses them):\n  \
+power cycle  the board restarts: duty 0, streaming off, X released, its ms clock and encoder\n               \
+count from 0; the pty stays, the plant goes on\n  \
+unplug MS    10..=10000 ms: the pty closes and --link vanishes, then a new pty appears at\n               \
+--link; meanwhile the board keeps its duty, its output is lost, rig/truth\n               \
+says linked = 0",
     args_conflicts_with_subcommands = true
 )]
 pub struct Args {
@@ -63,7 +70,8 @@ pub struct ScenarioArgs {
 /// Flags of the board server (the default mode).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct BoardArgs {
-    /// Stable symlink to the pty's slave (default `/tmp/rig/<instance>/board`).
+    /// Stable symlink to the pty's slave (default `/tmp/rig/<instance>/board`). An unplug
+    /// request removes it and points it at a new pty afterwards.
     #[arg(long, value_name = "PATH")]
     pub link: Option<PathBuf>,
     /// Lock-step: simulated time advances a period only once the PC answered the last frame.

@@ -6,7 +6,11 @@
 //! time, a virtual clock in lock-step); the hook subtracts its origin and turns the integer
 //! nanoseconds into simulated seconds by one exact division, so the physics sees the same
 //! `f64` times whenever the integer times are the same. The board's millisecond stamp is the
-//! integer simulated time in ms (wrapping at 2³²).
+//! integer simulated time in ms since the board's last power-up (wrapping at 2³²), and its
+//! encoder count (`phi_raw`) counts edges since that power-up: both start at 0 when the process
+//! starts, and again after [`PlantHook::power_cycle`] (a real board keeps them in RAM), while
+//! the plant's simulated time, its true angles and the truth's `t_sim_s` go on unchanged.
+//! [`Truth::linked`] follows [`PlantHook::link_state`].
 //!
 //! Every stream period the hook advances the plant to the period's time, samples the sensors
 //! from the true state, and hands the frame's truth ([`Truth`], plus the raw counts) to a
@@ -21,7 +25,7 @@ use crate::board::StreamSample;
 use crate::board_loop::PlantHook;
 use crate::physics::SimPlant;
 use crate::pty::monotonic_ns;
-use crate::sensors::Sensors;
+use crate::sensors::{encoder_edges, Sensors};
 
 /// Where the hook sends each frame's truth.
 pub trait TruthSink {
@@ -139,6 +143,11 @@ pub struct SimHook<S> {
     measure_lateness: bool,
     streaming: bool,
     stopped: bool,
+    linked: bool,
+    /// Simulated ns at the board's last power-up: its millisecond clock counts from here.
+    board_epoch_ns: u64,
+    /// Encoder edges of the true angle at the board's last power-up.
+    phi_raw_offset: i32,
     frames: u64,
     truth: Truth,
     raw: StreamSample,
@@ -163,6 +172,9 @@ impl<S: TruthSink> SimHook<S> {
             measure_lateness,
             streaming: false,
             stopped: false,
+            linked: true,
+            board_epoch_ns: 0,
+            phi_raw_offset: 0,
             frames: 0,
             truth: Truth::default(),
             raw: StreamSample::default(),
@@ -233,11 +245,12 @@ impl<S: TruthSink> PlantHook for SimHook<S> {
         let raw = self.sensors.sample(&state, tau);
         let cmd = self.plant.command();
         // `as u32` keeps the low 32 bits: the board's millisecond counter wraps.
-        let t_ms = (sim_ns / 1_000_000) as u32;
+        let t_ms = (sim_ns.saturating_sub(self.board_epoch_ns) / 1_000_000) as u32;
         self.raw = StreamSample {
             t_ms,
             theta_raw: raw.theta_raw,
-            phi_raw: raw.phi_raw,
+            // An edge counter since power-up (a real board's i32 wraps).
+            phi_raw: raw.phi_raw.wrapping_sub(self.phi_raw_offset),
             tau_raw: raw.tau_raw,
         };
         self.truth = Truth {
@@ -246,7 +259,7 @@ impl<S: TruthSink> PlantHook for SimHook<S> {
             duty: cmd.duty_percent,
             direction: u8::from(cmd.positive),
             stopped: u8::from(self.stopped),
-            linked: 1,
+            linked: u8::from(self.linked),
             theta: state.q[0],
             phi: state.q[1],
             theta_dot: state.qd[0],
@@ -274,5 +287,62 @@ impl<S: TruthSink> PlantHook for SimHook<S> {
 
     fn answered(&mut self, wait_ns: u64, timed_out: bool) {
         self.sink.answered(wait_ns, timed_out);
+    }
+
+    fn power_cycle(&mut self, t_ns: u64) {
+        let sim_ns = self.sim_ns(t_ns);
+        self.plant.step_to(ns_to_s(sim_ns));
+        self.board_epoch_ns = sim_ns;
+        let cal = &self.sensors.config().active_encoder;
+        self.phi_raw_offset = encoder_edges(cal, self.plant.state().q[1]);
+    }
+
+    fn link_state(&mut self, linked: bool) {
+        self.linked = linked;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rig_model::RigFile;
+
+    #[test]
+    fn power_cycle_restarts_the_board_clock_and_encoder_count_only() {
+        let mut rig = RigFile::default_gymnast();
+        rig.simulation.initial_q_rad = [0.3, 0.5];
+        rig.simulation.hold_until_command = false;
+        let origin = 1_000;
+        let plant = SimPlant::new(&rig);
+        let sensors = Sensors::from_rig(&rig);
+        let mut h = SimHook::new(plant, sensors, origin, false, ());
+        let enc = rig.sensors.active_encoder;
+
+        let before = h.sample(origin + 2_000_000_000);
+        assert_eq!(before.t_ms, 2000);
+        assert_eq!(before.phi_raw, encoder_edges(&enc, h.last_truth().phi));
+        assert_eq!(h.last_truth().linked, 1);
+
+        h.power_cycle(origin + 2_000_500_000);
+        let phi_at_cycle = h.plant().state().q[1];
+        let after = h.sample(origin + 2_004_500_000);
+        let truth = *h.last_truth();
+        // The board's clock and count restarted; the plant's time and angles did not.
+        assert_eq!(after.t_ms, 4);
+        assert_eq!(truth.t_board_ms, 4);
+        assert_eq!(truth.t_sim_s, 2.0045);
+        assert_eq!(
+            after.phi_raw,
+            encoder_edges(&enc, truth.phi) - encoder_edges(&enc, phi_at_cycle)
+        );
+        assert!(after.phi_raw.abs() < before.phi_raw.abs().max(1));
+        assert_eq!(truth.phi, h.plant().state().q[1]);
+
+        h.link_state(false);
+        h.sample(origin + 2_008_500_000);
+        assert_eq!(h.last_truth().linked, 0);
+        h.link_state(true);
+        h.sample(origin + 2_012_500_000);
+        assert_eq!(h.last_truth().linked, 1);
     }
 }

@@ -11,7 +11,8 @@
 //!   raw counts; [`hook`] joins them into the loops' [`board_loop::PlantHook`] and produces
 //!   the truth ([`rig_bus::msg::Truth`]).
 //! * [`process`], [`cli`] — the `rig-simplant` process; [`check`] the in-process sanity check
-//!   against an LQR; [`bench`] the lock-step benchmark; [`client`] a minimal PC side.
+//!   against an LQR; [`bench`] the lock-step benchmark; [`client`] a minimal PC side;
+//!   [`control`] asks a running simulator to act out a board fault (power cycle, unplug).
 
 pub mod bench;
 pub mod board;
@@ -19,6 +20,7 @@ pub mod board_loop;
 pub mod check;
 pub mod cli;
 pub mod client;
+pub mod control;
 pub mod hook;
 pub mod lockstep;
 pub mod physics;

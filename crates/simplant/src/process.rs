@@ -7,23 +7,46 @@
 //! (`run_until`), and between slices the process sends its heartbeat and latency snapshots and
 //! checks for SIGTERM/SIGINT (which also interrupt the loop's `ppoll`). On exit the pty and its
 //! symlink are removed and the truth CSV is flushed.
+//!
+//! ## Board faults on request (`rig/sim/control`, [`crate::control`])
+//!
+//! In real time the simulated board acts out two faults of a real one, once per request id:
+//!
+//! * **Power cycle** ([`sim_action::POWER_CYCLE`]): the board browns out and restarts while its
+//!   USB adapter stays up. Duty 0, streaming off (the PC must send `$B,1` again), an `X` latch
+//!   released, queued output and any partial command lost; the board's millisecond clock (the
+//!   stream's `$<t>`) and its encoder count (`phi_raw`) start again from 0, while the plant's
+//!   simulated time and physics go on (`Truth::t_sim_s` does not jump; `Truth::t_board_ms`
+//!   restarts). The pty stays open.
+//! * **Unplug** ([`sim_action::UNPLUG`], `duration_ms` clamped to 10..=10000): the USB cable is
+//!   pulled. The pty is closed (the PC side's descriptor hangs up: `EIO`) and the link removed;
+//!   after `duration_ms` a new pty is opened and the same link points at it. Meanwhile the board
+//!   keeps running with its duty and direction, the plant keeps simulating, `rig/truth` keeps
+//!   coming with `linked = 0`, and the bytes the board sends are lost.
+//!
+//! Each fault prints one line on stderr (an unplug one at each end). The control subscriber's
+//! listener descriptor is in the board loop's `ppoll` ([`BoardLoop::set_wake_fd`]), so a
+//! request ends the current slice at once and is acted on within a few ms. Lock-step mode
+//! refuses requests with a line on stderr (a fault at a wall-clock moment would break the run's
+//! repeatability); it notices them at its next slice.
 
 use std::fs::File;
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use rig_bus::heartbeat::HeartbeatSender;
 use rig_bus::latency::{LatencyRecorder, LatencyReporter};
-use rig_bus::msg::{arm_state, ProcessKind, SafetyEvent, Truth};
+use rig_bus::msg::{arm_state, sim_action, ProcessKind, SafetyEvent, SimControl, Truth};
 use rig_bus::process::{start, CommonArgs};
 use rig_bus::rt::RealtimeRequest;
-use rig_bus::Pub;
+use rig_bus::{Pub, Sub, Topic};
 use rig_model::config::ProcessName;
 use rig_model::RigFile;
 
 use crate::board::StreamSample;
 use crate::board_loop::{BoardLoop, BoardLoopConfig};
 use crate::cli::{Args, BoardArgs, Cmd};
+use crate::control::{action_name, clamp_unplug_ms, RecentIds};
 use crate::hook::{CsvTruth, SimHook, TruthSink};
 use crate::lockstep::{LockStepConfig, LockStepLoop};
 use crate::physics::SimPlant;
@@ -221,13 +244,15 @@ impl Served {
                 let s = l.stats();
                 format!(
                     "real time: {} periods, {} overruns, max tick late {:.3} ms, {} bytes in, \
-                     {} out, {} lost",
+                     {} out, {} lost, {} power cycles, {} unplugs",
                     s.periods,
                     s.overruns,
                     s.max_tick_late_ns as f64 / 1e6,
                     s.rx_bytes,
                     s.tx_bytes,
-                    s.tx_lost_bytes
+                    s.tx_lost_bytes,
+                    s.power_cycles,
+                    s.unplugs
                 )
             }
             Served::LockStep(l) => {
@@ -248,6 +273,132 @@ impl Served {
     }
 }
 
+/// The board's port while unplugged.
+#[derive(Debug, Clone, Copy)]
+struct Unplugged {
+    /// CLOCK_MONOTONIC when the port went away, ns.
+    since_ns: u64,
+    /// When it comes back, ns.
+    until_ns: u64,
+}
+
+/// Requests on `rig/sim/control` and the faults they start.
+struct Faults {
+    sub: Sub<SimControl>,
+    seen: RecentIds,
+    baud: u32,
+    link: PathBuf,
+    unplugged: Option<Unplugged>,
+}
+
+impl Faults {
+    /// When the port must come back, if it is away.
+    fn replug_at(&self) -> Option<u64> {
+        self.unplugged.map(|u| u.until_ns)
+    }
+
+    /// Takes the pending requests and acts on each new one; plugs the port back in when due.
+    /// Called after every slice: cheap (a non-blocking read of the listener and the queue).
+    fn serve(&mut self, served: &mut Served) -> Result<(), String> {
+        // Consume the notification first, then the samples: a request published after the
+        // drain notifies again, so it wakes the next slice instead of waiting in the queue.
+        self.sub.clear_events();
+        let mut pending = [SimControl::default(); SimControl::MAX_BUFFER];
+        let mut n = 0;
+        self.sub.drain(|req| {
+            if n < pending.len() {
+                pending[n] = *req;
+                n += 1;
+            }
+        });
+        for req in &pending[..n] {
+            if self.seen.first_time(req.id) {
+                self.act(served, req)?;
+            }
+        }
+        self.replug_if_due(served)
+    }
+
+    fn act(&mut self, served: &mut Served, req: &SimControl) -> Result<(), String> {
+        let name = action_name(req.action);
+        let id = req.id;
+        let Served::RealTime(lp) = served else {
+            eprintln!(
+                "rig-simplant: {name} (request {id}) refused: lock-step mode does not act out \
+                 board faults (they would break the run's repeatability)"
+            );
+            return Ok(());
+        };
+        let now = monotonic_ns();
+        let after_ms = now.saturating_sub(req.t_ns) as f64 / 1e6;
+        let pty_err = |err: std::io::Error| format!("pseudo-terminal: {err}");
+        match req.action {
+            sim_action::POWER_CYCLE => {
+                lp.power_cycle(now).map_err(pty_err)?;
+                eprintln!(
+                    "rig-simplant: power cycle (request {id}, {after_ms:.1} ms after it was \
+                     sent): board restarted: duty 0, not streaming, X released, clock and \
+                     encoder count from 0"
+                );
+            }
+            sim_action::UNPLUG => {
+                let ms = clamp_unplug_ms(req.duration_ms);
+                let until_ns = now + u64::from(ms) * 1_000_000;
+                match &mut self.unplugged {
+                    Some(u) => {
+                        u.until_ns = until_ns;
+                        eprintln!(
+                            "rig-simplant: unplug (request {id}) while unplugged: {} back in \
+                             {ms} ms",
+                            self.link.display()
+                        );
+                    }
+                    None => {
+                        lp.unplug(now).map_err(pty_err)?;
+                        self.unplugged = Some(Unplugged {
+                            since_ns: now,
+                            until_ns,
+                        });
+                        eprintln!(
+                            "rig-simplant: unplugged (request {id}, {after_ms:.1} ms after it \
+                             was sent) for {ms} ms: pty closed, {} removed; the board keeps \
+                             running",
+                            self.link.display()
+                        );
+                    }
+                }
+            }
+            other => eprintln!("rig-simplant: unknown sim action {other} (request {id}) ignored"),
+        }
+        Ok(())
+    }
+
+    fn replug_if_due(&mut self, served: &mut Served) -> Result<(), String> {
+        let (Some(u), Served::RealTime(lp)) = (self.unplugged, served) else {
+            return Ok(());
+        };
+        let now = monotonic_ns();
+        if now < u.until_ns {
+            return Ok(());
+        }
+        let pty = Pty::open(self.baud, Some(&self.link)).map_err(|err| {
+            format!(
+                "pseudo-terminal at {} after an unplug: {err}",
+                self.link.display()
+            )
+        })?;
+        eprintln!(
+            "rig-simplant: plugged back in after {:.0} ms: board on {} (link {})",
+            now.saturating_sub(u.since_ns) as f64 / 1e6,
+            pty.slave_path().display(),
+            self.link.display()
+        );
+        lp.replug(pty);
+        self.unplugged = None;
+        Ok(())
+    }
+}
+
 fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
     let mut rig = RigFile::load(common.rig.as_deref())?;
     a.scenario.apply(&mut rig);
@@ -263,6 +414,18 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
         .link
         .clone()
         .unwrap_or_else(|| started.instance.board_link());
+    // Subscribed before the first line is printed: whoever waits for that line (tests, `rig
+    // up`) may send requests at once.
+    let mut faults = Faults {
+        sub: started
+            .bus
+            .subscriber::<SimControl>(SimControl::MAX_BUFFER)
+            .map_err(e)?,
+        seen: RecentIds::new(),
+        baud: rig.link.baud,
+        link: link.clone(),
+        unplugged: None,
+    };
     let pty = Pty::open(rig.link.baud, Some(&link))
         .map_err(|err| format!("pseudo-terminal at {}: {err}", link.display()))?;
     println!(
@@ -318,6 +481,12 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
         };
         let mut lp = BoardLoop::new(pty, cfg, hook);
         lp.set_first_tick(origin + period_ns);
+        // How a request wakes the loop: the control listener's descriptor is in the same
+        // `ppoll` as the pty's, so a request ends the slice at once (µs after the publisher's
+        // notification) and costs nothing until one comes. Shortening the slice instead would
+        // still leave up to a slice of delay, and would run the housekeeping pass (and its
+        // syscalls) every few ms for requests that come a few times per run.
+        lp.set_wake_fd(Some(faults.sub.fd()));
         Served::RealTime(lp)
     };
 
@@ -337,9 +506,18 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
             .due_in_ns(now)
             .min(reporter.due_in_ns(now))
             .min(if gated { GATE_POLL_NS } else { SLICE_NS })
+            .min(
+                faults
+                    .replug_at()
+                    .map_or(u64::MAX, |t| t.saturating_sub(now)),
+            )
             .clamp(1_000_000, SLICE_NS);
         if let Err(err) = served.run_until(now + slice, stop) {
             result = Err(format!("pseudo-terminal: {err}"));
+            break;
+        }
+        if let Err(err) = faults.serve(&mut served) {
+            result = Err(err);
             break;
         }
         let now = monotonic_ns();

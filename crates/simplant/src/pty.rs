@@ -251,13 +251,15 @@ pub fn set_timer_slack_ns(ns: u64) -> bool {
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, ns as libc::c_ulong, 0, 0, 0) == 0 }
 }
 
-/// What [`Pty::wait`] found.
+/// What [`Pty::wait`] or [`wait_any`] found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Ready {
     /// The master has bytes to read.
     pub readable: bool,
     /// The master can take bytes.
     pub writable: bool,
+    /// The extra descriptor of [`wait_any`] is readable.
+    pub woken: bool,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -475,27 +477,52 @@ impl Pty {
     /// `want_write`), or CLOCK_MONOTONIC reaches `deadline_ns`. A signal ends the wait early
     /// with nothing ready.
     pub fn wait(&self, want_read: bool, want_write: bool, deadline_ns: u64) -> io::Result<Ready> {
-        let mut pfd = libc::pollfd {
-            fd: self.master_fd(),
+        wait_any(Some(self), want_read, want_write, None, deadline_ns)
+    }
+}
+
+/// Waits with one `ppoll` until the master of `pty` (if there is one: none while the simulated
+/// cable is unplugged) is readable (if `want_read`) or writable (if `want_write`), `wake_fd`
+/// (if given: e.g. a bus listener's descriptor) is readable, or CLOCK_MONOTONIC reaches
+/// `deadline_ns`. A signal ends the wait early with nothing ready. Never spins: with neither
+/// descriptor it simply sleeps until the deadline.
+pub fn wait_any(
+    pty: Option<&Pty>,
+    want_read: bool,
+    want_write: bool,
+    wake_fd: Option<RawFd>,
+    deadline_ns: u64,
+) -> io::Result<Ready> {
+    // poll(2) ignores entries with a negative descriptor.
+    let mut pfds = [
+        libc::pollfd {
+            fd: pty.map_or(-1, Pty::master_fd),
             events: if want_read { libc::POLLIN } else { 0 }
                 | if want_write { libc::POLLOUT } else { 0 },
             revents: 0,
-        };
-        let timeout = timespec_from_ns(deadline_ns.saturating_sub(monotonic_ns()));
-        // SAFETY: one valid pollfd, a valid timeout, no signal mask change.
-        let rc = unsafe { libc::ppoll(&mut pfd, 1, &timeout, std::ptr::null()) };
-        if rc < 0 {
-            let e = io::Error::last_os_error();
-            if e.kind() == io::ErrorKind::Interrupted {
-                return Ok(Ready::default());
-            }
-            return Err(e);
+        },
+        libc::pollfd {
+            fd: wake_fd.unwrap_or(-1),
+            events: libc::POLLIN,
+            revents: 0,
+        },
+    ];
+    let timeout = timespec_from_ns(deadline_ns.saturating_sub(monotonic_ns()));
+    // SAFETY: two valid pollfds, a valid timeout, no signal mask change.
+    let rc = unsafe { libc::ppoll(pfds.as_mut_ptr(), 2, &timeout, std::ptr::null()) };
+    if rc < 0 {
+        let e = io::Error::last_os_error();
+        if e.kind() == io::ErrorKind::Interrupted {
+            return Ok(Ready::default());
         }
-        Ok(Ready {
-            readable: pfd.revents & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) != 0,
-            writable: pfd.revents & libc::POLLOUT != 0,
-        })
+        return Err(e);
     }
+    let hit = |p: &libc::pollfd| p.revents & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) != 0;
+    Ok(Ready {
+        readable: pfds[0].fd >= 0 && hit(&pfds[0]),
+        writable: pfds[0].fd >= 0 && pfds[0].revents & libc::POLLOUT != 0,
+        woken: pfds[1].fd >= 0 && hit(&pfds[1]),
+    })
 }
 
 impl Drop for Pty {

@@ -1,0 +1,170 @@
+//! Faults the simulated board acts out on request: `rig/sim/control` ([`SimControl`]).
+//!
+//! A tool (a test, `rig chaos`, an operator's command) calls [`request`]; `rig-simplant` in real
+//! time acts on each request id once, within a few ms ([`crate::process`] says how):
+//!
+//! * [`sim_action::POWER_CYCLE`]: the board browns out and restarts while its USB adapter stays
+//!   up: duty 0, streaming off, `X` released, its queues lost, its millisecond clock and its
+//!   encoder count back to 0. The pty stays; the plant keeps moving.
+//! * [`sim_action::UNPLUG`] for `duration_ms` (clamped to [`UNPLUG_MIN_MS`]..=[`UNPLUG_MAX_MS`]):
+//!   the port disappears (pty closed, the link removed) and comes back at the same link
+//!   afterwards. The board keeps running with its duty; what it sends meanwhile is lost;
+//!   `rig/truth` says `linked = 0`.
+//!
+//! Lock-step mode does not act them out (a line on stderr says so): a fault at a wall-clock
+//! moment would break the run's repeatability.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use rig_bus::msg::{sim_action, SimControl};
+use rig_bus::{now_ns, Bus};
+
+/// How long [`request`] keeps its publisher after the first send, ms.
+pub const REQUEST_LINGER_MS: u64 = 200;
+/// How often [`request`] sends the request again meanwhile, ms.
+pub const REQUEST_RESEND_MS: u64 = 50;
+
+/// Shortest unplug, ms.
+pub const UNPLUG_MIN_MS: u32 = 10;
+/// Longest unplug, ms.
+pub const UNPLUG_MAX_MS: u32 = 10_000;
+
+/// An unplug duration as the simulator applies it.
+pub fn clamp_unplug_ms(duration_ms: u32) -> u32 {
+    duration_ms.clamp(UNPLUG_MIN_MS, UNPLUG_MAX_MS)
+}
+
+/// Name of a [`sim_action`] code, for messages.
+pub fn action_name(action: u8) -> &'static str {
+    match action {
+        sim_action::POWER_CYCLE => "power cycle",
+        sim_action::UNPLUG => "unplug",
+        _ => "unknown action",
+    }
+}
+
+/// Asks the simulated board of `bus`'s instance to act out `action` ([`sim_action`];
+/// `duration_ms` is for [`sim_action::UNPLUG`] and ignored otherwise). Returns the request's id.
+///
+/// Nothing answers. The call returns after [`REQUEST_LINGER_MS`]: its publisher must outlive
+/// the simulator's receipt (see the body), so it stays that long, sending the same request
+/// again every [`REQUEST_RESEND_MS`]; the simulator acts on the first copy, within a few ms
+/// of the call, and ignores the others (it acts once per id). A request sent while no
+/// `rig-simplant` is subscribed is lost (the service keeps no history), and one sent to a
+/// lock-step simulator is refused there. Ids are unique (this process's pid mixed into a
+/// strictly increasing CLOCK_MONOTONIC stamp).
+pub fn request(bus: &Bus, action: u8, duration_ms: u32) -> Result<u64, String> {
+    if !matches!(action, sim_action::POWER_CYCLE | sim_action::UNPLUG) {
+        return Err(format!("unknown sim action {action}"));
+    }
+    let publisher = bus.publisher::<SimControl>().map_err(|e| e.to_string())?;
+    let t_ns = now_ns();
+    let req = SimControl {
+        t_ns,
+        id: next_id(t_ns),
+        duration_ms,
+        action,
+        _pad: [0; 3],
+    };
+    // iceoryx2 loses a sample whose publisher is gone before the subscriber has connected to
+    // it (the subscriber maps a new publisher's connection when it next receives). So the
+    // publisher stays a while, sending the same request again now and then (the simulator acts
+    // once per id): long enough for a simulator stalled by a loaded host.
+    let end = t_ns + REQUEST_LINGER_MS * 1_000_000;
+    loop {
+        publisher.send(&req).map_err(|e| e.to_string())?;
+        let now = now_ns();
+        if now >= end {
+            return Ok(req.id);
+        }
+        std::thread::sleep(std::time::Duration::from_nanos(
+            (end - now).min(REQUEST_RESEND_MS * 1_000_000),
+        ));
+    }
+}
+
+/// A fresh request id: unique in this process (strictly increasing stamps), and across
+/// processes unless two of them send within the same nanosecond with colliding pid bits.
+fn next_id(t_ns: u64) -> u64 {
+    static LAST: AtomicU64 = AtomicU64::new(0);
+    let mut prev = LAST.load(Ordering::Relaxed);
+    let stamp = loop {
+        let stamp = t_ns.max(prev + 1);
+        match LAST.compare_exchange_weak(prev, stamp, Ordering::Relaxed, Ordering::Relaxed) {
+            Ok(_) => break stamp,
+            Err(now) => prev = now,
+        }
+    };
+    (stamp ^ (u64::from(std::process::id()) << 40)).max(1)
+}
+
+/// How many request ids [`RecentIds`] remembers.
+pub const RECENT_IDS: usize = 32;
+
+/// The last [`RECENT_IDS`] request ids acted on, so each is acted on once. Fixed size, no
+/// allocation.
+#[derive(Debug, Clone)]
+pub struct RecentIds {
+    ids: [u64; RECENT_IDS],
+    next: usize,
+    len: usize,
+}
+
+impl Default for RecentIds {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl RecentIds {
+    /// Nothing seen yet.
+    pub fn new() -> Self {
+        Self {
+            ids: [0; RECENT_IDS],
+            next: 0,
+            len: 0,
+        }
+    }
+
+    /// Whether `id` is new (and remembers it); `false` for a repeat.
+    pub fn first_time(&mut self, id: u64) -> bool {
+        if self.ids[..self.len].contains(&id) {
+            return false;
+        }
+        self.ids[self.next] = id;
+        self.next = (self.next + 1) % RECENT_IDS;
+        self.len = (self.len + 1).min(RECENT_IDS);
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_are_unique_and_repeats_are_recognised() {
+        let a = next_id(5);
+        let b = next_id(5);
+        let c = next_id(3);
+        assert!(a != b && b != c && a != c);
+        let mut seen = RecentIds::new();
+        assert!(seen.first_time(a));
+        assert!(!seen.first_time(a));
+        assert!(seen.first_time(b));
+        for i in 0..RECENT_IDS as u64 {
+            assert!(seen.first_time(1000 + i));
+        }
+        // `a` has been forgotten after RECENT_IDS newer ones.
+        assert!(seen.first_time(a));
+        assert!(!seen.first_time(1000 + RECENT_IDS as u64 - 1));
+    }
+
+    #[test]
+    fn unplug_is_clamped() {
+        assert_eq!(clamp_unplug_ms(0), UNPLUG_MIN_MS);
+        assert_eq!(clamp_unplug_ms(300), 300);
+        assert_eq!(clamp_unplug_ms(u32::MAX), UNPLUG_MAX_MS);
+        assert_eq!(action_name(sim_action::UNPLUG), "unplug");
+    }
+}
