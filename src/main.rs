@@ -70,8 +70,15 @@ enum Cmd {
     Arm,
     /// Ask the supervisor to disarm (torque 0).
     Disarm,
-    /// Emergency stop: `X` to the board, latched until it is power-cycled.
-    Estop,
+    /// Emergency stop: `X` to the board, latched until it is power-cycled; recorded in the
+    /// instance, so every process that restarts stays stopped. Exit 1 if the board was not
+    /// reached (rig-io sends X as soon as the link is back).
+    Estop {
+        /// End the e-stop, after the board was power-cycled: supervisor disarmed, rig-io
+        /// streaming again. Arming still needs `rig arm`.
+        #[arg(long)]
+        clear: bool,
+    },
     /// Remove resources left by killed processes; --force wipes the instance (stack stopped).
     Clean {
         /// Also remove the instance's iceoryx2 state and shared memory (nothing may run in it).
@@ -242,11 +249,30 @@ fn run() -> Result<ExitCode, String> {
             rig::top::run(&instance)?;
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Arm | Cmd::Disarm | Cmd::Estop => {
+        Cmd::Estop { clear } => {
+            let bus = Bus::open(&instance, "rig-operator").map_err(|e| e.to_string())?;
+            let (lines, ok) = if clear {
+                match rig::operator::estop_clear(&bus, Duration::from_secs(2)) {
+                    Ok(lines) => (lines, true),
+                    Err(lines) => (lines, false),
+                }
+            } else {
+                let o = rig::operator::estop(&bus, Duration::from_secs(1));
+                (o.lines, o.board_reached)
+            };
+            for l in lines {
+                println!("{l}");
+            }
+            Ok(if ok {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
+        }
+        Cmd::Arm | Cmd::Disarm => {
             let code = match cli.cmd {
                 Cmd::Arm => operator::ARM,
-                Cmd::Disarm => operator::DISARM,
-                _ => operator::ESTOP,
+                _ => operator::DISARM,
             };
             let bus = Bus::open(&instance, "rig-operator").map_err(|e| e.to_string())?;
             let answer = rig::operator::request(&bus, code, Duration::from_secs(2))?;
