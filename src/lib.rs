@@ -9,6 +9,7 @@ pub mod logtools;
 pub mod operator;
 pub mod probe;
 pub mod scenario;
+pub mod sim;
 pub mod stack;
 pub mod status;
 pub mod top;

@@ -148,6 +148,11 @@ enum Cmd {
         #[arg(long)]
         to: String,
     },
+    /// Faults of the simulated board: power-cycle, unplug (simulator only).
+    Sim {
+        #[command(subcommand)]
+        cmd: rig::sim::SimCmd,
+    },
     /// Inspect, repair or export MCAP logs.
     Log {
         #[command(subcommand)]
@@ -398,6 +403,11 @@ fn run() -> Result<ExitCode, String> {
         }
         Cmd::BenchHop { from, to } => {
             rig::bench::relay(&instance, &from, &to)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Sim { cmd } => {
+            let bus = Bus::open(&instance, "rig-sim").map_err(|e| e.to_string())?;
+            println!("{}", rig::sim::run(&bus, &cmd)?);
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Log { cmd } => {

@@ -19,6 +19,7 @@ pub mod poll;
 pub mod process;
 pub mod rt;
 pub mod shutdown;
+pub mod sim_control;
 pub mod stall;
 pub mod topic;
 
