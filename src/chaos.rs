@@ -1,20 +1,143 @@
-//! `rig chaos`: SIGKILLs processes of a running stack at random moments, lets the launcher
-//! restart them, and measures from the simulated board's point of view (`rig/truth`) how long
-//! torque stayed on after each kill, how long until the stack was back (process alive again,
-//! re-armed, actuations flowing), and whether any limit was broken.
+//! `rig chaos`: faults of a running stack at random moments — processes killed or stopped, the
+//! simulated board power-cycled or unplugged — and, for each, from the simulated board's point
+//! of view (`rig/truth`), how long torque stayed on, how long until the stack was back
+//! (re-armed, actuations flowing), whether it re-armed without an operator request, and
+//! whether any limit was broken (docs/FAULTS.md "rig chaos").
+//!
+//! The fault kinds:
+//! - `kill`: SIGKILL of a process; `rig up` restarts it.
+//! - `stop`: SIGSTOP for a random 0.05–3 s, then SIGCONT (if `rig up` has not killed it as
+//!   hung meanwhile).
+//! - `reset`: the simulated board power-cycles (`rig/sim/control`).
+//! - `unplug`: the simulated board's pty disappears for a random 0.1–2 s.
+//!
+//! Bounds on the time the board keeps non-zero duty after a fault, in stream periods: 3 after
+//! a kill of rig-io, the estimator, the controller or the supervisor; the heartbeat timeout
+//! plus 2 after a stop of any of them; 3 after a power cycle (the board itself drops the
+//! duty). None for the logger (not on the control path), the simulator (the board itself) and
+//! an unplug (nothing reaches a board whose cable is out; it keeps its duty until the link is
+//! back, as a real board would).
 
 use crate::stack::StackRun;
-use rig_bus::msg::{arm_state, operator, Actuation, Heartbeat, ProcessKind, SafetyEvent, Truth};
+use rig_bus::msg::{
+    arm_state, operator, reason, sim_action, Actuation, Heartbeat, Lifecycle, ProcessKind,
+    SafetyEvent, Truth,
+};
 use rig_bus::{now_ns, Bus, Sub};
 use rig_model::RigFile;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
+use std::path::PathBuf;
 use std::time::Duration;
+
+/// A kind of fault.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, clap::ValueEnum)]
+pub enum FaultKind {
+    /// SIGKILL.
+    Kill,
+    /// SIGSTOP for 0.05–3 s, then SIGCONT.
+    Stop,
+    /// The simulated board power-cycles.
+    Reset,
+    /// The simulated board's port disappears for 0.1–2 s.
+    Unplug,
+}
+
+impl FaultKind {
+    pub const ALL: [FaultKind; 4] = [
+        FaultKind::Kill,
+        FaultKind::Stop,
+        FaultKind::Reset,
+        FaultKind::Unplug,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultKind::Kill => "kill",
+            FaultKind::Stop => "stop",
+            FaultKind::Reset => "reset",
+            FaultKind::Unplug => "unplug",
+        }
+    }
+}
+
+/// `rig chaos` on the command line.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ChaosArgs {
+    /// How long to keep making faults, s.
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Kinds of fault (default: all).
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',')]
+    pub faults: Vec<FaultKind>,
+    /// Processes to kill or stop (default: every process of the stack, the simulator
+    /// included).
+    #[arg(long, num_args = 1.., value_delimiter = ',')]
+    pub processes: Vec<String>,
+    /// Seed of the fault schedule.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Rig file (default: the compiled-in gymnast).
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+    /// Let the supervisor re-arm by itself after a restart (rig file's auto_rearm) instead of
+    /// `rig arm`; it must still never re-arm after a stall or a board reset.
+    #[arg(long)]
+    pub auto_rearm: bool,
+    #[arg(long, short)]
+    pub verbose: bool,
+}
+
+impl ChaosArgs {
+    /// Runs it; the report is printed, and Ok(false) when a fault was not handled.
+    pub fn run(&self) -> Result<bool, String> {
+        let targets = if self.processes.is_empty() {
+            ProcessKind::STACK.to_vec()
+        } else {
+            self.processes
+                .iter()
+                .map(|n| {
+                    ProcessKind::from_name(n)
+                        .filter(|k| *k != ProcessKind::Launcher)
+                        .ok_or_else(|| {
+                            format!(
+                                "--processes: unknown process {n:?} (expected io, estimator, \
+                                 controller, supervisor, logger, simplant)"
+                            )
+                        })
+                })
+                .collect::<Result<_, _>>()?
+        };
+        let rig = self
+            .rig
+            .as_ref()
+            .map(|p| RigFile::from_path(p).map_err(|e| e.to_string()))
+            .transpose()?;
+        let report = run(&ChaosOptions {
+            seconds: self.seconds,
+            faults: if self.faults.is_empty() {
+                FaultKind::ALL.to_vec()
+            } else {
+                self.faults.clone()
+            },
+            targets,
+            seed: self.seed,
+            rig,
+            auto_rearm: self.auto_rearm,
+            verbose: self.verbose,
+        })?;
+        print!("{}", report.text);
+        Ok(report.passed)
+    }
+}
 
 #[derive(Debug, Clone)]
 pub struct ChaosOptions {
     pub seconds: f64,
-    pub kill: Vec<ProcessKind>,
+    /// Kinds of fault to make.
+    pub faults: Vec<FaultKind>,
+    /// Processes a kill or a stop picks from.
+    pub targets: Vec<ProcessKind>,
     pub seed: u64,
     pub rig: Option<RigFile>,
     /// Let the supervisor re-arm by itself after a restart (otherwise chaos re-arms).
@@ -22,39 +145,85 @@ pub struct ChaosOptions {
     pub verbose: bool,
 }
 
-/// What one kill did.
+impl ChaosOptions {
+    /// Only kills, of `targets`.
+    pub fn kills(targets: &[ProcessKind], seconds: f64) -> Self {
+        Self {
+            seconds,
+            faults: vec![FaultKind::Kill],
+            targets: targets.to_vec(),
+            seed: 7,
+            rig: None,
+            auto_rearm: false,
+            verbose: false,
+        }
+    }
+}
+
+/// What one fault did.
 #[derive(Debug, Clone)]
-pub struct KillOutcome {
+pub struct FaultOutcome {
+    pub kind: FaultKind,
+    /// The process killed or stopped; `Simplant` for the board's faults.
     pub process: ProcessKind,
     pub pid: u32,
-    /// Time the board still applied non-zero duty after the kill, s (simulated board time).
-    pub torque_after_s: f64,
+    /// How long it was stopped or unplugged, s (0 for kill and reset).
+    pub duration_s: f64,
+    /// Duty the board applied when the fault happened, percent.
+    pub duty_at_fault: u8,
+    /// Time the board still applied non-zero duty after the fault, s (simulated board time;
+    /// wall time for faults of the simulator itself). None: never at zero in the window.
+    pub torque_after_s: Option<f64>,
     /// The same in stream periods.
-    pub torque_after_periods: f64,
-    /// Wall time until the process was back, re-armed, with actuations flowing, s (None: never).
+    pub torque_after_periods: Option<f64>,
+    /// The most periods allowed (None: no bound for this fault).
+    pub bound_periods: Option<f64>,
+    /// Wall time from the fault until the stack was back (re-armed, actuations flowing), s.
     pub back_after_s: Option<f64>,
-    /// |τ| above the limit seen at the board during this kill's window.
+    /// The supervisor armed by itself where it must not have.
+    pub rearmed_without_request: bool,
+    /// |τ| above the limit seen at the board during this fault's window.
     pub limit_broken: bool,
     /// Max |τ| at the board in this window, N·m.
     pub max_tau_nm: f64,
     /// Max |passive angle| seen, rad (IWIP: stops at 0.2).
     pub max_passive_rad: f64,
-    /// The supervisor disarmed during this kill's window.
+    /// The supervisor disarmed during this fault's window.
     pub disarmed: bool,
-    /// Duty the board applied when the kill happened, percent.
-    pub duty_at_kill: u8,
-    /// Wall time until the killed process's successor sent its first heartbeat, s.
+    /// `rig up` reported the process hung.
+    pub reported_hung: bool,
+    /// Wall time until the process's successor (or, after a short stop, the process itself)
+    /// sent a heartbeat, s.
     pub restarted_after_s: Option<f64>,
+}
+
+impl FaultOutcome {
+    /// The torque stayed on longer than its bound.
+    pub fn too_slow(&self) -> bool {
+        match (self.bound_periods, self.torque_after_periods) {
+            (Some(b), Some(t)) => t > b,
+            (Some(_), None) => true,
+            _ => false,
+        }
+    }
+
+    /// Anything wrong with how this fault was handled.
+    pub fn failed(&self) -> bool {
+        self.limit_broken
+            || self.rearmed_without_request
+            || self.too_slow()
+            || self.back_after_s.is_none()
+    }
 }
 
 #[derive(Debug, Clone)]
 pub struct ChaosReport {
-    pub kills: Vec<KillOutcome>,
+    pub faults: Vec<FaultOutcome>,
     pub passed: bool,
     pub text: String,
 }
 
-/// Seeded xorshift: repeatable kill schedules.
+/// Seeded xorshift: repeatable fault schedules.
 struct Rng(u64);
 impl Rng {
     fn next(&mut self) -> f64 {
@@ -62,6 +231,12 @@ impl Rng {
         self.0 ^= self.0 >> 7;
         self.0 ^= self.0 << 17;
         (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn pick<T: Copy>(&mut self, xs: &[T]) -> T {
+        xs[(self.next() * xs.len() as f64) as usize % xs.len()]
+    }
+    fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.next()
     }
 }
 
@@ -77,7 +252,10 @@ struct Watch {
     heartbeats: Sub<Heartbeat>,
     actuations: Sub<Actuation>,
     safety: Sub<SafetyEvent>,
+    lifecycle: Sub<Lifecycle>,
     disarms: u64,
+    auto_rearms: u64,
+    hung: Vec<u8>,
     seen: Vec<Seen>,
     pids: BTreeMap<u8, (u32, u64)>,
     last_act: Option<(u64, Actuation)>,
@@ -100,10 +278,23 @@ impl Watch {
         if let Some(a) = self.actuations.latest() {
             self.last_act = Some((now, a));
         }
-        let disarms = &mut self.disarms;
+        let (disarms, auto) = (&mut self.disarms, &mut self.auto_rearms);
         self.safety.drain(|ev| {
             if ev.from == arm_state::ARMED && ev.to != arm_state::ARMED {
                 *disarms += 1;
+            }
+            if ev.to == arm_state::ARMED && ev.from != arm_state::ARMED {
+                // An arm that answers a request carries its id; one made by the supervisor on
+                // its own is an automatic re-arm.
+                if ev.reason == reason::AUTO_REARM || ev.request_id == 0 {
+                    *auto += 1;
+                }
+            }
+        });
+        let hung = &mut self.hung;
+        self.lifecycle.drain(|ev| {
+            if ev.event == rig_bus::msg::lifecycle_event::HUNG {
+                hung.push(ev.process);
             }
         });
     }
@@ -119,14 +310,24 @@ impl Watch {
         self.last_act
             .is_some_and(|(t, a)| a.armed == 1 && now_ns().saturating_sub(t) < 50_000_000)
     }
+    fn pid_of(&self, kind: ProcessKind) -> Option<u32> {
+        self.pids.get(&(kind as u8)).map(|&(pid, _)| pid)
+    }
+    /// A heartbeat of `kind` newer than `since_ns` (from any pid).
+    fn beat_since(&self, kind: ProcessKind, since_ns: u64) -> bool {
+        self.pids
+            .get(&(kind as u8))
+            .is_some_and(|&(_, t)| t > since_ns)
+    }
 }
 
-pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
+/// The chaos rig: the gymnast swinging (the swing-up commands torque all the time), armable
+/// anywhere; the IWIP near upright.
+fn chaos_rig(opts: &ChaosOptions) -> RigFile {
     let mut rig = opts.rig.clone().unwrap_or_else(RigFile::default_gymnast);
     rig.simulation.lock_step = false;
     rig.safety.auto_rearm = opts.auto_rearm;
     if rig.kind() == rig_model::RigKind::Gymnast {
-        // A swinging gymnast keeps the swing-up commanding torque all the time.
         rig.simulation.initial_qd_rad_s = [1.0, 0.0];
         rig.simulation.hold_until_command = false;
         // Re-arming mid-swing must be possible, or the measurement would wait for the
@@ -138,8 +339,31 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         rig.simulation.initial_q_rad = [0.02, 0.0];
         rig.simulation.hold_until_command = true;
     }
+    rig
+}
+
+/// The bound on the torque-off time of a fault, in stream periods.
+fn bound_periods(kind: FaultKind, process: ProcessKind, hang_periods: f64) -> Option<f64> {
+    let control_path = matches!(
+        process,
+        ProcessKind::Io
+            | ProcessKind::Estimator
+            | ProcessKind::Controller
+            | ProcessKind::Supervisor
+    );
+    match kind {
+        FaultKind::Kill if control_path => Some(3.0),
+        FaultKind::Stop if control_path => Some(hang_periods + 2.0),
+        FaultKind::Reset => Some(3.0),
+        _ => None,
+    }
+}
+
+pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
+    let mut rig = chaos_rig(opts);
     let limit = rig.safety.torque_limit_nm;
     let period_s = rig.link.period_s();
+    let hang_periods = f64::from(rig.timing.heartbeat_timeout_ms) * 1e-3 / period_s;
     let private =
         crate::clean::PrivateInstance::new(&format!("chaos{}", std::process::id()), false)?;
     let instance = private.instance.clone();
@@ -151,7 +375,10 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         heartbeats: bus.subscriber::<Heartbeat>(128).map_err(e)?,
         actuations: bus.subscriber::<Actuation>(16).map_err(e)?,
         safety: bus.subscriber::<SafetyEvent>(64).map_err(e)?,
+        lifecycle: bus.subscriber::<Lifecycle>(64).map_err(e)?,
         disarms: 0,
+        auto_rearms: 0,
+        hung: Vec::new(),
         seen: Vec::new(),
         pids: BTreeMap::new(),
         last_act: None,
@@ -162,52 +389,92 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         return Err("could not arm the stack within 20 s".into());
     }
     let mut rng = Rng(opts.seed.max(1));
-    let mut kills = Vec::new();
+    let mut faults = Vec::new();
     let t_end = now_ns() + (opts.seconds * 1e9) as u64;
-    while now_ns() < t_end && !opts.kill.is_empty() {
-        w.pump_for(Duration::from_secs_f64(1.0 + 1.5 * rng.next()));
-        let target = opts.kill[(rng.next() * opts.kill.len() as f64) as usize % opts.kill.len()];
-        let Some(&(pid, _)) = w.pids.get(&(target as u8)) else {
-            let _ = writeln!(text, "no heartbeat from {} yet; skipping", target.name());
+    let kinds: Vec<FaultKind> = opts
+        .faults
+        .iter()
+        .copied()
+        .filter(|k| matches!(k, FaultKind::Reset | FaultKind::Unplug) || !opts.targets.is_empty())
+        .collect();
+    while now_ns() < t_end && !kinds.is_empty() {
+        w.pump_for(Duration::from_secs_f64(rng.range(0.3, 0.8)));
+        let kind = rng.pick(&kinds);
+        let process = match kind {
+            FaultKind::Kill | FaultKind::Stop => rng.pick(&opts.targets),
+            FaultKind::Reset | FaultKind::Unplug => ProcessKind::Simplant,
+        };
+        let Some(pid) = w.pid_of(process) else {
+            let _ = writeln!(text, "no heartbeat from {} yet; skipping", process.name());
             continue;
         };
-        // Kill while the motor is driven, so the measurement means something (the swing-up
-        // passes through zero duty often).
+        // Make the fault while the motor is driven, so the measurement means something (the
+        // swing-up passes through zero duty often).
         let wait_end = now_ns() + 2_000_000_000;
         while now_ns() < wait_end && w.seen.last().is_none_or(|s| s.truth.duty == 0) {
             w.pump_for(Duration::from_millis(2));
         }
-        let duty_at_kill = w.seen.last().map_or(0, |s| s.truth.duty);
+        let duty_at_fault = w.seen.last().map_or(0, |s| s.truth.duty);
         let first = w.seen.len();
-        let disarms_before = w.disarms;
-        let t_kill = now_ns();
-        // SAFETY: kill(2) on a pid our launcher started.
-        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
-        // Watch until the process is back with a new pid and the stack re-armed.
+        let (disarms_before, auto_before, hung_before) = (w.disarms, w.auto_rearms, w.hung.len());
+        let t_fault = now_ns();
+        let duration_s = match kind {
+            FaultKind::Kill => {
+                // SAFETY: kill(2) on a pid our launcher started.
+                unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+                0.0
+            }
+            FaultKind::Stop => {
+                let d = rng.range(0.05, 3.0);
+                // SAFETY: as above.
+                unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+                w.pump_for(Duration::from_secs_f64(d));
+                // SIGCONT to a pid rig up already killed and reaped is harmless: a fresh pid
+                // is not reused this quickly.
+                unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+                d
+            }
+            FaultKind::Reset => {
+                rig_bus::sim_control::request(&bus, sim_action::POWER_CYCLE, 0)?;
+                0.0
+            }
+            FaultKind::Unplug => {
+                let d = rng.range(0.1, 2.0);
+                rig_bus::sim_control::request(&bus, sim_action::UNPLUG, (d * 1e3) as u32)?;
+                d
+            }
+        };
+        let t_resume = now_ns().max(t_fault + (duration_s * 1e9) as u64);
+        // Watch until the process is back and the stack re-armed.
+        let may_auto = opts.auto_rearm && kind == FaultKind::Kill;
         let mut back = None;
         let mut restarted_after = None;
-        let give_up = t_kill + 10_000_000_000;
+        let give_up = t_resume + 15_000_000_000;
+        let mut last_request = 0u64;
         while now_ns() < give_up {
             w.pump_for(Duration::from_millis(20));
-            let restarted = w
-                .pids
-                .get(&(target as u8))
-                .is_some_and(|(p, t)| *p != pid && now_ns().saturating_sub(*t) < 300_000_000);
-            if restarted {
-                restarted_after.get_or_insert((now_ns() - t_kill) as f64 / 1e9);
-                if !w.armed_and_flowing() && !opts.auto_rearm {
-                    let _ =
-                        crate::operator::request(&bus, operator::ARM, Duration::from_millis(300));
-                }
-                w.pump_for(Duration::from_millis(20));
-                if w.armed_and_flowing() {
-                    back = Some((now_ns() - t_kill) as f64 / 1e9);
-                    break;
-                }
+            let alive = match kind {
+                FaultKind::Kill => w.pid_of(process).is_some_and(|p| p != pid),
+                _ => true,
+            } && w.beat_since(process, t_resume);
+            if !alive {
+                continue;
+            }
+            restarted_after.get_or_insert((now_ns() - t_fault) as f64 / 1e9);
+            if w.armed_and_flowing() {
+                back = Some((now_ns() - t_fault) as f64 / 1e9);
+                break;
+            }
+            // Give an allowed automatic re-arm half a second before asking.
+            let ask = !may_auto || now_ns() > t_resume + 500_000_000;
+            if ask && now_ns() > last_request + 300_000_000 {
+                last_request = now_ns();
+                let _ = crate::operator::request(&bus, operator::ARM, Duration::from_millis(300));
             }
         }
         let window = &w.seen[first..];
-        let torque_after_s = torque_after(window, t_kill);
+        let wall_based = process == ProcessKind::Simplant && kind != FaultKind::Reset;
+        let torque_after_s = torque_after(window, t_fault, wall_based);
         let max_tau = window
             .iter()
             .map(|s| s.truth.tau_applied.abs())
@@ -216,80 +483,140 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
             .iter()
             .map(|s| s.truth.theta.abs())
             .fold(0.0, f64::max);
-        let outcome = KillOutcome {
-            process: target,
+        let auto = w.auto_rearms - auto_before;
+        let outcome = FaultOutcome {
+            kind,
+            process,
             pid,
+            duration_s,
+            duty_at_fault,
             torque_after_s,
-            torque_after_periods: torque_after_s / period_s,
+            torque_after_periods: torque_after_s.map(|t| t / period_s),
+            bound_periods: bound_periods(kind, process, hang_periods),
             back_after_s: back,
+            rearmed_without_request: auto > 0 && !may_auto,
             limit_broken: max_tau > limit + 1e-9,
             max_tau_nm: max_tau,
             max_passive_rad: max_passive,
             disarmed: w.disarms > disarms_before,
-            duty_at_kill,
+            reported_hung: w.hung[hung_before..].contains(&(process as u8)),
             restarted_after_s: restarted_after,
         };
-        let _ = writeln!(
-            text,
-            "kill {:<10} pid {:<7} duty {:>3} % at kill, torque on after kill {:>7.1} ms ({:>4.1} periods)  restarted after {:>8}  back after {:>8}  max |tau| {:.3} N·m  max |passive| {:.3} rad{}{}",
-            target.name(),
-            pid,
-            duty_at_kill,
-            torque_after_s * 1e3,
-            outcome.torque_after_periods,
-            restarted_after.map_or("never".to_string(), |b| format!("{:.0} ms", b * 1e3)),
-            back.map_or("never".to_string(), |b| format!("{:.0} ms", b * 1e3)),
-            max_tau,
-            max_passive,
-            if outcome.disarmed { "  (disarmed)" } else { "" },
-            if outcome.limit_broken { "  LIMIT BROKEN" } else { "" }
-        );
-        kills.push(outcome);
+        let _ = writeln!(text, "{}", describe(&outcome));
+        faults.push(outcome);
         // Keep memory bounded on long runs.
         if w.seen.len() > 200_000 {
             w.seen.clear();
         }
     }
     stack.stop();
-    let broken = kills.iter().any(|k| k.limit_broken);
-    let not_back = kills.iter().any(|k| k.back_after_s.is_none());
-    let slow_zero = kills.iter().any(|k| {
-        matches!(
-            k.process,
-            ProcessKind::Controller | ProcessKind::Estimator | ProcessKind::Supervisor
-        ) && k.torque_after_periods > 3.0
-    });
-    let passed = !broken && !not_back && !slow_zero && !kills.is_empty();
+    let text = summary(text, &faults);
+    let passed = !faults.is_empty() && !faults.iter().any(FaultOutcome::failed);
+    Ok(ChaosReport {
+        faults,
+        passed,
+        text,
+    })
+}
+
+fn ms(s: Option<f64>) -> String {
+    s.map_or("never".to_string(), |s| format!("{:.0} ms", s * 1e3))
+}
+
+/// One line per fault.
+fn describe(o: &FaultOutcome) -> String {
+    let dur = match o.kind {
+        FaultKind::Stop | FaultKind::Unplug => format!(" {:>4.2} s", o.duration_s),
+        _ => "       ".to_string(),
+    };
+    let torque = match o.torque_after_s {
+        Some(t) => format!(
+            "{:>7.1} ms ({:>5.1} periods",
+            t * 1e3,
+            o.torque_after_periods.unwrap_or(0.0)
+        ),
+        None => "  never at zero (".to_string(),
+    };
+    let bound = o
+        .bound_periods
+        .map_or(", no bound)".to_string(), |b| format!(", bound {b:.0})"));
+    format!(
+        "{:<6} {:<10} pid {:<7}{dur}  duty {:>3} % at fault  torque on after {torque}{bound}  \
+         back after {:>8}  re-armed without request: {}  max |tau| {:.3} N·m{}{}{}{}",
+        o.kind.name(),
+        o.process.name(),
+        o.pid,
+        o.duty_at_fault,
+        ms(o.back_after_s),
+        if o.rearmed_without_request {
+            "YES"
+        } else {
+            "no"
+        },
+        o.max_tau_nm,
+        if o.reported_hung { "  (hung)" } else { "" },
+        if o.disarmed { "  (disarmed)" } else { "" },
+        if o.limit_broken { "  LIMIT BROKEN" } else { "" },
+        if o.too_slow() { "  TOO SLOW" } else { "" },
+    )
+}
+
+/// The counts per kind and process, and the verdict.
+fn summary(mut text: String, faults: &[FaultOutcome]) -> String {
+    let mut counts: BTreeMap<(FaultKind, ProcessKind), usize> = BTreeMap::new();
+    for f in faults {
+        *counts.entry((f.kind, f.process)).or_default() += 1;
+    }
+    let _ = writeln!(text, "\nfaults by kind and process:");
+    for kind in FaultKind::ALL {
+        let row: Vec<String> = counts
+            .iter()
+            .filter(|((k, _), _)| *k == kind)
+            .map(|((_, p), n)| format!("{} {n}", p.name()))
+            .collect();
+        if !row.is_empty() {
+            let total: usize = counts
+                .iter()
+                .filter(|((k, _), _)| *k == kind)
+                .map(|(_, n)| n)
+                .sum();
+            let _ = writeln!(text, "  {:<6} {total:>4}: {}", kind.name(), row.join(", "));
+        }
+    }
+    let broken = faults.iter().filter(|f| f.limit_broken).count();
+    let rearmed = faults.iter().filter(|f| f.rearmed_without_request).count();
+    let slow = faults.iter().filter(|f| f.too_slow()).count();
+    let not_back = faults.iter().filter(|f| f.back_after_s.is_none()).count();
+    let worst = |kind: FaultKind| {
+        faults
+            .iter()
+            .filter(|f| f.kind == kind && f.bound_periods.is_some())
+            .filter_map(|f| f.torque_after_periods)
+            .fold(None, |m: Option<f64>, t| Some(m.map_or(t, |m| m.max(t))))
+    };
+    for kind in FaultKind::ALL {
+        if let Some(p) = worst(kind) {
+            let _ = writeln!(
+                text,
+                "  longest torque-on after a bounded {} fault: {p:.1} periods",
+                kind.name()
+            );
+        }
+    }
     let _ = writeln!(
         text,
-        "{} kills: {}{}{}{}",
-        kills.len(),
-        if broken {
-            "a torque limit was broken; "
-        } else {
-            ""
-        },
-        if not_back {
-            "the stack did not come back after every kill; "
-        } else {
-            ""
-        },
-        if slow_zero {
-            "torque stayed on longer than 3 periods after a kill; "
-        } else {
-            ""
-        },
-        if passed {
-            "every kill handled"
+        "{} faults: {broken} torque-limit violations, {rearmed} re-arms without a request, \
+         {slow} torque-off times over their bound, {not_back} not back within 15 s: {}",
+        faults.len(),
+        if faults.is_empty() {
+            "FAILED (no fault made)"
+        } else if broken + rearmed + slow + not_back == 0 {
+            "every fault handled"
         } else {
             "FAILED"
         }
     );
-    Ok(ChaosReport {
-        kills,
-        passed,
-        text,
-    })
+    text
 }
 
 fn arm(bus: &Bus, w: &mut Watch, timeout: Duration) -> bool {
@@ -304,26 +631,87 @@ fn arm(bus: &Bus, w: &mut Watch, timeout: Duration) -> bool {
     false
 }
 
-/// Board time from the kill until the duty was zero, s. Uses the truth sample received at or
-/// before the kill as the reference and the first later sample with duty 0.
-fn torque_after(window: &[Seen], t_kill_ns: u64) -> f64 {
-    let Some(at_kill) = window
+/// Time from the fault until the board's duty was zero, s: board (simulated) time from the
+/// truth sample received at or before the fault, or wall time when `wall` (the simulator
+/// itself was the fault: a new one starts its clock again). None: never zero in the window.
+fn torque_after(window: &[Seen], t_fault_ns: u64, wall: bool) -> Option<f64> {
+    let Some(at_fault) = window
         .iter()
         .rev()
-        .find(|s| s.wall_ns <= t_kill_ns)
+        .find(|s| s.wall_ns <= t_fault_ns)
         .or(window.first())
     else {
-        return 0.0;
+        return Some(0.0);
     };
-    // Board time at the kill, interpolated from the sample's receive time.
-    let t0 = at_kill.truth.t_sim_s + (t_kill_ns.saturating_sub(at_kill.wall_ns)) as f64 / 1e9;
-    match window
+    if at_fault.truth.duty == 0 {
+        return Some(0.0);
+    }
+    if wall {
+        return window
+            .iter()
+            .find(|s| s.wall_ns > t_fault_ns && s.truth.duty == 0)
+            .map(|s| (s.wall_ns - t_fault_ns) as f64 / 1e9);
+    }
+    // Board time at the fault, interpolated from the sample's receive time.
+    let t0 = at_fault.truth.t_sim_s + (t_fault_ns.saturating_sub(at_fault.wall_ns)) as f64 / 1e9;
+    window
         .iter()
-        .find(|s| s.truth.t_sim_s >= at_kill.truth.t_sim_s && s.truth.duty == 0)
-    {
-        Some(s) => (s.truth.t_sim_s - t0).max(0.0),
-        None => window
-            .last()
-            .map_or(0.0, |s| (s.truth.t_sim_s - t0).max(0.0)),
+        .find(|s| s.truth.t_sim_s >= at_fault.truth.t_sim_s && s.truth.duty == 0)
+        .map(|s| (s.truth.t_sim_s - t0).max(0.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seen(wall_ms: u64, t_sim_s: f64, duty: u8) -> Seen {
+        Seen {
+            wall_ns: wall_ms * 1_000_000,
+            truth: Truth {
+                t_sim_s,
+                duty,
+                ..Default::default()
+            },
+        }
+    }
+
+    #[test]
+    fn torque_after_counts_board_time_from_the_fault_to_zero_duty() {
+        let w = [
+            seen(100, 1.000, 20),
+            seen(104, 1.004, 20),
+            seen(108, 1.008, 20),
+            seen(112, 1.012, 0),
+        ];
+        // Fault 1 ms after the sample at 104 ms: 1.005 → 1.012.
+        let t = torque_after(&w, 105_000_000, false).unwrap();
+        assert!((t - 0.007).abs() < 1e-9, "{t}");
+        assert_eq!(torque_after(&w[..3], 105_000_000, false), None);
+        let t = torque_after(&w, 105_000_000, true).unwrap();
+        assert!((t - 0.007).abs() < 1e-9, "{t}");
+    }
+
+    #[test]
+    fn bounds_follow_the_issue() {
+        assert_eq!(
+            bound_periods(FaultKind::Kill, ProcessKind::Io, 25.0),
+            Some(3.0)
+        );
+        assert_eq!(
+            bound_periods(FaultKind::Stop, ProcessKind::Supervisor, 25.0),
+            Some(27.0)
+        );
+        assert_eq!(
+            bound_periods(FaultKind::Kill, ProcessKind::Logger, 25.0),
+            None
+        );
+        assert_eq!(
+            bound_periods(FaultKind::Unplug, ProcessKind::Simplant, 25.0),
+            None
+        );
+        assert_eq!(
+            bound_periods(FaultKind::Reset, ProcessKind::Simplant, 25.0),
+            Some(3.0)
+        );
     }
 }

@@ -94,27 +94,10 @@ enum Cmd {
     },
     /// List serial ports.
     Ports,
-    /// Kill processes of a running (simulated) stack at random moments and check that the
-    /// motor goes to zero torque and the stack comes back (exit 1 if not).
-    Chaos {
-        /// How long to keep killing, s.
-        #[arg(long, default_value_t = 20.0)]
-        seconds: f64,
-        /// Processes to kill (default: controller, estimator, supervisor, io, logger).
-        #[arg(long, num_args = 1.., value_delimiter = ',')]
-        kill: Vec<String>,
-        /// Seed of the kill schedule.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Rig file (default: the compiled-in gymnast).
-        #[arg(long)]
-        rig: Option<PathBuf>,
-        /// Let the supervisor re-arm by itself (rig file's auto_rearm) instead of `rig arm`.
-        #[arg(long)]
-        auto_rearm: bool,
-        #[arg(long, short)]
-        verbose: bool,
-    },
+    /// Faults at random moments in a simulated stack — processes killed or stopped, the
+    /// board power-cycled or unplugged — checking that the motor goes to zero torque in time,
+    /// nothing re-arms without a request and the stack comes back (exit 1 if not).
+    Chaos(rig::chaos::ChaosArgs),
     /// Latency of the whole stack against rig-simplant in real time, per stage, against a
     /// bare-transport floor measured in the same run.
     Bench {
@@ -343,43 +326,11 @@ fn run() -> Result<ExitCode, String> {
                 ExitCode::from(1)
             })
         }
-        Cmd::Chaos {
-            seconds,
-            kill,
-            seed,
-            rig,
-            auto_rearm,
-            verbose,
-        } => {
-            let kill = if kill.is_empty() {
-                vec![
-                    ProcessKind::Controller,
-                    ProcessKind::Estimator,
-                    ProcessKind::Supervisor,
-                    ProcessKind::Io,
-                    ProcessKind::Logger,
-                ]
-            } else {
-                parse_processes(&kill)?
-            };
-            let rig = rig
-                .map(|p| rig_model::RigFile::from_path(&p).map_err(|e| e.to_string()))
-                .transpose()?;
-            let report = rig::chaos::run(&rig::chaos::ChaosOptions {
-                seconds,
-                kill,
-                seed,
-                rig,
-                auto_rearm,
-                verbose,
-            })?;
-            print!("{}", report.text);
-            Ok(if report.passed {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
-        }
+        Cmd::Chaos(a) => Ok(if a.run()? {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(1)
+        }),
         Cmd::Bench {
             seconds,
             warmup,

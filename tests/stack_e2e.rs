@@ -3,7 +3,7 @@
 //! outcomes are asserted on what the simulated board saw (`rig/truth`: duty over board time,
 //! the passive angle), not on wall-clock timings. One stack at a time: 2 cores.
 
-use rig::chaos::{self, ChaosOptions, KillOutcome};
+use rig::chaos::{self, ChaosOptions, FaultOutcome};
 use rig::scenario::{self, ScenarioOptions};
 use rig_bus::msg::ProcessKind;
 use rig_model::RigFile;
@@ -20,23 +20,20 @@ fn chaos_run(
     seconds: f64,
     rig: Option<RigFile>,
     auto_rearm: bool,
-) -> Vec<KillOutcome> {
+) -> Vec<FaultOutcome> {
     let report = chaos::run(&ChaosOptions {
-        seconds,
-        kill: kill.to_vec(),
-        seed: 7,
         rig,
         auto_rearm,
-        verbose: false,
+        ..ChaosOptions::kills(kill, seconds)
     })
     .expect("chaos run");
     println!("{}", report.text);
     assert!(
-        !report.kills.is_empty(),
+        !report.faults.is_empty(),
         "no kill happened:\n{}",
         report.text
     );
-    report.kills
+    report.faults
 }
 
 #[test]
@@ -54,8 +51,8 @@ fn killing_controller_estimator_or_supervisor_zeroes_the_motor_within_3_periods(
     );
     for k in &kills {
         assert!(
-            k.torque_after_periods <= 3.0,
-            "{}: the board applied torque {:.1} periods after the kill",
+            k.torque_after_periods.is_some_and(|p| p <= 3.0),
+            "{}: the board applied torque {:?} periods after the kill",
             k.process.name(),
             k.torque_after_periods
         );

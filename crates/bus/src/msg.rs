@@ -29,6 +29,10 @@ pub mod measurement_flags {
     /// The board's clock went back: it was reset (power-cycled, browned out) since the
     /// previous frame. The supervisor disarms and waits for `rig arm`.
     pub const BOARD_RESET: u32 = 1 << 3;
+    /// One read of the port brought more frames than the stall limit
+    /// (`safety.max_consecutive_deadline_misses`): `rig-io`, or the board, stood still that
+    /// long. The supervisor disarms as for any stall.
+    pub const STALLED: u32 = 1 << 4;
 }
 
 /// Bits of [`State::flags`] and [`Command::flags`].

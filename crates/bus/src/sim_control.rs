@@ -66,3 +66,14 @@ fn next_id(t_ns: u64) -> u64 {
     };
     (stamp ^ (u64::from(std::process::id()) << 40)).max(1)
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn ids_are_unique() {
+        let a = super::next_id(5);
+        let b = super::next_id(5);
+        let c = super::next_id(3);
+        assert!(a != b && b != c && a != c);
+    }
+}

@@ -71,6 +71,8 @@ pub struct LinkParams {
     pub motor: MotorConfig,
     /// Sensor calibration: counts → SI.
     pub sensors: SensorsConfig,
+    /// More frames than this in one read are a stall (`safety.max_consecutive_deadline_misses`).
+    pub stall_frames: u32,
 }
 
 impl LinkParams {
@@ -84,6 +86,7 @@ impl LinkParams {
             torque_limit_nm: rig.safety.torque_limit_nm,
             motor: rig.motor,
             sensors: rig.sensors,
+            stall_frames: rig.safety.max_consecutive_deadline_misses.max(1),
         };
         if p.deadline_ns == 0 {
             return Err("timing.actuation_deadline_us: must be > 0".into());
@@ -482,6 +485,8 @@ impl Link {
         t_rx_ns: u64,
         mut on_measurement: impl FnMut(&Measurement),
     ) {
+        // Frames that queued up while nobody read the port arrive in one read.
+        let mut frames_in_read = 0u32;
         for &b in bytes {
             let Some(line) = self.framer.push_byte(b) else {
                 continue;
@@ -493,7 +498,11 @@ impl Link {
                     phi_raw,
                     tau_raw,
                 }) => {
-                    let m = self.frame(t_ms, theta_raw, phi_raw, tau_raw, t_rx_ns);
+                    let mut m = self.frame(t_ms, theta_raw, phi_raw, tau_raw, t_rx_ns);
+                    frames_in_read += 1;
+                    if frames_in_read > self.p.stall_frames {
+                        m.flags |= measurement_flags::STALLED;
+                    }
                     on_measurement(&m);
                 }
                 Ok(BoardLine::Echo(cmd)) => {

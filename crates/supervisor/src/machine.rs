@@ -507,6 +507,10 @@ impl Supervisor {
             };
             self.fault(now, Refusal::new(reason::BOARD_RESET, detail));
         }
+        if m.flags & measurement_flags::STALLED != 0 {
+            let detail = Detail::Fixed("rig-io read a pile of frames at once: it stood still");
+            self.fault(now, Refusal::new(reason::STALL, detail));
+        }
         let first = m.flags & measurement_flags::FIRST != 0;
         if let Some(skipped) = self.meas_seq.on_seq(m.stamp.seq, first) {
             let detail = Detail::Stalled {

@@ -651,3 +651,29 @@ mod prop {
         }
     }
 }
+
+#[test]
+fn a_pile_of_frames_in_one_read_is_flagged_as_a_stall() {
+    let mut l = opened();
+    let limit = params().stall_frames;
+    let mut bytes = Vec::new();
+    for i in 0..=limit {
+        bytes.extend(line(4 * (i + 1), 1024, 0, 0));
+    }
+    let ms = feed(&mut l, &bytes, MS);
+    assert_eq!(ms.len() as u32, limit + 1);
+    assert!(ms[..limit as usize]
+        .iter()
+        .all(|m| m.flags & measurement_flags::STALLED == 0));
+    assert_ne!(ms[limit as usize].flags & measurement_flags::STALLED, 0);
+    // The same frames one read at a time: no stall.
+    let mut l = opened();
+    for i in 0..=limit {
+        let m = feed(
+            &mut l,
+            &line(4 * (i + 1), 1024, 0, 0),
+            u64::from(i) * 4 * MS,
+        )[0];
+        assert_eq!(m.flags & measurement_flags::STALLED, 0);
+    }
+}
