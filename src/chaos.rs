@@ -13,10 +13,12 @@
 //!
 //! Bounds on the time the board keeps non-zero duty after a fault, in stream periods: 3 after
 //! a kill of rig-io, the estimator, the controller or the supervisor; the heartbeat timeout
-//! plus 2 after a stop of any of them; 3 after a power cycle (the board itself drops the
-//! duty). None for the logger (not on the control path), the simulator (the board itself) and
-//! an unplug (nothing reaches a board whose cable is out; it keeps its duty until the link is
-//! back, as a real board would).
+//! plus 2 after a stop of any of them; after a power cycle, rig-io's silent-board time-out plus
+//! 3 (the board drops the duty itself, but an answer already on its way to it sets it again,
+//! and nothing tells rig-io of the reset until the board's silence does). None for the logger
+//! (not on the control path), the simulator (the board itself) and an unplug (nothing reaches
+//! a board whose cable is out; it keeps its duty until the link is back, as a real board
+//! would).
 
 use crate::stack::StackRun;
 use rig_bus::msg::{
@@ -343,7 +345,12 @@ fn chaos_rig(opts: &ChaosOptions) -> RigFile {
 }
 
 /// The bound on the torque-off time of a fault, in stream periods.
-fn bound_periods(kind: FaultKind, process: ProcessKind, hang_periods: f64) -> Option<f64> {
+fn bound_periods(
+    kind: FaultKind,
+    process: ProcessKind,
+    hang_periods: f64,
+    silent_periods: f64,
+) -> Option<f64> {
     let control_path = matches!(
         process,
         ProcessKind::Io
@@ -354,7 +361,7 @@ fn bound_periods(kind: FaultKind, process: ProcessKind, hang_periods: f64) -> Op
     match kind {
         FaultKind::Kill if control_path => Some(3.0),
         FaultKind::Stop if control_path => Some(hang_periods + 2.0),
-        FaultKind::Reset => Some(3.0),
+        FaultKind::Reset => Some(silent_periods + 3.0),
         _ => None,
     }
 }
@@ -364,6 +371,7 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
     let limit = rig.safety.torque_limit_nm;
     let period_s = rig.link.period_s();
     let hang_periods = f64::from(rig.timing.heartbeat_timeout_ms) * 1e-3 / period_s;
+    let silent_periods = f64::from(rig.timing.io_watchdog_ms) * 1e-3 / period_s;
     let private =
         crate::clean::PrivateInstance::new(&format!("chaos{}", std::process::id()), false)?;
     let instance = private.instance.clone();
@@ -492,7 +500,7 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
             duty_at_fault,
             torque_after_s,
             torque_after_periods: torque_after_s.map(|t| t / period_s),
-            bound_periods: bound_periods(kind, process, hang_periods),
+            bound_periods: bound_periods(kind, process, hang_periods, silent_periods),
             back_after_s: back,
             rearmed_without_request: auto > 0 && !may_auto,
             limit_broken: max_tau > limit + 1e-9,
@@ -530,6 +538,10 @@ fn describe(o: &FaultOutcome) -> String {
         _ => "       ".to_string(),
     };
     let torque = match o.torque_after_s {
+        // Not on the control path and nothing disarmed: the torque was meant to stay on.
+        _ if o.bound_periods.is_none() && !o.disarmed && o.kind != FaultKind::Unplug => {
+            "n/a: stayed armed (".to_string()
+        }
         Some(t) => format!(
             "{:>7.1} ms ({:>5.1} periods",
             t * 1e3,
@@ -693,25 +705,11 @@ mod tests {
 
     #[test]
     fn bounds_follow_the_issue() {
-        assert_eq!(
-            bound_periods(FaultKind::Kill, ProcessKind::Io, 25.0),
-            Some(3.0)
-        );
-        assert_eq!(
-            bound_periods(FaultKind::Stop, ProcessKind::Supervisor, 25.0),
-            Some(27.0)
-        );
-        assert_eq!(
-            bound_periods(FaultKind::Kill, ProcessKind::Logger, 25.0),
-            None
-        );
-        assert_eq!(
-            bound_periods(FaultKind::Unplug, ProcessKind::Simplant, 25.0),
-            None
-        );
-        assert_eq!(
-            bound_periods(FaultKind::Reset, ProcessKind::Simplant, 25.0),
-            Some(3.0)
-        );
+        let b = |k, p| bound_periods(k, p, 25.0, 5.0);
+        assert_eq!(b(FaultKind::Kill, ProcessKind::Io), Some(3.0));
+        assert_eq!(b(FaultKind::Stop, ProcessKind::Supervisor), Some(27.0));
+        assert_eq!(b(FaultKind::Kill, ProcessKind::Logger), None);
+        assert_eq!(b(FaultKind::Unplug, ProcessKind::Simplant), None);
+        assert_eq!(b(FaultKind::Reset, ProcessKind::Simplant), Some(8.0));
     }
 }
