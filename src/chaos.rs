@@ -96,19 +96,7 @@ impl ChaosArgs {
         let targets = if self.processes.is_empty() {
             ProcessKind::STACK.to_vec()
         } else {
-            self.processes
-                .iter()
-                .map(|n| {
-                    ProcessKind::from_name(n)
-                        .filter(|k| *k != ProcessKind::Launcher)
-                        .ok_or_else(|| {
-                            format!(
-                                "--processes: unknown process {n:?} (expected io, estimator, \
-                                 controller, supervisor, logger, simplant)"
-                            )
-                        })
-                })
-                .collect::<Result<_, _>>()?
+            crate::up::parse_processes(&self.processes).map_err(|e| format!("--processes: {e}"))?
         };
         let rig = self
             .rig
@@ -405,8 +393,15 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         .copied()
         .filter(|k| matches!(k, FaultKind::Reset | FaultKind::Unplug) || !opts.targets.is_empty())
         .collect();
+    // The swinging gymnast is armable anywhere, so faults can come quickly; the IWIP must be
+    // back near upright before the next one, or it reaches its stops (and stays disarmed).
+    let calm_s = if rig.kind() == rig_model::RigKind::Gymnast {
+        (0.3, 0.8)
+    } else {
+        (1.0, 2.5)
+    };
     while now_ns() < t_end && !kinds.is_empty() {
-        w.pump_for(Duration::from_secs_f64(rng.range(0.3, 0.8)));
+        w.pump_for(Duration::from_secs_f64(rng.range(calm_s.0, calm_s.1)));
         let kind = rng.pick(&kinds);
         let process = match kind {
             FaultKind::Kill | FaultKind::Stop => rng.pick(&opts.targets),

@@ -173,22 +173,6 @@ enum Cmd {
     },
 }
 
-fn parse_processes(names: &[String]) -> Result<Vec<ProcessKind>, String> {
-    names
-        .iter()
-        .map(|n| {
-            ProcessKind::from_name(n)
-                .filter(|k| *k != ProcessKind::Launcher)
-                .ok_or_else(|| {
-                    format!(
-                        "unknown process {n:?} (expected one of io, estimator, controller, \
-                         supervisor, logger, simplant)"
-                    )
-                })
-        })
-        .collect()
-}
-
 fn run() -> Result<ExitCode, String> {
     let cli = Cli::parse();
     let instance = Instance::resolve(cli.instance.as_deref()).map_err(|e| e.to_string())?;
@@ -197,9 +181,9 @@ fn run() -> Result<ExitCode, String> {
             let mut processes: Vec<ProcessKind> = if a.only.is_empty() {
                 ProcessKind::STACK.to_vec()
             } else {
-                parse_processes(&a.only)?
+                rig::up::parse_processes(&a.only)?
             };
-            let without = parse_processes(&a.without)?;
+            let without = rig::up::parse_processes(&a.without)?;
             processes.retain(|p| !without.contains(p));
             if a.port.is_some() {
                 processes.retain(|p| *p != ProcessKind::Simplant);

@@ -93,6 +93,23 @@ struct Managed {
     gave_up: bool,
 }
 
+/// Process names from the command line (`io`, `estimator`, …), with an error naming a bad one.
+pub fn parse_processes(names: &[String]) -> Result<Vec<ProcessKind>, String> {
+    names
+        .iter()
+        .map(|n| {
+            ProcessKind::from_name(n)
+                .filter(|k| *k != ProcessKind::Launcher)
+                .ok_or_else(|| {
+                    format!(
+                        "unknown process {n:?} (expected one of io, estimator, controller, \
+                         supervisor, logger, simplant)"
+                    )
+                })
+        })
+        .collect()
+}
+
 /// Directory holding the `rig-*` binaries: `$RIG_BIN_DIR`, else next to the running
 /// executable (for a test binary in `target/<profile>/deps/`, its parent).
 pub fn bin_dir() -> PathBuf {

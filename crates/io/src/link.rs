@@ -448,16 +448,8 @@ impl Link {
         self.estop_sent = false;
         self.estop_confirmed = false;
         if self.open {
-            self.first = true;
-            self.silent = true;
-            self.last_frame_ns = None;
-            self.opened_ns = now;
-            self.last_duty = None;
-            self.last_dir = None;
-            self.next_stream_retry_ns = now.saturating_add(STREAM_RETRY_NS);
-            out.push(Command::Duty(0));
-            out.push(Command::LinkTest);
-            out.push(Command::Stream(true));
+            // A power-cycled board is a new board: start as at an open.
+            self.on_open(now, out);
         }
         true
     }

@@ -600,10 +600,13 @@ fn a_jump_in_measurements_is_a_stall() {
     assert_eq!(r.sup.state(), arm_state::ARMED);
 }
 
-#[test]
-fn a_gap_in_its_own_loop_is_a_stall() {
-    // Freshness limits out of the way: only the gap is judged here.
+/// Armed, with the freshness limits out of the way (only the loop gap is judged, if
+/// `judge_gap`; not, as in lock-step).
+fn armed_without_freshness(judge_gap: bool) -> Rig {
     let mut limits = Limits::from_rig(&RigFile::default_gymnast());
+    if !judge_gap {
+        limits.stall_gap_ns = None;
+    }
     limits.stale_measurement_ns = u64::MAX / 4;
     limits.stale_state_ns = u64::MAX / 4;
     limits.heartbeat_timeout_ns = u64::MAX / 4;
@@ -611,6 +614,12 @@ fn a_gap_in_its_own_loop_is_a_stall() {
     r.beats();
     r.frame(Some(0.0));
     assert_eq!(r.request(operator::ARM, 1).refused, 0);
+    r
+}
+
+#[test]
+fn a_gap_in_its_own_loop_is_a_stall() {
+    let mut r = armed_without_freshness(true);
     // Last tick at now + 3 ms; 5 periods of 4 ms is the limit.
     r.sup.tick(r.now + 3 * MS + 20 * MS);
     r.collect();
@@ -624,15 +633,7 @@ fn a_gap_in_its_own_loop_is_a_stall() {
 
 #[test]
 fn no_loop_gap_stall_when_not_judged_by_the_wall_clock() {
-    let mut limits = Limits::from_rig(&RigFile::default_gymnast());
-    limits.stall_gap_ns = None;
-    limits.stale_measurement_ns = u64::MAX / 4;
-    limits.stale_state_ns = u64::MAX / 4;
-    limits.heartbeat_timeout_ns = u64::MAX / 4;
-    let mut r = Rig::new(Supervisor::new(limits), 0.0);
-    r.beats();
-    r.frame(Some(0.0));
-    assert_eq!(r.request(operator::ARM, 1).refused, 0);
+    let mut r = armed_without_freshness(false);
     r.sup.tick(r.now + 3 * MS + 500 * MS);
     r.collect();
     assert_eq!(r.sup.state(), arm_state::ARMED);
