@@ -191,7 +191,8 @@ impl FaultOutcome {
     /// The torque stayed on longer than its bound.
     pub fn too_slow(&self) -> bool {
         match (self.bound_periods, self.torque_after_periods) {
-            (Some(b), Some(t)) => t > b,
+            // Board times are sums of float steps: 12 ms is 3.0000000000001 periods.
+            (Some(b), Some(t)) => t > b + 1e-6,
             (Some(_), None) => true,
             _ => false,
         }

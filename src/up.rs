@@ -67,6 +67,8 @@ const TICK: Duration = Duration::from_millis(10);
 /// A child that has sent no heartbeat this long after its start is hung (start-up takes
 /// real-time setup and shared-memory work; a debug build on a loaded 2-core runner is slow).
 pub const STARTUP_GRACE: Duration = Duration::from_secs(10);
+/// The least heartbeat age at which the logger counts as hung.
+pub const LOGGER_HANG_TIMEOUT: Duration = Duration::from_secs(1);
 /// Port reopen back-off.
 const PORT_RETRY_MIN: Duration = Duration::from_millis(20);
 const PORT_RETRY_MAX: Duration = Duration::from_secs(1);
@@ -654,18 +656,33 @@ impl Launcher {
     }
 
     fn hang_deadline_ns(&self, m: &Managed) -> u64 {
+        let timeout = self.hang_timeout_ns(m.kind);
         if m.last_beat_ns == 0 {
             m.started_ns
                 .saturating_add(STARTUP_GRACE.as_nanos() as u64)
-                .max(m.started_ns.saturating_add(self.hang_timeout_ns))
+                .max(m.started_ns.saturating_add(timeout))
         } else {
-            m.last_beat_ns.saturating_add(self.hang_timeout_ns)
+            m.last_beat_ns.saturating_add(timeout)
         }
     }
 
-    /// SIGKILLs every child whose heartbeat is overdue (rig-io: duty 0 first).
-    fn check_hangs(&mut self) {
-        let now = now_ns();
+    /// The heartbeat age at which a child is hung: the rig file's
+    /// `timing.heartbeat_timeout_ms`; for the logger at least [`LOGGER_HANG_TIMEOUT`] (it runs
+    /// at normal scheduling, where other work can hold it off that long, and is not on the
+    /// control path: killing it early would only lose its open chunk).
+    fn hang_timeout_ns(&self, kind: ProcessKind) -> u64 {
+        if kind == ProcessKind::Logger {
+            self.hang_timeout_ns
+                .max(LOGGER_HANG_TIMEOUT.as_nanos() as u64)
+        } else {
+            self.hang_timeout_ns
+        }
+    }
+
+    /// SIGKILLs every child whose heartbeat was overdue at `now` (taken before the heartbeats
+    /// were read: a launcher held off between reading and judging must not blame the child).
+    /// rig-io: duty 0 first.
+    fn check_hangs(&mut self, now: u64) {
         for idx in 0..self.procs.len() {
             let m = &self.procs[idx];
             if m.child.is_none() || m.hung || now <= self.hang_deadline_ns(m) {
@@ -692,7 +709,7 @@ impl Launcher {
                 format!(
                     "heartbeat {:.0} ms old (limit {} ms)",
                     now.saturating_sub(m.last_beat_ns) as f64 / 1e6,
-                    self.hang_timeout_ns / 1_000_000
+                    self.hang_timeout_ns(kind) / 1_000_000
                 )
             };
             let line = format!("{} (pid {pid}) hung: {age}: killed{zero}", kind.binary());
@@ -743,11 +760,12 @@ impl Launcher {
                 }
             }
             self.wait(TICK);
-            // Heartbeats before judging: a launcher that was itself late must not take its
-            // own lateness for a hang.
+            // The time first, then the heartbeats, then the judgement: a launcher that was
+            // itself late must not take its own lateness for a hang.
+            let now = now_ns();
             self.pump_heartbeats();
             let died = self.reap();
-            self.check_hangs();
+            self.check_hangs(now);
             if let Some(line) = self.guard.as_mut().and_then(PortGuard::maintain) {
                 self.note(line);
             }

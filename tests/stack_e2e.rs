@@ -51,7 +51,7 @@ fn killing_controller_estimator_or_supervisor_zeroes_the_motor_within_3_periods(
     );
     for k in &kills {
         assert!(
-            k.torque_after_periods.is_some_and(|p| p <= 3.0),
+            !k.too_slow(),
             "{}: the board applied torque {:?} periods after the kill",
             k.process.name(),
             k.torque_after_periods
@@ -77,6 +77,11 @@ fn tolerant(mut rig: RigFile) -> RigFile {
     rig.safety.stale_measurement_ms = rig.safety.stale_measurement_ms.max(100);
     rig.safety.stale_state_ms = rig.safety.stale_state_ms.max(100);
     rig.timing.heartbeat_timeout_ms = rig.timing.heartbeat_timeout_ms.max(300);
+    // The stall limit too: a host stall of 20 ms is ten IWIP frames, and a stall blocks the
+    // automatic re-arm these tests rely on.
+    rig.safety.max_consecutive_deadline_misses = rig.safety.max_consecutive_deadline_misses.max(50);
+    rig.safety.miss_window_frames = rig.safety.miss_window_frames.max(500);
+    rig.safety.max_misses_in_window = rig.safety.max_misses_in_window.max(100);
     rig
 }
 

@@ -478,6 +478,12 @@ impl Supervisor {
     fn fault(&mut self, now: u64, f: Refusal) {
         if blocks_auto_rearm(f.reason) && self.rearm_block.is_none() {
             self.rearm_block = Some(f.reason);
+            if self.state != arm_state::ARMED && self.limits.auto_rearm && self.intent_armed {
+                // No transition to report, but the re-arm the operator expects will not come:
+                // say why (an event from and to the same state).
+                let ev = self.event(now, self.state, f.reason, f.detail);
+                self.emit(ev);
+            }
         }
         if self.state == arm_state::ARMED {
             self.transition(now, arm_state::DISARMED, f.reason, f.detail);
