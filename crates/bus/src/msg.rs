@@ -683,3 +683,45 @@ pub mod sim_action {
     /// cable was pulled.
     pub const UNPLUG: u8 = 2;
 }
+
+/// Layout of every message, checked at compile time. The processes of a stack may come from
+/// different builds (one restarted after a rebuild): a field added, moved or widened must
+/// change these numbers on purpose, never by accident. Every message is 8-aligned, its size a
+/// multiple of 8, its padding explicit (`_pad` fields), and the stamp, where there is one,
+/// first.
+const _: () = {
+    use core::mem::{align_of, offset_of, size_of};
+    macro_rules! layout {
+        ($($t:ty => $size:expr),* $(,)?) => {$(
+            assert!(size_of::<$t>() == $size, concat!("size of ", stringify!($t), " changed"));
+            assert!(align_of::<$t>() == 8, concat!("alignment of ", stringify!($t), " changed"));
+        )*};
+    }
+    layout!(
+        Stamp => 16,
+        Measurement => 72,
+        State => 80,
+        Command => 80,
+        Actuation => 32,
+        SafetyEvent => 144,
+        OperatorRequest => 24,
+        LatencySnapshot => 12368,
+        Truth => 72,
+        Heartbeat => 48,
+        IoStatus => 224,
+        Lifecycle => 136,
+        SimControl => 24,
+    );
+    assert!(offset_of!(Measurement, stamp) == 0);
+    assert!(offset_of!(State, stamp) == 0);
+    assert!(offset_of!(Command, stamp) == 0);
+    assert!(offset_of!(Actuation, stamp) == 0);
+    assert!(offset_of!(SafetyEvent, stamp) == 8);
+    assert!(offset_of!(Measurement, flags) == 64);
+    assert!(offset_of!(State, flags) == 74);
+    assert!(offset_of!(Command, flags) == 73);
+    assert!(offset_of!(Truth, linked) == 15);
+    assert!(offset_of!(IoStatus, estop) == 153);
+    // Text<N> is a u16 length and N bytes: N + 2 rounded up to 2.
+    assert!(size_of::<Text<62>>() == 64 && size_of::<Text<110>>() == 112);
+};
