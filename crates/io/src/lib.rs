@@ -10,4 +10,5 @@
 
 pub mod link;
 pub mod process;
-pub mod protocol;
+/// The board protocol, shared with the simulated board (crate `rig-protocol`).
+pub use rig_protocol as protocol;

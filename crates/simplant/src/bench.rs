@@ -9,7 +9,7 @@
 
 use std::time::Instant;
 
-use rig_io::protocol::{parse_line, BoardLine};
+use rig_protocol::{parse_line, BoardLine};
 
 use crate::cli::BenchArgs;
 use crate::client::{encode_answer, PdLaw, Port};

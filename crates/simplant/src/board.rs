@@ -7,9 +7,9 @@
 //! simulator loop (`board_loop`) feeds it bytes, tells it when a stream period elapsed and with
 //! which raw readings, and forwards its duty/direction changes to the physics.
 //!
-//! Framing and parsing are `rig_io::protocol`'s, the very code the PC side uses.
+//! Framing and parsing are `rig_protocol`'s, the very code the PC side uses.
 
-use rig_io::protocol::{
+use rig_protocol::{
     format_stream_line, parse_command, Command, LineFramer, LinkCounters, IDENTIFY_LINE,
     STREAM_LINE_MAX_LEN,
 };

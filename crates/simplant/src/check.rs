@@ -481,13 +481,13 @@ mod tests {
 
     #[test]
     fn line_length_matches_the_formatter() {
-        let mut buf = [0u8; rig_io::protocol::STREAM_LINE_MAX_LEN];
+        let mut buf = [0u8; rig_protocol::STREAM_LINE_MAX_LEN];
         for &(t, th, ph, ta) in &[
             (0u32, 0u16, 0i32, 0u16),
             (4, 3072, -12, 100),
             (u32::MAX, 4095, i32::MIN, 4095),
         ] {
-            let n = rig_io::protocol::format_stream_line(&mut buf, t, th, ph, ta);
+            let n = rig_protocol::format_stream_line(&mut buf, t, th, ph, ta);
             assert_eq!(line_len(th, ph, ta, t), n as u64);
         }
     }

@@ -10,7 +10,7 @@ use std::io;
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::Path;
 
-use rig_io::protocol::{LineFramer, MAX_LINE};
+use rig_protocol::{LineFramer, MAX_LINE};
 
 use crate::pty::{monotonic_ns, set_raw};
 
@@ -213,7 +213,7 @@ pub fn encode_answer(
     last_dir: &mut Option<bool>,
     duty: u8,
 ) -> usize {
-    use rig_io::protocol::Command;
+    use rig_protocol::Command;
     let mut n = 0;
     if *last_dir != Some(dir) {
         n += Command::Direction(dir).encode(&mut out[n..]);

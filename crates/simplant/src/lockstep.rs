@@ -37,7 +37,7 @@
 
 use std::io;
 
-use rig_io::protocol::Command;
+use rig_protocol::Command;
 
 use crate::board::{Board, RxOutcome};
 use crate::board_loop::{write_some, PlantHook, RxStage, RX_STAGE_CAPACITY};
@@ -399,7 +399,7 @@ mod tests {
     use crate::board::StreamSample;
     use crate::board_loop::FnHook;
     use crate::client::Port;
-    use rig_io::protocol::{parse_line, BoardLine};
+    use rig_protocol::{parse_line, BoardLine};
 
     /// The arming gate: frames stop at the gate's time whatever the PC does, and the next one
     /// is taken only after `open_gate`; then streaming goes on to the end.

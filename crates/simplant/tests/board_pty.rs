@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
-use rig_io::protocol::{parse_line, BoardLine, FrameTracker, IDENTIFY_LINE};
+use rig_protocol::{parse_line, BoardLine, FrameTracker, IDENTIFY_LINE};
 use rig_simplant::board::StreamSample;
 use rig_simplant::board_loop::{BoardLoop, BoardLoopConfig, FnHook};
 use rig_simplant::client;

@@ -22,8 +22,8 @@ use std::time::Duration;
 
 use rig_bus::msg::{sim_action, SimControl, Truth};
 use rig_bus::{Bus, Instance, Sub};
-use rig_io::protocol::{parse_line, BoardLine, IDENTIFY_LINE};
 use rig_model::RigFile;
+use rig_protocol::{parse_line, BoardLine, IDENTIFY_LINE};
 use rig_simplant::board::StreamSample;
 use rig_simplant::board_loop::{BoardLoop, BoardLoopConfig, FnHook};
 use rig_simplant::client::Port;

@@ -14,9 +14,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use rig_io::protocol::{parse_line, BoardLine};
 use rig_model::calibration::wrap_pi;
 use rig_model::RigFile;
+use rig_protocol::{parse_line, BoardLine};
 use rig_simplant::client::{encode_answer, PdLaw, Port};
 use rig_simplant::pty::monotonic_ns;
 use rig_simplant::sensors::pot_counts;

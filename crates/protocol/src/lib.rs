@@ -1,6 +1,6 @@
-//! The board's serial protocol (`docs/PROTOCOL.md`), as pure byte-level code.
+//! `rig-protocol`: the board's serial protocol (`docs/PROTOCOL.md`), as pure byte-level code.
 //!
-//! Both ends of the link use this module: `rig-io` (the PC side) frames and parses what the
+//! Both ends of the link use this crate: `rig-io` (the PC side) frames and parses what the
 //! board streams and encodes the commands it sends; `rig-simplant` (the simulated board) frames
 //! and parses the commands it receives and formats the stream lines it sends. Keeping one
 //! implementation on both sides means the simulator and the real link cannot drift apart.
