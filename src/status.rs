@@ -5,8 +5,146 @@ use rig_bus::latency::decode_snapshot;
 use rig_bus::msg::*;
 use rig_bus::topic::latency_service;
 use rig_bus::{Bus, Sub, Topic};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
+
+/// Lifecycle events `rig status` lists (the newest of those seen).
+const EVENTS_LISTED: usize = 16;
+
+/// Name of a [`lifecycle_event`] code, for people. A hang is in capitals: it is the one that
+/// says something was wrong without the process saying so itself.
+pub fn lifecycle_name(code: u8) -> &'static str {
+    match code {
+        lifecycle_event::STARTED => "started",
+        lifecycle_event::EXITED => "exited",
+        lifecycle_event::RESTARTED => "restarted",
+        lifecycle_event::GAVE_UP => "gave up",
+        lifecycle_event::STOPPED => "stopped",
+        lifecycle_event::HUNG => "HUNG",
+        _ => "unknown",
+    }
+}
+
+/// "3 ms", "4.2 s", "310 s": how long ago, compact.
+pub fn fmt_ago(ns: u64) -> String {
+    if ns < 1_000_000_000 {
+        format!("{} ms", ns / 1_000_000)
+    } else if ns < 100_000_000_000 {
+        format!("{:.1} s", ns as f64 / 1e9)
+    } else {
+        format!("{:.0} s", ns as f64 / 1e9)
+    }
+}
+
+/// What `rig/lifecycle` said about the processes, from the events seen (a new subscriber's
+/// history, up to [`Lifecycle`]'s 8, and everything since).
+#[derive(Debug, Clone, Default)]
+pub struct ProcessEvents {
+    /// The newest events seen, oldest first, at most `keep`.
+    pub recent: VecDeque<Lifecycle>,
+    keep: usize,
+    /// [`lifecycle_event::HUNG`] events seen, per [`ProcessKind`] code.
+    pub hung_kills: BTreeMap<u8, u32>,
+    /// The newest event seen, per [`ProcessKind`] code.
+    pub latest: BTreeMap<u8, Lifecycle>,
+}
+
+impl ProcessEvents {
+    /// Keeps the newest `keep` events for listing (the counts cover all of them).
+    pub fn new(keep: usize) -> Self {
+        ProcessEvents {
+            keep,
+            ..Default::default()
+        }
+    }
+
+    pub fn record(&mut self, ev: &Lifecycle) {
+        if ev.event == lifecycle_event::HUNG {
+            *self.hung_kills.entry(ev.process).or_default() += 1;
+        }
+        // Events come oldest first from one publisher; keep the newest by time all the same.
+        match self.latest.get(&ev.process) {
+            Some(l) if l.t_ns > ev.t_ns => {}
+            _ => {
+                self.latest.insert(ev.process, *ev);
+            }
+        }
+        self.recent.push_back(*ev);
+        while self.recent.len() > self.keep {
+            self.recent.pop_front();
+        }
+    }
+
+    /// Hang kills seen for `kind`.
+    pub fn hung(&self, kind: ProcessKind) -> u32 {
+        self.hung_kills.get(&(kind as u8)).copied().unwrap_or(0)
+    }
+
+    /// "HUNG 3.2 s ago", "restarted 41 s ago", or "-".
+    pub fn latest_text(&self, kind: ProcessKind, now_ns: u64) -> String {
+        match self.latest.get(&(kind as u8)) {
+            Some(ev) => format!(
+                "{} {} ago",
+                lifecycle_name(ev.event),
+                fmt_ago(now_ns.saturating_sub(ev.t_ns))
+            ),
+            None => "-".into(),
+        }
+    }
+}
+
+/// The "recent process events" section of `rig status`. Every line is indented, so none
+/// starts with a process name (scripts find a process's row by its first word).
+pub fn format_process_events(events: &ProcessEvents, now_ns: u64) -> String {
+    let mut out = String::from(
+        "recent process events (rig/lifecycle from rig up, oldest first; with an event in the \
+         window come up to 8 from before it):\n",
+    );
+    if events.recent.is_empty() {
+        // iceoryx2 hands a new subscriber the publisher's history only when the publisher next
+        // sends: a quiet `rig up` shows nothing from before the window.
+        out.push_str("  none seen (the earlier ones come only along with rig up's next event)\n");
+    }
+    for ev in &events.recent {
+        let process = ProcessKind::from_code(ev.process)
+            .map(|k| k.name().to_string())
+            .unwrap_or_else(|| format!("process {}", ev.process));
+        out.push_str(&format!(
+            "  {:>8} ago  {:<11} {:<9}  {}\n",
+            fmt_ago(now_ns.saturating_sub(ev.t_ns)),
+            process,
+            lifecycle_name(ev.event),
+            ev.text.as_str()
+        ));
+    }
+    out
+}
+
+/// The e-stop lines of `rig status`: the instance's durable record and where rig-io says the
+/// e-stop stands at the board (`None`: no status from rig-io).
+pub fn format_estop(record: Option<&str>, io_estop_code: Option<u8>) -> String {
+    let mut out = match record {
+        Some(text) => format!(
+            "e-stop record: LATCHED: {text} (`rig estop --clear` once the board was \
+             power-cycled)\n"
+        ),
+        None => "e-stop record: none\n".to_string(),
+    };
+    let io = match io_estop_code {
+        Some(code) => {
+            let mut s = io_estop::name(code).to_string();
+            if record.is_some() && code == io_estop::NONE {
+                s.push_str(" (the record is there but rig-io has not latched it)");
+            } else if record.is_none() && code != io_estop::NONE {
+                s.push_str(" (latched at rig-io but not recorded in the instance)");
+            }
+            s
+        }
+        None => "unknown (no status from rig-io)".to_string(),
+    };
+    out.push_str(&format!("e-stop at rig-io: {io}\n"));
+    out
+}
 
 struct TopicStat {
     name: &'static str,
@@ -31,6 +169,8 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
     let act = bus.subscriber::<Actuation>(256).map_err(e)?;
     let truth = bus.subscriber::<Truth>(256).map_err(e)?;
     let io = bus.subscriber::<IoStatus>(16).map_err(e)?;
+    let lifecycle = bus.subscriber::<Lifecycle>(64).map_err(e)?;
+    let mut events = ProcessEvents::new(EVENTS_LISTED);
     let mut stats = [
         TopicStat {
             name: Measurement::NAME,
@@ -82,35 +222,43 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
             beats.insert(b.process, *b);
         });
         io.drain(|s| last_io = Some(*s));
+        lifecycle.drain(|ev| events.record(ev));
         std::thread::sleep(Duration::from_millis(10));
     }
     let secs = t0.elapsed().as_secs_f64().max(1e-3);
     let now = now_ns();
     let mut out = String::new();
     out.push_str(&format!("instance {}\n", bus.instance().name()));
-    out.push_str("process      pid      alive  restarts  heartbeat age  cycles\n");
+    out.push_str(
+        "process      pid      alive  restarts  heartbeat age  cycles     hung  last event\n",
+    );
     for kind in ProcessKind::STACK {
         match beats.get(&(kind as u8)) {
             Some(b) => {
                 let age_ms = now.saturating_sub(b.t_ns) as f64 / 1e6;
                 let alive = age_ms < 500.0;
                 out.push_str(&format!(
-                    "{:<12} {:<8} {:<6} {:<9} {:>10.0} ms  {}\n",
+                    "{:<12} {:<8} {:<6} {:<9} {:>10.0} ms  {:<10} {:<5} {}\n",
                     kind.name(),
                     b.pid,
                     if alive { "yes" } else { "no" },
                     b.restarts,
                     age_ms,
-                    b.cycles
+                    b.cycles,
+                    events.hung(kind),
+                    events.latest_text(kind, now)
                 ));
             }
             None => out.push_str(&format!(
-                "{:<12} {:<8} {:<6} {:<9} {:>13}  -\n",
+                "{:<12} {:<8} {:<6} {:<9} {:>13}  {:<10} {:<5} {}\n",
                 kind.name(),
                 "-",
                 "no",
                 "-",
-                "never"
+                "never",
+                "-",
+                events.hung(kind),
+                events.latest_text(kind, now)
             )),
         }
     }
@@ -138,6 +286,10 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
         (None, None) => "unknown (no supervisor)".to_string(),
     };
     out.push_str(&format!("\narmed: {armed}\n"));
+    out.push_str(&format_estop(
+        rig_bus::estop::latched(bus.instance()).as_deref(),
+        last_io.map(|s| s.estop),
+    ));
     if let Some(s) = last_io {
         out.push_str(&format!(
             "link {} ({}): frames {} malformed {} overlong {} garbage bytes {} out-of-range {} \
@@ -155,6 +307,8 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
             s.watchdog_zero
         ));
     }
+    out.push('\n');
+    out.push_str(&format_process_events(&events, now));
     Ok(out)
 }
 
@@ -225,4 +379,138 @@ pub fn format_latency(rows: &[StageLatency]) -> String {
         out.push_str("(no latency snapshots received: is the stack running in this instance?)\n");
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ev(t_s: u64, kind: ProcessKind, event: u8, text: &str) -> Lifecycle {
+        Lifecycle {
+            t_ns: t_s * 1_000_000_000,
+            pid: 100 + kind as u32,
+            process: kind as u8,
+            event,
+            text: Text::new(text),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn every_lifecycle_event_has_a_name() {
+        use lifecycle_event::*;
+        let names: Vec<&str> = [STARTED, EXITED, RESTARTED, GAVE_UP, STOPPED, HUNG]
+            .into_iter()
+            .map(lifecycle_name)
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "started",
+                "exited",
+                "restarted",
+                "gave up",
+                "stopped",
+                "HUNG"
+            ]
+        );
+        assert_eq!(lifecycle_name(0), "unknown");
+        assert_eq!(lifecycle_name(99), "unknown");
+    }
+
+    #[test]
+    fn hung_kills_are_counted_per_process_and_the_latest_event_is_kept() {
+        use lifecycle_event::*;
+        let mut e = ProcessEvents::new(3);
+        let est = ProcessKind::Estimator;
+        e.record(&ev(1, est, STARTED, "rig-estimator started (pid 102)"));
+        e.record(&ev(2, ProcessKind::Io, STARTED, "rig-io started (pid 101)"));
+        e.record(&ev(5, est, HUNG, "rig-estimator (pid 102) hung: killed"));
+        e.record(&ev(
+            5,
+            est,
+            EXITED,
+            "rig-estimator (pid 102) killed as hung",
+        ));
+        e.record(&ev(6, est, RESTARTED, "rig-estimator restarted"));
+        e.record(&ev(9, est, HUNG, "rig-estimator (pid 102) hung: killed"));
+        assert_eq!(e.hung(est), 2);
+        assert_eq!(e.hung(ProcessKind::Io), 0);
+        assert_eq!(e.hung(ProcessKind::Controller), 0);
+        let now = 10 * 1_000_000_000 + 500_000_000;
+        assert_eq!(e.latest_text(est, now), "HUNG 1.5 s ago");
+        assert_eq!(e.latest_text(ProcessKind::Io, now), "started 8.5 s ago");
+        assert_eq!(e.latest_text(ProcessKind::Logger, now), "-");
+        // Only the newest 3 are listed; the counts cover everything seen.
+        assert_eq!(e.recent.len(), 3);
+        assert_eq!(e.recent.front().unwrap().event, EXITED);
+        // An older event arriving late does not replace the latest.
+        e.record(&ev(3, est, STARTED, "late"));
+        assert_eq!(e.latest_text(est, now), "HUNG 1.5 s ago");
+    }
+
+    #[test]
+    fn process_events_list_time_ago_process_event_and_text_indented() {
+        use lifecycle_event::*;
+        let mut e = ProcessEvents::new(8);
+        let none = format_process_events(&e, 0);
+        assert!(none.contains("none seen"), "{none}");
+        e.record(&ev(
+            4,
+            ProcessKind::Controller,
+            HUNG,
+            "rig-controller (pid 103) hung: heartbeat 2100 ms old (limit 2000 ms): killed",
+        ));
+        e.record(&ev(7, ProcessKind::Supervisor, GAVE_UP, "giving up on it"));
+        let out = format_process_events(&e, 10_000_000_000);
+        let lines: Vec<&str> = out.lines().collect();
+        assert_eq!(lines.len(), 3, "{out}");
+        assert!(lines[0].starts_with("recent process events"), "{out}");
+        let first: Vec<&str> = lines[1].split_whitespace().collect();
+        assert_eq!(
+            &first[..5],
+            ["6.0", "s", "ago", "controller", "HUNG"],
+            "{out}"
+        );
+        assert!(lines[1].ends_with("heartbeat 2100 ms old (limit 2000 ms): killed"));
+        assert!(lines[2].contains("supervisor") && lines[2].contains("gave up"));
+        // Scripts find a process's row by its first word: no event line may look like one.
+        for l in &lines[1..] {
+            assert!(l.starts_with("  "), "not indented: {l:?}");
+        }
+    }
+
+    #[test]
+    fn estop_lines_show_the_record_and_rig_io_and_say_when_they_disagree() {
+        let clear = format_estop(None, Some(io_estop::NONE));
+        assert_eq!(clear, "e-stop record: none\ne-stop at rig-io: none\n");
+        let rec = "e-stop latched by rig estop at CLOCK_MONOTONIC 5 ns (unix time 7 s)";
+        let both = format_estop(Some(rec), Some(io_estop::CONFIRMED));
+        assert!(
+            both.contains(&format!("e-stop record: LATCHED: {rec}")),
+            "{both}"
+        );
+        assert!(
+            both.contains("e-stop at rig-io: X confirmed by the board\n"),
+            "{both}"
+        );
+        assert!(
+            !both.contains("disagree") && !both.contains("not latched"),
+            "{both}"
+        );
+        let pending = format_estop(Some(rec), Some(io_estop::PENDING));
+        assert!(
+            pending.contains("latched, not yet sent (link down)"),
+            "{pending}"
+        );
+        let io_behind = format_estop(Some(rec), Some(io_estop::NONE));
+        assert!(
+            io_behind.contains("rig-io has not latched it"),
+            "{io_behind}"
+        );
+        let unrecorded = format_estop(None, Some(io_estop::SENT));
+        assert!(unrecorded.contains("X sent (latched at rig-io but not recorded"));
+        let no_io = format_estop(None, None);
+        assert!(no_io.contains("e-stop at rig-io: unknown (no status from rig-io)"));
+    }
 }
