@@ -2,17 +2,19 @@
 //!
 //! [`Model`] holds what the bus said ([`Model::update`] drains every subscriber); [`draw`] is a
 //! pure function of the model; [`on_key`] turns a key into an operator request through the
-//! same path as `rig arm` / `rig disarm` / `rig estop` ([`crate::operator::request`], on a
-//! thread of its own so the view keeps refreshing while the supervisor answers). [`run`] is
-//! the loop: ~10 redraws a second, waiting on the terminal with a timeout, never spinning. It
-//! is on no control path, so it allocates freely.
+//! same path as `rig arm` / `rig disarm` ([`crate::operator::request`]) and `rig estop`
+//! ([`crate::operator::estop`]: recorded in the instance, asked of the supervisor and of rig-io
+//! directly), each on a thread of its own so the view keeps refreshing while they wait for
+//! their answers. `e` e-stops at once; `a` asks "arm? y/n" first. [`run`] is the loop: ~10
+//! redraws a second, waiting on the terminal with a timeout, never spinning. It is on no
+//! control path, so it allocates freely.
 
-use crate::status::StageLatency;
+use crate::status::{ProcessEvents, StageLatency};
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
-use ratatui::widgets::{Block, Cell, Paragraph, Row, Table};
+use ratatui::widgets::{Block, Cell, Paragraph, Row, Table, Wrap};
 use ratatui::Frame;
 use rig_bus::clock::now_ns;
 use rig_bus::latency::decode_snapshot;
@@ -36,6 +38,11 @@ const LATENCY_FRESH_NS: u64 = 3_000_000_000;
 const EVENTS_KEPT: usize = 8;
 /// How long an operator request waits for the supervisor's answer (as `rig arm`).
 const REQUEST_TIMEOUT: Duration = Duration::from_secs(2);
+/// How long the e-stop waits for the supervisor's answer, then for rig-io's status (as
+/// `rig estop`; on its own thread, so at most twice this before the footer says the outcome).
+const ESTOP_TIMEOUT: Duration = Duration::from_secs(1);
+/// rig-io's status comes once a second: older than this, its e-stop state is marked stale.
+const IO_STATUS_FRESH_NS: u64 = 3_000_000_000;
 /// Redraw period.
 const TICK: Duration = Duration::from_millis(100);
 
@@ -103,6 +110,7 @@ pub struct Model {
     commands: Sub<Command>,
     actuations: Sub<Actuation>,
     io_status: Sub<IoStatus>,
+    lifecycle: Sub<Lifecycle>,
     latency_subs: Vec<(ProcessKind, Sub<LatencySnapshot>)>,
     now_ns: u64,
     beats: BTreeMap<u8, Heartbeat>,
@@ -113,12 +121,20 @@ pub struct Model {
     command: Option<Command>,
     actuation: Option<Actuation>,
     io: Option<IoStatus>,
+    /// Hang kills and the latest event per process, from `rig/lifecycle`.
+    process_events: ProcessEvents,
+    /// The instance's e-stop record ([`rig_bus::estop::latched`]), as last read.
+    estop_record: Option<String>,
     /// measurement, state, command, actuation.
     rates: [Rate; 4],
     latency: BTreeMap<(u8, String), LatencyRow>,
     latency_errors: u64,
-    confirm_estop: bool,
+    /// `a` was pressed: "arm? y/n" is showing.
+    confirm_arm: bool,
+    /// An arm or disarm request waiting for its answer.
     pending: Option<Pending>,
+    /// An e-stop under way (never held up by `pending`).
+    estop_pending: Option<Pending>,
     /// The last operator request's outcome (or a note about keys), for the footer.
     note: Option<(u64, Result<String, String>)>,
 }
@@ -151,6 +167,7 @@ impl Model {
             commands: bus.subscriber::<Command>(256).map_err(e)?,
             actuations: bus.subscriber::<Actuation>(256).map_err(e)?,
             io_status: bus.subscriber::<IoStatus>(16).map_err(e)?,
+            lifecycle: bus.subscriber::<Lifecycle>(64).map_err(e)?,
             latency_subs,
             now_ns: now,
             beats: BTreeMap::new(),
@@ -160,6 +177,8 @@ impl Model {
             command: None,
             actuation: None,
             io: None,
+            process_events: ProcessEvents::new(EVENTS_KEPT),
+            estop_record: rig_bus::estop::latched(bus.instance()),
             rates: [
                 Rate::new(now),
                 Rate::new(now),
@@ -168,8 +187,9 @@ impl Model {
             ],
             latency: BTreeMap::new(),
             latency_errors: 0,
-            confirm_estop: false,
+            confirm_arm: false,
             pending: None,
+            estop_pending: None,
             note: None,
         })
     }
@@ -214,6 +234,10 @@ impl Model {
         }
         let last = &mut self.io;
         self.io_status.drain(|s| *last = Some(*s));
+        let process_events = &mut self.process_events;
+        self.lifecycle.drain(|ev| process_events.record(ev));
+        // A small file in the runtime directory; ten reads a second cost nothing here.
+        self.estop_record = rig_bus::estop::latched(&self.instance);
         for (kind, sub) in &self.latency_subs {
             let rows = &mut self.latency;
             let errors = &mut self.latency_errors;
@@ -238,35 +262,21 @@ impl Model {
                 Err(_) => *errors += 1,
             });
         }
-        if let Some(p) = &self.pending {
-            let outcome = match p.answer.try_recv() {
-                Ok(answer) => Some(answer),
-                Err(mpsc::TryRecvError::Empty) => None,
-                Err(mpsc::TryRecvError::Disconnected) => Some(Err(format!(
-                    "{}: the request thread ended without an answer",
-                    p.what
-                ))),
-            };
-            if let Some(answer) = outcome {
-                let what = p.what;
-                self.pending = None;
-                self.note = Some((
-                    now_ns,
-                    answer
-                        .map(|a| format!("{what}: {a}"))
-                        .map_err(|e| format!("{what}: {e}")),
-                ));
+        for slot in [&mut self.pending, &mut self.estop_pending] {
+            if let Some(note) = collect(slot, now_ns) {
+                self.note = Some(note);
             }
         }
     }
 
-    /// Sends an [`operator`] request the way `rig arm` / `rig disarm` / `rig estop` do; the
-    /// answer shows in the footer once it comes. One request at a time.
+    /// Sends an [`operator`] request the way `rig arm` / `rig disarm` do; the answer shows in
+    /// the footer once it comes. One arm/disarm request at a time; [`operator::ESTOP`] goes to
+    /// [`Model::estop`], which nothing holds up.
     pub fn request(&mut self, code: u8) {
         let what = match code {
             operator::ARM => "arm",
             operator::DISARM => "disarm",
-            operator::ESTOP => "e-stop",
+            operator::ESTOP => return self.estop(),
             _ => "request",
         };
         if let Some(p) = &self.pending {
@@ -301,9 +311,87 @@ impl Model {
         }
     }
 
-    /// True while an operator request waits for its answer.
+    /// The e-stop as `rig estop` does it ([`crate::operator::estop`]): recorded in the
+    /// instance, asked of the supervisor and of rig-io, then rig-io's status read back. On a
+    /// thread, at once, whatever else is waiting; the outcome shows in the footer within about
+    /// twice [`ESTOP_TIMEOUT`]. A second `e` while one is under way only says so: the first
+    /// has already written the record and sent the requests.
+    pub fn estop(&mut self) {
+        if let Some(p) = &self.estop_pending {
+            self.note = Some((
+                self.now_ns,
+                Ok(format!(
+                    "e-stop already under way (sent {} ago)",
+                    fmt_age(self.age(p.since_ns))
+                )),
+            ));
+            return;
+        }
+        let (tx, rx) = mpsc::channel();
+        let instance = self.instance.clone();
+        let spawned = std::thread::Builder::new()
+            .name("rig-top-estop".into())
+            .spawn(move || {
+                let answer = match Bus::open(&instance, "rig-top-estop") {
+                    Ok(bus) => {
+                        let o = crate::operator::estop(&bus, ESTOP_TIMEOUT);
+                        let text = o.lines.join("; ");
+                        if o.board_reached {
+                            Ok(text)
+                        } else {
+                            Err(text)
+                        }
+                    }
+                    // No bus: the record at least, which every process that starts obeys.
+                    Err(e) => Err(format!(
+                        "cannot open the bus ({e}); {}",
+                        record_estop(&instance)
+                    )),
+                };
+                let _ = tx.send(answer);
+            });
+        match spawned {
+            Ok(_) => {
+                self.estop_pending = Some(Pending {
+                    what: "e-stop",
+                    since_ns: self.now_ns,
+                    answer: rx,
+                })
+            }
+            Err(e) => {
+                let recorded = record_estop(&self.instance);
+                self.note = Some((
+                    self.now_ns,
+                    Err(format!(
+                        "e-stop: cannot start its thread ({e}); {recorded}; run `rig estop`"
+                    )),
+                ))
+            }
+        }
+    }
+
+    /// True while an arm or disarm request waits for its answer.
     pub fn request_pending(&self) -> bool {
         self.pending.is_some()
+    }
+
+    /// True while an e-stop waits for the supervisor's answer and rig-io's status.
+    pub fn estop_pending(&self) -> bool {
+        self.estop_pending.is_some()
+    }
+
+    /// The footer's note: the last request's outcome (Ok: done; Err: refused, unanswered or,
+    /// for the e-stop, the board not reached), or a note about a key.
+    pub fn note(&self) -> Option<Result<&str, &str>> {
+        self.note.as_ref().map(|(_, r)| match r {
+            Ok(t) => Ok(t.as_str()),
+            Err(t) => Err(t.as_str()),
+        })
+    }
+
+    /// True while "arm? y/n" is showing.
+    pub fn confirming_arm(&self) -> bool {
+        self.confirm_arm
     }
 
     /// The safety state as the supervisor last applied it: the newest actuation if fresh,
@@ -331,30 +419,102 @@ impl Model {
     }
 }
 
-/// Handles one key: q / Esc / Ctrl-C quit, `a` arm, `d` disarm, `e` asks for confirmation
-/// (`y`) before the e-stop; any other key cancels the confirmation.
-pub fn on_key(model: &mut Model, key: KeyEvent) -> Flow {
+/// Takes the answer of a finished request out of `slot`, as a footer note.
+fn collect(slot: &mut Option<Pending>, now_ns: u64) -> Option<(u64, Result<String, String>)> {
+    let p = slot.as_ref()?;
+    let answer = match p.answer.try_recv() {
+        Ok(answer) => answer,
+        Err(mpsc::TryRecvError::Empty) => return None,
+        Err(mpsc::TryRecvError::Disconnected) => {
+            Err("the request thread ended without an answer".to_string())
+        }
+    };
+    let what = p.what;
+    *slot = None;
+    Some((
+        now_ns,
+        answer
+            .map(|a| format!("{what}: {a}"))
+            .map_err(|e| format!("{what}: {e}")),
+    ))
+}
+
+/// Writes the e-stop record directly (when the bus or a thread is not to be had), for the note.
+fn record_estop(instance: &Instance) -> String {
+    match rig_bus::estop::latch(instance, "rig top") {
+        Ok(()) => format!(
+            "e-stop recorded in {} (processes that start stay stopped; the running ones were \
+             NOT asked)",
+            rig_bus::estop::path(instance).display()
+        ),
+        Err(e) => format!("e-stop NOT recorded either: {e}"),
+    }
+}
+
+/// What a key asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KeyAction {
+    /// Nothing (an unbound key, or a release).
+    None,
+    Quit,
+    /// `a`: show "arm? y/n".
+    AskArm,
+    /// `y` after `a`.
+    Arm,
+    /// Any other key after `a`.
+    CancelArm,
+    Disarm,
+    /// `e`: at once, also while "arm? y/n" is showing.
+    Estop,
+}
+
+/// The action of `key`, given whether "arm? y/n" is showing. Ctrl-C always quits and `e`
+/// always e-stops; while the arm question shows, `y` arms and every other key only cancels it.
+pub fn key_action(confirming_arm: bool, key: KeyEvent) -> KeyAction {
     if key.kind != KeyEventKind::Press {
-        return Flow::Continue;
+        return KeyAction::None;
     }
     if key.modifiers.contains(KeyModifiers::CONTROL) && key.code == KeyCode::Char('c') {
-        return Flow::Quit;
+        return KeyAction::Quit;
     }
-    if model.confirm_estop {
-        model.confirm_estop = false;
-        if matches!(key.code, KeyCode::Char('y') | KeyCode::Char('Y')) {
-            model.request(operator::ESTOP);
-        } else {
-            model.note = Some((model.now_ns, Ok("e-stop cancelled".into())));
-        }
-        return Flow::Continue;
+    if matches!(key.code, KeyCode::Char('e') | KeyCode::Char('E')) {
+        return KeyAction::Estop;
+    }
+    if confirming_arm {
+        return match key.code {
+            KeyCode::Char('y') | KeyCode::Char('Y') => KeyAction::Arm,
+            _ => KeyAction::CancelArm,
+        };
     }
     match key.code {
-        KeyCode::Char('q') | KeyCode::Esc => return Flow::Quit,
-        KeyCode::Char('a') => model.request(operator::ARM),
-        KeyCode::Char('d') => model.request(operator::DISARM),
-        KeyCode::Char('e') => model.confirm_estop = true,
-        _ => {}
+        KeyCode::Char('q') | KeyCode::Esc => KeyAction::Quit,
+        KeyCode::Char('a') => KeyAction::AskArm,
+        KeyCode::Char('d') => KeyAction::Disarm,
+        _ => KeyAction::None,
+    }
+}
+
+/// Handles one key ([`key_action`]): q / Esc / Ctrl-C quit; `e` e-stops at once
+/// ([`Model::estop`]); `a` asks "arm? y/n" and `y` then arms, any other key cancels;
+/// `d` disarms at once.
+pub fn on_key(model: &mut Model, key: KeyEvent) -> Flow {
+    match key_action(model.confirm_arm, key) {
+        KeyAction::None => {}
+        KeyAction::Quit => return Flow::Quit,
+        KeyAction::AskArm => model.confirm_arm = true,
+        KeyAction::Arm => {
+            model.confirm_arm = false;
+            model.request(operator::ARM);
+        }
+        KeyAction::CancelArm => {
+            model.confirm_arm = false;
+            model.note = Some((model.now_ns, Ok("arm cancelled".into())));
+        }
+        KeyAction::Disarm => model.request(operator::DISARM),
+        KeyAction::Estop => {
+            model.confirm_arm = false;
+            model.estop();
+        }
     }
     Flow::Continue
 }
@@ -409,17 +569,19 @@ fn header_style() -> Style {
 
 /// Draws the whole view from `model`; no I/O, so tests render it into a `TestBackend`.
 pub fn draw(frame: &mut Frame, model: &Model) {
-    let [header, top, plant, link, latency, footer] = Layout::vertical([
+    // The processes table and the safety panel take the whole width: the hang and lifecycle
+    // columns and the e-stop record do not fit side by side in 120 columns.
+    let kinds = process_kinds(model);
+    let [header, processes, safety, plant, link, latency, footer] = Layout::vertical([
         Constraint::Length(1),
+        Constraint::Length(kinds.len() as u16 + 3),
         Constraint::Length(10),
         Constraint::Length(7),
         Constraint::Length(6),
         Constraint::Min(4),
-        Constraint::Length(2),
+        Constraint::Length(3),
     ])
     .areas(frame.area());
-    let [processes, safety] =
-        Layout::horizontal([Constraint::Length(72), Constraint::Fill(1)]).areas(top);
     draw_header(frame, header, model);
     draw_processes(frame, processes, model);
     draw_safety(frame, safety, model);
@@ -440,7 +602,7 @@ fn draw_header(frame: &mut Frame, area: Rect, model: &Model) {
         })
         .count();
     let state = model.safety_state();
-    let line = Line::from(vec![
+    let mut spans = vec![
         Span::styled(" rig top", header_style()),
         Span::raw(format!(
             "  instance {}  ·  {alive}/{} processes alive  ·  ",
@@ -448,11 +610,17 @@ fn draw_header(frame: &mut Frame, area: Rect, model: &Model) {
             ProcessKind::STACK.len()
         )),
         Span::styled(state.to_uppercase(), safety_style(state)),
-    ]);
+    ];
+    if model.estop_record.is_some() {
+        spans.push(Span::raw("  ·  "));
+        spans.push(Span::styled("E-STOP RECORDED", safety_style("e-stopped")));
+    }
+    let line = Line::from(spans);
     frame.render_widget(Paragraph::new(line), area);
 }
 
-fn draw_processes(frame: &mut Frame, area: Rect, model: &Model) {
+/// The stack's processes, then any other process that sent a heartbeat.
+fn process_kinds(model: &Model) -> Vec<ProcessKind> {
     let mut kinds: Vec<ProcessKind> = ProcessKind::STACK.to_vec();
     for code in model.beats.keys() {
         if let Some(k) = ProcessKind::from_code(*code) {
@@ -461,9 +629,40 @@ fn draw_processes(frame: &mut Frame, area: Rect, model: &Model) {
             }
         }
     }
-    let rows = kinds
-        .iter()
-        .map(|kind| match model.beats.get(&(*kind as u8)) {
+    kinds
+}
+
+/// The hang-kill count and the latest lifecycle event of a process, styled: red when the
+/// event says it died, hung or was given up on.
+fn lifecycle_cells(model: &Model, kind: ProcessKind) -> [Cell<'static>; 2] {
+    let hung = model.process_events.hung(kind);
+    let hung = Cell::from(hung.to_string()).style(if hung > 0 {
+        Style::new().fg(Color::Red).add_modifier(Modifier::BOLD)
+    } else {
+        Style::new()
+    });
+    let bad = model
+        .process_events
+        .latest
+        .get(&(kind as u8))
+        .is_some_and(|ev| {
+            matches!(
+                ev.event,
+                lifecycle_event::HUNG | lifecycle_event::EXITED | lifecycle_event::GAVE_UP
+            )
+        });
+    let latest = Cell::from(model.process_events.latest_text(kind, model.now_ns)).style(if bad {
+        Style::new().fg(Color::Red)
+    } else {
+        Style::new()
+    });
+    [hung, latest]
+}
+
+fn draw_processes(frame: &mut Frame, area: Rect, model: &Model) {
+    let rows = process_kinds(model).into_iter().map(|kind| {
+        let [hung, latest] = lifecycle_cells(model, kind);
+        match model.beats.get(&(kind as u8)) {
             Some(b) => {
                 let age = model.age(b.t_ns);
                 let alive = age < ALIVE_NS;
@@ -477,9 +676,11 @@ fn draw_processes(frame: &mut Frame, area: Rect, model: &Model) {
                     }),
                     Cell::from(fmt_age(age)),
                     Cell::from(b.restarts.to_string()),
+                    hung,
                     Cell::from(fmt_age(b.t_ns.saturating_sub(b.t_start_ns))),
                     Cell::from(b.cycles.to_string()),
-                    Cell::from(heartbeat_state(Some(*kind), b.state)),
+                    Cell::from(heartbeat_state(Some(kind), b.state)),
+                    latest,
                 ])
             }
             None => Row::new(vec![
@@ -488,11 +689,14 @@ fn draw_processes(frame: &mut Frame, area: Rect, model: &Model) {
                 Cell::from("never").style(Style::new().fg(Color::Red)),
                 Cell::from("-"),
                 Cell::from("-"),
+                hung,
                 Cell::from("-"),
                 Cell::from("-"),
                 Cell::from(""),
+                latest,
             ]),
-        });
+        }
+    });
     let table = titled_table(
         rows,
         &[
@@ -501,27 +705,28 @@ fn draw_processes(frame: &mut Frame, area: Rect, model: &Model) {
             ("beat", Constraint::Length(5)),
             ("age", Constraint::Length(7)),
             ("rst", Constraint::Length(3)),
+            ("hung", Constraint::Length(4)),
             ("up", Constraint::Length(7)),
             ("cycles", Constraint::Length(8)),
-            ("state", Constraint::Fill(1)),
+            ("state", Constraint::Length(22)),
+            ("last event (rig/lifecycle)", Constraint::Fill(1)),
         ],
-        " processes (heartbeats) ".to_string(),
+        " processes (heartbeats; hung = killed as hung by rig up, in the events seen) ".to_string(),
     );
     frame.render_widget(table, area);
 }
 
 fn draw_safety(frame: &mut Frame, area: Rect, model: &Model) {
     let state = model.safety_state();
-    let mut lines = vec![Line::from(vec![
+    let mut first = vec![
         Span::raw("safety state: "),
         Span::styled(state, safety_style(state)),
-    ])];
-    if let Some(a) = model.actuation {
-        lines.push(Line::raw(format!(
-            "last reason: {}",
-            reason::name(a.reason)
-        )));
+    ];
+    if let Some(why) = last_reason(model) {
+        first.push(Span::raw(format!("    last reason: {}", reason::name(why))));
     }
+    let mut lines = vec![Line::from(first)];
+    lines.extend(estop_lines(model));
     if model.events.is_empty() {
         lines.push(Line::raw("no transitions seen yet"));
     } else {
@@ -550,9 +755,62 @@ fn draw_safety(frame: &mut Frame, area: Rect, model: &Model) {
         }
     }
     frame.render_widget(
-        Paragraph::new(lines).block(Block::bordered().title(" safety (rig/safety) ")),
+        Paragraph::new(lines)
+            .block(Block::bordered().title(" safety (rig/safety, e-stop record, rig/io/status) ")),
         area,
     );
+}
+
+/// The [`reason`] of the newest of: the latest actuation, the latest transition. Once the
+/// board stops streaming (an e-stop, a reset, an unplug) no actuation comes, and the
+/// transition that followed is the newer news.
+fn last_reason(model: &Model) -> Option<u8> {
+    let act = model.actuation.map(|a| (a.stamp.t_rx_ns, a.reason));
+    let ev = model
+        .events
+        .iter()
+        .rev()
+        .find(|e| e.refused == 0)
+        .map(|e| (e.t_ns, e.reason));
+    match (act, ev) {
+        (Some(a), Some(e)) => Some(if e.0 > a.0 { e.1 } else { a.1 }),
+        (a, e) => a.or(e).map(|x| x.1),
+    }
+}
+
+/// The e-stop record and rig-io's e-stop state, one line each.
+fn estop_lines(model: &Model) -> [Line<'static>; 2] {
+    let alarm = Style::new().fg(Color::Red).add_modifier(Modifier::BOLD);
+    let record = match &model.estop_record {
+        Some(text) => Line::from(vec![
+            Span::raw("e-stop record: "),
+            Span::styled("LATCHED", alarm),
+            Span::raw(format!("  {text}")),
+        ]),
+        None => Line::raw("e-stop record: none"),
+    };
+    let io = match model.io {
+        Some(s) => {
+            let age = model.age(s.t_ns);
+            let stale = if age >= IO_STATUS_FRESH_NS {
+                format!("  (status {} old: is rig-io running?)", fmt_age(age))
+            } else {
+                String::new()
+            };
+            let state = io_estop::name(s.estop);
+            Line::from(vec![
+                Span::raw("e-stop at rig-io: "),
+                if s.estop == io_estop::NONE {
+                    Span::raw(state)
+                } else {
+                    Span::styled(state, alarm)
+                },
+                Span::raw(stale),
+            ])
+        }
+        None => Line::raw("e-stop at rig-io: unknown (no status from rig-io yet)"),
+    };
+    [record, io]
 }
 
 fn draw_plant(frame: &mut Frame, area: Rect, model: &Model) {
@@ -765,34 +1023,66 @@ fn titled_table<'a>(
 }
 
 fn draw_footer(frame: &mut Frame, area: Rect, model: &Model) {
-    let status = match (&model.pending, &model.note) {
-        (Some(p), _) => Line::raw(format!(
-            "{}: waiting for rig-supervisor's answer ({})",
-            p.what,
-            fmt_age(model.age(p.since_ns))
-        )),
-        (None, Some((t, Ok(text)))) => {
-            Line::raw(format!("{text}  ({} ago)", fmt_age(model.age(*t))))
+    let [status_area, keys_area] =
+        Layout::vertical([Constraint::Length(2), Constraint::Length(1)]).areas(area);
+    // Under way first (the e-stop before all), then the newest outcome; an outcome older than
+    // the request under way is that request's past, and left out.
+    let mut status = Vec::new();
+    if let Some(p) = &model.estop_pending {
+        status.push(Line::styled(
+            format!(
+                "e-stop: recorded and sent; waiting for rig-supervisor's answer and rig-io's \
+                 status ({})",
+                fmt_age(model.age(p.since_ns))
+            ),
+            Style::new().fg(Color::Red).add_modifier(Modifier::BOLD),
+        ));
+    }
+    let note = model.note.as_ref().map(|(t, r)| {
+        let ago = fmt_age(model.age(*t));
+        match r {
+            Ok(text) => Line::raw(format!("{text}  ({ago} ago)")),
+            Err(text) => Line::styled(format!("{text}  ({ago} ago)"), Style::new().fg(Color::Red)),
         }
-        (None, Some((t, Err(text)))) => Line::styled(
-            format!("{text}  ({} ago)", fmt_age(model.age(*t))),
-            Style::new().fg(Color::Red),
-        ),
-        (None, None) => Line::raw(""),
-    };
-    let keys = if model.confirm_estop {
+    });
+    let note_newer = |since: u64| model.note.as_ref().is_some_and(|(t, _)| *t > since);
+    match &model.pending {
+        Some(p) => {
+            let waiting = Line::raw(format!(
+                "{}: waiting for rig-supervisor's answer ({})",
+                p.what,
+                fmt_age(model.age(p.since_ns))
+            ));
+            if note_newer(p.since_ns) {
+                status.extend(note);
+                status.push(waiting);
+            } else {
+                status.push(waiting);
+            }
+        }
+        None => status.extend(note),
+    }
+    // The e-stop's outcome is three steps long: let it wrap onto the second line.
+    frame.render_widget(
+        Paragraph::new(status).wrap(Wrap { trim: true }),
+        status_area,
+    );
+    let keys = if model.confirm_arm {
         Line::styled(
-            " E-STOP? It sends X to the board, latched until the board is power-cycled. \
-             Press y to confirm, any other key cancels. ",
+            " arm? y/n  (y arms: the controller's torque reaches the motor; any other key \
+             cancels; e still e-stops) ",
             Style::new()
-                .fg(Color::White)
-                .bg(Color::Red)
+                .fg(Color::Black)
+                .bg(Color::Yellow)
                 .add_modifier(Modifier::BOLD),
         )
     } else {
-        Line::raw(" q/Esc quit   a arm   d disarm   e e-stop (asks to confirm)")
+        Line::raw(
+            " q/Esc quit   a arm (asks y/n)   d disarm   e E-STOP at once (latched until \
+             `rig estop --clear`)",
+        )
     };
-    frame.render_widget(Paragraph::new(vec![status, keys]), area);
+    frame.render_widget(Paragraph::new(keys), keys_area);
 }
 
 /// Restores the terminal when dropped: on every return and while unwinding from a panic
@@ -858,5 +1148,274 @@ pub fn run(instance: &Instance) -> Result<(), String> {
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
             Err(e) => return Err(format!("cannot read the terminal: {e}")),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clean::PrivateInstance;
+    use ratatui::backend::TestBackend;
+    use ratatui::crossterm::event::KeyEventState;
+    use ratatui::Terminal;
+
+    fn press(code: KeyCode) -> KeyEvent {
+        KeyEvent::new(code, KeyModifiers::NONE)
+    }
+
+    fn ch(c: char) -> KeyEvent {
+        press(KeyCode::Char(c))
+    }
+
+    fn private(tag: &str) -> PrivateInstance {
+        PrivateInstance::new(&format!("u{}{tag}", std::process::id()), true)
+            .expect("private instance")
+    }
+
+    fn screen(model: &Model) -> String {
+        let mut terminal = Terminal::new(TestBackend::new(120, 40)).expect("test terminal");
+        terminal.draw(|f| draw(f, model)).expect("draw");
+        let buf = terminal.backend().buffer();
+        let mut out = String::new();
+        for y in 0..buf.area.height {
+            for x in 0..buf.area.width {
+                out.push_str(buf[(x, y)].symbol());
+            }
+            out.push('\n');
+        }
+        out
+    }
+
+    /// The words of the processes-table row of `binary`, without the table's borders.
+    fn row_words<'a>(screen: &'a str, binary: &str) -> Vec<&'a str> {
+        let line = screen
+            .lines()
+            .find(|l| l.split(['│', ' ']).any(|w| w == binary))
+            .unwrap_or_else(|| panic!("no row for {binary}:\n{screen}"));
+        line.split(|c: char| c.is_whitespace() || c == '│')
+            .filter(|w| !w.is_empty())
+            .collect()
+    }
+
+    #[test]
+    fn e_estops_at_once_and_arming_needs_y() {
+        use KeyAction::*;
+        // e: at once, with or without the arm question showing.
+        assert_eq!(key_action(false, ch('e')), Estop);
+        assert_eq!(key_action(false, ch('E')), Estop);
+        assert_eq!(key_action(true, ch('e')), Estop);
+        // a only asks; y then arms; nothing else does.
+        assert_eq!(key_action(false, ch('a')), AskArm);
+        assert_eq!(key_action(true, ch('y')), Arm);
+        assert_eq!(key_action(true, ch('Y')), Arm);
+        for k in [
+            ch('n'),
+            ch('a'),
+            ch('d'),
+            ch('q'),
+            ch(' '),
+            press(KeyCode::Esc),
+        ] {
+            assert_eq!(key_action(true, k), CancelArm, "{k:?}");
+        }
+        assert_eq!(key_action(false, ch('y')), None, "y without a must not arm");
+        // d stays immediate; q / Esc / Ctrl-C quit (Ctrl-C also from the question).
+        assert_eq!(key_action(false, ch('d')), Disarm);
+        assert_eq!(key_action(false, ch('q')), Quit);
+        assert_eq!(key_action(false, press(KeyCode::Esc)), Quit);
+        let ctrl_c = KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL);
+        assert_eq!(key_action(false, ctrl_c), Quit);
+        assert_eq!(key_action(true, ctrl_c), Quit);
+        assert_eq!(key_action(false, ch('x')), None);
+        // Releases do nothing (terminals that report them would act twice otherwise).
+        let release = KeyEvent::new_with_kind_and_state(
+            KeyCode::Char('e'),
+            KeyModifiers::NONE,
+            KeyEventKind::Release,
+            KeyEventState::NONE,
+        );
+        assert_eq!(key_action(false, release), None);
+    }
+
+    #[test]
+    fn on_key_arms_only_after_y_and_e_stops_at_once_through_the_durable_estop() {
+        let private = private("keys");
+        let instance = private.instance.clone();
+        let bus = Bus::open(&instance, "rig-top-unit").expect("bus");
+        let mut model = Model::new(&bus).expect("model");
+        model.update(now_ns());
+
+        // a asks, and sends nothing; any other key cancels.
+        assert_eq!(on_key(&mut model, ch('a')), Flow::Continue);
+        assert!(model.confirming_arm() && !model.request_pending());
+        assert!(screen(&model).contains("arm? y/n"));
+        on_key(&mut model, ch('n'));
+        assert!(!model.confirming_arm() && !model.request_pending());
+        let s = screen(&model);
+        assert!(
+            s.contains("arm cancelled") && !s.contains("arm? y/n"),
+            "{s}"
+        );
+
+        // a, y: the arm request goes (nobody answers in this instance: it times out).
+        on_key(&mut model, ch('a'));
+        on_key(&mut model, ch('y'));
+        assert!(model.request_pending() && !model.confirming_arm());
+
+        // e while the arm request still waits: the e-stop goes at once all the same.
+        on_key(&mut model, ch('a'));
+        assert_eq!(on_key(&mut model, ch('e')), Flow::Continue);
+        assert!(model.estop_pending(), "e did not start the e-stop");
+        assert!(!model.confirming_arm(), "e left the arm question up");
+        assert!(screen(&model).contains("e-stop: recorded and sent"));
+        // operator::estop records it first, on the e-stop thread.
+        let t0 = Instant::now();
+        while rig_bus::estop::latched(&instance).is_none() {
+            assert!(t0.elapsed() < Duration::from_secs(3), "no e-stop record");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        on_key(&mut model, ch('e'));
+        let note = model.note.as_ref().map(|n| n.1.clone());
+        assert!(
+            matches!(&note, Some(Ok(t)) if t.contains("already under way")),
+            "{note:?}"
+        );
+
+        // No supervisor and no rig-io here: the outcome says so, in the footer.
+        let t0 = Instant::now();
+        while model.estop_pending() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(6),
+                "e-stop never finished"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+            model.update(now_ns());
+        }
+        let outcome = model.note.as_ref().map(|n| n.1.clone());
+        let _ = rig_bus::estop::clear(&instance);
+        match &outcome {
+            Some(Err(t)) => {
+                assert!(t.starts_with("e-stop: e-stop recorded in "), "{t}");
+                assert!(t.contains("supervisor: no answer"), "{t}");
+                assert!(t.contains("board NOT reached"), "{t}");
+            }
+            other => panic!("unexpected e-stop outcome {other:?}"),
+        }
+        let s = screen(&model);
+        assert!(s.contains("board NOT reached"), "{s}");
+        while model.request_pending() {
+            std::thread::sleep(Duration::from_millis(20));
+            model.update(now_ns());
+        }
+    }
+
+    fn lifecycle(t_ns: u64, kind: ProcessKind, event: u8) -> Lifecycle {
+        Lifecycle {
+            t_ns,
+            process: kind as u8,
+            event,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn safety_panel_and_processes_table_show_estop_state_hangs_and_the_new_reasons() {
+        let private = private("draw");
+        let bus = Bus::open(&private.instance, "rig-top-unit").expect("bus");
+        let mut model = Model::new(&bus).expect("model");
+        let now = 1_000 * 1_000_000_000;
+        model.now_ns = now;
+        let s = screen(&model);
+        assert!(s.contains("e-stop record: none"), "{s}");
+        assert!(s.contains("e-stop at rig-io: unknown (no status from rig-io yet)"));
+        assert!(!s.contains("E-STOP RECORDED"), "{s}");
+
+        let sec = 1_000_000_000;
+        use lifecycle_event::*;
+        for ev in [
+            lifecycle(now - 9 * sec, ProcessKind::Controller, HUNG),
+            lifecycle(now - 9 * sec, ProcessKind::Controller, EXITED),
+            lifecycle(now - sec, ProcessKind::Controller, RESTARTED),
+            lifecycle(now - 5 * sec, ProcessKind::Estimator, HUNG),
+            lifecycle(now - 3 * sec, ProcessKind::Estimator, HUNG),
+            lifecycle(now - 4 * sec, ProcessKind::Io, STARTED),
+        ] {
+            model.process_events.record(&ev);
+        }
+        model.estop_record =
+            Some("e-stop latched by rig estop at CLOCK_MONOTONIC 5 ns (unix time 7 s)".into());
+        model.io = Some(IoStatus {
+            t_ns: now - sec / 10,
+            estop: io_estop::CONFIRMED,
+            link_up: 1,
+            ..Default::default()
+        });
+        model.actuation = Some(Actuation {
+            stamp: Stamp {
+                seq: 1,
+                t_rx_ns: now,
+            },
+            reason: reason::STALL,
+            ..Default::default()
+        });
+        for (from, to, why) in [
+            (arm_state::ARMED, arm_state::DISARMED, reason::STALL),
+            (arm_state::ARMED, arm_state::DISARMED, reason::BOARD_RESET),
+            (
+                arm_state::ESTOPPED,
+                arm_state::DISARMED,
+                reason::ESTOP_CLEARED,
+            ),
+        ] {
+            model.events.push_back(SafetyEvent {
+                t_ns: now - sec,
+                from,
+                to,
+                reason: why,
+                ..Default::default()
+            });
+        }
+        let s = screen(&model);
+        println!("{s}");
+        assert!(s.contains("last reason: stall"), "{s}");
+        assert!(s.contains("armed → disarmed: board reset"), "{s}");
+        assert!(s.contains("e-stopped → disarmed: e-stop cleared"), "{s}");
+        assert!(
+            s.contains("e-stop record: LATCHED  e-stop latched by rig estop at CLOCK_MONOTONIC"),
+            "{s}"
+        );
+        assert!(
+            s.contains("e-stop at rig-io: X confirmed by the board"),
+            "{s}"
+        );
+        assert!(s.contains("E-STOP RECORDED"), "{s}");
+        // process, pid, beat, age, rst, hung, up, cycles, (state), last event.
+        let ctl = row_words(&s, "rig-controller");
+        assert_eq!(ctl[5], "1", "{ctl:?}");
+        assert_eq!(
+            ctl[6..],
+            ["-", "-", "restarted", "1.0", "s", "ago"],
+            "{ctl:?}"
+        );
+        let est = row_words(&s, "rig-estimator");
+        assert_eq!(est[5], "2", "{est:?}");
+        assert_eq!(est[8..], ["HUNG", "3.0", "s", "ago"], "{est:?}");
+        let io = row_words(&s, "rig-io");
+        assert_eq!(io[5], "0", "{io:?}");
+        assert_eq!(io[8..], ["started", "4.0", "s", "ago"], "{io:?}");
+        assert_eq!(row_words(&s, "rig-logger")[5..], ["0", "-", "-", "-"]);
+
+        // The board stopped streaming: no newer actuation, the newest transition's reason.
+        model.actuation.as_mut().unwrap().stamp.t_rx_ns = now - 2 * sec;
+        let s = screen(&model);
+        assert!(s.contains("last reason: e-stop cleared"), "{s}");
+
+        // rig-io's status going quiet is said next to its e-stop state.
+        model.io.as_mut().unwrap().t_ns = now - 5 * sec;
+        let s = screen(&model);
+        assert!(
+            s.contains("X confirmed by the board  (status 5.0 s old: is rig-io running?)"),
+            "{s}"
+        );
     }
 }

@@ -1,6 +1,7 @@
 //! `rig top` against a whole simulated stack (real processes, real iceoryx2, the simulated
 //! gymnast over a pty): the model is fed from the bus, drawn into ratatui's `TestBackend`, and
-//! the keys go through `on_key`, the same path as in the terminal.
+//! the keys go through `on_key`, the same path as in the terminal. `a` asks "arm? y/n"; `e`
+//! e-stops at once, recorded in the instance and checked against the real supervisor.
 
 use ratatui::backend::TestBackend;
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
@@ -8,8 +9,8 @@ use ratatui::Terminal;
 use rig::clean::PrivateInstance;
 use rig::stack::StackRun;
 use rig::top::{self, Flow, Model};
-use rig_bus::msg::ProcessKind;
-use rig_bus::{now_ns, Bus};
+use rig_bus::msg::{arm_state, operator, Heartbeat, ProcessKind};
+use rig_bus::{now_ns, Bus, Instance};
 use rig_model::RigFile;
 use std::time::{Duration, Instant};
 
@@ -72,6 +73,16 @@ fn shown_alive(screen: &str, name: &str) -> bool {
     })
 }
 
+/// Removes the instance's e-stop record when dropped, on every path out of the test (the
+/// instance's own clean-up leaves it, and with it the runtime directory).
+struct ClearEstop(Instance);
+
+impl Drop for ClearEstop {
+    fn drop(&mut self) {
+        let _ = rig_bus::estop::clear(&self.0);
+    }
+}
+
 fn measurement_rate_hz(screen: &str) -> f64 {
     let line = screen
         .lines()
@@ -102,6 +113,10 @@ fn top_shows_the_running_stack_and_its_keys_arm_disarm_and_estop() {
     rig.logging.directory = instance.runtime_dir().join("logs");
     let bus = Bus::open(&instance, "rig-top-test").expect("bus");
     let mut model = Model::new(&bus).expect("model");
+    let beats = bus.subscriber::<Heartbeat>(128).expect("heartbeats");
+    // Declared before the stack, so it drops after it: the record goes once the stack has
+    // stopped, also when an assertion fails.
+    let _clear = ClearEstop(instance.clone());
     let stack = StackRun::start(instance.clone(), &rig, &[], vec![], false).expect("stack");
 
     // Every process alive, then 2.5 s more so the 1 s rate window is full and steady.
@@ -133,24 +148,48 @@ fn top_shows_the_running_stack_and_its_keys_arm_disarm_and_estop() {
     assert!(s.contains("link up"), "rig-io's link not up:\n{s}");
     assert!(s.contains("io/io.loop"), "no rig-io latency row:\n{s}");
 
-    // e asks first; any key but y cancels, and nothing is sent.
-    assert_eq!(key(&mut model, 'e'), Flow::Continue);
-    let s = screen(&model);
     assert!(
-        s.contains("E-STOP?") && s.contains("Press y"),
-        "no e-stop prompt:\n{s}"
+        s.contains("e-stop record: none"),
+        "a record before any e-stop:\n{s}"
     );
+    assert!(
+        s.contains("e-stop at rig-io: none"),
+        "rig-io's e-stop state:\n{s}"
+    );
+    // Every process was started once, and rig/lifecycle says so in the table.
+    for n in &names {
+        let row = s
+            .lines()
+            .find(|l| l.contains(&format!("│{n} ")))
+            .unwrap_or_else(|| panic!("no row for {n}:\n{s}"));
+        assert!(
+            row.contains(" started ") || row.contains(" restarted "),
+            "no lifecycle event for {n}: {row}"
+        );
+    }
+
+    // a asks first; any key but y cancels, and nothing is sent.
+    assert_eq!(key(&mut model, 'a'), Flow::Continue);
+    let s = screen(&model);
+    assert!(s.contains("arm? y/n"), "no arm question:\n{s}");
+    assert!(!model.request_pending());
     assert_eq!(key(&mut model, 'n'), Flow::Continue);
     assert!(!model.request_pending());
+    run_for(&mut model, Duration::from_millis(300));
     let s = screen(&model);
     assert!(
-        !s.contains("E-STOP?") && s.contains("e-stop cancelled"),
+        !s.contains("arm? y/n") && s.contains("arm cancelled"),
         "{s}"
     );
+    assert!(
+        s.contains("safety state: disarmed"),
+        "armed without y:\n{s}"
+    );
 
-    // a: the default gymnast starts at θ = 0.19 rad and swings freely, well inside its arm
+    // a, y: the default gymnast starts at θ = 0.19 rad and swings freely, well inside its arm
     // envelope (|θ| ≤ 0.35 rad, rates ≤ 2 rad/s), so the supervisor arms.
     key(&mut model, 'a');
+    key(&mut model, 'y');
     assert!(model.request_pending());
     let s = until(&mut model, Duration::from_secs(5), "the arm answer", |s| {
         s.contains("arm: disarmed -> armed")
@@ -172,13 +211,80 @@ fn top_shows_the_running_stack_and_its_keys_arm_disarm_and_estop() {
         s.contains("disarm: armed -> disarmed") && s.contains("safety state: disarmed")
     });
 
-    // e, y: the e-stop is latched (the simulated board in this private instance only).
+    // e, at once: the e-stop is recorded and latched (the simulated board in this private
+    // instance only).
+    assert!(rig_bus::estop::latched(&instance).is_none());
     key(&mut model, 'e');
-    key(&mut model, 'y');
-    let s = until(&mut model, Duration::from_secs(5), "e-stopped", |s| {
+    assert!(model.estop_pending(), "e did not start the e-stop at once");
+    // operator::estop waits up to 1 s for the supervisor, then up to 1 s for rig-io.
+    let t0 = Instant::now();
+    while model.estop_pending() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "the e-stop thread did not finish:\n{}",
+            screen(&model)
+        );
+        std::thread::sleep(Duration::from_millis(50));
+        model.update(now_ns());
+    }
+    let s = screen(&model);
+    println!("{s}");
+    let outcome = model.note().expect("the e-stop's outcome in the footer");
+    let text = outcome.unwrap_or_else(|e| panic!("e-stop did not reach the board: {e}\n{s}"));
+    assert!(text.starts_with("e-stop: e-stop recorded in "), "{text}");
+    assert!(
+        text.contains("supervisor: disarmed -> e-stopped: e-stop"),
+        "supervisor's answer: {text}"
+    );
+    assert!(
+        text.contains("board: X "),
+        "the board was not reached: {text}"
+    );
+    let s = until(&mut model, Duration::from_secs(3), "e-stopped", |s| {
         s.contains("safety state: e-stopped")
     });
+    // The real supervisor: its heartbeat and its answer to a query say e-stopped.
+    let t0 = Instant::now();
+    let mut state = None;
+    loop {
+        beats.drain(|b| {
+            if b.process == ProcessKind::Supervisor as u8 {
+                state = Some(b.state);
+            }
+        });
+        if state == Some(arm_state::ESTOPPED) {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(3),
+            "supervisor heartbeat state {state:?}, not e-stopped"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let answer = rig::operator::request(&bus, operator::QUERY, Duration::from_secs(2))
+        .expect("supervisor answers a query");
+    assert!(answer.starts_with("e-stopped -> e-stopped"), "{answer}");
+    // The durable record, and the safety panel showing it with rig-io's state.
+    let record = rig_bus::estop::latched(&instance).expect("the e-stop record");
+    assert!(record.contains("rig estop"), "{record}");
+    assert!(rig_bus::estop::path(&instance).exists());
+    assert!(s.contains("safety state: e-stopped"));
+    let s = until(
+        &mut model,
+        Duration::from_secs(3),
+        "the e-stop panel",
+        |s| s.contains("e-stop record: LATCHED") && s.contains("e-stop at rig-io: X "),
+    );
     println!("{s}");
+    assert!(s.contains("E-STOP RECORDED"), "{s}");
+    // While e-stopped, a and y are refused by the supervisor, not sent around it.
+    key(&mut model, 'a');
+    key(&mut model, 'y');
+    let s = until(&mut model, Duration::from_secs(5), "the refused arm", |s| {
+        s.contains("arm: refused")
+    });
+    assert!(s.contains("safety state: e-stopped"), "{s}");
     assert_eq!(key(&mut model, 'q'), Flow::Quit);
     drop(stack);
+    assert!(rig_bus::estop::clear(&instance).expect("clear the record"));
 }
