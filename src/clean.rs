@@ -73,7 +73,8 @@ fn shm_files_of(instance: &str) -> Vec<std::path::PathBuf> {
 pub fn finish_private_instance(instance: &Instance, logs: bool) -> usize {
     let (_, removed, _) = remove_state(instance);
     let dir = instance.runtime_dir();
-    for f in ["rig.toml", "board"] {
+    // A private run's e-stop record ends with the run.
+    for f in ["rig.toml", "board", "estop"] {
         let _ = std::fs::remove_file(dir.join(f));
     }
     if logs {

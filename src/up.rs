@@ -770,6 +770,8 @@ impl Launcher {
                 self.note(line);
             }
             if died || last_clean.elapsed() > Duration::from_secs(1) {
+                // `rig status` and `rig top` subscribe late: hand them the lifecycle history.
+                self.lifecycle.update_connections();
                 // Dead nodes hold publisher slots and keep listeners from hearing that the
                 // publisher is gone: clean them as soon as a child dies.
                 self.owner.bus.cleanup_dead_nodes();

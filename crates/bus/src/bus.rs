@@ -353,6 +353,14 @@ impl<T: Topic> Pub<T> {
         Ok(())
     }
 
+    /// Connects subscribers that appeared since the last send, handing them the history
+    /// (`Topic::HISTORY`): a quiet publisher calls this now and then, or a late subscriber
+    /// would see the history only at the next send.
+    pub fn update_connections(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.publisher.update_connections();
+    }
+
     /// Publishes a large message by writing it in place (no stack copy of the whole value).
     pub fn send_with(&self, fill: impl FnOnce(&mut T)) -> Result<(), BusError>
     where
