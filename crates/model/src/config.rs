@@ -666,7 +666,9 @@ fn default_miss_window_frames() -> u32 {
 }
 
 fn default_max_misses_in_window() -> u32 {
-    10
+    // 40 %: a controller that answers every other frame trips it; the sporadic misses of a
+    // loaded machine (a frame superseded now and then) do not.
+    20
 }
 
 /// Largest `safety.miss_window_frames` (the supervisor keeps the window in a fixed bit set).

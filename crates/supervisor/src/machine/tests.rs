@@ -545,8 +545,8 @@ fn calm_frames(r: &mut Rig, n: usize) {
 
 #[test]
 fn disarms_when_too_many_frames_of_the_window_miss() {
-    // Two frames of every three without a command: never 5 in a row, but 11 of the last 50
-    // after 16 frames.
+    // Two frames of every three without a command: never 5 in a row, but 21 of the last 50
+    // after 31 frames.
     let mut r = Rig::armed_rig();
     let mut frames = 0;
     while r.sup.state() == arm_state::ARMED && frames < 60 {
@@ -562,18 +562,18 @@ fn disarms_when_too_many_frames_of_the_window_miss() {
     assert_eq!(r.sup.last_reason(), reason::DEADLINE_MISSES);
     assert_eq!(
         r.last_detail(),
-        "11 of the last 50 frames without a fresh command"
+        "21 of the last 50 frames without a fresh command"
     );
-    assert_eq!(frames, 16);
+    assert_eq!(frames, 31);
 }
 
 #[test]
 fn misses_up_to_the_window_limit_are_tolerated() {
-    // One frame in five misses: 10 of every 50, the limit itself.
+    // Two frames in five miss: 20 of every 50, the limit itself.
     let mut r = Rig::armed_rig();
     for i in 0..200 {
         r.beats();
-        r.frame(if i % 5 == 0 { None } else { Some(0.1) });
+        r.frame(if i % 5 < 2 { None } else { Some(0.1) });
     }
     assert_eq!(r.sup.state(), arm_state::ARMED);
 }
