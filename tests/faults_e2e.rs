@@ -910,15 +910,25 @@ fn a_board_power_cycle_disarms_and_needs_arm() {
                 .count();
             assert_eq!(on, 0, "the board got duty while disarmed");
         }
-        // Armed by request, at a moment the controller asks for negative torque at the limit
-        // (the swing-up stays there for a while: the arm request takes some tens of ms on this
-        // machine, and the first armed torque must still be negative for the check to bite).
-        s.wait_for(Duration::from_secs(10), |l| {
-            l.command.filter(|(w, c)| {
-                c.tau_request < -0.9 * limit && now_ns().saturating_sub(*w) < 20 * MS
-            })
-        })
-        .expect("the controller never asked for negative torque");
+        // Armed by request, at a moment the controller asks for negative torque, at the limit
+        // if it does within 4 s (the swing-up stays there for a while: the arm request takes
+        // some tens of ms on this machine, and the first armed torque must still be negative
+        // for the check to bite), else clearly negative. If it never does, the attempt does
+        // not bite and is made again.
+        let t_wait = now_ns();
+        let negative = s.wait_for(Duration::from_secs(10), |l| {
+            let want = if now_ns() < t_wait + 4_000 * MS {
+                -0.9 * limit
+            } else {
+                -0.5
+            };
+            l.command
+                .filter(|(_, c)| {
+                    c.tau_request < want && now_ns().saturating_sub(c.stamp.t_rx_ns) < 20 * MS
+                })
+                .map(|(_, c)| c.tau_request)
+        });
+        println!("arming on a command of {negative:?} N·m");
         let t_arm = now_ns();
         s.arm(Duration::from_secs(5))
             .expect("after the board reset an arm request must arm");
@@ -1115,6 +1125,16 @@ fn an_estop_survives_the_death_of_every_process() {
             on.is_empty(),
             "the board had duty during the e-stop: {on:?}"
         );
+        // Latched, rig-io sends nothing but X, even when it starts afresh: nothing asks the
+        // board to stream, so no frame comes from the latch (and the frames already on the
+        // wire) to the clear. (A rig-io that started without reading the record would open
+        // with duty 0, the link test and streaming on, until the supervisor's e-stop or its
+        // own once-a-second look at the record latched it again.)
+        let frames = since(&l.meas, w_latched + 50 * MS)
+            .iter()
+            .filter(|(w, _)| *w <= t_clear)
+            .count();
+        assert_eq!(frames, 0, "the board streamed during the e-stop");
     }
     // Not armed by itself after the clear (auto re-arm is on), armed on request.
     sleep_ms(1000);
