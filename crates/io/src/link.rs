@@ -525,7 +525,21 @@ impl Link {
         t_rx: u64,
     ) -> Measurement {
         let missing = self.tracker.on_frame(t_ms).map_or(0, |s| s.missing);
-        let (ms, wrapped, reset) = self.clock.on_frame(t_ms);
+        let prev_board_ms = self.clock.last;
+        let (ms, wrapped, mut reset) = self.clock.on_frame(t_ms);
+        if let (Some(prev), Some(prev_rx)) = (prev_board_ms, self.last_frame_ns) {
+            // A board that reset soon after power-up counts from 0 to past its old time while
+            // silent: its clock went back although its stamps did not. Seen as more wall time
+            // passing than board time, by more than the silence time-out, across a silence
+            // this link declared (a late reader of queued frames declares none: it reads them
+            // before its timers run).
+            let board_ms = u64::from(t_ms.wrapping_sub(prev));
+            let wall_ms = t_rx.saturating_sub(prev_rx) / 1_000_000;
+            let silent_ms = self.p.silent_ns / 1_000_000;
+            if !reset && self.silent && board_ms < 1 << 31 && wall_ms > board_ms + silent_ms {
+                reset = true;
+            }
+        }
         let mut flags = 0;
         if missing > 0 {
             flags |= measurement_flags::GAP;
@@ -674,6 +688,9 @@ impl Link {
                     ev.went_silent = true;
                     // It may have reset while silent: the direction it holds is unknown.
                     self.last_dir = None;
+                    // A board that reset streams nothing until told: ask at once, not at the
+                    // next retry (up to a second later).
+                    self.next_stream_retry_ns = now;
                 }
                 if self.last_duty != Some(0) && !out.commands().contains(&Command::Duty(0)) {
                     ev.cut |= self.zero(out);

@@ -177,7 +177,9 @@ impl Io {
                 self.out.clear();
                 self.link.on_open(now, &mut self.out);
                 let wait = (self.link.params().echo_timeout_ns).max(IDENTIFY_WAIT_MIN_NS);
-                self.identify_due = Some((now + wait, self.link.counters().identified));
+                // While e-stopped only X is sent: no link test to wait for.
+                self.identify_due =
+                    (!self.link.estopped()).then(|| (now + wait, self.link.counters().identified));
                 if !self.flush(now) {
                     self.lost(now, "write failed right after opening");
                 }

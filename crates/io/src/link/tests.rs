@@ -268,18 +268,20 @@ fn silent_board_gets_duty_zero_and_streaming_again() {
     assert!(l.next_deadline_ns().unwrap() <= t);
     let ev = l.poll_timers(t, &mut out);
     assert!(ev.went_silent && ev.cut);
-    assert_eq!(cmds(&out), [Command::Duty(0)]);
+    // Duty 0, and streaming asked for at once (a reset board streams nothing until told).
+    assert_eq!(cmds(&out), [Command::Duty(0), Command::Stream(true)]);
     l.written(&out, t, true);
     assert!(!l.link_up());
     out.clear();
-    // Streaming is asked for again a second after opening, and every second after that.
-    l.poll_timers(STREAM_RETRY_NS, &mut out);
+    // Then again every second.
+    assert_eq!(l.next_deadline_ns(), Some(t + STREAM_RETRY_NS));
+    l.poll_timers(t + STREAM_RETRY_NS, &mut out);
     assert_eq!(cmds(&out), [Command::Stream(true)]);
-    l.written(&out, STREAM_RETRY_NS, true);
+    l.written(&out, t + STREAM_RETRY_NS, true);
     out.clear();
-    assert_eq!(l.next_deadline_ns(), Some(2 * STREAM_RETRY_NS));
+    assert_eq!(l.next_deadline_ns(), Some(t + 2 * STREAM_RETRY_NS));
     // Frames again: link up, and the first is flagged.
-    let m = feed(&mut l, &line(3000, 1024, 0, 0), 2 * STREAM_RETRY_NS)[0];
+    let m = feed(&mut l, &line(3000, 1024, 0, 0), t + 2 * STREAM_RETRY_NS)[0];
     assert!(l.link_up());
     assert_ne!(m.flags & measurement_flags::FIRST, 0);
 }
@@ -676,4 +678,35 @@ fn a_pile_of_frames_in_one_read_is_flagged_as_a_stall() {
         )[0];
         assert_eq!(m.flags & measurement_flags::STALLED, 0);
     }
+}
+
+#[test]
+fn a_board_that_reset_soon_after_power_up_is_seen_by_its_clock_against_the_wall() {
+    let mut l = opened();
+    let mut out = Outgoing::new();
+    let p = params();
+    feed(&mut l, &line(548, 1024, 0, 0), 100 * MS);
+    // Silent (reset: streaming off) and told to stream again at once.
+    let t = 100 * MS + p.silent_ns;
+    let ev = l.poll_timers(t, &mut out);
+    assert!(ev.went_silent);
+    assert!(
+        out.commands().contains(&Command::Stream(true)),
+        "streaming asked for at the first silence: {:?}",
+        cmds(&out)
+    );
+    l.written(&out, t, true);
+    // 600 ms later the fresh board's clock reads 596: ahead of 548, yet it went back.
+    let m = feed(&mut l, &line(596, 1024, 0, 0), 700 * MS)[0];
+    assert_ne!(
+        m.flags & measurement_flags::BOARD_RESET,
+        0,
+        "{:#x}",
+        m.flags
+    );
+    // A late reader (no silence declared) with queued frames is no reset.
+    let mut l = opened();
+    feed(&mut l, &line(548, 1024, 0, 0), 100 * MS);
+    let m = feed(&mut l, &line(552, 1024, 0, 0), 700 * MS)[0];
+    assert_eq!(m.flags & measurement_flags::BOARD_RESET, 0);
 }
