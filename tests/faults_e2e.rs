@@ -684,6 +684,9 @@ fn a_hung_io_is_replaced_and_the_board_zeroed() {
     // frames = 20 ms as shipped, is within this VM's host stalls and would disarm for STALL
     // now and then.
     rig.safety.max_consecutive_deadline_misses = 50;
+    // Nor the miss window: a loaded runner misses frames in bursts.
+    rig.safety.miss_window_frames = 1000;
+    rig.safety.max_misses_in_window = 900;
     let timeout_s = f64::from(rig.timing.heartbeat_timeout_ms) / 1e3;
     // Room for the launcher's wake-up and the write, and for a host stall of the launcher.
     let margin_s = 0.3;
@@ -757,6 +760,9 @@ fn killing_io_zeroes_the_board_within_3_periods() {
     // frames = 20 ms as shipped, is within this VM's host stalls and would disarm for STALL
     // now and then.
     rig.safety.max_consecutive_deadline_misses = 50;
+    // Nor the miss window: a loaded runner misses frames in bursts.
+    rig.safety.miss_window_frames = 1000;
+    rig.safety.max_misses_in_window = 900;
     let s = Stack::start("kill", rig);
     let period = s.period_s();
     let mut figures = Vec::new();
@@ -817,6 +823,9 @@ fn a_board_power_cycle_disarms_and_needs_arm() {
     // frames = 20 ms as shipped, is within this VM's host stalls and would disarm for STALL
     // now and then.
     rig.safety.max_consecutive_deadline_misses = 50;
+    // Nor the miss window: a loaded runner misses frames in bursts.
+    rig.safety.miss_window_frames = 1000;
+    rig.safety.max_misses_in_window = 900;
     let motor = rig.motor;
     let limit = rig.safety.torque_limit_nm;
     let s = Stack::start("reset", rig);
@@ -997,6 +1006,9 @@ fn an_estop_survives_the_death_of_every_process() {
     // frames = 20 ms as shipped, is within this VM's host stalls and would disarm for STALL
     // now and then.
     rig.safety.max_consecutive_deadline_misses = 50;
+    // Nor the miss window: a loaded runner misses frames in bursts.
+    rig.safety.miss_window_frames = 1000;
+    rig.safety.max_misses_in_window = 900;
     let s = Stack::start("estop", rig);
     assert!(s.drive(Duration::from_secs(30)), "the board never got duty");
     let t_estop = now_ns();

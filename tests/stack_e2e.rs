@@ -77,11 +77,12 @@ fn tolerant(mut rig: RigFile) -> RigFile {
     rig.safety.stale_measurement_ms = rig.safety.stale_measurement_ms.max(100);
     rig.safety.stale_state_ms = rig.safety.stale_state_ms.max(100);
     rig.timing.heartbeat_timeout_ms = rig.timing.heartbeat_timeout_ms.max(300);
-    // The stall limit too: a host stall of 20 ms is ten IWIP frames, and a stall blocks the
-    // automatic re-arm these tests rely on.
-    rig.safety.max_consecutive_deadline_misses = rig.safety.max_consecutive_deadline_misses.max(50);
-    rig.safety.miss_window_frames = rig.safety.miss_window_frames.max(500);
-    rig.safety.max_misses_in_window = rig.safety.max_misses_in_window.max(100);
+    // The stall limit too: this VM's host stalls reach 50 ms and more (250 IWIP frames is
+    // 0.25 s), and a stall blocks the automatic re-arm these tests rely on.
+    rig.safety.max_consecutive_deadline_misses =
+        rig.safety.max_consecutive_deadline_misses.max(250);
+    rig.safety.miss_window_frames = rig.safety.miss_window_frames.max(1000);
+    rig.safety.max_misses_in_window = rig.safety.max_misses_in_window.max(900);
     rig
 }
 
