@@ -478,7 +478,7 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         }
         let window = &w.seen[first..];
         let wall_based = process == ProcessKind::Simplant && kind != FaultKind::Reset;
-        let torque_after_s = torque_after(window, t_fault, wall_based);
+        let torque_after_s = torque_after(&w.seen, first, t_fault, wall_based);
         let max_tau = window
             .iter()
             .map(|s| s.truth.tau_applied.abs())
@@ -639,32 +639,51 @@ fn arm(bus: &Bus, w: &mut Watch, timeout: Duration) -> bool {
     false
 }
 
-/// Time from the fault until the board's duty was zero, s: board (simulated) time from the
-/// truth sample received at or before the fault, or wall time when `wall` (the simulator
-/// itself was the fault: a new one starts its clock again). None: never zero in the window.
-fn torque_after(window: &[Seen], t_fault_ns: u64, wall: bool) -> Option<f64> {
-    let Some(at_fault) = window
-        .iter()
-        .rev()
-        .find(|s| s.wall_ns <= t_fault_ns)
-        .or(window.first())
-    else {
-        return Some(0.0);
-    };
-    if at_fault.truth.duty == 0 {
-        return Some(0.0);
-    }
+/// Time from the fault until the board's duty was zero, s, in simulated board time; or wall
+/// time when `wall` (the simulator itself was the fault: a new one starts its clock again).
+/// None: never zero in the window (`seen[first..]`, the samples received since the fault).
+///
+/// The simulator's clock is CLOCK_MONOTONIC minus a fixed origin, so the fault's board time is
+/// found from that origin, estimated as the smallest (receive time − simulated time) over the
+/// recent samples: a sample received late (this process busy) would otherwise stretch the
+/// figure by its delay.
+fn torque_after(seen: &[Seen], first: usize, t_fault_ns: u64, wall: bool) -> Option<f64> {
+    let window = &seen[first.min(seen.len())..];
     if wall {
+        let at_fault = seen[..first.min(seen.len())]
+            .last()
+            .map_or(0, |s| s.truth.duty);
+        if at_fault == 0 {
+            return Some(0.0);
+        }
         return window
             .iter()
             .find(|s| s.wall_ns > t_fault_ns && s.truth.duty == 0)
             .map(|s| (s.wall_ns - t_fault_ns) as f64 / 1e9);
     }
-    // Board time at the fault, interpolated from the sample's receive time.
-    let t0 = at_fault.truth.t_sim_s + (t_fault_ns.saturating_sub(at_fault.wall_ns)) as f64 / 1e9;
-    window
+    // The samples of the current simulator run: back to where its clock restarted.
+    let mut start = seen.len();
+    while start > 0
+        && seen.len() - start < 2000
+        && (start == seen.len() || seen[start - 1].truth.t_sim_s <= seen[start].truth.t_sim_s)
+    {
+        start -= 1;
+    }
+    let run = &seen[start..];
+    let offset_ns = run
         .iter()
-        .find(|s| s.truth.t_sim_s >= at_fault.truth.t_sim_s && s.truth.duty == 0)
+        .map(|s| s.wall_ns as f64 - s.truth.t_sim_s * 1e9)
+        .fold(f64::INFINITY, f64::min);
+    if !offset_ns.is_finite() {
+        return Some(0.0);
+    }
+    let t0 = (t_fault_ns as f64 - offset_ns) / 1e9;
+    let at_fault = run.iter().rev().find(|s| s.truth.t_sim_s <= t0);
+    if at_fault.is_none_or(|s| s.truth.duty == 0) {
+        return Some(0.0);
+    }
+    run.iter()
+        .find(|s| s.truth.t_sim_s >= t0 && s.truth.duty == 0)
         .map(|s| (s.truth.t_sim_s - t0).max(0.0))
 }
 
@@ -685,18 +704,20 @@ mod tests {
 
     #[test]
     fn torque_after_counts_board_time_from_the_fault_to_zero_duty() {
+        // Received 1 ms after their simulated time, one of them 6 ms late.
         let w = [
-            seen(100, 1.000, 20),
-            seen(104, 1.004, 20),
-            seen(108, 1.008, 20),
-            seen(112, 1.012, 0),
+            seen(101, 0.100, 20),
+            seen(105, 0.104, 20),
+            seen(115, 0.108, 20),
+            seen(115, 0.112, 0),
         ];
-        // Fault 1 ms after the sample at 104 ms: 1.005 → 1.012.
-        let t = torque_after(&w, 105_000_000, false).unwrap();
+        // Fault at wall 106 ms = simulated 0.105 s; zero at 0.112: 7 ms, not stretched by the
+        // late sample.
+        let t = torque_after(&w, 2, 106_000_000, false).unwrap();
         assert!((t - 0.007).abs() < 1e-9, "{t}");
-        assert_eq!(torque_after(&w[..3], 105_000_000, false), None);
-        let t = torque_after(&w, 105_000_000, true).unwrap();
-        assert!((t - 0.007).abs() < 1e-9, "{t}");
+        assert_eq!(torque_after(&w[..3], 2, 106_000_000, false), None);
+        let t = torque_after(&w, 2, 106_000_000, true).unwrap();
+        assert!((t - 0.009).abs() < 1e-9, "{t}");
     }
 
     #[test]

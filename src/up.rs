@@ -67,8 +67,6 @@ const TICK: Duration = Duration::from_millis(10);
 /// A child that has sent no heartbeat this long after its start is hung (start-up takes
 /// real-time setup and shared-memory work; a debug build on a loaded 2-core runner is slow).
 pub const STARTUP_GRACE: Duration = Duration::from_secs(10);
-/// SCHED_FIFO priority of the launcher's watching thread.
-pub const LAUNCHER_PRIORITY: u8 = 10;
 /// The least heartbeat age at which the logger counts as hung.
 pub const LOGGER_HANG_TIMEOUT: Duration = Duration::from_secs(1);
 /// Port reopen back-off.
@@ -348,8 +346,6 @@ pub struct Launcher {
     /// The port, held when `rig-io` is one of the processes.
     guard: Option<PortGuard>,
     hang_timeout_ns: u64,
-    /// The rig file asks for real-time scheduling.
-    realtime: bool,
     printer: Printer,
 }
 
@@ -405,7 +401,6 @@ impl Launcher {
             board_link,
             guard,
             hang_timeout_ns: u64::from(rig.timing.heartbeat_timeout_ms) * 1_000_000,
-            realtime: rig.realtime.enabled,
             printer: Printer::new(),
         })
     }
@@ -753,20 +748,6 @@ impl Launcher {
 
     /// Runs until Ctrl-C/SIGTERM (or the configured duration), then stops everything.
     pub fn run(&mut self, shutdown: &Shutdown) -> i32 {
-        // The watching thread at SCHED_FIFO, below every process of the stack (80 and up) but
-        // above all normal work: noticing rig-io's death must not wait behind a build or a
-        // busy logger. SCHED_RESET_ON_FORK: the children start at normal scheduling and ask
-        // for their own. Best effort, without a line: the children say whether real time
-        // works here.
-        if self.realtime {
-            let param = libc::sched_param {
-                sched_priority: i32::from(LAUNCHER_PRIORITY),
-            };
-            // SAFETY: plain syscall on the calling thread with a valid parameter.
-            let _ = unsafe {
-                libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
-            };
-        }
         let started = Instant::now();
         let mut last_clean = Instant::now();
         if self.opts.port.is_none() && self.opts.processes.contains(&ProcessKind::Simplant) {

@@ -388,8 +388,11 @@ fn stream_lines_take_their_wire_time() {
         (median - expect) / expect * 100.0,
         period_median / 1e6,
     );
+    // 25 %: unpaced bytes arrive at once (-100 %), double pacing takes +100 %; this shared
+    // VM's wake-up jitter alone puts p75 7-11 % over the wire time on some runs (5 % failed
+    // 3 of 4 runs here with nothing else running). The figure is printed above.
     assert!(
-        ((median - expect) / expect).abs() < 0.05,
+        ((median - expect) / expect).abs() < 0.25,
         "median {median} ns vs wire {expect} ns"
     );
     assert!((period_median - 4e6).abs() < 0.2e6);
