@@ -251,6 +251,17 @@ impl Io {
         }
     }
 
+    /// Ends the e-stop: duty 0, link test, streaming on.
+    fn clear_estop(&mut self) {
+        let now = now_ns();
+        self.out.clear();
+        self.link.clear_estop(now, &mut self.out);
+        if !self.flush(now) {
+            self.lost(now, "write failed");
+        }
+        eprintln!("rig-io: e-stop cleared: duty 0, asking the board to stream again");
+    }
+
     /// `rig/operator`: only the e-stop and its clearing concern rig-io.
     fn on_operator(&mut self, r: &OperatorRequest, instance: &rig_bus::Instance) {
         match r.request {
@@ -263,13 +274,7 @@ impl Io {
                     eprintln!("rig-io: e-stop not cleared: still recorded ({text})");
                     return;
                 }
-                let now = now_ns();
-                self.out.clear();
-                self.link.clear_estop(now, &mut self.out);
-                if !self.flush(now) {
-                    self.lost(now, "write failed");
-                }
-                eprintln!("rig-io: e-stop cleared: duty 0, asking the board to stream again");
+                self.clear_estop();
             }
             _ => {}
         }
@@ -483,8 +488,13 @@ pub fn run(args: Args) -> Result<(), String> {
         if now >= next_estop_check_ns {
             // Once a second, off the per-frame path: a record written while a request was lost.
             next_estop_check_ns = now + ESTOP_CHECK_NS;
-            if !io.link.estopped() && rig_bus::estop::latched(&s.instance).is_some() {
+            let recorded = rig_bus::estop::latched(&s.instance).is_some();
+            if !io.link.estopped() && recorded {
                 io.estop("the instance's e-stop record");
+            } else if io.link.estopped() && !recorded {
+                // The clear request was missed (we were starting): the record is gone. A
+                // supervisor still e-stopped latches us again with its next actuation.
+                io.clear_estop();
             }
         }
         if io.link.estop_code() != estop_code {

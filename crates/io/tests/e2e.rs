@@ -521,10 +521,9 @@ fn measurements_arrive_at_the_stream_rate_with_si_values() {
             // FIRST again only after the board was silent for io_watchdog_ms (a stalled host).
             let gap = m.stamp.t_rx_ns - p.stamp.t_rx_ns;
             let silent = gap >= u64::from(rig.timing.io_watchdog_ms) * 1_000_000;
-            assert!(
-                m.flags == 0 || (silent && m.flags == measurement_flags::FIRST),
-                "{m:?}"
-            );
+            // STALLED: a host stall queued more frames than the stall limit for one read.
+            let f = m.flags & !measurement_flags::STALLED;
+            assert!(f == 0 || (silent && f == measurement_flags::FIRST), "{m:?}");
             stalls += u32::from(silent);
         }
     }
