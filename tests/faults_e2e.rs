@@ -513,6 +513,17 @@ impl Stack {
 /// later for another reason), if a STALL disarm allowed auto re-arm (it re-arms within one
 /// loop), if `rig up` did not kill a supervisor whose heartbeat stopped, or if a restarted
 /// supervisor armed by itself.
+
+/// Not the subject of the tests that call it: the supervisor's stall limit (also the
+/// consecutive-miss limit; 5 frames = 20 ms as shipped) is within this VM's host stalls and
+/// would disarm for STALL now and then, and a loaded runner misses frames in bursts that trip
+/// the miss window.
+fn beyond_host_stalls(rig: &mut RigFile) {
+    rig.safety.max_consecutive_deadline_misses = 50;
+    rig.safety.miss_window_frames = 1000;
+    rig.safety.max_misses_in_window = 900;
+}
+
 #[test]
 fn a_stopped_supervisor_never_resumes_armed() {
     let _g = serial();
@@ -680,13 +691,7 @@ fn a_hung_io_is_replaced_and_the_board_zeroed() {
     rig.timing.heartbeat_timeout_ms = 300;
     rig.safety.stale_measurement_ms = 100;
     rig.safety.stale_state_ms = 100;
-    // Not the subject: the supervisor's stall limit (also the consecutive-miss limit), 5
-    // frames = 20 ms as shipped, is within this VM's host stalls and would disarm for STALL
-    // now and then.
-    rig.safety.max_consecutive_deadline_misses = 50;
-    // Nor the miss window: a loaded runner misses frames in bursts.
-    rig.safety.miss_window_frames = 1000;
-    rig.safety.max_misses_in_window = 900;
+    beyond_host_stalls(&mut rig);
     let timeout_s = f64::from(rig.timing.heartbeat_timeout_ms) / 1e3;
     // Room for the launcher's wake-up and the write, and for a host stall of the launcher.
     let margin_s = 0.3;
@@ -756,13 +761,7 @@ fn killing_io_zeroes_the_board_within_3_periods() {
     rig.timing.heartbeat_timeout_ms = 300;
     rig.safety.stale_measurement_ms = 100;
     rig.safety.stale_state_ms = 100;
-    // Not the subject: the supervisor's stall limit (also the consecutive-miss limit), 5
-    // frames = 20 ms as shipped, is within this VM's host stalls and would disarm for STALL
-    // now and then.
-    rig.safety.max_consecutive_deadline_misses = 50;
-    // Nor the miss window: a loaded runner misses frames in bursts.
-    rig.safety.miss_window_frames = 1000;
-    rig.safety.max_misses_in_window = 900;
+    beyond_host_stalls(&mut rig);
     let s = Stack::start("kill", rig);
     let period = s.period_s();
     let mut figures = Vec::new();
@@ -819,13 +818,7 @@ fn a_board_power_cycle_disarms_and_needs_arm() {
     rig.safety.stale_measurement_ms = 1000;
     rig.safety.stale_state_ms = 1000;
     rig.timing.heartbeat_timeout_ms = 500;
-    // Not the subject: the supervisor's stall limit (also the consecutive-miss limit), 5
-    // frames = 20 ms as shipped, is within this VM's host stalls and would disarm for STALL
-    // now and then.
-    rig.safety.max_consecutive_deadline_misses = 50;
-    // Nor the miss window: a loaded runner misses frames in bursts.
-    rig.safety.miss_window_frames = 1000;
-    rig.safety.max_misses_in_window = 900;
+    beyond_host_stalls(&mut rig);
     let motor = rig.motor;
     let limit = rig.safety.torque_limit_nm;
     let s = Stack::start("reset", rig);
@@ -1002,13 +995,7 @@ fn an_estop_survives_the_death_of_every_process() {
     rig.timing.heartbeat_timeout_ms = 300;
     rig.safety.stale_measurement_ms = 100;
     rig.safety.stale_state_ms = 100;
-    // Not the subject: the supervisor's stall limit (also the consecutive-miss limit), 5
-    // frames = 20 ms as shipped, is within this VM's host stalls and would disarm for STALL
-    // now and then.
-    rig.safety.max_consecutive_deadline_misses = 50;
-    // Nor the miss window: a loaded runner misses frames in bursts.
-    rig.safety.miss_window_frames = 1000;
-    rig.safety.max_misses_in_window = 900;
+    beyond_host_stalls(&mut rig);
     let s = Stack::start("estop", rig);
     assert!(s.drive(Duration::from_secs(30)), "the board never got duty");
     let t_estop = now_ns();
