@@ -502,6 +502,16 @@ impl Stack {
     }
 }
 
+/// Not the subject of the tests that call it: the supervisor's stall limit (also the
+/// consecutive-miss limit; 5 frames = 20 ms as shipped) is within this VM's host stalls and
+/// would disarm for STALL now and then, and a loaded runner misses frames in bursts that trip
+/// the miss window.
+fn beyond_host_stalls(rig: &mut RigFile) {
+    rig.safety.max_consecutive_deadline_misses = 50;
+    rig.safety.miss_window_frames = 1000;
+    rig.safety.max_misses_in_window = 900;
+}
+
 /// A short SIGSTOP of the supervisor (60 ms: more than the stall limit of 5 frames = 20 ms,
 /// less than the heartbeat time-out, so `rig up` does not kill it) must end in a disarm for
 /// STALL by that same process, and the stack must stay disarmed although `auto_rearm` is on.
@@ -513,17 +523,6 @@ impl Stack {
 /// later for another reason), if a STALL disarm allowed auto re-arm (it re-arms within one
 /// loop), if `rig up` did not kill a supervisor whose heartbeat stopped, or if a restarted
 /// supervisor armed by itself.
-
-/// Not the subject of the tests that call it: the supervisor's stall limit (also the
-/// consecutive-miss limit; 5 frames = 20 ms as shipped) is within this VM's host stalls and
-/// would disarm for STALL now and then, and a loaded runner misses frames in bursts that trip
-/// the miss window.
-fn beyond_host_stalls(rig: &mut RigFile) {
-    rig.safety.max_consecutive_deadline_misses = 50;
-    rig.safety.miss_window_frames = 1000;
-    rig.safety.max_misses_in_window = 900;
-}
-
 #[test]
 fn a_stopped_supervisor_never_resumes_armed() {
     let _g = serial();
