@@ -576,7 +576,8 @@ impl Launcher {
             if let Some(status) = exited {
                 any = true;
                 let kind = self.procs[idx].kind;
-                let zero = if kind == ProcessKind::Io {
+                // A hung rig-io got its duty 0 when it was found hung.
+                let zero = if kind == ProcessKind::Io && !self.procs[idx].hung {
                     // First, before any line is written: the board must not keep the duty.
                     self.zero_duty()
                 } else {
