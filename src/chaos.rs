@@ -86,6 +86,10 @@ pub struct ChaosArgs {
     /// `rig arm`; it must still never re-arm after a stall or a board reset.
     #[arg(long)]
     pub auto_rearm: bool,
+    /// A fixed schedule instead of random picks: every process (and every kind of fault) in
+    /// turn, this many rounds; `--seconds` is then only a cap.
+    #[arg(long)]
+    pub rounds: Option<usize>,
     #[arg(long, short)]
     pub verbose: bool,
 }
@@ -114,6 +118,7 @@ impl ChaosArgs {
             seed: self.seed,
             rig,
             auto_rearm: self.auto_rearm,
+            rounds: self.rounds,
             verbose: self.verbose,
         })?;
         print!("{}", report.text);
@@ -132,6 +137,9 @@ pub struct ChaosOptions {
     pub rig: Option<RigFile>,
     /// Let the supervisor re-arm by itself after a restart (otherwise chaos re-arms).
     pub auto_rearm: bool,
+    /// Some(n): a fixed schedule, every (kind, target) pair in turn, n rounds; `seconds` is
+    /// then a cap. None: random picks from the seed until `seconds` have passed.
+    pub rounds: Option<usize>,
     pub verbose: bool,
 }
 
@@ -145,6 +153,7 @@ impl ChaosOptions {
             seed: 7,
             rig: None,
             auto_rearm: false,
+            rounds: None,
             verbose: false,
         }
     }
@@ -161,8 +170,9 @@ pub struct FaultOutcome {
     pub duration_s: f64,
     /// Duty the board applied when the fault happened, percent.
     pub duty_at_fault: u8,
-    /// Time the board still applied non-zero duty after the fault, s (simulated board time;
-    /// wall time for faults of the simulator itself). None: never at zero in the window.
+    /// Time from the fault until the board's duty was zero for good — zero from then on until
+    /// the stack was armed again — s (simulated board time; wall time for faults of the
+    /// simulator itself). None: not zero for good in the window, or no sample before it.
     pub torque_after_s: Option<f64>,
     /// The same in stream periods.
     pub torque_after_periods: Option<f64>,
@@ -185,15 +195,29 @@ pub struct FaultOutcome {
     /// Wall time until the process's successor (or, after a short stop, the process itself)
     /// sent a heartbeat, s.
     pub restarted_after_s: Option<f64>,
+    /// The longest time one CPU was taken from everyone while the torque was on after the
+    /// fault (the host probe's stalls overlapping that window, summed per CPU), s.
+    pub host_stall_s: f64,
+    /// One stream period, s.
+    pub period_s: f64,
 }
 
 impl FaultOutcome {
-    /// The torque stayed on longer than its bound.
+    /// The torque stayed on longer than its bound plus the time the host took the CPU away
+    /// meanwhile (nothing in the stack can act while its CPU is not given to anyone).
     pub fn too_slow(&self) -> bool {
         match (self.bound_periods, self.torque_after_periods) {
             // Board times are sums of float steps: 12 ms is 3.0000000000001 periods.
-            (Some(b), Some(t)) => t > b + 1e-6,
+            (Some(b), Some(t)) => t > b + self.host_stall_s / self.period_s + 1e-6,
             (Some(_), None) => true,
+            _ => false,
+        }
+    }
+
+    /// Over the bound itself, but within it once the host's stall is taken off.
+    pub fn excused_by_host(&self) -> bool {
+        match (self.bound_periods, self.torque_after_periods) {
+            (Some(b), Some(t)) => t > b + 1e-6 && !self.too_slow(),
             _ => false,
         }
     }
@@ -210,6 +234,8 @@ impl FaultOutcome {
 #[derive(Debug, Clone)]
 pub struct ChaosReport {
     pub faults: Vec<FaultOutcome>,
+    /// Faults of the fixed schedule not made before the time cap.
+    pub unmade: usize,
     pub passed: bool,
     pub text: String,
 }
@@ -246,6 +272,8 @@ struct Watch {
     lifecycle: Sub<Lifecycle>,
     disarms: u64,
     auto_rearms: u64,
+    /// Receive times of every transition to armed, ns.
+    arms: Vec<u64>,
     hung: Vec<u8>,
     seen: Vec<Seen>,
     pids: BTreeMap<u8, (u32, u64)>,
@@ -269,12 +297,13 @@ impl Watch {
         if let Some(a) = self.actuations.latest() {
             self.last_act = Some((now, a));
         }
-        let (disarms, auto) = (&mut self.disarms, &mut self.auto_rearms);
+        let (disarms, auto, arms) = (&mut self.disarms, &mut self.auto_rearms, &mut self.arms);
         self.safety.drain(|ev| {
             if ev.from == arm_state::ARMED && ev.to != arm_state::ARMED {
                 *disarms += 1;
             }
             if ev.to == arm_state::ARMED && ev.from != arm_state::ARMED {
+                arms.push(now);
                 // An arm that answers a request carries its id; one made by the supervisor on
                 // its own is an automatic re-arm.
                 if ev.reason == reason::AUTO_REARM || ev.request_id == 0 {
@@ -325,6 +354,11 @@ fn chaos_rig(opts: &ChaosOptions) -> RigFile {
         // pendulum to calm down: on the simulator the whole circle is the arm envelope.
         rig.safety.arm_passive_ranges_rad = vec![[-std::f64::consts::PI, std::f64::consts::PI]];
         rig.safety.arm_max_rate_rad_s = 1000.0;
+        // Never caught into balance: a balanced gymnast needs so little torque that its duty
+        // rounds to 0 %, and a fault at zero duty measures nothing.
+        if let rig_model::config::ControllerConfig::Gymnast(c) = &mut rig.controller {
+            c.switching.capture_rate_rad_s = 1e-9;
+        }
     } else {
         // Faults are the subject, not the recovery from 0.16 rad: start near upright.
         rig.simulation.initial_q_rad = [0.02, 0.0];
@@ -375,12 +409,17 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         lifecycle: bus.subscriber::<Lifecycle>(64).map_err(e)?,
         disarms: 0,
         auto_rearms: 0,
+        arms: Vec::new(),
         hung: Vec::new(),
         seen: Vec::new(),
         pids: BTreeMap::new(),
         last_act: None,
     };
     let stack = StackRun::start(instance.clone(), &rig, &[], vec![], opts.verbose)?;
+    // Time the host takes a CPU from everyone is time no process can act: it is measured (as
+    // `rig bench` does) and taken off each torque-off time before it is held to its bound.
+    let probe = crate::probe::Probe::start(true, crate::probe::PERIOD_NS);
+    probe.record(true);
     let mut text = String::new();
     if !arm(&bus, &mut w, Duration::from_secs(20)) {
         return Err("could not arm the stack within 20 s".into());
@@ -394,6 +433,28 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         .copied()
         .filter(|k| matches!(k, FaultKind::Reset | FaultKind::Unplug) || !opts.targets.is_empty())
         .collect();
+    // The fixed schedule: every (kind, process) pair in turn, round after round.
+    let mut fixed: std::collections::VecDeque<(FaultKind, ProcessKind)> = match opts.rounds {
+        Some(n) => {
+            let round: Vec<_> = kinds
+                .iter()
+                .flat_map(|&k| match k {
+                    FaultKind::Kill | FaultKind::Stop => {
+                        opts.targets.iter().map(|&p| (k, p)).collect::<Vec<_>>()
+                    }
+                    FaultKind::Reset | FaultKind::Unplug => vec![(k, ProcessKind::Simplant)],
+                })
+                .collect();
+            round
+                .iter()
+                .copied()
+                .cycle()
+                .take(round.len() * n)
+                .collect()
+        }
+        None => Default::default(),
+    };
+    let mut windows = Vec::new();
     // The swinging gymnast is armable anywhere, so faults can come quickly; the IWIP must be
     // back near upright before the next one, or it reaches its stops (and stays disarmed).
     let calm_s = if rig.kind() == rig_model::RigKind::Gymnast {
@@ -402,16 +463,25 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         (1.0, 2.5)
     };
     while now_ns() < t_end && !kinds.is_empty() {
+        if opts.rounds.is_some() && fixed.is_empty() {
+            break;
+        }
         w.pump_for(Duration::from_secs_f64(rng.range(calm_s.0, calm_s.1)));
-        let kind = rng.pick(&kinds);
-        let process = match kind {
-            FaultKind::Kill | FaultKind::Stop => rng.pick(&opts.targets),
-            FaultKind::Reset | FaultKind::Unplug => ProcessKind::Simplant,
+        let (kind, process) = match fixed.front() {
+            Some(&pair) => pair,
+            None => {
+                let kind = rng.pick(&kinds);
+                match kind {
+                    FaultKind::Kill | FaultKind::Stop => (kind, rng.pick(&opts.targets)),
+                    FaultKind::Reset | FaultKind::Unplug => (kind, ProcessKind::Simplant),
+                }
+            }
         };
         let Some(pid) = w.pid_of(process) else {
             let _ = writeln!(text, "no heartbeat from {} yet; skipping", process.name());
             continue;
         };
+        fixed.pop_front();
         // Make the fault while the motor is driven, so the measurement means something (the
         // swing-up passes through zero duty often).
         let wait_end = now_ns() + 2_000_000_000;
@@ -478,7 +548,14 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         }
         let window = &w.seen[first..];
         let wall_based = process == ProcessKind::Simplant && kind != FaultKind::Reset;
-        let torque_after_s = torque_after(&w.seen, first, t_fault, wall_based);
+        let rearmed_at = w.arms.iter().copied().find(|&t| t > t_fault);
+        let torque_after_s = torque_after(
+            &w.seen,
+            first,
+            t_fault,
+            wall_based,
+            rearmed_at.unwrap_or(u64::MAX),
+        );
         let max_tau = window
             .iter()
             .map(|s| s.truth.tau_applied.abs())
@@ -505,19 +582,50 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
             disarmed: w.disarms > disarms_before,
             reported_hung: w.hung[hung_before..].contains(&(process as u8)),
             restarted_after_s: restarted_after,
+            host_stall_s: 0.0,
+            period_s,
         };
-        let _ = writeln!(text, "{}", describe(&outcome));
+        // The host's stalls are known once the probe stops; the window is the torque-on time
+        // (a period more, for the last frame's bytes).
+        let on_ns = ((torque_after_s.unwrap_or(0.0) + period_s) * 1e9) as u64;
+        windows.push((t_fault, t_fault + on_ns));
+        if opts.verbose {
+            eprintln!("rig chaos: {}", describe(&outcome));
+        }
         faults.push(outcome);
         // Keep memory bounded on long runs.
         if w.seen.len() > 200_000 {
             w.seen.clear();
+            w.arms.clear();
         }
     }
     stack.stop();
+    let host = probe.finish();
+    if !host.realtime {
+        let _ = writeln!(
+            text,
+            "note: the host probe ran without SCHED_FIFO (not root?): its stalls include other \
+             processes' load, and so excuse more"
+        );
+    }
+    for (f, &(t0, t1)) in faults.iter_mut().zip(&windows) {
+        f.host_stall_s = host.stalled_within_ns(t0, t1) as f64 / 1e9;
+        let _ = writeln!(text, "{}", describe(f));
+    }
+    let unmade = fixed.len();
+    if unmade > 0 {
+        let _ = writeln!(
+            text,
+            "{unmade} of {} scheduled faults not made within {:.0} s",
+            faults.len() + unmade,
+            opts.seconds
+        );
+    }
     let text = summary(text, &faults);
-    let passed = !faults.is_empty() && !faults.iter().any(FaultOutcome::failed);
+    let passed = !faults.is_empty() && unmade == 0 && !faults.iter().any(FaultOutcome::failed);
     Ok(ChaosReport {
         faults,
+        unmade,
         passed,
         text,
     })
@@ -550,7 +658,7 @@ fn describe(o: &FaultOutcome) -> String {
         .map_or(", no bound)".to_string(), |b| format!(", bound {b:.0})"));
     format!(
         "{:<6} {:<10} pid {:<7}{dur}  duty {:>3} % at fault  torque on after {torque}{bound}  \
-         back after {:>8}  re-armed without request: {}  max |tau| {:.3} N·m{}{}{}{}",
+         back after {:>8}  re-armed without request: {}  max |tau| {:.3} N·m{}{}{}{}{}",
         o.kind.name(),
         o.process.name(),
         o.pid,
@@ -566,6 +674,11 @@ fn describe(o: &FaultOutcome) -> String {
         if o.disarmed { "  (disarmed)" } else { "" },
         if o.limit_broken { "  LIMIT BROKEN" } else { "" },
         if o.too_slow() { "  TOO SLOW" } else { "" },
+        if o.excused_by_host() {
+            format!("  (host stalled {:.1} ms)", o.host_stall_s * 1e3)
+        } else {
+            String::new()
+        },
     )
 }
 
@@ -594,6 +707,7 @@ fn summary(mut text: String, faults: &[FaultOutcome]) -> String {
     let broken = faults.iter().filter(|f| f.limit_broken).count();
     let rearmed = faults.iter().filter(|f| f.rearmed_without_request).count();
     let slow = faults.iter().filter(|f| f.too_slow()).count();
+    let excused = faults.iter().filter(|f| f.excused_by_host()).count();
     let not_back = faults.iter().filter(|f| f.back_after_s.is_none()).count();
     let worst = |kind: FaultKind| {
         faults
@@ -614,7 +728,8 @@ fn summary(mut text: String, faults: &[FaultOutcome]) -> String {
     let _ = writeln!(
         text,
         "{} faults: {broken} torque-limit violations, {rearmed} re-arms without a request, \
-         {slow} torque-off times over their bound, {not_back} not back within 15 s: {}",
+         {slow} torque-off times over their bound ({excused} more over it only by a measured \
+         host stall), {not_back} not back within 15 s: {}",
         faults.len(),
         if faults.is_empty() {
             "FAILED (no fault made)"
@@ -639,27 +754,34 @@ fn arm(bus: &Bus, w: &mut Watch, timeout: Duration) -> bool {
     false
 }
 
-/// Time from the fault until the board's duty was zero, s, in simulated board time; or wall
-/// time when `wall` (the simulator itself was the fault: a new one starts its clock again).
-/// None: never zero in the window (`seen[first..]`, the samples received since the fault).
+/// Time from the fault until the board's duty was zero for good, s: zero from then on in
+/// every sample received before `until_ns` (the stack's next arm, u64::MAX if none), in
+/// simulated board time; or wall time when `wall` (the simulator itself was the fault: a new
+/// one starts its clock again). None: not zero for good in the window (`seen[first..]`, the
+/// samples received since the fault), or no sample from before the fault to start from.
 ///
 /// The simulator's clock is CLOCK_MONOTONIC minus a fixed origin, so the fault's board time is
 /// found from that origin, estimated as the smallest (receive time − simulated time) over the
 /// recent samples: a sample received late (this process busy) would otherwise stretch the
 /// figure by its delay.
-fn torque_after(seen: &[Seen], first: usize, t_fault_ns: u64, wall: bool) -> Option<f64> {
-    let window = &seen[first.min(seen.len())..];
+fn torque_after(
+    seen: &[Seen],
+    first: usize,
+    t_fault_ns: u64,
+    wall: bool,
+    until_ns: u64,
+) -> Option<f64> {
+    let first = first.min(seen.len());
+    let before_arm = |s: &&Seen| s.wall_ns < until_ns;
     if wall {
-        let at_fault = seen[..first.min(seen.len())]
-            .last()
-            .map_or(0, |s| s.truth.duty);
-        if at_fault == 0 {
-            return Some(0.0);
-        }
-        return window
+        let at_fault = seen[..first].last()?.truth.duty;
+        let t0 = t_fault_ns as f64 / 1e9;
+        let after = seen[first..]
             .iter()
-            .find(|s| s.wall_ns > t_fault_ns && s.truth.duty == 0)
-            .map(|s| (s.wall_ns - t_fault_ns) as f64 / 1e9);
+            .filter(|s| s.wall_ns > t_fault_ns)
+            .take_while(before_arm)
+            .map(|s| (s.wall_ns as f64 / 1e9, s.truth.duty));
+        return zero_for_good(at_fault, after, t0);
     }
     // The samples of the current simulator run: back to where its clock restarted.
     let mut start = seen.len();
@@ -675,16 +797,30 @@ fn torque_after(seen: &[Seen], first: usize, t_fault_ns: u64, wall: bool) -> Opt
         .map(|s| s.wall_ns as f64 - s.truth.t_sim_s * 1e9)
         .fold(f64::INFINITY, f64::min);
     if !offset_ns.is_finite() {
-        return Some(0.0);
+        return None;
     }
     let t0 = (t_fault_ns as f64 - offset_ns) / 1e9;
-    let at_fault = run.iter().rev().find(|s| s.truth.t_sim_s <= t0);
-    if at_fault.is_none_or(|s| s.truth.duty == 0) {
-        return Some(0.0);
+    let at_fault = run.iter().rev().find(|s| s.truth.t_sim_s <= t0)?.truth.duty;
+    let after = run
+        .iter()
+        .filter(|s| s.truth.t_sim_s >= t0)
+        .take_while(before_arm)
+        .map(|s| (s.truth.t_sim_s, s.truth.duty));
+    zero_for_good(at_fault, after, t0)
+}
+
+/// From the duty at the fault (time `t0`) and the (time, duty) samples after it: the time from
+/// `t0` until the duty was zero and stayed zero to the last sample.
+fn zero_for_good(at_fault: u8, after: impl Iterator<Item = (f64, u8)>, t0: f64) -> Option<f64> {
+    let mut off = (at_fault == 0).then_some(t0);
+    for (t, duty) in after {
+        if duty != 0 {
+            off = None;
+        } else if off.is_none() {
+            off = Some(t);
+        }
     }
-    run.iter()
-        .find(|s| s.truth.t_sim_s >= t0 && s.truth.duty == 0)
-        .map(|s| (s.truth.t_sim_s - t0).max(0.0))
+    off.map(|t| (t - t0).max(0.0))
 }
 
 #[cfg(test)]
@@ -713,11 +849,32 @@ mod tests {
         ];
         // Fault at wall 106 ms = simulated 0.105 s; zero at 0.112: 7 ms, not stretched by the
         // late sample.
-        let t = torque_after(&w, 2, 106_000_000, false).unwrap();
+        let t = torque_after(&w, 2, 106_000_000, false, u64::MAX).unwrap();
         assert!((t - 0.007).abs() < 1e-9, "{t}");
-        assert_eq!(torque_after(&w[..3], 2, 106_000_000, false), None);
-        let t = torque_after(&w, 2, 106_000_000, true).unwrap();
+        assert_eq!(torque_after(&w[..3], 2, 106_000_000, false, u64::MAX), None);
+        let t = torque_after(&w, 2, 106_000_000, true, u64::MAX).unwrap();
         assert!((t - 0.009).abs() < 1e-9, "{t}");
+    }
+
+    #[test]
+    fn torque_must_stay_off_until_the_next_arm() {
+        let w = [
+            seen(101, 0.100, 20),
+            seen(105, 0.104, 20),
+            seen(109, 0.108, 0),
+            seen(113, 0.112, 7),
+            seen(117, 0.116, 0),
+            seen(121, 0.120, 30),
+        ];
+        // Zero at 0.108, driven again at 0.112: off for good only from 0.116.
+        let t = torque_after(&w, 2, 106_000_000, false, 120_000_000).unwrap();
+        assert!((t - 0.011).abs() < 1e-9, "{t}");
+        // The duty after the arm (received at 121 ms) is the re-armed stack's.
+        assert!(torque_after(&w, 2, 106_000_000, false, 121_000_000).is_some());
+        assert_eq!(torque_after(&w, 2, 106_000_000, false, u64::MAX), None);
+        // Nothing from before the fault: nothing to judge by.
+        assert_eq!(torque_after(&w[2..], 0, 106_000_000, true, u64::MAX), None);
+        assert_eq!(torque_after(&[], 0, 106_000_000, false, u64::MAX), None);
     }
 
     #[test]

@@ -146,6 +146,21 @@ impl ProbeResult {
             .count()
     }
 
+    /// The most time one CPU was stalled within [t0, t1], ns: per CPU, the parts of its
+    /// stalls inside the window summed; the largest of those sums.
+    pub fn stalled_within_ns(&self, t0: u64, t1: u64) -> u64 {
+        let mut per_cpu = vec![0u64; self.cpus.max(1)];
+        for s in &self.stalls {
+            let (a, b) = (s.due_ns.max(t0), (s.due_ns + s.late_ns).min(t1));
+            if b > a {
+                if let Some(sum) = per_cpu.get_mut(s.cpu) {
+                    *sum += b - a;
+                }
+            }
+        }
+        per_cpu.into_iter().max().unwrap_or(0)
+    }
+
     /// Stalls of at least `min_late_ns`.
     pub fn count_at_least(&self, min_late_ns: u64) -> usize {
         self.stalls
@@ -184,5 +199,8 @@ mod tests {
         assert_eq!(r.stalls_within(3500, 4000, 0), 1);
         assert_eq!(r.stalls_within(0, 10_000, 100), 1);
         assert_eq!(r.count_at_least(50), 2);
+        assert_eq!(r.stalled_within_ns(0, 10_000), 3000);
+        assert_eq!(r.stalled_within_ns(120, 2000), 1000);
+        assert_eq!(r.stalled_within_ns(200, 900), 0);
     }
 }

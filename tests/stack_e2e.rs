@@ -36,25 +36,39 @@ fn chaos_run(
     report.faults
 }
 
+/// A fixed schedule: the controller, the estimator and the supervisor killed in turn, twice
+/// each. After each kill the board's duty must be zero within 3 stream periods (plus any time
+/// the host probe saw a CPU taken from everyone meanwhile) and stay zero until the stack is
+/// armed again; the stack must come back, and never exceed the torque limit.
 #[test]
 fn killing_controller_estimator_or_supervisor_zeroes_the_motor_within_3_periods() {
     let _g = serial();
-    let kills = chaos_run(
-        &[
-            ProcessKind::Controller,
-            ProcessKind::Estimator,
-            ProcessKind::Supervisor,
-        ],
-        8.0,
-        None,
-        false,
+    let targets = [
+        ProcessKind::Controller,
+        ProcessKind::Estimator,
+        ProcessKind::Supervisor,
+    ];
+    let report = chaos::run(&ChaosOptions {
+        rounds: Some(2),
+        ..ChaosOptions::kills(&targets, 60.0)
+    })
+    .expect("chaos run");
+    println!("{}", report.text);
+    assert_eq!(report.unmade, 0, "not every scheduled kill was made");
+    let killed: Vec<ProcessKind> = report.faults.iter().map(|k| k.process).collect();
+    assert_eq!(
+        killed,
+        [targets, targets].concat(),
+        "the kills made are not the schedule's"
     );
-    for k in &kills {
+    for k in &report.faults {
         assert!(
             !k.too_slow(),
-            "{}: the board applied torque {:?} periods after the kill",
+            "{}: the board's duty was not zero for good until {:?} periods after the kill \
+             (host stall {:.1} ms)",
             k.process.name(),
-            k.torque_after_periods
+            k.torque_after_periods,
+            k.host_stall_s * 1e3
         );
         assert!(
             k.back_after_s.is_some(),
