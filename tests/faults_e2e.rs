@@ -821,7 +821,10 @@ fn a_board_power_cycle_disarms_and_needs_arm() {
     let motor = rig.motor;
     let limit = rig.safety.torque_limit_nm;
     let s = Stack::start("reset", rig);
-    for attempt in 0..5 {
+    // An attempt bites when the board held negative at its reset and the first armed torque
+    // is negative too; the swing-up's sign flips within the arm request's tens of ms, so each
+    // attempt bites with about even odds (measured: 1 to 5 attempts), and there are 10.
+    for attempt in 0..10 {
         // Driven in the negative direction, by a board that has been up for 3 s: rig-io
         // knows a reset by the board's clock going back, and a board that reset within its
         // first second can come back with a clock past the last one (see the note at the end
@@ -931,8 +934,13 @@ fn a_board_power_cycle_disarms_and_needs_arm() {
         });
         println!("arming on a command of {negative:?} N·m");
         let t_arm = now_ns();
-        s.arm(Duration::from_secs(5))
+        let answer = s
+            .arm(Duration::from_secs(5))
             .expect("after the board reset an arm request must arm");
+        println!(
+            "armed {:.1} ms after the negative command was seen: {answer}",
+            (now_ns() - t_arm) as f64 / 1e6
+        );
         let first = s
             .wait_for(Duration::from_secs(5), |l| {
                 l.truth_since(t_arm).find(|t| t.duty > 0).copied()
