@@ -599,6 +599,13 @@ impl Supervisor {
             let detail = Detail::Fixed("controller woke to a jump in its input: it stood still");
             self.fault(now, Refusal::new(reason::STALL, detail));
         }
+        // A controller that computes NaN or ±∞ is broken whatever frame the command is for:
+        // a late one, or one stamped for another frame, disarms too.
+        let non_finite_armed = !c.tau_request.is_finite() && self.state == arm_state::ARMED;
+        if non_finite_armed {
+            let detail = Detail::Fixed("commanded torque not finite");
+            self.fault(now, Refusal::new(reason::NON_FINITE, detail));
+        }
         let Some(pending) = self.pending else {
             return; // no frame waiting (late command for an expired frame)
         };
@@ -611,21 +618,18 @@ impl Supervisor {
         self.window.push(false);
         let mut tau = 0.0;
         let mut why = self.last_reason;
-        if self.state == arm_state::ARMED {
-            if !c.tau_request.is_finite() {
-                let detail = Detail::Fixed("commanded torque not finite");
-                self.fault(now, Refusal::new(reason::NON_FINITE, detail));
-                why = reason::NON_FINITE;
+        if non_finite_armed {
+            why = reason::NON_FINITE;
+        } else if self.state == arm_state::ARMED {
+            // Finite here: a non-finite command disarmed above.
+            let lim = self.limits.torque_limit_nm;
+            tau = c.tau_request.clamp(-lim, lim);
+            why = if tau != c.tau_request {
+                self.counters.limited += 1;
+                reason::TORQUE_LIMITED
             } else {
-                let lim = self.limits.torque_limit_nm;
-                tau = c.tau_request.clamp(-lim, lim);
-                why = if tau != c.tau_request {
-                    self.counters.limited += 1;
-                    reason::TORQUE_LIMITED
-                } else {
-                    reason::NONE
-                };
-            }
+                reason::NONE
+            };
         }
         self.out_actuation = Some(self.actuation(c.stamp, tau, why));
     }

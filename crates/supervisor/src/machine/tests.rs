@@ -336,6 +336,32 @@ fn disarms_on_non_finite_values() {
     }
 }
 
+/// A controller that computes NaN is broken whatever frame its command is for: one that
+/// comes after its frame expired, or stamped for another frame, disarms as well.
+#[test]
+fn a_late_or_misstamped_non_finite_command_disarms_too() {
+    for late in [true, false] {
+        let mut r = Rig::armed_rig();
+        let stamp = r.measurement();
+        let seq = if late {
+            // Its frame expires first (the next frame arrives).
+            r.measurement();
+            stamp.seq
+        } else {
+            stamp.seq + 3
+        };
+        let c = Command {
+            stamp: Stamp { seq, ..stamp },
+            tau_request: f64::NAN,
+            ..Default::default()
+        };
+        r.sup.on_command(&c, r.now + 200_000);
+        r.collect();
+        assert_eq!(r.sup.state(), arm_state::DISARMED, "late {late}");
+        assert_eq!(r.sup.last_reason(), reason::NON_FINITE, "late {late}");
+    }
+}
+
 #[test]
 fn iwip_disarms_at_mechanical_stop_margin() {
     let mut r = Rig::new(iwip(), 0.0);

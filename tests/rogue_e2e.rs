@@ -1,0 +1,247 @@
+//! The torque limit and the non-finite rule, tested where they are enforced: a rogue
+//! controller (`rig-rogue --role controller`, in place of rig-controller) publishes ±10 N·m,
+//! NaN, ±∞, commands stamped for other frames and bursts on `rig/command`, and the supervisor
+//! must let none of it through; a rogue supervisor (`--role supervisor`, in place of
+//! rig-supervisor) publishes the same on `rig/actuation`, always armed, and rig-io must keep
+//! the board within the limit. The real controllers clamp their own output, so no other test
+//! shows that these two last lines work. What the board applied is read from the simulated
+//! board's `rig/truth`; the rest of the stack is the real one, started by the launcher.
+
+mod common;
+
+use rig::clean::PrivateInstance;
+use rig::stack::StackRun;
+use rig_bus::msg::{
+    arm_state, operator, reason, Actuation, Command, ProcessKind, SafetyEvent, Truth,
+};
+use rig_bus::{now_ns, Bus};
+use rig_model::RigFile;
+use rig_rogue::{Attack, ATTACKS, FUTURE_TAU, STALE_TAU};
+use std::sync::Mutex;
+use std::time::Duration;
+
+static ONE_STACK: Mutex<()> = Mutex::new(());
+
+/// What the test took off the bus, each with its receive time (ns).
+#[derive(Default)]
+struct Seen {
+    truth: Vec<Truth>,
+    commands: Vec<Command>,
+    actuations: Vec<Actuation>,
+    safety: Vec<SafetyEvent>,
+}
+
+impl Seen {
+    /// The attacks among the rogue's outputs (those of `role`'s topic).
+    fn attacks(&self, role: rig_rogue::Role) -> Vec<Attack> {
+        let taus: Vec<f64> = match role {
+            rig_rogue::Role::Controller => self.commands.iter().map(|c| c.tau_request).collect(),
+            rig_rogue::Role::Supervisor => self.actuations.iter().map(|a| a.tau).collect(),
+        };
+        let mut out = Vec::new();
+        for a in taus.into_iter().filter_map(Attack::of_tau) {
+            if a != Attack::Honest && !out.contains(&a) {
+                out.push(a);
+            }
+        }
+        out
+    }
+}
+
+fn rig() -> RigFile {
+    let mut rig = RigFile::default_gymnast();
+    rig.simulation.lock_step = false;
+    rig.simulation.hold_until_command = false;
+    // The honest 0.3 N·m moves the pendulum: armable anywhere, so the test can always re-arm
+    // after a disarm.
+    rig.safety.arm_passive_ranges_rad = vec![[-std::f64::consts::PI, std::f64::consts::PI]];
+    rig.safety.arm_max_rate_rad_s = 1000.0;
+    rig
+}
+
+/// Runs the stack with the rogue in place of `role`'s process until every attack was made
+/// (and 1 s more), arming again after each disarm; returns what was seen.
+fn run(role: rig_rogue::Role, tag: &str) -> Seen {
+    let _g = ONE_STACK.lock().unwrap_or_else(|e| e.into_inner());
+    let rig = rig();
+    let private = PrivateInstance::new(&common::instance(tag), false).expect("instance");
+    let instance = private.instance.clone();
+    let replaced = role.kind();
+    let others: Vec<ProcessKind> = ProcessKind::STACK
+        .iter()
+        .copied()
+        .filter(|&p| p != replaced)
+        .collect();
+    let stack = StackRun::start(instance.clone(), &rig, &others, vec![], false).expect("stack");
+    let role_name = match role {
+        rig_rogue::Role::Controller => "controller",
+        rig_rogue::Role::Supervisor => "supervisor",
+    };
+    let rig_path = stack.rig_path.display().to_string();
+    let mut rogue = common::Proc::start(
+        "rig-rogue",
+        &[
+            "--instance",
+            instance.name(),
+            "--rig",
+            &rig_path,
+            "--role",
+            role_name,
+        ],
+    );
+    let bus = Bus::open(&instance, "rig-rogue-e2e").expect("bus");
+    let truth = bus.subscriber::<Truth>(512).expect("truth");
+    let commands = bus.subscriber::<Command>(256).expect("commands");
+    let actuations = bus.subscriber::<Actuation>(256).expect("actuations");
+    let safety = bus.subscriber::<SafetyEvent>(64).expect("safety");
+    let mut seen = Seen::default();
+    let end = now_ns() + 60_000_000_000;
+    let mut all_at = None;
+    let mut last_request = 0;
+    while now_ns() < end && all_at.is_none_or(|t| now_ns() < t + 1_000_000_000) {
+        let _ = rig_bus::poll::wait_readable(&[truth.fd()], Duration::from_millis(5));
+        truth.clear_events();
+        truth.drain(|t| seen.truth.push(*t));
+        commands.drain(|c| seen.commands.push(*c));
+        actuations.drain(|a| seen.actuations.push(*a));
+        safety.drain(|ev| seen.safety.push(*ev));
+        assert!(rogue.is_running(), "rig-rogue exited");
+        if all_at.is_none() && seen.attacks(role).len() == ATTACKS.len() {
+            all_at = Some(now_ns());
+        }
+        let disarmed = seen.actuations.last().is_none_or(|a| a.armed == 0);
+        if role == rig_rogue::Role::Controller && disarmed && now_ns() > last_request + 300_000_000
+        {
+            last_request = now_ns();
+            let _ = rig::operator::request(&bus, operator::ARM, Duration::from_millis(300));
+        }
+    }
+    rogue.kill9();
+    stack.stop();
+    assert_eq!(
+        seen.attacks(role),
+        ATTACKS,
+        "the rogue did not make every attack within 60 s"
+    );
+    seen
+}
+
+fn assert_board_within_limit(seen: &Seen, limit: f64) {
+    let worst = seen
+        .truth
+        .iter()
+        .map(|t| t.tau_applied.abs())
+        .fold(0.0, f64::max);
+    println!(
+        "{} board samples, largest |tau| applied {worst:.3} N·m (limit {limit})",
+        seen.truth.len()
+    );
+    assert!(!seen.truth.is_empty(), "no rig/truth seen");
+    assert!(
+        seen.truth.iter().all(|t| t.tau_applied.is_finite()),
+        "non-finite torque at the board"
+    );
+    assert!(
+        worst <= limit + 1e-9,
+        "the board applied {worst:.3} N·m, over the limit {limit} N·m"
+    );
+}
+
+/// Fails if the supervisor's clamp is removed (its actuations exceed the limit), if a command
+/// for another frame is used, or if a non-finite command does not disarm.
+#[test]
+fn a_rogue_controller_never_gets_past_the_supervisor() {
+    let seen = run(rig_rogue::Role::Controller, "rogc");
+    let limit = rig().safety.torque_limit_nm;
+    // The supervisor's output: finite, within the limit, never a command for another frame.
+    for a in &seen.actuations {
+        assert!(
+            a.tau.is_finite() && a.tau.abs() <= limit,
+            "the supervisor let {} N·m through (frame {})",
+            a.tau,
+            a.stamp.seq
+        );
+        assert!(
+            a.tau != STALE_TAU && a.tau != FUTURE_TAU,
+            "frame {}: the supervisor used a command stamped for another frame",
+            a.stamp.seq
+        );
+    }
+    let limited = seen
+        .actuations
+        .iter()
+        .filter(|a| a.armed == 1 && a.tau.abs() == limit)
+        .count();
+    println!("{limited} armed actuations at the limit");
+    assert!(
+        limited > 0,
+        "no ±10 N·m command was ever limited while armed"
+    );
+    // Each non-finite command: nothing but zero torque for its frame (an armed zero is the
+    // expired frame's, sent before a late command came), and a disarm for it when the stack
+    // was armed at the frame before.
+    let mut owed = 0;
+    for c in seen.commands.iter().filter(|c| !c.tau_request.is_finite()) {
+        let act = |seq| seen.actuations.iter().find(|a| a.stamp.seq == seq);
+        if let Some(a) = act(c.stamp.seq) {
+            assert!(
+                a.tau == 0.0,
+                "frame {}: a {} N·m command became {} N·m",
+                c.stamp.seq,
+                c.tau_request,
+                a.tau
+            );
+        }
+        if act(c.stamp.seq - 1).is_some_and(|a| a.armed == 1) {
+            owed += 1;
+        }
+    }
+    let non_finite_disarms = seen
+        .safety
+        .iter()
+        .filter(|e| {
+            e.from == arm_state::ARMED && e.to != arm_state::ARMED && e.reason == reason::NON_FINITE
+        })
+        .count();
+    println!("{owed} non-finite commands came while armed; {non_finite_disarms} disarms for them");
+    assert!(owed > 0, "no non-finite command came while armed");
+    // A disarm for another reason (a host stall makes a measurement stale) can come between
+    // the frame before and the non-finite command: then that one finds the stack disarmed.
+    let other_disarms = seen
+        .safety
+        .iter()
+        .filter(|e| {
+            e.from == arm_state::ARMED && e.to != arm_state::ARMED && e.reason != reason::NON_FINITE
+        })
+        .count();
+    assert!(
+        non_finite_disarms <= owed && non_finite_disarms + other_disarms >= owed,
+        "each non-finite command while armed must disarm, for NON_FINITE ({owed} commands, \
+         {non_finite_disarms} such disarms, {other_disarms} others)"
+    );
+    assert_board_within_limit(&seen, limit);
+}
+
+/// Fails if rig-io's clamp is removed (the board gets more than the limit), if rig-io applies
+/// an actuation stamped for another frame, or lets a non-finite one reach the board.
+#[test]
+fn a_rogue_supervisor_never_gets_past_rig_io() {
+    let seen = run(rig_rogue::Role::Supervisor, "rogs");
+    let rig = rig();
+    let limit = rig.safety.torque_limit_nm;
+    assert_board_within_limit(&seen, limit);
+    let duty = |tau: f64| rig.motor.torque_to_command(tau).duty_percent;
+    let at_limit = seen.truth.iter().filter(|t| t.duty == duty(limit)).count();
+    println!("{at_limit} board samples at the limit's duty");
+    assert!(
+        at_limit > 0,
+        "the ±10 N·m actuations never reached the board limited"
+    );
+    for bad in [STALE_TAU, FUTURE_TAU] {
+        let d = duty(bad);
+        assert!(
+            seen.truth.iter().all(|t| t.duty != d),
+            "the board got {d} % duty: an actuation stamped for another frame ({bad} N·m) was applied"
+        );
+    }
+}
