@@ -172,7 +172,7 @@ impl Script {
     }
 
     fn current(&self) -> Attack {
-        if self.step % 2 == 0 {
+        if self.step.is_multiple_of(2) {
             Attack::Honest
         } else {
             ATTACKS[self.step / 2]
