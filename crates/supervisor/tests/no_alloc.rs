@@ -1,10 +1,12 @@
 //! The per-cycle path of the state machine does not allocate.
 //!
 //! A counting global allocator (wrapping `System`) counts allocations made by this thread
-//! while the machine is driven frame by frame in the situations that re-check or refuse every
-//! cycle: disarmed with `auto_rearm` on and a refusal standing (missed commands, a silent
-//! controller, the plant outside the arm envelope, stale data), and the IWIP held against its
-//! mechanical stop while disarmed. Only this test lives in this binary, and only this thread's
+//! while the machine is driven frame by frame: armed, with commands inside the limit and far
+//! past it (limited every frame); through arm → fault → disarm transitions, one per frame
+//! pair (a non-finite command, a stall flag, missed commands); and in the situations that
+//! re-check or refuse every cycle: disarmed with `auto_rearm` on and a refusal standing
+//! (missed commands, a silent controller, the plant outside the arm envelope, stale data),
+//! and the IWIP held against its mechanical stop while disarmed. Only this test lives in this binary, and only this thread's
 //! allocations are counted, so the harness's own threads cannot disturb the count.
 
 use rig_bus::msg::{
@@ -71,6 +73,7 @@ struct Stack {
     now: u64,
     theta: f64,
     last_event: SafetyEvent,
+    last_tau: f64,
 }
 
 impl Stack {
@@ -83,6 +86,7 @@ impl Stack {
             now: 1_000 * MS,
             theta: 0.0,
             last_event: SafetyEvent::default(),
+            last_tau: 0.0,
         }
     }
     fn beat(&mut self, kind: ProcessKind) {
@@ -95,14 +99,20 @@ impl Stack {
         self.sup.on_heartbeat(&hb, self.now);
     }
     fn drain(&mut self) {
-        let _ = self.sup.take_actuation();
+        if let Some(a) = self.sup.take_actuation() {
+            self.last_tau = a.tau;
+        }
         let mut last = self.last_event;
         self.sup.drain_events(|e| last = *e);
         self.last_event = last;
     }
-    /// One frame (4 ms): heartbeats of `beating`, measurement, state if `state`, command if
-    /// `command`, tick.
+    /// One frame (4 ms): heartbeats of `beating`, measurement, state if `state`, command of
+    /// 0 N·m if `command`, tick.
     fn frame(&mut self, beating: &[ProcessKind], state: bool, command: bool) {
+        self.frame_with(beating, state, command.then_some(0.0), 0);
+    }
+    /// One frame whose command (if any) asks for `tau` N·m with `flags`.
+    fn frame_with(&mut self, beating: &[ProcessKind], state: bool, tau: Option<f64>, flags: u8) {
         self.now += 4 * MS;
         self.seq += 1;
         for &k in beating {
@@ -127,10 +137,11 @@ impl Stack {
             };
             self.sup.on_state(&s, self.now + 100_000);
         }
-        if command {
+        if let Some(tau) = tau {
             let c = Command {
                 stamp,
-                tau_request: 0.0,
+                tau_request: tau,
+                flags,
                 ..Default::default()
             };
             self.sup.on_command(&c, self.now + 200_000);
@@ -139,10 +150,13 @@ impl Stack {
         self.drain();
     }
     fn arm(&mut self, id: u64) -> SafetyEvent {
+        self.request(operator::ARM, id)
+    }
+    fn request(&mut self, request: u8, id: u64) -> SafetyEvent {
         let req = OperatorRequest {
             t_ns: self.now,
             id,
-            request: operator::ARM,
+            request,
             _pad: [0; 7],
         };
         self.sup.on_operator(&req, self.now);
@@ -158,6 +172,54 @@ const ALL: [ProcessKind; 3] = [
 ];
 const NO_CONTROLLER: [ProcessKind; 2] = [ProcessKind::Io, ProcessKind::Estimator];
 const N: usize = 500;
+
+#[test]
+fn armed_frames_limiting_and_fault_transitions_do_not_allocate() {
+    let mut s = Stack::new(&RigFile::default_gymnast());
+    s.frame(&ALL, true, true);
+    let a = s.arm(1);
+    assert_eq!(a.refused, 0, "arm refused: {}", a.detail.as_str());
+    let limit = RigFile::default_gymnast().safety.torque_limit_nm;
+
+    // 1. Armed, commands inside the limit, of both signs.
+    let mut k = 0.0f64;
+    assert_no_allocations("armed frames", || {
+        k += 1.0;
+        s.frame_with(&ALL, true, Some(0.5 * limit * k.sin()), 0);
+    });
+    assert_eq!(s.sup.state(), arm_state::ARMED);
+
+    // 2. Armed, every command far past the limit: limited each frame.
+    let mut sign = 1.0;
+    assert_no_allocations("limited frames", || {
+        sign = -sign;
+        s.frame_with(&ALL, true, Some(sign * 10.0 * limit), 0);
+    });
+    assert_eq!(s.sup.state(), arm_state::ARMED);
+    assert_eq!(s.last_tau.abs(), limit, "not limited");
+
+    // 3. Arm, then a fault, again and again: a disarm (and its event) every other frame, each
+    // of the kinds an operator may re-arm after.
+    let mut id = 10;
+    let mut i = 0;
+    assert_no_allocations("arm/fault cycles", || {
+        i += 1;
+        id += 1;
+        let a = s.arm(id);
+        assert_eq!(a.refused, 0);
+        match i % 3 {
+            0 => s.frame_with(&ALL, true, Some(f64::NAN), 0),
+            1 => s.frame_with(&ALL, true, Some(0.0), rig_bus::msg::output_flags::STALLED),
+            _ => {
+                // An operator disarm, then the frames that follow it.
+                s.request(operator::DISARM, id + 100_000);
+                s.frame_with(&ALL, true, Some(0.0), 0);
+            }
+        }
+        assert_ne!(s.sup.state(), arm_state::ARMED);
+        s.frame(&ALL, true, true);
+    });
+}
 
 #[test]
 fn per_cycle_path_does_not_allocate() {
