@@ -275,21 +275,16 @@ fn scenario_repeats_exactly_under_load() {
     }
 }
 
-/// `rig bench` end to end, short: every stage, the floor and each process's CPU time are
-/// reported from a real run; as root, the kernel trace saw the pty's bytes go through the tty
-/// layer and left no tracefs instance behind. Figures are not judged (noisy machines).
-#[test]
-fn bench_reports_every_stage_the_floor_and_the_kernel_trace() {
-    let _one = serial();
+/// A short `rig bench` run; its JSON report.
+fn bench_json(trace: bool) -> serde_json::Value {
     let json = std::env::temp_dir().join(format!("rig-bench-test-{}.json", std::process::id()));
-    let seconds = 3.0;
     let report = rig::bench::run(&rig::bench::BenchOptions {
-        seconds,
+        seconds: BENCH_S,
         warmup_s: 1.0,
         rate_hz: 250.0,
         hog: false,
         json: Some(json.clone()),
-        trace: true,
+        trace,
         verbose: false,
     })
     .expect("bench run");
@@ -313,7 +308,18 @@ fn bench_reports_every_stage_the_floor_and_the_kernel_trace() {
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).expect("json written")).unwrap();
     let _ = std::fs::remove_file(&json);
-    let frames = 250.0 * seconds;
+    j
+}
+
+const BENCH_S: f64 = 3.0;
+
+/// `rig bench` end to end, short: every stage, the floor and each process's CPU time are
+/// reported from a real run. Figures are not judged (noisy machines).
+#[test]
+fn bench_reports_every_stage_the_floor_and_each_process() {
+    let _one = serial();
+    let j = bench_json(false);
+    let (frames, seconds) = (250.0 * BENCH_S, BENCH_S);
     for stage in [
         "io.measurement",
         "estimator",
@@ -340,27 +346,35 @@ fn bench_reports_every_stage_the_floor_and_the_kernel_trace() {
     ] {
         assert!(cpu.contains_key(p), "no CPU time for {p}: {cpu:?}");
     }
-    // SAFETY: geteuid has no preconditions.
-    let root = unsafe { libc::geteuid() } == 0;
-    if root && std::path::Path::new("/sys/kernel/tracing").exists() {
-        let k = &j["kernel_trace"];
-        assert!(
-            k["events"].as_u64().unwrap_or(0) > 1000,
-            "kernel trace: {k}"
-        );
-        // Every frame crossed the pty: the tty layer's work ran for (nearly) every one.
-        let tty = k["tty_wait"]["count"].as_f64().unwrap_or(0.0);
-        assert!(tty > 0.5 * frames, "flush_to_ldisc runs: {tty}");
-        let left: Vec<_> = std::fs::read_dir("/sys/kernel/tracing/instances")
-            .map(|d| {
-                d.flatten()
-                    .filter(|e| e.file_name().to_string_lossy().starts_with("rig-bench-"))
-                    .map(|e| e.file_name())
-                    .collect()
-            })
-            .unwrap_or_default();
-        assert!(left.is_empty(), "tracefs instances left behind: {left:?}");
-    } else {
-        println!("not root or no tracefs: kernel trace not checked");
-    }
+}
+
+/// As root, `rig bench --trace`'s kernel trace saw the pty's bytes go through the tty layer
+/// (for nearly every frame) and left no tracefs instance behind.
+#[test]
+#[cfg_attr(not(rig_root), ignore = "needs root (tracefs): run the tests as root")]
+fn bench_kernel_trace_sees_every_frame_cross_the_pty_and_cleans_up() {
+    let _one = serial();
+    assert!(
+        std::path::Path::new("/sys/kernel/tracing").exists(),
+        "no tracefs at /sys/kernel/tracing (mount it: mount -t tracefs nodev /sys/kernel/tracing)"
+    );
+    let j = bench_json(true);
+    let frames = 250.0 * BENCH_S;
+    let k = &j["kernel_trace"];
+    assert!(
+        k["events"].as_u64().unwrap_or(0) > 1000,
+        "kernel trace: {k}"
+    );
+    // Every frame crossed the pty: the tty layer's work ran for (nearly) every one.
+    let tty = k["tty_wait"]["count"].as_f64().unwrap_or(0.0);
+    assert!(tty > 0.5 * frames, "flush_to_ldisc runs: {tty}");
+    let left: Vec<_> = std::fs::read_dir("/sys/kernel/tracing/instances")
+        .map(|d| {
+            d.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with("rig-bench-"))
+                .map(|e| e.file_name())
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(left.is_empty(), "tracefs instances left behind: {left:?}");
 }

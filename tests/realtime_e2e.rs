@@ -1,0 +1,111 @@
+//! As root, the real-time setup the rig file asks for is what each running process got: its
+//! scheduling policy and priority (sched_getscheduler / sched_getparam), its CPU affinity and
+//! locked memory (`/proc/<pid>/status`), read back from the kernel for every process of a
+//! stack started by the launcher. Not as root: listed as ignored (see build.rs).
+
+mod common;
+
+use rig::clean::PrivateInstance;
+use rig::stack::StackRun;
+use rig_bus::msg::{Heartbeat, ProcessKind};
+use rig_bus::Bus;
+use rig_model::config::ProcessName;
+use rig_model::RigFile;
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+/// A field of `/proc/<pid>/status`, trimmed.
+fn status_field(pid: u32, field: &str) -> Option<String> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines()
+        .find_map(|l| l.strip_prefix(field)?.strip_prefix(':'))
+        .map(|v| v.trim().to_string())
+}
+
+fn process_name(kind: ProcessKind) -> Option<ProcessName> {
+    Some(match kind {
+        ProcessKind::Io => ProcessName::Io,
+        ProcessKind::Estimator => ProcessName::Estimator,
+        ProcessKind::Controller => ProcessName::Controller,
+        ProcessKind::Supervisor => ProcessName::Supervisor,
+        ProcessKind::Logger => ProcessName::Logger,
+        ProcessKind::Simplant => ProcessName::Simplant,
+        _ => return None,
+    })
+}
+
+#[test]
+#[cfg_attr(
+    not(rig_root),
+    ignore = "needs root (SCHED_FIFO, mlockall): run the tests as root"
+)]
+fn every_process_runs_with_the_real_time_setup_its_rig_file_asks_for() {
+    let mut rig = RigFile::default_gymnast();
+    // Pinned to the last CPU, so that the affinity read back is not simply "all of them".
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    rig.realtime.cpu_affinity = vec![cpus - 1];
+    let private = PrivateInstance::new(&common::instance("rt"), false).expect("instance");
+    let instance = private.instance.clone();
+    let stack = StackRun::start(instance.clone(), &rig, &[], vec![], false).expect("stack");
+    let bus = Bus::open(&instance, "rig-realtime-e2e").expect("bus");
+    let beats = bus.subscriber::<Heartbeat>(128).expect("heartbeats");
+    let mut pids: BTreeMap<u8, u32> = BTreeMap::new();
+    let all = common::wait_for(Duration::from_secs(20), || {
+        beats.drain(|h| {
+            pids.insert(h.process, h.pid);
+        });
+        (pids.len() >= ProcessKind::STACK.len()).then_some(())
+    });
+    assert!(all.is_some(), "heartbeats of {} processes only", pids.len());
+    // Locked pages appear as they are touched (MCL_ONFAULT): give the loops a moment.
+    std::thread::sleep(Duration::from_millis(500));
+    let mut checked = 0;
+    for kind in ProcessKind::STACK {
+        let pid = pids[&(kind as u8)];
+        let name = process_name(kind).expect("a stack process");
+        let want = rig.realtime.priority_for(name);
+        // SAFETY: plain syscalls on a pid; a vanished pid gives -1.
+        let policy = unsafe { libc::sched_getscheduler(pid as i32) };
+        let mut param = libc::sched_param { sched_priority: 0 };
+        let rc = unsafe { libc::sched_getparam(pid as i32, &mut param) };
+        assert_eq!(rc, 0, "{}: sched_getparam failed", kind.name());
+        let cpus_allowed = status_field(pid, "Cpus_allowed_list").unwrap_or_default();
+        let locked_kb: u64 = status_field(pid, "VmLck")
+            .and_then(|v| v.split_whitespace().next()?.parse().ok())
+            .unwrap_or(0);
+        println!(
+            "{:<10} pid {pid:<7} policy {policy} priority {} cpus {cpus_allowed} locked {locked_kb} kB (asked: {want:?})",
+            kind.name(),
+            param.sched_priority
+        );
+        match want {
+            Some(p) => {
+                assert_eq!(policy, libc::SCHED_FIFO, "{}: not SCHED_FIFO", kind.name());
+                assert_eq!(
+                    param.sched_priority,
+                    i32::from(p),
+                    "{}: priority",
+                    kind.name()
+                );
+                assert_eq!(
+                    cpus_allowed,
+                    (cpus - 1).to_string(),
+                    "{}: CPU affinity",
+                    kind.name()
+                );
+                if rig.realtime.mlockall {
+                    assert!(locked_kb > 0, "{}: no memory locked", kind.name());
+                }
+                checked += 1;
+            }
+            None => assert_eq!(
+                policy,
+                libc::SCHED_OTHER,
+                "{}: asked for normal scheduling",
+                kind.name()
+            ),
+        }
+    }
+    stack.stop();
+    assert!(checked >= 5, "only {checked} real-time processes checked");
+}
