@@ -81,13 +81,21 @@ fn estimator_process_turns_measurements_into_states() {
         last.theta
     );
     assert_eq!(last.valid, 1);
+    println!(
+        "rate errors after {} frames: theta_dot {:.3e}, phi_dot {:.3e} rad/s",
+        got.len(),
+        last.theta_dot - 0.5,
+        last.phi_dot + 0.25
+    );
+    // Noise-free and exact in binary fractions: the differentiator's rates are exact to
+    // rounding (its unit tests reach 1e-6 and better).
     assert!(
-        (last.theta_dot - 0.5).abs() < 0.05,
+        (last.theta_dot - 0.5).abs() < 1e-6,
         "theta_dot {}",
         last.theta_dot
     );
     assert!(
-        (last.phi_dot + 0.25).abs() < 0.05,
+        (last.phi_dot + 0.25).abs() < 1e-6,
         "phi_dot {}",
         last.phi_dot
     );
@@ -112,6 +120,7 @@ fn killed_publisher_is_restarted_and_subscriber_receives_again() {
         assert!(states.latest().is_none(), "states from a dead process");
         // No `rig clean`, no manual step: a plain restart must work (stale node and publisher
         // port of the killed process are cleaned up at start).
+        let sent_before = feeder.seq;
         est = Proc::start("rig-estimator", &["--instance", &inst]);
         let got = exchange(&mut feeder, &states, 20);
         assert!(
@@ -119,7 +128,21 @@ fn killed_publisher_is_restarted_and_subscriber_receives_again() {
             "round {round}: {} states after restart",
             got.len()
         );
-        assert!(got.last().unwrap().stamp.seq > 10 * (round as u64 + 1));
+        // Only frames sent to the new process, each state the estimate of its own frame.
+        for s in &got {
+            assert!(
+                s.stamp.seq > sent_before,
+                "round {round}: a state for frame {} sent before the restart (last {sent_before})",
+                s.stamp.seq
+            );
+            let t = s.stamp.seq as f64 * 0.004;
+            assert!(
+                (s.theta - 0.5 * t).abs() < 1e-9,
+                "round {round}: frame {}: theta {} is not that frame's",
+                s.stamp.seq,
+                s.theta
+            );
+        }
     }
 }
 

@@ -97,6 +97,16 @@ fn run(args: &[&str]) -> Result<String, String> {
     }
 }
 
+/// The message count in `rig log recover`'s report ("wrote F: N messages on …").
+fn recovered_messages(report: &str) -> u64 {
+    report
+        .split(": ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no message count in {report:?}"))
+}
+
 #[test]
 fn wrappers_work_on_a_file_and_fail_cleanly_on_garbage() {
     let dir = std::env::temp_dir().join(format!("rig-logtools-{}", std::process::id()));
@@ -169,13 +179,24 @@ fn wrappers_work_on_a_file_and_fail_cleanly_on_garbage() {
     assert!(e.contains("not an MCAP file"), "{e}");
     assert!(run(&["plot", junk.to_str().unwrap(), "-o", png.to_str().unwrap()]).is_err());
     let bytes = std::fs::read(&file).unwrap();
+    let total = recovered_messages(
+        &run(&[
+            "log",
+            "recover",
+            f,
+            "-o",
+            dir.join("whole.rec.mcap").to_str().unwrap(),
+        ])
+        .unwrap(),
+    );
+    let mut counts = Vec::new();
     for cut in [9, 100, bytes.len() / 3, bytes.len() / 2, bytes.len() - 30] {
         let t = dir.join(format!("cut{cut}.mcap"));
         std::fs::write(&t, &bytes[..cut]).unwrap();
         let info = run(&["log", "info", t.to_str().unwrap()]).unwrap();
         assert!(info.contains("TRUNCATED"), "cut at {cut}: {info}");
         let r = dir.join(format!("cut{cut}.rec.mcap"));
-        run(&[
+        let report = run(&[
             "log",
             "recover",
             t.to_str().unwrap(),
@@ -186,7 +207,19 @@ fn wrappers_work_on_a_file_and_fail_cleanly_on_garbage() {
         assert!(run(&["log", "info", r.to_str().unwrap()])
             .unwrap()
             .contains("complete"));
+        counts.push(recovered_messages(&report));
     }
+    println!("messages recovered from cuts: {counts:?} of {total}");
+    // A complete file: every message; a longer prefix never gives fewer; only the summary cut
+    // off (the last 30 bytes): everything; the first half of the file: something.
+    // 3 per frame and one safety event written here, and the sink's own records.
+    assert!(total > 3 * 300, "{total} messages in the whole file");
+    assert!(counts.windows(2).all(|w| w[0] <= w[1]), "{counts:?}");
+    assert_eq!(counts[4], total, "summary cut off: {counts:?}");
+    assert!(
+        counts[3] > 0,
+        "nothing recovered from half of the file: {counts:?}"
+    );
     let e = run(&["log", "info", dir.join("missing.mcap").to_str().unwrap()]).unwrap_err();
     assert!(e.contains("cannot read"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();

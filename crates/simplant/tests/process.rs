@@ -328,5 +328,6 @@ fn realtime_streams_at_the_period() {
         d[d.len() - 1] as f64 / 1e6
     );
     assert!((median - 4e6).abs() < 0.05 * 4e6, "median {median} ns");
-    assert!(t_ms.windows(2).all(|w| w[1].wrapping_sub(w[0]) % 4 == 0));
+    // Every period a line, each 4 ms of board time after the last: none lost, none doubled.
+    assert!(t_ms.windows(2).all(|w| w[1].wrapping_sub(w[0]) == 4), "board time steps: {t_ms:?}");
 }
