@@ -329,5 +329,8 @@ fn realtime_streams_at_the_period() {
     );
     assert!((median - 4e6).abs() < 0.05 * 4e6, "median {median} ns");
     // Every period a line, each 4 ms of board time after the last: none lost, none doubled.
-    assert!(t_ms.windows(2).all(|w| w[1].wrapping_sub(w[0]) == 4), "board time steps: {t_ms:?}");
+    assert!(
+        t_ms.windows(2).all(|w| w[1].wrapping_sub(w[0]) == 4),
+        "board time steps: {t_ms:?}"
+    );
 }
