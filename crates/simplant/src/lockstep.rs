@@ -439,10 +439,18 @@ mod tests {
             }
         });
         let soon = |ms: u64| monotonic_ns() + ms * 1_000_000;
-        lp.run_until(soon(300), || false).unwrap();
-        let before: Vec<u32> = rx.try_iter().collect();
+        // Until it waits at the gate (a loaded host may take long: no wall-clock bound
+        // below 10 s), then the PC's reports of the lines it answered.
+        let end = soon(10_000);
+        while !lp.at_gate() && monotonic_ns() < end {
+            lp.run_until(soon(20), || false).unwrap();
+        }
+        assert!(lp.at_gate(), "not waiting at the gate after 10 s");
+        let mut before: Vec<u32> = (0..5)
+            .filter_map(|_| rx.recv_timeout(std::time::Duration::from_secs(2)).ok())
+            .collect();
+        before.extend(rx.try_iter());
         assert_eq!(before, vec![4, 8, 12, 16, 20], "frames before the gate");
-        assert!(lp.at_gate(), "not waiting at the gate");
         lp.run_until(soon(100), || false).unwrap();
         assert_eq!(
             rx.try_iter().count(),
