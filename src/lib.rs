@@ -1,16 +1,9 @@
-//! The `rig` command: launcher with respawn, operator commands, status and latency reports.
-//! `main.rs` only parses the command line; everything is here so tests can drive it.
+//! The `rig` command: the operator's subcommands ([`command`], one module each, dispatched by
+//! `main.rs`), the views they print ([`status`], [`top`]) and the log tools' wording
+//! ([`logtools`]). Starting and operating a stack is `rig-launch` (`crates/launch`); the
+//! evaluation harness (bench, chaos, scenario) is `rig-harness` (`crates/harness`).
 
-pub mod bench;
-pub mod chaos;
-pub mod clean;
-pub mod ktrace;
+pub mod command;
 pub mod logtools;
-pub mod operator;
-pub mod probe;
-pub mod scenario;
-pub mod sim;
-pub mod stack;
 pub mod status;
 pub mod top;
-pub mod up;

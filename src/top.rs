@@ -2,8 +2,8 @@
 //!
 //! [`Model`] holds what the bus said ([`Model::update`] drains every subscriber); [`draw`] is a
 //! pure function of the model; [`on_key`] turns a key into an operator request through the
-//! same path as `rig arm` / `rig disarm` ([`crate::operator::request`]) and `rig estop`
-//! ([`crate::operator::estop`]: recorded in the instance, asked of the supervisor and of rig-io
+//! same path as `rig arm` / `rig disarm` ([`rig_launch::operator::request`]) and `rig estop`
+//! ([`rig_launch::operator::estop`]: recorded in the instance, asked of the supervisor and of rig-io
 //! directly), each on a thread of its own so the view keeps refreshing while they wait for
 //! their answers. `e` e-stops at once; `a` asks "arm? y/n" first. [`run`] is the loop: ~10
 //! redraws a second, waiting on the terminal with a timeout, never spinning. It is on no
@@ -296,7 +296,7 @@ impl Model {
             .spawn(move || {
                 let answer = Bus::open(&instance, "rig-top-operator")
                     .map_err(|e| e.to_string())
-                    .and_then(|bus| crate::operator::request(&bus, code, REQUEST_TIMEOUT));
+                    .and_then(|bus| rig_launch::operator::request(&bus, code, REQUEST_TIMEOUT));
                 let _ = tx.send(answer);
             });
         match spawned {
@@ -311,7 +311,7 @@ impl Model {
         }
     }
 
-    /// The e-stop as `rig estop` does it ([`crate::operator::estop`]): recorded in the
+    /// The e-stop as `rig estop` does it ([`rig_launch::operator::estop`]): recorded in the
     /// instance, asked of the supervisor and of rig-io, then rig-io's status read back. On a
     /// thread, at once, whatever else is waiting; the outcome shows in the footer within about
     /// twice [`ESTOP_TIMEOUT`]. A second `e` while one is under way only says so: the first
@@ -334,7 +334,7 @@ impl Model {
             .spawn(move || {
                 let answer = match Bus::open(&instance, "rig-top-estop") {
                     Ok(bus) => {
-                        let o = crate::operator::estop(&bus, ESTOP_TIMEOUT);
+                        let o = rig_launch::operator::estop(&bus, ESTOP_TIMEOUT);
                         let text = o.lines.join("; ");
                         if o.board_reached {
                             Ok(text)
@@ -1154,10 +1154,10 @@ pub fn run(instance: &Instance) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clean::PrivateInstance;
     use ratatui::backend::TestBackend;
     use ratatui::crossterm::event::KeyEventState;
     use ratatui::Terminal;
+    use rig_launch::clean::PrivateInstance;
 
     fn press(code: KeyCode) -> KeyEvent {
         KeyEvent::new(code, KeyModifiers::NONE)

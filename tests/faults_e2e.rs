@@ -20,15 +20,15 @@
 //!
 //! One stack at a time (2 cores): every test holds `ONE_STACK`.
 
-use rig::clean::PrivateInstance;
-use rig::operator;
-use rig::stack::StackRun;
 use rig_bus::msg::{
     arm_state, lifecycle_event, measurement_flags, reason, sim_action, simplant_state, Actuation,
     Command, Heartbeat, Lifecycle, Measurement, ProcessKind, SafetyEvent, Truth,
 };
 use rig_bus::poll::wait_readable;
 use rig_bus::{now_ns, Bus, Instance};
+use rig_launch::clean::PrivateInstance;
+use rig_launch::operator;
+use rig_launch::stack::StackRun;
 use rig_model::RigFile;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{mpsc, Arc, Mutex, MutexGuard};
@@ -212,7 +212,7 @@ impl Log {
 }
 
 /// The bus side of the test: a thread of its own takes every message off the bus as it comes
-/// (the test's own waits, e.g. in `rig::operator::estop`, must not make it miss any).
+/// (the test's own waits, e.g. in `rig_launch::operator::estop`, must not make it miss any).
 fn record(
     instance: Instance,
     log: Arc<Mutex<Log>>,

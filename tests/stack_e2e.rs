@@ -3,9 +3,9 @@
 //! outcomes are asserted on what the simulated board saw (`rig/truth`: duty over board time,
 //! the passive angle), not on wall-clock timings. One stack at a time: 2 cores.
 
-use rig::chaos::{self, ChaosOptions, FaultOutcome};
-use rig::scenario::{self, ScenarioOptions};
 use rig_bus::msg::ProcessKind;
+use rig_harness::chaos::{self, ChaosOptions, FaultOutcome};
+use rig_harness::scenario::{self, ScenarioOptions};
 use rig_model::RigFile;
 use std::sync::Mutex;
 
@@ -283,7 +283,7 @@ fn bench_reports_every_stage_the_floor_and_the_kernel_trace() {
     let _one = serial();
     let json = std::env::temp_dir().join(format!("rig-bench-test-{}.json", std::process::id()));
     let seconds = 3.0;
-    let report = rig::bench::run(&rig::bench::BenchOptions {
+    let report = rig_harness::bench::run(&rig_harness::bench::BenchOptions {
         seconds,
         warmup_s: 1.0,
         rate_hz: 250.0,

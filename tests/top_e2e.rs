@@ -6,11 +6,11 @@
 use ratatui::backend::TestBackend;
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use ratatui::Terminal;
-use rig::clean::PrivateInstance;
-use rig::stack::StackRun;
 use rig::top::{self, Flow, Model};
 use rig_bus::msg::{arm_state, operator, Heartbeat, ProcessKind};
 use rig_bus::{now_ns, Bus, Instance};
+use rig_launch::clean::PrivateInstance;
+use rig_launch::stack::StackRun;
 use rig_model::RigFile;
 use std::time::{Duration, Instant};
 
@@ -261,7 +261,7 @@ fn top_shows_the_running_stack_and_its_keys_arm_disarm_and_estop() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-    let answer = rig::operator::request(&bus, operator::QUERY, Duration::from_secs(2))
+    let answer = rig_launch::operator::request(&bus, operator::QUERY, Duration::from_secs(2))
         .expect("supervisor answers a query");
     assert!(answer.starts_with("e-stopped -> e-stopped"), "{answer}");
     // The durable record, and the safety panel showing it with rig-io's state.

@@ -20,16 +20,17 @@
 //! a board whose cable is out; it keeps its duty until the link is back, as a real board
 //! would).
 
-use crate::stack::StackRun;
 use rig_bus::msg::{
     arm_state, operator, reason, sim_action, Actuation, Heartbeat, Lifecycle, ProcessKind,
     SafetyEvent, Truth,
 };
 use rig_bus::{now_ns, Bus, Sub};
+use rig_launch::stack::StackRun;
 use rig_model::RigFile;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::time::Duration;
 
 /// A kind of fault.
@@ -95,12 +96,13 @@ pub struct ChaosArgs {
 }
 
 impl ChaosArgs {
-    /// Runs it; the report is printed, and Ok(false) when a fault was not handled.
-    pub fn run(&self) -> Result<bool, String> {
+    /// Runs it; the report is printed, and the exit is 1 when a fault was not handled.
+    pub fn run(&self) -> Result<ExitCode, String> {
         let targets = if self.processes.is_empty() {
             ProcessKind::STACK.to_vec()
         } else {
-            crate::up::parse_processes(&self.processes).map_err(|e| format!("--processes: {e}"))?
+            rig_launch::up::parse_processes(&self.processes)
+                .map_err(|e| format!("--processes: {e}"))?
         };
         let rig = self
             .rig
@@ -122,7 +124,11 @@ impl ChaosArgs {
             verbose: self.verbose,
         })?;
         print!("{}", report.text);
-        Ok(report.passed)
+        Ok(if report.passed {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(1)
+        })
     }
 }
 
@@ -396,7 +402,7 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
     let hang_periods = f64::from(rig.timing.heartbeat_timeout_ms) * 1e-3 / period_s;
     let silent_periods = f64::from(rig.timing.io_watchdog_ms) * 1e-3 / period_s;
     let private =
-        crate::clean::PrivateInstance::new(&format!("chaos{}", std::process::id()), false)?;
+        rig_launch::clean::PrivateInstance::new(&format!("chaos{}", std::process::id()), false)?;
     let instance = private.instance.clone();
     rig.logging.directory = instance.runtime_dir().join("logs");
     let bus = Bus::open(&instance, "rig-chaos").map_err(|e| e.to_string())?;
@@ -543,7 +549,8 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
             let ask = !may_auto || now_ns() > t_resume + 500_000_000;
             if ask && now_ns() > last_request + 300_000_000 {
                 last_request = now_ns();
-                let _ = crate::operator::request(&bus, operator::ARM, Duration::from_millis(300));
+                let _ =
+                    rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(300));
             }
         }
         let window = &w.seen[first..];
@@ -746,7 +753,7 @@ fn arm(bus: &Bus, w: &mut Watch, timeout: Duration) -> bool {
     let end = now_ns() + timeout.as_nanos() as u64;
     while now_ns() < end {
         w.pump_for(Duration::from_millis(50));
-        if crate::operator::request(bus, operator::ARM, Duration::from_millis(300)).is_ok() {
+        if rig_launch::operator::request(bus, operator::ARM, Duration::from_millis(300)).is_ok() {
             w.pump_for(Duration::from_millis(50));
             return true;
         }

@@ -1,4 +1,6 @@
-//! `rig clean`: removes what killed processes left behind in an instance.
+//! `rig clean`: removes what killed processes left behind in an instance ([`clean`], and with
+//! `--stale` in every stopped one, [`clean_stale`]); and the end of a harness's private instance
+//! ([`PrivateInstance`], [`finish_private_instance`]).
 
 use rig_bus::{Bus, Instance};
 

@@ -4,8 +4,25 @@
 //! power-cycled from here.
 
 use rig_bus::msg::{sim_action, Heartbeat, ProcessKind};
-use rig_bus::{now_ns, Bus};
+use rig_bus::{now_ns, Bus, Instance};
+use std::process::ExitCode;
 use std::time::Duration;
+
+/// `rig sim`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SimArgs {
+    #[command(subcommand)]
+    cmd: SimCmd,
+}
+
+impl SimArgs {
+    /// Sends the request and prints the line saying so.
+    pub fn run(&self, instance: &Instance) -> Result<ExitCode, String> {
+        let bus = Bus::open(instance, "rig-sim").map_err(|e| e.to_string())?;
+        println!("{}", request(&bus, &self.cmd)?);
+        Ok(ExitCode::SUCCESS)
+    }
+}
 
 /// `rig sim ...`.
 #[derive(Debug, Clone, clap::Subcommand)]
@@ -41,7 +58,7 @@ pub fn simulator_alive(bus: &Bus, within: Duration) -> Result<bool, String> {
 }
 
 /// Sends the request; the line to print.
-pub fn run(bus: &Bus, cmd: &SimCmd) -> Result<String, String> {
+pub fn request(bus: &Bus, cmd: &SimCmd) -> Result<String, String> {
     // Heartbeats come every 20 ms by default; a quarter second is plenty.
     if !simulator_alive(bus, Duration::from_millis(250))? {
         return Err(format!(

@@ -1,5 +1,6 @@
-//! A whole stack started from inside `rig` (for `rig scenario`, `rig chaos`, `rig bench`): the
-//! launcher runs on its own thread in a private instance, with a rig file written for the run.
+//! A whole stack started from inside a program (for `rig scenario`, `rig chaos`, `rig bench`,
+//! the end-to-end tests): the launcher runs on its own thread in a private instance, with a rig
+//! file written for the run.
 
 use crate::up::{Launcher, UpOptions};
 use rig_bus::msg::ProcessKind;

@@ -5,16 +5,18 @@
 //! targets can be asserted. The plant is held at its initial state until the first non-zero
 //! duty (the stack is armed first); scenario time counts from that release.
 
-use crate::stack::StackRun;
 use rig_bus::msg::{operator, Command, ControllerMode, Heartbeat, ProcessKind, State, Truth};
 use rig_bus::Bus;
 use rig_controller::closed_loop::{Sample, Trace};
+use rig_launch::stack::StackRun;
 use rig_model::config::{EstimatorKind, Push};
 use rig_model::sim::State as SimState;
 use rig_model::{RigFile, RigKind};
 use std::collections::HashMap;
 use std::f64::consts::PI;
 use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 /// Scenario names, for the command line.
@@ -25,6 +27,81 @@ pub const NAMES: [&str; 5] = [
     "iwip-push",
     "iwip-chatter",
 ];
+
+/// `rig scenario` on the command line.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ScenarioArgs {
+    name: String,
+    /// Estimator for both joints: backward3, levant or kalman (default: the rig file's).
+    #[arg(long)]
+    estimator: Option<String>,
+    /// Initial state THETA,PHI[,THETA_DOT,PHI_DOT] in rad (rad/s).
+    #[arg(long, allow_hyphen_values = true)]
+    initial: Option<String>,
+    /// --initial is in degrees (deg/s).
+    #[arg(long)]
+    deg: bool,
+    /// Simulated seconds after release (default per scenario).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Base rig file (default: the compiled-in one of the scenario's kind).
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Print the stack's lifecycle lines.
+    #[arg(long, short)]
+    verbose: bool,
+    /// gymnast-swingup only: run 20 small pushes from hanging with sensor-noise seeds
+    /// 1..=N and print one line per run and a summary (exit 1 if any run fails).
+    #[arg(long, value_name = "N", conflicts_with = "initial")]
+    sweep: Option<u64>,
+}
+
+impl ScenarioArgs {
+    /// Runs the scenario (or the sweep) and prints its report; exit 1 when a target was missed.
+    pub fn run(&self) -> Result<ExitCode, String> {
+        let opts = ScenarioOptions {
+            estimator: self.estimator.as_deref().map(parse_estimator).transpose()?,
+            initial: self
+                .initial
+                .as_deref()
+                .map(|t| parse_initial(t, self.deg))
+                .transpose()?,
+            seconds: self.seconds,
+            rig: self
+                .rig
+                .as_ref()
+                .map(|p| RigFile::from_path(p).map_err(|e| e.to_string()))
+                .transpose()?,
+            verbose: self.verbose,
+        };
+        let passed = match self.sweep {
+            Some(n) => sweep(&self.name, &opts, n)?,
+            None => {
+                let report = run(&self.name, &opts)?;
+                print!("{}", report.text);
+                println!("{}", if report.passed { "PASSED" } else { "FAILED" });
+                report.passed
+            }
+        };
+        Ok(if passed {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(1)
+        })
+    }
+}
+
+/// For `--estimator`: the estimator's name as in the rig file.
+pub fn parse_estimator(name: &str) -> Result<EstimatorKind, String> {
+    match name {
+        "backward3" => Ok(EstimatorKind::Backward3),
+        "levant" => Ok(EstimatorKind::Levant),
+        "kalman" => Ok(EstimatorKind::Kalman),
+        other => Err(format!(
+            "--estimator {other:?}: expected backward3, levant or kalman"
+        )),
+    }
+}
 
 /// What the user may change.
 #[derive(Debug, Clone, Default)]
@@ -193,7 +270,7 @@ fn run_stack(
         rig.sensors.passive_pot.noise_std_counts = n;
     }
     // The run's MCAP log stays in /tmp/rig/<instance>/logs; the rest goes when the run ends.
-    let private = crate::clean::PrivateInstance::new(
+    let private = rig_launch::clean::PrivateInstance::new(
         &format!(
             "scn{}{}",
             std::process::id(),
@@ -241,7 +318,7 @@ fn run_stack(
     }
     let mut armed = Err(String::new());
     for _ in 0..20 {
-        armed = crate::operator::request(&bus, operator::ARM, Duration::from_millis(500));
+        armed = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(500));
         if armed.is_ok() {
             break;
         }

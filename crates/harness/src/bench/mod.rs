@@ -1,0 +1,828 @@
+//! `rig bench`: how fast is the loop and where does the time go, on this machine.
+//!
+//! Runs the whole stack against `rig-simplant` in real time, takes the latency histograms every
+//! process publishes after a warm-up and again at the end, and reports the difference (so the
+//! warm-up is excluded). In the same invocation it measures a floor: the same number of bare
+//! iceoryx2 hops with the same wake-up mechanism (notify + poll on the listener fd) between
+//! minimal relay processes (`rig bench-hop`, [`floor`]), so the report can say what the stack
+//! adds over the transport. Figures only; no pass/fail — these machines are shared and noisy.
+//!
+//! [`run`] goes in three steps with the data handed from one to the next: `measure` (the
+//! stack, the host probes, the optional kernel trace, then the floor; nothing interpreted),
+//! `attribute` (per-stage differences, rig-io's counters over the window, and for each moment
+//! with new deadline misses whether the host had a stall then), `render` (the text and the
+//! JSON). The JSON goes to `--json` when given.
+
+pub mod floor;
+
+use crate::ktrace::TraceSummary;
+use crate::probe::ProbeResult;
+use floor::Floor;
+use hdrhistogram::Histogram;
+use rig_bus::latency::decode_snapshot;
+use rig_bus::msg::{Heartbeat, IoStatus, LatencySnapshot, ProcessKind};
+use rig_bus::topic::latency_service;
+use rig_bus::{now_ns, Bus, Sub};
+use rig_launch::stack::StackRun;
+use rig_model::RigFile;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// `rig bench` on the command line.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchArgs {
+    /// Measuring window after the warm-up, s.
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Warm-up excluded from the figures, s.
+    #[arg(long, default_value_t = 3.0)]
+    pub warmup: f64,
+    /// Frame rate, Hz (250 = the board's default link; faster uses 921600 baud).
+    #[arg(long, default_value_t = 250.0)]
+    pub rate: f64,
+    /// Run a CPU hog on every core meanwhile.
+    #[arg(long)]
+    pub hog: bool,
+    /// Write the full percentile distributions here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Also record the kernel's scheduler, timer and tty events (tracefs, needs root) and
+    /// say which deadline misses had a CPU taken away or the tty worker waiting.
+    #[arg(long)]
+    pub trace: bool,
+    #[arg(long, short)]
+    pub verbose: bool,
+}
+
+impl BenchArgs {
+    /// Runs the benchmark and prints the report (always exit 0: figures, no verdict).
+    pub fn run(&self) -> Result<ExitCode, String> {
+        let report = run(&BenchOptions {
+            seconds: self.seconds,
+            warmup_s: self.warmup,
+            rate_hz: self.rate,
+            hog: self.hog,
+            json: self.json.clone(),
+            trace: self.trace,
+            verbose: self.verbose,
+        })?;
+        print!("{}", report.text);
+        Ok(ExitCode::SUCCESS)
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    pub seconds: f64,
+    pub warmup_s: f64,
+    pub rate_hz: f64,
+    /// Busy threads on every core at normal priority.
+    pub hog: bool,
+    pub json: Option<std::path::PathBuf>,
+    /// Record the kernel's scheduler and tty events meanwhile (root; see `crate::ktrace`).
+    pub trace: bool,
+    pub verbose: bool,
+}
+
+pub struct BenchReport {
+    pub text: String,
+    pub json: String,
+}
+
+/// The stages in pipeline order, as (process, stage name, label).
+const STAGES: [(ProcessKind, &str, &str); 5] = [
+    (
+        ProcessKind::Io,
+        "io.measurement",
+        "frame rx -> measurement published",
+    ),
+    (
+        ProcessKind::Estimator,
+        "estimator",
+        "frame rx -> state published",
+    ),
+    (
+        ProcessKind::Controller,
+        "controller",
+        "frame rx -> command published",
+    ),
+    (
+        ProcessKind::Supervisor,
+        "supervisor",
+        "frame rx -> actuation published",
+    ),
+    (
+        ProcessKind::Io,
+        "io.loop",
+        "frame rx -> command bytes written (end to end)",
+    ),
+];
+
+/// The rig file for a benchmark at `rate_hz`: the gymnast, with a faster link above 250 Hz.
+pub fn bench_rig(rate_hz: f64) -> Result<RigFile, String> {
+    let mut rig = RigFile::default_gymnast();
+    rig.simulation.lock_step = false;
+    let period_us = (1e6 / rate_hz).round() as u32;
+    if period_us != rig.link.stream_period_us {
+        rig.link.stream_period_us = period_us;
+        if rate_hz > 250.0 {
+            rig.link.baud = 921_600;
+        }
+        rig.timing.actuation_deadline_us = period_us * 6 / 10;
+        rig.timing.io_watchdog_ms = (5 * period_us / 1000).max(5);
+        rig.safety.stale_measurement_ms = (3 * period_us / 1000).max(3);
+        rig.safety.stale_state_ms = rig.safety.stale_measurement_ms;
+        // The faster link answers within the period: the observer's modelled delay follows
+        // (stream line + PC + answer at 921600 baud ≈ 0.2 ms + 0.5 ms).
+        if let rig_model::config::ControllerConfig::Gymnast(c) = &mut rig.controller {
+            c.observer.actuation_delay_s = c
+                .observer
+                .actuation_delay_s
+                .min(0.7 * period_us as f64 * 1e-6);
+        }
+    }
+    rig.validate()
+        .map_err(|e| format!("benchmark rig at {rate_hz} Hz: {e}"))?;
+    Ok(rig)
+}
+
+/// Latency snapshots by (process code, stage name): the histogram and the deadline misses.
+type StageSnapshots = BTreeMap<(u8, String), (Histogram<u64>, u64)>;
+
+struct Snapshots {
+    subs: Vec<(ProcessKind, Sub<LatencySnapshot>)>,
+    newest: StageSnapshots,
+}
+
+impl Snapshots {
+    fn new(bus: &Bus) -> Result<Self, String> {
+        let mut subs = Vec::new();
+        for p in [
+            ProcessKind::Io,
+            ProcessKind::Estimator,
+            ProcessKind::Controller,
+            ProcessKind::Supervisor,
+            ProcessKind::Simplant,
+        ] {
+            subs.push((
+                p,
+                bus.subscriber_named::<LatencySnapshot>(&latency_service(p), 16)
+                    .map_err(|e| e.to_string())?,
+            ));
+        }
+        Ok(Self {
+            subs,
+            newest: BTreeMap::new(),
+        })
+    }
+    /// Waits until every stage has a snapshot taken after `after_ns`.
+    fn fresh(&mut self, after_ns: u64, timeout: Duration) -> StageSnapshots {
+        let end = now_ns() + timeout.as_nanos() as u64;
+        let mut got: StageSnapshots = BTreeMap::new();
+        while now_ns() < end {
+            for (p, sub) in &self.subs {
+                sub.drain(|s| {
+                    if s.t_ns >= after_ns {
+                        if let Ok(h) = decode_snapshot(s) {
+                            got.insert(
+                                (*p as u8, s.stage.as_str().to_string()),
+                                (h, s.deadline_misses),
+                            );
+                        }
+                    }
+                });
+            }
+            if STAGES
+                .iter()
+                .all(|(p, st, _)| got.contains_key(&(*p as u8, st.to_string())))
+            {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.newest.extend(got.clone());
+        got
+    }
+}
+
+fn cpu_ticks(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command name (which may contain spaces) start after the last ')'.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let utime: u64 = f.get(11)?.parse().ok()?;
+    let stime: u64 = f.get(12)?.parse().ok()?;
+    Some(utime + stime)
+}
+
+fn clock_ticks_per_s() -> f64 {
+    // SAFETY: sysconf has no preconditions.
+    let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    if t > 0 {
+        t as f64
+    } else {
+        100.0
+    }
+}
+
+fn start_hog(
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Vec<std::thread::JoinHandle<()>> {
+    let n = std::thread::available_parallelism().map_or(2, |n| n.get());
+    (0..n)
+        .map(|_| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut x = 1u64;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    for _ in 0..10_000 {
+                        x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    }
+                    std::hint::black_box(x);
+                }
+            })
+        })
+        .collect()
+}
+
+fn us(ns: u64) -> f64 {
+    ns as f64 / 1000.0
+}
+
+fn row(out: &mut String, name: &str, h: &Histogram<u64>, misses: u64) {
+    let _ = writeln!(
+        out,
+        "{:<16} {:>8} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>7}",
+        name,
+        h.len(),
+        us(h.min()),
+        us(h.value_at_quantile(0.5)),
+        us(h.value_at_quantile(0.9)),
+        us(h.value_at_quantile(0.99)),
+        us(h.value_at_quantile(0.999)),
+        us(h.max()),
+        misses
+    );
+}
+
+pub(crate) fn distribution_json(h: &Histogram<u64>) -> serde_json::Value {
+    let points: Vec<serde_json::Value> = h
+        .iter_quantiles(2)
+        .map(|v| serde_json::json!({"value_ns": v.value_iterated_to(), "quantile": v.quantile_iterated_to(), "count": v.count_since_last_iteration()}))
+        .collect();
+    serde_json::json!({
+        "count": h.len(), "min_ns": h.min(), "max_ns": h.max(), "mean_ns": h.mean(),
+        "p50_ns": h.value_at_quantile(0.5), "p90_ns": h.value_at_quantile(0.9),
+        "p99_ns": h.value_at_quantile(0.99), "p999_ns": h.value_at_quantile(0.999),
+        "distribution": points,
+    })
+}
+
+/// Runs the stack benchmark and then the floor, returns the report (and writes its JSON to
+/// `opts.json` when given).
+pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
+    let measured = measure(opts)?;
+    let attribution = attribute(&measured);
+    let report = render(opts, &measured, &attribution);
+    if let Some(path) = &opts.json {
+        std::fs::write(path, &report.json).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(report)
+}
+
+/// The time scales of one run, all ns, from the benchmark's rig file.
+struct Timing {
+    /// The board's stream period.
+    period_ns: u64,
+    /// rig-io's per-frame actuation deadline.
+    deadline_ns: u64,
+    /// The host probes' wake-up period; also the smallest stall that explains a miss.
+    probe_period_ns: u64,
+    /// A missed frame arrived up to this long before rig-io counted it.
+    slack_ns: u64,
+    /// How far before a status its new misses may lie (and the kernel trace starts).
+    lookback_ns: u64,
+    /// A CPU without any kernel-trace event this long was not running.
+    silent_ns: u64,
+    /// tty work waiting this long is slow.
+    slow_ns: u64,
+}
+
+impl Timing {
+    fn of(rig: &RigFile) -> Timing {
+        let deadline_ns = u64::from(rig.timing.actuation_deadline_us) * 1000;
+        let period_ns = u64::from(rig.link.stream_period_us) * 1000;
+        // The probes wake four times a frame period (1 ms at 250 Hz, as cyclictest; 250 µs at
+        // 1 kHz), so that a stall big enough to cost a 0.6 ms deadline shows; the same size is
+        // the threshold for "a stall coincides with a miss".
+        let probe_period_ns = (period_ns / 4).clamp(250_000, crate::probe::PERIOD_NS);
+        // A missed frame arrived up to a deadline and two periods before rig-io counted it; its
+        // count is published at most MISS_STATUS_GAP_NS after the previous status.
+        let slack_ns = deadline_ns + 2 * period_ns;
+        Timing {
+            period_ns,
+            deadline_ns,
+            probe_period_ns,
+            slack_ns,
+            lookback_ns: rig_bus::msg::MISS_STATUS_GAP_NS + slack_ns,
+            silent_ns: crate::ktrace::silent_ns(probe_period_ns),
+            slow_ns: (deadline_ns / 2).min(1_000_000),
+        }
+    }
+}
+
+/// What one run measured, nothing interpreted yet.
+struct Measured {
+    timing: Timing,
+    /// Latency snapshots after the warm-up and at the end of the window.
+    base: StageSnapshots,
+    end: StageSnapshots,
+    /// rig-io's status at the start of the window, then every one published in it.
+    io0: Option<IoStatus>,
+    statuses: Vec<IoStatus>,
+    /// Start of the window, ns (bus clock), and its length, s.
+    wall0: u64,
+    wall_s: f64,
+    /// CPU clock ticks per process (by code) at the start and the end of the window.
+    cpu0: BTreeMap<u8, u64>,
+    cpu1: BTreeMap<u8, u64>,
+    /// The host probes during the window: SCHED_FIFO 99, and normal scheduling.
+    host: ProbeResult,
+    host_normal: ProbeResult,
+    ktrace: Option<TraceSummary>,
+    floor: Floor,
+    /// The real-time probe during the floor.
+    floor_host: ProbeResult,
+}
+
+/// The stack in a private instance for the warm-up and the window, with the probes (and the
+/// kernel trace) recording during the window; then the floor, in the same instance.
+fn measure(opts: &BenchOptions) -> Result<Measured, String> {
+    let rig = bench_rig(opts.rate_hz)?;
+    // A benchmark's log (~20 MB a minute) is not kept.
+    let private =
+        rig_launch::clean::PrivateInstance::new(&format!("bench{}", std::process::id()), true)?;
+    let instance = private.instance.clone();
+    let mut rig = rig;
+    rig.logging.directory = instance.runtime_dir().join("logs");
+    let bus = Bus::open(&instance, "rig-bench").map_err(|e| e.to_string())?;
+    let mut snaps = Snapshots::new(&bus)?;
+    let heartbeats = bus
+        .subscriber::<Heartbeat>(128)
+        .map_err(|e| e.to_string())?;
+    let io_status = bus.subscriber::<IoStatus>(64).map_err(|e| e.to_string())?;
+    let timing = Timing::of(&rig);
+    let probe = crate::probe::Probe::start(true, timing.probe_period_ns);
+    let probe_normal = crate::probe::Probe::start(false, timing.probe_period_ns);
+    let hog_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let hogs = if opts.hog {
+        start_hog(hog_stop.clone())
+    } else {
+        vec![]
+    };
+    let stack = StackRun::start(instance.clone(), &rig, &[], vec![], opts.verbose)?;
+    // Warm-up, then the baseline snapshots.
+    std::thread::sleep(Duration::from_secs_f64(opts.warmup_s.max(1.0)));
+    let t_base = now_ns();
+    let base = snaps.fresh(t_base, Duration::from_secs(5));
+    let mut pids: BTreeMap<u8, u32> = BTreeMap::new();
+    heartbeats.drain(|h| {
+        pids.insert(h.process, h.pid);
+    });
+    let cpu0: BTreeMap<u8, u64> = pids
+        .iter()
+        .filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t)))
+        .collect();
+    // Setting up the trace's buffers takes a while: before the baseline status, so that no
+    // status falls between the baseline and the recording.
+    let ktrace = if opts.trace {
+        match crate::ktrace::KernelTrace::start(opts.seconds, opts.rate_hz) {
+            Ok(t) => {
+                // The first miss moment's window reaches back before the baseline status:
+                // record that long before it.
+                std::thread::sleep(Duration::from_nanos(timing.lookback_ns));
+                Some(t)
+            }
+            Err(e) => {
+                eprintln!("rig bench: --trace: {e}; reporting without the kernel trace");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    let io0 = io_status.latest();
+    let wall0 = now_ns();
+    probe.record(true);
+    probe_normal.record(true);
+    // Every status in the window: rig-io publishes one soon after each new deadline miss, so
+    // each miss can be set against what the probe saw at that moment.
+    let mut statuses: Vec<IoStatus> = io0.into_iter().collect();
+    let t_stop = wall0 + (opts.seconds * 1e9) as u64;
+    while now_ns() < t_stop {
+        let left = Duration::from_nanos(t_stop.saturating_sub(now_ns()));
+        if rig_bus::poll::wait_readable(&[io_status.fd()], left.min(Duration::from_millis(200)))
+            != 0
+        {
+            io_status.clear_events();
+            io_status.drain(|s| statuses.push(*s));
+        }
+    }
+    probe.record(false);
+    probe_normal.record(false);
+    let t_end = now_ns();
+    let wall_s = (t_end - wall0) as f64 / 1e9;
+    let cpu1: BTreeMap<u8, u64> = pids
+        .iter()
+        .filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t)))
+        .collect();
+    let end = snaps.fresh(t_end, Duration::from_secs(5));
+    stack.stop();
+    let trace_from = wall0.saturating_sub(timing.lookback_ns);
+    let ktrace =
+        ktrace.and_then(
+            |t| match t.finish(trace_from, t_end, timing.silent_ns, timing.slow_ns) {
+                Ok(s) => Some(s),
+                Err(e) => {
+                    eprintln!("rig bench: --trace: reading the trace failed: {e}");
+                    None
+                }
+            },
+        );
+    let host = probe.finish();
+    let host_normal = probe_normal.finish();
+    // The floor: same hop count, same wake-up mechanism, no work.
+    let floor_probe = crate::probe::Probe::start(true, timing.probe_period_ns);
+    floor_probe.record(true);
+    let floor = floor::floor(
+        &instance,
+        opts.rate_hz,
+        opts.seconds.min(30.0),
+        opts.warmup_s,
+        timing.deadline_ns,
+    )?;
+    let floor_host = floor_probe.finish();
+    hog_stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    for h in hogs {
+        let _ = h.join();
+    }
+    Ok(Measured {
+        timing,
+        base,
+        end,
+        io0,
+        statuses,
+        wall0,
+        wall_s,
+        cpu0,
+        cpu1,
+        host,
+        host_normal,
+        ktrace,
+        floor,
+        floor_host,
+    })
+}
+
+/// One stage over the window: its name and label, and its distribution and deadline misses
+/// (None when a snapshot is missing).
+struct Stage {
+    name: &'static str,
+    label: &'static str,
+    figures: Option<(Histogram<u64>, u64)>,
+}
+
+/// rig-io's counters over the window.
+struct IoCounts {
+    misses: u64,
+    frames: u64,
+    superseded: u64,
+    timeouts: u64,
+    late: u64,
+}
+
+/// A miss moment that neither a silent CPU nor slow tty work explains (kernel trace only).
+struct Unexplained {
+    /// Since the start of the window, s.
+    at_s: f64,
+    new_misses: u64,
+    /// What the trace shows in the moment's window.
+    window: String,
+}
+
+/// The moments (rig-io statuses) with new deadline misses, and what coincides with each.
+#[derive(Default)]
+struct MissMoments {
+    total: u64,
+    /// With a stall of the real-time probe, and of the normal-priority one.
+    host_stall: u64,
+    normal_stall: u64,
+    /// Kernel trace: with a silent CPU, else with slow tty work; the first ten with neither.
+    silent: u64,
+    tty: u64,
+    unexplained: Vec<Unexplained>,
+}
+
+/// The simulated board's ticks over the window: count, how many half a period or more late,
+/// the latest, ns.
+struct SimTicks {
+    ticks: u64,
+    late: u64,
+    max_ns: u64,
+}
+
+/// What the measurements mean.
+struct Attribution {
+    stages: Vec<Stage>,
+    io: IoCounts,
+    moments: MissMoments,
+    sim: Option<SimTicks>,
+    /// Per process: CPU use, % of one core.
+    cpu: Vec<(ProcessKind, f64)>,
+}
+
+impl Attribution {
+    /// The end-to-end stage (`io.loop`), when it has figures.
+    fn e2e(&self) -> Option<&Histogram<u64>> {
+        self.stages
+            .iter()
+            .find(|s| s.name == "io.loop")
+            .and_then(|s| s.figures.as_ref().map(|(h, _)| h))
+    }
+}
+
+/// `end` less `base` for one stage (`end` alone when the histograms cannot be subtracted).
+fn stage_delta(m: &Measured, key: &(u8, String)) -> Option<(Histogram<u64>, u64)> {
+    let ((h1, m1), (h0, m0)) = (m.end.get(key)?, m.base.get(key)?);
+    let mut h = h1.clone();
+    if h.subtract(h0).is_err() {
+        h = h1.clone();
+    }
+    Some((h, m1.saturating_sub(*m0)))
+}
+
+fn attribute(m: &Measured) -> Attribution {
+    let t = &m.timing;
+    let stages = STAGES
+        .iter()
+        .map(|(p, name, label)| Stage {
+            name,
+            label,
+            figures: stage_delta(m, &(*p as u8, name.to_string())),
+        })
+        .collect();
+    let io1 = m.statuses.last().copied().filter(|_| m.statuses.len() > 1);
+    let delta = |f: fn(&IoStatus) -> u64| match (m.io0, io1) {
+        (Some(a), Some(b)) => f(&b).saturating_sub(f(&a)),
+        _ => 0,
+    };
+    let io = IoCounts {
+        misses: delta(|s| s.deadline_misses),
+        frames: delta(|s| s.frames),
+        superseded: delta(|s| s.superseded),
+        timeouts: delta(|s| s.answer_timeouts),
+        late: delta(|s| s.late_actuations),
+    };
+    // Each status that brought new misses: was there a host stall in the time the missed
+    // frame(s) could have been handled?
+    let mut moments = MissMoments::default();
+    for w in m.statuses.windows(2) {
+        if w[1].deadline_misses > w[0].deadline_misses {
+            moments.total += 1;
+            // A miss is published at once unless the previous status went out less than
+            // MISS_STATUS_GAP_NS before; then it may have happened any time since that one.
+            let gap_limited = w[1].t_ns.saturating_sub(w[0].t_ns)
+                <= rig_bus::msg::MISS_STATUS_GAP_NS + t.period_ns;
+            let t0 = if gap_limited { w[0].t_ns } else { w[1].t_ns }.saturating_sub(t.slack_ns);
+            // A stall that delays a frame past its deadline shows in the probe as at least
+            // the stall minus the probe's sleep, so its period is the threshold.
+            if m.host.stalls_within(t0, w[1].t_ns, t.probe_period_ns) > 0 {
+                moments.host_stall += 1;
+            }
+            if m.host_normal
+                .stalls_within(t0, w[1].t_ns, t.probe_period_ns)
+                > 0
+            {
+                moments.normal_stall += 1;
+            }
+            if let Some(k) = &m.ktrace {
+                if k.silent_within(t0, w[1].t_ns, t.silent_ns) {
+                    moments.silent += 1;
+                } else if k.slow_work_within(t0, w[1].t_ns) {
+                    moments.tty += 1;
+                } else if moments.unexplained.len() < 10 {
+                    moments.unexplained.push(Unexplained {
+                        at_s: w[1].t_ns.saturating_sub(m.wall0) as f64 / 1e9,
+                        new_misses: w[1].deadline_misses - w[0].deadline_misses,
+                        window: k.describe_window(t0, w[1].t_ns),
+                    });
+                }
+            }
+        }
+    }
+    // The simulated board's own lateness: a tick late by half a period or more sends its line
+    // together with the next one, which rig-io counts as superseded.
+    let sim_key = (ProcessKind::Simplant as u8, "simplant.tick".to_string());
+    let sim = match (m.end.get(&sim_key), m.base.get(&sim_key)) {
+        (Some((h1, _)), Some((h0, _))) => {
+            let mut h = h1.clone();
+            h.subtract(h0).ok().map(|_| SimTicks {
+                ticks: h.len(),
+                late: h.count_between(t.period_ns / 2, u64::MAX),
+                max_ns: h.max(),
+            })
+        }
+        _ => None,
+    };
+    let tck = clock_ticks_per_s();
+    let cpu = m
+        .cpu1
+        .iter()
+        .filter_map(
+            |(k, t1)| match (m.cpu0.get(k), ProcessKind::from_code(*k)) {
+                (Some(t0), Some(kind)) => Some((kind, (t1 - t0) as f64 / tck / m.wall_s * 100.0)),
+                _ => None,
+            },
+        )
+        .collect();
+    Attribution {
+        stages,
+        io,
+        moments,
+        sim,
+        cpu,
+    }
+}
+
+/// The report's text and JSON.
+fn render(opts: &BenchOptions, m: &Measured, a: &Attribution) -> BenchReport {
+    let t = &m.timing;
+    let (host, host_normal) = (&m.host, &m.host_normal);
+    let mut text = String::new();
+    let _ = writeln!(
+        text,
+        "rig bench: {:.0} Hz, {:.0} s measured after {:.0} s warm-up{}",
+        opts.rate_hz,
+        opts.seconds,
+        opts.warmup_s,
+        if opts.hog {
+            ", CPU hog on every core"
+        } else {
+            ""
+        }
+    );
+    let _ = writeln!(
+        text,
+        "stage (cumulative from frame rx)  count   min µs   p50 µs   p90 µs   p99 µs p99.9 µs   max µs  misses"
+    );
+    let mut json_stages = serde_json::Map::new();
+    for s in &a.stages {
+        let Some((h, misses)) = &s.figures else {
+            let _ = writeln!(text, "{:<16} (no snapshot)", s.name);
+            continue;
+        };
+        row(&mut text, s.name, h, *misses);
+        let mut j = distribution_json(h);
+        j["label"] = serde_json::json!(s.label);
+        j["deadline_misses"] = serde_json::json!(misses);
+        json_stages.insert(s.name.to_string(), j);
+    }
+    if let Some(h) = a.e2e() {
+        let _ = writeln!(
+            text,
+            "T: 0 rig-io  I:{}µs C:{:>8} Min:{:>7.1} Avg:{:>7.1} Max:{:>8.1}  p99:{:.1} µs",
+            (1e6 / opts.rate_hz).round(),
+            h.len(),
+            us(h.min()),
+            h.mean() / 1000.0,
+            us(h.max()),
+            us(h.value_at_quantile(0.99)),
+        );
+    }
+    let io = &a.io;
+    let _ = writeln!(
+        text,
+        "deadline misses (rig-io: frames without an actuation by the {:.1} ms deadline): {} of {} \
+         = {} superseded (two frames in one read) + {} timed out; {} answers came late",
+        t.deadline_ns as f64 / 1e6,
+        io.misses,
+        io.frames,
+        io.superseded,
+        io.timeouts,
+        io.late
+    );
+    let _ = writeln!(
+        text,
+        "host probe ({} CPUs, {}, every {:.0} µs): wake-up p50 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs; stalls >= {:.1} ms: {}, >= 1 ms: {}, >= {:.1} ms: {}",
+        host.cpus,
+        if host.realtime { "SCHED_FIFO 99, pinned" } else { "normal scheduling: refused SCHED_FIFO" },
+        t.probe_period_ns as f64 / 1e3,
+        us(host.hist.value_at_quantile(0.5)),
+        us(host.hist.value_at_quantile(0.999)),
+        us(host.hist.max()),
+        t.period_ns as f64 / 2e6,
+        host.count_at_least(t.period_ns / 2),
+        host.count_at_least(1_000_000),
+        t.deadline_ns as f64 / 1e6,
+        host.count_at_least(t.deadline_ns),
+    );
+    let mo = &a.moments;
+    let _ = writeln!(
+        text,
+        "  {} moments with new misses; {} of them coincide with a probe stall >= {:.2} ms (the host's, not the stack's)",
+        mo.total,
+        mo.host_stall,
+        t.probe_period_ns as f64 / 1e6
+    );
+    let _ = writeln!(
+        text,
+        "  the same probe with normal scheduling (what the tty layer's kernel worker gets): max {:.1} ms, stalls >= {:.2} ms: {}; {} of the miss moments coincide with one",
+        host_normal.hist.max() as f64 / 1e6,
+        t.probe_period_ns as f64 / 1e6,
+        host_normal.count_at_least(t.probe_period_ns),
+        mo.normal_stall,
+    );
+    if let Some(k) = &m.ktrace {
+        k.report(&mut text);
+        let _ = writeln!(
+            text,
+            "  of the {} miss moments: {} with a CPU silent >= {:.2} ms (the host had it), {} more with tty work waiting >= {:.2} ms, {} with neither (the stack's own, or a cause the trace does not show)",
+            mo.total,
+            mo.silent,
+            t.silent_ns as f64 / 1e6,
+            mo.tty,
+            t.slow_ns as f64 / 1e6,
+            mo.total - mo.silent - mo.tty
+        );
+        for u in &mo.unexplained {
+            let _ = writeln!(
+                text,
+                "    +{:.3} s, {} new: {}",
+                u.at_s, u.new_misses, u.window
+            );
+        }
+    }
+    if let Some(s) = &a.sim {
+        let _ = writeln!(
+            text,
+            "simulated board: {} periods, {} ticked >= {:.1} ms late (max {:.1} ms): each sends two lines at once",
+            s.ticks,
+            s.late,
+            t.period_ns as f64 / 2e6,
+            s.max_ns as f64 / 1e6
+        );
+    }
+    let _ = writeln!(text, "CPU per process (% of one core):");
+    let mut json_cpu = serde_json::Map::new();
+    for (kind, pct) in &a.cpu {
+        let _ = writeln!(text, "  {:<11} {:>5.1} %", kind.name(), pct);
+        json_cpu.insert(kind.name().to_string(), serde_json::json!(pct));
+    }
+    let fl = &m.floor;
+    let floor = &fl.hist;
+    let _ = writeln!(
+        text,
+        "floor: 4 bare iceoryx2 hops between minimal processes (notify + poll), same rate:"
+    );
+    row(&mut text, "floor.4hops", floor, fl.missed);
+    let _ = writeln!(
+        text,
+        "  floor periods not completed within the deadline: {} of {} (host probe meanwhile: {} stalls >= {:.1} ms)",
+        fl.missed,
+        fl.periods,
+        m.floor_host.count_at_least(t.period_ns / 2),
+        t.period_ns as f64 / 2e6
+    );
+    if let Some(h) = a.e2e() {
+        let r50 = h.value_at_quantile(0.5) as f64 / floor.value_at_quantile(0.5).max(1) as f64;
+        let r99 = h.value_at_quantile(0.99) as f64 / floor.value_at_quantile(0.99).max(1) as f64;
+        let _ = writeln!(
+            text,
+            "stack / floor: p50 {r50:.2}x, p99 {r99:.2}x (the stack's end-to-end also includes parsing, control and the serial write)"
+        );
+    }
+    let json = serde_json::json!({
+        "rate_hz": opts.rate_hz, "seconds": opts.seconds, "warmup_s": opts.warmup_s, "hog": opts.hog,
+        "stages": json_stages, "cpu_percent": json_cpu, "floor_4hops": distribution_json(floor),
+        "floor_periods": fl.periods, "floor_missed": fl.missed,
+        "io_deadline_misses": io.misses, "frames": io.frames, "superseded": io.superseded,
+        "answer_timeouts": io.timeouts, "late_actuations": io.late, "miss_moments": mo.total,
+        "miss_moments_with_host_stall": mo.host_stall,
+        "miss_moments_with_normal_priority_stall": mo.normal_stall,
+        "simulator_ticks_late": a.sim.as_ref().map(|s| s.late),
+        "host_probe": distribution_json(&host.hist),
+        "host_stalls_ge_half_period": host.count_at_least(t.period_ns / 2),
+        "host_stalls_ge_deadline": host.count_at_least(t.deadline_ns),
+        "kernel_trace": m.ktrace.as_ref().map(|k| {
+            let mut j = k.json();
+            j["miss_moments_with_silent_cpu"] = serde_json::json!(mo.silent);
+            j["miss_moments_with_slow_tty_work_only"] = serde_json::json!(mo.tty);
+            j
+        }),
+    })
+    .to_string();
+    BenchReport { text, json }
+}
