@@ -5,8 +5,8 @@
 
 mod common;
 
-use rig::clean::PrivateInstance;
-use rig::stack::StackRun;
+use rig_launch::clean::PrivateInstance;
+use rig_launch::stack::StackRun;
 use rig_bus::msg::{Heartbeat, ProcessKind};
 use rig_bus::Bus;
 use rig_model::config::ProcessName;

@@ -9,8 +9,8 @@
 
 mod common;
 
-use rig::clean::PrivateInstance;
-use rig::stack::StackRun;
+use rig_launch::clean::PrivateInstance;
+use rig_launch::stack::StackRun;
 use rig_bus::msg::{
     arm_state, operator, reason, Actuation, Command, ProcessKind, SafetyEvent, Truth,
 };
@@ -113,7 +113,7 @@ fn run(role: rig_rogue::Role, tag: &str) -> Seen {
         if role == rig_rogue::Role::Controller && disarmed && now_ns() > last_request + 300_000_000
         {
             last_request = now_ns();
-            let _ = rig::operator::request(&bus, operator::ARM, Duration::from_millis(300));
+            let _ = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(300));
         }
     }
     rogue.kill9();
