@@ -8,10 +8,10 @@
 use crate::stack::StackRun;
 use rig_bus::msg::{operator, Command, ControllerMode, Heartbeat, ProcessKind, State, Truth};
 use rig_bus::Bus;
-use rig_controller::closed_loop::{Sample, Trace};
 use rig_model::config::{EstimatorKind, Push};
 use rig_model::sim::State as SimState;
 use rig_model::{RigFile, RigKind};
+use rig_sim::{Sample, Trace};
 use std::collections::HashMap;
 use std::f64::consts::PI;
 use std::fmt::Write as _;

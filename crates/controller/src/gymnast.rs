@@ -66,9 +66,9 @@ use rig_model::config::{
     BalanceMethod, GymnastControllerConfig, ObserverKind, ReferenceRate, SwingUpConfig,
     SwitchConfig,
 };
+use rig_model::linalg;
 use rig_model::{Gymnast, Plant};
 
-use crate::linalg;
 use crate::observer::ModelObserver;
 
 /// Torque τ (N·m) on the actuated joint that makes its acceleration exactly `v2` (rad/s²) on
@@ -192,12 +192,7 @@ impl BalanceObserver {
         meas_std: [f64; 2],
     ) -> Result<Self, String> {
         let (a, b) = plant.linearize();
-        let mut m = nalgebra::Matrix5::<f64>::zeros();
-        m.fixed_view_mut::<4, 4>(0, 0).copy_from(&(a * period_s));
-        m.fixed_view_mut::<4, 1>(0, 4).copy_from(&(b * period_s));
-        let e = m.exp();
-        let ad: Matrix4<f64> = e.fixed_view::<4, 4>(0, 0).into();
-        let bd: Vector4<f64> = e.fixed_view::<4, 1>(0, 4).into();
+        let (ad, bd) = linalg::discretise(&a, &b, period_s);
         let dinv = rig_model::plant::inverse2(&plant.mass_matrix(&plant.upright()));
         let mut g = nalgebra::Matrix4x2::<f64>::zeros();
         g.fixed_view_mut::<2, 2>(0, 0)
@@ -207,22 +202,9 @@ impl BalanceObserver {
         let qd = g * w * g.transpose() + Matrix4::identity() * 1e-14;
         let r = Matrix2::new(meas_std[0].powi(2), 0.0, 0.0, meas_std[1].powi(2));
         let c = nalgebra::Matrix2x4::<f64>::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
-        let mut p = Matrix4::<f64>::identity();
-        let mut l = nalgebra::Matrix4x2::<f64>::zeros();
-        for _ in 0..5000 {
-            let pm = ad * p * ad.transpose() + qd;
-            let sinv = (c * pm * c.transpose() + r)
-                .try_inverse()
-                .ok_or_else(|| "controller.balance: observer innovation is singular".to_string())?;
-            let ln = pm * c.transpose() * sinv;
-            let pn = (Matrix4::identity() - ln * c) * pm;
-            let done = (ln - l).norm() < 1e-12 * ln.norm().max(1e-30);
-            l = ln;
-            p = (pn + pn.transpose()) * 0.5;
-            if done {
-                break;
-            }
-        }
+        let l = linalg::kalman_gain(&ad, &c, &qd, &r).ok_or_else(|| {
+            "controller.balance: the observer's Riccati iteration did not converge".to_string()
+        })?;
         if l.iter().any(|x| !x.is_finite()) {
             return Err("controller.balance: observer gain is not finite".into());
         }

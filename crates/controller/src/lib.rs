@@ -9,9 +9,9 @@
 //! * IWIP ([`iwip`]): RISE on the strict-feedback form, torque through collocated PFL.
 //! * [`observer`]: an EKF on the full nonlinear model driven by the applied torque (the gymnast
 //!   laws run on it with the board's sensors).
-//! * [`linalg`]: Riccati (Hamiltonian sign function and Newton–Kleinman), Lyapunov, Ackermann.
-//! * [`closed_loop`]: a deterministic in-process simulation of plant + board sensors + estimator
-//!   + controller, used by the tests and by `rig` for sanity-check scenarios.
+//! * Gain design uses `rig_model::linalg` (Riccati, Lyapunov, Ackermann, discretisation,
+//!   Kalman gain). The in-process closed loop with the board's sensors is `rig-sim`'s
+//!   (`crates/sim/tests/scenarios.rs` runs this controller in it).
 //!
 //! The requested torque (N·m) is clamped to `safety.torque_limit_nm` here too (the supervisor
 //! limits it again); this keeps the laws' internal states consistent with what is applied.
@@ -22,10 +22,8 @@
 //! `Command::signals` by mode: see [`gymnast::GymnastController`] (swing-up, balance) and
 //! [`iwip`] (RISE).
 
-pub mod closed_loop;
 pub mod gymnast;
 pub mod iwip;
-pub mod linalg;
 pub mod observer;
 pub mod process;
 

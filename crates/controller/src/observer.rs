@@ -16,7 +16,7 @@
 //! * Start and gaps: the first update after [`ModelObserver::reset`], or a step outside
 //!   (0, `MAX_STEP_S`], seeds the state from the estimator's angles and rates with a wide prior.
 //!
-//! Why this over the estimator's kinematic rates (measured in `tests/scenarios.rs`,
+//! Why this over the estimator's kinematic rates (measured in `crates/sim/tests/scenarios.rs`,
 //! `observer_rate_errors_during_swing_up`): during the swing-up the accelerations reach
 //! 50–100 rad/s² and change within tens of ms, so any kinematic filter either lags or passes
 //! the 7 mrad encoder steps as rate noise; the model knows the accelerations from the applied

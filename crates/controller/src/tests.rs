@@ -1,8 +1,6 @@
 //! Unit tests of the laws against hand-derived cases.
 
 use super::*;
-use crate::linalg::*;
-use nalgebra::{Matrix4, RowVector4, Vector4};
 use rig_model::config::BalanceMethod;
 use rig_model::Plant;
 
@@ -39,113 +37,6 @@ fn pfl_gives_phi_ddot_equal_v2_on_the_model() {
             (acc[1] - v2).abs() < 1e-9 * (1.0 + v2.abs()),
             "iwip {acc:?} vs {v2}"
         );
-    }
-}
-
-fn lin() -> (Matrix4<f64>, Vector4<f64>) {
-    Gymnast::new(rig_model::GymnastParams::default()).linearize()
-}
-
-#[test]
-fn polynomial_from_poles() {
-    // (s + 1)(s + 2)(s² + 2s + 5) = s⁴ + 5s³ + 13s² + 19s + 10.
-    let c = poly_from_roots(&[[-1.0, 0.0], [-2.0, 0.0], [-1.0, 2.0], [-1.0, -2.0]]).unwrap();
-    let want = [10.0, 19.0, 13.0, 5.0];
-    for i in 0..4 {
-        assert!((c[i] - want[i]).abs() < 1e-12, "{c:?}");
-    }
-    assert!(poly_from_roots(&[[-1.0, 1.0], [-2.0, 0.0], [-1.0, 2.0], [-1.0, -2.0]]).is_err());
-}
-
-#[test]
-fn ackermann_places_the_report_poles() {
-    let (a, b) = lin();
-    let poles = [[-4.6, 6.13], [-4.6, -6.13], [-23.0, 0.0], [-23.0, 0.0]];
-    let k = ackermann(&a, &b, &poles).unwrap();
-    let mut ev = eigenvalues(&(a - b * k));
-    ev.sort_by(|x, y| x.1.partial_cmp(&y.1).unwrap());
-    // Characteristic polynomial of A − BK must equal the desired one (robust to the double pole).
-    let c = poly_from_roots(&poles).unwrap();
-    let acl = a - b * k;
-    let m = acl * acl * acl * acl
-        + acl * acl * acl * c[3]
-        + acl * acl * c[2]
-        + acl * c[1]
-        + Matrix4::identity() * c[0];
-    assert!(
-        m.norm() < 1e-6 * (acl.norm().powi(4)),
-        "Cayley–Hamilton residual {}",
-        m.norm()
-    );
-    let complex: Vec<_> = ev.iter().filter(|e| e.1.abs() > 1.0).collect();
-    assert_eq!(complex.len(), 2, "{ev:?}");
-    for e in complex {
-        assert!(
-            (e.0 + 4.6).abs() < 1e-6 && (e.1.abs() - 6.13).abs() < 1e-6,
-            "{ev:?}"
-        );
-    }
-    for e in ev.iter().filter(|e| e.1.abs() <= 1.0) {
-        assert!((e.0 + 23.0).abs() < 1e-3 && e.1.abs() < 1e-3, "{ev:?}");
-    }
-}
-
-#[test]
-fn lqr_hamiltonian_matches_kleinman_and_solves_the_riccati_equation() {
-    let (a, b) = lin();
-    let rig = gymnast_rig();
-    let bc = &rig.gymnast_controller().unwrap().balance;
-    for (qd, r) in [
-        (bc.lqr_q_diag, bc.lqr_r),
-        ([1.0, 1.0, 1.0, 1.0], 0.1),
-        ([500.0, 50.0, 5.0, 1.0], 3.0),
-    ] {
-        let q = Matrix4::from_diagonal(&Vector4::from(qd));
-        let ph = care_hamiltonian(&a, &b, &q, r).unwrap();
-        let res = care_residual(&a, &b, &q, r, &ph);
-        assert!(
-            res.norm() < 1e-8 * ph.norm().max(1.0),
-            "residual {}",
-            res.norm()
-        );
-        // Independent: Newton–Kleinman from the pole-placement gain.
-        let k0 = ackermann(&a, &b, &bc.poles).unwrap();
-        let pk = care_kleinman(&a, &b, &q, r, &k0).unwrap();
-        assert!((ph - pk).norm() < 1e-7 * ph.norm(), "{ph} vs {pk}");
-        let k: RowVector4<f64> = b.transpose() * ph / r;
-        assert!(eigenvalues(&(a - b * k)).iter().all(|e| e.0 < 0.0));
-        // P is symmetric positive definite.
-        assert!(ph.symmetric_eigenvalues().iter().all(|&l| l > 0.0));
-    }
-}
-
-#[test]
-fn scalar_riccati_by_hand() {
-    // ẋ = a x + b u embedded in 4×4 with decoupled stable states: for the first state
-    // 2 a p − p² b² / r + q = 0 → p = r (a + sqrt(a² + b² q / r)) / b².
-    let mut a = Matrix4::zeros();
-    a[(0, 0)] = 2.0;
-    a[(1, 1)] = -1.0;
-    a[(2, 2)] = -2.0;
-    a[(3, 3)] = -3.0;
-    let b = Vector4::new(1.5, 0.0, 0.0, 0.0);
-    let q = Matrix4::from_diagonal(&Vector4::new(3.0, 1.0, 1.0, 1.0));
-    let r = 0.5;
-    let p = care_hamiltonian(&a, &b, &q, r).unwrap();
-    let want = r * (2.0 + (4.0 + 2.25 * 3.0 / r).sqrt()) / 2.25;
-    assert!((p[(0, 0)] - want).abs() < 1e-9, "{} vs {want}", p[(0, 0)]);
-    // Uncontrolled stable states: 2 a_i p_i + 1 = 0.
-    assert!((p[(1, 1)] - 0.5).abs() < 1e-9);
-    assert!((p[(3, 3)] - 1.0 / 6.0).abs() < 1e-9);
-}
-
-#[test]
-fn lyapunov_by_hand() {
-    let a = Matrix4::from_diagonal(&Vector4::new(-1.0, -2.0, -4.0, -0.5));
-    let q = Matrix4::identity();
-    let p = lyapunov(&a, &q).unwrap();
-    for (i, ai) in [-1.0, -2.0, -4.0, -0.5].iter().enumerate() {
-        assert!((p[(i, i)] + 1.0 / (2.0 * ai)).abs() < 1e-12);
     }
 }
 

@@ -18,7 +18,7 @@
 //!   kinematic filter over a filter on the linearised plant because the linearisation is valid only
 //!   near the handstand (useless during the swing-up) and the applied torque is not known well
 //!   enough to use as an input: the current sense saturates at ≈ 2.2 N·m, below the 3.823 N·m limit.
-//!   See the closed-loop measurements in `rig-controller` (`closed_loop` tests) for the choice.
+//!   See the closed-loop measurements in `crates/sim/tests/scenarios.rs` for the choice.
 //!
 //! Time steps come from the board's time stamps (`Measurement::t_board_s`), so missed frames
 //! are integrated across (not mistaken for one period). A frame flagged `FIRST`, a gap longer

@@ -9,6 +9,8 @@
 //! * [`calibration`] — raw counts ⇄ SI units for the potentiometer, encoder, current sense and
 //!   PWM duty, used by both `rig-io` (real board) and `rig-simplant` (emulated board).
 //! * [`config`] — the TOML rig file (`rigs/*.toml`), parsed strictly and range-checked.
+//! * [`linalg`] — gain and filter design on a linearisation: CARE, Lyapunov, Ackermann,
+//!   zero-order-hold discretisation, DARE, steady-state Kalman gain.
 //!
 //! Units are SI everywhere (m, kg, s, rad, N·m).
 
@@ -16,6 +18,7 @@ pub mod calibration;
 pub mod config;
 pub mod gymnast;
 pub mod iwip;
+pub mod linalg;
 pub mod plant;
 pub mod sim;
 

@@ -17,9 +17,10 @@
 //! plant's last second was not within `--tolerance` of upright (or it left ±0.5 rad of it, or
 //! hit a stop).
 
-use nalgebra::{DMatrix, Matrix2, Matrix2x4, Matrix4, Matrix4x2, RowVector4, Vector2, Vector4};
+use nalgebra::{DMatrix, Matrix2, Matrix2x4, RowVector4, Vector2, Vector4};
 use rig_model::calibration::wrap_pi;
 use rig_model::config::Push;
+use rig_model::linalg::{dare, discretise, kalman_gain};
 use rig_model::plant::Plant;
 use rig_model::sim::State;
 use rig_model::{RigFile, RigKind};
@@ -28,87 +29,6 @@ use crate::cli::CheckArgs;
 use crate::physics::SimPlant;
 use crate::pty::Pacer;
 use crate::sensors::Sensors;
-
-/// Zero-order-hold discretisation of `ẋ = A x + B u` at `dt`: `(exp(A dt), ∫exp(A s) ds B)`.
-pub fn discretise(a: &Matrix4<f64>, b: &Vector4<f64>, dt: f64) -> (Matrix4<f64>, Vector4<f64>) {
-    // Scaling and squaring on the augmented system keeps the series short and accurate.
-    let mut m = nalgebra::Matrix5::<f64>::zeros();
-    m.fixed_view_mut::<4, 4>(0, 0).copy_from(&(a * dt));
-    m.fixed_view_mut::<4, 1>(0, 4).copy_from(&(b * dt));
-    let norm = m.abs().row_sum().max();
-    let squarings = if norm > 0.5 {
-        (norm / 0.5).log2().ceil() as u32
-    } else {
-        0
-    };
-    let ms = m / f64::from(2u32.pow(squarings));
-    let mut e = nalgebra::Matrix5::<f64>::identity();
-    let mut term = nalgebra::Matrix5::<f64>::identity();
-    for k in 1..=16 {
-        term = term * ms / k as f64;
-        e += term;
-    }
-    for _ in 0..squarings {
-        e = e * e;
-    }
-    (
-        e.fixed_view::<4, 4>(0, 0).into_owned(),
-        e.fixed_view::<4, 1>(0, 4).into_owned(),
-    )
-}
-
-/// Solves the discrete algebraic Riccati equation
-/// `P = AᵀPA − AᵀPB (R + BᵀPB)⁻¹ BᵀPA + Q` by iterating it from `P = Q`; `None` if it does
-/// not converge. Dynamic matrices: it runs once, before the loop.
-pub fn dare(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-) -> Option<DMatrix<f64>> {
-    let mut p = q.clone();
-    for _ in 0..200_000 {
-        let s = r + b.transpose() * &p * b;
-        let k = s.try_inverse()? * b.transpose() * &p * a;
-        let next = q + a.transpose() * &p * a - a.transpose() * &p * b * k;
-        let next = (&next + next.transpose()) * 0.5;
-        let diff = (&next - &p).abs().max();
-        p = next;
-        if !p.iter().all(|x| x.is_finite()) {
-            return None;
-        }
-        if diff <= 1e-11 * p.abs().max().max(1.0) {
-            return Some(p);
-        }
-    }
-    None
-}
-
-/// Steady-state Kalman gain `M` (x̂ = x̄ + M (y − C x̄)) for `x⁺ = A x + B u + w`, `y = C x + v`,
-/// `cov w = W`, `cov v = V`: the DARE of the dual system gives the prior covariance `P`, and
-/// `M = P Cᵀ (C P Cᵀ + V)⁻¹`.
-pub fn kalman_gain(
-    a: &Matrix4<f64>,
-    c: &Matrix2x4<f64>,
-    w: &Matrix4<f64>,
-    v: &Matrix2<f64>,
-) -> Option<Matrix4x2<f64>> {
-    let p = dare(
-        &dyn_of(&a.transpose()),
-        &dyn_of(&c.transpose()),
-        &dyn_of(w),
-        &dyn_of(v),
-    )?;
-    let p = Matrix4::from_iterator(p.iter().copied());
-    let s = (c * p * c.transpose() + v).try_inverse()?;
-    Some(p * c.transpose() * s)
-}
-
-fn dyn_of<R: nalgebra::Dim, C: nalgebra::Dim, S: nalgebra::RawStorage<f64, R, C>>(
-    m: &nalgebra::Matrix<f64, R, C, S>,
-) -> DMatrix<f64> {
-    DMatrix::from_iterator(m.nrows(), m.ncols(), m.iter().copied())
-}
 
 /// Settings of a check run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -467,17 +387,6 @@ pub fn run(a: &CheckArgs) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn discretisation_matches_a_double_integrator() {
-        let mut a = Matrix4::zeros();
-        a[(0, 2)] = 1.0;
-        a[(1, 3)] = 1.0;
-        let b = Vector4::new(0.0, 0.0, 0.0, 1.0);
-        let (ad, bd) = discretise(&a, &b, 0.1);
-        assert!((ad[(0, 2)] - 0.1).abs() < 1e-14);
-        assert!((bd[1] - 0.005).abs() < 1e-14 && (bd[3] - 0.1).abs() < 1e-14);
-    }
 
     #[test]
     fn line_length_matches_the_formatter() {

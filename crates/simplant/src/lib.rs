@@ -8,8 +8,9 @@
 //! * [`lockstep`] — the lock-step loop: simulated time advances only with the PC's answers,
 //!   so runs repeat bit for bit.
 //! * [`physics`], [`sensors`] — the plant (RK4, held duty, backlash, pushes, stops) and the
-//!   raw counts; [`hook`] joins them into the loops' [`board_loop::PlantHook`] and produces
-//!   the truth ([`rig_bus::msg::Truth`]).
+//!   raw counts (`rig-sim`'s sensor model, the one the in-process closed loop uses,
+//!   re-exported here); [`hook`] joins them into the loops' [`board_loop::PlantHook`] and
+//!   produces the truth ([`rig_bus::msg::Truth`]).
 //! * [`process`], [`cli`] — the `rig-simplant` process; [`check`] the in-process sanity check
 //!   against an LQR; [`bench`] the lock-step benchmark; [`client`] a minimal PC side;
 //!   [`control`] asks a running simulator to act out a board fault (power cycle, unplug).
@@ -26,4 +27,4 @@ pub mod lockstep;
 pub mod physics;
 pub mod process;
 pub mod pty;
-pub mod sensors;
+pub use rig_sim::sensors;

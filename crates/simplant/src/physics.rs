@@ -16,7 +16,8 @@
 //! * `simulation.hold_until_command`: the plant is held at its initial state (as by hand) until
 //!   the first non-zero duty; push times count from that release.
 //!
-//! Only this file and `sensors.rs` know about the board; the model is `rig_model`'s.
+//! Only this file and the sensor model (`rig_sim::sensors`) know about the board; the model is
+//! `rig_model`'s.
 
 use nalgebra::Vector2;
 use rig_model::calibration::{MotorCommand, MotorConfig};

@@ -1,11 +1,15 @@
 //! Tests of the plant physics (`physics.rs`) and the sensor models (`sensors.rs`): energy,
-//! held torque, pushes, stops, backlash, calibration round trips and seeded noise.
+//! held torque, pushes, stops, backlash, calibration round trips and seeded noise, and that
+//! the in-process closed loop (`rig_sim::closed_loop`) reads the same raw counts as the
+//! simulated board.
 
 use nalgebra::Vector2;
 use rig_model::calibration::MotorCommand;
 use rig_model::config::Push;
 use rig_model::sim::State;
 use rig_model::{Plant, RigFile};
+use rig_simplant::board_loop::PlantHook;
+use rig_simplant::hook::SimHook;
 use rig_simplant::physics::SimPlant;
 use rig_simplant::sensors::{current_counts, encoder_edges, pot_counts, Sensors};
 
@@ -187,4 +191,49 @@ fn noise_is_seeded_and_has_the_configured_spread() {
     let r = q.sample(&s, 1.0);
     assert_eq!(r.theta_raw as f64, ideal.round());
     assert_eq!(r.phi_raw, 0);
+}
+
+/// The in-process harness's measurement (`rig_sim::closed_loop::measure`, with the sensors
+/// `closed_loop::run` builds for the rig file's seed) and the simulated board's stream sample
+/// (`SimHook::sample`) give the same encoder edges and ADC counts, frame by frame, for the same
+/// plant state, motor torque and seed: noise draws included, encoder floored in both. The
+/// trajectory swings θ across the pot's wrap and φ through negative, fractional edge counts.
+#[test]
+fn harness_and_board_read_the_same_raw_counts() {
+    for rig in [RigFile::default_gymnast(), RigFile::default_iwip()] {
+        let enc = rig.sensors.active_encoder;
+        let mut plant = SimPlant::new(&rig);
+        plant.release();
+        plant.set_stops(None, 0.0);
+        plant.set_state(State::new(Vector2::new(0.2, 0.1), Vector2::new(6.0, -3.0)));
+        let mut board = SimHook::new(plant, Sensors::from_rig(&rig), 0, false, ());
+        let mut harness = rig_sim::closed_loop::board_sensors(&rig, rig.sensors.noise_seed, 0.0);
+        let period_ns = u64::from(rig.link.stream_period_us) * 1000;
+        let (mut rounding_differs, mut wrapped, mut negative) = (0, false, false);
+        for k in 1..=1000u64 {
+            let raw = board.sample(k * period_ns);
+            let x = board.plant().state();
+            let tau = board.plant().motor_torque();
+            let t = k as f64 * rig.link.period_s();
+            let m = rig_sim::closed_loop::measure(&rig, &mut harness, &x, tau, k, t);
+            assert_eq!(
+                (m.theta_raw, m.phi_raw, m.tau_raw),
+                (raw.theta_raw, raw.phi_raw, raw.tau_raw),
+                "{}: frame {k}, state {x:?}, torque {tau} N*m",
+                rig.rig.name
+            );
+            let ideal = enc.angle_to_edges(x.q[1]);
+            rounding_differs += u32::from(ideal.round() != ideal.floor());
+            negative |= ideal < -1.0;
+            wrapped |= raw.theta_raw < 200 || raw.theta_raw > 3900;
+            // Torque both ways and off, so the current sense reads (and draws noise) too.
+            let duty = [0u8, 30, 70][(k / 50 % 3) as usize];
+            board.actuation(k * period_ns, duty, k / 150 % 2 == 0);
+        }
+        // The comparison would have caught the old harness's rounding of the edges.
+        assert!(rounding_differs > 100 && negative, "{}", rig.rig.name);
+        if rig.kind() == rig_model::RigKind::Gymnast {
+            assert!(wrapped, "the gymnast's pot did not wrap");
+        }
+    }
 }

@@ -1,15 +1,21 @@
-//! The emulated board's sensors: true state → raw counts as the real board reports them.
+//! The board's sensors: true state → raw counts as the real board reports them.
 //!
-//! The counts ⇄ SI calibration is `rig_model::calibration` (shared with `rig-io`); this file
-//! adds what only a simulated board needs: quantisation, wrapping, clamping and Gaussian noise.
+//! One model, used by the simulated board (`rig-simplant`) and by the in-process closed loop
+//! ([`crate::closed_loop`]): for the same state, motor torque and seed both produce the same
+//! counts (tested in `crates/simplant/tests/physics_sensors.rs`). The counts ⇄ SI calibration is
+//! `rig_model::calibration` (shared with `rig-io`); this file adds what only a simulated board
+//! needs: quantisation, wrapping, clamping and Gaussian noise.
 //!
 //! * Potentiometer (`theta_raw`): 12-bit ADC, rounded to the nearest count, wrapping modulo one
 //!   revolution (`counts_per_rev`, 4096), optional noise in counts.
-//! * Encoder (`phi_raw`): integer edges (floor of the ideal count, as an edge counter), i32,
-//!   saturating; no noise.
-//! * Current sense (`tau_raw`): 12-bit ADC clamped to 0…4095, optional noise in counts.
+//! * Encoder (`phi_raw`): integer edges (floor of the ideal count, as an edge counter: an edge
+//!   counts once the shaft has passed it), i32, saturating; no noise. Read back through the
+//!   calibration this is on average half an edge below the true angle (for sign +1).
+//! * Current sense (`tau_raw`): 12-bit ADC clamped to 0…[`rig_protocol::ADC_MAX`], optional
+//!   noise in counts.
 //!
-//! Noise comes from a ChaCha8 generator seeded by `sensors.noise_seed`, so runs repeat exactly.
+//! Noise comes from a ChaCha8 generator seeded by `sensors.noise_seed`, two draws per channel
+//! with noise per [`Sensors::sample`] (potentiometer first), so runs repeat exactly.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -17,9 +23,7 @@ use rig_model::calibration::{CurrentSenseCalibration, EncoderCalibration, PotCal
 use rig_model::config::SensorsConfig;
 use rig_model::sim::State;
 use rig_model::RigFile;
-
-/// Largest 12-bit ADC count.
-pub const ADC_MAX: u16 = 4095;
+use rig_protocol::ADC_MAX;
 
 /// One stream line's worth of raw values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -1,12 +1,50 @@
 //! Closed-loop scenarios in pure simulation (no processes): RK4 plant at 1e-4 s, the estimator
 //! and controller at the stream period with a zero-order hold on torque, the board's quantised
 //! sensors and integer duty. Run with `--nocapture` to see the scores.
+//!
+//! The loop is `rig-sim`'s; the estimator and controller are the processes' own, through the
+//! two adapters below.
 
 use nalgebra::Vector2;
-use rig_controller::closed_loop::{run, Options};
+use rig_bus::msg::{Command, Measurement, State as BusState};
+use rig_controller::Controller;
+use rig_estimator::Estimator;
 use rig_model::config::{BalanceMethod, ControllerConfig, EstimatorKind, ObserverKind, RigFile};
 use rig_model::sim::State;
+use rig_sim::closed_loop::Options;
+use rig_sim::{ControlLaw, StateEstimator, Trace};
 use std::f64::consts::PI;
+
+/// `rig-estimator` in the loop.
+struct Est(Estimator);
+
+impl StateEstimator for Est {
+    fn reset(&mut self) {
+        self.0.reset();
+    }
+    fn step(&mut self, m: &Measurement) -> BusState {
+        self.0.step(m)
+    }
+}
+
+/// `rig-controller` in the loop.
+struct Law(Controller);
+
+impl ControlLaw for Law {
+    fn reset(&mut self) {
+        self.0.reset();
+    }
+    fn step(&mut self, s: &BusState) -> Command {
+        self.0.step(s)
+    }
+}
+
+/// One closed loop with the rig file's estimator and controller.
+fn run(rig: &RigFile, opts: &Options) -> Result<Trace, String> {
+    let mut est = Est(Estimator::from_rig(rig)?);
+    let mut law = Law(Controller::from_rig(rig)?);
+    rig_sim::closed_loop::run(rig, opts, &mut est, &mut law)
+}
 
 fn balance_start() -> State {
     State::new(
@@ -316,7 +354,6 @@ fn gymnast_swing_up_sweep() {
 #[test]
 fn observer_rate_errors_during_swing_up() {
     use rig_controller::observer::ModelObserver;
-    use rig_estimator::Estimator;
     use rig_model::config::{EstimatorConfig, KalmanModel};
     let rig = RigFile::default_gymnast();
     let tr = run(&rig, &Options::board(&rig, hanging(0.0, 0.5), 8.0)).unwrap();
