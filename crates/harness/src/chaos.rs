@@ -790,10 +790,11 @@ fn torque_after(
             .map(|s| (s.wall_ns as f64 / 1e9, s.truth.duty));
         return zero_for_good(at_fault, after, t0);
     }
-    // The samples of the current simulator run: back to where its clock restarted.
+    // The samples of the current simulator run: back to where its clock restarted, or to 2000
+    // samples before the fault (enough for the origin and the duty at the fault, however
+    // long the window after it).
     let mut start = seen.len();
-    while start > 0
-        && seen.len() - start < 2000
+    while start > first.saturating_sub(2000)
         && (start == seen.len() || seen[start - 1].truth.t_sim_s <= seen[start].truth.t_sim_s)
     {
         start -= 1;
@@ -879,6 +880,12 @@ mod tests {
         // The duty after the arm (received at 121 ms) is the re-armed stack's.
         assert!(torque_after(&w, 2, 106_000_000, false, 121_000_000).is_some());
         assert_eq!(torque_after(&w, 2, 106_000_000, false, u64::MAX), None);
+        // A long window after the fault (20 s at 1 kHz) still finds the duty at the fault.
+        let long: Vec<Seen> = (0..20_000u64)
+            .map(|i| seen(100 + i, 0.099 + i as f64 * 1e-3, u8::from(i < 10)))
+            .collect();
+        let t = torque_after(&long, 8, 106_000_000, false, u64::MAX).unwrap();
+        assert!((t - 0.004).abs() < 1e-9, "{t}");
         // Nothing from before the fault: nothing to judge by.
         assert_eq!(torque_after(&w[2..], 0, 106_000_000, true, u64::MAX), None);
         assert_eq!(torque_after(&[], 0, 106_000_000, false, u64::MAX), None);
