@@ -5,10 +5,10 @@
 
 mod common;
 
-use rig_launch::clean::PrivateInstance;
-use rig_launch::stack::StackRun;
 use rig_bus::msg::{Heartbeat, ProcessKind};
 use rig_bus::Bus;
+use rig_launch::clean::PrivateInstance;
+use rig_launch::stack::StackRun;
 use rig_model::config::ProcessName;
 use rig_model::RigFile;
 use std::collections::BTreeMap;

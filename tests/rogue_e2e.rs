@@ -9,12 +9,12 @@
 
 mod common;
 
-use rig_launch::clean::PrivateInstance;
-use rig_launch::stack::StackRun;
 use rig_bus::msg::{
     arm_state, operator, reason, Actuation, Command, ProcessKind, SafetyEvent, Truth,
 };
 use rig_bus::{now_ns, Bus};
+use rig_launch::clean::PrivateInstance;
+use rig_launch::stack::StackRun;
 use rig_model::RigFile;
 use rig_rogue::{Attack, ATTACKS, FUTURE_TAU, STALE_TAU};
 use std::sync::Mutex;
