@@ -1,0 +1,150 @@
+//! The real `rig-simplant` binary against golden byte transcripts of the board's protocol
+//! (`tests/golden/board_*.txt`, written by hand from `docs/PROTOCOL.md`): the test plays the
+//! PC on the board's pseudo-terminal, writes the transcript's PC → board bytes and compares
+//! what the board answers with the transcript's board → PC bytes, byte for byte.
+//!
+//! Nothing here frames or parses with `rig-protocol` (the code under test shares it with
+//! `rig-io`): the expected bytes are the transcript's, read by `tests/golden/transcript.rs`.
+
+use std::io::{BufRead, BufReader};
+use std::os::fd::{AsRawFd, OwnedFd};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use rig_bus::msg::{sim_action, Truth};
+use rig_bus::{Bus, Instance};
+use rig_simplant::client::open_raw;
+use rig_simplant::control::request;
+
+#[path = "../../../tests/golden/transcript.rs"]
+mod transcript;
+
+use transcript::{play, read_fd, write_fd, Under, Wire};
+
+const BAUD: u32 = 115_200;
+
+/// A running `rig-simplant` in its own instance and directory, killed on drop.
+struct Board {
+    child: Child,
+    dir: PathBuf,
+    instance: String,
+    port: OwnedFd,
+}
+
+impl Board {
+    fn start(tag: &str, args: &[&str]) -> Board {
+        let pid = std::process::id();
+        let dir = std::env::temp_dir().join(format!("rig-golden-{pid}-{tag}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("test directory");
+        let link = dir.join("board");
+        let instance = format!("t{pid}gold{tag}");
+        let mut child = Command::new(env!("CARGO_BIN_EXE_rig-simplant"))
+            .args(["--instance", &instance, "--link"])
+            .arg(&link)
+            .args(args)
+            .current_dir(&dir)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn rig-simplant");
+        // Its first line says the pty is there; the rest of its stdout is drained.
+        let mut out = BufReader::new(child.stdout.take().expect("stdout"));
+        let mut first = String::new();
+        out.read_line(&mut first)
+            .expect("rig-simplant's first line");
+        assert!(link.exists(), "no board at {} ({first:?})", link.display());
+        std::thread::spawn(move || out.lines().map_while(Result::ok).for_each(drop));
+        let port = open_raw(&link, BAUD, true).expect("open the board's port");
+        Board {
+            child,
+            dir,
+            instance,
+            port,
+        }
+    }
+}
+
+impl Drop for Board {
+    fn drop(&mut self) {
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM) };
+        let t0 = Instant::now();
+        while matches!(self.child.try_wait(), Ok(None)) {
+            if t0.elapsed() > Duration::from_secs(5) {
+                let _ = self.child.kill();
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+impl Wire for Board {
+    fn send(&mut self, bytes: &[u8]) {
+        write_fd(self.port.as_raw_fd(), bytes);
+    }
+
+    fn receive(&mut self, timeout_ms: u64) -> Vec<u8> {
+        read_fd(self.port.as_raw_fd(), timeout_ms)
+    }
+
+    fn act(&mut self, word: &str, arg: &str, line: usize) {
+        match word {
+            "power-cycle" => power_cycle(&self.instance),
+            _ => panic!("transcript line {line}: unknown step `! {word} {arg}`"),
+        }
+    }
+}
+
+/// Power-cycles the simulated board (`rig/sim/control`), and waits until its truth says the
+/// `X` latch is released (the request is acted on asynchronously).
+fn power_cycle(instance: &str) {
+    let inst = Instance::new(instance).expect("instance");
+    let bus = Bus::open(&inst, "rig-golden-test").expect("bus");
+    let truth = bus.subscriber::<Truth>(64).expect("truth subscriber");
+    request(&bus, sim_action::POWER_CYCLE, 0).expect("power-cycle request");
+    let end = Instant::now() + Duration::from_secs(5);
+    loop {
+        let mut released = false;
+        truth.drain(|t| released |= t.stopped == 0);
+        if released {
+            return;
+        }
+        assert!(
+            Instant::now() < end,
+            "the board did not power-cycle within 5 s"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Commands, echoes, the link test, bad input, the stream line and the `X` latch
+/// (`tests/golden/board_lockstep.txt`), lock-step so that every stream line is fixed, with a
+/// long lock-step time-out so that a test slowed down by the host never lets time move on.
+#[test]
+fn the_board_answers_as_the_transcript_says() {
+    let steps = transcript::load("board_lockstep.txt");
+    let mut board = Board::start(
+        "lockstep",
+        &[
+            "--lockstep",
+            "--lock-step-timeout-ms",
+            "60000",
+            "--initial",
+            "0,0",
+            "--no-noise",
+        ],
+    );
+    play(&steps, Under::Board, &mut board);
+}
+
+/// `X` holds until the board is power-cycled, then commands are obeyed again
+/// (`tests/golden/board_power_cycle.txt`); real time, as lock-step refuses board faults.
+#[test]
+fn x_holds_until_the_board_is_power_cycled() {
+    let steps = transcript::load("board_power_cycle.txt");
+    let mut board = Board::start("power", &["--realtime", "--initial", "0,0", "--no-noise"]);
+    play(&steps, Under::Board, &mut board);
+}
