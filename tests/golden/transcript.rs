@@ -27,8 +27,13 @@ pub enum Step {
     Pc(Pattern),
     /// Bytes the board sends to the PC.
     Board(Pattern),
-    /// `! quiet MS`: the side under test sends nothing for this long, ms.
-    Quiet(u64),
+    /// `! quiet MS`: the side under test sends nothing for this long.
+    Quiet {
+        /// How long, ms.
+        ms: u64,
+        /// Line number in the file, from 1.
+        line: usize,
+    },
     /// `! period MS`: consecutive `{t}` differ by this much, ms.
     Period(u32),
     /// Any other `! WORD [ARG]`, with its line number for messages.
@@ -172,7 +177,7 @@ pub fn parse(text: &str) -> Result<Vec<Step>, String> {
                         .map_err(|_| format!("line {line}: `! {word}` wants a number of ms"))
                 };
                 steps.push(match word {
-                    "quiet" => Step::Quiet(num()?),
+                    "quiet" => Step::Quiet { ms: num()?, line },
                     "period" => Step::Period(num()? as u32),
                     _ => Step::Do {
                         word: word.to_string(),
@@ -304,14 +309,14 @@ pub fn play(steps: &[Step], under: Under, wire: &mut impl Wire) {
             }
         }
         match step {
-            Step::Quiet(ms) => {
+            Step::Quiet { ms, line } => {
                 let end = now_ms() + ms;
                 while now_ms() < end {
                     buf.extend(wire.receive(end.saturating_sub(now_ms())));
                 }
                 assert!(
                     buf.is_empty(),
-                    "expected nothing for {ms} ms, got {}",
+                    "transcript line {line}: expected nothing for {ms} ms, got {}",
                     show(&buf)
                 );
             }
@@ -389,7 +394,7 @@ fn the_reader_reads_what_it_says() {
     assert!(p.match_start(b"$012,1,0\r\n").is_err());
     assert!(p.match_start(b"$12,2,0\r\n").is_err());
     assert!(p.match_start(b"$99999999999,1,0\r\n").is_err());
-    assert_eq!(steps[2], Step::Quiet(5));
+    assert_eq!(steps[2], Step::Quiet { ms: 5, line: 5 });
     assert!(matches!(&steps[3], Step::Do { word, .. } if word == "power-cycle"));
     let mut last = None;
     assert!(check_times(&[4, 8], &mut last, Some(4), 1).is_ok());
