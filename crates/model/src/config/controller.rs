@@ -1,0 +1,469 @@
+//! `[controller]`: control-law gains — gymnast swing-up, balance, switching and observer; IWIP
+//! RISE.
+
+use serde::{Deserialize, Serialize};
+
+use super::{Checker, LinkConfig, SafetyConfig};
+
+/// `[controller.swing_up]` (gymnast): collocated partial feedback linearisation (Spong) with
+/// φ_d = α arctan(θ̇) (report eq. 3.8) and the report's α schedule by θ (wrapped to [−π, π)):
+/// `alpha_bottom_rad` for |θ| < `bottom_below_rad`, `alpha_top_negative_rad` for
+/// θ < −`top_above_rad`, `alpha_top_positive_rad` for θ > `top_above_rad`, and
+/// `alpha_mid_rad` in between (the report leaves that band undefined).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SwingUpConfig {
+    /// Proportional gain on φ_d − φ, 1/s².
+    pub kp: f64,
+    /// Derivative gain on φ̇_d − φ̇, 1/s.
+    pub kd: f64,
+    /// α near the bottom, rad (report: π/2).
+    pub alpha_bottom_rad: f64,
+    /// |θ| below which `alpha_bottom_rad` applies, rad (report: π/2).
+    pub bottom_below_rad: f64,
+    /// α between the bottom and top bands, rad (report: undefined; π/12 here).
+    pub alpha_mid_rad: f64,
+    /// |θ| above which a top value applies, rad (report: π/1.1).
+    pub top_above_rad: f64,
+    /// α for θ < −`top_above_rad`, rad (report: π/12).
+    pub alpha_top_negative_rad: f64,
+    /// α for θ > `top_above_rad`, rad (report: π/24).
+    pub alpha_top_positive_rad: f64,
+    /// Energy-aware shaping (not in the report): α is multiplied by
+    /// clamp((E_top − E) / `energy_band_j`, −1, 1), so pumping stops, and reverses, as the total
+    /// energy E reaches that of the handstand E_top, and link 2 straightens for the coast to the
+    /// top. 0 disables the shaping (the report's literal law), J.
+    #[serde(default = "default_energy_band")]
+    pub energy_band_j: f64,
+    /// The shaping aims at E_top + this, so the straightened pendulum crosses the handstand
+    /// slowly instead of creeping towards it forever, J.
+    #[serde(default)]
+    pub energy_offset_j: f64,
+    /// Rate gain k in φ_d = α atan(k θ̇), s (report: 1). Larger values pump at full amplitude
+    /// from small swings on, so small initial pushes swing up sooner.
+    #[serde(default = "default_atan_gain")]
+    pub atan_gain_s: f64,
+    /// What shapes the reference (not in the report's default): `"theta_dot"` (θ̇, the
+    /// report) or `"momentum"` — (d11 θ̇ + d12 φ̇)/d11, the angular momentum of both links about
+    /// the bar divided by d11. It equals θ̇ while link 2 is still, but the motor cannot change it
+    /// (only gravity does), so link 2's own swing does not feed back into its reference.
+    #[serde(default)]
+    pub reference_rate: ReferenceRate,
+    /// Experimental, off by default: adapt the energy aim at each turning point near the top
+    /// (up when a swing turns back within 1 rad of the handstand, down when it passes over), to
+    /// make up for unmodelled friction; 0 disables, J per turning point.
+    #[serde(default)]
+    pub energy_offset_step_j: f64,
+}
+
+/// The rate in the swing-up reference φ_d = α atan(k w).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReferenceRate {
+    /// w = θ̇ (report eq. 3.8).
+    #[default]
+    ThetaDot,
+    /// w = (d11 θ̇ + d12 φ̇)/d11.
+    Momentum,
+}
+
+fn default_atan_gain() -> f64 {
+    1.0
+}
+
+fn default_energy_band() -> f64 {
+    0.0
+}
+
+/// Balance design methods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BalanceMethod {
+    /// Linear-quadratic regulator on the linearisation at the top.
+    Lqr,
+    /// Pole placement at `poles`.
+    Poles,
+}
+
+/// `[controller.balance]` (gymnast): full-state feedback about θ = π, φ = 0.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BalanceConfig {
+    /// `"lqr"` or `"poles"`.
+    pub method: BalanceMethod,
+    /// Closed-loop poles as `[re, im]` pairs, 1/s (complex ones in conjugate pairs).
+    pub poles: Vec<[f64; 2]>,
+    /// LQR state weights for `[θ−π, φ, θ̇, φ̇]` (rad⁻², rad⁻², s²/rad², s²/rad²).
+    pub lqr_q_diag: [f64; 4],
+    /// LQR input weight, 1/(N·m)².
+    pub lqr_r: f64,
+    /// Integral action on φ while balancing: the time constant with which it takes a constant
+    /// φ offset out, s (0: none). The balance is soft along its equilibrium manifold, so a
+    /// constant bias of the measured φ (the encoder's half edge, the power-up zero) moves the
+    /// equilibrium by about 12 times the bias; the integral drives the measured φ to zero
+    /// instead. Its gain follows from the design's static φ response to torque. Reset at
+    /// capture; runs only near the handstand.
+    #[serde(default)]
+    pub phi_integral_time_s: f64,
+    /// Largest torque the integral may contribute, N·m.
+    #[serde(default)]
+    pub phi_integral_limit_nm: f64,
+}
+
+/// Which state the gymnast laws run on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObserverKind {
+    /// The estimator's state as published.
+    None,
+    /// Balance only: a steady-state Kalman observer of the linearisation at the handstand; the
+    /// swing-up runs on the estimator's state.
+    Linear,
+    /// Both laws: an extended Kalman filter on the full nonlinear model.
+    Ekf,
+}
+
+/// `[controller.observer]` (gymnast, not in the report): a model-based observer inside the
+/// controller, driven by the torque actually applied (duty-quantised, zero when disarmed) and
+/// corrected with the measured angles only; its rates replace the estimator's. Needed with the
+/// board's quantised sensors (docs/CONTROL.md "State observer"). The measurement noise is
+/// `[estimator.kalman]`'s.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObserverConfig {
+    /// `"none"`, `"linear"` or `"ekf"`.
+    pub kind: ObserverKind,
+    /// Unmodelled torque on the passive joint (bar bearing), standard deviation per stream
+    /// period, N·m.
+    pub passive_torque_std_nm: f64,
+    /// Unmodelled torque on the actuated joint (gearbox friction, duty-to-torque error),
+    /// standard deviation per stream period, N·m.
+    pub active_torque_std_nm: f64,
+    /// From a frame to its torque taking effect at the motor (the answer's wire time), s.
+    pub actuation_delay_s: f64,
+    /// `"ekf"`: RK4 steps per stream period of the prediction, 1…100.
+    pub substeps: u32,
+}
+
+impl Default for ObserverConfig {
+    fn default() -> Self {
+        ObserverConfig {
+            kind: ObserverKind::None,
+            passive_torque_std_nm: 0.05,
+            active_torque_std_nm: 0.05,
+            actuation_delay_s: 0.0,
+            substeps: 4,
+        }
+    }
+}
+
+/// `[controller.switching]` (gymnast): swing-up → balance capture and release.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SwitchConfig {
+    /// Capture when |wrap(θ − π)| < this, rad.
+    pub capture_theta_rad: f64,
+    /// … and |φ| < this, rad.
+    pub capture_phi_rad: f64,
+    /// … and |θ̇|, |φ̇| < this, rad/s.
+    pub capture_rate_rad_s: f64,
+    /// Back to swing-up when |wrap(θ − π)| > this, rad (> capture_theta_rad).
+    pub release_theta_rad: f64,
+    /// Capture also needs the torque the linearised balance loop will request from this state
+    /// on, max_t |K e^{(A−BK)t} x|, to stay below this × the torque limit (so the balance law is
+    /// never handed a state on which it saturates); 0 disables, dimensionless.
+    #[serde(default = "default_capture_level")]
+    pub capture_level: f64,
+}
+
+fn default_capture_level() -> f64 {
+    0.0
+}
+
+/// `[controller]` for the gymnast.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GymnastControllerConfig {
+    /// `[controller.swing_up]`.
+    pub swing_up: SwingUpConfig,
+    /// `[controller.balance]`.
+    pub balance: BalanceConfig,
+    /// `[controller.switching]`.
+    pub switching: SwitchConfig,
+    /// `[controller.observer]` (optional; default: none).
+    #[serde(default)]
+    pub observer: ObserverConfig,
+}
+
+/// How the RISE output μ becomes the wheel acceleration command u.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RiseOutputScale {
+    /// u = μ (the paper, literally; does not stabilise the assumed plant).
+    Literal,
+    /// u = (d11 / I2) μ (scaled to the pendulum's acceleration).
+    D11OverI2,
+}
+
+/// `[controller.rise]` (IWIP): RISE on the strict-feedback form (IWIP eq. 45–50, Table 2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RiseConfig {
+    /// α1 in e2 = ė1 + α1 e1, 1/s.
+    pub alpha1: f64,
+    /// α2 in ν̇ = (ks + 1) α2 e2 + β sgn(e2), 1/s.
+    pub alpha2: f64,
+    /// ks, feedback gain (dimensionless in the paper's scaling).
+    pub ks: f64,
+    /// β, sign-term gain.
+    pub beta: f64,
+    /// `"literal"` or `"d11_over_i2"`.
+    pub output_scale: RiseOutputScale,
+}
+
+/// `[controller]` for the IWIP.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IwipControllerConfig {
+    /// `[controller.rise]`.
+    pub rise: RiseConfig,
+}
+
+/// `[controller]`: control-law gains of the rig's kind.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+// Built once at start; boxing the gymnast's variant would only complicate every match.
+#[allow(clippy::large_enum_variant)]
+pub enum ControllerConfig {
+    /// Gymnast swing-up + balance.
+    Gymnast(GymnastControllerConfig),
+    /// IWIP RISE.
+    Iwip(IwipControllerConfig),
+}
+
+impl ControllerConfig {
+    /// The balance integral is checked against `[safety]`'s torque limit, the observer's delay
+    /// against `[link]`'s period.
+    pub(super) fn check(&self, v: &mut Checker, link: &LinkConfig, safety: &SafetyConfig) {
+        match self {
+            ControllerConfig::Gymnast(c) => c.check(v, link, safety),
+            ControllerConfig::Iwip(c) => c.rise.check(v),
+        }
+    }
+}
+
+impl GymnastControllerConfig {
+    fn check(&self, v: &mut Checker, link: &LinkConfig, safety: &SafetyConfig) {
+        // The order is the order the errors are reported in, so the swing-up and switching
+        // checks come in two parts each.
+        self.swing_up.check_reference(v);
+        self.balance.check(v, safety);
+        self.observer.check(v, link);
+        self.switching.check_capture_level(v);
+        self.swing_up.check_energy(v);
+        self.switching.check_capture(v);
+    }
+}
+
+impl SwingUpConfig {
+    /// Gains and the α schedule.
+    fn check_reference(&self, v: &mut Checker) {
+        let s = self;
+        v.range("controller.swing_up.kp", s.kp, 0.0, 1e4);
+        v.range("controller.swing_up.kd", s.kd, 0.0, 1e4);
+        let half = std::f64::consts::FRAC_PI_2;
+        let pi = std::f64::consts::PI;
+        v.range(
+            "controller.swing_up.alpha_bottom_rad",
+            s.alpha_bottom_rad,
+            0.0,
+            half,
+        );
+        v.range(
+            "controller.swing_up.alpha_mid_rad",
+            s.alpha_mid_rad,
+            0.0,
+            half,
+        );
+        v.range(
+            "controller.swing_up.alpha_top_negative_rad",
+            s.alpha_top_negative_rad,
+            0.0,
+            half,
+        );
+        v.range(
+            "controller.swing_up.alpha_top_positive_rad",
+            s.alpha_top_positive_rad,
+            0.0,
+            half,
+        );
+        v.range(
+            "controller.swing_up.bottom_below_rad",
+            s.bottom_below_rad,
+            0.0,
+            pi,
+        );
+        v.range(
+            "controller.swing_up.top_above_rad",
+            s.top_above_rad,
+            0.0,
+            pi,
+        );
+        if s.top_above_rad < s.bottom_below_rad {
+            v.err(
+                "controller.swing_up.top_above_rad",
+                format!(
+                    "must be >= controller.swing_up.bottom_below_rad ({}), got {}",
+                    s.bottom_below_rad, s.top_above_rad
+                ),
+            );
+        }
+    }
+
+    /// Energy shaping and the rate gain.
+    fn check_energy(&self, v: &mut Checker) {
+        let s = self;
+        v.range(
+            "controller.swing_up.energy_band_j",
+            s.energy_band_j,
+            0.0,
+            1e3,
+        );
+        v.range(
+            "controller.swing_up.energy_offset_j",
+            s.energy_offset_j,
+            -1e3,
+            1e3,
+        );
+        v.pos_max("controller.swing_up.atan_gain_s", s.atan_gain_s, 1e3);
+        v.range(
+            "controller.swing_up.energy_offset_step_j",
+            s.energy_offset_step_j,
+            0.0,
+            0.5,
+        );
+    }
+}
+
+impl BalanceConfig {
+    fn check(&self, v: &mut Checker, safety: &SafetyConfig) {
+        let b = self;
+        if b.poles.len() != 4 {
+            v.err(
+                "controller.balance.poles",
+                format!("must list 4 poles as [re, im] pairs, got {}", b.poles.len()),
+            );
+        }
+        for (i, [re, im]) in b.poles.iter().enumerate() {
+            v.range(
+                &format!("controller.balance.poles[{i}][0]"),
+                *re,
+                -1e4,
+                -1e-9,
+            );
+            v.range(&format!("controller.balance.poles[{i}][1]"), *im, -1e4, 1e4);
+            if *im != 0.0 && !b.poles.iter().any(|[r2, i2]| r2 == re && *i2 == -*im) {
+                v.err(
+                    &format!("controller.balance.poles[{i}]"),
+                    format!(
+                        "complex pole [{re}, {im}] needs its conjugate [{re}, {}]",
+                        -im
+                    ),
+                );
+            }
+        }
+        for (i, q) in b.lqr_q_diag.iter().enumerate() {
+            v.range(&format!("controller.balance.lqr_q_diag[{i}]"), *q, 0.0, 1e9);
+        }
+        v.pos_max("controller.balance.lqr_r", b.lqr_r, 1e9);
+        if b.phi_integral_time_s != 0.0 {
+            v.range(
+                "controller.balance.phi_integral_time_s",
+                b.phi_integral_time_s,
+                0.05,
+                1e3,
+            );
+        }
+        v.range(
+            "controller.balance.phi_integral_limit_nm",
+            b.phi_integral_limit_nm,
+            0.0,
+            safety.torque_limit_nm.max(0.0),
+        );
+    }
+}
+
+impl ObserverConfig {
+    fn check(&self, v: &mut Checker, link: &LinkConfig) {
+        let o = self;
+        v.pos_max(
+            "controller.observer.passive_torque_std_nm",
+            o.passive_torque_std_nm,
+            1e3,
+        );
+        v.pos_max(
+            "controller.observer.active_torque_std_nm",
+            o.active_torque_std_nm,
+            1e3,
+        );
+        v.range(
+            "controller.observer.actuation_delay_s",
+            o.actuation_delay_s,
+            0.0,
+            link.period_s(),
+        );
+        v.urange("controller.observer.substeps", o.substeps as u64, 1, 100);
+    }
+}
+
+impl SwitchConfig {
+    fn check_capture_level(&self, v: &mut Checker) {
+        let w = self;
+        v.range(
+            "controller.switching.capture_level",
+            w.capture_level,
+            0.0,
+            1.0,
+        );
+    }
+
+    /// Capture and release thresholds.
+    fn check_capture(&self, v: &mut Checker) {
+        let w = self;
+        let pi = std::f64::consts::PI;
+        v.pos_max(
+            "controller.switching.capture_theta_rad",
+            w.capture_theta_rad,
+            pi,
+        );
+        v.pos_max(
+            "controller.switching.capture_phi_rad",
+            w.capture_phi_rad,
+            pi,
+        );
+        v.pos_max(
+            "controller.switching.capture_rate_rad_s",
+            w.capture_rate_rad_s,
+            1e3,
+        );
+        if !(w.release_theta_rad > w.capture_theta_rad && w.release_theta_rad <= pi) {
+            v.err(
+                "controller.switching.release_theta_rad",
+                format!(
+                    "must be > controller.switching.capture_theta_rad ({}) and <= pi, got {}",
+                    w.capture_theta_rad, w.release_theta_rad
+                ),
+            );
+        }
+    }
+}
+
+impl RiseConfig {
+    fn check(&self, v: &mut Checker) {
+        let r = self;
+        v.pos_max("controller.rise.alpha1", r.alpha1, 1e4);
+        v.pos_max("controller.rise.alpha2", r.alpha2, 1e4);
+        v.range("controller.rise.ks", r.ks, 0.0, 1e4);
+        v.range("controller.rise.beta", r.beta, 0.0, 1e4);
+    }
+}

@@ -1,0 +1,256 @@
+use super::*;
+
+fn err_of(text: &str) -> String {
+    match RigFile::from_str(text) {
+        Ok(_) => panic!("expected an error"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn shipped_files_parse_and_validate() {
+    let g = RigFile::from_str(GYMNAST_TOML).unwrap();
+    assert_eq!(g.kind(), RigKind::Gymnast);
+    assert_eq!(g.safety.torque_limit_nm, 3.823);
+    assert!(g.gymnast_controller().is_some());
+    let i = RigFile::from_str(IWIP_TOML).unwrap();
+    assert_eq!(i.kind(), RigKind::Iwip);
+    assert_eq!(i.simulation.pushes.len(), 3);
+    assert_eq!(i.safety.stop_trip_rad(), Some(0.2 - 0.02));
+    assert_eq!(RigFile::default_gymnast(), g);
+    assert_eq!(RigFile::default_iwip(), i);
+    let here = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../rigs");
+    assert_eq!(RigFile::from_path(here.join("gymnast.toml")).unwrap(), g);
+    assert_eq!(RigFile::from_path(here.join("iwip.toml")).unwrap(), i);
+    // The models built from the files are the documented defaults.
+    match (g.plant, i.plant) {
+        (PlantConfig::Gymnast(gp), PlantConfig::Iwip(ip)) => {
+            assert_eq!(gp, GymnastParams::default());
+            assert_eq!(ip, IwipParams::default());
+        }
+        _ => panic!("wrong plant kinds"),
+    }
+}
+
+#[test]
+fn unknown_key_is_named() {
+    let t = GYMNAST_TOML.replace(
+        "link1_mass_kg = 0.576",
+        "link1_mass_kg = 0.576\nlink1_mas = 1.0",
+    );
+    let e = err_of(&t);
+    assert!(e.contains("plant.link1_mas"), "{e}");
+    assert!(e.contains("unknown field"), "{e}");
+    // Nested table.
+    let t = GYMNAST_TOML.replace("cutoff_hz = 20.0", "cutoff_hz = 20.0\ncutof = 3");
+    let e = err_of(&t);
+    assert!(e.contains("estimator.backward3.cutof"), "{e}");
+    // Unknown section.
+    let e = err_of(&format!("{GYMNAST_TOML}\n[extra]\nx = 1\n"));
+    assert!(e.contains("extra"), "{e}");
+    // A gymnast key in an IWIP file.
+    let t = IWIP_TOML.replace(
+        "wheel_mass_kg = 1.0",
+        "wheel_mass_kg = 1.0\nlink1_mass_kg = 1.0",
+    );
+    let e = err_of(&t);
+    assert!(e.contains("plant.link1_mass_kg"), "{e}");
+}
+
+#[test]
+fn wrong_type_is_named() {
+    let t = GYMNAST_TOML.replace("baud = 115200", "baud = \"fast\"");
+    let e = err_of(&t);
+    assert!(e.contains("link.baud"), "{e}");
+    let t = GYMNAST_TOML.replace("auto_rearm = false", "auto_rearm = 1");
+    let e = err_of(&t);
+    assert!(e.contains("safety.auto_rearm"), "{e}");
+    let t = GYMNAST_TOML.replace("kind = \"gymnast\"", "kind = \"cartpole\"");
+    let e = err_of(&t);
+    assert!(e.contains("rig.kind"), "{e}");
+    let t = GYMNAST_TOML.replace("io = 90", "io = 300");
+    let e = err_of(&t);
+    assert!(e.contains("realtime.priority.io"), "{e}");
+    let t = GYMNAST_TOML.replace("[\"io\", \"estimator\"", "[\"io\", \"estimatr\"");
+    let e = err_of(&t);
+    assert!(e.contains("safety.required_processes"), "{e}");
+}
+
+#[test]
+fn out_of_range_is_named() {
+    let t = GYMNAST_TOML.replace("link1_mass_kg = 0.576", "link1_mass_kg = -1");
+    assert_eq!(err_of(&t), "plant.link1_mass_kg: must be > 0, got -1");
+    let t = GYMNAST_TOML.replace("torque_limit_nm = 3.823", "torque_limit_nm = 8.0");
+    let e = err_of(&t);
+    assert!(
+        e.starts_with("safety.torque_limit_nm: must be > 0 and <= motor.stall_torque_nm"),
+        "{e}"
+    );
+    let t = GYMNAST_TOML.replace("phi_integral_time_s = 3.0", "phi_integral_time_s = 0.01");
+    assert_eq!(
+        err_of(&t),
+        "controller.balance.phi_integral_time_s: must be in [0.05, 1000], got 0.01"
+    );
+    let t = GYMNAST_TOML.replace("phi_integral_limit_nm = 0.3", "phi_integral_limit_nm = 5");
+    assert!(
+        err_of(&t).starts_with("controller.balance.phi_integral_limit_nm: must be in [0, 3.823]"),
+        "{}",
+        err_of(&t)
+    );
+    let t = GYMNAST_TOML.replace("flush_ms = 500", "flush_ms = 5000");
+    assert_eq!(
+        err_of(&t),
+        "logging.flush_ms: must be in [1, 1000], got 5000"
+    );
+    let t = GYMNAST_TOML.replace("g_m_s2 = 9.81", "g_m_s2 = nan");
+    assert!(err_of(&t).starts_with("plant.g_m_s2:"));
+    let t = IWIP_TOML.replace("t_s = 14.0", "t_s = -14.0");
+    assert!(
+        err_of(&t).starts_with("simulation.pushes[1].t_s:"),
+        "{}",
+        err_of(&t)
+    );
+    let t = GYMNAST_TOML.replace("[-23.0, 0.0], [-23.0, 0.0]", "[-23.0, 1.0], [23.0, 0.0]");
+    let e = err_of(&t);
+    assert!(
+        e.contains("controller.balance.poles[2]") && e.contains("controller.balance.poles[3][0]"),
+        "{e}"
+    );
+    // Link budget: 4 ms is too short at 57600 baud.
+    let t = GYMNAST_TOML.replace("baud = 115200", "baud = 57600");
+    assert!(err_of(&t).contains("link.stream_period_us"));
+    // Several problems at once are all reported.
+    let t = GYMNAST_TOML
+        .replace("link2_mass_kg = 0.492", "link2_mass_kg = 0")
+        .replace("sign = 1\nnoise", "sign = 2\nnoise");
+    let e = RigFile::from_str(&t).unwrap_err();
+    let keys: Vec<&str> = e.field_errors().iter().map(|f| f.key.as_str()).collect();
+    assert_eq!(keys, ["plant.link2_mass_kg", "sensors.passive_pot.sign"]);
+}
+
+#[test]
+fn errors_from_files_name_the_path_and_never_panic() {
+    let dir = std::env::temp_dir().join(format!("rig-model-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("bad.toml");
+    std::fs::write(
+        &f,
+        GYMNAST_TOML.replace("rotate_mb = 256", "rotate_mbb = 256"),
+    )
+    .unwrap();
+    let e = RigFile::from_path(&f).unwrap_err().to_string();
+    assert!(e.starts_with(&f.display().to_string()), "{e}");
+    assert!(e.contains("logging.rotate_mbb"), "{e}");
+    std::fs::write(&f, GYMNAST_TOML.replace("rotate_s = 600", "rotate_s = 0")).unwrap();
+    let e = RigFile::from_path(&f).unwrap_err().to_string();
+    assert_eq!(
+        e,
+        format!(
+            "{}: logging.rotate_s: must be in [1, 86400 * 7], got 0",
+            f.display()
+        )
+        .replace("86400 * 7", "604800")
+    );
+    let e = RigFile::from_path(dir.join("missing.toml")).unwrap_err();
+    assert!(matches!(e, ConfigError::Io { .. }));
+    std::fs::remove_dir_all(&dir).ok();
+    // Garbage, truncations and empty input give errors, not panics.
+    for t in ["", "[[[", "rig = 3", "[rig]\nkind = 5", "\u{0}\u{1}"] {
+        assert!(RigFile::from_str(t).is_err());
+    }
+    for n in (0..GYMNAST_TOML.len()).step_by(97) {
+        if let Some(t) = GYMNAST_TOML.get(..n) {
+            let _ = RigFile::from_str(t);
+        }
+    }
+}
+
+#[test]
+fn serialises_back_to_an_equal_rig() {
+    for r in [RigFile::default_gymnast(), RigFile::default_iwip()] {
+        let text = toml::to_string(&r).unwrap();
+        assert_eq!(RigFile::from_str(&text).unwrap(), r, "{text}");
+    }
+}
+
+#[test]
+fn arm_envelope_wraps() {
+    let g = RigFile::default_gymnast();
+    assert!(g.safety.in_arm_envelope(0.1, [0.0, 0.0]));
+    assert!(g.safety.in_arm_envelope(3.1, [0.0, 0.0]));
+    assert!(g.safety.in_arm_envelope(-3.1, [0.0, 0.0]));
+    assert!(g
+        .safety
+        .in_arm_envelope(0.1 + 4.0 * std::f64::consts::PI, [0.0, 0.0]));
+    assert!(!g.safety.in_arm_envelope(1.5, [0.0, 0.0]));
+    assert!(!g.safety.in_arm_envelope(0.1, [5.0, 0.0]));
+    assert!(!g.safety.in_arm_envelope(f64::NAN, [0.0, 0.0]));
+    let i = RigFile::default_iwip();
+    assert!(i.safety.in_arm_envelope(0.16, [0.0, 0.0]));
+    assert!(!i.safety.in_arm_envelope(0.19, [0.0, 0.0]));
+    assert_eq!(i.realtime.priority_for(ProcessName::Logger), None);
+    assert_eq!(i.realtime.priority_for(ProcessName::Io), Some(90));
+}
+
+/// Replace `from` (which must occur exactly once) by `to`.
+fn replace_once(text: &str, from: &str, to: &str) -> String {
+    assert_eq!(text.matches(from).count(), 1, "{from}");
+    text.replacen(from, to, 1)
+}
+
+#[test]
+fn every_section_reports_in_order_with_its_full_key() {
+    let mut t = GYMNAST_TOML.to_string();
+    for (from, to) in [
+        ("name = \"gymnast\"", "name = \" \""),
+        ("link1_mass_kg = 0.576", "link1_mass_kg = -1"),
+        ("passive_coulomb_nm = 0.0", "passive_coulomb_nm = -1.0"),
+        ("gear_ratio = 14.0", "gear_ratio = 0.5"),
+        ("edges_per_rev = 896", "edges_per_rev = 2"),
+        ("echo_timeout_ms = 20", "echo_timeout_ms = 0"),
+        ("heartbeat_timeout_ms = 100", "heartbeat_timeout_ms = 10"),
+        ("lipschitz = 400.0", "lipschitz = 0"),
+        ("kp = 58.0", "kp = -1"),
+        ("lqr_r = 1.0 ", "lqr_r = 0.0 "),
+        ("substeps = 4 ", "substeps = 0 "),
+        ("capture_level = 0.7", "capture_level = 2"),
+        ("atan_gain_s = 3.0", "atan_gain_s = 0"),
+        ("release_theta_rad = 0.8", "release_theta_rad = 0.1"),
+        ("stale_state_ms = 12", "stale_state_ms = 0"),
+        ("rotate_mb = 256", "rotate_mb = 0"),
+        ("base_priority = 80", "base_priority = 0"),
+        ("lock_step_timeout_ms = 100", "lock_step_timeout_ms = 0"),
+    ] {
+        t = replace_once(&t, from, to);
+    }
+    assert_eq!(
+        err_of(&t),
+        [
+            "rig.name: must not be empty",
+            "plant.link1_mass_kg: must be > 0, got -1",
+            "plant.friction.passive_coulomb_nm: must be in [0, 100], got -1",
+            "motor.gear_ratio: must be in [1, 10000], got 0.5",
+            "sensors.active_encoder.edges_per_rev: must be in [4, 16777216], got 2",
+            "link.echo_timeout_ms: must be in [1, 10000], got 0",
+            "timing.heartbeat_timeout_ms: must be > timing.heartbeat_period_ms (20) and <= 60000, got 10",
+            "estimator.levant.lipschitz: must be > 0, got 0",
+            "controller.swing_up.kp: must be in [0, 10000], got -1",
+            "controller.balance.lqr_r: must be > 0, got 0",
+            "controller.observer.substeps: must be in [1, 100], got 0",
+            "controller.switching.capture_level: must be in [0, 1], got 2",
+            "controller.swing_up.atan_gain_s: must be > 0, got 0",
+            "controller.switching.release_theta_rad: must be > controller.switching.capture_theta_rad (0.4) and <= pi, got 0.1",
+            "safety.stale_state_ms: must be in [1, 10000], got 0",
+            "logging.rotate_mb: must be in [1, 1048576], got 0",
+            "realtime.base_priority: must be in [1, 99], got 0",
+            "simulation.lock_step_timeout_ms: must be in [1, 60000], got 0",
+        ]
+        .join("; ")
+    );
+    let t = replace_once(IWIP_TOML, "alpha2 = 3.2", "alpha2 = 0");
+    let t = replace_once(&t, "beta = 19.09", "beta = -1");
+    assert_eq!(
+        err_of(&t),
+        "controller.rise.alpha2: must be > 0, got 0; controller.rise.beta: must be in [0, 10000], got -1"
+    );
+}
