@@ -22,7 +22,7 @@
 
 use rig_bus::msg::{
     arm_state, lifecycle_event, measurement_flags, reason, sim_action, simplant_state, Actuation,
-    Command, Heartbeat, Lifecycle, Measurement, ProcessKind, SafetyEvent, Truth,
+    Command, Heartbeat, IoStatus, Lifecycle, Measurement, ProcessKind, SafetyEvent, Truth,
 };
 use rig_bus::poll::wait_readable;
 use rig_bus::{now_ns, Bus, Instance};
@@ -116,6 +116,8 @@ struct Log {
     meas: Vec<(u64, Measurement)>,
     /// The newest command.
     command: Option<(u64, Command)>,
+    /// rig-io's counters (once a second).
+    io: Vec<(u64, IoStatus)>,
 }
 
 fn since<T>(v: &[(u64, T)], wall_ns: u64) -> &[(u64, T)] {
@@ -229,10 +231,11 @@ fn record(
             bus.subscriber::<Actuation>(256)?,
             bus.subscriber::<Measurement>(256)?,
             bus.subscriber::<Command>(16)?,
+            bus.subscriber::<IoStatus>(16)?,
         );
         Ok((bus, subs))
     })();
-    let (_bus, (truth, safety, lifecycle, beats, acts, meas, commands)) = match opened {
+    let (_bus, (truth, safety, lifecycle, beats, acts, meas, commands, io)) = match opened {
         Ok(v) => {
             let _ = ready.send(Ok(()));
             v
@@ -250,6 +253,7 @@ fn record(
         acts.fd(),
         meas.fd(),
         commands.fd(),
+        io.fd(),
     ];
     while !stop.load(Ordering::Relaxed) {
         wait_readable(&fds, ms(5));
@@ -260,6 +264,7 @@ fn record(
         acts.clear_events();
         meas.clear_events();
         commands.clear_events();
+        io.clear_events();
         let mut l = log.lock().unwrap_or_else(|e| e.into_inner());
         // Each message stamped after it was taken: a receive time is never before the send.
         truth.drain(|t| l.push_truth(now_ns(), *t));
@@ -271,6 +276,7 @@ fn record(
         if let Some(c) = commands.latest() {
             l.command = Some((now_ns(), c));
         }
+        io.drain(|st| l.io.push((now_ns(), *st)));
     }
 }
 
@@ -750,6 +756,11 @@ fn a_hung_io_is_replaced_and_the_board_zeroed() {
 /// moment its pidfd says rig-io is gone. From the kill to duty 0 at the board: at most 3
 /// stream periods, every time (4 kills).
 ///
+/// The host probe of `rig bench` (a SCHED_FIFO-99 thread per CPU) runs throughout: a kill over
+/// the bound by no more than the time the probe saw one CPU taken from everyone inside its
+/// torque-on window is the host's (a descheduled vCPU), printed and not counted; any other is
+/// a failure.
+///
 /// Fails if `rig up` did not write duty 0 on rig-io's death: the board would keep the duty
 /// until the successor opens the port and sends duty 0 — a restart back-off of 20 ms plus a
 /// process start, far more than 3 periods (12 ms).
@@ -761,15 +772,18 @@ fn killing_io_zeroes_the_board_within_3_periods() {
     rig.safety.stale_measurement_ms = 100;
     rig.safety.stale_state_ms = 100;
     beyond_host_stalls(&mut rig);
+    let probe = rig_harness::probe::Probe::start(true, rig_harness::probe::PERIOD_NS);
+    probe.record(true);
     let s = Stack::start("kill", rig);
     let period = s.period_s();
-    let mut figures = Vec::new();
+    // (killed at, duty before, board time to duty 0 for good), s.
+    let mut kills: Vec<(u64, u8, f64)> = Vec::new();
     let mut attempts = 0;
-    while figures.len() < 4 {
+    while kills.len() < 6 {
         attempts += 1;
         assert!(
-            attempts <= 10,
-            "fewer than 4 kills with duty on in 10 attempts"
+            attempts <= 12,
+            "fewer than 6 kills with duty on in 12 attempts"
         );
         assert!(s.drive(Duration::from_secs(30)), "the board never got duty");
         let (t_kill, _, _) = s.kill_and_wait(ProcessKind::Io);
@@ -780,19 +794,153 @@ fn killing_io_zeroes_the_board_within_3_periods() {
             continue;
         }
         let off = off.expect("the board kept its duty after rig-io was killed");
-        let periods = off / period;
-        println!(
-            "kill {}: duty {before} % before the kill, 0 at the board {:.1} ms ({periods:.2} periods) after it",
-            figures.len() + 1,
-            off * 1e3
-        );
-        assert!(
-            periods <= 3.0,
-            "the board kept {before} % for {periods:.2} periods after rig-io was killed"
-        );
-        figures.push(periods);
+        kills.push((t_kill, before, off));
     }
-    println!("torque off after killing rig-io, periods: {figures:.2?}");
+    drop(s);
+    let host = probe.finish();
+    let mut within = Vec::new();
+    for (i, &(t_kill, before, off)) in kills.iter().enumerate() {
+        let periods = off / period;
+        // The torque-on window, and a period more for the bytes of the last frame.
+        let t_end = t_kill + ((off + period) * 1e9) as u64;
+        let stalled_s = host.stalled_within_ns(t_kill, t_end) as f64 / 1e9;
+        println!(
+            "kill {}: duty {before} % before the kill, 0 at the board {:.1} ms ({periods:.2} \
+             periods) after it; host stalled {:.1} ms in that window",
+            i + 1,
+            off * 1e3,
+            stalled_s * 1e3
+        );
+        if periods <= 3.0 {
+            within.push(periods);
+            continue;
+        }
+        assert!(
+            off <= 3.0 * period + stalled_s + 1e-6,
+            "the board kept {before} % for {periods:.2} periods after rig-io was killed \
+             (the host stalled only {:.1} ms in that window)",
+            stalled_s * 1e3
+        );
+        println!("  over 3 periods by no more than the host's stall: not counted");
+    }
+    assert!(
+        within.len() >= 4,
+        "only {} of {} kills were within 3 periods (the others excused by host stalls)",
+        within.len(),
+        kills.len()
+    );
+    println!("torque off after killing rig-io, periods: {within:.2?}");
+}
+
+/// The logger is off the control path: killing it and its restart (which subscribes to every
+/// topic, so every publisher gains a connection) must cost rig-io no deadline and no
+/// watchdog cut, and must not disarm — with the shipped limits (12 ms staleness, 100 ms
+/// heartbeat time-out, 5-frame stall limit), not widened ones. Three kills while the board is
+/// driven; each judged over the window from rig-io's last status before the kill to its first
+/// status at least 0.5 s after the new logger's first heartbeat.
+///
+/// The host probe of `rig bench` runs throughout: a window holding a stall of 1 ms or more
+/// (one CPU taken from everyone, beyond the actuation deadline's slack) is printed and not
+/// judged; at least two windows must be judged.
+///
+/// Fails if the control loop waits on the logger (a blocking send, a connection set up in the
+/// loop, memory faulted in on the new subscriber's arrival), or if the logger is treated as a
+/// process the stack needs.
+#[test]
+fn the_loggers_death_and_restart_cost_rig_io_no_deadline() {
+    let _g = serial();
+    // The shipped limits, on the rig file `rig chaos` uses (swinging, armable anywhere).
+    let rig = gymnast();
+    let shipped = RigFile::default_gymnast();
+    assert_eq!(
+        rig.safety.stale_measurement_ms,
+        shipped.safety.stale_measurement_ms
+    );
+    assert_eq!(
+        rig.timing.heartbeat_timeout_ms,
+        shipped.timing.heartbeat_timeout_ms
+    );
+    assert_eq!(
+        rig.safety.max_consecutive_deadline_misses,
+        shipped.safety.max_consecutive_deadline_misses
+    );
+    let probe = rig_harness::probe::Probe::start(true, rig_harness::probe::PERIOD_NS);
+    probe.record(true);
+    let s = Stack::start("logger", rig);
+    let logger = ProcessKind::Logger;
+    // (window start, window end, new deadline misses, new watchdog cuts, disarms in it).
+    let mut windows: Vec<(u64, u64, u64, u64, usize)> = Vec::new();
+    let mut attempts = 0;
+    while windows.len() < 3 {
+        attempts += 1;
+        assert!(
+            attempts <= 10,
+            "fewer than 3 logger kills while driven in 10 attempts"
+        );
+        assert!(s.drive(Duration::from_secs(30)), "the board never got duty");
+        // rig-io's counters just before the kill, from a status taken while driven.
+        let t_ask = now_ns();
+        let Some((t0, before)) = s.wait_for(ms(3000), |l| {
+            l.io.iter().rev().find(|(w, _)| *w > t_ask).copied()
+        }) else {
+            panic!("no status from rig-io within 3 s");
+        };
+        if !s.log().armed_now() {
+            println!("disarmed before the kill: again");
+            continue;
+        }
+        let (t_kill, t_back, _) = s.kill_and_wait(logger);
+        let t_judge = t_back + 500 * MS;
+        let Some((t1, after)) = s.wait_for(ms(5000), |l| {
+            l.io.iter()
+                .find(|(w, st)| *w > t_judge && st.t_ns > t_judge)
+                .copied()
+        }) else {
+            panic!("no status from rig-io within 5 s of the new logger");
+        };
+        let disarms = s
+            .log()
+            .transitions_since(t0)
+            .filter(|e| e.t_ns <= t1 && e.from == arm_state::ARMED)
+            .count();
+        let misses = after.deadline_misses - before.deadline_misses;
+        let cuts = after.watchdog_cuts - before.watchdog_cuts;
+        println!(
+            "logger kill {}: {:.0} ms window ({:.0} ms from kill to the new logger's heartbeat): \
+             {misses} new deadline misses, {cuts} watchdog cuts, {disarms} disarms",
+            windows.len() + 1,
+            (t1 - t0) as f64 / 1e6,
+            (t_back - t_kill) as f64 / 1e6
+        );
+        windows.push((t0, t1, misses, cuts, disarms));
+    }
+    drop(s);
+    let host = probe.finish();
+    let mut judged = 0;
+    for (i, &(t0, t1, misses, cuts, disarms)) in windows.iter().enumerate() {
+        let stalls = host.stalls_within(t0, t1, MS);
+        if stalls > 0 {
+            println!(
+                "window {}: the host stalled {stalls} times for 1 ms or more: not judged \
+                 ({misses} misses, {cuts} cuts, {disarms} disarms)",
+                i + 1
+            );
+            continue;
+        }
+        judged += 1;
+        assert_eq!(
+            (misses, cuts, disarms),
+            (0, 0, 0),
+            "logger kill {}: rig-io missed deadlines, cut the duty or the stack disarmed \
+             (misses, cuts, disarms), with no host stall in the window",
+            i + 1
+        );
+    }
+    assert!(
+        judged >= 2,
+        "only {judged} of {} windows free of host stalls: too noisy a host to judge",
+        windows.len()
+    );
 }
 
 /// A power cycle of the board while armed (auto re-arm on): rig-io sees its clock go back and

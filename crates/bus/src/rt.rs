@@ -131,3 +131,51 @@ fn report(process: &str, out: &RealtimeOutcome) {
         );
     }
 }
+
+/// SCHED_FIFO at `priority` for the calling thread, with `SCHED_RESET_ON_FORK`: the threads
+/// and processes it creates start with normal scheduling and ask for their own. For a
+/// watcher (the launcher) that must outrank what it watches without handing its priority to
+/// the children it spawns. Err: the kernel's refusal, for the caller's one warning line.
+pub fn fifo_reset_on_fork(priority: u8) -> Result<(), String> {
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority.clamp(1, 99)),
+    };
+    // SAFETY: plain syscall on the calling thread (pid 0) with a valid sched_param.
+    let rc = unsafe {
+        libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "SCHED_FIFO {priority}: {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Children of a thread with SCHED_RESET_ON_FORK start with normal scheduling (where the
+    /// kernel grants SCHED_FIFO at all: as root).
+    #[test]
+    fn reset_on_fork_gives_children_normal_scheduling() {
+        let t = std::thread::spawn(|| {
+            if fifo_reset_on_fork(10).is_err() {
+                return None; // not permitted here: nothing to check
+            }
+            // SAFETY: querying the calling thread.
+            let own = unsafe { libc::sched_getscheduler(0) };
+            let child = std::thread::spawn(|| unsafe { libc::sched_getscheduler(0) })
+                .join()
+                .expect("child thread");
+            Some((own, child))
+        });
+        if let Some((own, child)) = t.join().expect("thread") {
+            assert_eq!(own & !libc::SCHED_RESET_ON_FORK, libc::SCHED_FIFO);
+            assert_eq!(child, libc::SCHED_OTHER);
+        }
+    }
+}

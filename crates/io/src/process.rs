@@ -127,6 +127,9 @@ struct Io {
     cut_reported: bool,
     /// (time by which the link test should have been answered, answers counted at open).
     identify_due: Option<(u64, u64)>,
+    /// `--lockstep-deadline-ms` was given: only a pseudo-terminal (the simulator) may be
+    /// opened, a real motor must not hold its duty for a lock-step deadline.
+    lockstep: bool,
 }
 
 /// Where the port comes from.
@@ -156,7 +159,26 @@ impl Io {
         ok
     }
 
-    fn try_open(&mut self, now: u64) {
+    /// Opens (or adopts) the port. Err: a port this run must not use (a real board with
+    /// lock-step deadlines), nothing written to it.
+    fn try_open(&mut self, now: u64) -> Result<(), String> {
+        let refuse = |path: &str| {
+            format!(
+                "--lockstep-deadline-ms: {path} is not a pseudo-terminal, so not the simulated \
+                 board; lock-step deadlines would let a real motor hold its duty that long \
+                 (refused, nothing written)"
+            )
+        };
+        if self.lockstep {
+            // Before opening: not even the opening's duty 0 goes to a port that is refused.
+            let pty = match self.inherited {
+                Inherited::Fd(fd) => Some(rig_port::is_pseudo_terminal_fd(fd)),
+                _ => rig_port::is_pseudo_terminal_path(&self.path),
+            };
+            if pty == Some(false) {
+                return Err(refuse(&self.path));
+            }
+        }
         let opened = match self.inherited {
             Inherited::No => Port::open(&self.path, self.baud),
             Inherited::Fd(fd) => {
@@ -165,9 +187,11 @@ impl Io {
                 // in this process touches.
                 unsafe { Port::adopt(fd, &self.path, self.baud) }
             }
-            Inherited::Adopted => return,
+            Inherited::Adopted => return Ok(()),
         };
         match opened {
+            // Again once open: the path could have been swapped meanwhile.
+            Ok(p) if self.lockstep && !p.is_pseudo_terminal() => return Err(refuse(&self.path)),
             Ok(p) => {
                 eprintln!("rig-io: {} open at {} baud", self.path, self.baud);
                 self.port = Some(p);
@@ -193,6 +217,7 @@ impl Io {
                 self.backoff_ns = (self.backoff_ns * 2).min(REOPEN_MAX_NS);
             }
         }
+        Ok(())
     }
 
     fn lost(&mut self, now: u64, why: &str) {
@@ -429,6 +454,7 @@ pub fn run(args: Args) -> Result<(), String> {
         was_up: false,
         cut_reported: false,
         identify_due: None,
+        lockstep: args.lockstep_deadline_ms.is_some(),
     };
     let mut next_status_ns = now_ns();
     let mut last_status_ns = 0u64;
@@ -449,7 +475,7 @@ pub fn run(args: Args) -> Result<(), String> {
                 port_lost = true;
                 break;
             }
-            io.try_open(now);
+            io.try_open(now)?;
         }
         let mut due = now.saturating_add(MAX_WAIT_NS);
         due = due.min(now + heartbeat.due_in_ns(now));

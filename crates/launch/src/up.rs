@@ -20,6 +20,7 @@ use rig_bus::heartbeat::RESTART_COUNT_ENV;
 use rig_bus::msg::{lifecycle_event, Heartbeat, Lifecycle, ProcessKind, Text};
 use rig_bus::process::EXIT_PORT_LOST;
 use rig_bus::{Bus, BusError, Instance, Pub, Shutdown, Sub};
+use rig_model::config::ProcessName;
 use rig_model::RigFile;
 use rig_port::Port;
 use std::collections::VecDeque;
@@ -346,6 +347,10 @@ pub struct Launcher {
     /// The port, held when `rig-io` is one of the processes.
     guard: Option<PortGuard>,
     hang_timeout_ns: u64,
+    /// SCHED_FIFO priority of the watch loop (rig-io's): with rig-io gone, `rig up` is what
+    /// writes duty 0, and a launcher at normal scheduling waits behind every real-time
+    /// process of the stack before it can.
+    watch_priority: Option<u8>,
     printer: Printer,
 }
 
@@ -401,6 +406,7 @@ impl Launcher {
             board_link,
             guard,
             hang_timeout_ns: u64::from(rig.timing.heartbeat_timeout_ms) * 1_000_000,
+            watch_priority: rig.realtime.priority_for(ProcessName::Io),
             printer: Printer::new(),
         })
     }
@@ -750,6 +756,15 @@ impl Launcher {
     /// Runs until Ctrl-C/SIGTERM (or the configured duration), then stops everything.
     pub fn run(&mut self, shutdown: &Shutdown) -> i32 {
         let started = Instant::now();
+        if let Some(priority) = self.watch_priority {
+            // Reset on fork: the children ask for their own scheduling (the logger for none).
+            match rig_bus::rt::fifo_reset_on_fork(priority) {
+                Ok(()) => self.note(format!("rig: watching at SCHED_FIFO {priority}")),
+                Err(e) => eprintln!(
+                    "rig: warning: real-time setup refused ({e}); watching with normal scheduling"
+                ),
+            }
+        }
         let mut last_clean = Instant::now();
         if self.opts.port.is_none() && self.opts.processes.contains(&ProcessKind::Simplant) {
             let _ = std::fs::remove_file(&self.board_link);

@@ -92,6 +92,13 @@ impl Port {
         n > 0 && p.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0
     }
 
+    /// Whether the port is the slave side of a Unix98 pseudo-terminal (character device, major
+    /// 136–143): the simulated board's, never a real adapter's (ttyUSB 188, ttyACM 166,
+    /// ttyS 4). For refusing settings meant only for the simulator.
+    pub fn is_pseudo_terminal(&self) -> bool {
+        is_pseudo_terminal_fd(self.fd())
+    }
+
     /// The descriptor, for poll(2).
     pub fn fd(&self) -> RawFd {
         self.port.as_raw_fd()
@@ -182,4 +189,66 @@ pub fn list_ports() -> Result<Vec<String>, String> {
             format!("{} ({kind})", p.port_name)
         })
         .collect())
+}
+
+/// See [`Port::is_pseudo_terminal`].
+pub fn is_pseudo_terminal_fd(fd: RawFd) -> bool {
+    // SAFETY: fstat on a descriptor into a zeroed stat buffer.
+    let mut st: libc::stat = unsafe { core::mem::zeroed() };
+    if unsafe { libc::fstat(fd, &mut st) } != 0 {
+        return false;
+    }
+    is_pty_slave(&st)
+}
+
+/// Whether `path` (links followed) is a pseudo-terminal's slave; None if it cannot be looked
+/// at (not there yet).
+pub fn is_pseudo_terminal_path(path: &str) -> Option<bool> {
+    use std::os::unix::fs::{FileTypeExt, MetadataExt};
+    let m = std::fs::metadata(path).ok()?;
+    let major = libc::major(m.rdev());
+    Some(m.file_type().is_char_device() && (136..=143).contains(&major))
+}
+
+fn is_pty_slave(st: &libc::stat) -> bool {
+    st.st_mode & libc::S_IFMT == libc::S_IFCHR && (136..=143).contains(&libc::major(st.st_rdev))
+}
+
+#[cfg(test)]
+mod pty_tests {
+    use super::*;
+    use std::os::fd::AsRawFd;
+
+    #[test]
+    fn a_pty_slave_is_one_and_other_character_devices_are_not() {
+        let mut master = -1;
+        let mut slave = -1;
+        // SAFETY: openpty with out-pointers to two ints and no name, termios or winsize.
+        let rc = unsafe {
+            libc::openpty(
+                &mut master,
+                &mut slave,
+                std::ptr::null_mut(),
+                std::ptr::null(),
+                std::ptr::null(),
+            )
+        };
+        assert_eq!(rc, 0, "openpty: {}", std::io::Error::last_os_error());
+        assert!(is_pseudo_terminal_fd(slave), "the slave side");
+        // SAFETY: ttyname of an open pty slave: a static buffer, copied at once.
+        let name = unsafe { std::ffi::CStr::from_ptr(libc::ttyname(slave)) }
+            .to_string_lossy()
+            .into_owned();
+        assert_eq!(is_pseudo_terminal_path(&name), Some(true), "{name}");
+        // /dev/null: a character device, major 1.
+        let null = std::fs::File::open("/dev/null").expect("/dev/null");
+        assert!(!is_pseudo_terminal_fd(null.as_raw_fd()));
+        assert_eq!(is_pseudo_terminal_path("/dev/null"), Some(false));
+        assert_eq!(is_pseudo_terminal_path("/nonexistent/port"), None);
+        // SAFETY: closing the two descriptors openpty gave us.
+        unsafe {
+            libc::close(slave);
+            libc::close(master);
+        }
+    }
 }

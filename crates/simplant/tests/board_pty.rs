@@ -174,6 +174,11 @@ fn lossy(lines: &[Vec<u8>]) -> Vec<String> {
         .collect()
 }
 
+/// How long a test waits for a line it expects, ms: far beyond the 4 ms stream period, so a
+/// host stall (this VM's reach 0.3 s) delays a test instead of failing it. Lost frames are
+/// caught by board time (`FrameTracker`), not by this time-out.
+const LINE_TIMEOUT_MS: u64 = 2_000;
+
 #[test]
 fn protocol_over_pty() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -248,7 +253,7 @@ fn protocol_over_pty() {
     let mut tracker = FrameTracker::new(4);
     let mut frames = 0;
     while frames < 50 {
-        let l = port.line(100).expect("stream line");
+        let l = port.line(LINE_TIMEOUT_MS).expect("stream line");
         match parse_line(&l.bytes) {
             Ok(BoardLine::Stream {
                 t_ms,
@@ -272,7 +277,7 @@ fn protocol_over_pty() {
     let mut seen_echo = false;
     // The echo may queue behind several stream lines when the machine is loaded.
     for _ in 0..50 {
-        let l = port.line(100).expect("line");
+        let l = port.line(LINE_TIMEOUT_MS).expect("line");
         match parse_line(&l.bytes) {
             Ok(BoardLine::Echo(_)) => {
                 assert_eq!(l.bytes, b"$F,50\r\n");
@@ -288,7 +293,7 @@ fn protocol_over_pty() {
     // Stop: `$X`, and nothing after it, whatever is sent.
     port.send(b"$X\r\n");
     loop {
-        let l = port.line(100).expect("$X echo");
+        let l = port.line(LINE_TIMEOUT_MS).expect("$X echo");
         if l.bytes == b"$X\r\n" {
             break;
         }
@@ -347,14 +352,14 @@ fn stream_lines_take_their_wire_time() {
     port.expect_line(b"$B,1\r\n");
     // Skip the first few lines (the reader's thread settling), then measure.
     for _ in 0..5 {
-        port.line(100).expect("stream line");
+        port.line(LINE_TIMEOUT_MS).expect("stream line");
     }
     let mut spans = Vec::new();
     let mut periods = Vec::new();
     let mut last_first: Option<u64> = None;
     let mut len = 0;
     while spans.len() < 60 {
-        let l = port.line(100).expect("stream line");
+        let l = port.line(LINE_TIMEOUT_MS).expect("stream line");
         assert!(matches!(parse_line(&l.bytes), Ok(BoardLine::Stream { .. })));
         len = l.bytes.len();
         // First byte to last byte: (len - 1) byte times on the wire.
