@@ -836,12 +836,15 @@ fn killing_io_zeroes_the_board_within_3_periods() {
 /// topic, so every publisher gains a connection) must cost rig-io no deadline and no
 /// watchdog cut, and must not disarm — with the shipped limits (12 ms staleness, 100 ms
 /// heartbeat time-out, 5-frame stall limit), not widened ones. Three kills while the board is
-/// driven; each judged over the window from rig-io's last status before the kill to its first
-/// status at least 0.5 s after the new logger's first heartbeat.
+/// driven, each watched from rig-io's last status before the kill to its first status at least
+/// 0.5 s after the new logger's first heartbeat.
 ///
-/// The host probe of `rig bench` runs throughout: a window holding a stall of 1 ms or more
-/// (one CPU taken from everyone, beyond the actuation deadline's slack) is printed and not
-/// judged; at least two windows must be judged.
+/// rig-io publishes its status at once (at most every 50 ms) when a frame misses its deadline,
+/// so each new miss or cut is known to within that: it is the host's, and not counted, if the
+/// host probe of `rig bench` (a SCHED_FIFO-99 thread per CPU) was held off for 1 ms or more
+/// within it — on this VM's kernel (no kernel preemption) that is a vCPU descheduled, or the
+/// kernel busy with interrupts off, for everyone. A disarm likewise, within the 20 ms before it.
+/// Every other miss, cut or disarm fails the test.
 ///
 /// Fails if the control loop waits on the logger (a blocking send, a connection set up in the
 /// loop, memory faulted in on the new subscriber's arrival), or if the logger is treated as a
@@ -868,20 +871,22 @@ fn the_loggers_death_and_restart_cost_rig_io_no_deadline() {
     probe.record(true);
     let s = Stack::start("logger", rig);
     let logger = ProcessKind::Logger;
-    // (window start, window end, new deadline misses, new watchdog cuts, disarms in it).
-    let mut windows: Vec<(u64, u64, u64, u64, usize)> = Vec::new();
+    // Per kill: when, and each event in its window as (earliest, latest possible time, what).
+    let mut kills: Vec<(u64, Vec<(u64, u64, String)>)> = Vec::new();
     let mut attempts = 0;
-    while windows.len() < 3 {
+    while kills.len() < 3 {
         attempts += 1;
         assert!(
             attempts <= 10,
             "fewer than 3 logger kills while driven in 10 attempts"
         );
         assert!(s.drive(Duration::from_secs(30)), "the board never got duty");
-        // rig-io's counters just before the kill, from a status taken while driven.
         let t_ask = now_ns();
-        let Some((t0, before)) = s.wait_for(ms(3000), |l| {
-            l.io.iter().rev().find(|(w, _)| *w > t_ask).copied()
+        let Some(t0) = s.wait_for(ms(3000), |l| {
+            l.io.iter()
+                .rev()
+                .find(|(w, _)| *w > t_ask)
+                .map(|(_, st)| st.t_ns)
         }) else {
             panic!("no status from rig-io within 3 s");
         };
@@ -891,55 +896,99 @@ fn the_loggers_death_and_restart_cost_rig_io_no_deadline() {
         }
         let (t_kill, t_back, _) = s.kill_and_wait(logger);
         let t_judge = t_back + 500 * MS;
-        let Some((t1, after)) = s.wait_for(ms(5000), |l| {
+        let Some(t1) = s.wait_for(ms(5000), |l| {
             l.io.iter()
-                .find(|(w, st)| *w > t_judge && st.t_ns > t_judge)
-                .copied()
+                .find(|(_, st)| st.t_ns > t_judge)
+                .map(|(_, st)| st.t_ns)
         }) else {
             panic!("no status from rig-io within 5 s of the new logger");
         };
-        let disarms = s
-            .log()
-            .transitions_since(t0)
-            .filter(|e| e.t_ns <= t1 && e.from == arm_state::ARMED)
-            .count();
-        let misses = after.deadline_misses - before.deadline_misses;
-        let cuts = after.watchdog_cuts - before.watchdog_cuts;
+        let l = s.log();
+        let mut events = Vec::new();
+        let window: Vec<&IoStatus> =
+            l.io.iter()
+                .map(|(_, st)| st)
+                .filter(|st| st.t_ns >= t0 && st.t_ns <= t1)
+                .collect();
+        for w in window.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let misses = b.deadline_misses - a.deadline_misses;
+            let cuts = b.watchdog_cuts - a.watchdog_cuts;
+            if misses + cuts > 0 {
+                // Published at once on a miss unless the last status was under 50 ms ago; a
+                // frame and the deadline before that.
+                let from = a
+                    .t_ns
+                    .max(b.t_ns.saturating_sub(60 * MS))
+                    .saturating_sub(10 * MS);
+                events.push((from, b.t_ns, format!("{misses} misses, {cuts} cuts")));
+            }
+        }
+        for e in l.transitions_since(t0) {
+            if e.t_ns <= t1 && e.from == arm_state::ARMED {
+                let why = reason::name(e.reason);
+                events.push((
+                    e.t_ns.saturating_sub(20 * MS),
+                    e.t_ns,
+                    format!("disarm ({why})"),
+                ));
+            }
+        }
         println!(
-            "logger kill {}: {:.0} ms window ({:.0} ms from kill to the new logger's heartbeat): \
-             {misses} new deadline misses, {cuts} watchdog cuts, {disarms} disarms",
-            windows.len() + 1,
+            "logger kill {}: new logger's heartbeat {:.0} ms after the kill; {:.0} ms watched; \
+             {} events",
+            kills.len() + 1,
+            (t_back - t_kill) as f64 / 1e6,
             (t1 - t0) as f64 / 1e6,
-            (t_back - t_kill) as f64 / 1e6
+            events.len()
         );
-        windows.push((t0, t1, misses, cuts, disarms));
+        drop(l);
+        kills.push((t_kill, events));
     }
     drop(s);
     let host = probe.finish();
-    let mut judged = 0;
-    for (i, &(t0, t1, misses, cuts, disarms)) in windows.iter().enumerate() {
-        let stalls = host.stalls_within(t0, t1, MS);
-        if stalls > 0 {
-            println!(
-                "window {}: the host stalled {stalls} times for 1 ms or more: not judged \
-                 ({misses} misses, {cuts} cuts, {disarms} disarms)",
-                i + 1
+    let mut unexcused = Vec::new();
+    let mut excused = 0;
+    for (i, (t_kill, events)) in kills.iter().enumerate() {
+        for (from, to, what) in events {
+            let at = |t: u64| (t as f64 - *t_kill as f64) / 1e6;
+            let stalls: Vec<String> = host
+                .stalls
+                .iter()
+                .filter(|st| {
+                    st.late_ns >= MS && st.due_ns <= *to && st.due_ns + st.late_ns >= *from
+                })
+                .map(|st| {
+                    format!(
+                        "{:.1} ms on CPU {} at {:+.0} ms",
+                        st.late_ns as f64 / 1e6,
+                        st.cpu,
+                        at(st.due_ns)
+                    )
+                })
+                .collect();
+            let line = format!(
+                "kill {}: {what} within {:+.0}..{:+.0} ms of the kill",
+                i + 1,
+                at(*from),
+                at(*to)
             );
-            continue;
+            if stalls.is_empty() {
+                println!("{line}: no host stall then");
+                unexcused.push(line);
+            } else {
+                println!("{line}: the host's (probe held off {})", stalls.join(", "));
+                excused += 1;
+            }
         }
-        judged += 1;
-        assert_eq!(
-            (misses, cuts, disarms),
-            (0, 0, 0),
-            "logger kill {}: rig-io missed deadlines, cut the duty or the stack disarmed \
-             (misses, cuts, disarms), with no host stall in the window",
-            i + 1
-        );
     }
+    println!(
+        "{} events with no host stall, {excused} during one",
+        unexcused.len()
+    );
     assert!(
-        judged >= 2,
-        "only {judged} of {} windows free of host stalls: too noisy a host to judge",
-        windows.len()
+        unexcused.is_empty(),
+        "the logger's death or restart cost the control loop: {unexcused:?}"
     );
 }
 

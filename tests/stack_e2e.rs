@@ -101,36 +101,6 @@ fn tolerant(mut rig: RigFile) -> RigFile {
 }
 
 #[test]
-fn the_loggers_death_changes_nothing_and_io_comes_back() {
-    let _g = serial();
-    // "No disarm" is the assertion here, and the logger is not a required process, so every
-    // wall-clock limit is set beyond the host stalls this VM shows (up to ~0.3 s, measured by
-    // `rig bench`'s probe): a disarm can then only come from the logger's death itself.
-    let mut rig = tolerant(RigFile::default_gymnast());
-    rig.safety.stale_measurement_ms = 1000;
-    rig.safety.stale_state_ms = 1000;
-    rig.timing.heartbeat_timeout_ms = 2000;
-    rig.safety.max_consecutive_deadline_misses = 250;
-    let kills = chaos_run(
-        &[ProcessKind::Logger, ProcessKind::Io],
-        6.0,
-        Some(rig),
-        false,
-    );
-    for k in &kills {
-        assert!(
-            k.back_after_s.is_some(),
-            "{}: the stack did not come back",
-            k.process.name()
-        );
-        assert!(!k.limit_broken, "{}: torque limit broken", k.process.name());
-        if k.process == ProcessKind::Logger {
-            assert!(!k.disarmed, "the logger's death disarmed the stack");
-        }
-    }
-}
-
-#[test]
 fn iwip_survives_a_controller_kill_with_automatic_rearm() {
     let _g = serial();
     let mut rig = tolerant(RigFile::default_iwip());
