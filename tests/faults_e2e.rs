@@ -849,6 +849,10 @@ fn killing_io_zeroes_the_board_within_3_periods() {
 /// Fails if the control loop waits on the logger (a blocking send, a connection set up in the
 /// loop, memory faulted in on the new subscriber's arrival), or if the logger is treated as a
 /// process the stack needs.
+/// Something that happened within a window: (earliest, latest possible CLOCK_MONOTONIC
+/// time, ns; what).
+type Event = (u64, u64, String);
+
 #[test]
 fn the_loggers_death_and_restart_cost_rig_io_no_deadline() {
     let _g = serial();
@@ -871,8 +875,8 @@ fn the_loggers_death_and_restart_cost_rig_io_no_deadline() {
     probe.record(true);
     let s = Stack::start("logger", rig);
     let logger = ProcessKind::Logger;
-    // Per kill: when, and each event in its window as (earliest, latest possible time, what).
-    let mut kills: Vec<(u64, Vec<(u64, u64, String)>)> = Vec::new();
+    // Per kill: when, and each event in its window.
+    let mut kills: Vec<(u64, Vec<Event>)> = Vec::new();
     let mut attempts = 0;
     while kills.len() < 3 {
         attempts += 1;
@@ -990,6 +994,106 @@ fn the_loggers_death_and_restart_cost_rig_io_no_deadline() {
         unexcused.is_empty(),
         "the logger's death or restart cost the control loop: {unexcused:?}"
     );
+}
+
+/// The control processes allocate nothing once running: rig-io, the estimator, the
+/// controller and the supervisor each count their heap allocations and send the count in every
+/// heartbeat. After a warm-up, the count of each must stay the same through 3 s armed on the
+/// swinging gymnast (the swing-up's commands are limited to the torque limit now and then),
+/// an operator disarm and re-arm, and a fault: the estimator stopped (SIGSTOP) for 60 ms, so
+/// that the supervisor disarms for a stale state, then continued and the stack armed again.
+///
+/// Fails if any of the four allocates per frame, per second (latency and status reports), on
+/// an arm or disarm, or on a fault — anywhere in its loop, not only in the pure machines that
+/// the unit tests (`crates/supervisor/tests/no_alloc.rs`) drive.
+#[test]
+#[ignore = "fails today: rig-io's and the supervisor's loops allocate (about 75 and 155 a \
+            second in this test; the estimator's and the controller's do not); the sites are \
+            not found yet. Run with --ignored"]
+fn the_control_loops_allocate_nothing_armed_through_a_disarm_and_a_fault() {
+    let _g = serial();
+    let s = Stack::start("alloc", gymnast());
+    let kinds = [
+        ProcessKind::Io,
+        ProcessKind::Estimator,
+        ProcessKind::Controller,
+        ProcessKind::Supervisor,
+    ];
+    // Each process's newest heartbeat received after `t`.
+    let counts = |t: u64| -> Vec<Heartbeat> {
+        kinds
+            .iter()
+            .map(|&k| {
+                s.wait_for(ms(3000), |l| {
+                    l.beats
+                        .iter()
+                        .rev()
+                        .find(|(w, h)| *w > t && h.process == k as u8)
+                        .map(|(_, h)| *h)
+                })
+                .unwrap_or_else(|| panic!("no heartbeat from {} within 3 s", k.name()))
+            })
+            .collect()
+    };
+    assert!(s.drive(Duration::from_secs(30)), "the board never got duty");
+    // Warm-up: every subscriber connected (this test's too), every once-a-second report made.
+    sleep_ms(2500);
+    let t_a = now_ns();
+    let before = counts(t_a);
+    for h in &before {
+        assert_ne!(
+            h.allocations,
+            rig_bus::msg::NOT_COUNTED,
+            "pid {} does not count its allocations",
+            h.pid
+        );
+    }
+    sleep_ms(3000);
+    // An operator disarm and arm.
+    operator::request(&s.bus, rig_bus::msg::operator::DISARM, ms(2000)).expect("disarm");
+    sleep_ms(200);
+    s.arm(Duration::from_secs(10)).expect("arm again");
+    sleep_ms(500);
+    // A fault: a stale state disarms.
+    let est = s.pid(ProcessKind::Estimator);
+    let t_stop = now_ns();
+    let stopped = Stopped::new(est);
+    sleep_ms(60);
+    stopped.cont();
+    let disarmed = s.wait_for(ms(3000), |l| {
+        l.transitions_since(t_stop)
+            .find(|e| e.from == arm_state::ARMED)
+            .copied()
+    });
+    println!(
+        "after the estimator's stop: {}",
+        disarmed.map_or("no disarm".to_string(), |e| format!(
+            "disarmed for {}",
+            reason::name(e.reason)
+        ))
+    );
+    assert!(
+        s.drive(Duration::from_secs(30)),
+        "not driving after the fault"
+    );
+    sleep_ms(1500);
+    let after = counts(now_ns());
+    let mut grew = Vec::new();
+    for (b, a) in before.iter().zip(&after) {
+        let name = ProcessKind::from_code(a.process).map_or("?", |k| k.name());
+        println!(
+            "{name}: {} allocations at the start of the window, {} at its end, over {} cycles",
+            b.allocations,
+            a.allocations,
+            a.cycles - b.cycles
+        );
+        assert_eq!(a.pid, b.pid, "{name} was restarted meanwhile");
+        assert!(a.cycles > b.cycles, "{name} ran no cycle");
+        if a.allocations != b.allocations {
+            grew.push(format!("{name}: +{}", a.allocations - b.allocations));
+        }
+    }
+    assert!(grew.is_empty(), "allocations in the loop: {grew:?}");
 }
 
 /// A power cycle of the board while armed (auto re-arm on): rig-io sees its clock go back and

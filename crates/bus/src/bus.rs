@@ -338,11 +338,11 @@ pub struct Pub<T: Topic> {
 }
 
 impl<T: Topic> Pub<T> {
-    /// Publishes a copy of `value` into shared memory and notifies listeners. No allocation.
+    /// Publishes a copy of `value` into shared memory and notifies listeners. No allocation but
+    /// iceoryx2's one per loan (see [`crate::alloc`]).
     pub fn send(&self, value: &T) -> Result<(), BusError> {
-        let sample = self
-            .publisher
-            .loan_uninit()
+        // iceoryx2 allocates once per loan: counted apart (crate::alloc).
+        let sample = crate::alloc::in_bus_loan(|| self.publisher.loan_uninit())
             .map_err(|e| err(format!("{}: loan failed: {e:?}", T::NAME)))?;
         let sample = sample.write_payload(*value);
         sample
@@ -366,9 +366,8 @@ impl<T: Topic> Pub<T> {
     where
         T: Default,
     {
-        let sample = self
-            .publisher
-            .loan_uninit()
+        // iceoryx2 allocates once per loan: counted apart (crate::alloc).
+        let sample = crate::alloc::in_bus_loan(|| self.publisher.loan_uninit())
             .map_err(|e| err(format!("{}: loan failed: {e:?}", T::NAME)))?;
         let mut sample = sample.write_payload(T::default());
         fill(sample.payload_mut());

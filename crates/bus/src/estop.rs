@@ -56,3 +56,26 @@ pub fn clear(instance: &Instance) -> io::Result<bool> {
         Err(e) => Err(e),
     }
 }
+
+/// Looks at the record without allocating, for a loop that checks it once a second: the
+/// path is built once.
+pub struct Watch {
+    path: PathBuf,
+}
+
+impl Watch {
+    pub fn new(instance: &Instance) -> Self {
+        Self {
+            path: path(instance),
+        }
+    }
+
+    /// Whether a record is there (one that cannot be looked at counts as latched, as in
+    /// [`latched`]). Read its text with [`latched`] when this changes.
+    pub fn latched_now(&self) -> bool {
+        match std::fs::symlink_metadata(&self.path) {
+            Ok(_) => true,
+            Err(e) => e.kind() != io::ErrorKind::NotFound,
+        }
+    }
+}

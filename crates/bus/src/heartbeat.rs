@@ -53,6 +53,7 @@ impl HeartbeatSender {
         self.beat.cycles = cycles;
         self.beat.last_seq = last_seq;
         self.beat.state = state;
+        self.beat.allocations = crate::alloc::allocations().unwrap_or(crate::msg::NOT_COUNTED);
         let _ = self.publisher.send(&self.beat);
     }
 }

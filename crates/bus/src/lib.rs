@@ -8,6 +8,7 @@
 //! - [`estop`]: the durable e-stop record of an instance;
 //! - [`rt`], [`shutdown`], [`poll`], [`clock`]: real-time setup, signals, waiting, time.
 
+pub mod alloc;
 pub mod bus;
 pub mod clock;
 pub mod estop;

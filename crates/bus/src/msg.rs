@@ -526,7 +526,13 @@ pub struct Heartbeat {
     /// Process-specific state (supervisor: [`arm_state`]; io: 1 = link up).
     pub state: u8,
     pub _pad: [u8; 6],
+    /// Heap allocations since start ([`crate::alloc`]); [`NOT_COUNTED`] when the process does
+    /// not count them. Constant while a loop runs without allocating.
+    pub allocations: u64,
 }
+
+/// [`Heartbeat::allocations`] of a process that does not count its allocations.
+pub const NOT_COUNTED: u64 = u64::MAX;
 
 /// Heartbeat `state` of `rig-simplant`: 0 = idle (not streaming), 1 = streaming, 2 = `X`
 /// latched; +4 in lock-step.
@@ -707,7 +713,7 @@ const _: () = {
         OperatorRequest => 24,
         LatencySnapshot => 12368,
         Truth => 72,
-        Heartbeat => 48,
+        Heartbeat => 56,
         IoStatus => 224,
         Lifecycle => 136,
         SimControl => 24,

@@ -49,6 +49,8 @@ pub fn run(args: Args) -> Result<(), String> {
     // Frames that came while we stood still are skipped by `latest()`: a jump of more than
     // the stall limit says so to the supervisor (docs/FAULTS.md "Stalls").
     let mut jump = SeqJump::new(rig.safety.max_consecutive_deadline_misses);
+    // From here on this thread's allocations are counted (the heartbeat carries them).
+    rig_bus::alloc::count_this_thread();
     while !s.shutdown.requested() {
         let now = now_ns();
         let timeout = housekeeping.due_in_ns(now, 1_000_000);

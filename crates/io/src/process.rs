@@ -466,6 +466,9 @@ pub fn run(args: Args) -> Result<(), String> {
     let mut next_estop_check_ns = now_ns() + ESTOP_CHECK_NS;
     let mut estop_code = io.link.estop_code();
     let mut port_lost = false;
+    let estop_watch = rig_bus::estop::Watch::new(&s.instance);
+    // From here on this thread's allocations are counted (the heartbeat carries them).
+    rig_bus::alloc::count_this_thread();
 
     while !s.shutdown.requested() {
         let now = now_ns();
@@ -514,7 +517,7 @@ pub fn run(args: Args) -> Result<(), String> {
         if now >= next_estop_check_ns {
             // Once a second, off the per-frame path: a record written while a request was lost.
             next_estop_check_ns = now + ESTOP_CHECK_NS;
-            let recorded = rig_bus::estop::latched(&s.instance).is_some();
+            let recorded = estop_watch.latched_now();
             if !io.link.estopped() && recorded {
                 io.estop("the instance's e-stop record");
             } else if io.link.estopped() && !recorded {

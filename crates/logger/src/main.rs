@@ -22,6 +22,10 @@ struct Args {
     log_dir: Option<PathBuf>,
 }
 
+/// Counts heap allocations; the heartbeat carries the count (a steady loop allocates nothing).
+#[global_allocator]
+static ALLOC: rig_bus::alloc::Counting = rig_bus::alloc::Counting;
+
 fn main() {
     let args = Args::parse();
     let shutdown = rig_bus::Shutdown::install();

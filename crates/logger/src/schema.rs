@@ -342,6 +342,11 @@ impl Logged for Heartbeat {
             ProcessKind::from_code(self.process).map_or("unknown", |p| p.name()),
         );
         v.u64("state", "process-specific state", self.state as u64);
+        v.u64(
+            "allocations",
+            "heap allocations since start (2^64-1: not counted)",
+            self.allocations,
+        );
     }
     fn origin_ns(&self) -> u64 {
         self.t_ns

@@ -219,8 +219,46 @@ mod pty_tests {
     use super::*;
     use std::os::fd::AsRawFd;
 
+    /// A board that stops taking bytes (the pty's other side never read): the output buffer
+    /// fills, and `write_all` then fails with `WouldBlock` at once, neither blocking nor
+    /// spinning, and says so (rig-io then treats the port as lost and reopens it).
     #[test]
-    fn a_pty_slave_is_one_and_other_character_devices_are_not() {
+    fn a_full_output_buffer_is_an_error_not_a_wait() {
+        let (master, slave) = open_pty();
+        // SAFETY: ttyname of an open pty slave: a static buffer, copied at once.
+        let name = unsafe { std::ffi::CStr::from_ptr(libc::ttyname(slave)) }
+            .to_string_lossy()
+            .into_owned();
+        let port = Port::open(&name, 115_200).expect("open the pty slave");
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let line = b"$F,100\r\n";
+            let mut written = 0usize;
+            let err = loop {
+                match port.write_all(line) {
+                    Ok(()) => written += line.len(),
+                    Err(e) => break e,
+                }
+                if written > 16 << 20 {
+                    panic!("16 MiB written to a pty nobody reads");
+                }
+            };
+            let _ = tx.send((written, err.kind()));
+        });
+        let (written, kind) = rx
+            .recv_timeout(std::time::Duration::from_secs(10))
+            .expect("write_all blocked on a full output buffer");
+        println!("{written} bytes went in before the buffer was full");
+        assert!(written > 0);
+        assert_eq!(kind, std::io::ErrorKind::WouldBlock);
+        // SAFETY: closing the descriptors openpty gave us.
+        unsafe {
+            libc::close(slave);
+            libc::close(master);
+        }
+    }
+
+    fn open_pty() -> (i32, i32) {
         let mut master = -1;
         let mut slave = -1;
         // SAFETY: openpty with out-pointers to two ints and no name, termios or winsize.
@@ -234,6 +272,12 @@ mod pty_tests {
             )
         };
         assert_eq!(rc, 0, "openpty: {}", std::io::Error::last_os_error());
+        (master, slave)
+    }
+
+    #[test]
+    fn a_pty_slave_is_one_and_other_character_devices_are_not() {
+        let (master, slave) = open_pty();
         assert!(is_pseudo_terminal_fd(slave), "the slave side");
         // SAFETY: ttyname of an open pty slave: a static buffer, copied at once.
         let name = unsafe { std::ffi::CStr::from_ptr(libc::ttyname(slave)) }

@@ -400,7 +400,12 @@ fn stream_lines_take_their_wire_time() {
         ((median - expect) / expect).abs() < 0.25,
         "median {median} ns vs wire {expect} ns"
     );
-    assert!((period_median - 4e6).abs() < 0.2e6);
+    // The board's period is its own clock's; the reader's view of it moves with its wake-ups,
+    // and a median over 60 lines is robust to a few stalls: 3 or 5 ms would be a broken pacer.
+    assert!(
+        (period_median - 4e6).abs() < 0.5e6,
+        "median period {period_median} ns"
+    );
     let lp = sim.finish();
     println!("loop stats: {:?}", lp.stats());
     // With bursts of 8 the loop wakes ~4 times per line, not once per byte.

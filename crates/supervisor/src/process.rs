@@ -87,6 +87,9 @@ pub fn run(args: Args) -> Result<(), String> {
     // rate. Fewer wake-ups on two cores.
     let fds = [commands.fd(), measurements.fd(), operators.fd()];
     let mut last_seq = 0;
+    let estop_watch = rig_bus::estop::Watch::new(&s.instance);
+    // From here on this thread's allocations are counted (the heartbeat carries them).
+    rig_bus::alloc::count_this_thread();
     while !s.shutdown.requested() {
         let now = now_ns();
         let until = sup
@@ -153,9 +156,12 @@ pub fn run(args: Args) -> Result<(), String> {
         }
         if now >= next_estop_check_ns {
             // Once a second, off the per-frame path: `rig estop --clear` removed the record,
-            // or something wrote one while our operator requests were lost.
+            // or something wrote one while our operator requests were lost. The text is read
+            // (allocating) only when that changed.
             next_estop_check_ns = now + ESTOP_CHECK_NS;
-            estop_recorded = rig_bus::estop::latched(&s.instance);
+            if estop_watch.latched_now() != estop_recorded.is_some() {
+                estop_recorded = rig_bus::estop::latched(&s.instance);
+            }
             sup.set_estop_recorded(estop_recorded.is_some(), now);
         }
         housekeeping.tick(
