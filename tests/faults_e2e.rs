@@ -832,6 +832,10 @@ fn killing_io_zeroes_the_board_within_3_periods() {
     println!("torque off after killing rig-io, periods: {within:.2?}");
 }
 
+/// Something that happened within a window: (earliest, latest possible CLOCK_MONOTONIC
+/// time, ns; what).
+type Event = (u64, u64, String);
+
 /// The logger is off the control path: killing it and its restart (which subscribes to every
 /// topic, so every publisher gains a connection) must cost rig-io no deadline and no
 /// watchdog cut, and must not disarm — with the shipped limits (12 ms staleness, 100 ms
@@ -849,10 +853,6 @@ fn killing_io_zeroes_the_board_within_3_periods() {
 /// Fails if the control loop waits on the logger (a blocking send, a connection set up in the
 /// loop, memory faulted in on the new subscriber's arrival), or if the logger is treated as a
 /// process the stack needs.
-/// Something that happened within a window: (earliest, latest possible CLOCK_MONOTONIC
-/// time, ns; what).
-type Event = (u64, u64, String);
-
 #[test]
 fn the_loggers_death_and_restart_cost_rig_io_no_deadline() {
     let _g = serial();
