@@ -32,14 +32,21 @@ pub struct LatencyRecorder {
 impl LatencyRecorder {
     /// `deadline_ns`: values above it count as deadline misses (0 = no deadline).
     pub fn new(stage: &str, deadline_ns: u64) -> Self {
+        let hist = Histogram::new_with_bounds(1, LATENCY_MAX_NS, 3)
+            .expect("constant histogram bounds are valid");
+        // The serializer's scratch buffer grows with the largest value recorded so far: sized
+        // here for the largest there can be, not in the loop after the first long stall.
+        let mut serializer = V2Serializer::new();
+        let mut widest = hist.clone();
+        widest.saturating_record(LATENCY_MAX_NS);
+        let _ = serializer.serialize(&widest, &mut Vec::new());
         Self {
             stage: Text::new(stage),
-            hist: Histogram::new_with_bounds(1, LATENCY_MAX_NS, 3)
-                .expect("constant histogram bounds are valid"),
+            hist,
             deadline_ns,
             misses: 0,
             t_start_ns: now_ns(),
-            serializer: V2Serializer::new(),
+            serializer,
             buf: Vec::with_capacity(LATENCY_SNAPSHOT_BYTES),
         }
     }

@@ -4,7 +4,7 @@
 //! allocation per loaned sample, counted apart (`rig_bus::alloc`); this test pins it at one
 //! per send, so a change in iceoryx2 either way shows here. Counted with the process-wide counting allocator
 //! the processes install (`rig_bus::alloc::Counting`), on real iceoryx2 services; only this
-//! test's thread is counted.
+//! test's thread is counted, one test at a time.
 
 use rig_bus::msg::{Measurement, Stamp};
 use rig_bus::poll::wait_readable;
@@ -20,8 +20,12 @@ fn count() -> u64 {
 
 const N: u64 = 1000;
 
+/// The count is process-wide (a process has one loop thread): one test at a time.
+static ONE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn sending_receiving_and_waiting_do_not_allocate() {
+    let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
     rig_bus::alloc::count_this_thread();
     let name = format!("t{}na", std::process::id());
     let bus = Bus::open(&Instance::new(&name).unwrap(), "rig-bus-no-alloc").unwrap();
@@ -71,4 +75,31 @@ fn sending_receiving_and_waiting_do_not_allocate() {
         [N, 0, N, N, 0],
         "iceoryx2's allocations per loan changed"
     );
+}
+
+/// A latency recorder's per-cycle record and its once-a-second snapshot do not allocate, also
+/// when a stall brings a value far beyond any before (the serializer's buffer is sized at
+/// construction).
+#[test]
+fn latency_records_and_snapshots_do_not_allocate_after_a_stall() {
+    let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
+    rig_bus::alloc::count_this_thread();
+    let mut rec = rig_bus::latency::LatencyRecorder::new("test", 2_500_000);
+    let mut snap = Box::<rig_bus::msg::LatencySnapshot>::default();
+    for i in 0..100 {
+        rec.record(50_000 + i);
+    }
+    rec.snapshot_into(&mut snap);
+    let before = count();
+    for i in 0..1000 {
+        rec.record(60_000 + i);
+    }
+    rec.snapshot_into(&mut snap);
+    // A 0.3 s stall, then a 5 s one: new maxima.
+    rec.record(300_000_000);
+    rec.snapshot_into(&mut snap);
+    rec.record(5_000_000_000);
+    rec.snapshot_into(&mut snap);
+    assert_eq!(count() - before, 0, "allocations in record/snapshot");
+    assert!(snap.len > 0, "the snapshot holds no histogram");
 }

@@ -8,68 +8,92 @@ use rig_bus::Bus;
 use std::time::{Duration, Instant};
 
 /// Sends `request` and waits up to `timeout` for the answer. Ok(text) if done, Err(text) if
-/// refused or unanswered.
+/// refused or unanswered. Opens its ports for this one request (see [`Operator`]).
 pub fn request(bus: &Bus, request: u8, timeout: Duration) -> Result<String, String> {
-    let answers = bus
-        .subscriber::<SafetyEvent>(64)
-        .map_err(|e| e.to_string())?;
-    let publisher = bus
-        .publisher::<OperatorRequest>()
-        .map_err(|e| e.to_string())?;
-    answers.latest(); // history of older events is not our answer
-    let id = now_ns() ^ ((std::process::id() as u64) << 40) | 1;
-    let req = OperatorRequest {
-        t_ns: now_ns(),
-        id,
-        request,
-        _pad: [0; 7],
-    };
-    let start = Instant::now();
-    let mut last_send = Instant::now() - Duration::from_secs(1);
-    while start.elapsed() < timeout {
-        // Re-send while unanswered: the supervisor may have just connected.
-        if last_send.elapsed() > Duration::from_millis(250) {
-            publisher.send(&req).map_err(|e| e.to_string())?;
-            last_send = Instant::now();
-        }
-        let mut answer = None;
-        answers.drain(|ev| {
-            if ev.request_id == id {
-                answer = Some(*ev);
-            }
-        });
-        if let Some(ev) = answer {
-            let text = format!(
-                "{} -> {}: {}{}",
-                arm_state::name(ev.from),
-                arm_state::name(ev.to),
-                reason::name(ev.reason),
-                if ev.detail.as_str().is_empty() {
-                    String::new()
-                } else {
-                    format!(" ({})", ev.detail.as_str())
-                }
-            );
-            return if ev.refused == 1 {
-                Err(format!("refused: {text}"))
-            } else {
-                Ok(text)
-            };
-        }
-        std::thread::sleep(Duration::from_millis(5));
+    Operator::new(bus)?.request(request, timeout)
+}
+
+/// An operator's ports to the supervisor, kept open across requests: every new port makes the
+/// processes on the other side connect to it from their loops (iceoryx2 connects lazily, on
+/// the next receive or send), so a tool that asks repeatedly keeps one.
+pub struct Operator {
+    /// For messages.
+    instance: String,
+    answers: rig_bus::Sub<SafetyEvent>,
+    publisher: rig_bus::Pub<OperatorRequest>,
+}
+
+impl Operator {
+    pub fn new(bus: &Bus) -> Result<Self, String> {
+        Ok(Self {
+            instance: bus.instance().name().to_string(),
+            answers: bus
+                .subscriber::<SafetyEvent>(64)
+                .map_err(|e| e.to_string())?,
+            publisher: bus
+                .publisher::<OperatorRequest>()
+                .map_err(|e| e.to_string())?,
+        })
     }
-    let what = match request {
-        operator::ARM => "arm",
-        operator::DISARM => "disarm",
-        operator::ESTOP => "e-stop",
-        operator::ESTOP_CLEAR => "e-stop clear",
-        _ => "request",
-    };
-    Err(format!(
-        "no answer to {what} from rig-supervisor within {} ms (is it running in instance {:?}?)",
-        timeout.as_millis(),
-        bus.instance().name()
-    ))
+
+    /// As [`request`].
+    pub fn request(&self, request: u8, timeout: Duration) -> Result<String, String> {
+        let (answers, publisher) = (&self.answers, &self.publisher);
+        answers.latest(); // history of older events is not our answer
+        let id = now_ns() ^ ((std::process::id() as u64) << 40) | 1;
+        let req = OperatorRequest {
+            t_ns: now_ns(),
+            id,
+            request,
+            _pad: [0; 7],
+        };
+        let start = Instant::now();
+        let mut last_send = Instant::now() - Duration::from_secs(1);
+        while start.elapsed() < timeout {
+            // Re-send while unanswered: the supervisor may have just connected.
+            if last_send.elapsed() > Duration::from_millis(250) {
+                publisher.send(&req).map_err(|e| e.to_string())?;
+                last_send = Instant::now();
+            }
+            let mut answer = None;
+            answers.drain(|ev| {
+                if ev.request_id == id {
+                    answer = Some(*ev);
+                }
+            });
+            if let Some(ev) = answer {
+                let text = format!(
+                    "{} -> {}: {}{}",
+                    arm_state::name(ev.from),
+                    arm_state::name(ev.to),
+                    reason::name(ev.reason),
+                    if ev.detail.as_str().is_empty() {
+                        String::new()
+                    } else {
+                        format!(" ({})", ev.detail.as_str())
+                    }
+                );
+                return if ev.refused == 1 {
+                    Err(format!("refused: {text}"))
+                } else {
+                    Ok(text)
+                };
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let what = match request {
+            operator::ARM => "arm",
+            operator::DISARM => "disarm",
+            operator::ESTOP => "e-stop",
+            operator::ESTOP_CLEAR => "e-stop clear",
+            _ => "request",
+        };
+        Err(format!(
+            "no answer to {what} from rig-supervisor within {} ms (is it running in instance {:?}?)",
+            timeout.as_millis(),
+            self.instance
+        ))
+    }
 }
 
 /// What `rig estop` (and `rig top`'s e-stop) achieved.
