@@ -154,6 +154,30 @@ pub fn fifo_reset_on_fork(priority: u8) -> Result<(), String> {
     }
 }
 
+/// Runs `f` with the calling thread at normal scheduling, then restores what it had: for a
+/// real-time watcher's slow, non-urgent work (spawning, cleaning up after the dead), which
+/// must not hold off the real-time processes of its own priority.
+pub fn with_normal_scheduling<R>(f: impl FnOnce() -> R) -> R {
+    // SAFETY: querying and setting the calling thread's own policy.
+    let policy = unsafe { libc::sched_getscheduler(0) };
+    let mut param = libc::sched_param { sched_priority: 0 };
+    let got = unsafe { libc::sched_getparam(0, &mut param) } == 0;
+    let realtime = got && policy & !libc::SCHED_RESET_ON_FORK != libc::SCHED_OTHER;
+    if realtime {
+        let other = libc::sched_param { sched_priority: 0 };
+        // SAFETY: as above.
+        unsafe {
+            libc::sched_setscheduler(0, libc::SCHED_OTHER | libc::SCHED_RESET_ON_FORK, &other)
+        };
+    }
+    let r = f();
+    if realtime {
+        // SAFETY: as above; back to the policy and priority read before.
+        unsafe { libc::sched_setscheduler(0, policy, &param) };
+    }
+    r
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -176,6 +200,28 @@ mod tests {
         if let Some((own, child)) = t.join().expect("thread") {
             assert_eq!(own & !libc::SCHED_RESET_ON_FORK, libc::SCHED_FIFO);
             assert_eq!(child, libc::SCHED_OTHER);
+        }
+    }
+
+    /// Inside `with_normal_scheduling` the thread is SCHED_OTHER; afterwards FIFO again, at
+    /// its priority.
+    #[test]
+    fn normal_scheduling_for_a_while_then_back() {
+        let t = std::thread::spawn(|| {
+            if fifo_reset_on_fork(12).is_err() {
+                return None;
+            }
+            // SAFETY: querying the calling thread.
+            let inside = with_normal_scheduling(|| unsafe { libc::sched_getscheduler(0) });
+            let after = unsafe { libc::sched_getscheduler(0) };
+            let mut p = libc::sched_param { sched_priority: 0 };
+            unsafe { libc::sched_getparam(0, &mut p) };
+            Some((inside, after, p.sched_priority))
+        });
+        if let Some((inside, after, prio)) = t.join().expect("thread") {
+            assert_eq!(inside & !libc::SCHED_RESET_ON_FORK, libc::SCHED_OTHER);
+            assert_eq!(after & !libc::SCHED_RESET_ON_FORK, libc::SCHED_FIFO);
+            assert_eq!(prio, 12);
         }
     }
 }

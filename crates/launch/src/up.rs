@@ -786,11 +786,16 @@ impl Launcher {
                 self.note(line);
             }
             if died || last_clean.elapsed() > Duration::from_secs(1) {
-                // `rig status` and `rig top` subscribe late: hand them the lifecycle history.
-                self.lifecycle.update_connections();
-                // Dead nodes hold publisher slots and keep listeners from hearing that the
-                // publisher is gone: clean them as soon as a child dies.
-                self.owner.bus.cleanup_dead_nodes();
+                // Slow and not urgent (duty 0 was written in `reap`): at normal scheduling, so
+                // rig-io, at the watch's own priority, is never held off by it.
+                rig_bus::rt::with_normal_scheduling(|| {
+                    // `rig status` and `rig top` subscribe late: hand them the lifecycle
+                    // history.
+                    self.lifecycle.update_connections();
+                    // Dead nodes hold publisher slots and keep listeners from hearing that the
+                    // publisher is gone: clean them as soon as a child dies.
+                    self.owner.bus.cleanup_dead_nodes();
+                });
                 last_clean = Instant::now();
             }
             let now = Instant::now();
@@ -803,7 +808,8 @@ impl Launcher {
                     if m.kind == ProcessKind::Io && !self.io_may_start() {
                         continue;
                     }
-                    self.start(idx);
+                    // Spawning is slow: at normal scheduling (see above).
+                    rig_bus::rt::with_normal_scheduling(|| self.start(idx));
                 }
             }
             if self.procs.iter().all(|m| m.gave_up && m.child.is_none()) {
