@@ -20,16 +20,16 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use rig_board::board::StreamSample;
+use rig_board::board_loop::{BoardLoop, BoardLoopConfig, FnHook, LoopStats};
+use rig_board::client;
+use rig_board::pty::Pty;
 use rig_bus::latency::decode_snapshot;
 use rig_bus::msg::{measurement_flags, Actuation, IoStatus, LatencySnapshot, Measurement, Stamp};
 use rig_bus::poll::wait_readable;
 use rig_bus::{now_ns, Bus, Instance, Pub, Sub};
 use rig_io::protocol::{parse_command, Command, LineFramer};
 use rig_model::RigFile;
-use rig_simplant::board::StreamSample;
-use rig_simplant::board_loop::{BoardLoop, BoardLoopConfig, FnHook, LoopStats};
-use rig_simplant::client;
-use rig_simplant::pty::Pty;
 
 const BAUD: u32 = 115_200;
 const PERIOD_NS: u64 = 4_000_000;

@@ -2,9 +2,9 @@
 //! emulation of the board (`docs/PROTOCOL.md`) over a pseudo-terminal, so that `rig-io`
 //! cannot tell it from the real board.
 //!
-//! * [`board`] — the board firmware as a pure state machine (commands, echoes, stream lines).
-//! * [`pty`] — the pseudo-terminal, the stable symlink, and the wire's clock ([`pty::Pacer`]).
-//! * [`board_loop`] — the real-time loop: board + pty + pacing on CLOCK_MONOTONIC.
+//! * [`board`], [`pty`], [`board_loop`], [`client`] — the board's state machine, the
+//!   pseudo-terminal and the wire's clock, the real-time loop, a minimal PC side: from the
+//!   `rig-board` crate, which `rig-io`'s tests use too.
 //! * [`lockstep`] — the lock-step loop: simulated time advances only with the PC's answers,
 //!   so runs repeat bit for bit.
 //! * [`physics`], [`sensors`] — the plant (RK4, held duty, backlash, pushes, stops) and the
@@ -12,19 +12,18 @@
 //!   re-exported here); [`hook`] joins them into the loops' [`board_loop::PlantHook`] and
 //!   produces the truth ([`rig_bus::msg::Truth`]).
 //! * [`process`], [`cli`] — the `rig-simplant` process; [`check`] the in-process sanity check
-//!   against an LQR; [`bench`] the lock-step benchmark; [`client`] a minimal PC side;
+//!   against an LQR; [`bench`] the lock-step benchmark;
 //!   [`control`] asks a running simulator to act out a board fault (power cycle, unplug).
 
 pub mod bench;
-pub mod board;
-pub mod board_loop;
 pub mod check;
 pub mod cli;
-pub mod client;
 pub mod control;
 pub mod hook;
 pub mod lockstep;
 pub mod physics;
 pub mod process;
-pub mod pty;
+/// The board, its loop, the pty and the PC-side client live in the `rig-board` leaf (shared
+/// with `rig-io`'s tests); re-exported under their old paths.
+pub use rig_board::{board, board_loop, client, pty};
 pub use rig_sim::sensors;

@@ -240,7 +240,7 @@ impl<H: PlantHook> LockStepLoop<H> {
         self.rx
             .read_from(&self.pty, &mut self.pacer, now_ns, &mut self.stats.rx_bytes)?;
         self.advance(now_ns);
-        while self.rx.len() > 0 && (!self.cfg.pace || self.pacer.rx_arrival_ns(1) <= now_ns) {
+        while !self.rx.is_empty() && (!self.cfg.pace || self.pacer.rx_arrival_ns(1) <= now_ns) {
             self.deliver_byte(now_ns);
             self.advance(now_ns);
         }

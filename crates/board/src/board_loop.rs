@@ -75,7 +75,7 @@ pub trait PlantHook {
     /// Default: ignored.
     fn link_state(&mut self, _linked: bool) {}
 
-    /// Lock-step only ([`crate::lockstep`]): the PC's answer to the last frame completed after
+    /// Lock-step only (the simulator's lock-step loop): the PC's answer to the last frame completed after
     /// `wait_ns` of wall-clock time, or the wait `timed_out`. For statistics only; never feeds
     /// the physics. Default: ignored.
     fn answered(&mut self, _wait_ns: u64, _timed_out: bool) {}
@@ -143,14 +143,21 @@ pub struct LoopStats {
 }
 
 /// Bytes read from the pty that have not yet reached the board (linear buffer, compacted).
-pub(crate) struct RxStage {
+/// Public for the simulator's lock-step loop, which stages bytes the same way.
+pub struct RxStage {
     buf: Box<[u8; RX_STAGE_CAPACITY]>,
     start: usize,
     end: usize,
 }
 
+impl Default for RxStage {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl RxStage {
-    pub(crate) fn new() -> Self {
+    pub fn new() -> Self {
         Self {
             buf: Box::new([0; RX_STAGE_CAPACITY]),
             start: 0,
@@ -158,15 +165,19 @@ impl RxStage {
         }
     }
 
-    pub(crate) fn staged(&self) -> &[u8] {
+    pub fn staged(&self) -> &[u8] {
         &self.buf[self.start..self.end]
     }
 
-    pub(crate) fn len(&self) -> usize {
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn len(&self) -> usize {
         self.end - self.start
     }
 
-    pub(crate) fn free(&mut self) -> &mut [u8] {
+    pub fn free(&mut self) -> &mut [u8] {
         if self.start > 0 && self.end == RX_STAGE_CAPACITY {
             self.buf.copy_within(self.start..self.end, 0);
             self.end -= self.start;
@@ -175,14 +186,14 @@ impl RxStage {
         &mut self.buf[self.end..]
     }
 
-    pub(crate) fn commit(&mut self, n: usize) {
+    pub fn commit(&mut self, n: usize) {
         self.end = (self.end + n).min(RX_STAGE_CAPACITY);
     }
 
     /// Reads what the PC sent from `pty` until it has nothing more or the stage is full,
     /// telling the wire's clock (`pacer`) that it arrived at `now`; adds the bytes read to
     /// `count`. Shared by the real-time and the lock-step loop.
-    pub(crate) fn read_from(
+    pub fn read_from(
         &mut self,
         pty: &Pty,
         pacer: &mut Pacer,
@@ -209,12 +220,12 @@ impl RxStage {
     }
 
     /// Forgets every staged byte (they were on a wire that went away).
-    pub(crate) fn clear(&mut self) {
+    pub fn clear(&mut self) {
         self.start = 0;
         self.end = 0;
     }
 
-    pub(crate) fn pop(&mut self) -> Option<u8> {
+    pub fn pop(&mut self) -> Option<u8> {
         if self.start == self.end {
             return None;
         }
@@ -425,7 +436,7 @@ impl<H: PlantHook> BoardLoop<H> {
     fn process_due(&mut self, now: u64) {
         let period = self.cfg.period_ns;
         loop {
-            let rx_at = (self.rx.len() > 0)
+            let rx_at = (!self.rx.is_empty())
                 .then(|| self.pacer.rx_arrival_ns(1))
                 .filter(|&t| t <= now);
             let tick_at = self.next_tick_ns.filter(|&t| t <= now);
@@ -510,7 +521,7 @@ impl<H: PlantHook> BoardLoop<H> {
 
 /// Writes what `pty` takes of `bytes` now: the count, 0 when it takes nothing (full, or no
 /// slave open); an error only when the pty is broken.
-pub(crate) fn write_some(pty: &Pty, bytes: &[u8]) -> io::Result<usize> {
+pub fn write_some(pty: &Pty, bytes: &[u8]) -> io::Result<usize> {
     match pty.write(bytes) {
         Ok(n) => Ok(n),
         Err(e) if is_transient(&e) => Ok(0),
