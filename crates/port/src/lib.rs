@@ -225,10 +225,7 @@ mod pty_tests {
     #[test]
     fn a_full_output_buffer_is_an_error_not_a_wait() {
         let (master, slave) = open_pty();
-        // SAFETY: ttyname of an open pty slave: a static buffer, copied at once.
-        let name = unsafe { std::ffi::CStr::from_ptr(libc::ttyname(slave)) }
-            .to_string_lossy()
-            .into_owned();
+        let name = slave_name(slave);
         let port = Port::open(&name, 115_200).expect("open the pty slave");
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
@@ -258,6 +255,18 @@ mod pty_tests {
         }
     }
 
+    /// The slave's path (ttyname_r: the tests run in parallel, ttyname's buffer is shared).
+    fn slave_name(slave: i32) -> String {
+        let mut buf = [0 as libc::c_char; 128];
+        // SAFETY: a buffer of the length given, for an open descriptor.
+        let rc = unsafe { libc::ttyname_r(slave, buf.as_mut_ptr(), buf.len()) };
+        assert_eq!(rc, 0, "ttyname_r: {rc}");
+        // SAFETY: ttyname_r wrote a NUL-terminated string into `buf`.
+        unsafe { std::ffi::CStr::from_ptr(buf.as_ptr()) }
+            .to_string_lossy()
+            .into_owned()
+    }
+
     fn open_pty() -> (i32, i32) {
         let mut master = -1;
         let mut slave = -1;
@@ -279,10 +288,7 @@ mod pty_tests {
     fn a_pty_slave_is_one_and_other_character_devices_are_not() {
         let (master, slave) = open_pty();
         assert!(is_pseudo_terminal_fd(slave), "the slave side");
-        // SAFETY: ttyname of an open pty slave: a static buffer, copied at once.
-        let name = unsafe { std::ffi::CStr::from_ptr(libc::ttyname(slave)) }
-            .to_string_lossy()
-            .into_owned();
+        let name = slave_name(slave);
         assert_eq!(is_pseudo_terminal_path(&name), Some(true), "{name}");
         // /dev/null: a character device, major 1.
         let null = std::fs::File::open("/dev/null").expect("/dev/null");
