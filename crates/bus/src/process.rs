@@ -1,5 +1,5 @@
-//! What every process does at start: common flags, joining the instance, real-time setup,
-//! signal handlers. Keeps each process's `main` thin and their start-up identical.
+//! What every process does at start, on every wake-up and at the end ([`Node`]), and the
+//! flags every process takes. Keeps each process's `main` thin and their start-up identical.
 
 use crate::bus::{Bus, BusError};
 use crate::heartbeat::HeartbeatSender;
@@ -21,29 +21,113 @@ pub struct CommonArgs {
     pub rig: Option<PathBuf>,
 }
 
-/// A started process: its bus and its shutdown flag.
-pub struct Started {
+/// A running process of the stack: the one way every process starts, beats and stops.
+///
+/// [`Node::start`] installs the signal handlers (SIGINT, SIGTERM and SIGHUP ask for a clean
+/// stop), joins the instance, applies the real-time request (one warning line if refused) and
+/// opens the heartbeat and the latency reporter. The loop then sleeps at most
+/// [`Node::due_in_ns`], calls [`Node::tick`] on every wake-up, and checks
+/// [`Node::running`]; [`Node::enter_loop`], once just before it, starts counting the loop
+/// thread's allocations (carried in the heartbeat); [`Node::finish`] publishes the last
+/// latency snapshot on the way out.
+pub struct Node {
+    pub kind: ProcessKind,
     pub bus: Bus,
     pub shutdown: Shutdown,
     pub instance: Instance,
+    heartbeat: HeartbeatSender,
+    reporter: LatencyReporter,
 }
 
-/// Installs signal handlers, joins the instance, and applies the real-time request (which
-/// prints one warning line if refused).
-pub fn start(
-    kind: ProcessKind,
-    args: &CommonArgs,
-    realtime: &RealtimeRequest,
-) -> Result<Started, String> {
-    let shutdown = Shutdown::install();
-    let instance = Instance::resolve(args.instance.as_deref()).map_err(|e| e.to_string())?;
-    let bus = Bus::open(&instance, kind.binary()).map_err(|e| e.to_string())?;
-    rt::apply(kind.binary(), realtime);
-    Ok(Started {
-        bus,
-        shutdown,
-        instance,
-    })
+impl Node {
+    /// `heartbeat_period_ms`: the rig file's `timing.heartbeat_period_ms`.
+    pub fn start(
+        kind: ProcessKind,
+        args: &CommonArgs,
+        realtime: &RealtimeRequest,
+        heartbeat_period_ms: u32,
+    ) -> Result<Node, String> {
+        let shutdown = Shutdown::install();
+        let instance = Instance::resolve(args.instance.as_deref()).map_err(|e| e.to_string())?;
+        Self::join(kind, instance, shutdown, realtime, heartbeat_period_ms)
+    }
+
+    /// As [`Node::start`], for a process that resolved its instance and installed its
+    /// shutdown flag itself (a library run in-process by a test, as the logger is).
+    pub fn join(
+        kind: ProcessKind,
+        instance: Instance,
+        shutdown: Shutdown,
+        realtime: &RealtimeRequest,
+        heartbeat_period_ms: u32,
+    ) -> Result<Node, String> {
+        let e = |e: BusError| e.to_string();
+        let bus = Bus::open(&instance, kind.binary()).map_err(e)?;
+        rt::apply(kind.binary(), realtime);
+        let heartbeat = HeartbeatSender::new(&bus, kind, heartbeat_period_ms).map_err(e)?;
+        let reporter = LatencyReporter::new(&bus, kind).map_err(e)?;
+        Ok(Node {
+            kind,
+            bus,
+            shutdown,
+            instance,
+            heartbeat,
+            reporter,
+        })
+    }
+
+    /// No stop asked for.
+    #[inline]
+    pub fn running(&self) -> bool {
+        !self.shutdown.requested()
+    }
+
+    /// Call once, in the loop's thread, just before the loop: from here on its allocations
+    /// are counted ([`crate::alloc`]).
+    pub fn enter_loop(&self) {
+        crate::alloc::count_this_thread();
+    }
+
+    /// Nanoseconds until a heartbeat or snapshot is due, at least `min_ns` (no spinning).
+    pub fn due_in_ns(&self, now: u64, min_ns: u64) -> u64 {
+        self.heartbeat
+            .due_in_ns(now)
+            .min(self.reporter.due_in_ns(now))
+            .max(min_ns)
+    }
+
+    /// Sends what is due: [`Node::beat`] and [`Node::report`].
+    pub fn tick(
+        &mut self,
+        now: u64,
+        cycles: u64,
+        last_seq: u64,
+        state: u8,
+        recorders: &mut [&mut LatencyRecorder],
+    ) {
+        self.beat(now, cycles, last_seq, state);
+        self.report(now, recorders);
+    }
+
+    /// A heartbeat, if one is due. `state` is process-specific (see `Heartbeat::state`).
+    pub fn beat(&mut self, now: u64, cycles: u64, last_seq: u64, state: u8) {
+        self.heartbeat.tick(now, cycles, last_seq, state);
+    }
+
+    /// Whether a latency snapshot is due (for a process that must lock a recorder first).
+    pub fn report_due(&self, now: u64) -> bool {
+        self.reporter.due_in_ns(now) == 0
+    }
+
+    /// The recorders' latency snapshots, if due.
+    pub fn report(&mut self, now: u64, recorders: &mut [&mut LatencyRecorder]) {
+        self.reporter.tick(now, recorders);
+    }
+
+    /// The last latency snapshot, on the way out (a short run is reported too).
+    pub fn finish(&mut self, recorders: &mut [&mut LatencyRecorder]) {
+        self.reporter.publish(recorders);
+    }
 }
 
 /// Exit status of a `rig-io` whose port, inherited from `rig up`, was lost: `rig up` reopens
@@ -61,43 +145,5 @@ pub fn exit_on_error(
             eprintln!("{}: error: {e}", kind.binary());
             std::process::ExitCode::from(1)
         }
-    }
-}
-
-/// What every process does besides its work: heartbeats and once-a-second latency snapshots,
-/// and how long it may sleep before one of them is due.
-pub struct Housekeeping {
-    heartbeat: HeartbeatSender,
-    reporter: LatencyReporter,
-}
-
-impl Housekeeping {
-    /// `heartbeat_period_ms`: the rig file's `timing.heartbeat_period_ms`.
-    pub fn new(bus: &Bus, kind: ProcessKind, heartbeat_period_ms: u32) -> Result<Self, BusError> {
-        Ok(Self {
-            heartbeat: HeartbeatSender::new(bus, kind, heartbeat_period_ms)?,
-            reporter: LatencyReporter::new(bus, kind)?,
-        })
-    }
-
-    /// Nanoseconds until a heartbeat or snapshot is due, at least `min_ns` (no spinning).
-    pub fn due_in_ns(&self, now: u64, min_ns: u64) -> u64 {
-        self.heartbeat
-            .due_in_ns(now)
-            .min(self.reporter.due_in_ns(now))
-            .max(min_ns)
-    }
-
-    /// Sends what is due. `state` is process-specific (see `Heartbeat::state`).
-    pub fn tick(
-        &mut self,
-        now: u64,
-        cycles: u64,
-        last_seq: u64,
-        state: u8,
-        recorders: &mut [&mut LatencyRecorder],
-    ) {
-        self.heartbeat.tick(now, cycles, last_seq, state);
-        self.reporter.tick(now, recorders);
     }
 }

@@ -14,7 +14,7 @@ use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::{output_flags, Actuation, Command, ProcessKind, State};
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
-use rig_bus::process::{start, CommonArgs, Housekeeping};
+use rig_bus::process::{CommonArgs, Node};
 use rig_bus::rt::RealtimeRequest;
 use rig_bus::stall::SeqJump;
 use rig_model::config::ProcessName;
@@ -53,18 +53,17 @@ pub fn run(args: Args) -> Result<(), String> {
         &rig.realtime.cpu_affinity,
         rig.realtime.mlockall,
     );
-    let s = start(ProcessKind::Controller, &args.common, &rt)?;
+    let mut s = Node::start(
+        ProcessKind::Controller,
+        &args.common,
+        &rt,
+        rig.timing.heartbeat_period_ms,
+    )?;
     let e = |e: rig_bus::BusError| e.to_string();
     let states = s.bus.subscriber::<State>(4).map_err(e)?;
     let actuations = s.bus.subscriber::<Actuation>(4).map_err(e)?;
     let commands = s.bus.publisher::<Command>().map_err(e)?;
     let mut last_actuation: Option<Actuation> = None;
-    let mut housekeeping = Housekeeping::new(
-        &s.bus,
-        ProcessKind::Controller,
-        rig.timing.heartbeat_period_ms,
-    )
-    .map_err(e)?;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("controller", deadline_ns);
     let mut cycles = 0u64;
@@ -74,10 +73,10 @@ pub fn run(args: Args) -> Result<(), String> {
     // docs/FAULTS.md "Stalls").
     let mut jump = SeqJump::new(rig.safety.max_consecutive_deadline_misses);
     // From here on this thread's allocations are counted (the heartbeat carries them).
-    rig_bus::alloc::count_this_thread();
-    while !s.shutdown.requested() {
+    s.enter_loop();
+    while s.running() {
         let now = now_ns();
-        let timeout = housekeeping.due_in_ns(now, 1_000_000);
+        let timeout = s.due_in_ns(now, 1_000_000);
         if wait_readable(&[states.fd()], Duration::from_nanos(timeout)) != 0 {
             states.clear_events();
             if let Some((state, queued)) = states.latest_counted() {
@@ -104,7 +103,7 @@ pub fn run(args: Args) -> Result<(), String> {
             }
         }
         let now = now_ns();
-        housekeeping.tick(now, cycles, last_seq, 0, &mut [&mut latency]);
+        s.tick(now, cycles, last_seq, 0, &mut [&mut latency]);
     }
     Ok(())
 }

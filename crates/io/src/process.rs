@@ -23,13 +23,12 @@
 
 use core::time::Duration;
 
-use rig_bus::heartbeat::HeartbeatSender;
-use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::{
     operator, Actuation, IoStatus, Measurement, OperatorRequest, ProcessKind, Text,
 };
 use rig_bus::poll::wait_readable;
-use rig_bus::process::{start, CommonArgs};
+use rig_bus::process::{CommonArgs, Node};
 use rig_bus::rt::RealtimeRequest;
 use rig_bus::{now_ns, Pub};
 use rig_model::config::ProcessName;
@@ -416,7 +415,12 @@ pub fn run(args: Args) -> Result<(), String> {
         &rig.realtime.cpu_affinity,
         rig.realtime.mlockall,
     );
-    let s = start(ProcessKind::Io, &args.common, &rt)?;
+    let mut s = Node::start(
+        ProcessKind::Io,
+        &args.common,
+        &rt,
+        rig.timing.heartbeat_period_ms,
+    )?;
     fine_timer_slack();
     let e = |e: rig_bus::BusError| e.to_string();
     let path = args
@@ -432,9 +436,6 @@ pub fn run(args: Args) -> Result<(), String> {
     let operators = s.bus.subscriber::<OperatorRequest>(16).map_err(e)?;
     // Old requests queued before we started are not for us (the record says what holds).
     operators.latest();
-    let mut heartbeat =
-        HeartbeatSender::new(&s.bus, ProcessKind::Io, rig.timing.heartbeat_period_ms).map_err(e)?;
-    let mut reporter = LatencyReporter::new(&s.bus, ProcessKind::Io).map_err(e)?;
     let mut io = Io {
         link: Link::new(params),
         port: None,
@@ -468,9 +469,9 @@ pub fn run(args: Args) -> Result<(), String> {
     let mut port_lost = false;
     let estop_watch = rig_bus::estop::Watch::new(&s.instance);
     // From here on this thread's allocations are counted (the heartbeat carries them).
-    rig_bus::alloc::count_this_thread();
+    s.enter_loop();
 
-    while !s.shutdown.requested() {
+    while s.running() {
         let now = now_ns();
         if io.port.is_none() && now >= io.next_open_ns {
             if io.inherited == Inherited::Adopted {
@@ -481,8 +482,7 @@ pub fn run(args: Args) -> Result<(), String> {
             io.try_open(now)?;
         }
         let mut due = now.saturating_add(MAX_WAIT_NS);
-        due = due.min(now + heartbeat.due_in_ns(now));
-        due = due.min(now + reporter.due_in_ns(now));
+        due = due.min(now + s.due_in_ns(now, 0));
         due = due.min(next_status_ns);
         if let Some(t) = io.link.next_deadline_ns() {
             due = due.min(t);
@@ -552,13 +552,13 @@ pub fn run(args: Args) -> Result<(), String> {
             last_status_ns = now;
             next_status_ns = now + STATUS_PERIOD_NS;
         }
-        heartbeat.tick(
+        s.tick(
             now,
             io.link.counters().frames,
             io.link.last_seq(),
             u8::from(up),
+            &mut [&mut io.loop_latency, &mut io.meas_latency],
         );
-        reporter.tick(now, &mut [&mut io.loop_latency, &mut io.meas_latency]);
     }
 
     // SIGTERM/SIGINT: duty 0, then streaming off.
@@ -568,7 +568,7 @@ pub fn run(args: Args) -> Result<(), String> {
         let _ = io.flush(now_ns());
     }
     io.publish_status();
-    reporter.publish(&mut [&mut io.loop_latency, &mut io.meas_latency]);
+    s.finish(&mut [&mut io.loop_latency, &mut io.meas_latency]);
     if port_lost {
         eprintln!(
             "rig-io: the port from rig up ({}) is gone: exiting with status {EXIT_PORT_LOST} so \

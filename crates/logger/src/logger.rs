@@ -21,11 +21,13 @@
 
 use crate::queue::{queue, Consumer, Item, Producer, QUEUE_CAPACITY};
 use crate::sink::{self, McapSink, SinkConfig};
-use rig_bus::heartbeat::HeartbeatSender;
-use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::*;
+use rig_bus::process::Node;
+use rig_bus::rt::RealtimeRequest;
 use rig_bus::topic::{latency_service, Topic};
 use rig_bus::{now_ns, Bus, Instance, Shutdown, Sub};
+use rig_model::config::ProcessName;
 use rig_model::config::RigFile;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -212,18 +214,28 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
     let first = McapSink::open(&cfg, 1, None)?;
     eprintln!("rig-logger: writing {}", first.path().display());
 
-    let bus = Bus::open(&opts.instance, "rig-logger").map_err(|e| e.to_string())?;
+    // Not on the control path: a priority only if the rig file gives one, and no mlockall
+    // (the logger maps every topic's memory and needs none of it locked).
+    let rt = RealtimeRequest::new(rig.realtime.priority_for(ProcessName::Logger), &[], false);
+    let mut node = Node::join(
+        ProcessKind::Logger,
+        opts.instance.clone(),
+        shutdown.clone(),
+        &rt,
+        rig.timing.heartbeat_period_ms,
+    )?;
+    let bus = &node.bus;
     let mut sources: Vec<Box<dyn Source>> = vec![
-        topic::<Measurement>(&bus, |m| Item::Measurement(*m))?,
-        topic::<State>(&bus, |m| Item::State(*m))?,
-        topic::<Command>(&bus, |m| Item::Command(*m))?,
-        topic::<Actuation>(&bus, |m| Item::Actuation(*m))?,
-        topic::<SafetyEvent>(&bus, |m| Item::Safety(*m))?,
-        topic::<OperatorRequest>(&bus, |m| Item::Operator(*m))?,
-        topic::<Truth>(&bus, |m| Item::Truth(*m))?,
-        topic::<Heartbeat>(&bus, |m| Item::Heartbeat(*m))?,
-        topic::<IoStatus>(&bus, |m| Item::IoStatus(*m))?,
-        topic::<Lifecycle>(&bus, |m| Item::Lifecycle(*m))?,
+        topic::<Measurement>(bus, |m| Item::Measurement(*m))?,
+        topic::<State>(bus, |m| Item::State(*m))?,
+        topic::<Command>(bus, |m| Item::Command(*m))?,
+        topic::<Actuation>(bus, |m| Item::Actuation(*m))?,
+        topic::<SafetyEvent>(bus, |m| Item::Safety(*m))?,
+        topic::<OperatorRequest>(bus, |m| Item::Operator(*m))?,
+        topic::<Truth>(bus, |m| Item::Truth(*m))?,
+        topic::<Heartbeat>(bus, |m| Item::Heartbeat(*m))?,
+        topic::<IoStatus>(bus, |m| Item::IoStatus(*m))?,
+        topic::<Lifecycle>(bus, |m| Item::Lifecycle(*m))?,
     ];
     for (i, p) in crate::queue::LATENCY_PROCESSES.into_iter().enumerate() {
         let sub = bus
@@ -235,11 +247,6 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
         }));
     }
     let fds: Vec<i32> = sources.iter().map(|s| s.fd()).collect();
-    let mut heartbeat =
-        HeartbeatSender::new(&bus, ProcessKind::Logger, rig.timing.heartbeat_period_ms)
-            .map_err(|e| e.to_string())?;
-    let mut reporter =
-        LatencyReporter::new(&bus, ProcessKind::Logger).map_err(|e| e.to_string())?;
 
     let (producer, consumer) = queue(opts.queue_capacity);
     let shared = Arc::new(Shared {
@@ -269,7 +276,7 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
     let mut last_unpark = now_ns();
     while !shutdown.requested() {
         let now = now_ns();
-        let mut due = heartbeat.due_in_ns(now).min(reporter.due_in_ns(now));
+        let mut due = node.due_in_ns(now, 0);
         if pending > 0 {
             due = due.min((last_unpark + WRITER_BATCH_NS).saturating_sub(now));
         }
@@ -314,13 +321,13 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
             reported_dropped = ctx.producer.dropped;
         }
         let now = now_ns();
-        heartbeat.tick(now, cycles, ctx.last_seq, 0);
-        if reporter.due_in_ns(now) == 0 {
+        node.beat(now, cycles, ctx.last_seq, 0);
+        if node.report_due(now) {
             let mut write = shared
                 .write_latency
                 .lock()
                 .unwrap_or_else(|e| e.into_inner());
-            reporter.tick(now, &mut [&mut ctx.drain_latency, &mut write]);
+            node.report(now, &mut [&mut ctx.drain_latency, &mut write]);
         }
         if writer.is_finished() {
             break;

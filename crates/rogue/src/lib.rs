@@ -16,7 +16,7 @@ use core::time::Duration;
 use rig_bus::msg::{Actuation, Command, Measurement, ProcessKind, State};
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
-use rig_bus::process::{start, CommonArgs, Housekeeping};
+use rig_bus::process::{CommonArgs, Node};
 use rig_bus::rt::RealtimeRequest;
 use rig_model::RigFile;
 
@@ -194,10 +194,13 @@ pub fn run(args: Args) -> Result<(), String> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
     let kind = args.role.kind();
     // Normal scheduling: a rogue needs no priority to be wrong.
-    let s = start(kind, &args.common, &RealtimeRequest::new(None, &[], false))?;
+    let mut s = Node::start(
+        kind,
+        &args.common,
+        &RealtimeRequest::new(None, &[], false),
+        rig.timing.heartbeat_period_ms,
+    )?;
     let e = |e: rig_bus::BusError| e.to_string();
-    let mut housekeeping =
-        Housekeeping::new(&s.bus, kind, rig.timing.heartbeat_period_ms).map_err(e)?;
     let mut latency = rig_bus::latency::LatencyRecorder::new("rogue", 1_000_000);
     let mut script = Script::default();
     let (mut cycles, mut last_seq) = (0u64, 0u64);
@@ -207,8 +210,8 @@ pub fn run(args: Args) -> Result<(), String> {
             let actuations = s.bus.subscriber::<Actuation>(16).map_err(e)?;
             let commands = s.bus.publisher::<Command>().map_err(e)?;
             let mut armed = false;
-            while !s.shutdown.requested() {
-                let timeout = housekeeping.due_in_ns(now_ns(), 1_000_000);
+            while s.running() {
+                let timeout = s.due_in_ns(now_ns(), 1_000_000);
                 if wait_readable(&[states.fd()], Duration::from_nanos(timeout)) != 0 {
                     states.clear_events();
                 }
@@ -231,14 +234,14 @@ pub fn run(args: Args) -> Result<(), String> {
                     cycles += 1;
                     last_seq = st.stamp.seq;
                 }
-                housekeeping.tick(now_ns(), cycles, last_seq, 0, &mut [&mut latency]);
+                s.tick(now_ns(), cycles, last_seq, 0, &mut [&mut latency]);
             }
         }
         Role::Supervisor => {
             let measurements = s.bus.subscriber::<Measurement>(4).map_err(e)?;
             let actuations = s.bus.publisher::<Actuation>().map_err(e)?;
-            while !s.shutdown.requested() {
-                let timeout = housekeeping.due_in_ns(now_ns(), 1_000_000);
+            while s.running() {
+                let timeout = s.due_in_ns(now_ns(), 1_000_000);
                 if wait_readable(&[measurements.fd()], Duration::from_nanos(timeout)) != 0 {
                     measurements.clear_events();
                 }
@@ -258,7 +261,7 @@ pub fn run(args: Args) -> Result<(), String> {
                     cycles += 1;
                     last_seq = m.stamp.seq;
                 }
-                housekeeping.tick(now_ns(), cycles, last_seq, 1, &mut [&mut latency]);
+                s.tick(now_ns(), cycles, last_seq, 1, &mut [&mut latency]);
             }
         }
     }

@@ -34,10 +34,9 @@ use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use rig_bus::heartbeat::HeartbeatSender;
-use rig_bus::latency::{LatencyRecorder, LatencyReporter};
+use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::{arm_state, sim_action, ProcessKind, SafetyEvent, SimControl, Truth};
-use rig_bus::process::{start, CommonArgs};
+use rig_bus::process::{CommonArgs, Node};
 use rig_bus::rt::RealtimeRequest;
 use rig_bus::{Pub, Sub, Topic};
 use rig_model::config::ProcessName;
@@ -408,7 +407,12 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
         &rig.realtime.cpu_affinity,
         rig.realtime.mlockall,
     );
-    let started = start(ProcessKind::Simplant, common, &rt)?;
+    let mut started = Node::start(
+        ProcessKind::Simplant,
+        common,
+        &rt,
+        rig.timing.heartbeat_period_ms,
+    )?;
     let e = |e: rig_bus::BusError| e.to_string();
     let link = a
         .link
@@ -456,13 +460,6 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
         published: 0,
         publish_errors: 0,
     };
-    let mut heartbeat = HeartbeatSender::new(
-        &started.bus,
-        ProcessKind::Simplant,
-        rig.timing.heartbeat_period_ms,
-    )
-    .map_err(e)?;
-    let mut reporter = LatencyReporter::new(&started.bus, ProcessKind::Simplant).map_err(e)?;
     let plant = SimPlant::new(&rig);
     let sensors = Sensors::from_rig(&rig);
     set_timer_slack_ns(1_000);
@@ -502,9 +499,8 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
     loop {
         let now = monotonic_ns();
         let gated = matches!(&served, Served::LockStep(l) if l.at_gate());
-        let slice = heartbeat
-            .due_in_ns(now)
-            .min(reporter.due_in_ns(now))
+        let slice = started
+            .due_in_ns(now, 0)
             .min(if gated { GATE_POLL_NS } else { SLICE_NS })
             .min(
                 faults
@@ -523,8 +519,13 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
         let now = monotonic_ns();
         let frames = served.hook().frames();
         let state = served.board_state();
-        heartbeat.tick(now, frames, frames, state);
-        reporter.tick(now, &mut [&mut served.hook_mut().sink_mut().latency]);
+        started.tick(
+            now,
+            frames,
+            frames,
+            state,
+            &mut [&mut served.hook_mut().sink_mut().latency],
+        );
         if shutdown.requested() {
             break;
         }
@@ -544,7 +545,7 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
             break;
         }
     }
-    reporter.publish(&mut [&mut served.hook_mut().sink_mut().latency]);
+    started.finish(&mut [&mut served.hook_mut().sink_mut().latency]);
     eprintln!("rig-simplant: {}", served.summary());
     let finish = served.hook_mut().sink_mut().finish();
     drop(served); // closes the pty and removes the symlink

@@ -8,7 +8,7 @@ use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::*;
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
-use rig_bus::process::{start, CommonArgs, Housekeeping};
+use rig_bus::process::{CommonArgs, Node};
 use rig_bus::rt::RealtimeRequest;
 use rig_model::config::ProcessName;
 use rig_model::RigFile;
@@ -44,7 +44,12 @@ pub fn run(args: Args) -> Result<(), String> {
         rig.realtime.mlockall,
     );
     let printer = spawn_printer();
-    let s = start(ProcessKind::Supervisor, &args.common, &rt)?;
+    let mut s = Node::start(
+        ProcessKind::Supervisor,
+        &args.common,
+        &rt,
+        rig.timing.heartbeat_period_ms,
+    )?;
     let e = |e: rig_bus::BusError| e.to_string();
     let measurements = s.bus.subscriber::<Measurement>(4).map_err(e)?;
     let states = s.bus.subscriber::<State>(4).map_err(e)?;
@@ -56,12 +61,6 @@ pub fn run(args: Args) -> Result<(), String> {
     lifecycle.latest();
     let actuations = s.bus.publisher::<Actuation>().map_err(e)?;
     let safety = s.bus.publisher::<SafetyEvent>().map_err(e)?;
-    let mut housekeeping = Housekeeping::new(
-        &s.bus,
-        ProcessKind::Supervisor,
-        rig.timing.heartbeat_period_ms,
-    )
-    .map_err(e)?;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("supervisor", deadline_ns);
     let mut limits = Limits::from_rig(&rig);
@@ -89,14 +88,14 @@ pub fn run(args: Args) -> Result<(), String> {
     let mut last_seq = 0;
     let estop_watch = rig_bus::estop::Watch::new(&s.instance);
     // From here on this thread's allocations are counted (the heartbeat carries them).
-    rig_bus::alloc::count_this_thread();
-    while !s.shutdown.requested() {
+    s.enter_loop();
+    while s.running() {
         let now = now_ns();
         let until = sup
             .next_deadline_ns()
             .saturating_sub(now)
             .min(HOUSEKEEPING_NS)
-            .min(housekeeping.due_in_ns(now, 50_000))
+            .min(s.due_in_ns(now, 50_000))
             .max(50_000);
         let ready = wait_readable(&fds, Duration::from_nanos(until));
         if ready != 0 {
@@ -164,7 +163,7 @@ pub fn run(args: Args) -> Result<(), String> {
             }
             sup.set_estop_recorded(estop_recorded.is_some(), now);
         }
-        housekeeping.tick(
+        s.tick(
             now,
             sup.counters().frames,
             last_seq,
