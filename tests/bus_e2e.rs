@@ -264,3 +264,38 @@ fn two_instances_do_not_see_each_other() {
     });
     assert!(na > 10 && nb > 10, "A {na} B {nb}");
 }
+
+/// A hang-up (the terminal `rig up` ran in was closed) stops a process as Ctrl-C does: its
+/// loop ends, it cleans up and exits with status 0, instead of dying of the signal mid-write.
+#[test]
+fn a_hangup_stops_a_process_cleanly() {
+    let inst = instance("hup");
+    let bus = join(&inst);
+    let states = bus.subscriber::<State>(64).unwrap();
+    let mut feeder = Feeder::new(&bus, 0.1);
+    let mut est = std::process::Command::new(common::bin("rig-estimator"))
+        .args(["--instance", &inst])
+        .stdin(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn rig-estimator");
+    let got = exchange(&mut feeder, &states, 10);
+    assert!(got.len() >= 10, "the estimator never answered");
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(est.id() as i32, libc::SIGHUP) };
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = est.try_wait().expect("wait") {
+            break s;
+        }
+        if start.elapsed() > Duration::from_secs(3) {
+            let _ = est.kill();
+            let _ = est.wait();
+            panic!("rig-estimator still running 3 s after SIGHUP");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    assert!(
+        status.success(),
+        "rig-estimator did not stop cleanly on SIGHUP: {status:?}"
+    );
+}
