@@ -1,6 +1,6 @@
 //! A counting global allocator for the stack's processes: each process installs it in its
-//! `main`, its loop thread says so ([`count_this_thread`]), and its heartbeat carries the
-//! count of that thread's allocations, so a test (or `rig top`) can see from outside that a
+//! `main`, its loop thread says so ([`count_this_thread`]), and its heartbeat (sent from that
+//! thread) carries the count of that thread's allocations, so a test (or `rig top`) can see from outside that a
 //! control loop in steady state allocates nothing. Other threads (a printer, a signal handler
 //! thread) are not the loop and are not counted.
 //!
@@ -16,17 +16,28 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 
-static COUNT: AtomicU64 = AtomicU64::new(0);
-static LOANS: AtomicU64 = AtomicU64::new(0);
 static INSTALLED: AtomicBool = AtomicBool::new(false);
 
+// Per thread: a counting thread reads its own counts (the heartbeat is sent from the loop), and
+// tests counting in parallel threads do not see each other's allocations. Const-initialised
+// cells without destructors: safe to touch from inside the allocator.
 thread_local! {
     /// This thread is inside a publisher's loan (see the module doc).
     static IN_LOAN: Cell<bool> = const { Cell::new(false) };
-    /// This thread is the process's loop.
+    /// This thread counts its allocations.
     static IS_LOOP: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+    static LOANS: Cell<u64> = const { Cell::new(0) };
+}
+
+fn bump(c: &'static std::thread::LocalKey<Cell<u64>>) {
+    let _ = c.try_with(|c| c.set(c.get() + 1));
+}
+
+fn read(c: &'static std::thread::LocalKey<Cell<u64>>) -> u64 {
+    c.try_with(Cell::get).unwrap_or(0)
 }
 
 /// `System`, counting allocations and reallocations (not frees). Install it with
@@ -40,9 +51,9 @@ fn note() {
         return;
     }
     if IN_LOAN.try_with(Cell::get).unwrap_or(false) {
-        LOANS.fetch_add(1, Ordering::Relaxed);
+        bump(&LOANS);
     } else {
-        COUNT.fetch_add(1, Ordering::Relaxed);
+        bump(&COUNT);
     }
 }
 
@@ -52,9 +63,9 @@ fn note() {
 pub fn count_this_thread() {
     let _ = IS_LOOP.try_with(|c| c.set(true));
     // Installed if an allocation now reaches `note` (one probe, not in the loop).
-    let before = COUNT.load(Ordering::Relaxed);
+    let before = read(&COUNT);
     drop(std::hint::black_box(Box::new(0u8)));
-    if COUNT.load(Ordering::Relaxed) != before {
+    if read(&COUNT) != before {
         INSTALLED.store(true, Ordering::Relaxed);
     }
 }
@@ -78,18 +89,17 @@ unsafe impl GlobalAlloc for Counting {
     }
 }
 
-/// Allocations of the loop thread ([`count_this_thread`]) since it said so, but for those
-/// inside [`in_bus_loan`]; None if [`Counting`] is not this process's allocator or no thread
-/// counts.
+/// The calling thread's allocations since it called [`count_this_thread`], but for those
+/// inside [`in_bus_loan`]; None if [`Counting`] is not this process's allocator or this thread
+/// does not count.
 pub fn allocations() -> Option<u64> {
-    INSTALLED
-        .load(Ordering::Relaxed)
-        .then(|| COUNT.load(Ordering::Relaxed))
+    (INSTALLED.load(Ordering::Relaxed) && IS_LOOP.try_with(Cell::get).unwrap_or(false))
+        .then(|| read(&COUNT))
 }
 
-/// The loop thread's allocations inside [`in_bus_loan`] (iceoryx2's, one per sample).
+/// The calling thread's allocations inside [`in_bus_loan`] (iceoryx2's, one per sample).
 pub fn loan_allocations() -> u64 {
-    LOANS.load(Ordering::Relaxed)
+    read(&LOANS)
 }
 
 /// Runs `f` (a publisher's loan) with its allocations counted in [`loan_allocations`].

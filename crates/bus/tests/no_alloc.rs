@@ -4,7 +4,7 @@
 //! allocation per loaned sample, counted apart (`rig_bus::alloc`); this test pins it at one
 //! per send, so a change in iceoryx2 either way shows here. Counted with the process-wide counting allocator
 //! the processes install (`rig_bus::alloc::Counting`), on real iceoryx2 services; only this
-//! test's thread is counted, one test at a time.
+//! test's own thread is counted.
 
 use rig_bus::msg::{Measurement, Stamp};
 use rig_bus::poll::wait_readable;
@@ -20,12 +20,8 @@ fn count() -> u64 {
 
 const N: u64 = 1000;
 
-/// The count is process-wide (a process has one loop thread): one test at a time.
-static ONE: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 #[test]
 fn sending_receiving_and_waiting_do_not_allocate() {
-    let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
     rig_bus::alloc::count_this_thread();
     let name = format!("t{}na", std::process::id());
     let bus = Bus::open(&Instance::new(&name).unwrap(), "rig-bus-no-alloc").unwrap();
@@ -82,7 +78,6 @@ fn sending_receiving_and_waiting_do_not_allocate() {
 /// construction).
 #[test]
 fn latency_records_and_snapshots_do_not_allocate_after_a_stall() {
-    let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
     rig_bus::alloc::count_this_thread();
     let mut rec = rig_bus::latency::LatencyRecorder::new("test", 2_500_000);
     let mut snap = Box::<rig_bus::msg::LatencySnapshot>::default();

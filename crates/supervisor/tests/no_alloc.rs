@@ -1,13 +1,14 @@
 //! The per-cycle path of the state machine does not allocate.
 //!
-//! A counting global allocator (wrapping `System`) counts allocations made by this thread
-//! while the machine is driven frame by frame: armed, with commands inside the limit and far
-//! past it (limited every frame); through arm → fault → disarm transitions, one per frame
-//! pair (a non-finite command, a stall flag, missed commands); and in the situations that
-//! re-check or refuse every cycle: disarmed with `auto_rearm` on and a refusal standing
-//! (missed commands, a silent controller, the plant outside the arm envelope, stale data),
-//! and the IWIP held against its mechanical stop while disarmed. Only this test lives in this binary, and only this thread's
-//! allocations are counted, so the harness's own threads cannot disturb the count.
+//! The stack's counting global allocator (`rig_bus::alloc`, as the processes install it)
+//! counts the allocations this test's thread makes while the machine is driven frame by
+//! frame: armed, with commands inside the limit and far past it (limited every frame);
+//! through arm → fault → disarm transitions, one per frame pair (a non-finite command, a stall
+//! flag, missed commands); and in the situations that re-check or refuse every cycle:
+//! disarmed with `auto_rearm` on and a refusal standing (missed commands, a silent controller,
+//! the plant outside the arm envelope, stale data), and the IWIP held against its mechanical
+//! stop while disarmed. Only the test's own thread is counted, so the harness's threads and
+//! the other test cannot disturb the count.
 
 use rig_bus::msg::{
     arm_state, operator, reason, Command, Heartbeat, Measurement, OperatorRequest, ProcessKind,
@@ -15,52 +16,19 @@ use rig_bus::msg::{
 };
 use rig_model::RigFile;
 use rig_supervisor::machine::{Limits, Supervisor};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    if COUNTING.try_with(Cell::get).unwrap_or(false) {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
 
 #[global_allocator]
-static ALLOC: Counting = Counting;
+static ALLOC: rig_bus::alloc::Counting = rig_bus::alloc::Counting;
 
 /// Runs `f` `N` times and fails if this thread allocated meanwhile.
 fn assert_no_allocations(what: &str, mut f: impl FnMut()) {
-    COUNT.with(|c| c.set(0));
-    COUNTING.with(|c| c.set(true));
+    rig_bus::alloc::count_this_thread();
+    let count = || rig_bus::alloc::allocations().expect("the counting allocator is installed");
+    let before = count();
     for _ in 0..N {
         f();
     }
-    COUNTING.with(|c| c.set(false));
-    let n = COUNT.with(Cell::get);
+    let n = count() - before;
     assert_eq!(n, 0, "{n} allocations in {N} {what}");
 }
 
