@@ -105,9 +105,7 @@ impl LinkParams {
 
     /// The largest duty the torque limit allows, percent.
     pub fn max_duty(&self) -> u8 {
-        self.motor
-            .torque_to_command(self.torque_limit_nm)
-            .duty_percent
+        self.motor.max_duty_within(self.torque_limit_nm)
     }
 }
 
@@ -648,7 +646,8 @@ impl Link {
         } else {
             a.tau
         };
-        let cmd = self.p.motor.torque_to_command(tau);
+        // Rounded toward zero at the limit: the nearest duty step could be above it.
+        let cmd = self.p.motor.torque_to_command_within(tau, lim);
         // Direction only when it changes, and not for duty 0 (it moves nothing).
         if cmd.duty_percent > 0 && self.last_dir != Some(cmd.positive) {
             out.push(Command::Direction(cmd.positive));

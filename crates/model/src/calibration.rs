@@ -174,6 +174,27 @@ impl MotorConfig {
         }
     }
 
+    /// The largest duty whose torque does not exceed `limit_nm` (N·m, ≥ 0), percent: the limit
+    /// rounded toward zero to a whole duty step. (A limit of exactly a step, as the rigs'
+    /// 50 % of stall, is that step: the tolerance is far below a step's 0.076 N·m.)
+    pub fn max_duty_within(&self, limit_nm: f64) -> u8 {
+        if !(limit_nm.is_finite() && self.stall_torque_nm > 0.0) || limit_nm <= 0.0 {
+            return 0;
+        }
+        (limit_nm / self.stall_torque_nm * 100.0 + 1e-9)
+            .floor()
+            .clamp(0.0, 100.0) as u8
+    }
+
+    /// [`MotorConfig::torque_to_command`], never beyond `limit_nm`: the nearest duty, but at
+    /// most [`MotorConfig::max_duty_within`] — rounding to the nearest step at the limit would
+    /// exceed a limit that is not a whole step (3.80 N·m would give 50 % = 3.823 N·m).
+    pub fn torque_to_command_within(&self, tau: f64, limit_nm: f64) -> MotorCommand {
+        let mut cmd = self.torque_to_command(tau);
+        cmd.duty_percent = cmd.duty_percent.min(self.max_duty_within(limit_nm));
+        cmd
+    }
+
     /// Output torque (N·m) produced by a duty (clamped to 100 %) and direction.
     pub fn command_to_torque(&self, cmd: MotorCommand) -> f64 {
         let t = self.stall_torque_nm * cmd.duty_percent.min(100) as f64 / 100.0;
@@ -323,5 +344,48 @@ mod tests {
             assert!((got - a).abs() < 1e-9);
             a += 0.3;
         }
+    }
+
+    /// Every limit from 0 to stall in steps of 0.1 mN·m, and torques at, just under, past and
+    /// far past it in both directions: the commanded torque never exceeds the limit, and is
+    /// within one duty step of it when the torque asked for is beyond it.
+    #[test]
+    fn a_command_within_a_limit_never_exceeds_it() {
+        let m = MotorConfig {
+            stall_torque_nm: 7.646,
+            gear_ratio: 14.0,
+            torque_constant_nm_per_a: 0.0191,
+            backlash_rad: 0.0,
+            no_load_speed_rad_s: 40.0,
+        };
+        let step = m.torque_per_duty_percent();
+        let mut checked = 0;
+        for i in 0..=76_460 {
+            let limit = f64::from(i) * 1e-4;
+            for tau in [limit, limit - 1e-6, limit + 0.03, 2.0 * limit, 100.0] {
+                for sign in [1.0, -1.0] {
+                    let t = (sign * tau).clamp(-limit, limit);
+                    let cmd = m.torque_to_command_within(t, limit);
+                    let applied = m.command_to_torque(cmd).abs();
+                    assert!(
+                        applied <= limit + 1e-9,
+                        "limit {limit} N·m, asked {t}: applied {applied} ({} %)",
+                        cmd.duty_percent
+                    );
+                    if tau >= limit {
+                        assert!(
+                            limit - applied < step + 1e-9,
+                            "limit {limit}: only {applied}"
+                        );
+                    }
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 700_000);
+        // The rigs' limit, exactly half of stall, is 50 %, and 3.80 N·m is 49 %.
+        assert_eq!(m.max_duty_within(3.823), 50);
+        assert_eq!(m.max_duty_within(3.80), 49);
+        assert_eq!(m.max_duty_within(f64::NAN), 0);
     }
 }

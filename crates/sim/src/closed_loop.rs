@@ -244,9 +244,10 @@ pub fn run<E: StateEstimator, L: ControlLaw>(
             tau = 0.0;
         }
         if opts.quantise_duty {
+            // As rig-io does it: the nearest duty step, toward zero at the limit.
             tau = rig
                 .motor
-                .command_to_torque(rig.motor.torque_to_command(tau));
+                .command_to_torque(rig.motor.torque_to_command_within(tau, tau_max));
         }
         samples.push(Sample {
             t: tk,

@@ -710,3 +710,32 @@ fn a_board_that_reset_soon_after_power_up_is_seen_by_its_clock_against_the_wall(
     let m = feed(&mut l, &line(552, 1024, 0, 0), 700 * MS)[0];
     assert_eq!(m.flags & measurement_flags::BOARD_RESET, 0);
 }
+
+/// A torque limit that is not a whole duty step (3.80 N·m, between 49 % = 3.747 and 50 % =
+/// 3.823 N·m) is never exceeded at the board: at the limit and beyond it the duty is 49 %, not
+/// the nearest 50 %.
+#[test]
+fn a_limit_between_duty_steps_rounds_toward_zero() {
+    let mut p = params();
+    p.torque_limit_nm = 3.80;
+    assert_eq!(p.max_duty(), 49);
+    let mut l = Link::new(p);
+    let mut out = Outgoing::new();
+    l.on_open(0, &mut out);
+    out.clear();
+    for (i, tau) in [3.80, 3.79, 10.0, -3.80, -50.0].into_iter().enumerate() {
+        let t = 4 * (i as u32 + 1);
+        let m = feed(&mut l, &line(t, 1024, 0, 0), u64::from(t) * MS)[0];
+        l.on_actuation(&act(m.stamp.seq, tau), u64::from(t) * MS, &mut out);
+        let duty = cmds(&out)
+            .into_iter()
+            .find_map(|c| match c {
+                Command::Duty(d) => Some(d),
+                _ => None,
+            })
+            .expect("a duty");
+        assert_eq!(duty, 49, "{tau} N·m under a 3.80 N·m limit");
+        l.written(&out, u64::from(t) * MS, true);
+        out.clear();
+    }
+}
