@@ -360,6 +360,15 @@ impl Launcher {
             binary(*p)?;
         }
         let rig = RigFile::load(opts.rig.as_deref())?;
+        let half = 0.5 * rig.motor.stall_torque_nm;
+        if rig.safety.torque_limit_nm > half + 1e-9 {
+            // Allowed only by name (the rig file check); said once, where the operator looks.
+            eprintln!(
+                "rig: torque limit {} N·m is above half of the stall torque ({half} N·m), as \
+                 safety.torque_limit_above_half_stall allows",
+                rig.safety.torque_limit_nm
+            );
+        }
         let owner = ServiceOwner::create(&opts.instance).map_err(|e| e.to_string())?;
         let lifecycle = owner
             .bus

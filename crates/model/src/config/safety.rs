@@ -27,8 +27,13 @@ pub enum ProcessName {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SafetyConfig {
-    /// Output torque limit, N·m (≤ motor stall torque; gymnast 0.5 × 7.646 = 3.823).
+    /// Output torque limit, N·m (gymnast 0.5 × 7.646 = 3.823). At most half the motor's stall
+    /// torque, the rigs' rule, unless `torque_limit_above_half_stall` says otherwise.
     pub torque_limit_nm: f64,
+    /// Allow a `torque_limit_nm` above half the stall torque (up to all of it): a deliberate
+    /// choice, named, and said by `rig up` when the stack starts. Default false.
+    #[serde(default)]
+    pub torque_limit_above_half_stall: bool,
     /// Passive-joint mechanical stops at ±this, rad (IWIP 0.2); absent = none.
     #[serde(default)]
     pub mechanical_stop_rad: Option<f64>,
@@ -120,6 +125,18 @@ impl SafetyConfig {
                 format!(
                     "must be > 0 and <= motor.stall_torque_nm ({}), got {}",
                     m.stall_torque_nm, sf.torque_limit_nm
+                ),
+            );
+        } else if sf.torque_limit_nm > 0.5 * m.stall_torque_nm + 1e-9
+            && !sf.torque_limit_above_half_stall
+        {
+            v.err(
+                "safety.torque_limit_nm",
+                format!(
+                    "{} N·m is more than half of motor.stall_torque_nm ({} N·m), the rigs' rule; \
+                     set safety.torque_limit_above_half_stall = true to allow it",
+                    sf.torque_limit_nm,
+                    0.5 * m.stall_torque_nm
                 ),
             );
         }

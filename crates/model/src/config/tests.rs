@@ -86,6 +86,20 @@ fn out_of_range_is_named() {
         e.starts_with("safety.torque_limit_nm: must be > 0 and <= motor.stall_torque_nm"),
         "{e}"
     );
+    // Above half of stall: only when asked for by name.
+    let t = GYMNAST_TOML.replace("torque_limit_nm = 3.823", "torque_limit_nm = 4.0");
+    let e = err_of(&t);
+    assert!(
+        e.starts_with("safety.torque_limit_nm: 4 N·m is more than half of motor.stall_torque_nm")
+            && e.contains("safety.torque_limit_above_half_stall = true"),
+        "{e}"
+    );
+    let t = t.replace(
+        "torque_limit_nm = 4.0",
+        "torque_limit_nm = 4.0\ntorque_limit_above_half_stall = true",
+    );
+    let rig = RigFile::from_str(&t).expect("allowed by name");
+    assert_eq!(rig.safety.torque_limit_nm, 4.0);
     let t = GYMNAST_TOML.replace("phi_integral_time_s = 3.0", "phi_integral_time_s = 0.01");
     assert_eq!(
         err_of(&t),
