@@ -28,9 +28,13 @@ pub enum LogCmd {
         file: PathBuf,
         /// Topic: `state`, `rig/state` or `/rig/state`; `latency/io`; `log`.
         topic: String,
-        /// Output file (default: standard output).
+        /// Output file (default: standard output); never the input, and an existing MCAP file
+        /// only with --force.
         #[arg(short, long)]
         output: Option<PathBuf>,
+        /// Overwrite an output that is an MCAP file.
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -39,15 +43,48 @@ pub enum LogCmd {
 pub struct PlotArgs {
     /// MCAP file.
     pub file: PathBuf,
-    /// PNG to write.
+    /// PNG to write; never the input, and an existing MCAP file only with --force.
     #[arg(short, long, default_value = "plot.png")]
     pub output: PathBuf,
-    /// Width in pixels.
-    #[arg(long, default_value_t = 1400)]
+    /// Width in pixels (200–4000: a figure's memory grows with the product).
+    #[arg(long, default_value_t = 1400, value_parser = clap::value_parser!(u32).range(200..=4000))]
     pub width: u32,
-    /// Height in pixels.
-    #[arg(long, default_value_t = 1500)]
+    /// Height in pixels (200–4000).
+    #[arg(long, default_value_t = 1500, value_parser = clap::value_parser!(u32).range(200..=4000))]
     pub height: u32,
+    /// Overwrite an output that is an MCAP file.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// Refuses an output that would destroy a log: the input itself (same device and inode, by
+/// whatever name), or an existing MCAP file unless `force`.
+pub fn check_output(input: &Path, output: &Path, force: bool) -> Result<(), String> {
+    use std::os::unix::fs::MetadataExt;
+    let Ok(out) = std::fs::metadata(output) else {
+        return Ok(()); // not there yet
+    };
+    if let Ok(inp) = std::fs::metadata(input) {
+        if (inp.dev(), inp.ino()) == (out.dev(), out.ino()) {
+            return Err(format!(
+                "{} is the input {}: refused (it would be overwritten before it is read)",
+                output.display(),
+                input.display()
+            ));
+        }
+    }
+    let mut magic = [0u8; 8];
+    let is_mcap = std::fs::File::open(output)
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
+        .is_ok()
+        && magic == *b"\x89MCAP0\r\n";
+    if is_mcap && !force {
+        return Err(format!(
+            "{} is an MCAP log: not overwritten without --force",
+            output.display()
+        ));
+    }
+    Ok(())
 }
 
 /// Runs a `rig log` subcommand; the returned text goes to standard output (for `csv` without
@@ -60,7 +97,13 @@ pub fn run_log(cmd: &LogCmd) -> Result<String, String> {
             file,
             topic,
             output,
-        } => csv(file, topic, output.as_deref()),
+            force,
+        } => {
+            if let Some(out) = output {
+                check_output(file, out, *force)?;
+            }
+            csv(file, topic, output.as_deref())
+        }
     }
 }
 
@@ -100,6 +143,7 @@ pub fn csv(file: &Path, topic: &str, output: Option<&Path>) -> Result<String, St
 
 /// `rig plot FILE -o out.png`: one line saying what was drawn.
 pub fn plot(args: &PlotArgs) -> Result<String, String> {
+    check_output(&args.file, &args.output, args.force)?;
     let opts = rig_logger::tools::PlotOptions {
         width: args.width,
         height: args.height,

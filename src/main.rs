@@ -24,6 +24,13 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if !cli.cmd.owns_a_stack() {
+        // A report piped into `head` ends as any Unix tool does when its reader goes: quietly,
+        // by SIGPIPE, instead of a panic in `print!` on EPIPE. Commands that run a stack keep
+        // Rust's default (ignored, writes fail) so that they still stop it cleanly.
+        // SAFETY: restoring the default disposition of one signal, before any thread starts.
+        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
+    }
     let run = Instance::resolve(cli.instance.as_deref())
         .map_err(|e| e.to_string())
         .and_then(|instance| cli.cmd.run(&instance));

@@ -70,6 +70,20 @@ pub enum Command {
 }
 
 impl Command {
+    /// Whether the command runs or watches a stack it must stop cleanly (motor at zero, logs
+    /// finished) whatever happens to its standard output.
+    pub fn owns_a_stack(&self) -> bool {
+        matches!(
+            self,
+            Command::Up(_)
+                | Command::Top(_)
+                | Command::Chaos(_)
+                | Command::Bench(_)
+                | Command::BenchHop(_)
+                | Command::Scenario(_)
+        )
+    }
+
     /// Runs the subcommand in `instance` (the global `--instance`; the harness's commands make
     /// private instances of their own and ignore it).
     pub fn run(&self, instance: &Instance) -> Result<ExitCode, String> {

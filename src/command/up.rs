@@ -30,7 +30,7 @@ pub struct UpArgs {
     #[arg(long, default_value_t = 10)]
     max_restarts: usize,
     /// Stop after this many seconds (default: run until Ctrl-C).
-    #[arg(long)]
+    #[arg(long, value_parser = rig_launch::args::positive_seconds)]
     seconds: Option<f64>,
 }
 

@@ -224,3 +224,48 @@ fn wrappers_work_on_a_file_and_fail_cleanly_on_garbage() {
     assert!(e.contains("cannot read"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The log tools never destroy a log: an output that is the input (by another name too, a
+/// hard link) is refused before anything is written, an existing MCAP file is overwritten only
+/// with `--force`, and a figure too large to draw is refused by the argument parser, naming the
+/// range. The log reads the same afterwards.
+#[test]
+fn the_tools_refuse_to_write_over_a_log() {
+    let dir = std::env::temp_dir().join(format!("rig-logtools-guard-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = write_file(&dir);
+    let f = file.to_str().unwrap();
+    let before = std::fs::read(&file).unwrap();
+    let link = dir.join("same.mcap");
+    std::fs::hard_link(&file, &link).unwrap();
+    let l = link.to_str().unwrap();
+
+    for args in [
+        vec!["log", "csv", f, "state", "-o", f],
+        vec!["log", "csv", f, "state", "-o", l],
+        vec!["plot", f, "-o", f],
+        vec!["plot", f, "-o", l, "--force"],
+    ] {
+        let e = run(&args).expect_err(&format!("{args:?} was accepted"));
+        assert!(e.contains("is the input"), "{args:?}: {e}");
+    }
+    // Another MCAP file: only with --force.
+    let other = dir.join("other.mcap");
+    std::fs::copy(&file, &other).unwrap();
+    let o = other.to_str().unwrap();
+    let e = run(&["log", "csv", f, "state", "-o", o]).expect_err("overwrote an MCAP file");
+    assert!(e.contains("without --force"), "{e}");
+    let e = run(&["plot", f, "-o", o]).expect_err("overwrote an MCAP file");
+    assert!(e.contains("without --force"), "{e}");
+    run(&["log", "csv", f, "state", "-o", o, "--force"]).expect("--force");
+    // Too large a figure: the parser names the argument and the range.
+    let png = dir.join("big.png");
+    let e = run(&["plot", f, "-o", png.to_str().unwrap(), "--width", "60000"])
+        .expect_err("a 60000-pixel figure was accepted");
+    assert!(e.contains("--width") && e.contains("200..=4000"), "{e}");
+    assert!(!png.exists());
+
+    assert_eq!(std::fs::read(&file).unwrap(), before, "the log changed");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -35,13 +35,13 @@ use std::time::Duration;
 #[derive(Debug, Clone, clap::Args)]
 pub struct BenchArgs {
     /// Measuring window after the warm-up, s.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = rig_launch::args::positive_seconds)]
     pub seconds: f64,
     /// Warm-up excluded from the figures, s.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, value_parser = rig_launch::args::seconds)]
     pub warmup: f64,
     /// Frame rate, Hz (250 = the board's default link; faster uses 921600 baud).
-    #[arg(long, default_value_t = 250.0)]
+    #[arg(long, default_value_t = 250.0, value_parser = rig_launch::args::rate_hz)]
     pub rate: f64,
     /// Run a CPU hog on every core meanwhile.
     #[arg(long)]

@@ -1,0 +1,124 @@
+//! The `rig` binary on bad command lines and closed pipes: a clear error naming the argument
+//! and its range, exit status 2, and never a panic message.
+
+use rig_bus::msg::{Measurement, Stamp, State};
+use rig_logger::queue::{Item, Queued};
+use rig_logger::sink::{McapSink, SinkConfig};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+fn rig() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_rig"))
+}
+
+/// Runs `rig ARGS` (no stack is started: every one is refused at parsing): status and stderr.
+fn refused(args: &[&str]) -> (Option<i32>, String) {
+    let out = Command::new(rig())
+        .args(args)
+        .args(["--instance", &format!("t{}cli", std::process::id())])
+        .stdin(Stdio::null())
+        .output()
+        .expect("run rig");
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn negative_nan_and_infinite_durations_are_refused_by_name() {
+    for (args, name) in [
+        (vec!["up", "--seconds=-1"], "--seconds"),
+        (vec!["up", "--seconds", "inf"], "--seconds"),
+        (vec!["status", "--window", "nan"], "--window"),
+        (vec!["latency", "--window=-0.5"], "--window"),
+        (
+            vec!["scenario", "gymnast-balance", "--seconds=-20"],
+            "--seconds",
+        ),
+        (vec!["chaos", "--seconds", "NaN"], "--seconds"),
+        (vec!["bench", "--rate", "0"], "--rate"),
+    ] {
+        let (code, err) = refused(&args);
+        assert_eq!(code, Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains(name),
+            "{args:?}: the error does not name {name}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+fn write_log(dir: &Path) -> PathBuf {
+    let cfg = SinkConfig {
+        dir: dir.to_path_buf(),
+        instance: "cli".into(),
+        rig_text: rig_model::config::GYMNAST_TOML.into(),
+        rig_source: "gymnast".into(),
+        start: 1,
+        start_wall_ns: rig_logger::sink::wall_ns(),
+        clock_offset_ns: 0,
+        rotate_bytes: u64::MAX,
+        rotate_ns: u64::MAX,
+        compression_level: 0,
+    };
+    let mut sink = McapSink::open(&cfg, 1, None).unwrap();
+    for seq in 1..=20_000u64 {
+        let stamp = Stamp {
+            seq,
+            t_rx_ns: 1_000_000_000 + seq * 4_000_000,
+        };
+        for item in [
+            Item::Measurement(Measurement {
+                stamp,
+                ..Default::default()
+            }),
+            Item::State(State {
+                stamp,
+                ..Default::default()
+            }),
+        ] {
+            sink.write(&Queued {
+                rx_ns: stamp.t_rx_ns,
+                item,
+            })
+            .unwrap();
+        }
+    }
+    sink.finish("test", 0).unwrap()
+}
+
+/// `rig log info FILE | head -1` and `rig log csv FILE state | head -c 1`: the reader is gone
+/// when rig writes (here it closes before rig has read the log); rig ends without a panic
+/// message (by SIGPIPE, as any Unix tool does).
+#[test]
+fn a_closed_pipe_ends_a_report_quietly() {
+    let dir = std::env::temp_dir().join(format!("rig-cli-e2e-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let log = write_log(&dir);
+    let l = log.to_str().unwrap();
+    for args in [vec!["log", "info", l], vec!["log", "csv", l, "state"]] {
+        let mut child = Command::new(rig())
+            .args(&args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("run rig");
+        // The read end goes at once: rig's first write finds the pipe closed.
+        drop(child.stdout.take());
+        let out = child.wait_with_output().expect("wait");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !err.contains("panicked"),
+            "{args:?}: a panic on a closed pipe: {err}"
+        );
+        assert_ne!(
+            out.status.code(),
+            Some(101),
+            "{args:?}: exit status of a panic: {err}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
