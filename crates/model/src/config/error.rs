@@ -11,6 +11,8 @@ pub struct FieldError {
     pub key: String,
     /// What is wrong, e.g. `must be > 0, got -1`.
     pub message: String,
+    /// The line of the file the key is on (1-based), when read from a file and found there.
+    pub line: Option<usize>,
 }
 
 impl fmt::Display for FieldError {
@@ -63,6 +65,19 @@ impl ConfigError {
         }
     }
 
+    /// Each invalid field's line in `text` (the file's contents), where it can be found.
+    pub(super) fn with_lines(self, text: &str) -> Self {
+        match self {
+            ConfigError::Invalid { path, mut errors } => {
+                for e in &mut errors {
+                    e.line = line_of_key(text, &e.key);
+                }
+                ConfigError::Invalid { path, errors }
+            }
+            e => e,
+        }
+    }
+
     /// The invalid fields (empty for I/O and parse errors).
     pub fn field_errors(&self) -> &[FieldError] {
         match self {
@@ -86,10 +101,16 @@ impl fmt::Display for ConfigError {
                 write!(f, "{}", message.trim_end())
             }
             ConfigError::Invalid { path, errors } => {
-                if let Some(p) = path {
-                    write!(f, "{}: ", p.display())?;
-                }
-                let parts: Vec<String> = errors.iter().map(|e| e.to_string()).collect();
+                // From a file: `FILE:LINE: key: message` where the line is known, as compilers
+                // say it (editors jump there).
+                let parts: Vec<String> = errors
+                    .iter()
+                    .map(|e| match (path, e.line) {
+                        (Some(p), Some(l)) => format!("{}:{l}: {e}", p.display()),
+                        (Some(p), None) => format!("{}: {e}", p.display()),
+                        (None, _) => e.to_string(),
+                    })
+                    .collect();
                 write!(f, "{}", parts.join("; "))
             }
         }
@@ -109,6 +130,7 @@ impl Checker {
         self.errors.push(FieldError {
             key: key.to_string(),
             message,
+            line: None,
         });
     }
 
@@ -139,4 +161,30 @@ impl Checker {
             self.err(key, format!("must be 1 or -1, got {s}"));
         }
     }
+}
+
+/// The 1-based line where the dotted `key` (`section.sub.name`) is set in TOML `text`: the first
+/// `name = …` line under the `[section.sub]` header. None for keys inside arrays of tables
+/// (`simulation.pushes[1].t_s`) or written in another form.
+pub(super) fn line_of_key(text: &str, key: &str) -> Option<usize> {
+    if key.contains('[') {
+        return None;
+    }
+    let (table, name) = key.rsplit_once('.').unwrap_or(("", key));
+    let mut current = String::new();
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.split('#').next().unwrap_or("").trim();
+        if let Some(h) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            current = h.trim().to_string();
+            continue;
+        }
+        if current == table {
+            if let Some(rest) = line.strip_prefix(name) {
+                if rest.trim_start().starts_with('=') {
+                    return Some(i + 1);
+                }
+            }
+        }
+    }
+    None
 }

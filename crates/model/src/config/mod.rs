@@ -211,7 +211,7 @@ impl RigFile {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        Self::from_str(&text).map_err(|e| e.with_path(path))
+        Self::from_str(&text).map_err(|e| e.with_path(path).with_lines(&text))
     }
 
     /// Parse and validate rig-file text.

@@ -157,10 +157,16 @@ fn errors_from_files_name_the_path_and_never_panic() {
     assert!(e.contains("logging.rotate_mbb"), "{e}");
     std::fs::write(&f, GYMNAST_TOML.replace("rotate_s = 600", "rotate_s = 0")).unwrap();
     let e = RigFile::from_path(&f).unwrap_err().to_string();
+    // The line of the key, as a compiler says it.
+    let line = GYMNAST_TOML
+        .lines()
+        .position(|l| l.starts_with("rotate_s = "))
+        .expect("rotate_s in the shipped file")
+        + 1;
     assert_eq!(
         e,
         format!(
-            "{}: logging.rotate_s: must be in [1, 86400 * 7], got 0",
+            "{}:{line}: logging.rotate_s: must be in [1, 86400 * 7], got 0",
             f.display()
         )
         .replace("86400 * 7", "604800")
