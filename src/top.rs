@@ -1168,8 +1168,7 @@ mod tests {
     }
 
     fn private(tag: &str) -> PrivateInstance {
-        PrivateInstance::new(&format!("u{}{tag}", std::process::id()), true)
-            .expect("private instance")
+        PrivateInstance::new(&rig_testkit::instance_name(tag), true).expect("private instance")
     }
 
     fn screen(model: &Model) -> String {

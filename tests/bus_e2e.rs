@@ -5,9 +5,10 @@
 
 mod common;
 
-use common::{instance, wait_for, Proc};
+use common::wait_for;
 use rig_bus::msg::{Heartbeat, Measurement, ProcessKind, Stamp, State};
 use rig_bus::{now_ns, Bus, Instance, Pub, Sub};
+use rig_testkit::{binary, instance_name, Child};
 use std::time::Duration;
 
 /// Publishes measurements of a ramp θ = 0.5 rad/s · t at 250 Hz board time.
@@ -62,11 +63,11 @@ fn join(name: &str) -> Bus {
 
 #[test]
 fn estimator_process_turns_measurements_into_states() {
-    let inst = instance("est");
+    let inst = instance_name("est");
     let bus = join(&inst);
     let states = bus.subscriber::<State>(64).unwrap();
     let mut feeder = Feeder::new(&bus, 0.1);
-    let _est = Proc::start("rig-estimator", &["--instance", &inst]);
+    let _est = Child::start("rig-estimator", &["--instance", &inst]);
     let got = exchange(&mut feeder, &states, 100);
     assert!(got.len() >= 100, "only {} states came back", got.len());
     for w in got.windows(2) {
@@ -103,14 +104,14 @@ fn estimator_process_turns_measurements_into_states() {
 
 #[test]
 fn killed_publisher_is_restarted_and_subscriber_receives_again() {
-    let inst = instance("kill");
+    let inst = instance_name("kill");
     let bus = join(&inst);
     let states = bus.subscriber::<State>(64).unwrap();
     let mut feeder = Feeder::new(&bus, 0.0);
-    let mut est = Proc::start("rig-estimator", &["--instance", &inst]);
+    let mut est = Child::start("rig-estimator", &["--instance", &inst]);
     assert!(exchange(&mut feeder, &states, 20).len() >= 20);
     for round in 0..3 {
-        est.kill9();
+        est.kill();
         // Nothing comes while it is dead.
         states.latest();
         for _ in 0..10 {
@@ -121,7 +122,7 @@ fn killed_publisher_is_restarted_and_subscriber_receives_again() {
         // No `rig clean`, no manual step: a plain restart must work (stale node and publisher
         // port of the killed process are cleaned up at start).
         let sent_before = feeder.seq;
-        est = Proc::start("rig-estimator", &["--instance", &inst]);
+        est = Child::start("rig-estimator", &["--instance", &inst]);
         let got = exchange(&mut feeder, &states, 20);
         assert!(
             got.len() >= 20,
@@ -148,12 +149,12 @@ fn killed_publisher_is_restarted_and_subscriber_receives_again() {
 
 #[test]
 fn launcher_respawns_a_killed_process_and_status_reports_it() {
-    let inst = instance("up");
+    let inst = instance_name("up");
     let bus = join(&inst);
     let states = bus.subscriber::<State>(64).unwrap();
     let heartbeats = bus.subscriber::<Heartbeat>(64).unwrap();
     let mut feeder = Feeder::new(&bus, 0.0);
-    let mut up = Proc::start("rig", &["--instance", &inst, "up", "--only", "estimator"]);
+    let mut up = Child::start("rig", &["--instance", &inst, "up", "--only", "estimator"]);
     assert!(
         exchange(&mut feeder, &states, 20).len() >= 20,
         "no states via rig up"
@@ -198,7 +199,7 @@ fn launcher_respawns_a_killed_process_and_status_reports_it() {
             std::thread::sleep(Duration::from_millis(4));
         }
     });
-    let out = std::process::Command::new(common::bin("rig"))
+    let out = std::process::Command::new(binary("rig"))
         .args(["--instance", &inst, "status", "--window", "1"])
         .output()
         .unwrap();
@@ -229,16 +230,16 @@ fn launcher_respawns_a_killed_process_and_status_reports_it() {
 
 #[test]
 fn two_instances_do_not_see_each_other() {
-    let a = instance("isoA");
-    let b = instance("isoB");
+    let a = instance_name("isoA");
+    let b = instance_name("isoB");
     let bus_a = join(&a);
     let bus_b = join(&b);
     let states_a = bus_a.subscriber::<State>(64).unwrap();
     let states_b = bus_b.subscriber::<State>(64).unwrap();
     let mut feed_a = Feeder::new(&bus_a, 1.0);
     let mut feed_b = Feeder::new(&bus_b, -1.0);
-    let _est_a = Proc::start("rig-estimator", &["--instance", &a]);
-    let _est_b = Proc::start("rig-estimator", &["--instance", &b]);
+    let _est_a = Child::start("rig-estimator", &["--instance", &a]);
+    let _est_b = Child::start("rig-estimator", &["--instance", &b]);
     // Only A is fed: B's estimator must produce nothing.
     assert!(exchange(&mut feed_a, &states_a, 30).len() >= 30);
     assert!(

@@ -6,9 +6,10 @@
 
 mod common;
 
-use common::{bin, instance, wait_for, Proc};
+use common::wait_for;
 use rig_bus::msg::Heartbeat;
 use rig_bus::{Bus, Instance};
+use rig_testkit::{binary, instance_name, Child};
 use std::time::Duration;
 
 fn shm_files(instance: &str) -> usize {
@@ -24,10 +25,10 @@ fn shm_files(instance: &str) -> usize {
 
 #[test]
 fn clean_stale_removes_killed_instances_and_spares_live_ones() {
-    let dead = instance("stale");
-    let live = instance("live");
-    let mut killed = Proc::start("rig-estimator", &["--instance", &dead]);
-    let running = Proc::start("rig-estimator", &["--instance", &live]);
+    let dead = instance_name("stale");
+    let live = instance_name("live");
+    let mut killed = Child::start("rig-estimator", &["--instance", &dead]);
+    let running = Child::start("rig-estimator", &["--instance", &live]);
     let bus = Bus::open(&Instance::new(&live).unwrap(), "rig-test").unwrap();
     let beats = bus.subscriber::<Heartbeat>(64).unwrap();
     let up = |name: &str| {
@@ -42,16 +43,16 @@ fn clean_stale_removes_killed_instances_and_spares_live_ones() {
     // Let the estimator finish creating its services before it is killed (a process killed
     // while creating a service can wedge it; that is not what this test is about).
     std::thread::sleep(Duration::from_millis(500));
-    killed.kill9();
+    killed.kill();
     let live_before = shm_files(&live);
     // Shared memory of an instance whose directory is already gone (as after `rm -rf /tmp/rig`).
-    let orphan = instance("orphan");
+    let orphan = instance_name("orphan");
     let orphan_file = std::path::Path::new("/dev/shm").join(format!(
         "rig_{orphan}_9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt"
     ));
     std::fs::write(&orphan_file, [0u8; 16]).unwrap();
 
-    let out = std::process::Command::new(bin("rig"))
+    let out = std::process::Command::new(binary("rig"))
         .args(["clean", "--stale"])
         .output()
         .expect("rig clean --stale");

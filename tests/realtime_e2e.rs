@@ -44,7 +44,7 @@ fn every_process_runs_with_the_real_time_setup_its_rig_file_asks_for() {
     // Pinned to the last CPU, so that the affinity read back is not simply "all of them".
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     rig.realtime.cpu_affinity = vec![cpus - 1];
-    let private = PrivateInstance::new(&common::instance("rt"), false).expect("instance");
+    let private = PrivateInstance::new(&rig_testkit::instance_name("rt"), false).expect("instance");
     let instance = private.instance.clone();
     let stack = StackRun::start(instance.clone(), &rig, &[], vec![], false).expect("stack");
     let bus = Bus::open(&instance, "rig-realtime-e2e").expect("bus");

@@ -7,8 +7,6 @@
 //! shows that these two last lines work. What the board applied is read from the simulated
 //! board's `rig/truth`; the rest of the stack is the real one, started by the launcher.
 
-mod common;
-
 use rig_bus::msg::{
     arm_state, operator, reason, Actuation, Command, ProcessKind, SafetyEvent, Truth,
 };
@@ -64,7 +62,7 @@ fn rig() -> RigFile {
 fn run(role: rig_rogue::Role, tag: &str) -> Seen {
     let _g = ONE_STACK.lock().unwrap_or_else(|e| e.into_inner());
     let rig = rig();
-    let private = PrivateInstance::new(&common::instance(tag), false).expect("instance");
+    let private = PrivateInstance::new(&rig_testkit::instance_name(tag), false).expect("instance");
     let instance = private.instance.clone();
     let replaced = role.kind();
     let others: Vec<ProcessKind> = ProcessKind::STACK
@@ -78,7 +76,7 @@ fn run(role: rig_rogue::Role, tag: &str) -> Seen {
         rig_rogue::Role::Supervisor => "supervisor",
     };
     let rig_path = stack.rig_path.display().to_string();
-    let mut rogue = common::Proc::start(
+    let mut rogue = rig_testkit::Child::start(
         "rig-rogue",
         &[
             "--instance",
@@ -105,7 +103,7 @@ fn run(role: rig_rogue::Role, tag: &str) -> Seen {
         commands.drain(|c| seen.commands.push(*c));
         actuations.drain(|a| seen.actuations.push(*a));
         safety.drain(|ev| seen.safety.push(*ev));
-        assert!(rogue.is_running(), "rig-rogue exited");
+        assert!(rogue.alive(), "rig-rogue exited");
         if all_at.is_none() && seen.attacks(role).len() == ATTACKS.len() {
             all_at = Some(now_ns());
         }
@@ -116,7 +114,7 @@ fn run(role: rig_rogue::Role, tag: &str) -> Seen {
             let _ = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(300));
         }
     }
-    rogue.kill9();
+    rogue.kill();
     stack.stop();
     assert_eq!(
         seen.attacks(role),

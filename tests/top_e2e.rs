@@ -99,8 +99,8 @@ fn measurement_rate_hz(screen: &str) -> f64 {
 #[test]
 fn top_shows_the_running_stack_and_its_keys_arm_disarm_and_estop() {
     // Locals drop in reverse: the stack stops first, then the bus, then the instance's state.
-    let private = PrivateInstance::new(&format!("t{}top", std::process::id()), true)
-        .expect("private instance");
+    let private =
+        PrivateInstance::new(&rig_testkit::instance_name("top"), true).expect("private instance");
     let instance = private.instance.clone();
     // The shipped freshness limits are 3 stream periods; this shared VM stalls processes for
     // tens of ms now and then, and a stale-measurement disarm a second after arming would

@@ -10,8 +10,7 @@ use rig_bus::{Bus, Instance};
 use std::time::Duration;
 
 fn bus(tag: &str) -> Bus {
-    // "t<pid>…": the names CI clears before a run (.ci/run).
-    let name = format!("t{}c{tag}", std::process::id());
+    let name = rig_testkit::instance_name(&format!("c{tag}"));
     Bus::open(&Instance::new(&name).unwrap(), "rig-bus-contract").unwrap()
 }
 

@@ -27,7 +27,7 @@ static ONE: std::sync::Mutex<()> = std::sync::Mutex::new(());
 fn sending_receiving_and_waiting_do_not_allocate() {
     let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
     rig_bus::alloc::count_this_thread();
-    let name = format!("t{}na", std::process::id());
+    let name = rig_testkit::instance_name("na");
     let bus = Bus::open(&Instance::new(&name).unwrap(), "rig-bus-no-alloc").unwrap();
     let sub = bus.subscriber::<Measurement>(4).unwrap();
     let publ = bus.publisher::<Measurement>().unwrap();

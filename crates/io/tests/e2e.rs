@@ -11,10 +11,9 @@
 //! The tests run one at a time (they share two cores with everything else on the machine, and
 //! measure timing).
 
-use std::io::{BufRead, BufReader};
 use std::os::fd::{AsRawFd, OwnedFd};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command as Proc, Stdio};
+use std::process::{Command as ProcCommand, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -30,6 +29,7 @@ use rig_simplant::board::StreamSample;
 use rig_simplant::board_loop::{BoardLoop, BoardLoopConfig, FnHook, LoopStats};
 use rig_simplant::client;
 use rig_simplant::pty::Pty;
+use rig_testkit::{binary, instance_name, Child};
 
 const BAUD: u32 = 115_200;
 const PERIOD_NS: u64 = 4_000_000;
@@ -218,74 +218,19 @@ fn tap(port: Pty, slave: OwnedFd, stop: &AtomicBool, logs: &Shared) {
 // rig-io and the bus
 // ---------------------------------------------------------------------------------------------
 
-struct RigIo {
-    child: Child,
-    stderr: Arc<Mutex<Vec<String>>>,
-}
-
-fn rig_io_binary() -> PathBuf {
-    // Cargo builds the package's binaries before its integration tests and says where.
-    let p = PathBuf::from(env!("CARGO_BIN_EXE_rig-io"));
-    assert!(
-        p.exists(),
-        "rig-io binary not found at {} (run `cargo build -p rig-io`)",
-        p.display()
-    );
-    p
-}
-
-impl RigIo {
-    fn start(instance: &str, port: &Path) -> RigIo {
-        let mut child = Proc::new(rig_io_binary())
+/// `rig-io` on `port` in `instance`; its stderr shown (prefixed) and kept.
+fn start_rig_io(instance: &str, port: &Path) -> Child {
+    Child::spawn_capturing(
+        ProcCommand::new(binary("rig-io"))
             .arg("--port")
             .arg(port)
             .arg("--instance")
             .arg(instance)
             .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("spawn rig-io");
-        let stderr = Arc::new(Mutex::new(Vec::new()));
-        let lines = stderr.clone();
-        let pipe = child.stderr.take().unwrap();
-        std::thread::spawn(move || {
-            for line in BufReader::new(pipe).lines().map_while(Result::ok) {
-                eprintln!("    [rig-io] {line}");
-                lines.lock().unwrap().push(line);
-            }
-        });
-        RigIo { child, stderr }
-    }
-
-    fn signal(&self, sig: i32) {
-        // SAFETY: plain syscall on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, sig) };
-    }
-
-    fn alive(&mut self) -> bool {
-        matches!(self.child.try_wait(), Ok(None))
-    }
-
-    fn wait_exit(&mut self, timeout: Duration) -> std::process::ExitStatus {
-        let end = Instant::now() + timeout;
-        loop {
-            if let Some(s) = self.child.try_wait().expect("wait") {
-                return s;
-            }
-            assert!(Instant::now() < end, "rig-io did not exit");
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-}
-
-impl Drop for RigIo {
-    fn drop(&mut self) {
-        if self.alive() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
+            .stdout(Stdio::null()),
+        "    [rig-io] ",
+    )
+    .expect("spawn rig-io")
 }
 
 struct Stack {
@@ -299,7 +244,7 @@ struct Stack {
 
 impl Stack {
     fn join(tag: &str) -> Stack {
-        let name = format!("t{}io{tag}", std::process::id());
+        let name = instance_name(&format!("io{tag}"));
         let inst = Instance::new(&name).expect("instance");
         let bus = Bus::open(&inst, "rig-io-test").expect("bus");
         Stack {
@@ -470,7 +415,7 @@ fn measurements_arrive_at_the_stream_rate_with_si_values() {
     let _g = serial();
     let (stack, link, logs, _board) = setup("rate");
     let t_start = now_ns();
-    let _io = RigIo::start(&stack.name, &link);
+    let _io = start_rig_io(&stack.name, &link);
 
     // The first thing the board hears is duty 0, then streaming on.
     let first = wait_first_command(&logs, t_start, Duration::from_secs(5));
@@ -572,7 +517,7 @@ fn measurements_arrive_at_the_stream_rate_with_si_values() {
 fn actuations_turn_into_duty_and_direction_at_the_board() {
     let _g = serial();
     let (stack, link, logs, _board) = setup("act");
-    let _io = RigIo::start(&stack.name, &link);
+    let _io = start_rig_io(&stack.name, &link);
     assert!(!stack.wait_measurements(Duration::from_secs(5)).is_empty());
 
     let phases: [(f64, u8); 4] = [(2.0, 1), (-1.0, 1), (10.0, 1), (2.0, 0)];
@@ -666,7 +611,7 @@ fn actuations_turn_into_duty_and_direction_at_the_board() {
 fn without_actuation_the_board_gets_duty_zero_within_the_deadline() {
     let _g = serial();
     let (stack, link, logs, _board) = setup("wd");
-    let _io = RigIo::start(&stack.name, &link);
+    let _io = start_rig_io(&stack.name, &link);
     assert!(!stack.wait_measurements(Duration::from_secs(5)).is_empty());
     let deadline = u64::from(rig().timing.actuation_deadline_us) * 1000;
     let misses0 = stack
@@ -725,19 +670,20 @@ fn without_actuation_the_board_gets_duty_zero_within_the_deadline() {
 fn restarted_rig_io_sends_duty_zero_first_and_sigterm_stops_cleanly() {
     let _g = serial();
     let (stack, link, logs, _board) = setup("restart");
-    let mut io = RigIo::start(&stack.name, &link);
+    let mut io = start_rig_io(&stack.name, &link);
     assert!(!stack.wait_measurements(Duration::from_secs(5)).is_empty());
     stack.run_for(Duration::from_millis(500), |m| Some(torque(m, 2.0)));
     // Killed without a chance to clean up: the board is left driving the motor.
     io.signal(libc::SIGKILL);
-    io.wait_exit(Duration::from_secs(2));
+    io.wait_exit(Duration::from_secs(2))
+        .expect("rig-io did not exit");
     std::thread::sleep(Duration::from_millis(100));
     let left = changes_since(&logs, 0).last().copied().unwrap();
     // (Unless this test's last answer was late and the watchdog got there first.)
     println!("board left at {left:?} by the killed rig-io");
 
     let t_restart = now_ns();
-    let mut io = RigIo::start(&stack.name, &link);
+    let mut io = start_rig_io(&stack.name, &link);
     let first = wait_first_command(&logs, t_restart, Duration::from_secs(5));
     assert_eq!(
         first.first().map(|c| c.1),
@@ -763,7 +709,9 @@ fn restarted_rig_io_sends_duty_zero_first_and_sigterm_stops_cleanly() {
     assert!(held > 0.8, "duty 26 held {held:.3}");
     let t_term = now_ns();
     io.signal(libc::SIGTERM);
-    let status = io.wait_exit(Duration::from_secs(3));
+    let status = io
+        .wait_exit(Duration::from_secs(3))
+        .expect("rig-io did not exit");
     assert!(status.success(), "exit status {status:?}");
     std::thread::sleep(Duration::from_millis(50));
     let after: Vec<Command> = commands_since(&logs, t_term)
@@ -778,9 +726,7 @@ fn restarted_rig_io_sends_duty_zero_first_and_sigterm_stops_cleanly() {
     );
     assert_eq!(changes_since(&logs, t_term).last().map(|c| c.1), Some(0));
     assert!(io
-        .stderr
-        .lock()
-        .unwrap()
+        .stderr_lines()
         .iter()
         .any(|l| l.contains("stopped after")));
 }
@@ -789,7 +735,7 @@ fn restarted_rig_io_sends_duty_zero_first_and_sigterm_stops_cleanly() {
 fn streaming_resumes_when_the_port_comes_back() {
     let _g = serial();
     let (stack, link, logs, board) = setup("loss");
-    let mut io = RigIo::start(&stack.name, &link);
+    let mut io = start_rig_io(&stack.name, &link);
     assert!(!stack.wait_measurements(Duration::from_secs(5)).is_empty());
     let before = stack.run_for(Duration::from_millis(500), |m| Some(torque(m, 2.0)));
     let last_seq = before.last().unwrap().stamp.seq;
@@ -849,7 +795,7 @@ fn streaming_resumes_when_the_port_comes_back() {
 fn lockstep_deadlines_are_refused_on_a_port_that_is_not_a_pseudo_terminal() {
     let _g = serial();
     let stack = Stack::join("lockref");
-    let mut child = Proc::new(rig_io_binary())
+    let mut child = ProcCommand::new(binary("rig-io"))
         .args(["--port", "/dev/null", "--lockstep-deadline-ms", "500"])
         .arg("--instance")
         .arg(&stack.name)

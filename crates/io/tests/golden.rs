@@ -11,11 +11,12 @@
 
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use rig_bus::msg::{Actuation, IoStatus, Measurement};
 use rig_bus::{now_ns, Bus, Instance, Pub, Sub};
+use rig_testkit::{binary, instance_name, Child};
 
 #[path = "../../../tests/golden/transcript.rs"]
 mod transcript;
@@ -113,7 +114,7 @@ impl Pc {
         std::fs::create_dir_all(&dir).expect("test directory");
         let rig = dir.join("gymnast-slow.toml");
         std::fs::write(&rig, slow_gymnast_rig()).expect("write the rig file");
-        let name = format!("t{pid}iogold{tag}");
+        let name = instance_name(&format!("iogold{tag}"));
         let inst = Instance::new(&name).expect("instance");
         // On the bus before rig-io, so nothing it publishes is missed.
         let bus = Bus::open(&inst, "rig-io-golden-test").expect("bus");
@@ -121,16 +122,17 @@ impl Pc {
         let act = bus.publisher::<Actuation>().expect("actuations");
         let status = bus.subscriber::<IoStatus>(16).expect("status");
         let pty = open_pty_pair();
-        let child = Command::new(env!("CARGO_BIN_EXE_rig-io"))
-            .arg("--port")
-            .arg(&pty.slave_path)
-            .args(["--instance", &name, "--rig"])
-            .arg(&rig)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn rig-io");
+        let child = Child::spawn(
+            Command::new(binary("rig-io"))
+                .arg("--port")
+                .arg(&pty.slave_path)
+                .args(["--instance", &name, "--rig"])
+                .arg(&rig)
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(Stdio::inherit()),
+        )
+        .expect("spawn rig-io");
         Pc {
             child,
             pty,
@@ -217,30 +219,20 @@ impl Pc {
     }
 
     fn wait_exit(&mut self, line: usize) {
-        let end = Instant::now() + Duration::from_secs(5);
-        loop {
-            if let Some(st) = self.child.try_wait().expect("wait for rig-io") {
-                assert!(
-                    st.success(),
-                    "transcript line {line}: rig-io exited with {st}"
-                );
-                return;
-            }
-            assert!(
-                Instant::now() < end,
-                "transcript line {line}: rig-io did not exit"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        let st = self
+            .child
+            .wait_exit(Duration::from_secs(5))
+            .unwrap_or_else(|| panic!("transcript line {line}: rig-io did not exit"));
+        assert!(
+            st.success(),
+            "transcript line {line}: rig-io exited with {st}"
+        );
     }
 }
 
 impl Drop for Pc {
     fn drop(&mut self) {
-        if matches!(self.child.try_wait(), Ok(None)) {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
+        self.child.kill();
         let _ = rig_bus::estop::clear(&self.instance);
         let _ = std::fs::remove_dir_all(&self.dir);
     }
@@ -292,10 +284,7 @@ impl Wire for Pc {
                 self.publish(line, |a| a.estop = 1);
             }
             "status" => self.check_status(arg, line),
-            "sigterm" => {
-                // SAFETY: signalling our own child.
-                unsafe { libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM) };
-            }
+            "sigterm" => self.child.signal(libc::SIGTERM),
             "exit" => self.wait_exit(line),
             _ => panic!("transcript line {line}: unknown step `! {word} {arg}`"),
         }

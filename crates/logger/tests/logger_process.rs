@@ -47,9 +47,9 @@ fn round_trip_every_seq_and_value() {
     let pubs = Publishers::new(&bus);
     let logger = env.start_logger(&bus, &[]);
     let n = 600;
-    let cpu0 = cpu_ticks(logger.child.id());
+    let cpu0 = cpu_ticks(logger.child.pid());
     pubs.run(1, n, PERIOD, |seq| (200..400).contains(&seq));
-    let cpu = cpu_ticks(logger.child.id()) - cpu0;
+    let cpu = cpu_ticks(logger.child.pid()) - cpu0;
     eprintln!(
         "rig-logger CPU while logging {n} cycles of 4 topics at 250 Hz: {} ms ({:.1} us per cycle)",
         cpu * 10,
@@ -304,9 +304,9 @@ fn cpu_cost_at_250_hz() {
     let pubs = Publishers::new(&bus);
     let logger = env.start_logger(&bus, &[]);
     let n = 2500;
-    let cpu0 = cpu_ticks(logger.child.id());
+    let cpu0 = cpu_ticks(logger.child.pid());
     pubs.run(1, n, PERIOD, |_| false);
-    let cpu = cpu_ticks(logger.child.id()) - cpu0;
+    let cpu = cpu_ticks(logger.child.pid()) - cpu0;
     eprintln!(
         "rig-logger CPU over {n} cycles at 250 Hz: {} ms = {:.2} % of a core, {:.1} us per cycle",
         cpu * 10,

@@ -10,13 +10,13 @@
 //! * the wake-up: a request on the bus ends the board loop's wait at once, plugged or not;
 //! * lock-step refuses requests (a line on stderr) and keeps serving the port.
 //!
-//! Each run gets its own instance (`t<pid>flt<tag>`) and a temporary directory for the link.
+//! Each run gets its own instance (`t<pid>flt<tag><n>`) and a temporary directory for the link.
 //! Time limits are generous (a loaded two-core VM); lower bounds are exact where the fault can
 //! only make things later.
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::Duration;
 
@@ -30,31 +30,20 @@ use rig_simplant::client::Port;
 use rig_simplant::control::request;
 use rig_simplant::pty::{monotonic_ns, Pty};
 use rig_simplant::sensors::encoder_edges;
+use rig_testkit::{binary, instance_name, Child};
 
 const BAUD: u32 = 115_200;
 
 /// One simulator at a time: the two tests share two cores with the rest of the machine.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-fn binary() -> PathBuf {
-    if let Some(p) = option_env!("CARGO_BIN_EXE_rig-simplant") {
-        return PathBuf::from(p);
-    }
-    let exe = std::env::current_exe().expect("current_exe");
-    exe.parent()
-        .and_then(Path::parent)
-        .map(|d| d.join("rig-simplant"))
-        .expect("target directory")
-}
-
 /// A running `rig-simplant` on a private instance, killed (SIGTERM) on drop.
 struct Sim {
-    child: Option<Child>,
+    /// Its stderr captured, or shown.
+    child: Child,
     dir: PathBuf,
     link: PathBuf,
     instance: String,
-    /// Its stderr lines, when captured.
-    stderr: Option<std::sync::mpsc::Receiver<String>>,
 }
 
 impl Sim {
@@ -71,47 +60,33 @@ impl Sim {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let link = dir.join("board");
-        let instance = format!("t{pid}flt{tag}");
-        let mut child = Command::new(binary())
-            .arg("--instance")
+        let instance = instance_name(&format!("flt{tag}"));
+        let mut cmd = Command::new(binary("rig-simplant"));
+        cmd.arg("--instance")
             .arg(&instance)
             .arg("--link")
             .arg(&link)
             .args(args)
             .current_dir(&dir)
-            .stdout(Stdio::piped())
-            .stderr(if capture_stderr {
-                Stdio::piped()
-            } else {
-                Stdio::inherit()
-            })
-            .spawn()
-            .expect("spawn rig-simplant");
+            .stdout(Stdio::piped());
+        let mut child = if capture_stderr {
+            Child::spawn_capturing(&mut cmd, "")
+        } else {
+            Child::spawn(cmd.stderr(Stdio::inherit()))
+        }
+        .expect("spawn rig-simplant");
         // The first line names the slave and the link; by then the control subscriber exists.
         let mut first = String::new();
-        BufReader::new(child.stdout.take().unwrap())
+        BufReader::new(child.take_stdout().unwrap())
             .read_line(&mut first)
             .unwrap();
         assert!(first.contains("/dev/pts/"), "first line: {first:?}");
         assert!(link.exists(), "no symlink at {}", link.display());
-        let stderr = child.stderr.take().map(|err| {
-            let (tx, rx) = std::sync::mpsc::channel();
-            std::thread::spawn(move || {
-                for line in BufReader::new(err).lines().map_while(Result::ok) {
-                    eprintln!("{line}");
-                    if tx.send(line).is_err() {
-                        break;
-                    }
-                }
-            });
-            rx
-        });
         Sim {
-            child: Some(child),
+            child,
             dir,
             link,
             instance,
-            stderr,
         }
     }
 
@@ -119,25 +94,12 @@ impl Sim {
         let instance = Instance::new(&self.instance).unwrap();
         Bus::open(&instance, "rig-test-faults").expect("bus")
     }
-
-    fn terminate(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            // SAFETY: signalling our own child.
-            unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
-            let t0 = monotonic_ns();
-            while c.try_wait().unwrap().is_none() {
-                if monotonic_ns() - t0 > 5_000_000_000 {
-                    let _ = c.kill();
-                }
-                std::thread::sleep(Duration::from_millis(5));
-            }
-        }
-    }
 }
 
 impl Drop for Sim {
     fn drop(&mut self) {
-        self.terminate();
+        // SIGTERM; killed if it has not exited within 5 s.
+        self.child.terminate(Duration::from_secs(5));
         let _ = std::fs::remove_dir_all(&self.dir);
         let _ = std::fs::remove_dir_all(format!("/tmp/rig/{}", self.instance));
     }
@@ -496,7 +458,7 @@ type Hook =
 fn a_request_ends_the_board_loops_wait_at_once() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let pid = std::process::id();
-    let name = format!("t{pid}fltwake");
+    let name = instance_name("fltwake");
     let dir = std::env::temp_dir().join(format!("rig-faulttest-{pid}-wake"));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -564,10 +526,10 @@ fn lockstep_refuses_faults() {
     let bus = sim.bus();
     let target = std::fs::read_link(&sim.link).unwrap();
     let id = request(&bus, sim_action::UNPLUG, 300).expect("request");
-    let stderr = sim.stderr.as_ref().unwrap();
     let line = loop {
-        let line = stderr
-            .recv_timeout(Duration::from_secs(3))
+        let line = sim
+            .child
+            .next_stderr_line(Duration::from_secs(3))
             .expect("a line on stderr within 3 s");
         if line.contains(&id.to_string()) {
             break line;

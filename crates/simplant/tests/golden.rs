@@ -9,13 +9,14 @@
 use std::io::{BufRead, BufReader};
 use std::os::fd::{AsRawFd, OwnedFd};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use rig_bus::msg::{sim_action, Truth};
 use rig_bus::{Bus, Instance};
 use rig_simplant::client::open_raw;
 use rig_simplant::control::request;
+use rig_testkit::{binary, instance_name, Child};
 
 #[path = "../../../tests/golden/transcript.rs"]
 mod transcript;
@@ -39,18 +40,19 @@ impl Board {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).expect("test directory");
         let link = dir.join("board");
-        let instance = format!("t{pid}gold{tag}");
-        let mut child = Command::new(env!("CARGO_BIN_EXE_rig-simplant"))
-            .args(["--instance", &instance, "--link"])
-            .arg(&link)
-            .args(args)
-            .current_dir(&dir)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn rig-simplant");
+        let instance = instance_name(&format!("gold{tag}"));
+        let mut child = Child::spawn(
+            Command::new(binary("rig-simplant"))
+                .args(["--instance", &instance, "--link"])
+                .arg(&link)
+                .args(args)
+                .current_dir(&dir)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::inherit()),
+        )
+        .expect("spawn rig-simplant");
         // Its first line says the pty is there; the rest of its stdout is drained.
-        let mut out = BufReader::new(child.stdout.take().expect("stdout"));
+        let mut out = BufReader::new(child.take_stdout().expect("stdout"));
         let mut first = String::new();
         out.read_line(&mut first)
             .expect("rig-simplant's first line");
@@ -68,15 +70,8 @@ impl Board {
 
 impl Drop for Board {
     fn drop(&mut self) {
-        // SAFETY: signalling our own child.
-        unsafe { libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM) };
-        let t0 = Instant::now();
-        while matches!(self.child.try_wait(), Ok(None)) {
-            if t0.elapsed() > Duration::from_secs(5) {
-                let _ = self.child.kill();
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        // SIGTERM; killed if it has not exited within 5 s.
+        self.child.terminate(Duration::from_secs(5));
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }

@@ -3,16 +3,16 @@
 //! zero duty, raw counts against the truth, a `--push` at its simulated time, and the real-time
 //! stream period.
 //!
-//! The binary is the one Cargo built next to this test (`CARGO_BIN_EXE_rig-simplant`, else
-//! `target/<profile>/rig-simplant`). Each run gets its own instance (`t<pid>sim<tag>`) and a
-//! temporary directory for the pty symlink and the truth CSV.
+//! The binary is the one Cargo built next to this test ([`rig_testkit::binary`]). Each run gets
+//! its own instance (`t<pid>sim<tag><n>`) and a temporary directory for the pty symlink and the
+//! truth CSV.
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rig_model::calibration::wrap_pi;
 use rig_model::RigFile;
@@ -20,30 +20,13 @@ use rig_protocol::{parse_line, BoardLine};
 use rig_simplant::client::{encode_answer, PdLaw, Port};
 use rig_simplant::pty::monotonic_ns;
 use rig_simplant::sensors::pot_counts;
+use rig_testkit::{binary, instance_name, Child};
 
 const BAUD: u32 = 115_200;
 
-fn binary() -> PathBuf {
-    if let Some(p) = option_env!("CARGO_BIN_EXE_rig-simplant") {
-        return PathBuf::from(p);
-    }
-    let exe = std::env::current_exe().expect("current_exe");
-    let p = exe
-        .parent()
-        .and_then(Path::parent)
-        .map(|d| d.join("rig-simplant"))
-        .expect("target directory");
-    assert!(
-        p.exists(),
-        "{} not found: build it first (cargo build -p rig-simplant)",
-        p.display()
-    );
-    p
-}
-
 /// A running `rig-simplant`, killed (SIGTERM) on drop; its directory removed.
 struct Sim {
-    child: Option<Child>,
+    child: Child,
     dir: PathBuf,
     link: PathBuf,
 }
@@ -55,19 +38,19 @@ impl Sim {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let link = dir.join("board");
-        let mut cmd = Command::new(binary());
+        let mut cmd = Command::new(binary("rig-simplant"));
         cmd.arg("--instance")
-            .arg(format!("t{pid}sim{tag}"))
+            .arg(instance_name(&format!("sim{tag}")))
             .arg("--link")
             .arg(&link)
             .args(args)
             .current_dir(&dir)
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
-        let mut child = cmd.spawn().expect("spawn rig-simplant");
+        let mut child = Child::spawn(&mut cmd).expect("spawn rig-simplant");
         // The first line names the slave and the link.
         let mut first = String::new();
-        BufReader::new(child.stdout.take().unwrap())
+        BufReader::new(child.take_stdout().unwrap())
             .read_line(&mut first)
             .unwrap();
         assert!(
@@ -75,11 +58,7 @@ impl Sim {
             "first line: {first:?}"
         );
         assert!(link.exists(), "no symlink at {}", link.display());
-        Sim {
-            child: Some(child),
-            dir,
-            link,
-        }
+        Sim { child, dir, link }
     }
 
     fn truth_path(&self) -> PathBuf {
@@ -88,34 +67,17 @@ impl Sim {
 
     /// Waits for the process to exit by itself; asserts success.
     fn wait(&mut self) {
-        let mut child = self.child.take().unwrap();
-        let t0 = Instant::now();
-        loop {
-            if let Some(st) = child.try_wait().unwrap() {
-                assert!(st.success(), "rig-simplant exited with {st}");
-                break;
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(20),
-                "rig-simplant did not exit"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        let st = self
+            .child
+            .wait_exit(Duration::from_secs(20))
+            .expect("rig-simplant did not exit");
+        assert!(st.success(), "rig-simplant exited with {st}");
         assert!(!self.link.exists(), "symlink left behind");
     }
 
+    /// SIGTERM; killed if it has not exited within 5 s.
     fn terminate(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            // SAFETY: signalling our own child.
-            unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
-            let t0 = Instant::now();
-            while c.try_wait().unwrap().is_none() {
-                if t0.elapsed() > Duration::from_secs(5) {
-                    let _ = c.kill();
-                }
-                std::thread::sleep(Duration::from_millis(5));
-            }
-        }
+        self.child.terminate(Duration::from_secs(5));
     }
 }
 

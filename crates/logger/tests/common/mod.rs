@@ -1,28 +1,14 @@
-//! Helpers for the process tests: find and start the real `rig-logger` binary in a private
-//! stack instance and log directory, publish known samples through `rig_bus`, read files back
+//! Helpers for the process tests: start the real `rig-logger` binary ([`rig_testkit`]) in a
+//! private stack instance and log directory, publish known samples through `rig_bus`, read files back
 //! with the `mcap` crate's own reader, and clean everything up afterwards.
 
 #![allow(dead_code)]
 
 use rig_bus::msg::*;
 use rig_bus::{Bus, Instance, Pub, Sub};
+use rig_testkit::{binary, instance_name, Child};
 use std::path::{Path, PathBuf};
-use std::process::Child;
 use std::time::{Duration, Instant};
-
-/// The `rig-logger` binary next to the test binary (`target/<profile>/rig-logger`).
-pub fn logger_bin() -> PathBuf {
-    let exe = std::env::current_exe().expect("current_exe");
-    let dir = exe.parent().and_then(|d| d.parent()).expect("target dir");
-    let bin = dir.join("rig-logger");
-    assert!(
-        bin.exists(),
-        "{} is missing: build it first with `cargo build -p rig-logger` (same profile and \
-         CARGO_TARGET_DIR as the tests)",
-        bin.display()
-    );
-    bin
-}
 
 /// A private instance and log directory, removed on drop.
 pub struct Env {
@@ -32,7 +18,7 @@ pub struct Env {
 
 impl Env {
     pub fn new(tag: &str) -> Self {
-        let name = format!("t{}{tag}", std::process::id());
+        let name = instance_name(tag);
         let dir = std::env::temp_dir().join(format!("rig-logger-test-{name}"));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
@@ -63,15 +49,16 @@ impl Env {
     /// Starts the logger with `extra` arguments and waits for its first heartbeat.
     pub fn start_logger(&self, bus: &Bus, extra: &[&str]) -> Logger {
         let hb: Sub<Heartbeat> = bus.subscriber(64).unwrap();
-        let child = std::process::Command::new(logger_bin())
-            .arg("--instance")
-            .arg(self.instance.name())
-            .arg("--log-dir")
-            .arg(self.logs())
-            .args(extra)
-            .spawn()
-            .expect("start rig-logger");
-        let pid = child.id();
+        let child = Child::spawn(
+            std::process::Command::new(binary("rig-logger"))
+                .arg("--instance")
+                .arg(self.instance.name())
+                .arg("--log-dir")
+                .arg(self.logs())
+                .args(extra),
+        )
+        .expect("start rig-logger");
+        let pid = child.pid();
         let deadline = Instant::now() + Duration::from_secs(20);
         loop {
             let mut up = false;
@@ -111,8 +98,7 @@ pub struct Logger {
 
 impl Logger {
     pub fn signal(&self, sig: i32) {
-        // SAFETY: plain kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, sig) };
+        self.child.signal(sig);
     }
 
     /// Sends SIGTERM and waits; returns the exit code.
@@ -127,23 +113,11 @@ impl Logger {
     }
 
     fn wait(&mut self, timeout: Duration) -> i32 {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(st) = self.child.try_wait().unwrap() {
-                return st.code().unwrap_or(-1);
-            }
-            assert!(Instant::now() < deadline, "rig-logger did not exit");
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-}
-
-impl Drop for Logger {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
+        let st = self
+            .child
+            .wait_exit(timeout)
+            .expect("rig-logger did not exit");
+        st.code().unwrap_or(-1)
     }
 }
 

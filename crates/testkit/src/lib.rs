@@ -1,0 +1,244 @@
+//! The plumbing the workspace's tests share, in one place: where the built binaries are
+//! ([`binary`]), child processes that cannot outlive a failing test ([`Child`]), and stack
+//! instance names no other test or concurrent test run uses ([`instance_name`]).
+//!
+//! A dev-dependency only (`rig-testkit.workspace = true` under `[dev-dependencies]`); nothing
+//! the stack ships depends on it. It knows nothing of the bus or the rig: tests start the
+//! processes with their own arguments and talk to them with `rig_bus`.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{ChildStdout, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicU32, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The path of the workspace binary `name` (`rig`, `rig-io`, `rig-simplant`, …), as built by
+/// `cargo build --workspace --bins`.
+///
+/// Looked for where cargo put this test's build: `target/<profile>/`, the parent of the test
+/// executable's `deps/` (so the profile and any `--target` triple are the test's own); else in
+/// `$CARGO_TARGET_DIR/<profile>/` or the workspace's `target/<profile>/`. Fails the test, with
+/// the command to run, if it is not built.
+pub fn binary(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("the test executable's path");
+    let profile_dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("the test executable is in target/<profile>/deps/");
+    let beside = profile_dir.join(name);
+    if beside.exists() {
+        return beside;
+    }
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target"));
+    let profile = profile_dir
+        .file_name()
+        .expect("the profile directory's name");
+    let elsewhere = target.join(profile).join(name);
+    assert!(
+        elsewhere.exists(),
+        "{} is not built (nor {}); run `cargo build --workspace --bins` before the tests",
+        beside.display(),
+        elsewhere.display()
+    );
+    elsewhere
+}
+
+/// A stack instance name unique to this process and call: `t<pid><tag><n>`, `n` counting the
+/// calls of this process.
+///
+/// CI clears stale iceoryx2 state of names starting with `t<digits>` before a run
+/// (`rm -rf /tmp/rig/t[0-9]* /dev/shm/rig_t[0-9]*` in `.ci/run`): every test instance must
+/// keep that prefix, so that nothing a killed test left behind leaks into the next run.
+/// Instance names have at most 32 characters: keep `tag` short.
+pub fn instance_name(tag: &str) -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "t{}{}{}",
+        std::process::id(),
+        tag,
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A child process killed (SIGKILL) and reaped when dropped, so a failing test leaves nothing
+/// running behind it. Optionally its stderr is captured line by line (and still shown).
+pub struct Child {
+    inner: std::process::Child,
+    /// Its exit status, once reaped.
+    status: Option<ExitStatus>,
+    /// Its stderr lines, when captured.
+    stderr: Option<Arc<Mutex<Vec<String>>>>,
+    /// How many of them [`Child::next_stderr_line`] has handed out.
+    read: AtomicUsize,
+}
+
+impl Child {
+    /// Starts the workspace binary `name` ([`binary`]) with `args`, stdin from `/dev/null`,
+    /// stdout and stderr the test's own; fails the test if it cannot start.
+    pub fn start(name: &str, args: &[&str]) -> Child {
+        let mut cmd = Command::new(binary(name));
+        cmd.args(args).stdin(Stdio::null());
+        Child::spawn(&mut cmd).unwrap_or_else(|e| panic!("cannot start {name}: {e}"))
+    }
+
+    /// Spawns `cmd` as it is set up.
+    pub fn spawn(cmd: &mut Command) -> std::io::Result<Child> {
+        Ok(Child {
+            inner: cmd.spawn()?,
+            status: None,
+            stderr: None,
+            read: AtomicUsize::new(0),
+        })
+    }
+
+    /// Spawns `cmd` with its stderr piped: each line is echoed on the test's stderr after
+    /// `prefix`, and kept ([`Child::stderr_lines`], [`Child::next_stderr_line`]).
+    pub fn spawn_capturing(cmd: &mut Command, prefix: &str) -> std::io::Result<Child> {
+        let mut child = Child::spawn(cmd.stderr(Stdio::piped()))?;
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        let sink = lines.clone();
+        let pipe = child.inner.stderr.take().expect("piped stderr");
+        let prefix = prefix.to_string();
+        std::thread::spawn(move || {
+            for line in BufReader::new(pipe).lines().map_while(Result::ok) {
+                eprintln!("{prefix}{line}");
+                sink.lock().unwrap().push(line);
+            }
+        });
+        child.stderr = Some(lines);
+        Ok(child)
+    }
+
+    /// Its process id.
+    pub fn pid(&self) -> u32 {
+        self.inner.id()
+    }
+
+    /// Its stdout, if piped and not taken yet.
+    pub fn take_stdout(&mut self) -> Option<ChildStdout> {
+        self.inner.stdout.take()
+    }
+
+    /// Sends signal `sig` (`libc::SIGTERM`, …), unless it has been reaped.
+    pub fn signal(&self, sig: i32) {
+        if self.status.is_none() {
+            // SAFETY: kill(2) on our own child's pid, not reaped yet (so not reused).
+            unsafe { libc::kill(self.inner.id() as libc::pid_t, sig) };
+        }
+    }
+
+    /// Still running (not exited).
+    pub fn alive(&mut self) -> bool {
+        self.try_status().is_none()
+    }
+
+    /// Waits up to `timeout` for it to exit; its status, or None if it is still running.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let start = Instant::now();
+        loop {
+            if let Some(s) = self.try_status() {
+                return Some(s);
+            }
+            if start.elapsed() >= timeout {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// SIGTERM, then waits up to `timeout` for the exit status; killed if it did not exit.
+    pub fn terminate(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        self.signal(libc::SIGTERM);
+        let status = self.wait_exit(timeout);
+        if status.is_none() {
+            self.kill();
+        }
+        status
+    }
+
+    /// SIGKILL, and reaped; nothing if it already was.
+    pub fn kill(&mut self) {
+        if self.status.is_none() {
+            let _ = self.inner.kill();
+            self.status = self.inner.wait().ok();
+        }
+    }
+
+    /// The stderr lines so far (the process started with [`Child::spawn_capturing`]).
+    pub fn stderr_lines(&self) -> Vec<String> {
+        self.captured().lock().unwrap().clone()
+    }
+
+    /// The next stderr line not handed out by this call before, waiting up to `timeout` for it
+    /// (the process started with [`Child::spawn_capturing`]).
+    pub fn next_stderr_line(&self, timeout: Duration) -> Option<String> {
+        let start = Instant::now();
+        loop {
+            let i = self.read.load(Ordering::Relaxed);
+            if let Some(line) = self.captured().lock().unwrap().get(i) {
+                self.read.store(i + 1, Ordering::Relaxed);
+                return Some(line.clone());
+            }
+            if start.elapsed() >= timeout {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    fn captured(&self) -> &Mutex<Vec<String>> {
+        self.stderr
+            .as_deref()
+            .expect("stderr not captured: start it with Child::spawn_capturing")
+    }
+
+    /// The exit status if it has exited (reaping it), else None.
+    fn try_status(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = self.inner.try_wait().expect("waitpid on the child");
+        }
+        self.status
+    }
+}
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn instance_names_keep_the_prefix_ci_clears_and_never_repeat() {
+        let (a, b) = (instance_name("x"), instance_name("x"));
+        let prefix = format!("t{}x", std::process::id());
+        assert!(a.starts_with(&prefix) && b.starts_with(&prefix), "{a} {b}");
+        assert_ne!(a, b);
+    }
+
+    #[test]
+    fn a_child_is_signalled_reaped_and_its_stderr_kept() {
+        let mut sleeper = Child::spawn(Command::new("sleep").arg("30")).expect("sleep");
+        assert!(sleeper.alive());
+        assert!(sleeper.wait_exit(Duration::from_millis(50)).is_none());
+        let st = sleeper.terminate(Duration::from_secs(5)).expect("exited");
+        assert!(!st.success() && !sleeper.alive());
+
+        let mut talker = Child::spawn_capturing(
+            Command::new("sh").args(["-c", "echo one >&2; echo two >&2"]),
+            "    [sh] ",
+        )
+        .expect("sh");
+        let second = Duration::from_secs(5);
+        assert_eq!(talker.next_stderr_line(second).as_deref(), Some("one"));
+        assert_eq!(talker.next_stderr_line(second).as_deref(), Some("two"));
+        assert!(talker.wait_exit(second).expect("exited").success());
+        assert_eq!(talker.stderr_lines(), ["one", "two"]);
+    }
+}
