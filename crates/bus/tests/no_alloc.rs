@@ -23,7 +23,7 @@ const N: u64 = 1000;
 #[test]
 fn sending_receiving_and_waiting_do_not_allocate() {
     rig_bus::alloc::count_this_thread();
-    let name = format!("t{}na", std::process::id());
+    let name = rig_testkit::instance_name("na");
     let bus = Bus::open(&Instance::new(&name).unwrap(), "rig-bus-no-alloc").unwrap();
     let sub = bus.subscriber::<Measurement>(4).unwrap();
     let publ = bus.publisher::<Measurement>().unwrap();
