@@ -45,7 +45,7 @@ fn clean_stale_removes_killed_instances_and_spares_live_ones() {
     std::thread::sleep(Duration::from_millis(500));
     killed.kill();
     let live_before = shm_files(&live);
-    // Shared memory of an instance whose directory is already gone (as after `rm -rf /tmp/rig`).
+    // Shared memory of an instance whose directory is already gone (as after `rm -rf` of the runtime root).
     let orphan = instance_name("orphan");
     let orphan_file = std::path::Path::new("/dev/shm").join(format!(
         "rig_{orphan}_9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt"
@@ -89,5 +89,31 @@ fn clean_stale_removes_killed_instances_and_spares_live_ones() {
     assert!(
         beat.is_some(),
         "no heartbeat from the live instance after the clean"
+    );
+
+    // A symbolic link under the runtime root, to a directory with `logs/` in it (as another
+    // user, or a mistake, could leave): `--stale --logs` must not follow it.
+    let target = std::env::temp_dir().join(format!("rig-clean-target-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&target);
+    std::fs::create_dir_all(target.join("logs")).unwrap();
+    std::fs::write(target.join("logs").join("keep.mcap"), b"precious").unwrap();
+    let link = rig_bus::instance::runtime_root().join(instance_name("lnk"));
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let out = std::process::Command::new(binary("rig"))
+        .args(["clean", "--stale", "--logs"])
+        .output()
+        .expect("rig clean --stale --logs");
+    println!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let kept = target.join("logs").join("keep.mcap").exists();
+    let _ = std::fs::remove_file(&link);
+    let _ = std::fs::remove_dir_all(&target);
+    assert!(out.status.success(), "rig clean --stale --logs failed");
+    assert!(
+        kept,
+        "rig clean followed a symbolic link and removed what it points to"
     );
 }

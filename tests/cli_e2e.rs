@@ -122,3 +122,40 @@ fn a_closed_pipe_ends_a_report_quietly() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A runtime root open to other users (here `$XDG_RUNTIME_DIR/rig` with mode 0777, as a
+/// world-writable `/tmp/rig` made by someone else would be) is refused by every process before
+/// it joins the bus, naming the path and the mode; `rig status` likewise.
+#[test]
+fn a_runtime_root_open_to_others_is_refused() {
+    use std::os::unix::fs::PermissionsExt;
+    let xdg = std::env::temp_dir().join(format!("rig-cli-xdg-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&xdg);
+    std::fs::create_dir_all(xdg.join("rig")).unwrap();
+    std::fs::set_permissions(xdg.join("rig"), std::fs::Permissions::from_mode(0o777)).unwrap();
+    for (bin, args) in [
+        (
+            rig_testkit::binary("rig-estimator"),
+            vec!["--instance", "t1xdg"],
+        ),
+        (rig(), vec!["status", "--instance", "t1xdg"]),
+    ] {
+        let out = Command::new(&bin)
+            .args(&args)
+            .env("XDG_RUNTIME_DIR", &xdg)
+            .stdin(Stdio::null())
+            .output()
+            .expect("run");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success(),
+            "{bin:?} accepted a root open to others: {err}"
+        );
+        assert!(
+            err.contains(&xdg.join("rig").display().to_string()) && err.contains("0777"),
+            "{bin:?}: the refusal does not name the path and mode: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let _ = std::fs::remove_dir_all(&xdg);
+}

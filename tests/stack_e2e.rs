@@ -262,8 +262,8 @@ fn bench_json(trace: bool) -> serde_json::Value {
     // The run's private instance is gone: state, shared memory and (for a bench) the log.
     let inst = format!("bench{}", std::process::id());
     assert!(
-        !std::path::Path::new("/tmp/rig").join(&inst).exists(),
-        "/tmp/rig/{inst} left behind"
+        !rig_bus::instance::runtime_root().join(&inst).exists(),
+        "the runtime directory of {inst} was left behind"
     );
     let shm: Vec<_> = std::fs::read_dir("/dev/shm")
         .unwrap()

@@ -10,7 +10,7 @@ pub struct CleanArgs {
     /// Also remove the instance's iceoryx2 state and shared memory (nothing may run in it).
     #[arg(long)]
     force: bool,
-    /// Every stopped instance under /tmp/rig (runs of bench, scenario, chaos, tests):
+    /// Every stopped instance under the runtime root (runs of bench, scenario, chaos, tests):
     /// remove its iceoryx2 state and shared memory; instances in use are left alone.
     #[arg(long, conflicts_with = "force")]
     stale: bool,

@@ -269,7 +269,7 @@ fn run_stack(
     if let Some(n) = s.passive_noise_counts {
         rig.sensors.passive_pot.noise_std_counts = n;
     }
-    // The run's MCAP log stays in /tmp/rig/<instance>/logs; the rest goes when the run ends.
+    // The run's MCAP log stays in <runtime root>/<instance>/logs; the rest goes when the run ends.
     let private = rig_launch::clean::PrivateInstance::new(
         &format!(
             "scn{}{}",

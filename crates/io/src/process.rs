@@ -71,7 +71,7 @@ const IDENTIFY_WAIT_MIN_NS: u64 = 100_000_000;
 )]
 pub struct Args {
     /// Serial device (default: the rig file's link.port, else the instance's simulated board,
-    /// /tmp/rig/<instance>/board).
+    /// <runtime root>/<instance>/board).
     #[arg(long)]
     pub port: Option<String>,
     /// Use this already-open descriptor of the port (inherited from `rig up`, which keeps a

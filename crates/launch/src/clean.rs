@@ -87,16 +87,22 @@ pub fn finish_private_instance(instance: &Instance, logs: bool) -> usize {
     removed
 }
 
-/// `rig clean --stale`: every instance under /tmp/rig that no live process uses loses its
+/// `rig clean --stale`: every instance under the runtime root (`rig_bus::instance::runtime_root`)
+/// that no live process uses loses its
 /// iceoryx2 state and shared memory (and with `logs`, its logs). Instances in use are listed
 /// and left alone.
 pub fn clean_stale(logs: bool) -> Result<String, String> {
     let mut out = String::new();
     let (mut cleaned, mut busy, mut shm) = (0usize, Vec::new(), 0usize);
-    let mut names: Vec<String> = std::fs::read_dir("/tmp/rig")
-        .map_err(|e| format!("/tmp/rig: {e}"))?
+    let root = rig_bus::instance::runtime_root();
+    // The root must be this user's own before anything under it is removed.
+    rig_bus::instance::ensure_private_dir(&root).map_err(|e| e.to_string())?;
+    let mut names: Vec<String> = std::fs::read_dir(&root)
+        .map_err(|e| format!("{}: {e}", root.display()))?
         .flatten()
-        .filter(|e| e.path().is_dir())
+        // The entry's own type: a symbolic link is never followed (a link to a home directory
+        // must not lose its `logs/`), only real directories are instances.
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
         .map(|e| e.file_name().to_string_lossy().into_owned())
         .collect();
     names.sort();
@@ -135,16 +141,15 @@ pub fn clean_stale(logs: bool) -> Result<String, String> {
         for entry in dir.flatten() {
             let name = entry.file_name().to_string_lossy().into_owned();
             if let Some(inst) = shm_instance(&name) {
-                if !std::path::Path::new("/tmp/rig").join(inst).exists()
-                    && std::fs::remove_file(entry.path()).is_ok()
-                {
+                if !root.join(inst).exists() && std::fs::remove_file(entry.path()).is_ok() {
                     orphans += 1;
                 }
             }
         }
     }
     out.push_str(&format!(
-        "cleaned {cleaned} stopped instance(s) under /tmp/rig ({shm} shared-memory file(s)){}\n",
+        "cleaned {cleaned} stopped instance(s) under {} ({shm} shared-memory file(s)){}\n",
+        root.display(),
         if logs {
             ", logs included"
         } else {

@@ -70,7 +70,7 @@ pub struct ScenarioArgs {
 /// Flags of the board server (the default mode).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct BoardArgs {
-    /// Stable symlink to the pty's slave (default `/tmp/rig/<instance>/board`). An unplug
+    /// Stable symlink to the pty's slave (default `<runtime root>/<instance>/board`). An unplug
     /// request removes it and points it at a new pty afterwards.
     #[arg(long, value_name = "PATH")]
     pub link: Option<PathBuf>,

@@ -101,7 +101,7 @@ impl Drop for Sim {
         // SIGTERM; killed if it has not exited within 5 s.
         self.child.terminate(Duration::from_secs(5));
         let _ = std::fs::remove_dir_all(&self.dir);
-        let _ = std::fs::remove_dir_all(format!("/tmp/rig/{}", self.instance));
+        let _ = std::fs::remove_dir_all(rig_bus::instance::runtime_root().join(&self.instance));
     }
 }
 
@@ -516,7 +516,7 @@ fn a_request_ends_the_board_loops_wait_at_once() {
     }
     drop(lp);
     let _ = std::fs::remove_dir_all(&dir);
-    let _ = std::fs::remove_dir_all(format!("/tmp/rig/{name}"));
+    let _ = std::fs::remove_dir_all(rig_bus::instance::runtime_root().join(&name));
 }
 
 #[test]

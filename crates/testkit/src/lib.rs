@@ -50,7 +50,7 @@ pub fn binary(name: &str) -> PathBuf {
 /// calls of this process.
 ///
 /// CI clears stale iceoryx2 state of names starting with `t<digits>` before a run
-/// (`rm -rf /tmp/rig/t[0-9]* /dev/shm/rig_t[0-9]*` in `.ci/run`): every test instance must
+/// (`rm -rf <runtime root>/t[0-9]* /dev/shm/rig_t[0-9]*` in `.ci/run`): every test instance must
 /// keep that prefix, so that nothing a killed test left behind leaks into the next run.
 /// Instance names have at most 32 characters: keep `tag` short.
 pub fn instance_name(tag: &str) -> String {
