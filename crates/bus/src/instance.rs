@@ -25,6 +25,13 @@ pub fn runtime_root() -> PathBuf {
     }
 }
 
+/// A directory (not a link to one) of this user's.
+fn own_real_dir(dir: &std::path::Path) -> bool {
+    // SAFETY: geteuid has no failure mode and no memory effects.
+    let me = unsafe { libc::geteuid() };
+    std::fs::symlink_metadata(dir).is_ok_and(|m| m.is_dir() && m.uid() == me)
+}
+
 /// Creates `dir` with mode 0700 if it is not there, and accepts it only if it is a directory
 /// (not a symbolic link to one) owned by this user and open to nobody else. The error names
 /// the path, the owner's uid and the mode.
@@ -112,12 +119,17 @@ impl Instance {
     }
 
     /// Creates (mode 0700) or checks the runtime root and this instance's directory: see
-    /// [`ensure_private_dir`].
+    /// [`ensure_private_dir`] (which the root must pass; the instance's directory, inside it,
+    /// must be this user's own directory, not a link).
     pub fn ensure_runtime_dir(&self) -> Result<PathBuf, BusError> {
         ensure_private_dir(&runtime_root())?;
         let dir = self.runtime_dir();
-        ensure_private_dir(&dir)?;
-        Ok(dir)
+        // Inside the private root nobody else can reach it whatever its mode (a tool may have
+        // made it with the umask's); a link or someone else's directory is still refused.
+        match ensure_private_dir(&dir) {
+            Err(_) if own_real_dir(&dir) => Ok(dir),
+            r => r.map(|()| dir),
+        }
     }
 
     /// Default path of the simulated board's pseudo-terminal symlink.

@@ -20,8 +20,8 @@ pub struct StackRun {
 
 /// Writes `rig` as TOML into the instance's runtime directory and returns the path.
 pub fn write_rig(instance: &Instance, rig: &RigFile) -> Result<PathBuf, String> {
-    let dir = instance.runtime_dir();
-    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    // Made (0700) and checked as the processes will check it.
+    let dir = instance.ensure_runtime_dir().map_err(|e| e.to_string())?;
     let path = dir.join("rig.toml");
     let text = toml::to_string(rig).map_err(|e| format!("cannot write the rig file: {e}"))?;
     // Check it reads back the same, so the processes run what we meant.
