@@ -50,18 +50,7 @@ fn negative_nan_and_infinite_durations_are_refused_by_name() {
 }
 
 fn write_log(dir: &Path) -> PathBuf {
-    let cfg = SinkConfig {
-        dir: dir.to_path_buf(),
-        instance: "cli".into(),
-        rig_text: rig_model::config::GYMNAST_TOML.into(),
-        rig_source: "gymnast".into(),
-        start: 1,
-        start_wall_ns: rig_logger::sink::wall_ns(),
-        clock_offset_ns: 0,
-        rotate_bytes: u64::MAX,
-        rotate_ns: u64::MAX,
-        compression_level: 0,
-    };
+    let cfg = SinkConfig::single_file(dir, "cli", rig_model::config::GYMNAST_TOML, "gymnast");
     let mut sink = McapSink::open(&cfg, 1, None).unwrap();
     for seq in 1..=20_000u64 {
         let stamp = Stamp {

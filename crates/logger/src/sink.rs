@@ -92,6 +92,30 @@ pub struct SinkConfig {
     pub compression_level: u32,
 }
 
+impl SinkConfig {
+    /// A single file in `dir` (no rotation), started now, for a tool or a test that writes a
+    /// log of its own: first start, no clock offset, the library's compression.
+    pub fn single_file(
+        dir: &std::path::Path,
+        instance: &str,
+        rig_text: &str,
+        rig_source: &str,
+    ) -> Self {
+        Self {
+            dir: dir.to_path_buf(),
+            instance: instance.into(),
+            rig_text: rig_text.into(),
+            rig_source: rig_source.into(),
+            start: 1,
+            start_wall_ns: wall_ns(),
+            clock_offset_ns: 0,
+            rotate_bytes: u64::MAX,
+            rotate_ns: u64::MAX,
+            compression_level: 0,
+        }
+    }
+}
+
 /// Channel ids of one open file.
 struct Channels {
     fixed: [u16; 10],

@@ -26,18 +26,7 @@ enum Cmd {
 }
 
 fn write_file(dir: &std::path::Path) -> std::path::PathBuf {
-    let cfg = SinkConfig {
-        dir: dir.to_path_buf(),
-        instance: "wrap".into(),
-        rig_text: rig_model::config::IWIP_TOML.into(),
-        rig_source: "iwip".into(),
-        start: 1,
-        start_wall_ns: rig_logger::sink::wall_ns(),
-        clock_offset_ns: 0,
-        rotate_bytes: u64::MAX,
-        rotate_ns: u64::MAX,
-        compression_level: 0,
-    };
+    let cfg = SinkConfig::single_file(dir, "wrap", rig_model::config::IWIP_TOML, "iwip");
     let mut sink = McapSink::open(&cfg, 1, None).unwrap();
     for seq in 1..=300u64 {
         let t = 1_000_000_000 + seq * 2_000_000;
