@@ -46,6 +46,8 @@ fn every_process_runs_with_the_real_time_setup_its_rig_file_asks_for() {
     rig.realtime.cpu_affinity = vec![cpus - 1];
     let private = PrivateInstance::new(&rig_testkit::instance_name("rt"), false).expect("instance");
     let instance = private.instance.clone();
+    // The run's log goes with its instance, not into the working directory.
+    rig.logging.directory = instance.runtime_dir().join("logs");
     let stack = StackRun::start(instance.clone(), &rig, &[], vec![], false).expect("stack");
     let bus = Bus::open(&instance, "rig-realtime-e2e").expect("bus");
     let beats = bus.subscriber::<Heartbeat>(128).expect("heartbeats");

@@ -61,9 +61,11 @@ fn rig() -> RigFile {
 /// (and 1 s more), arming again after each disarm; returns what was seen.
 fn run(role: rig_rogue::Role, tag: &str) -> Seen {
     let _g = ONE_STACK.lock().unwrap_or_else(|e| e.into_inner());
-    let rig = rig();
+    let mut rig = rig();
     let private = PrivateInstance::new(&rig_testkit::instance_name(tag), false).expect("instance");
     let instance = private.instance.clone();
+    // The run's log goes with its instance, not into the working directory.
+    rig.logging.directory = instance.runtime_dir().join("logs");
     let replaced = role.kind();
     let others: Vec<ProcessKind> = ProcessKind::STACK
         .iter()
