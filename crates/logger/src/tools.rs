@@ -92,10 +92,16 @@ fn push_gap(s: &mut SeqStats, before: u64, after: u64) {
 /// Reads `path` and summarises it: channels, counts, time span, seq gaps, completeness.
 pub fn info(path: &Path) -> Result<Info, String> {
     let bytes = read::read_file(path)?;
+    info_of(path, &bytes)
+}
+
+/// [`info`] of a file's contents already in memory (`path` names it in messages): what `rig log
+/// info` reads, also for fuzzing the reader.
+pub fn info_of(path: &Path, bytes: &[u8]) -> Result<Info, String> {
     let mut channels: BTreeMap<u16, ChannelStats> = BTreeMap::new();
     let mut metadata = Vec::new();
     let mut messages = 0u64;
-    let scan = read::scan(&bytes, |rec| {
+    let scan = read::scan(bytes, |rec| {
         match rec {
             Rec::Channel(c) => {
                 channels.insert(

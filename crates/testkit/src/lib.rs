@@ -242,3 +242,116 @@ mod tests {
         assert_eq!(talker.stderr_lines(), ["one", "two"]);
     }
 }
+
+/// Mutation fuzzing on stable Rust, for the parsers that read input from outside (the serial
+/// line, the board's commands, the rig file, MCAP logs): valid samples mutated at random,
+/// fed to the parser, which must not panic. Deterministic for a seed, no dependencies.
+pub mod fuzz {
+    /// How many inputs a long run feeds: `RIG_FUZZ_INPUTS`, else `default`.
+    pub fn inputs(default: u64) -> u64 {
+        std::env::var("RIG_FUZZ_INPUTS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    }
+
+    /// xorshift64*: fast and good enough to choose mutations.
+    pub struct Mutator {
+        state: u64,
+        buf: Vec<u8>,
+    }
+
+    impl Mutator {
+        pub fn new(seed: u64) -> Self {
+            Self {
+                state: seed.max(1),
+                buf: Vec::new(),
+            }
+        }
+
+        pub fn next_u64(&mut self) -> u64 {
+            let mut x = self.state;
+            x ^= x >> 12;
+            x ^= x << 25;
+            x ^= x >> 27;
+            self.state = x;
+            x.wrapping_mul(0x2545_f491_4f6c_dd1d)
+        }
+
+        fn below(&mut self, n: usize) -> usize {
+            if n == 0 {
+                0
+            } else {
+                (self.next_u64() % n as u64) as usize
+            }
+        }
+
+        /// One input: a sample (or two spliced) with 1–8 random edits — bytes flipped, set to
+        /// interesting values, inserted, deleted, duplicated; or cut short; now and then pure
+        /// noise. `interesting` bytes (e.g. `$`, `,`, `\r`, `\n`) are favoured.
+        pub fn mutate(&mut self, samples: &[&[u8]], interesting: &[u8]) -> &[u8] {
+            self.buf.clear();
+            let a = samples[self.below(samples.len())];
+            self.buf.extend_from_slice(a);
+            if self.below(8) == 0 {
+                // Splice another sample's tail at a random point.
+                let b = samples[self.below(samples.len())];
+                let cut = self.below(self.buf.len() + 1);
+                self.buf.truncate(cut);
+                let from = self.below(b.len() + 1);
+                self.buf.extend_from_slice(&b[from..]);
+            }
+            if self.below(50) == 0 {
+                let n = self.below(64);
+                self.buf.clear();
+                for _ in 0..n {
+                    let v = self.next_u64() as u8;
+                    self.buf.push(v);
+                }
+                return &self.buf;
+            }
+            let edits = 1 + self.below(8);
+            for _ in 0..edits {
+                let len = self.buf.len();
+                let byte = if !interesting.is_empty() && self.below(2) == 0 {
+                    interesting[self.below(interesting.len())]
+                } else {
+                    self.next_u64() as u8
+                };
+                match self.below(6) {
+                    0 if len > 0 => {
+                        let i = self.below(len);
+                        self.buf[i] ^= 1 << self.below(8);
+                    }
+                    1 if len > 0 => {
+                        let i = self.below(len);
+                        self.buf[i] = byte;
+                    }
+                    2 => {
+                        let i = self.below(len + 1);
+                        self.buf.insert(i, byte);
+                    }
+                    3 if len > 0 => {
+                        let i = self.below(len);
+                        self.buf.remove(i);
+                    }
+                    4 if len > 0 => {
+                        // Duplicate a run (repeated fields, doubled terminators).
+                        let i = self.below(len);
+                        let n = 1 + self.below((len - i).min(16));
+                        let run: Vec<u8> = self.buf[i..i + n].to_vec();
+                        let at = self.below(self.buf.len() + 1);
+                        for (k, b) in run.into_iter().enumerate() {
+                            self.buf.insert(at + k, b);
+                        }
+                    }
+                    _ => {
+                        let cut = self.below(len + 1);
+                        self.buf.truncate(cut);
+                    }
+                }
+            }
+            &self.buf
+        }
+    }
+}

@@ -1,0 +1,76 @@
+//! Fuzzing of the MCAP reader behind `rig log info` (and `csv`, `recover`, `plot`, which read
+//! through the same scan): a small valid log written by the sink, mutated (bytes flipped,
+//! records cut, lengths changed, chunks spliced), through `tools::info_of`. Nothing may panic:
+//! every input is read or refused with an error. `fuzz_quick` runs in every test run; the long
+//! run (`cargo test --release -p rig-logger --test fuzz -- --ignored`, `RIG_FUZZ_INPUTS`, 10
+//! million by default) is for the record.
+
+use rig_bus::msg::{Measurement, Stamp, State};
+use rig_logger::queue::{Item, Queued};
+use rig_logger::sink::{McapSink, SinkConfig};
+use rig_testkit::fuzz::{inputs, Mutator};
+
+fn sample_log() -> Vec<u8> {
+    let dir = std::env::temp_dir().join(format!("rig-logger-fuzz-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = SinkConfig::single_file(&dir, "fuzz", "[rig]\nkind = \"gymnast\"\n", "fuzz");
+    let mut sink = McapSink::open(&cfg, 1, None).unwrap();
+    for seq in 1..=20u64 {
+        let stamp = Stamp {
+            seq,
+            t_rx_ns: 1_000_000_000 + seq * 4_000_000,
+        };
+        for item in [
+            Item::Measurement(Measurement {
+                stamp,
+                ..Default::default()
+            }),
+            Item::State(State {
+                stamp,
+                ..Default::default()
+            }),
+        ] {
+            sink.write(&Queued {
+                rx_ns: stamp.t_rx_ns,
+                item,
+            })
+            .unwrap();
+        }
+    }
+    let path = sink.finish("fuzz", 0).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    bytes
+}
+
+fn run(n: u64, seed: u64) {
+    let log = sample_log();
+    // The whole file, and the file cut at many points (a crash mid-write).
+    let mut samples: Vec<&[u8]> = vec![&log];
+    for k in 1..16 {
+        samples.push(&log[..log.len() * k / 16]);
+    }
+    let mut m = Mutator::new(seed);
+    let path = std::path::Path::new("fuzz.mcap");
+    let mut ok = 0u64;
+    for _ in 0..n {
+        let input = m.mutate(&samples, b"\x00\x01\x02\x05\x06\x08\xff");
+        ok += u64::from(rig_logger::tools::info_of(path, input).is_ok());
+    }
+    println!("{n} inputs ({} bytes of log): {ok} read", log.len());
+}
+
+#[test]
+fn fuzz_quick() {
+    run(5_000, 1);
+}
+
+#[test]
+#[ignore = "long: 10 million inputs (RIG_FUZZ_INPUTS); run with --release -- --ignored"]
+fn fuzz_long() {
+    let t = std::time::Instant::now();
+    let n = inputs(10_000_000);
+    run(n, 0x5eed);
+    println!("{n} inputs in {:.1} s", t.elapsed().as_secs_f64());
+}

@@ -1,0 +1,56 @@
+//! Fuzzing of the serial line format, both sides: mutated stream lines, echoes and commands
+//! into `parse_line`, `parse_command` and the `LineFramer`. Nothing may panic; every input is
+//! either parsed or rejected with an error. `fuzz_quick` runs in every test run; the long run
+//! (`cargo test --release -p rig-protocol --test fuzz -- --ignored`, `RIG_FUZZ_INPUTS` inputs,
+//! 10 million by default) is for the record.
+
+use rig_protocol::{parse_command, parse_line, LineFramer};
+use rig_testkit::fuzz::{inputs, Mutator};
+
+const SAMPLES: &[&[u8]] = &[
+    b"$1234,2048,-448,1000\r\n",
+    b"$4294967295,4095,9999999,4095\r\n",
+    b"$0,0,-9999999,0\r\n",
+    b"$F,50\r\n",
+    b"$F,0\r\n",
+    b"$F,100\r\n",
+    b"$I,1\r\n",
+    b"$I,0\r\n",
+    b"$A\r\n",
+    b"$B,1\r\n",
+    b"$B,0\r\n",
+    b"$X\r\n",
+    b"$STM32 gymnast board\r\n",
+];
+const INTERESTING: &[u8] = b"$,\r\n-+0123456789FIABX \x00\xff";
+
+fn run(n: u64, seed: u64) {
+    let mut m = Mutator::new(seed);
+    let mut framer = LineFramer::new();
+    let (mut parsed, mut lines) = (0u64, 0u64);
+    for _ in 0..n {
+        let input = m.mutate(SAMPLES, INTERESTING);
+        parsed += u64::from(parse_line(input).is_ok()) + u64::from(parse_command(input).is_ok());
+        // The framer sees the inputs as one byte stream, as from the port.
+        framer.push(input, |line| {
+            lines += 1;
+            let _ = parse_line(line);
+            let _ = parse_command(line);
+        });
+    }
+    println!("{n} inputs: {parsed} parsed as a line or a command, {lines} framed lines");
+}
+
+#[test]
+fn fuzz_quick() {
+    run(20_000, 1);
+}
+
+#[test]
+#[ignore = "long: 10 million inputs (RIG_FUZZ_INPUTS); run with --release -- --ignored"]
+fn fuzz_long() {
+    let t = std::time::Instant::now();
+    let n = inputs(10_000_000);
+    run(n, 0x5eed);
+    println!("{n} inputs in {:.1} s", t.elapsed().as_secs_f64());
+}
