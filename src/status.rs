@@ -286,6 +286,17 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
         (None, None) => "unknown (no supervisor)".to_string(),
     };
     out.push_str(&format!("\narmed: {armed}\n"));
+    let logging = beats
+        .get(&(ProcessKind::Logger as u8))
+        .is_some_and(|b| now.saturating_sub(b.t_ns) < 500_000_000);
+    if !logging {
+        // Arming does not wait for the logger unless the rig file lists it in
+        // `safety.required_processes`: say plainly that nothing is being kept.
+        out.push_str(
+            "logging: rig-logger is NOT running: nothing is recorded (list \"logger\" in \
+             safety.required_processes to refuse arming without it)\n",
+        );
+    }
     out.push_str(&format_estop(
         rig_bus::estop::latched(bus.instance()).as_deref(),
         last_io.map(|s| s.estop),

@@ -223,6 +223,11 @@ fn launcher_respawns_a_killed_process_and_status_reports_it() {
         .parse()
         .unwrap();
     assert!(rate > 100.0, "state rate {rate} Hz in:\n{text}");
+    // Only the estimator runs: status says that nothing is being recorded.
+    assert!(
+        text.contains("rig-logger is NOT running: nothing is recorded"),
+        "{text}"
+    );
     assert!(up
         .terminate(Duration::from_secs(5))
         .is_some_and(|s| s.success()));
