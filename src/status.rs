@@ -286,10 +286,16 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
         (None, None) => "unknown (no supervisor)".to_string(),
     };
     out.push_str(&format!("\narmed: {armed}\n"));
-    let logging = beats
+    let logger = beats
         .get(&(ProcessKind::Logger as u8))
-        .is_some_and(|b| now.saturating_sub(b.t_ns) < 500_000_000);
-    if !logging {
+        .filter(|b| now.saturating_sub(b.t_ns) < 500_000_000);
+    if logger.is_some_and(|b| b.state == rig_bus::msg::logger_state::NOT_WRITING) {
+        out.push_str(
+            "logging: rig-logger is running but NOT WRITING (no file could be opened, or a \
+             write failed: a full disk?); it tries again every second (its stderr says more)\n",
+        );
+    }
+    if logger.is_none() {
         // Arming does not wait for the logger unless the rig file lists it in
         // `safety.required_processes`: say plainly that nothing is being kept.
         out.push_str(

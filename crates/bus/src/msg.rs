@@ -534,6 +534,15 @@ pub struct Heartbeat {
 /// [`Heartbeat::allocations`] of a process that does not count its allocations.
 pub const NOT_COUNTED: u64 = u64::MAX;
 
+/// Heartbeat `state` of `rig-logger`.
+pub mod logger_state {
+    /// A file is open and the last write went through.
+    pub const WRITING: u8 = 0;
+    /// Nothing is being kept: no file could be opened, or writing fails (a full disk). The
+    /// logger keeps running, counts what it cannot write and tries again every second.
+    pub const NOT_WRITING: u8 = 1;
+}
+
 /// Heartbeat `state` of `rig-simplant`: 0 = idle (not streaming), 1 = streaming, 2 = `X`
 /// latched; +4 in lock-step.
 pub mod simplant_state {

@@ -180,6 +180,10 @@ fn resolve_rig(opts: &LoggerOptions) -> Result<(RigFile, String, String), String
 /// Shared between the two threads.
 struct Shared {
     dropped: AtomicU64,
+    /// Messages taken off the bus that could not be written (no file open, a write failed).
+    unwritten: AtomicU64,
+    /// Writing is failing now (no file, or the last write failed): the heartbeat says so.
+    not_writing: AtomicBool,
     written: AtomicU64,
     writer_failed: AtomicBool,
     write_latency: Mutex<LatencyRecorder>,
@@ -192,8 +196,14 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
         .log_dir
         .clone()
         .unwrap_or_else(|| rig.logging.directory.clone());
-    std::fs::create_dir_all(&dir)
-        .map_err(|e| format!("cannot create log directory {}: {e}", dir.display()))?;
+    // A directory that cannot be made now (read-only, full disk) is tried again by the writer
+    // every second: the logger keeps running and says what it could not keep.
+    if let Err(e) = std::fs::create_dir_all(&dir) {
+        eprintln!(
+            "rig-logger: cannot create log directory {}: {e}",
+            dir.display()
+        );
+    }
     let start_wall = sink::wall_ns();
     let start_mono = now_ns();
     let cfg = SinkConfig {
@@ -210,9 +220,18 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
     };
     let flush_ns = (rig.logging.flush_ms.clamp(1, 1000)) as u64 * 1_000_000;
 
-    // Open the first file before subscribing, so a bad directory fails at once.
-    let first = McapSink::open(&cfg, 1, None)?;
-    eprintln!("rig-logger: writing {}", first.path().display());
+    // Open the first file before subscribing, so a bad directory is said at once; the writer
+    // tries again every second and counts what it could not write meanwhile.
+    let first = match McapSink::open(&cfg, 1, None) {
+        Ok(f) => {
+            eprintln!("rig-logger: writing {}", f.path().display());
+            Some(f)
+        }
+        Err(e) => {
+            eprintln!("rig-logger: {e}; NOT WRITING: trying again every 1 s");
+            None
+        }
+    };
 
     // Not on the control path: a priority only if the rig file gives one, and no mlockall
     // (the logger maps every topic's memory and needs none of it locked).
@@ -251,6 +270,8 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
     let (producer, consumer) = queue(opts.queue_capacity);
     let shared = Arc::new(Shared {
         dropped: AtomicU64::new(0),
+        unwritten: AtomicU64::new(0),
+        not_writing: AtomicBool::new(first.is_none()),
         written: AtomicU64::new(0),
         writer_failed: AtomicBool::new(false),
         write_latency: Mutex::new(LatencyRecorder::new("logger.write", 0)),
@@ -321,7 +342,12 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
             reported_dropped = ctx.producer.dropped;
         }
         let now = now_ns();
-        node.beat(now, cycles, ctx.last_seq, 0);
+        let state = if shared.not_writing.load(Ordering::Relaxed) {
+            rig_bus::msg::logger_state::NOT_WRITING
+        } else {
+            rig_bus::msg::logger_state::WRITING
+        };
+        node.beat(now, cycles, ctx.last_seq, state);
         if node.report_due(now) {
             let mut write = shared
                 .write_latency
@@ -354,11 +380,16 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
         .map_err(|_| "the writer thread panicked".to_string())??;
     let dropped = shared.dropped.load(Ordering::Relaxed);
     eprintln!(
-        "rig-logger: stopped; {} messages written, {dropped} dropped",
-        shared.written.load(Ordering::Relaxed)
+        "rig-logger: stopped; {} messages written, {dropped} dropped, {} could not be written",
+        shared.written.load(Ordering::Relaxed),
+        shared.unwritten.load(Ordering::Relaxed)
     );
     if shared.writer_failed.load(Ordering::Relaxed) {
-        return Err("the writer failed; see the messages above".into());
+        // Exit status 1 on a clean stop: not everything was kept.
+        return Err(format!(
+            "not everything was kept: {} messages could not be written (see above)",
+            shared.unwritten.load(Ordering::Relaxed)
+        ));
     }
     Ok(files)
 }
@@ -366,7 +397,7 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
 /// The writer thread: serialise, write, flush every `flush_ns`, rotate, finish.
 fn writer_loop(
     cfg: SinkConfig,
-    first: McapSink,
+    first: Option<McapSink>,
     consumer: Consumer,
     flush_ns: u64,
     shared: &Shared,
@@ -374,7 +405,7 @@ fn writer_loop(
     use std::sync::mpsc::TryRecvError;
     let mut files = Vec::new();
     let mut part = 1u64;
-    let mut sink = Some(first);
+    let mut sink = first;
     let mut next_flush = now_ns() + flush_ns;
     let mut reported_dropped = 0u64;
     let mut dirty = false;
@@ -393,11 +424,17 @@ fn writer_loop(
                         ) {
                             Ok(s) => {
                                 part += 1;
-                                eprintln!("rig-logger: writing {}", s.path().display());
+                                let lost = shared.unwritten.load(Ordering::Relaxed);
+                                eprintln!(
+                                    "rig-logger: writing again, {} ({lost} messages could not \
+                                     be written so far)",
+                                    s.path().display()
+                                );
+                                shared.not_writing.store(false, Ordering::Relaxed);
                                 sink = Some(s);
                             }
-                            Err(e) => {
-                                eprintln!("rig-logger: {e}; retrying in 1 s");
+                            Err(_) => {
+                                // Said once, when writing stopped; quietly again every second.
                                 retry_at = now_ns() + 1_000_000_000;
                             }
                         }
@@ -414,15 +451,29 @@ fn writer_loop(
                                 }
                             }
                             Err(e) => {
-                                eprintln!("rig-logger: {e}; abandoning this file");
+                                // Said once per outage (a failed flush may have said it).
+                                if !shared.not_writing.swap(true, Ordering::Relaxed) {
+                                    eprintln!(
+                                        "rig-logger: {e}; NOT WRITING: closing this file and \
+                                         trying a new one every 1 s (rig status says so)"
+                                    );
+                                }
                                 shared.writer_failed.store(true, Ordering::Relaxed);
+                                shared.unwritten.fetch_add(1, Ordering::Relaxed);
                                 if let Some(s) = sink.take() {
-                                    files.push(s.path().to_path_buf());
-                                    drop(s);
+                                    let path = s.path().to_path_buf();
+                                    // Its footer, if the disk takes it; else `rig log recover`.
+                                    let _ = s.finish(
+                                        "write error",
+                                        shared.dropped.load(Ordering::Relaxed),
+                                    );
+                                    files.push(path);
                                 }
                                 retry_at = now_ns() + 1_000_000_000;
                             }
                         }
+                    } else {
+                        shared.unwritten.fetch_add(1, Ordering::Relaxed);
                     }
                     consumer.recycle(q);
                 }
@@ -445,8 +496,14 @@ fn writer_loop(
         }
         if disconnected {
             if let Some(s) = sink.take() {
-                let path = s.finish("logger stopped", dropped)?;
-                eprintln!("rig-logger: finished {}", path.display());
+                let path = s.path().to_path_buf();
+                match s.finish("logger stopped", dropped) {
+                    Ok(_) => eprintln!("rig-logger: finished {}", path.display()),
+                    Err(e) => {
+                        eprintln!("rig-logger: {e}");
+                        shared.writer_failed.store(true, Ordering::Relaxed);
+                    }
+                }
                 files.push(path);
             }
             return Ok(files);
@@ -457,8 +514,12 @@ fn writer_loop(
                 dirty = false;
                 if let Some(s) = sink.as_mut() {
                     if let Err(e) = s.flush() {
-                        eprintln!("rig-logger: {e}");
+                        if !shared.not_writing.swap(true, Ordering::Relaxed) {
+                            eprintln!("rig-logger: {e}; NOT WRITING until it succeeds again");
+                        }
                         shared.writer_failed.store(true, Ordering::Relaxed);
+                    } else {
+                        shared.not_writing.store(false, Ordering::Relaxed);
                     }
                 }
             }
@@ -468,8 +529,12 @@ fn writer_loop(
             .is_some_and(|s| s.bytes() >= cfg.rotate_bytes || s.age_ns(now) >= cfg.rotate_ns);
         if rotate {
             if let Some(s) = sink.take() {
-                let path = s.finish("rotation", dropped)?;
-                eprintln!("rig-logger: finished {} (rotation)", path.display());
+                let path = s.path().to_path_buf();
+                match s.finish("rotation", dropped) {
+                    Ok(_) => eprintln!("rig-logger: finished {} (rotation)", path.display()),
+                    // Not fatal: the next file is tried (a full disk is said by its open).
+                    Err(e) => eprintln!("rig-logger: {e} (rotation)"),
+                }
                 match McapSink::open(&cfg, part + 1, Some(&path)) {
                     Ok(s) => {
                         eprintln!("rig-logger: writing {}", s.path().display());
@@ -477,7 +542,8 @@ fn writer_loop(
                         sink = Some(s);
                     }
                     Err(e) => {
-                        eprintln!("rig-logger: {e}; retrying in 1 s");
+                        eprintln!("rig-logger: {e}; NOT WRITING: trying again every 1 s");
+                        shared.not_writing.store(true, Ordering::Relaxed);
                         retry_at = now + 1_000_000_000;
                     }
                 }
