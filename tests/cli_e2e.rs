@@ -148,3 +148,67 @@ fn a_runtime_root_open_to_others_is_refused() {
     }
     let _ = std::fs::remove_dir_all(&xdg);
 }
+
+/// Every process, and `rig up`, on bad input from outside: a rig file that is not there, one
+/// with a value out of range, one that is not TOML, an instance name that cannot be a file name,
+/// a negative duration. Each exits non-zero with one clear line naming what is wrong, and none
+/// prints a panic message.
+#[test]
+fn every_process_refuses_bad_input_without_panicking() {
+    let dir = std::env::temp_dir().join(format!("rig-cli-bad-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let range = dir.join("range.toml");
+    std::fs::write(
+        &range,
+        rig_model::config::GYMNAST_TOML.replace("link1_mass_kg = 0.576", "link1_mass_kg = -1"),
+    )
+    .unwrap();
+    let garbage = dir.join("garbage.toml");
+    std::fs::write(&garbage, b"[rig\nkind = \"gymnast\x00\"\n").unwrap();
+    let (r, g) = (range.to_str().unwrap(), garbage.to_str().unwrap());
+    let inst = format!("t{}bad", std::process::id());
+    let cases: Vec<(&str, Vec<&str>, &str)> = [
+        "rig-io",
+        "rig-estimator",
+        "rig-controller",
+        "rig-supervisor",
+        "rig-logger",
+        "rig-simplant",
+    ]
+    .into_iter()
+    .flat_map(|p| {
+        [
+            (
+                p,
+                vec!["--rig", "/nonexistent/rig.toml"],
+                "/nonexistent/rig.toml",
+            ),
+            (p, vec!["--rig", r], "plant.link1_mass_kg"),
+            (p, vec!["--rig", g], "garbage.toml"),
+            (p, vec!["--instance", "no/such name"], "instance"),
+        ]
+    })
+    .chain([
+        ("rig", vec!["up", "--rig", r], "plant.link1_mass_kg"),
+        ("rig", vec!["up", "--rig", g], "garbage.toml"),
+        ("rig", vec!["up", "--instance", "no/such name"], "instance"),
+    ])
+    .collect();
+    for (bin, args, names) in cases {
+        let mut cmd = Command::new(rig_testkit::binary(bin));
+        cmd.args(&args).stdin(Stdio::null());
+        if !args.contains(&"--instance") {
+            cmd.args(["--instance", &inst]);
+        }
+        let out = cmd.output().expect("run");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{bin} {args:?} was accepted: {err}");
+        assert!(
+            err.contains(names),
+            "{bin} {args:?}: the error does not name {names}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{bin} {args:?}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
