@@ -550,6 +550,11 @@ fn heartbeat_state(kind: Option<ProcessKind>, state: u8) -> String {
             }
             s
         }
+        Some(ProcessKind::Logger) => match state {
+            rig_bus::msg::logger_state::WRITING => "writing".to_string(),
+            rig_bus::msg::logger_state::NOT_WRITING => "NOT WRITING".to_string(),
+            _ => format!("state {state}"),
+        },
         _ if state == 0 => "-".to_string(),
         _ => format!("state {state}"),
     }
@@ -1403,6 +1408,20 @@ mod tests {
         assert_eq!(io[5], "0", "{io:?}");
         assert_eq!(io[8..], ["started", "4.0", "s", "ago"], "{io:?}");
         assert_eq!(row_words(&s, "rig-logger")[5..], ["0", "-", "-", "-"]);
+        // A logger that cannot write says so in its row.
+        model.beats.insert(
+            ProcessKind::Logger as u8,
+            Heartbeat {
+                t_ns: now,
+                pid: 42,
+                process: ProcessKind::Logger as u8,
+                state: rig_bus::msg::logger_state::NOT_WRITING,
+                ..Default::default()
+            },
+        );
+        let s = screen(&model);
+        assert!(s.contains("NOT WRITING"), "{s}");
+        model.beats.remove(&(ProcessKind::Logger as u8));
 
         // The board stopped streaming: no newer actuation, the newest transition's reason.
         model.actuation.as_mut().unwrap().stamp.t_rx_ns = now - 2 * sec;
