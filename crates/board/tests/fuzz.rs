@@ -6,7 +6,7 @@
 //! record.
 
 use rig_board::board::{Board, StreamSample};
-use rig_testkit::fuzz::{inputs, Mutator};
+use rig_testkit::fuzz::{long_run, Mutator};
 
 const SAMPLES: &[&[u8]] = &[
     b"$F,50\r\n",
@@ -61,8 +61,5 @@ fn fuzz_quick() {
 #[test]
 #[ignore = "long: 10 million inputs (RIG_FUZZ_INPUTS); run with --release -- --ignored"]
 fn fuzz_long() {
-    let t = std::time::Instant::now();
-    let n = inputs(10_000_000);
-    run(n, 0x5eed);
-    println!("{n} inputs in {:.1} s", t.elapsed().as_secs_f64());
+    long_run(run);
 }

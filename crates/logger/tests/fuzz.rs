@@ -8,7 +8,7 @@
 use rig_bus::msg::{Measurement, Stamp, State};
 use rig_logger::queue::{Item, Queued};
 use rig_logger::sink::{McapSink, SinkConfig};
-use rig_testkit::fuzz::{inputs, Mutator};
+use rig_testkit::fuzz::{long_run, Mutator};
 
 fn sample_log() -> Vec<u8> {
     let dir = std::env::temp_dir().join(format!("rig-logger-fuzz-{}", std::process::id()));
@@ -69,8 +69,5 @@ fn fuzz_quick() {
 #[test]
 #[ignore = "long: 10 million inputs (RIG_FUZZ_INPUTS); run with --release -- --ignored"]
 fn fuzz_long() {
-    let t = std::time::Instant::now();
-    let n = inputs(10_000_000);
-    run(n, 0x5eed);
-    println!("{n} inputs in {:.1} s", t.elapsed().as_secs_f64());
+    long_run(run);
 }

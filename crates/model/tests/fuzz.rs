@@ -6,7 +6,7 @@
 
 use rig_model::config::{GYMNAST_TOML, IWIP_TOML};
 use rig_model::RigFile;
-use rig_testkit::fuzz::{inputs, Mutator};
+use rig_testkit::fuzz::{long_run, Mutator};
 
 const INTERESTING: &[u8] = b"[]=.,\"'#\n -+0123456789eEnaifINFtruefalse";
 
@@ -36,8 +36,5 @@ fn fuzz_quick() {
 #[test]
 #[ignore = "long: 10 million inputs (RIG_FUZZ_INPUTS); run with --release -- --ignored"]
 fn fuzz_long() {
-    let t = std::time::Instant::now();
-    let n = inputs(10_000_000);
-    run(n, 0x5eed);
-    println!("{n} inputs in {:.1} s", t.elapsed().as_secs_f64());
+    long_run(run);
 }

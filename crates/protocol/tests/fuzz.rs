@@ -5,7 +5,7 @@
 //! 10 million by default) is for the record.
 
 use rig_protocol::{parse_command, parse_line, LineFramer};
-use rig_testkit::fuzz::{inputs, Mutator};
+use rig_testkit::fuzz::{long_run, Mutator};
 
 const SAMPLES: &[&[u8]] = &[
     b"$1234,2048,-448,1000\r\n",
@@ -49,8 +49,5 @@ fn fuzz_quick() {
 #[test]
 #[ignore = "long: 10 million inputs (RIG_FUZZ_INPUTS); run with --release -- --ignored"]
 fn fuzz_long() {
-    let t = std::time::Instant::now();
-    let n = inputs(10_000_000);
-    run(n, 0x5eed);
-    println!("{n} inputs in {:.1} s", t.elapsed().as_secs_f64());
+    long_run(run);
 }

@@ -255,6 +255,15 @@ pub mod fuzz {
             .unwrap_or(default)
     }
 
+    /// The long run of a fuzz harness: `run(inputs, seed)` with [`inputs`] (10 million unless
+    /// `RIG_FUZZ_INPUTS` says otherwise), timed and reported.
+    pub fn long_run(run: impl FnOnce(u64, u64)) {
+        let t = std::time::Instant::now();
+        let n = inputs(10_000_000);
+        run(n, 0x5eed);
+        println!("{n} inputs in {:.1} s", t.elapsed().as_secs_f64());
+    }
+
     /// xorshift64*: fast and good enough to choose mutations.
     pub struct Mutator {
         state: u64,
