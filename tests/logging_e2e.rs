@@ -1,5 +1,5 @@
 //! The logger on a full disk (root only: it needs a small tmpfs mounted for it). A real
-//! rig-logger writes into a 96 KiB filesystem while this test publishes measurements fast:
+//! rig-logger writes into a 256 KiB filesystem while this test publishes measurements fast:
 //! when the disk fills it keeps running, says NOT WRITING once on stderr and in its heartbeat
 //! (which `rig status` shows), counts what it could not write; when space comes back it writes
 //! again by itself; and on SIGTERM it finishes its file cleanly.
@@ -61,7 +61,7 @@ fn mcap_files(dir: &Path) -> Vec<PathBuf> {
     ignore = "needs root (mounts a small tmpfs to fill): run the tests as root"
 )]
 fn a_full_disk_costs_the_logger_its_messages_not_its_life() {
-    let disk = Mount::tmpfs(96);
+    let disk = Mount::tmpfs(256);
     let inst = instance_name("full");
     let bus = Bus::open(&Instance::new(&inst).unwrap(), "rig-full-disk-test").unwrap();
     let beats = bus.subscriber::<Heartbeat>(256).unwrap();
@@ -154,8 +154,9 @@ fn a_full_disk_costs_the_logger_its_messages_not_its_life() {
         "{:?}",
         logger.stderr_lines()
     );
-    run(Duration::from_millis(500), &|_| false);
-    // A clean stop: the file it writes now is finished with its footer.
+    // A little more (some 20 KB at this rate: far from filling the disk again), then a clean
+    // stop: the file it writes now is finished with its footer.
+    run(Duration::from_millis(100), &|_| false);
     let status = logger
         .terminate(Duration::from_secs(5))
         .expect("rig-logger did not stop");
