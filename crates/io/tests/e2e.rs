@@ -749,6 +749,9 @@ fn streaming_resumes_when_the_port_comes_back() {
         })
         .expect("link down reported");
     assert_eq!(down.link_losses, 1);
+    // What was published before the loss may still be queued for this test: taken now, so that
+    // only a measurement made after it would count below.
+    let _ = stack.wait_measurements(Duration::ZERO);
     std::thread::sleep(Duration::from_millis(500));
     assert!(io.alive(), "rig-io must survive the port going away");
     assert!(stack
