@@ -25,17 +25,16 @@ pub fn runtime_root() -> PathBuf {
     }
 }
 
-/// A directory (not a link to one) of this user's.
-fn own_real_dir(dir: &std::path::Path) -> bool {
-    // SAFETY: geteuid has no failure mode and no memory effects.
-    let me = unsafe { libc::geteuid() };
-    std::fs::symlink_metadata(dir).is_ok_and(|m| m.is_dir() && m.uid() == me)
-}
-
 /// Creates `dir` with mode 0700 if it is not there, and accepts it only if it is a directory
 /// (not a symbolic link to one) owned by this user and open to nobody else. The error names
 /// the path, the owner's uid and the mode.
 pub fn ensure_private_dir(dir: &std::path::Path) -> Result<(), BusError> {
+    ensure_own_dir(dir, true)
+}
+
+/// [`ensure_private_dir`], with the mode checked only if `closed` (a directory inside a
+/// private one is out of others' reach whatever its own mode).
+fn ensure_own_dir(dir: &std::path::Path, closed: bool) -> Result<(), BusError> {
     if let Err(e) = std::fs::DirBuilder::new().mode(0o700).create(dir) {
         if e.kind() != std::io::ErrorKind::AlreadyExists {
             return Err(BusError(format!("cannot create {}: {e}", dir.display())));
@@ -52,7 +51,7 @@ pub fn ensure_private_dir(dir: &std::path::Path) -> Result<(), BusError> {
         Some("it is not a directory")
     } else if m.uid() != me {
         Some("it belongs to another user")
-    } else if mode & 0o077 != 0 {
+    } else if closed && mode & 0o077 != 0 {
         Some("others can reach it")
     } else {
         None
@@ -126,10 +125,8 @@ impl Instance {
         let dir = self.runtime_dir();
         // Inside the private root nobody else can reach it whatever its mode (a tool may have
         // made it with the umask's); a link or someone else's directory is still refused.
-        match ensure_private_dir(&dir) {
-            Err(_) if own_real_dir(&dir) => Ok(dir),
-            r => r.map(|()| dir),
-        }
+        ensure_own_dir(&dir, false)?;
+        Ok(dir)
     }
 
     /// Default path of the simulated board's pseudo-terminal symlink.
