@@ -193,12 +193,61 @@ fn every_process_refuses_bad_input_without_panicking() {
         ("rig", vec!["up", "--rig", r], "plant.link1_mass_kg"),
         ("rig", vec!["up", "--rig", g], "garbage.toml"),
         ("rig", vec!["up", "--instance", "no/such name"], "instance"),
+        // Each process's own numeric flags.
+        ("rig-io", vec!["--baud", "0"], "--baud"),
+        (
+            "rig-io",
+            vec!["--lockstep-deadline-ms=-1"],
+            "--lockstep-deadline-ms",
+        ),
+        (
+            "rig-supervisor",
+            vec!["--lockstep-deadline-ms", "0"],
+            "--lockstep-deadline-ms",
+        ),
+        ("rig-simplant", vec!["--duration=-1"], "--duration"),
+        ("rig-simplant", vec!["--duration", "nan"], "--duration"),
+        ("rig-simplant", vec!["--arm-gate-s", "inf"], "--arm-gate-s"),
+        (
+            "rig-simplant",
+            vec!["--lock-step-timeout-ms", "0"],
+            "--lock-step-timeout-ms",
+        ),
+        (
+            "rig-simplant",
+            vec!["--answer-delay-us", "18446744073709551615"],
+            "--answer-delay-us",
+        ),
+        (
+            "rig-simplant",
+            vec!["--pc-latency-us=-5"],
+            "--pc-latency-us",
+        ),
+        ("rig-simplant", vec!["check", "--seconds=-20"], "--seconds"),
+        (
+            "rig-simplant",
+            vec!["check", "--tolerance", "nan"],
+            "--tolerance",
+        ),
+        ("rig-simplant", vec!["check", "--lqr-r", "0"], "--lqr-r"),
+        (
+            "rig-simplant",
+            vec!["check", "--accel-std=-1"],
+            "--accel-std",
+        ),
+        (
+            "rig-simplant",
+            vec!["bench-lockstep", "--seconds", "inf"],
+            "--seconds",
+        ),
     ])
     .collect();
     for (bin, args, names) in cases {
         let mut cmd = Command::new(rig_testkit::binary(bin));
         cmd.args(&args).stdin(Stdio::null());
-        if !args.contains(&"--instance") {
+        // A subcommand of a process (`rig-simplant check`) takes no --instance.
+        let takes_instance = bin == "rig" || args[0].starts_with('-');
+        if takes_instance && !args.contains(&"--instance") {
             cmd.args(["--instance", &inst]);
         }
         let out = cmd.output().expect("run");

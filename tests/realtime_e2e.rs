@@ -111,3 +111,69 @@ fn every_process_runs_with_the_real_time_setup_its_rig_file_asks_for() {
     stack.stop();
     assert!(checked >= 5, "only {checked} real-time processes checked");
 }
+
+/// Whether process `pid` has a descriptor open on `path`.
+fn holds_open(pid: u32, path: &str) -> bool {
+    std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .any(|e| std::fs::read_link(e.path()).is_ok_and(|l| l == std::path::Path::new(path)))
+}
+
+/// `rig up` holds the rig file's PM QoS bound on `/dev/cpu_dma_latency` for as long as it
+/// runs (the descriptor is what keeps the request), the bound in force is no larger than it,
+/// and `--no-pm-qos` holds nothing. The descriptor, not the value, tells ours from another
+/// holder's (another test's stack may hold 0 meanwhile).
+#[test]
+#[cfg_attr(
+    not(rig_root),
+    ignore = "needs root (/dev/cpu_dma_latency): run the tests as root"
+)]
+fn rig_up_holds_the_cpu_wakeup_latency_bound_while_it_runs() {
+    let dir = std::env::temp_dir().join(format!("rig-pmqos-e2e-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rig_path = dir.join("rig.toml");
+    std::fs::write(
+        &rig_path,
+        rig_model::config::GYMNAST_TOML.replace("cpu_dma_latency_us = 0", "cpu_dma_latency_us = 3"),
+    )
+    .unwrap();
+    let rig = rig_path.to_str().unwrap();
+    for (extra, held) in [(None, true), (Some("--no-pm-qos"), false)] {
+        let inst = rig_testkit::instance_name("pmqos");
+        let mut args = vec![
+            "up",
+            "--instance",
+            &inst,
+            "--rig",
+            rig,
+            "--only",
+            "estimator",
+        ];
+        args.extend(extra);
+        let mut cmd = std::process::Command::new(rig_testkit::binary("rig"));
+        cmd.args(&args).stdin(std::process::Stdio::null());
+        let mut up = rig_testkit::Child::spawn(&mut cmd).expect("rig up");
+        // The estimator's heartbeat says the launcher is past its start-up.
+        let bus = Bus::open(&rig_bus::Instance::new(&inst).unwrap(), "rig-pmqos-e2e").unwrap();
+        let beats = bus.subscriber::<Heartbeat>(16).expect("heartbeats");
+        let started = common::wait_for(Duration::from_secs(20), || {
+            let mut any = false;
+            beats.drain(|_| any = true);
+            any.then_some(())
+        });
+        assert!(started.is_some(), "{args:?}: no heartbeat");
+        assert_eq!(
+            holds_open(up.pid(), rig_bus::pm_qos::DEVICE),
+            held,
+            "{args:?}: rig up's descriptors"
+        );
+        if held {
+            let now = rig_bus::pm_qos::current_us().expect("read the bound");
+            assert!(now <= 3, "bound in force {now} µs with rig up holding 3");
+        }
+        assert!(up.terminate(Duration::from_secs(10)).is_some());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

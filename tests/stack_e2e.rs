@@ -246,7 +246,7 @@ fn scenario_repeats_exactly_under_load() {
 }
 
 /// A short `rig bench` run; its JSON report.
-fn bench_json(trace: bool) -> serde_json::Value {
+fn bench_json(trace: bool, ab_pm_qos: bool) -> serde_json::Value {
     let json = std::env::temp_dir().join(format!("rig-bench-test-{}.json", std::process::id()));
     let report = rig_harness::bench::run(&rig_harness::bench::BenchOptions {
         seconds: BENCH_S,
@@ -255,6 +255,7 @@ fn bench_json(trace: bool) -> serde_json::Value {
         hog: false,
         json: Some(json.clone()),
         trace,
+        ab_pm_qos,
         verbose: false,
     })
     .expect("bench run");
@@ -288,7 +289,7 @@ const BENCH_S: f64 = 3.0;
 #[test]
 fn bench_reports_every_stage_the_floor_and_each_process() {
     let _one = serial();
-    let j = bench_json(false);
+    let j = bench_json(false, true);
     let (frames, seconds) = (250.0 * BENCH_S, BENCH_S);
     for stage in [
         "io.measurement",
@@ -316,6 +317,46 @@ fn bench_reports_every_stage_the_floor_and_each_process() {
     ] {
         assert!(cpu.contains_key(p), "no CPU time for {p}: {cpu:?}");
     }
+    // The machine floor, from the same run's host probe, and the stack over it; then the same
+    // without PM QoS (--ab-pm-qos).
+    for (what, run) in [("with PM QoS", &j), ("without", &j["ab_pm_qos"]["without"])] {
+        let f = &run["machine_floor"];
+        assert_eq!(f["wakeups"].as_u64(), Some(4), "{what}: {f}");
+        let probe50 = f["probe_p50_us"].as_f64().unwrap_or(0.0);
+        let floor50 = f["p50_us"].as_f64().unwrap_or(0.0);
+        assert!(probe50 > 0.0, "{what}: no host probe p50: {f}");
+        assert!(
+            (floor50 - 4.0 * probe50).abs() < 1e-6 * floor50.max(1.0),
+            "{what}: {f}"
+        );
+        let stack50 = run["stages"]["io.loop"]["p50_ns"]
+            .as_f64()
+            .or(run["io_loop"]["p50_ns"].as_f64())
+            .expect("io.loop p50")
+            / 1000.0;
+        let r = run["stack_over_machine_floor"]["p50"]
+            .as_f64()
+            .unwrap_or(0.0);
+        assert!(
+            (r - stack50 / floor50).abs() < 0.02 * r.max(1.0),
+            "{what}: ratio {r} for stack {stack50} µs / floor {floor50} µs"
+        );
+        // Not a timing verdict: one wake-up at least is in any chain.
+        assert!(
+            stack50 >= probe50,
+            "{what}: stack p50 {stack50} µs below one wake-up {probe50} µs"
+        );
+    }
+    assert_eq!(
+        j["ab_pm_qos"]["without"]["pm_qos"]["held"], false,
+        "{}",
+        j["ab_pm_qos"]
+    );
+    assert!(j["ab_pm_qos"]["gain_p50"].as_f64().unwrap_or(0.0) > 0.0);
+    if rig_bus::pm_qos::PmQos::hold(0).is_ok() {
+        assert_eq!(j["pm_qos"]["held"], true, "{}", j["pm_qos"]);
+        assert_eq!(j["pm_qos"]["bound_us"], 0);
+    }
 }
 
 /// As root, `rig bench --trace`'s kernel trace saw the pty's bytes go through the tty layer
@@ -328,7 +369,7 @@ fn bench_kernel_trace_sees_every_frame_cross_the_pty_and_cleans_up() {
         std::path::Path::new("/sys/kernel/tracing").exists(),
         "no tracefs at /sys/kernel/tracing (mount it: mount -t tracefs nodev /sys/kernel/tracing)"
     );
-    let j = bench_json(true);
+    let j = bench_json(true, false);
     let frames = 250.0 * BENCH_S;
     let k = &j["kernel_trace"];
     assert!(

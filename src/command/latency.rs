@@ -9,7 +9,7 @@ use std::time::Duration;
 #[derive(clap::Args)]
 pub struct LatencyArgs {
     /// Listening window, s (snapshots come once a second).
-    #[arg(long, default_value_t = 1.5, value_parser = rig_launch::args::positive_seconds)]
+    #[arg(long, default_value_t = 1.5, value_parser = rig_bus::args::positive_seconds)]
     window: f64,
 }
 

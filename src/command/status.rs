@@ -9,7 +9,7 @@ use std::time::Duration;
 #[derive(clap::Args)]
 pub struct StatusArgs {
     /// Listening window, s.
-    #[arg(long, default_value_t = 1.0, value_parser = rig_launch::args::positive_seconds)]
+    #[arg(long, default_value_t = 1.0, value_parser = rig_bus::args::positive_seconds)]
     window: f64,
 }
 

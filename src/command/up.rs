@@ -30,8 +30,11 @@ pub struct UpArgs {
     #[arg(long, default_value_t = 10)]
     max_restarts: usize,
     /// Stop after this many seconds (default: run until Ctrl-C).
-    #[arg(long, value_parser = rig_launch::args::positive_seconds)]
+    #[arg(long, value_parser = rig_bus::args::positive_seconds)]
     seconds: Option<f64>,
+    /// Do not hold /dev/cpu_dma_latency (the rig file's `[realtime] pm_qos`) while running.
+    #[arg(long)]
+    no_pm_qos: bool,
 }
 
 impl UpArgs {
@@ -65,6 +68,7 @@ impl UpArgs {
             env: vec![],
             duration: self.seconds.map(Duration::from_secs_f64),
             verbose: true,
+            pm_qos: !self.no_pm_qos,
         })?;
         Ok(ExitCode::from(launcher.run(&shutdown) as u8))
     }

@@ -6,9 +6,12 @@
 //! - [`instance`]: isolation of stacks that share a machine;
 //! - [`latency`], [`heartbeat`], [`stall`]: per-cycle latency histograms, liveness, stalls;
 //! - [`estop`]: the durable e-stop record of an instance;
-//! - [`rt`], [`shutdown`], [`poll`], [`clock`]: real-time setup, signals, waiting, time.
+//! - [`rt`], [`shutdown`], [`poll`], [`clock`]: real-time setup, signals, waiting, time;
+//! - [`pm_qos`]: holding the CPUs out of slow idle states while the stack runs;
+//! - [`args`]: command-line value parsers shared by every process and the launcher.
 
 pub mod alloc;
+pub mod args;
 pub mod bus;
 pub mod clock;
 pub mod estop;
@@ -16,6 +19,7 @@ pub mod heartbeat;
 pub mod instance;
 pub mod latency;
 pub mod msg;
+pub mod pm_qos;
 pub mod poll;
 pub mod process;
 pub mod rt;

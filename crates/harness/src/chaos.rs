@@ -68,7 +68,7 @@ impl FaultKind {
 #[derive(Debug, Clone, clap::Args)]
 pub struct ChaosArgs {
     /// How long to keep making faults, s.
-    #[arg(long, default_value_t = 20.0, value_parser = rig_launch::args::positive_seconds)]
+    #[arg(long, default_value_t = 20.0, value_parser = rig_bus::args::positive_seconds)]
     pub seconds: f64,
     /// Kinds of fault (default: all).
     #[arg(long, value_enum, num_args = 1.., value_delimiter = ',')]

@@ -42,7 +42,7 @@ pub struct ScenarioArgs {
     #[arg(long)]
     deg: bool,
     /// Simulated seconds after release (default per scenario).
-    #[arg(long, value_parser = rig_launch::args::positive_seconds)]
+    #[arg(long, value_parser = rig_bus::args::positive_seconds)]
     seconds: Option<f64>,
     /// Base rig file (default: the compiled-in one of the scenario's kind).
     #[arg(long)]

@@ -6,7 +6,6 @@
 //! The `rig` command (root package) and the evaluation harness (`rig-harness`) both build on
 //! it; neither depends on the other through it.
 
-pub mod args;
 pub mod clean;
 pub mod operator;
 pub mod stack;

@@ -59,6 +59,7 @@ impl StackRun {
             env: vec![],
             duration: None,
             verbose,
+            pm_qos: true,
         };
         let shutdown = Shutdown::manual();
         let flag = shutdown.clone();

@@ -52,6 +52,9 @@ pub struct UpOptions {
     pub duration: Option<Duration>,
     /// Print lifecycle lines.
     pub verbose: bool,
+    /// Hold the rig file's PM QoS bound (`[realtime] pm_qos`) while running; false overrides
+    /// the rig file (`rig up --no-pm-qos`).
+    pub pm_qos: bool,
 }
 
 /// Window over which restarts are counted for the limit.
@@ -351,6 +354,8 @@ pub struct Launcher {
     /// writes duty 0, and a launcher at normal scheduling waits behind every real-time
     /// process of the stack before it can.
     watch_priority: Option<u8>,
+    /// The PM QoS bound to hold while running, µs (None: none).
+    pm_qos_bound_us: Option<u32>,
     printer: Printer,
 }
 
@@ -406,7 +411,9 @@ impl Launcher {
                 gave_up: false,
             })
             .collect();
+        let pm_qos_bound_us = rig.realtime.pm_qos_bound_us().filter(|_| opts.pm_qos);
         Ok(Self {
+            pm_qos_bound_us,
             opts,
             owner,
             lifecycle,
@@ -774,6 +781,25 @@ impl Launcher {
                 ),
             }
         }
+        // Held until this function returns: every way out of `rig up` ends the request.
+        let _pm_qos =
+            self.pm_qos_bound_us
+                .and_then(|bound| match rig_bus::pm_qos::PmQos::hold(bound) {
+                    Ok(q) => {
+                        self.note(format!(
+                        "rig: holding {} at {bound} µs while the stack runs (no CPU idle state \
+                         slower to leave; [realtime] cpu_dma_latency_us)",
+                        rig_bus::pm_qos::DEVICE
+                    ));
+                        Some(q)
+                    }
+                    Err(e) => {
+                        if self.opts.verbose {
+                            eprintln!("rig: warning: {}", rig_bus::pm_qos::refusal(&e));
+                        }
+                        None
+                    }
+                });
         let mut last_clean = Instant::now();
         if self.opts.port.is_none() && self.opts.processes.contains(&ProcessKind::Simplant) {
             let _ = std::fs::remove_file(&self.board_link);

@@ -92,21 +92,21 @@ pub struct BoardArgs {
     #[arg(long, value_name = "FILE.csv")]
     pub truth_out: Option<PathBuf>,
     /// Stop after this many simulated seconds (lock-step: exactly after the frame at that time).
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", value_parser = rig_bus::args::positive_seconds)]
     pub duration: Option<f64>,
     /// Lock-step: a fixed delay from each frame to the effect of its answer, µs (default: the
     /// line's and the answer's wire times plus --pc-latency-us).
-    #[arg(long, value_name = "US")]
+    #[arg(long, value_name = "US", value_parser = rig_bus::args::micros)]
     pub answer_delay_us: Option<u64>,
     /// Lock-step: the PC's think time in the default answer-delay model, µs.
-    #[arg(long, value_name = "US", default_value_t = 500)]
+    #[arg(long, value_name = "US", default_value_t = 500, value_parser = rig_bus::args::micros)]
     pub pc_latency_us: u64,
     /// Lock-step: wall-clock wait for an answer, ms (overrides `lock_step_timeout_ms`).
-    #[arg(long, value_name = "MS")]
+    #[arg(long, value_name = "MS", value_parser = rig_bus::args::millis)]
     pub lock_step_timeout_ms: Option<u32>,
     /// Lock-step: stop simulated time at S seconds until the supervisor reports the stack armed
     /// on `rig/safety`, so a scripted run is armed at the same frame every time.
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", value_parser = rig_bus::args::seconds)]
     pub arm_gate_s: Option<f64>,
     #[command(flatten)]
     pub scenario: ScenarioArgs,
@@ -119,16 +119,16 @@ pub struct CheckArgs {
     #[arg(long)]
     pub rig: Option<PathBuf>,
     /// Simulated seconds to run.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = rig_bus::args::positive_seconds)]
     pub seconds: f64,
     /// Largest |deviation from upright| over the last second counted as balanced, rad.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = rig_bus::args::positive)]
     pub tolerance: f64,
     /// LQR input weight R (default: the rig file's `controller.balance.lqr_r`, IWIP 1).
-    #[arg(long)]
+    #[arg(long, value_parser = rig_bus::args::positive)]
     pub lqr_r: Option<f64>,
     /// Kalman process noise, rad/s² (default: the rig file's `estimator.kalman`).
-    #[arg(long)]
+    #[arg(long, value_parser = rig_bus::args::positive)]
     pub accel_std: Option<f64>,
     #[command(flatten)]
     pub scenario: ScenarioArgs,
@@ -141,7 +141,7 @@ pub struct BenchArgs {
     #[arg(long)]
     pub rig: Option<PathBuf>,
     /// Simulated seconds to run.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = rig_bus::args::positive_seconds)]
     pub seconds: f64,
     /// Pace the bytes at the baud rate.
     #[arg(long)]

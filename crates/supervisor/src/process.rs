@@ -25,7 +25,7 @@ pub struct Args {
     /// Simulator lock-step only (`rig scenario`): wait up to this long for each frame's
     /// command instead of the real-time deadline, since the simulated plant waits for the
     /// answer. Never use it with a real board.
-    #[arg(long, value_name = "MS")]
+    #[arg(long, value_name = "MS", value_parser = rig_bus::args::millis)]
     pub lockstep_deadline_ms: Option<u32>,
 }
 

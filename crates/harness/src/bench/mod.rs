@@ -7,6 +7,14 @@
 //! minimal relay processes (`rig bench-hop`, [`floor`]), so the report can say what the stack
 //! adds over the transport. Figures only; no pass/fail — these machines are shared and noisy.
 //!
+//! Two floors. The transport floor is those bare hops. The machine floor is what the host probe
+//! (a SCHED_FIFO timer wake-up, as cyclictest measures it) says one wake-up costs in the same
+//! run, times the [`WAKEUPS`] of the chain after a frame is read: a stack can do no better on
+//! this machine whatever its transport. Both the stack and the transport floor pay the CPU's
+//! idle-state exits on every wake-up; the stack holds PM QoS (`[realtime] pm_qos`) against
+//! them, the benchmark holds it for its whole run too, and `--ab-pm-qos` runs everything a
+//! second time without it, so that its gain is a ratio from one invocation.
+//!
 //! [`run`] goes in three steps with the data handed from one to the next: `measure` (the
 //! stack, the host probes, the optional kernel trace, then the floor; nothing interpreted),
 //! `attribute` (per-stage differences, rig-io's counters over the window, and for each moment
@@ -35,13 +43,13 @@ use std::time::Duration;
 #[derive(Debug, Clone, clap::Args)]
 pub struct BenchArgs {
     /// Measuring window after the warm-up, s.
-    #[arg(long, default_value_t = 20.0, value_parser = rig_launch::args::positive_seconds)]
+    #[arg(long, default_value_t = 20.0, value_parser = rig_bus::args::positive_seconds)]
     pub seconds: f64,
     /// Warm-up excluded from the figures, s.
-    #[arg(long, default_value_t = 3.0, value_parser = rig_launch::args::seconds)]
+    #[arg(long, default_value_t = 3.0, value_parser = rig_bus::args::seconds)]
     pub warmup: f64,
     /// Frame rate, Hz (250 = the board's default link; faster uses 921600 baud).
-    #[arg(long, default_value_t = 250.0, value_parser = rig_launch::args::rate_hz)]
+    #[arg(long, default_value_t = 250.0, value_parser = rig_bus::args::rate_hz)]
     pub rate: f64,
     /// Run a CPU hog on every core meanwhile.
     #[arg(long)]
@@ -53,6 +61,10 @@ pub struct BenchArgs {
     /// say which deadline misses had a CPU taken away or the tty worker waiting.
     #[arg(long)]
     pub trace: bool,
+    /// Run everything twice, with and without PM QoS (`/dev/cpu_dma_latency`), and report the
+    /// ratio.
+    #[arg(long)]
+    pub ab_pm_qos: bool,
     #[arg(long, short)]
     pub verbose: bool,
 }
@@ -67,6 +79,7 @@ impl BenchArgs {
             hog: self.hog,
             json: self.json.clone(),
             trace: self.trace,
+            ab_pm_qos: self.ab_pm_qos,
             verbose: self.verbose,
         })?;
         print!("{}", report.text);
@@ -84,8 +97,14 @@ pub struct BenchOptions {
     pub json: Option<std::path::PathBuf>,
     /// Record the kernel's scheduler and tty events meanwhile (root; see `crate::ktrace`).
     pub trace: bool,
+    /// A second run without PM QoS, for the A/B ratio.
+    pub ab_pm_qos: bool,
     pub verbose: bool,
 }
+
+/// Wake-ups in the chain after rig-io reads a frame: the estimator, the controller, the
+/// supervisor, and rig-io again for the actuation (the transport floor's 4 hops).
+pub const WAKEUPS: u64 = 4;
 
 pub struct BenchReport {
     pub text: String,
@@ -284,9 +303,16 @@ pub(crate) fn distribution_json(h: &Histogram<u64>) -> serde_json::Value {
 /// Runs the stack benchmark and then the floor, returns the report (and writes its JSON to
 /// `opts.json` when given).
 pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
-    let measured = measure(opts)?;
+    let measured = measure(opts, true)?;
     let attribution = attribute(&measured);
-    let report = render(opts, &measured, &attribution);
+    let without = if opts.ab_pm_qos {
+        let m = measure(opts, false)?;
+        let a = attribute(&m);
+        Some((m, a))
+    } else {
+        None
+    };
+    let report = render(opts, &measured, &attribution, without.as_ref());
     if let Some(path) = &opts.json {
         std::fs::write(path, &report.json).map_err(|e| format!("{}: {e}", path.display()))?;
     }
@@ -356,17 +382,29 @@ struct Measured {
     floor: Floor,
     /// The real-time probe during the floor.
     floor_host: ProbeResult,
+    /// The PM QoS bound held over the run, µs; None when not asked for, or refused (`Err`).
+    pm_qos: Option<Result<u32, String>>,
 }
 
 /// The stack in a private instance for the warm-up and the window, with the probes (and the
 /// kernel trace) recording during the window; then the floor, in the same instance.
-fn measure(opts: &BenchOptions) -> Result<Measured, String> {
-    let rig = bench_rig(opts.rate_hz)?;
+fn measure(opts: &BenchOptions, pm_qos: bool) -> Result<Measured, String> {
+    let mut rig = bench_rig(opts.rate_hz)?;
+    rig.realtime.pm_qos &= pm_qos;
+    // Held by the benchmark too, so that the probes and the floor run under the same bound as
+    // the stack (which holds its own while it runs).
+    let held = rig
+        .realtime
+        .pm_qos_bound_us()
+        .map(|b| rig_bus::pm_qos::PmQos::hold(b).map_err(|e| rig_bus::pm_qos::refusal(&e)));
+    let pm_qos = held.as_ref().map(|h| match h {
+        Ok(q) => Ok(q.bound_us),
+        Err(e) => Err(e.clone()),
+    });
     // A benchmark's log (~20 MB a minute) is not kept.
     let private =
         rig_launch::clean::PrivateInstance::new(&format!("bench{}", std::process::id()), true)?;
     let instance = private.instance.clone();
-    let mut rig = rig;
     rig.logging.directory = instance.runtime_dir().join("logs");
     let bus = Bus::open(&instance, "rig-bench").map_err(|e| e.to_string())?;
     let mut snaps = Snapshots::new(&bus)?;
@@ -484,6 +522,7 @@ fn measure(opts: &BenchOptions) -> Result<Measured, String> {
         ktrace,
         floor,
         floor_host,
+        pm_qos,
     })
 }
 
@@ -657,8 +696,63 @@ fn attribute(m: &Measured) -> Attribution {
     }
 }
 
-/// The report's text and JSON.
-fn render(opts: &BenchOptions, m: &Measured, a: &Attribution) -> BenchReport {
+/// The machine floor of one run: [`WAKEUPS`] × the real-time host probe's wake-up, ns, at p50
+/// and p99.
+fn machine_floor(m: &Measured) -> (u64, u64) {
+    let h = &m.host.hist;
+    (
+        WAKEUPS * h.value_at_quantile(0.5),
+        WAKEUPS * h.value_at_quantile(0.99),
+    )
+}
+
+/// `a / b` for latencies (0 when `b` is).
+fn ratio(a: u64, b: u64) -> f64 {
+    if b == 0 {
+        0.0
+    } else {
+        a as f64 / b as f64
+    }
+}
+
+/// One line on PM QoS in the run.
+fn pm_qos_line(m: &Measured) -> String {
+    match &m.pm_qos {
+        Some(Ok(b)) => format!("held at {b} µs ({})", rig_bus::pm_qos::DEVICE),
+        Some(Err(e)) => format!("refused: {e}"),
+        None => "not held".to_string(),
+    }
+}
+
+/// The machine floor, the stack over it and PM QoS, as JSON.
+fn floor_json(m: &Measured, a: &Attribution) -> serde_json::Value {
+    let (f50, f99) = machine_floor(m);
+    let (s50, s99) = a.e2e().map_or((0, 0), |h| {
+        (h.value_at_quantile(0.5), h.value_at_quantile(0.99))
+    });
+    serde_json::json!({
+        "machine_floor": {
+            "wakeups": WAKEUPS,
+            "probe_p50_us": us(m.host.hist.value_at_quantile(0.5)),
+            "probe_p99_us": us(m.host.hist.value_at_quantile(0.99)),
+            "p50_us": us(f50), "p99_us": us(f99),
+        },
+        "stack_over_machine_floor": { "p50": ratio(s50, f50), "p99": ratio(s99, f99) },
+        "pm_qos": {
+            "held": matches!(m.pm_qos, Some(Ok(_))),
+            "bound_us": m.pm_qos.as_ref().and_then(|r| r.as_ref().ok()),
+            "refused": m.pm_qos.as_ref().and_then(|r| r.as_ref().err()),
+        },
+    })
+}
+
+/// The report's text and JSON; `without` is the run without PM QoS (`--ab-pm-qos`).
+fn render(
+    opts: &BenchOptions,
+    m: &Measured,
+    a: &Attribution,
+    without: Option<&(Measured, Attribution)>,
+) -> BenchReport {
     let t = &m.timing;
     let (host, host_normal) = (&m.host, &m.host_normal);
     let mut text = String::new();
@@ -804,7 +898,52 @@ fn render(opts: &BenchOptions, m: &Measured, a: &Attribution) -> BenchReport {
             "stack / floor: p50 {r50:.2}x, p99 {r99:.2}x (the stack's end-to-end also includes parsing, control and the serial write)"
         );
     }
-    let json = serde_json::json!({
+    let (f50, f99) = machine_floor(m);
+    let _ = writeln!(
+        text,
+        "machine floor: {WAKEUPS} wake-ups x the host probe's: p50 {:.1} µs, p99 {:.1} µs; PM QoS {}",
+        us(f50),
+        us(f99),
+        pm_qos_line(m)
+    );
+    if let Some(h) = a.e2e() {
+        let _ = writeln!(
+            text,
+            "stack / machine floor: p50 {:.2}x, p99 {:.2}x",
+            ratio(h.value_at_quantile(0.5), f50),
+            ratio(h.value_at_quantile(0.99), f99),
+        );
+    }
+    let ab = without.map(|(mb, ab)| {
+        let q = |x: &Attribution, p: f64| x.e2e().map_or(0, |h| h.value_at_quantile(p));
+        let (a50, a99, b50, b99) = (q(a, 0.5), q(a, 0.99), q(ab, 0.5), q(ab, 0.99));
+        let probe = |x: &Measured| x.host.hist.value_at_quantile(0.5);
+        let _ = writeln!(
+            text,
+            "PM QoS A/B: io.loop p50 {:.1} µs with, {:.1} µs without = {:.2}x; p99 {:.1} / {:.1} µs = {:.2}x; host probe p50 {:.1} / {:.1} µs; deadline misses {} / {}",
+            us(a50),
+            us(b50),
+            ratio(b50, a50),
+            us(a99),
+            us(b99),
+            ratio(b99, a99),
+            us(probe(m)),
+            us(probe(mb)),
+            a.io.misses,
+            ab.io.misses,
+        );
+        let mut j = floor_json(mb, ab);
+        j["io_loop"] = ab.e2e().map_or(serde_json::Value::Null, distribution_json);
+        j["host_probe"] = distribution_json(&mb.host.hist);
+        j["floor_4hops"] = distribution_json(&mb.floor.hist);
+        j["io_deadline_misses"] = serde_json::json!(ab.io.misses);
+        serde_json::json!({
+            "without": j,
+            "gain_p50": ratio(b50, a50),
+            "gain_p99": ratio(b99, a99),
+        })
+    });
+    let mut json = serde_json::json!({
         "rate_hz": opts.rate_hz, "seconds": opts.seconds, "warmup_s": opts.warmup_s, "hog": opts.hog,
         "stages": json_stages, "cpu_percent": json_cpu, "floor_4hops": distribution_json(floor),
         "floor_periods": fl.periods, "floor_missed": fl.missed,
@@ -822,7 +961,11 @@ fn render(opts: &BenchOptions, m: &Measured, a: &Attribution) -> BenchReport {
             j["miss_moments_with_slow_tty_work_only"] = serde_json::json!(mo.tty);
             j
         }),
-    })
-    .to_string();
+    });
+    if let (Some(o), serde_json::Value::Object(f)) = (json.as_object_mut(), floor_json(m, a)) {
+        o.extend(f);
+        o.insert("ab_pm_qos".into(), ab.unwrap_or(serde_json::Value::Null));
+    }
+    let json = json.to_string();
     BenchReport { text, json }
 }

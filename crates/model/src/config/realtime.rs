@@ -39,9 +39,25 @@ pub struct RealtimeConfig {
     pub cpu_affinity: Vec<usize>,
     /// Lock all memory (mlockall) to avoid page faults.
     pub mlockall: bool,
+    /// Hold `/dev/cpu_dma_latency` (PM QoS) at `cpu_dma_latency_us` while the stack runs, as
+    /// cyclictest does: idle-state exits otherwise cost every wake-up of the chain.
+    #[serde(default = "yes")]
+    pub pm_qos: bool,
+    /// The CPU wake-up latency bound `rig up` holds, µs (0: no idle state deeper than polling).
+    #[serde(default)]
+    pub cpu_dma_latency_us: u32,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl RealtimeConfig {
+    /// The PM QoS bound `rig up` should hold, µs, or None for none.
+    pub fn pm_qos_bound_us(&self) -> Option<u32> {
+        (self.enabled && self.pm_qos).then_some(self.cpu_dma_latency_us)
+    }
+
     /// The SCHED_FIFO priority a process should request, or None for normal scheduling.
     pub fn priority_for(&self, p: ProcessName) -> Option<u8> {
         if !self.enabled {
@@ -78,6 +94,13 @@ impl RealtimeConfig {
                 v.urange(&format!("realtime.priority.{name}"), x as u64, 0, 99);
             }
         }
+        // Above 2e9 the kernel's s32 means "no bound".
+        v.urange(
+            "realtime.cpu_dma_latency_us",
+            u64::from(rt.cpu_dma_latency_us),
+            0,
+            2_000_000_000,
+        );
         for (i, c) in rt.cpu_affinity.iter().enumerate() {
             v.urange(&format!("realtime.cpu_affinity[{i}]"), *c as u64, 0, 1023);
         }

@@ -35,6 +35,46 @@ pub fn positive_seconds(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A finite number greater than zero (a weight, a tolerance, a standard deviation).
+pub fn positive(s: &str) -> Result<f64, String> {
+    let v = number(s)?;
+    if v > 0.0 && v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("must be a finite number greater than 0, got {s}"))
+    }
+}
+
+/// A serial baud rate, in [300, 12 000 000] bit/s.
+pub fn baud(s: &str) -> Result<u32, String> {
+    match s.trim().parse::<u32>() {
+        Ok(v) if (300..=12_000_000).contains(&v) => Ok(v),
+        _ => Err(format!(
+            "must be a baud rate in [300, 12000000] bit/s, got {s}"
+        )),
+    }
+}
+
+/// A wall-clock wait in whole milliseconds, in [1, 600 000] (ten minutes).
+pub fn millis(s: &str) -> Result<u32, String> {
+    match s.trim().parse::<u32>() {
+        Ok(v) if (1..=600_000).contains(&v) => Ok(v),
+        _ => Err(format!(
+            "must be a whole number of ms in [1, 600000], got {s}"
+        )),
+    }
+}
+
+/// A delay in whole microseconds, in [0, 10 000 000] (ten seconds).
+pub fn micros(s: &str) -> Result<u64, String> {
+    match s.trim().parse::<u64>() {
+        Ok(v) if v <= 10_000_000 => Ok(v),
+        _ => Err(format!(
+            "must be a whole number of µs in [0, 10000000], got {s}"
+        )),
+    }
+}
+
 /// A rate in Hz, in (0, 100 000].
 pub fn rate_hz(s: &str) -> Result<f64, String> {
     let v = number(s)?;
@@ -61,5 +101,21 @@ mod tests {
         assert_eq!(positive_seconds("2.5"), Ok(2.5));
         assert_eq!(rate_hz("250"), Ok(250.0));
         assert!(seconds("-1").unwrap_err().contains("[0, 1000000] s"));
+        for bad in ["0", "-2", "nan", "inf", "x"] {
+            assert!(positive(bad).is_err(), "{bad}");
+        }
+        assert_eq!(positive("0.1"), Ok(0.1));
+        for bad in ["0", "-9600", "299", "1e6", "x", "12000001"] {
+            assert!(baud(bad).is_err(), "{bad}");
+        }
+        assert_eq!(baud("115200"), Ok(115_200));
+        for bad in ["0", "-1", "600001", "2.5"] {
+            assert!(millis(bad).is_err(), "{bad}");
+        }
+        assert_eq!(millis("40"), Ok(40));
+        for bad in ["-1", "10000001", "18446744073709551615", "1.5"] {
+            assert!(micros(bad).is_err(), "{bad}");
+        }
+        assert_eq!(micros("0"), Ok(0));
     }
 }
