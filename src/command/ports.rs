@@ -1,6 +1,11 @@
-//! `rig ports`: the serial ports the system lists, one a line with its kind.
+//! `rig ports`: the serial ports sysfs knows, one a line: device, driver, USB ids and product,
+//! and the FTDI latency timer with the command that lowers it when it is above 1 ms
+//! (docs/SERIAL.md; [`rig_port::lowlat`] does the work).
 
+use std::path::Path;
 use std::process::ExitCode;
+
+use rig_port::lowlat;
 
 /// `rig ports` (no options).
 #[derive(clap::Args)]
@@ -8,12 +13,13 @@ pub struct PortsArgs {}
 
 impl PortsArgs {
     pub fn run(&self) -> Result<ExitCode, String> {
-        let ports = serialport::available_ports().map_err(|e| e.to_string())?;
+        let sys = Path::new(lowlat::SYS);
+        let ports = lowlat::all_ports(sys);
         if ports.is_empty() {
             println!("no serial ports found");
         }
-        for p in ports {
-            println!("{}  {:?}", p.port_name, p.port_type);
+        for line in lowlat::render(sys, &ports) {
+            println!("{line}");
         }
         Ok(ExitCode::SUCCESS)
     }

@@ -80,7 +80,7 @@ pub struct Args {
     #[arg(long, value_name = "FD")]
     pub port_fd: Option<i32>,
     /// Baud rate (default: the rig file's link.baud).
-    #[arg(long)]
+    #[arg(long, value_parser = rig_bus::args::baud)]
     pub baud: Option<u32>,
     /// List the serial ports the system knows and exit.
     #[arg(long)]
@@ -89,7 +89,7 @@ pub struct Args {
     /// actuation, and for the board, instead of the rig file's real-time deadlines. The
     /// simulated plant waits for the answer, so a host stall must not become a zero-duty
     /// frame. Never use it with a real board.
-    #[arg(long, value_name = "MS")]
+    #[arg(long, value_name = "MS", value_parser = rig_bus::args::millis)]
     pub lockstep_deadline_ms: Option<u32>,
     #[command(flatten)]
     pub common: CommonArgs,
@@ -193,6 +193,14 @@ impl Io {
             Ok(p) if self.lockstep && !p.is_pseudo_terminal() => return Err(refuse(&self.path)),
             Ok(p) => {
                 eprintln!("rig-io: {} open at {} baud", self.path, self.baud);
+                if !p.is_pseudo_terminal() {
+                    // At every open (a replugged FTDI adapter is back at 16 ms), each warning
+                    // once per process; it never fails the open (docs/SERIAL.md).
+                    let tuned = rig_port::lowlat::tune_for_low_latency(p.fd(), &self.path);
+                    for w in rig_port::lowlat::first_time(tuned) {
+                        eprintln!("rig-io: {w}");
+                    }
+                }
                 self.port = Some(p);
                 self.backoff_ns = REOPEN_MIN_NS;
                 self.open_failures = 0;

@@ -13,6 +13,12 @@
 //! moment `rig-io` dies or hangs (docs/FAULTS.md "Who owns the port"). Both descriptors share
 //! one open file description, so the exclusive lock holds for as long as either is open and no
 //! other program (a terminal, ModemManager) can open the port meanwhile.
+//!
+//! - [`lowlat`]: low latency on a real adapter (`ASYNC_LOW_LATENCY`, an FTDI adapter's
+//!   `latency_timer` at 1 ms) and what sysfs says about each port, for `rig-io` after it opens
+//!   a real port and for `rig ports` (docs/SERIAL.md).
+
+pub mod lowlat;
 
 use std::io;
 use std::os::fd::{AsRawFd, RawFd};
@@ -169,26 +175,11 @@ fn set_nonblocking(fd: RawFd) -> io::Result<()> {
     }
 }
 
-/// Serial ports the system knows (from /sys/class/tty; no libudev), as `path (kind)` lines.
+/// Serial ports the system knows (sysfs, then the `serialport` crate; no libudev), one line
+/// each as `rig ports` prints them.
 pub fn list_ports() -> Result<Vec<String>, String> {
-    let ports = serialport::available_ports().map_err(|e| e.to_string())?;
-    Ok(ports
-        .into_iter()
-        .map(|p| {
-            let kind = match p.port_type {
-                serialport::SerialPortType::UsbPort(u) => format!(
-                    "USB {:04x}:{:04x}{}",
-                    u.vid,
-                    u.pid,
-                    u.product.map(|s| format!(" {s}")).unwrap_or_default()
-                ),
-                serialport::SerialPortType::PciPort => "PCI".into(),
-                serialport::SerialPortType::BluetoothPort => "Bluetooth".into(),
-                serialport::SerialPortType::Unknown => "unknown".into(),
-            };
-            format!("{} ({kind})", p.port_name)
-        })
-        .collect())
+    let sys = std::path::Path::new(lowlat::SYS);
+    Ok(lowlat::render(sys, &lowlat::all_ports(sys)))
 }
 
 /// See [`Port::is_pseudo_terminal`].
