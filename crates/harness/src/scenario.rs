@@ -123,6 +123,32 @@ pub struct ScenarioReport {
     pub passed: bool,
     pub text: String,
     pub trace: Trace,
+    /// Simulated seconds per wall-clock second from release to the end (lock-step speed).
+    pub realtime_factor: f64,
+}
+
+/// One run of the stack: what the plant did, and how long it took on the wall clock.
+struct Run {
+    trace: Trace,
+    /// Wall-clock seconds from release to the last sample.
+    wall_s: f64,
+}
+
+impl Run {
+    /// Simulated seconds after release.
+    fn sim_s(&self) -> f64 {
+        self.trace.samples.last().map_or(0.0, |x| x.t)
+    }
+}
+
+/// The lock-step speed line of a report, and the factor.
+fn pace(out: &mut String, sim_s: f64, wall_s: f64) -> f64 {
+    let rtf = sim_s / wall_s.max(1e-9);
+    let _ = writeln!(
+        out,
+        "  lock-step: {sim_s:.1} s simulated in {wall_s:.2} s of wall time = {rtf:.1}x real time"
+    );
+    rtf
 }
 
 struct Spec {
@@ -197,14 +223,16 @@ pub fn run(name: &str, opts: &ScenarioOptions) -> Result<ScenarioReport, String>
     if name == "iwip-chatter" {
         return chatter(&s, opts);
     }
-    let trace = run_stack(&s, opts, opts.estimator, name)?;
+    let r = run_stack(&s, opts, opts.estimator, name)?;
     let mut text = String::new();
-    let passed = score(name, &s, &trace, &mut text);
+    let passed = score(name, &s, &r.trace, &mut text);
+    let realtime_factor = pace(&mut text, r.sim_s(), r.wall_s);
     Ok(ScenarioReport {
         name: name.into(),
         passed,
         text,
-        trace,
+        trace: r.trace,
+        realtime_factor,
     })
 }
 
@@ -239,7 +267,7 @@ fn run_stack(
     opts: &ScenarioOptions,
     estimator: Option<EstimatorKind>,
     tag: &str,
-) -> Result<Trace, String> {
+) -> Result<Run, String> {
     let mut rig = base_rig(s, opts)?;
     let initial = opts.initial.unwrap_or(s.initial);
     let seconds = opts.seconds.unwrap_or(s.seconds);
@@ -334,6 +362,7 @@ fn run_stack(
     let mut sample_ms: Vec<u32> = Vec::new();
     let mut last_frame_ms: Option<u32> = None;
     let mut lost = 0u64;
+    let mut released_wall: Option<Instant> = None;
     let wall = Instant::now();
     let mut last_progress = Instant::now();
     let wall_limit = Duration::from_secs_f64(seconds * 6.0 + 60.0);
@@ -373,6 +402,7 @@ fn run_stack(
             // is released then), or at the first frame after the gate for a moving one.
             if released_at.is_none() && (t.duty != 0 || !s.hold) && t.t_sim_s > ARM_GATE_S {
                 released_at = Some(t.t_sim_s);
+                released_wall = Some(Instant::now());
             }
             let Some(t0) = released_at else { return };
             let rel = t.t_sim_s - t0;
@@ -397,6 +427,7 @@ fn run_stack(
             break;
         }
     }
+    let wall_s = released_wall.map_or(0.0, |t| t.elapsed().as_secs_f64());
     stack.stop();
     states.drain(|st| {
         seq_of_ms.insert((st.t_board_s * 1000.0).round() as u32, st.stamp.seq);
@@ -414,9 +445,12 @@ fn run_stack(
     if opts.verbose && lost > 0 {
         eprintln!("rig scenario: {lost} truth samples not received (scoring uses the rest)");
     }
-    Ok(Trace {
-        period_s: rig.link.period_s(),
-        samples,
+    Ok(Run {
+        trace: Trace {
+            period_s: rig.link.period_s(),
+            samples,
+        },
+        wall_s,
     })
 }
 
@@ -592,8 +626,13 @@ fn first_time_within(trace: &Trace, t0: f64, until: Option<f64>, tol: f64) -> Op
 /// The chattering comparison: the same noisy q1 through numerical differentiation and through
 /// the Levant differentiator; the torque's total variation per second must drop >= 5x.
 fn chatter(s: &Spec, opts: &ScenarioOptions) -> Result<ScenarioReport, String> {
-    let numeric = run_stack(s, opts, Some(EstimatorKind::Backward3), "chatnum")?;
-    let levant = run_stack(s, opts, Some(EstimatorKind::Levant), "chatlev")?;
+    let numeric_run = run_stack(s, opts, Some(EstimatorKind::Backward3), "chatnum")?;
+    let levant_run = run_stack(s, opts, Some(EstimatorKind::Levant), "chatlev")?;
+    let (sim_s, wall_s) = (
+        numeric_run.sim_s() + levant_run.sim_s(),
+        numeric_run.wall_s + levant_run.wall_s,
+    );
+    let (numeric, levant) = (numeric_run.trace, levant_run.trace);
     let tv_num = numeric.torque_tv_per_s(1.0);
     let tv_lev = levant.torque_tv_per_s(1.0);
     let ratio = tv_num / tv_lev.max(1e-12);
@@ -622,11 +661,13 @@ fn chatter(s: &Spec, opts: &ScenarioOptions) -> Result<ScenarioReport, String> {
         max_q1 < 0.2,
         &format!("Levant run never at the stops: max |q1| {max_q1:.4} rad"),
     );
+    let realtime_factor = pace(&mut text, sim_s, wall_s);
     Ok(ScenarioReport {
         name: "iwip-chatter".into(),
         passed,
         text,
         trace: levant,
+        realtime_factor,
     })
 }
 
@@ -672,6 +713,7 @@ pub fn sweep(name: &str, opts: &ScenarioOptions, seeds: u64) -> Result<bool, Str
     let (mut passed, mut total) = (0u32, 0u32);
     let mut times: Vec<f64> = Vec::new();
     let mut max_tau: f64 = 0.0;
+    let wall = Instant::now();
     for seed in 1..=seeds.max(1) {
         for (theta0, theta_dot0) in SWEEP_STARTS {
             let mut rig = base.clone();
@@ -689,8 +731,9 @@ pub fn sweep(name: &str, opts: &ScenarioOptions, seeds: u64) -> Result<bool, Str
             max_tau = max_tau.max(tau);
             times.extend(t);
             println!(
-                "seed {seed} theta0 {theta0:+.2} rad theta_dot0 {theta_dot0:+.2} rad/s: {} max |tau| {tau:.3} N·m{}",
+                "seed {seed} theta0 {theta0:+.2} rad theta_dot0 {theta_dot0:+.2} rad/s: {} max |tau| {tau:.3} N·m, {:.1}x real time{}",
                 t.map_or("never balanced".into(), |t| format!("balanced at {t:.2} s,")),
+                r.realtime_factor,
                 if r.passed { "" } else { "  FAILED" }
             );
         }
@@ -698,7 +741,8 @@ pub fn sweep(name: &str, opts: &ScenarioOptions, seeds: u64) -> Result<bool, Str
     let mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
     let worst = times.iter().copied().fold(0.0, f64::max);
     println!(
-        "sweep: {passed} of {total} met the targets; time to balance mean {mean:.2} s, worst {worst:.2} s; max |tau| {max_tau:.3} N·m"
+        "sweep: {passed} of {total} met the targets; time to balance mean {mean:.2} s, worst {worst:.2} s; max |tau| {max_tau:.3} N·m; {:.0} s of wall time",
+        wall.elapsed().as_secs_f64()
     );
     Ok(passed == total)
 }
