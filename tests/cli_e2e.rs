@@ -1,10 +1,8 @@
 //! The `rig` binary on bad command lines and closed pipes: a clear error naming the argument
 //! and its range, exit status 2, and never a panic message.
 
-use rig_bus::msg::{Measurement, Stamp, State};
-use rig_logger::queue::{Item, Queued};
-use rig_logger::sink::{McapSink, SinkConfig};
-use std::path::{Path, PathBuf};
+use rig_testkit::logs::write_sample_log;
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 
 fn rig() -> PathBuf {
@@ -49,34 +47,6 @@ fn negative_nan_and_infinite_durations_are_refused_by_name() {
     }
 }
 
-fn write_log(dir: &Path) -> PathBuf {
-    let cfg = SinkConfig::single_file(dir, "cli", rig_model::config::GYMNAST_TOML, "gymnast");
-    let mut sink = McapSink::open(&cfg, 1, None).unwrap();
-    for seq in 1..=20_000u64 {
-        let stamp = Stamp {
-            seq,
-            t_rx_ns: 1_000_000_000 + seq * 4_000_000,
-        };
-        for item in [
-            Item::Measurement(Measurement {
-                stamp,
-                ..Default::default()
-            }),
-            Item::State(State {
-                stamp,
-                ..Default::default()
-            }),
-        ] {
-            sink.write(&Queued {
-                rx_ns: stamp.t_rx_ns,
-                item,
-            })
-            .unwrap();
-        }
-    }
-    sink.finish("test", 0).unwrap()
-}
-
 /// `rig log info FILE | head -1` and `rig log csv FILE state | head -c 1`: the reader is gone
 /// when rig writes (here it closes before rig has read the log); rig ends without a panic
 /// message (by SIGPIPE, as any Unix tool does).
@@ -85,7 +55,13 @@ fn a_closed_pipe_ends_a_report_quietly() {
     let dir = std::env::temp_dir().join(format!("rig-cli-e2e-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let log = write_log(&dir);
+    let log = write_sample_log(
+        &dir,
+        "cli",
+        rig_model::config::GYMNAST_TOML,
+        "gymnast",
+        20_000,
+    );
     let l = log.to_str().unwrap();
     for args in [vec!["log", "info", l], vec!["log", "csv", l, "state"]] {
         let mut child = Command::new(rig())

@@ -9,8 +9,8 @@
 
 use rig_bus::msg::{logger_state, Heartbeat, Measurement, ProcessKind, Stamp};
 use rig_bus::{now_ns, Bus, Instance};
-use rig_testkit::{binary, instance_name, Child};
-use std::path::{Path, PathBuf};
+use rig_testkit::{binary, instance_name, mcap_files, Child};
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -40,19 +40,6 @@ impl Drop for Mount {
         let _ = Command::new("umount").arg(&self.0).status();
         let _ = std::fs::remove_dir(&self.0);
     }
-}
-
-fn mcap_files(dir: &Path) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map(|d| {
-            d.flatten()
-                .map(|e| e.path())
-                .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-                .collect()
-        })
-        .unwrap_or_default();
-    v.sort();
-    v
 }
 
 #[test]

@@ -5,40 +5,14 @@
 //! run (`cargo test --release -p rig-logger --test fuzz -- --ignored`, `RIG_FUZZ_INPUTS`, 10
 //! million by default) is for the record.
 
-use rig_bus::msg::{Measurement, Stamp, State};
-use rig_logger::queue::{Item, Queued};
-use rig_logger::sink::{McapSink, SinkConfig};
 use rig_testkit::fuzz::{long_run, Mutator};
+use rig_testkit::logs::write_sample_log;
 
 fn sample_log() -> Vec<u8> {
     let dir = std::env::temp_dir().join(format!("rig-logger-fuzz-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let cfg = SinkConfig::single_file(&dir, "fuzz", "[rig]\nkind = \"gymnast\"\n", "fuzz");
-    let mut sink = McapSink::open(&cfg, 1, None).unwrap();
-    for seq in 1..=20u64 {
-        let stamp = Stamp {
-            seq,
-            t_rx_ns: 1_000_000_000 + seq * 4_000_000,
-        };
-        for item in [
-            Item::Measurement(Measurement {
-                stamp,
-                ..Default::default()
-            }),
-            Item::State(State {
-                stamp,
-                ..Default::default()
-            }),
-        ] {
-            sink.write(&Queued {
-                rx_ns: stamp.t_rx_ns,
-                item,
-            })
-            .unwrap();
-        }
-    }
-    let path = sink.finish("fuzz", 0).unwrap();
+    let path = write_sample_log(&dir, "fuzz", "[rig]\nkind = \"gymnast\"\n", "fuzz", 20);
     let bytes = std::fs::read(&path).unwrap();
     let _ = std::fs::remove_dir_all(&dir);
     bytes

@@ -1,10 +1,12 @@
 //! The plumbing the workspace's tests share, in one place: where the built binaries are
-//! ([`binary`]), child processes that cannot outlive a failing test ([`Child`]), and stack
-//! instance names no other test or concurrent test run uses ([`instance_name`]).
+//! ([`binary`]), child processes that cannot outlive a failing test ([`Child`]), stack instance
+//! names no other test or concurrent test run uses ([`instance_name`]), the logs a test finds
+//! ([`mcap_files`]) or writes as a sample ([`logs`], feature `logs`), and mutation fuzzing
+//! ([`fuzz`]).
 //!
 //! A dev-dependency only (`rig-testkit.workspace = true` under `[dev-dependencies]`); nothing
-//! the stack ships depends on it. It knows nothing of the bus or the rig: tests start the
-//! processes with their own arguments and talk to them with `rig_bus`.
+//! the stack ships depends on it. Without the feature `logs` it knows nothing of the bus or the
+//! rig: tests start the processes with their own arguments and talk to them with `rig_bus`.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -61,6 +63,20 @@ pub fn instance_name(tag: &str) -> String {
         tag,
         N.fetch_add(1, Ordering::Relaxed)
     )
+}
+
+/// The `.mcap` files directly in `dir`, sorted by name (none if `dir` cannot be read).
+pub fn mcap_files(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.path())
+                .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
 }
 
 /// A child process killed (SIGKILL) and reaped when dropped, so a failing test leaves nothing
@@ -362,5 +378,52 @@ pub mod fuzz {
             }
             &self.buf
         }
+    }
+}
+
+/// Sample MCAP logs for the tests of the log tools and their readers (feature `logs`).
+#[cfg(feature = "logs")]
+pub mod logs {
+    use rig_bus::msg::{Measurement, Stamp, State};
+    use rig_logger::queue::{Item, Queued};
+    use rig_logger::sink::{McapSink, SinkConfig};
+    use std::path::{Path, PathBuf};
+
+    /// Writes a log of `frames` frames into `dir` with the logger's own sink, as one file of
+    /// instance `instance` with the rig file `rig_text` (from `rig_source`): per frame a
+    /// measurement and a state (default values but their stamps: seq 1, 2, …, received 4 ms
+    /// apart from 1 s on). Returns the file's path.
+    pub fn write_sample_log(
+        dir: &Path,
+        instance: &str,
+        rig_text: &str,
+        rig_source: &str,
+        frames: u64,
+    ) -> PathBuf {
+        let cfg = SinkConfig::single_file(dir, instance, rig_text, rig_source);
+        let mut sink = McapSink::open(&cfg, 1, None).unwrap();
+        for seq in 1..=frames {
+            let stamp = Stamp {
+                seq,
+                t_rx_ns: 1_000_000_000 + seq * 4_000_000,
+            };
+            for item in [
+                Item::Measurement(Measurement {
+                    stamp,
+                    ..Default::default()
+                }),
+                Item::State(State {
+                    stamp,
+                    ..Default::default()
+                }),
+            ] {
+                sink.write(&Queued {
+                    rx_ns: stamp.t_rx_ns,
+                    item,
+                })
+                .unwrap();
+            }
+        }
+        sink.finish("test", 0).unwrap()
     }
 }

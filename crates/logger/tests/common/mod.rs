@@ -6,7 +6,7 @@
 
 use rig_bus::msg::*;
 use rig_bus::{Bus, Instance, Pub, Sub};
-use rig_testkit::{binary, instance_name, Child};
+use rig_testkit::{binary, instance_name, mcap_files, Child};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -34,16 +34,7 @@ impl Env {
 
     /// The `.mcap` files in the log directory, sorted by name.
     pub fn files(&self) -> Vec<PathBuf> {
-        let mut v: Vec<PathBuf> = std::fs::read_dir(self.logs())
-            .map(|d| {
-                d.flatten()
-                    .map(|e| e.path())
-                    .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-                    .collect()
-            })
-            .unwrap_or_default();
-        v.sort();
-        v
+        mcap_files(&self.logs())
     }
 
     /// Starts the logger with `extra` arguments and waits for its first heartbeat.
