@@ -1,26 +1,14 @@
-//! Fuzzing of the board emulator's command handling: mutated PC commands byte by byte into one
-//! board (its state carries over, as on a real line), with stream periods and power cycles (every 997 inputs: `X` latches the board) in
-//! between and its output drained. Nothing may panic, and the board never holds a duty above
-//! 100 %. `fuzz_quick` runs in every test run; the long run (`cargo test --release -p
-//! rig-board --test fuzz -- --ignored`, `RIG_FUZZ_INPUTS`, 10 million by default) is for the
-//! record.
+//! Fuzzing of the board emulator's command handling: mutated lines of the serial protocol
+//! ([`SERIAL_LINES`]: the PC's commands, and the board's own lines as noise) byte by byte into
+//! one board (its state carries over, as on a real line), with stream periods and power cycles
+//! (every 997 inputs: `X` latches the board) in between and its output drained. Nothing may
+//! panic, and the board never holds a duty above 100 %. `fuzz_quick` runs in every test run;
+//! the long run (`cargo test --release -p rig-board --test fuzz -- --ignored`,
+//! `RIG_FUZZ_INPUTS`, 10 million by default) is for the record.
 
 use rig_board::board::{Board, StreamSample};
-use rig_testkit::fuzz::{long_run, Mutator};
+use rig_testkit::fuzz::{long_run, Mutator, SERIAL_LINES};
 
-const SAMPLES: &[&[u8]] = &[
-    b"$F,50\r\n",
-    b"$F,0\r\n",
-    b"$F,100\r\n",
-    b"$F,101\r\n",
-    b"$I,1\r\n",
-    b"$I,0\r\n",
-    b"$A\r\n",
-    b"$B,1\r\n",
-    b"$B,0\r\n",
-    b"$X\r\n",
-    b"$1234,2048,-448,1000\r\n",
-];
 const INTERESTING: &[u8] = b"$,\r\n-0159FIABX\x00\xff";
 
 fn run(n: u64, seed: u64) {
@@ -28,7 +16,7 @@ fn run(n: u64, seed: u64) {
     let mut board = Board::new();
     let mut t_ms = 0u32;
     for i in 0..n {
-        let input = m.mutate(SAMPLES, INTERESTING);
+        let input = m.mutate(SERIAL_LINES, INTERESTING);
         board.on_rx_bytes(input, u64::from(t_ms) * 1_000_000);
         assert!(board.duty() <= 100, "duty {} after {input:?}", board.duty());
         if i % 4 == 0 {

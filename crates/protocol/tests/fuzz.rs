@@ -5,23 +5,8 @@
 //! 10 million by default) is for the record.
 
 use rig_protocol::{parse_command, parse_line, LineFramer};
-use rig_testkit::fuzz::{long_run, Mutator};
+use rig_testkit::fuzz::{long_run, Mutator, SERIAL_LINES};
 
-const SAMPLES: &[&[u8]] = &[
-    b"$1234,2048,-448,1000\r\n",
-    b"$4294967295,4095,9999999,4095\r\n",
-    b"$0,0,-9999999,0\r\n",
-    b"$F,50\r\n",
-    b"$F,0\r\n",
-    b"$F,100\r\n",
-    b"$I,1\r\n",
-    b"$I,0\r\n",
-    b"$A\r\n",
-    b"$B,1\r\n",
-    b"$B,0\r\n",
-    b"$X\r\n",
-    b"$STM32 gymnast board\r\n",
-];
 const INTERESTING: &[u8] = b"$,\r\n-+0123456789FIABX \x00\xff";
 
 fn run(n: u64, seed: u64) {
@@ -29,7 +14,7 @@ fn run(n: u64, seed: u64) {
     let mut framer = LineFramer::new();
     let (mut parsed, mut lines) = (0u64, 0u64);
     for _ in 0..n {
-        let input = m.mutate(SAMPLES, INTERESTING);
+        let input = m.mutate(SERIAL_LINES, INTERESTING);
         parsed += u64::from(parse_line(input).is_ok()) + u64::from(parse_command(input).is_ok());
         // The framer sees the inputs as one byte stream, as from the port.
         framer.push(input, |line| {

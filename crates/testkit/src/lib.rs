@@ -263,6 +263,27 @@ mod tests {
 /// line, the board's commands, the rig file, MCAP logs): valid samples mutated at random,
 /// fed to the parser, which must not panic. Deterministic for a seed, no dependencies.
 pub mod fuzz {
+    /// Valid lines of the serial protocol, both directions, as samples to mutate: every PC
+    /// command (and a duty out of range), stream lines at the limits of their fields, and the
+    /// board's banner. The fuzz harnesses of the protocol's parsers and of the board emulator
+    /// start from these.
+    pub const SERIAL_LINES: &[&[u8]] = &[
+        b"$F,50\r\n",
+        b"$F,0\r\n",
+        b"$F,100\r\n",
+        b"$F,101\r\n",
+        b"$I,1\r\n",
+        b"$I,0\r\n",
+        b"$A\r\n",
+        b"$B,1\r\n",
+        b"$B,0\r\n",
+        b"$X\r\n",
+        b"$1234,2048,-448,1000\r\n",
+        b"$4294967295,4095,9999999,4095\r\n",
+        b"$0,0,-9999999,0\r\n",
+        b"$STM32 gymnast board\r\n",
+    ];
+
     /// How many inputs a long run feeds: `RIG_FUZZ_INPUTS`, else `default`.
     pub fn inputs(default: u64) -> u64 {
         std::env::var("RIG_FUZZ_INPUTS")
