@@ -7,7 +7,7 @@
 //! `RIG_FUZZ_INPUTS`, 10 million by default) is for the record.
 
 use rig_board::board::{Board, StreamSample};
-use rig_testkit::fuzz::{long_run, Mutator, SERIAL_LINES};
+use rig_testkit::fuzz::{Mutator, SERIAL_LINES};
 
 const INTERESTING: &[u8] = b"$,\r\n-0159FIABX\x00\xff";
 
@@ -41,13 +41,4 @@ fn run(n: u64, seed: u64) {
     );
 }
 
-#[test]
-fn fuzz_quick() {
-    run(20_000, 1);
-}
-
-#[test]
-#[ignore = "long: 10 million inputs (RIG_FUZZ_INPUTS); run with --release -- --ignored"]
-fn fuzz_long() {
-    long_run(run);
-}
+rig_testkit::fuzz_tests!(run, 20_000);

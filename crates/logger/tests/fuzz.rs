@@ -5,7 +5,7 @@
 //! run (`cargo test --release -p rig-logger --test fuzz -- --ignored`, `RIG_FUZZ_INPUTS`, 10
 //! million by default) is for the record.
 
-use rig_testkit::fuzz::{long_run, Mutator};
+use rig_testkit::fuzz::Mutator;
 use rig_testkit::logs::write_sample_log;
 
 fn sample_log() -> Vec<u8> {
@@ -35,13 +35,4 @@ fn run(n: u64, seed: u64) {
     println!("{n} inputs ({} bytes of log): {ok} read", log.len());
 }
 
-#[test]
-fn fuzz_quick() {
-    run(5_000, 1);
-}
-
-#[test]
-#[ignore = "long: 10 million inputs (RIG_FUZZ_INPUTS); run with --release -- --ignored"]
-fn fuzz_long() {
-    long_run(run);
-}
+rig_testkit::fuzz_tests!(run, 5_000);

@@ -6,7 +6,7 @@
 
 use rig_model::config::{GYMNAST_TOML, IWIP_TOML};
 use rig_model::RigFile;
-use rig_testkit::fuzz::{long_run, Mutator};
+use rig_testkit::fuzz::Mutator;
 
 const INTERESTING: &[u8] = b"[]=.,\"'#\n -+0123456789eEnaifINFtruefalse";
 
@@ -28,13 +28,4 @@ fn run(n: u64, seed: u64) {
     println!("{n} inputs: {ok} valid rig files");
 }
 
-#[test]
-fn fuzz_quick() {
-    run(2_000, 1);
-}
-
-#[test]
-#[ignore = "long: 10 million inputs (RIG_FUZZ_INPUTS); run with --release -- --ignored"]
-fn fuzz_long() {
-    long_run(run);
-}
+rig_testkit::fuzz_tests!(run, 2_000);

@@ -5,7 +5,7 @@
 //! 10 million by default) is for the record.
 
 use rig_protocol::{parse_command, parse_line, LineFramer};
-use rig_testkit::fuzz::{long_run, Mutator, SERIAL_LINES};
+use rig_testkit::fuzz::{Mutator, SERIAL_LINES};
 
 const INTERESTING: &[u8] = b"$,\r\n-+0123456789FIABX \x00\xff";
 
@@ -26,13 +26,4 @@ fn run(n: u64, seed: u64) {
     println!("{n} inputs: {parsed} parsed as a line or a command, {lines} framed lines");
 }
 
-#[test]
-fn fuzz_quick() {
-    run(20_000, 1);
-}
-
-#[test]
-#[ignore = "long: 10 million inputs (RIG_FUZZ_INPUTS); run with --release -- --ignored"]
-fn fuzz_long() {
-    long_run(run);
-}
+rig_testkit::fuzz_tests!(run, 20_000);

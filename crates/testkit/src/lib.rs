@@ -301,6 +301,25 @@ pub mod fuzz {
         println!("{n} inputs in {:.1} s", t.elapsed().as_secs_f64());
     }
 
+    /// The two tests of a fuzz harness `run(inputs, seed)`: `fuzz_quick`, `quick` inputs from
+    /// seed 1 in every test run, and `fuzz_long` ([`long_run`], ignored: `cargo test --release
+    /// -p <crate> --test fuzz -- --ignored`).
+    #[macro_export]
+    macro_rules! fuzz_tests {
+        ($run:path, $quick:expr) => {
+            #[test]
+            fn fuzz_quick() {
+                $run($quick, 1);
+            }
+
+            #[test]
+            #[ignore = "long: 10 million inputs (RIG_FUZZ_INPUTS); run with --release -- --ignored"]
+            fn fuzz_long() {
+                $crate::fuzz::long_run($run);
+            }
+        };
+    }
+
     /// xorshift64*: fast and good enough to choose mutations.
     pub struct Mutator {
         state: u64,
