@@ -196,6 +196,34 @@ impl Log {
             .map_or(arm_state::DISARMED, |e| e.to)
     }
 
+    /// The first disarm (a transition from ARMED) stamped at or after `t_ns`.
+    fn disarm_since(&self, t_ns: u64) -> Option<SafetyEvent> {
+        self.transitions_since(t_ns)
+            .find(|e| e.from == arm_state::ARMED)
+            .copied()
+    }
+
+    /// The transitions to ARMED stamped at or after `t_ns`.
+    fn arms_since(&self, t_ns: u64) -> Vec<SafetyEvent> {
+        self.transitions_since(t_ns)
+            .filter(|e| e.to == arm_state::ARMED)
+            .copied()
+            .collect()
+    }
+
+    /// How many armed actuations were received since `wall_ns`.
+    fn armed_actuations_since(&self, wall_ns: u64) -> usize {
+        since(&self.acts, wall_ns)
+            .iter()
+            .filter(|(_, a)| a.armed == 1)
+            .count()
+    }
+
+    /// How many truth samples received since `wall_ns` had duty at the board.
+    fn duty_samples_since(&self, wall_ns: u64) -> usize {
+        self.truth_since(wall_ns).filter(|t| t.duty != 0).count()
+    }
+
     /// Armed, with actuations flowing (the newest less than 100 ms old).
     fn armed_now(&self) -> bool {
         self.acts
@@ -516,6 +544,20 @@ impl Stack {
     }
 }
 
+/// A disarm's reason and detail, for messages: `STALL (…)`.
+fn why(ev: &SafetyEvent) -> String {
+    format!("{} ({})", reason::name(ev.reason), ev.detail.as_str())
+}
+
+/// Not the subject of the tests that call it: the heartbeat time-out `heartbeat_ms` (the shipped
+/// 100 ms would now and then take a host stall for a hang), and the staleness limits widened
+/// from 12 ms to 100 ms so that a host stall does not disarm for a stale input now and then.
+fn widen_heartbeat_and_staleness(rig: &mut RigFile, heartbeat_ms: u32) {
+    rig.timing.heartbeat_timeout_ms = heartbeat_ms;
+    rig.safety.stale_measurement_ms = 100;
+    rig.safety.stale_state_ms = 100;
+}
+
 /// Not the subject of the tests that call it: the supervisor's stall limit (also the
 /// consecutive-miss limit; 5 frames = 20 ms as shipped) is within this VM's host stalls and
 /// would disarm for STALL now and then, and a loaded runner misses frames in bursts that trip
@@ -546,9 +588,7 @@ fn a_stopped_supervisor_never_resumes_armed() {
     // time-out is widened from 100 ms to 400 ms so that the short stop plus a host stall is
     // never taken for a hang (the long stop is well beyond it); the staleness limits from
     // 12 ms to 100 ms so that a host stall does not disarm for a stale input now and then.
-    rig.timing.heartbeat_timeout_ms = 400;
-    rig.safety.stale_measurement_ms = 100;
-    rig.safety.stale_state_ms = 100;
+    widen_heartbeat_and_staleness(&mut rig, 400);
     let s = Stack::start("stop", rig);
     let sup = ProcessKind::Supervisor;
 
@@ -565,29 +605,23 @@ fn a_stopped_supervisor_never_resumes_armed() {
         sleep_ms(60);
         stopped.cont();
         let t_cont = now_ns();
-        let ev = s.wait_for(Duration::from_secs(5), |l| {
-            l.transitions_since(t_stop)
-                .find(|e| e.from == arm_state::ARMED)
-                .copied()
-        });
+        let ev = s.wait_for(Duration::from_secs(5), |l| l.disarm_since(t_stop));
         if s.log().state_before(t_stop) != arm_state::ARMED {
             println!("attempt {attempt}: disarmed just before the stop (a host stall?); again");
             continue;
         }
         let ev = ev.expect("the supervisor was stopped for 60 ms and did not disarm");
         println!(
-            "stopped the supervisor (pid {pid}) for {:.0} ms: disarmed for {} ({}) {:.1} ms after SIGCONT",
+            "stopped the supervisor (pid {pid}) for {:.0} ms: disarmed for {} {:.1} ms after SIGCONT",
             (t_cont - t_stop) as f64 / 1e6,
-            reason::name(ev.reason),
-            ev.detail.as_str(),
+            why(&ev),
             ev.t_ns.saturating_sub(t_cont) as f64 / 1e6
         );
         assert_eq!(
             ev.reason,
             reason::STALL,
-            "disarmed for {} ({}), not for the stall",
-            reason::name(ev.reason),
-            ev.detail.as_str()
+            "disarmed for {}, not for the stall",
+            why(&ev)
         );
         stall = Some((pid, ev, t_stop));
         break;
@@ -612,15 +646,9 @@ fn a_stopped_supervisor_never_resumes_armed() {
             !pids.is_empty() && pids.iter().all(|p| *p == pid),
             "the supervisor's pid changed: {pid} -> {pids:?}"
         );
-        let rearm: Vec<_> = l
-            .transitions_since(ev.t_ns + 1)
-            .filter(|e| e.to == arm_state::ARMED)
-            .collect();
+        let rearm = l.arms_since(ev.t_ns + 1);
         assert!(rearm.is_empty(), "re-armed after the stall: {rearm:?}");
-        let armed_acts = since(&l.acts, ev.t_ns + 20 * MS)
-            .iter()
-            .filter(|(_, a)| a.armed == 1)
-            .count();
+        let armed_acts = l.armed_actuations_since(ev.t_ns + 20 * MS);
         assert_eq!(armed_acts, 0, "armed actuations after the stall");
         let beats: Vec<u8> = l
             .beats_since(sup, ev.t_ns + 20 * MS)
@@ -657,26 +685,17 @@ fn a_stopped_supervisor_never_resumes_armed() {
         .expect("no new supervisor");
     sleep_ms(2000);
     let l = s.log();
-    let armed: Vec<_> = l
-        .transitions_since(t_stop)
-        .filter(|e| e.to == arm_state::ARMED)
-        .collect();
+    let armed = l.arms_since(t_stop);
     assert!(armed.is_empty(), "armed without a request: {armed:?}");
     let beats: Vec<u8> = l.beats_since(sup, t_new).map(|h| h.state).collect();
     assert!(
         beats.len() > 20 && beats.iter().all(|s| *s == arm_state::DISARMED),
         "new supervisor (pid {new_pid}) heartbeats say {beats:?}"
     );
-    let armed_acts = since(&l.acts, t_new)
-        .iter()
-        .filter(|(_, a)| a.armed == 1)
-        .count();
+    let armed_acts = l.armed_actuations_since(t_new);
     assert_eq!(armed_acts, 0, "armed actuations from the new supervisor");
     // rig-io's watchdog zeroed the board once the stopped supervisor sent nothing.
-    let on = l
-        .truth_since(t_stop + 300 * MS)
-        .filter(|t| t.duty != 0)
-        .count();
+    let on = l.duty_samples_since(t_stop + 300 * MS);
     assert_eq!(on, 0, "the board had duty after the supervisor hung");
     drop(l);
     // It can be armed, by a request.
@@ -701,9 +720,7 @@ fn a_hung_io_is_replaced_and_the_board_zeroed() {
     // The subject. 300 ms instead of the shipped 100 ms: with 100 ms a host stall would now
     // and then kill other processes too (they would be restarted, but the test would no
     // longer see one fault at a time).
-    rig.timing.heartbeat_timeout_ms = 300;
-    rig.safety.stale_measurement_ms = 100;
-    rig.safety.stale_state_ms = 100;
+    widen_heartbeat_and_staleness(&mut rig, 300);
     beyond_host_stalls(&mut rig);
     let timeout_s = f64::from(rig.timing.heartbeat_timeout_ms) / 1e3;
     // Room for the launcher's wake-up and the write, and for a host stall of the launcher.
@@ -776,9 +793,7 @@ fn a_hung_io_is_replaced_and_the_board_zeroed() {
 fn killing_io_zeroes_the_board_within_3_periods() {
     let _g = serial();
     let mut rig = gymnast();
-    rig.timing.heartbeat_timeout_ms = 300;
-    rig.safety.stale_measurement_ms = 100;
-    rig.safety.stale_state_ms = 100;
+    widen_heartbeat_and_staleness(&mut rig, 300);
     beyond_host_stalls(&mut rig);
     let probe = rig_harness::probe::Probe::start(true, rig_harness::probe::PERIOD_NS);
     probe.record(true);
@@ -1075,11 +1090,7 @@ fn the_control_loops_allocate_nothing_armed_through_a_disarm_and_a_fault() {
     let stopped = Stopped::new(est);
     sleep_ms(60);
     stopped.cont();
-    let disarmed = s.wait_for(ms(3000), |l| {
-        l.transitions_since(t_stop)
-            .find(|e| e.from == arm_state::ARMED)
-            .copied()
-    });
+    let disarmed = s.wait_for(ms(3000), |l| l.disarm_since(t_stop));
     println!(
         "after the estimator's stop: {}",
         disarmed.map_or("no disarm".to_string(), |e| format!(
@@ -1170,24 +1181,10 @@ fn a_board_power_cycle_disarms_and_needs_arm() {
         let t_pc = now_ns();
         let w_reset = s.power_cycle();
         let ev = s
-            .wait_for(Duration::from_secs(5), |l| {
-                l.transitions_since(t_pc)
-                    .find(|e| e.from == arm_state::ARMED)
-                    .copied()
-            })
+            .wait_for(Duration::from_secs(5), |l| l.disarm_since(t_pc))
             .expect("no disarm after the board's power cycle");
-        println!(
-            "power cycle: disarmed for {} ({})",
-            reason::name(ev.reason),
-            ev.detail.as_str()
-        );
-        assert_eq!(
-            ev.reason,
-            reason::BOARD_RESET,
-            "disarmed for {} ({})",
-            reason::name(ev.reason),
-            ev.detail.as_str()
-        );
+        println!("power cycle: disarmed for {}", why(&ev));
+        assert_eq!(ev.reason, reason::BOARD_RESET, "disarmed for {}", why(&ev));
         // rig-io flagged the frame, and the board streams again.
         let w_flag = s
             .wait_for(Duration::from_secs(5), |l| {
@@ -1225,23 +1222,14 @@ fn a_board_power_cycle_disarms_and_needs_arm() {
         sleep_ms(2000u64.saturating_sub(waited / MS));
         {
             let l = s.log();
-            let rearm: Vec<_> = l
-                .transitions_since(ev.t_ns + 1)
-                .filter(|e| e.to == arm_state::ARMED)
-                .collect();
+            let rearm = l.arms_since(ev.t_ns + 1);
             assert!(
                 rearm.is_empty(),
                 "re-armed after the board reset: {rearm:?}"
             );
-            let armed_acts = since(&l.acts, ev.t_ns + 20 * MS)
-                .iter()
-                .filter(|(_, a)| a.armed == 1)
-                .count();
+            let armed_acts = l.armed_actuations_since(ev.t_ns + 20 * MS);
             assert_eq!(armed_acts, 0, "armed actuations after the board reset");
-            let on = l
-                .truth_since(ev.t_ns + 50 * MS)
-                .filter(|t| t.duty != 0)
-                .count();
+            let on = l.duty_samples_since(ev.t_ns + 50 * MS);
             assert_eq!(on, 0, "the board got duty while disarmed");
         }
         // Armed by request, at a moment the controller asks for negative torque, at the limit
@@ -1329,9 +1317,7 @@ fn an_estop_survives_the_death_of_every_process() {
     let mut rig = gymnast();
     // The harsher setting: a supervisor that came back un-stopped would re-arm by itself.
     rig.safety.auto_rearm = true;
-    rig.timing.heartbeat_timeout_ms = 300;
-    rig.safety.stale_measurement_ms = 100;
-    rig.safety.stale_state_ms = 100;
+    widen_heartbeat_and_staleness(&mut rig, 300);
     beyond_host_stalls(&mut rig);
     let s = Stack::start("estop", rig);
     assert!(s.drive(Duration::from_secs(30)), "the board never got duty");
@@ -1476,12 +1462,7 @@ fn an_estop_survives_the_death_of_every_process() {
     }
     // Not armed by itself after the clear (auto re-arm is on), armed on request.
     sleep_ms(1000);
-    let armed: Vec<_> = s
-        .log()
-        .transitions_since(t_clear)
-        .filter(|e| e.to == arm_state::ARMED)
-        .copied()
-        .collect();
+    let armed = s.log().arms_since(t_clear);
     assert!(
         armed.is_empty(),
         "armed by itself after the clear: {armed:?}"
@@ -1508,9 +1489,7 @@ fn a_controller_answering_only_some_frames_trips_the_miss_window() {
     rig.safety.max_consecutive_deadline_misses = 50;
     rig.safety.miss_window_frames = 100;
     rig.safety.max_misses_in_window = 15;
-    rig.timing.heartbeat_timeout_ms = 1000;
-    rig.safety.stale_measurement_ms = 100;
-    rig.safety.stale_state_ms = 100;
+    widen_heartbeat_and_staleness(&mut rig, 1000);
     let s = Stack::start("miss", rig);
     let ctl = ProcessKind::Controller;
     for attempt in 0..3 {
@@ -1528,11 +1507,7 @@ fn a_controller_answering_only_some_frames_trips_the_miss_window() {
             stopped.cont();
             bursts += 1;
             sleep_ms(28);
-            ev = s
-                .log()
-                .transitions_since(t0)
-                .find(|e| e.from == arm_state::ARMED)
-                .copied();
+            ev = s.log().disarm_since(t0);
             if ev.is_some() {
                 break;
             }
@@ -1543,10 +1518,9 @@ fn a_controller_answering_only_some_frames_trips_the_miss_window() {
         }
         let ev = ev.expect("5 s of bursts and no disarm: the miss window did not trip");
         println!(
-            "controller stopped 12 ms in every 40 ms: disarmed after {bursts} bursts ({:.0} ms) for {} ({})",
+            "controller stopped 12 ms in every 40 ms: disarmed after {bursts} bursts ({:.0} ms) for {}",
             ev.t_ns.saturating_sub(t0) as f64 / 1e6,
-            reason::name(ev.reason),
-            ev.detail.as_str()
+            why(&ev)
         );
         if ev.reason != reason::DEADLINE_MISSES && attempt < 2 {
             // A host stall can stretch one burst past the widened limits; that says nothing
@@ -1557,9 +1531,8 @@ fn a_controller_answering_only_some_frames_trips_the_miss_window() {
         assert_eq!(
             ev.reason,
             reason::DEADLINE_MISSES,
-            "disarmed for {} ({})",
-            reason::name(ev.reason),
-            ev.detail.as_str()
+            "disarmed for {}",
+            why(&ev)
         );
         assert!(
             s.log()
