@@ -61,6 +61,11 @@ impl Rig {
     }
     /// The next frame's measurement only (4 ms later); its stamp.
     fn measurement(&mut self) -> Stamp {
+        self.measurement_flagged(0, 0)
+    }
+    /// The next frame's measurement only (4 ms later), the board's clock at `t_board_ms`,
+    /// with `flags` (`measurement_flags`); its stamp.
+    fn measurement_flagged(&mut self, t_board_ms: u32, flags: u32) -> Stamp {
         self.now += 4 * MS;
         self.seq += 1;
         let stamp = Stamp {
@@ -70,6 +75,8 @@ impl Rig {
         let m = Measurement {
             stamp,
             theta: self.theta,
+            t_board_ms,
+            flags,
             ..Default::default()
         };
         self.sup.on_measurement(&m, self.now);
@@ -116,14 +123,37 @@ impl Rig {
             .find(|e| e.request_id == id)
             .expect("every request is answered")
     }
-    fn armed_rig() -> Rig {
-        let mut r = Rig::new(gymnast(), 0.0);
+    /// `sup` with every process beating and one frame in, armed by the operator.
+    fn armed(sup: Supervisor) -> Rig {
+        let mut r = Rig::new(sup, 0.0);
         r.beats();
         r.frame(Some(0.0));
         let a = r.request(operator::ARM, 1);
         assert_eq!(a.refused, 0, "arm refused: {}", a.detail.as_str());
         assert_eq!(r.sup.state(), arm_state::ARMED);
         r
+    }
+    /// The gymnast, armed.
+    fn armed_rig() -> Rig {
+        Rig::armed(gymnast())
+    }
+    /// Request `code` (`id`), which must be refused for `why`: the answer.
+    #[track_caller]
+    fn refused(&mut self, code: u8, id: u64, why: u8) -> SafetyEvent {
+        let a = self.request(code, id);
+        assert_eq!((a.refused, a.reason), (1, why), "{}", a.detail.as_str());
+        a
+    }
+    /// Disarmed for `why`, the newest event saying `detail`.
+    #[track_caller]
+    fn assert_disarmed(&self, why: u8, detail: &str) {
+        assert_eq!(
+            self.sup.state(),
+            arm_state::DISARMED,
+            "not disarmed (for {why}: {detail})"
+        );
+        assert_eq!(self.sup.last_reason(), why, "{}", self.last_detail());
+        assert_eq!(self.last_detail(), detail);
     }
 }
 
@@ -165,13 +195,11 @@ fn refuses_without_processes() {
 fn refuses_without_fresh_data() {
     let mut r = Rig::new(gymnast(), 0.0);
     r.beats();
-    let a = r.request(operator::ARM, 3);
-    assert_eq!((a.refused, a.reason), (1, reason::STALE_MEASUREMENT));
+    r.refused(operator::ARM, 3, reason::STALE_MEASUREMENT);
     r.frame(Some(0.0));
     r.now += 50 * MS;
     r.beats();
-    let a = r.request(operator::ARM, 4);
-    assert_eq!((a.refused, a.reason), (1, reason::STALE_MEASUREMENT));
+    r.refused(operator::ARM, 4, reason::STALE_MEASUREMENT);
 }
 
 #[test]
@@ -179,8 +207,7 @@ fn refuses_outside_envelope() {
     let mut r = Rig::new(gymnast(), 1.5);
     r.beats();
     r.frame(Some(0.0));
-    let a = r.request(operator::ARM, 5);
-    assert_eq!((a.refused, a.reason), (1, reason::OUTSIDE_ENVELOPE));
+    r.refused(operator::ARM, 5, reason::OUTSIDE_ENVELOPE);
 }
 
 #[test]
@@ -207,8 +234,7 @@ fn refuses_unsettled_estimator() {
         },
         r.now,
     );
-    let a = r.request(operator::ARM, 9);
-    assert_eq!((a.refused, a.reason), (1, reason::STALE_STATE));
+    r.refused(operator::ARM, 9, reason::STALE_STATE);
 }
 
 #[test]
@@ -248,11 +274,9 @@ fn disarms_on_missing_commands_and_blames_controller() {
     }
     assert_eq!(r.sup.state(), arm_state::ARMED);
     r.frame(None);
-    assert_eq!(r.sup.state(), arm_state::DISARMED);
-    assert_eq!(r.sup.last_reason(), reason::CONTROLLER_LOST);
-    assert_eq!(
-        r.last_detail(),
-        "5 consecutive frames without a command (no controller output)"
+    r.assert_disarmed(
+        reason::CONTROLLER_LOST,
+        "5 consecutive frames without a command (no controller output)",
     );
 }
 
@@ -278,9 +302,7 @@ fn disarms_on_stale_measurement() {
     r.beats();
     r.sup.tick(r.now);
     r.collect();
-    assert_eq!(r.sup.state(), arm_state::DISARMED);
-    assert_eq!(r.sup.last_reason(), reason::STALE_MEASUREMENT);
-    assert_eq!(r.last_detail(), "newest measurement 13.0 ms old");
+    r.assert_disarmed(reason::STALE_MEASUREMENT, "newest measurement 13.0 ms old");
 }
 
 #[test]
@@ -291,9 +313,7 @@ fn disarms_on_lost_heartbeat() {
         r.beat(ProcessKind::Estimator, 102);
         r.frame(Some(0.1));
     }
-    assert_eq!(r.sup.state(), arm_state::DISARMED);
-    assert_eq!(r.sup.last_reason(), reason::CONTROLLER_LOST);
-    assert_eq!(r.last_detail(), "controller heartbeat 103 ms old");
+    r.assert_disarmed(reason::CONTROLLER_LOST, "controller heartbeat 103 ms old");
 }
 
 #[test]
@@ -301,9 +321,10 @@ fn disarms_when_required_process_restarts() {
     let mut r = Rig::armed_rig();
     r.beat(ProcessKind::Estimator, 999);
     r.collect();
-    assert_eq!(r.sup.state(), arm_state::DISARMED);
-    assert_eq!(r.sup.last_reason(), reason::PROCESS_MISSING);
-    assert_eq!(r.last_detail(), "estimator restarted (pid 102 -> 999)");
+    r.assert_disarmed(
+        reason::PROCESS_MISSING,
+        "estimator restarted (pid 102 -> 999)",
+    );
 }
 
 #[test]
@@ -364,18 +385,13 @@ fn a_late_or_misstamped_non_finite_command_disarms_too() {
 
 #[test]
 fn iwip_disarms_at_mechanical_stop_margin() {
-    let mut r = Rig::new(iwip(), 0.0);
-    r.beats();
-    r.frame(Some(0.0));
-    assert_eq!(r.request(operator::ARM, 1).refused, 0);
+    let mut r = Rig::armed(iwip());
     r.theta = 0.17;
     r.frame(Some(0.0));
     assert_eq!(r.sup.state(), arm_state::ARMED);
     r.theta = -0.1856;
     r.frame(Some(0.0));
-    assert_eq!(r.sup.state(), arm_state::DISARMED);
-    assert_eq!(r.sup.last_reason(), reason::MECHANICAL_STOP);
-    assert_eq!(r.last_detail(), "|theta| = 0.186 rad >= 0.180 rad");
+    r.assert_disarmed(reason::MECHANICAL_STOP, "|theta| = 0.186 rad >= 0.180 rad");
 }
 
 #[test]
@@ -391,8 +407,7 @@ fn estop_latches() {
     r.frame(Some(1.0));
     let act = *r.actuations.last().unwrap();
     assert_eq!((act.tau, act.estop, act.armed), (0.0, 1, 0));
-    let a = r.request(operator::ARM, 3);
-    assert_eq!((a.refused, a.reason), (1, reason::ESTOP));
+    let a = r.refused(operator::ARM, 3, reason::ESTOP);
     assert_eq!(
         a.detail.as_str(),
         "e-stop is latched: power-cycle the board"
@@ -417,12 +432,7 @@ fn no_auto_rearm_by_default() {
 
 #[test]
 fn auto_rearm_when_allowed() {
-    let mut limits = Limits::from_rig(&RigFile::default_gymnast());
-    limits.auto_rearm = true;
-    let mut r = Rig::new(Supervisor::new(limits), 0.0);
-    r.beats();
-    r.frame(Some(0.0));
-    assert_eq!(r.request(operator::ARM, 1).refused, 0);
+    let mut r = armed_auto_rearm(RigFile::default_gymnast());
     for _ in 0..6 {
         r.frame(None);
     }
@@ -550,15 +560,11 @@ fn long_detail_is_cut_like_the_whole_text() {
     }
 }
 
-/// A supervisor on the gymnast rig with auto re-arm allowed, armed by the operator.
-fn armed_auto_rearm(sup: fn(Limits) -> Supervisor, rig: RigFile) -> Rig {
+/// A supervisor on `rig` with auto re-arm allowed, armed by the operator.
+fn armed_auto_rearm(rig: RigFile) -> Rig {
     let mut limits = Limits::from_rig(&rig);
     limits.auto_rearm = true;
-    let mut r = Rig::new(sup(limits), 0.0);
-    r.beats();
-    r.frame(Some(0.0));
-    assert_eq!(r.request(operator::ARM, 1).refused, 0);
-    r
+    Rig::armed(Supervisor::new(limits))
 }
 
 /// Frames with everything in order, long enough for auto re-arm to have happened if allowed.
@@ -580,15 +586,9 @@ fn disarms_when_too_many_frames_of_the_window_miss() {
         r.frame(if frames % 3 == 2 { Some(0.1) } else { None });
         frames += 1;
     }
-    assert_eq!(
-        r.sup.state(),
-        arm_state::DISARMED,
-        "still armed after 60 frames"
-    );
-    assert_eq!(r.sup.last_reason(), reason::DEADLINE_MISSES);
-    assert_eq!(
-        r.last_detail(),
-        "21 of the last 50 frames without a fresh command"
+    r.assert_disarmed(
+        reason::DEADLINE_MISSES,
+        "21 of the last 50 frames without a fresh command",
     );
     assert_eq!(frames, 31);
 }
@@ -612,12 +612,7 @@ fn a_jump_in_measurements_is_a_stall() {
     r.seq += 6;
     r.beats();
     r.frame(Some(0.1));
-    assert_eq!(r.sup.state(), arm_state::DISARMED);
-    assert_eq!(r.sup.last_reason(), reason::STALL);
-    assert_eq!(
-        r.last_detail(),
-        "supervisor stood still: woke 6 frames later"
-    );
+    r.assert_disarmed(reason::STALL, "supervisor stood still: woke 6 frames later");
     // Five is within the limit.
     let mut r = Rig::armed_rig();
     r.seq += 5;
@@ -636,11 +631,7 @@ fn armed_without_freshness(judge_gap: bool) -> Rig {
     limits.stale_measurement_ns = u64::MAX / 4;
     limits.stale_state_ns = u64::MAX / 4;
     limits.heartbeat_timeout_ns = u64::MAX / 4;
-    let mut r = Rig::new(Supervisor::new(limits), 0.0);
-    r.beats();
-    r.frame(Some(0.0));
-    assert_eq!(r.request(operator::ARM, 1).refused, 0);
-    r
+    Rig::armed(Supervisor::new(limits))
 }
 
 #[test]
@@ -652,9 +643,7 @@ fn a_gap_in_its_own_loop_is_a_stall() {
     assert_eq!(r.sup.state(), arm_state::ARMED, "20 ms is the limit itself");
     r.sup.tick(r.now + 3 * MS + 40 * MS + 1);
     r.collect();
-    assert_eq!(r.sup.state(), arm_state::DISARMED);
-    assert_eq!(r.sup.last_reason(), reason::STALL);
-    assert_eq!(r.last_detail(), "supervisor stood still for 20.0 ms");
+    r.assert_disarmed(reason::STALL, "supervisor stood still for 20.0 ms");
 }
 
 #[test]
@@ -704,27 +693,14 @@ fn a_stalled_estimator_or_controller_disarms() {
 #[test]
 fn a_board_reset_disarms() {
     let mut r = Rig::armed_rig();
-    r.now += 4 * MS;
-    r.seq += 1;
-    let m = Measurement {
-        stamp: Stamp {
-            seq: r.seq,
-            t_rx_ns: r.now,
-        },
-        t_board_ms: 3,
-        flags: measurement_flags::BOARD_RESET | measurement_flags::FIRST,
-        ..Default::default()
-    };
-    r.sup.on_measurement(&m, r.now);
+    r.measurement_flagged(3, measurement_flags::BOARD_RESET | measurement_flags::FIRST);
     r.collect();
-    assert_eq!(r.sup.state(), arm_state::DISARMED);
-    assert_eq!(r.sup.last_reason(), reason::BOARD_RESET);
-    assert_eq!(
-        r.last_detail(),
-        format!(
+    r.assert_disarmed(
+        reason::BOARD_RESET,
+        &format!(
             "board clock went back to 3 ms at frame {}: the board was reset",
             r.seq
-        )
+        ),
     );
 }
 
@@ -732,7 +708,7 @@ fn a_board_reset_disarms() {
 #[test]
 fn auto_rearm_never_follows_a_fault_that_needs_a_person() {
     // The control case: a restarted controller is re-armed by itself.
-    let mut r = armed_auto_rearm(Supervisor::new, RigFile::default_gymnast());
+    let mut r = armed_auto_rearm(RigFile::default_gymnast());
     r.beat(ProcessKind::Controller, 999);
     r.collect();
     assert_eq!(r.sup.state(), arm_state::DISARMED);
@@ -749,17 +725,7 @@ fn auto_rearm_never_follows_a_fault_that_needs_a_person() {
             r.frame(Some(0.0))
         }),
         ("board reset", reason::BOARD_RESET, |r| {
-            r.now += 4 * MS;
-            r.seq += 1;
-            let m = Measurement {
-                stamp: Stamp {
-                    seq: r.seq,
-                    t_rx_ns: r.now,
-                },
-                flags: measurement_flags::BOARD_RESET,
-                ..Default::default()
-            };
-            r.sup.on_measurement(&m, r.now);
+            r.measurement_flagged(0, measurement_flags::BOARD_RESET);
             r.collect();
         }),
         ("loop gap", reason::STALL, |r| {
@@ -769,7 +735,7 @@ fn auto_rearm_never_follows_a_fault_that_needs_a_person() {
         }),
     ];
     for (name, why, fault) in faults {
-        let mut r = armed_auto_rearm(Supervisor::new, RigFile::default_gymnast());
+        let mut r = armed_auto_rearm(RigFile::default_gymnast());
         fault(&mut r);
         assert_eq!(r.sup.state(), arm_state::DISARMED, "{name}");
         assert_eq!(r.sup.last_reason(), why, "{name}");
@@ -786,7 +752,7 @@ fn auto_rearm_never_follows_a_fault_that_needs_a_person() {
     }
 
     // The IWIP on its stops.
-    let mut r = armed_auto_rearm(Supervisor::new, RigFile::default_iwip());
+    let mut r = armed_auto_rearm(RigFile::default_iwip());
     r.theta = 0.19;
     r.frame(Some(0.0));
     assert_eq!(r.sup.last_reason(), reason::MECHANICAL_STOP);
@@ -799,7 +765,7 @@ fn auto_rearm_never_follows_a_fault_that_needs_a_person() {
     );
 
     // An e-stop, cleared: disarmed, not re-armed.
-    let mut r = armed_auto_rearm(Supervisor::new, RigFile::default_gymnast());
+    let mut r = armed_auto_rearm(RigFile::default_gymnast());
     r.request(operator::ESTOP, 5);
     assert_eq!(r.request(operator::ESTOP_CLEAR, 6).refused, 0);
     assert_eq!(r.sup.state(), arm_state::DISARMED);
@@ -820,8 +786,7 @@ fn an_estop_record_latches_and_must_go_before_the_clear() {
     assert_eq!(r.last_detail(), "e-stop recorded in the instance");
     r.frame(Some(1.0));
     assert_eq!(r.actuations.last().unwrap().estop, 1);
-    let a = r.request(operator::ESTOP_CLEAR, 2);
-    assert_eq!((a.refused, a.reason), (1, reason::ESTOP));
+    let a = r.refused(operator::ESTOP_CLEAR, 2, reason::ESTOP);
     assert_eq!(
         a.detail.as_str(),
         "the e-stop is still recorded: rig estop --clear"
@@ -841,12 +806,7 @@ fn an_estop_record_latches_and_must_go_before_the_clear() {
 
 #[test]
 fn a_process_killed_as_hung_is_a_stall() {
-    let mut limits = Limits::from_rig(&RigFile::default_gymnast());
-    limits.auto_rearm = true;
-    let mut r = Rig::new(Supervisor::new(limits), 0.0);
-    r.beats();
-    r.frame(Some(0.0));
-    assert_eq!(r.request(operator::ARM, 1).refused, 0);
+    let mut r = armed_auto_rearm(RigFile::default_gymnast());
     let ev = Lifecycle {
         process: ProcessKind::Controller as u8,
         event: lifecycle_event::HUNG,
@@ -854,9 +814,7 @@ fn a_process_killed_as_hung_is_a_stall() {
     };
     r.sup.on_lifecycle(&ev, r.now);
     r.collect();
-    assert_eq!(r.sup.state(), arm_state::DISARMED);
-    assert_eq!(r.sup.last_reason(), reason::STALL);
-    assert_eq!(r.last_detail(), "controller hung: rig up killed it");
+    r.assert_disarmed(reason::STALL, "controller hung: rig up killed it");
     r.beat(ProcessKind::Controller, 555);
     calm_frames(&mut r, 20);
     assert_eq!(r.sup.state(), arm_state::DISARMED, "re-armed after a hang");
