@@ -17,51 +17,34 @@ pub trait Topic: ZeroCopySend + Copy + core::fmt::Debug + 'static {
     const MAX_PUBLISHERS: usize = 4;
 }
 
-impl Topic for Measurement {
-    const NAME: &'static str = "rig/measurement";
+/// `impl Topic` for each message type of a fixed service: its name, and the settings that
+/// differ from the trait's defaults; and [`FIXED_SERVICES`], the list of them all.
+macro_rules! fixed_topics {
+    ($($ty:ident: $name:literal $(, $setting:ident = $value:expr)*;)*) => {
+        $(impl Topic for $ty {
+            const NAME: &'static str = $name;
+            $(const $setting: usize = $value;)*
+        })*
+
+        /// Every fixed service, for `rig up` (which creates and holds them) and `rig clean`.
+        pub const FIXED_SERVICES: [&str; [$($name),*].len()] = [$($name),*];
+    };
 }
-impl Topic for State {
-    const NAME: &'static str = "rig/state";
+
+fixed_topics! {
+    Measurement: "rig/measurement";
+    State: "rig/state";
+    Command: "rig/command";
+    Actuation: "rig/actuation";
+    SafetyEvent: "rig/safety", HISTORY = 4, MAX_BUFFER = 64;
+    OperatorRequest: "rig/operator", MAX_BUFFER = 16, MAX_PUBLISHERS = 8;
+    Truth: "rig/truth";
+    Heartbeat: "rig/heartbeat", MAX_BUFFER = 128, MAX_PUBLISHERS = 24;
+    IoStatus: "rig/io/status", HISTORY = 1, MAX_BUFFER = 16;
+    Lifecycle: "rig/lifecycle", HISTORY = 8, MAX_BUFFER = 64;
+    SimControl: "rig/sim/control", MAX_BUFFER = 16, MAX_PUBLISHERS = 8;
 }
-impl Topic for Command {
-    const NAME: &'static str = "rig/command";
-}
-impl Topic for Actuation {
-    const NAME: &'static str = "rig/actuation";
-}
-impl Topic for SafetyEvent {
-    const NAME: &'static str = "rig/safety";
-    const HISTORY: usize = 4;
-    const MAX_BUFFER: usize = 64;
-}
-impl Topic for OperatorRequest {
-    const NAME: &'static str = "rig/operator";
-    const MAX_BUFFER: usize = 16;
-    const MAX_PUBLISHERS: usize = 8;
-}
-impl Topic for Truth {
-    const NAME: &'static str = "rig/truth";
-}
-impl Topic for Heartbeat {
-    const NAME: &'static str = "rig/heartbeat";
-    const MAX_BUFFER: usize = 128;
-    const MAX_PUBLISHERS: usize = 24;
-}
-impl Topic for IoStatus {
-    const NAME: &'static str = "rig/io/status";
-    const HISTORY: usize = 1;
-    const MAX_BUFFER: usize = 16;
-}
-impl Topic for Lifecycle {
-    const NAME: &'static str = "rig/lifecycle";
-    const HISTORY: usize = 8;
-    const MAX_BUFFER: usize = 64;
-}
-impl Topic for SimControl {
-    const NAME: &'static str = "rig/sim/control";
-    const MAX_BUFFER: usize = 16;
-    const MAX_PUBLISHERS: usize = 8;
-}
+
 impl Topic for LatencySnapshot {
     /// Placeholder: latency services are per process, see [`latency_service`].
     const NAME: &'static str = "rig/latency";
@@ -74,18 +57,3 @@ impl Topic for LatencySnapshot {
 pub fn latency_service(process: ProcessKind) -> String {
     format!("rig/latency/{}", process.name())
 }
-
-/// Every fixed service, for `rig up` (which creates and holds them) and `rig clean`.
-pub const FIXED_SERVICES: [&str; 11] = [
-    Measurement::NAME,
-    State::NAME,
-    Command::NAME,
-    Actuation::NAME,
-    SafetyEvent::NAME,
-    OperatorRequest::NAME,
-    Truth::NAME,
-    Heartbeat::NAME,
-    IoStatus::NAME,
-    Lifecycle::NAME,
-    SimControl::NAME,
-];
