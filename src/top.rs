@@ -153,21 +153,21 @@ impl Model {
         let mut latency_subs = Vec::new();
         for kind in ProcessKind::STACK {
             let sub = bus
-                .subscriber_named::<LatencySnapshot>(&latency_service(kind), 16)
+                .reader_named::<LatencySnapshot>(&latency_service(kind), 16)
                 .map_err(e)?;
             latency_subs.push((kind, sub));
         }
         let now = now_ns();
         Ok(Model {
             instance: bus.instance().clone(),
-            heartbeats: bus.subscriber::<Heartbeat>(128).map_err(e)?,
-            safety: bus.subscriber::<SafetyEvent>(64).map_err(e)?,
-            measurements: bus.subscriber::<Measurement>(256).map_err(e)?,
-            states: bus.subscriber::<State>(256).map_err(e)?,
-            commands: bus.subscriber::<Command>(256).map_err(e)?,
-            actuations: bus.subscriber::<Actuation>(256).map_err(e)?,
-            io_status: bus.subscriber::<IoStatus>(16).map_err(e)?,
-            lifecycle: bus.subscriber::<Lifecycle>(64).map_err(e)?,
+            heartbeats: bus.reader::<Heartbeat>(128).map_err(e)?,
+            safety: bus.reader::<SafetyEvent>(64).map_err(e)?,
+            measurements: bus.reader::<Measurement>(256).map_err(e)?,
+            states: bus.reader::<State>(256).map_err(e)?,
+            commands: bus.reader::<Command>(256).map_err(e)?,
+            actuations: bus.reader::<Actuation>(256).map_err(e)?,
+            io_status: bus.reader::<IoStatus>(16).map_err(e)?,
+            lifecycle: bus.reader::<Lifecycle>(64).map_err(e)?,
             latency_subs,
             now_ns: now,
             beats: BTreeMap::new(),
@@ -594,6 +594,32 @@ pub fn draw(frame: &mut Frame, model: &Model) {
     draw_link(frame, link, model);
     draw_latency(frame, latency, model);
     draw_footer(frame, footer, model);
+}
+
+/// The view of `model` drawn into an off-screen `TestBackend` of `width` × `height` cells, as
+/// text: one line per row. What the tests read (here and in `tests/top_e2e.rs`).
+pub fn render_text(model: &Model, width: u16, height: u16) -> String {
+    let mut terminal = ratatui::Terminal::new(ratatui::backend::TestBackend::new(width, height))
+        .expect("a test terminal");
+    terminal
+        .draw(|f| draw(f, model))
+        .expect("draw into the test backend");
+    let buf = terminal.backend().buffer();
+    let mut out = String::new();
+    for y in 0..buf.area.height {
+        for x in 0..buf.area.width {
+            out.push_str(buf[(x, y)].symbol());
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// The words of a line of the drawn view ([`render_text`]), without the tables' borders.
+pub fn words(line: &str) -> Vec<&str> {
+    line.split(|c: char| c.is_whitespace() || c == '│')
+        .filter(|w| !w.is_empty())
+        .collect()
 }
 
 fn draw_header(frame: &mut Frame, area: Rect, model: &Model) {
@@ -1159,9 +1185,7 @@ pub fn run(instance: &Instance) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ratatui::backend::TestBackend;
     use ratatui::crossterm::event::KeyEventState;
-    use ratatui::Terminal;
     use rig_launch::clean::PrivateInstance;
 
     fn press(code: KeyCode) -> KeyEvent {
@@ -1177,17 +1201,7 @@ mod tests {
     }
 
     fn screen(model: &Model) -> String {
-        let mut terminal = Terminal::new(TestBackend::new(120, 40)).expect("test terminal");
-        terminal.draw(|f| draw(f, model)).expect("draw");
-        let buf = terminal.backend().buffer();
-        let mut out = String::new();
-        for y in 0..buf.area.height {
-            for x in 0..buf.area.width {
-                out.push_str(buf[(x, y)].symbol());
-            }
-            out.push('\n');
-        }
-        out
+        render_text(model, 120, 40)
     }
 
     /// The words of the processes-table row of `binary`, without the table's borders.
@@ -1196,9 +1210,7 @@ mod tests {
             .lines()
             .find(|l| l.split(['│', ' ']).any(|w| w == binary))
             .unwrap_or_else(|| panic!("no row for {binary}:\n{screen}"));
-        line.split(|c: char| c.is_whitespace() || c == '│')
-            .filter(|w| !w.is_empty())
-            .collect()
+        words(line)
     }
 
     #[test]

@@ -3,9 +3,7 @@
 //! the keys go through `on_key`, the same path as in the terminal. `a` asks "arm? y/n"; `e`
 //! e-stops at once, recorded in the instance and checked against the real supervisor.
 
-use ratatui::backend::TestBackend;
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
-use ratatui::Terminal;
 use rig::top::{self, Flow, Model};
 use rig_bus::msg::{arm_state, operator, Heartbeat, ProcessKind};
 use rig_bus::{now_ns, Bus, Instance};
@@ -15,19 +13,7 @@ use rig_model::RigFile;
 use std::time::{Duration, Instant};
 
 fn screen(model: &Model) -> String {
-    let mut terminal = Terminal::new(TestBackend::new(120, 40)).expect("test terminal");
-    terminal
-        .draw(|f| top::draw(f, model))
-        .expect("draw into the test backend");
-    let buf = terminal.backend().buffer();
-    let mut out = String::new();
-    for y in 0..buf.area.height {
-        for x in 0..buf.area.width {
-            out.push_str(buf[(x, y)].symbol());
-        }
-        out.push('\n');
-    }
-    out
+    top::render_text(model, 120, 40)
 }
 
 /// Updates the model every 100 ms (as the UI loop does) for `d`.
@@ -64,11 +50,8 @@ fn key(model: &mut Model, c: char) -> Flow {
 /// The row of process `name` in the processes table says `alive` (name, pid, alive).
 fn shown_alive(screen: &str, name: &str) -> bool {
     screen.lines().any(|l| {
-        let t: Vec<&str> = l
-            .split(|c: char| c.is_whitespace() || c == '│')
-            .filter(|t| !t.is_empty())
-            .collect();
-        t.windows(3)
+        top::words(l)
+            .windows(3)
             .any(|w| w[0] == name && w[1].parse::<u32>().is_ok() && w[2] == "alive")
     })
 }
