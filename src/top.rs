@@ -9,7 +9,7 @@
 //! redraws a second, waiting on the terminal with a timeout, never spinning. It is on no
 //! control path, so it allocates freely.
 
-use crate::status::{ProcessEvents, StageLatency};
+use crate::status::{fmt_ago, ProcessEvents, StageLatency};
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
@@ -322,7 +322,7 @@ impl Model {
                 self.now_ns,
                 Ok(format!(
                     "e-stop already under way (sent {} ago)",
-                    fmt_age(self.age(p.since_ns))
+                    fmt_ago(self.age(p.since_ns))
                 )),
             ));
             return;
@@ -519,16 +519,6 @@ pub fn on_key(model: &mut Model, key: KeyEvent) -> Flow {
     Flow::Continue
 }
 
-fn fmt_age(ns: u64) -> String {
-    if ns < 1_000_000_000 {
-        format!("{} ms", ns / 1_000_000)
-    } else if ns < 100_000_000_000 {
-        format!("{:.1} s", ns as f64 / 1e9)
-    } else {
-        format!("{:.0} s", ns as f64 / 1e9)
-    }
-}
-
 fn heartbeat_state(kind: Option<ProcessKind>, state: u8) -> String {
     match kind {
         Some(ProcessKind::Supervisor) => arm_state::name(state).to_string(),
@@ -705,10 +695,10 @@ fn draw_processes(frame: &mut Frame, area: Rect, model: &Model) {
                     } else {
                         Style::new().fg(Color::Red).add_modifier(Modifier::BOLD)
                     }),
-                    Cell::from(fmt_age(age)),
+                    Cell::from(fmt_ago(age)),
                     Cell::from(b.restarts.to_string()),
                     hung,
-                    Cell::from(fmt_age(b.t_ns.saturating_sub(b.t_start_ns))),
+                    Cell::from(fmt_ago(b.t_ns.saturating_sub(b.t_start_ns))),
                     Cell::from(b.cycles.to_string()),
                     Cell::from(heartbeat_state(Some(kind), b.state)),
                     latest,
@@ -771,7 +761,7 @@ fn draw_safety(frame: &mut Frame, area: Rect, model: &Model) {
         };
         let text = format!(
             "{:>6}  {what}: {}",
-            fmt_age(model.age(ev.t_ns)),
+            fmt_ago(model.age(ev.t_ns)),
             reason::name(ev.reason)
         );
         let style = if ev.refused == 1 {
@@ -824,7 +814,7 @@ fn estop_lines(model: &Model) -> [Line<'static>; 2] {
         Some(s) => {
             let age = model.age(s.t_ns);
             let stale = if age >= IO_STATUS_FRESH_NS {
-                format!("  (status {} old: is rig-io running?)", fmt_age(age))
+                format!("  (status {} old: is rig-io running?)", fmt_ago(age))
             } else {
                 String::new()
             };
@@ -857,7 +847,7 @@ fn draw_plant(frame: &mut Frame, area: Rect, model: &Model) {
         Some(hz) => format!("{hz:.1} Hz"),
         None => "- Hz".into(),
     };
-    let age = |t: Option<u64>| t.map(|t| fmt_age(model.age(t))).unwrap_or("-".into());
+    let age = |t: Option<u64>| t.map(|t| fmt_ago(model.age(t))).unwrap_or("-".into());
     let none = || "no message yet".to_string();
     let meas = model
         .measurement
@@ -965,7 +955,7 @@ fn draw_link(frame: &mut Frame, area: Rect, model: &Model) {
             Span::raw(format!(
                 "  {}  status {} old  link losses {}",
                 s.port.as_str(),
-                fmt_age(model.age(s.t_ns)),
+                fmt_ago(model.age(s.t_ns)),
                 s.link_losses
             )),
         ]),
@@ -1010,7 +1000,7 @@ fn draw_latency(frame: &mut Frame, area: Rect, model: &Model) {
             us(s.p[2]),
             us(s.p[4]),
             s.misses.to_string(),
-            fmt_age(model.age(r.t_ns)),
+            fmt_ago(model.age(r.t_ns)),
         ])
         .style(if old {
             Style::new().fg(Color::DarkGray)
@@ -1064,13 +1054,13 @@ fn draw_footer(frame: &mut Frame, area: Rect, model: &Model) {
             format!(
                 "e-stop: recorded and sent; waiting for rig-supervisor's answer and rig-io's \
                  status ({})",
-                fmt_age(model.age(p.since_ns))
+                fmt_ago(model.age(p.since_ns))
             ),
             Style::new().fg(Color::Red).add_modifier(Modifier::BOLD),
         ));
     }
     let note = model.note.as_ref().map(|(t, r)| {
-        let ago = fmt_age(model.age(*t));
+        let ago = fmt_ago(model.age(*t));
         match r {
             Ok(text) => Line::raw(format!("{text}  ({ago} ago)")),
             Err(text) => Line::styled(format!("{text}  ({ago} ago)"), Style::new().fg(Color::Red)),
@@ -1082,7 +1072,7 @@ fn draw_footer(frame: &mut Frame, area: Rect, model: &Model) {
             let waiting = Line::raw(format!(
                 "{}: waiting for rig-supervisor's answer ({})",
                 p.what,
-                fmt_age(model.age(p.since_ns))
+                fmt_ago(model.age(p.since_ns))
             ));
             if note_newer(p.since_ns) {
                 status.extend(note);
