@@ -12,8 +12,18 @@ use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::time::Instant;
 
-fn bench<T: Logged + Default>(name: &str, n: usize, make: impl Fn(u64) -> T) {
-    let msgs: Vec<T> = (1..=n as u64).map(&make).collect();
+/// Times `n` messages of frames 1, 2, … made by `make(stamp, x)`: the frame's stamp (received
+/// 4 ms apart, from 1000 s on) and its time `x` (s, from the start), to vary the values with.
+fn bench<T: Logged + Default>(name: &str, n: usize, make: impl Fn(Stamp, f64) -> T) {
+    let msgs: Vec<T> = (1..=n as u64)
+        .map(|seq| {
+            let stamp = Stamp {
+                seq,
+                t_rx_ns: 1_000_000_000_000 + seq * 4_000_123,
+            };
+            make(stamp, seq as f64 * 0.004)
+        })
+        .collect();
     let mut buf = Vec::with_capacity(4096);
     // JSON alone.
     let t = Instant::now();
@@ -69,62 +79,41 @@ fn main() {
         .and_then(|a| a.parse().ok())
         .unwrap_or(100_000);
     println!("{n} messages each, chunks closed every 250 messages");
-    bench("measurement", n, |seq| {
-        let x = seq as f64 * 0.004;
-        Measurement {
-            stamp: Stamp {
-                seq,
-                t_rx_ns: 1_000_000_000_000 + seq * 4_000_123,
-            },
-            t_board_s: x,
-            theta: 1.3 * (2.0 * x).sin() + 0.0001 * ((seq * 7919) % 13) as f64,
-            phi: 0.7 * (3.1 * x).cos(),
-            tau_measured: 0.1 * (5.0 * x).sin(),
-            t_board_ms: (seq * 4) as u32,
-            theta_raw: (2048.0 + 1000.0 * (2.0 * x).sin()) as u16,
-            tau_raw: 2048,
-            phi_raw: (1000.0 * (3.1 * x).cos()) as i32,
-            ..Default::default()
-        }
+    bench("measurement", n, |stamp, x| Measurement {
+        stamp,
+        t_board_s: x,
+        theta: 1.3 * (2.0 * x).sin() + 0.0001 * ((stamp.seq * 7919) % 13) as f64,
+        phi: 0.7 * (3.1 * x).cos(),
+        tau_measured: 0.1 * (5.0 * x).sin(),
+        t_board_ms: (stamp.seq * 4) as u32,
+        theta_raw: (2048.0 + 1000.0 * (2.0 * x).sin()) as u16,
+        tau_raw: 2048,
+        phi_raw: (1000.0 * (3.1 * x).cos()) as i32,
+        ..Default::default()
     });
-    bench("state", n, |seq| {
-        let x = seq as f64 * 0.004;
-        State {
-            stamp: Stamp {
-                seq,
-                t_rx_ns: 1_000_000_000_000 + seq * 4_000_123,
-            },
-            t_board_s: x,
-            theta: 1.3 * (2.0 * x).sin(),
-            phi: 0.7 * (3.1 * x).cos(),
-            theta_dot: 2.6 * (2.0 * x).cos(),
-            phi_dot: -2.17 * (3.1 * x).sin(),
-            theta_ddot: f64::NAN,
-            phi_ddot: f64::NAN,
-            estimator: 1,
-            valid: 1,
-            ..Default::default()
-        }
+    bench("state", n, |stamp, x| State {
+        stamp,
+        t_board_s: x,
+        theta: 1.3 * (2.0 * x).sin(),
+        phi: 0.7 * (3.1 * x).cos(),
+        theta_dot: 2.6 * (2.0 * x).cos(),
+        phi_dot: -2.17 * (3.1 * x).sin(),
+        theta_ddot: f64::NAN,
+        phi_ddot: f64::NAN,
+        estimator: 1,
+        valid: 1,
+        ..Default::default()
     });
-    bench("command", n, |seq| {
-        let x = seq as f64 * 0.004;
-        Command {
-            stamp: Stamp {
-                seq,
-                t_rx_ns: 1_000_000_000_000 + seq * 4_000_123,
-            },
-            tau_request: 2.5 * (7.0 * x).sin(),
-            signals: [x.sin(), x.cos(), 0.0, 0.0, 0.0, 0.0],
-            mode: 1,
-            ..Default::default()
-        }
+    bench("command", n, |stamp, x| Command {
+        stamp,
+        tau_request: 2.5 * (7.0 * x).sin(),
+        signals: [x.sin(), x.cos(), 0.0, 0.0, 0.0, 0.0],
+        mode: 1,
+        ..Default::default()
     });
-    bench("actuation", n, |seq| Actuation {
-        stamp: Stamp {
-            seq,
-            t_rx_ns: 1_000_000_000_000 + seq * 4_000_123,
-        },
-        tau: 2.0 * (seq as f64 * 0.028).sin(),
+    bench("actuation", n, |stamp, _| Actuation {
+        stamp,
+        tau: 2.0 * (stamp.seq as f64 * 0.028).sin(),
         armed: 1,
         ..Default::default()
     });
