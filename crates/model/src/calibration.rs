@@ -316,15 +316,20 @@ mod tests {
         assert!((b.counts_to_torque(n, true) + 0.5).abs() <= b.nm_per_count);
     }
 
-    #[test]
-    fn motor_round_trip() {
-        let m = MotorConfig {
+    /// A motor like the shipped rigs' (7.646 N·m at stall, gear 14:1), without backlash.
+    fn shipped_motor() -> MotorConfig {
+        MotorConfig {
             stall_torque_nm: 7.646,
             gear_ratio: 14.0,
             torque_constant_nm_per_a: 0.0191,
             backlash_rad: 0.0,
             no_load_speed_rad_s: 40.0,
-        };
+        }
+    }
+
+    #[test]
+    fn motor_round_trip() {
+        let m = shipped_motor();
         for &t in &[-3.823, -1.0, 0.0, 0.5, 3.823, 100.0] {
             let c = m.torque_to_command(t);
             let back = m.command_to_torque(c);
@@ -351,13 +356,7 @@ mod tests {
     /// within one duty step of it when the torque asked for is beyond it.
     #[test]
     fn a_command_within_a_limit_never_exceeds_it() {
-        let m = MotorConfig {
-            stall_torque_nm: 7.646,
-            gear_ratio: 14.0,
-            torque_constant_nm_per_a: 0.0191,
-            backlash_rad: 0.0,
-            no_load_speed_rad_s: 40.0,
-        };
+        let m = shipped_motor();
         let step = m.torque_per_duty_percent();
         let mut checked = 0;
         for i in 0..=76_460 {

@@ -158,34 +158,24 @@ fn key_at(text: &str, offset: usize) -> Option<String> {
             .map(|k| k.trim().to_string())
             .filter(|k| !k.is_empty() && !k.starts_with('#'))
     };
-    let header = before.get(..line_start)?.lines().rev().find_map(|l| {
-        let l = l.trim();
-        if l.starts_with('[') {
-            Some(
-                l.trim_start_matches('[')
-                    .split(']')
-                    .next()
-                    .unwrap_or("")
-                    .trim()
-                    .to_string(),
-            )
-        } else {
-            None
-        }
-    });
-    let header = if trimmed.starts_with('[') {
-        Some(
-            trimmed
-                .trim_start_matches('[')
+    // The name of a `[table]` header line (trimmed), None for any other line.
+    let table = |l: &str| {
+        l.starts_with('[').then(|| {
+            l.trim_start_matches('[')
                 .split(']')
                 .next()
                 .unwrap_or("")
                 .trim()
-                .to_string(),
-        )
-    } else {
-        header
+                .to_string()
+        })
     };
+    let header = table(trimmed).or_else(|| {
+        before
+            .get(..line_start)?
+            .lines()
+            .rev()
+            .find_map(|l| table(l.trim()))
+    });
     match (header, key) {
         (Some(h), Some(k)) if !h.is_empty() => Some(format!("{h}.{k}")),
         (_, Some(k)) => Some(k),
