@@ -425,18 +425,7 @@ mod tests {
         let mut b = Board::new();
         b.on_rx_bytes(b"$F,20\r\n", 0);
         drain(&mut b);
-        for bad in [
-            &b"$F,101\r\n"[..],
-            b"$B,2\r\n",
-            b"$I,3\r\n",
-            b"$Q\r\n",
-            b"$F\r\n",
-            b"$F,5x\r\n",
-            b"$X,1\r\n",
-            b"$F,1$",
-            b"garbage\r\n",
-            b"$\r\n",
-        ] {
+        for &bad in rig_testkit::serial::BAD_COMMANDS {
             assert!(send(&mut b, bad, 1).is_empty(), "{bad:?}");
         }
         assert_eq!((b.duty(), b.direction(), b.streaming()), (20, true, false));

@@ -210,20 +210,12 @@ fn protocol_over_pty() {
     }
 
     // Malformed, unknown and out-of-range lines: no echo, no effect. A following link test
-    // proves they were all processed (the board answers in order).
-    for bad in [
-        &b"$F,101\r\n"[..],
-        b"$B,2\r\n",
-        b"$I,3\r\n",
-        b"$Q,1\r\n",
-        b"$F,5x\r\n",
-        b"$F\r\n",
-        b"$X,1\r\n",
-        b"garbage\r\n",
-        b"$F,12$",
-    ] {
+    // proves they were all processed (the board answers in order); it comes after a line
+    // left open (`$F,12$`), so it also shows that a `$` starts a line afresh.
+    for &bad in rig_testkit::serial::BAD_COMMANDS {
         port.send(bad);
     }
+    port.send(b"$F,12$");
     port.send(b"$A\r\n");
     port.expect_line(IDENTIFY_LINE);
     let changes: Vec<(u8, bool)> = sim
@@ -323,8 +315,9 @@ fn protocol_over_pty() {
     println!("board link counters: {c:?}");
     println!("board counters: {:?}", board.counters());
     println!("loop stats: {:?}", lp.stats());
+    // As `BAD_COMMANDS` says.
     assert_eq!(c.out_of_range, 3);
-    assert_eq!(c.unknown, 1);
+    assert_eq!(c.unknown, 2);
     assert_eq!(board.counters().ignored_stopped, 5);
     // A ×3, F,37, I,0, F,0, F,007, B,1, F,50, X.
     assert_eq!(board.counters().executed, 10);

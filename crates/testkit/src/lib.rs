@@ -259,6 +259,26 @@ mod tests {
     }
 }
 
+/// Lines of the serial protocol for the tests of both its ends.
+pub mod serial {
+    /// PC command lines a board must ignore, with no echo and no effect, in this order: 3 out
+    /// of range (`$F,101`, `$B,2`, `$I,3`), 5 malformed (`$F`, `$F,5x`, `$X,1`, `$F,1` cut by
+    /// the next `$`, and `$`), 2 unknown (`$Q`, and `$garbage`: the `$` left open by `$F,1$`
+    /// takes it in), and 1 resync (at that `$`).
+    pub const BAD_COMMANDS: &[&[u8]] = &[
+        b"$F,101\r\n",
+        b"$B,2\r\n",
+        b"$I,3\r\n",
+        b"$Q\r\n",
+        b"$F\r\n",
+        b"$F,5x\r\n",
+        b"$X,1\r\n",
+        b"$F,1$",
+        b"garbage\r\n",
+        b"$\r\n",
+    ];
+}
+
 /// Mutation fuzzing on stable Rust, for the parsers that read input from outside (the serial
 /// line, the board's commands, the rig file, MCAP logs): valid samples mutated at random,
 /// fed to the parser, which must not panic. Deterministic for a seed, no dependencies.
