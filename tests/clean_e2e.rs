@@ -93,8 +93,7 @@ fn clean_stale_removes_killed_instances_and_spares_live_ones() {
 
     // A symbolic link under the runtime root, to a directory with `logs/` in it (as another
     // user, or a mistake, could leave): `--stale --logs` must not follow it.
-    let target = std::env::temp_dir().join(format!("rig-clean-target-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&target);
+    let target = rig_testkit::fresh_dir("rig-clean-target");
     std::fs::create_dir_all(target.join("logs")).unwrap();
     std::fs::write(target.join("logs").join("keep.mcap"), b"precious").unwrap();
     let link = rig_bus::instance::runtime_root().join(instance_name("lnk"));

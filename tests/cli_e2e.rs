@@ -52,9 +52,7 @@ fn negative_nan_and_infinite_durations_are_refused_by_name() {
 /// message (by SIGPIPE, as any Unix tool does).
 #[test]
 fn a_closed_pipe_ends_a_report_quietly() {
-    let dir = std::env::temp_dir().join(format!("rig-cli-e2e-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = rig_testkit::fresh_dir("rig-cli-e2e");
     let log = write_sample_log(
         &dir,
         "cli",
@@ -94,8 +92,7 @@ fn a_closed_pipe_ends_a_report_quietly() {
 #[test]
 fn a_runtime_root_open_to_others_is_refused() {
     use std::os::unix::fs::PermissionsExt;
-    let xdg = std::env::temp_dir().join(format!("rig-cli-xdg-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&xdg);
+    let xdg = rig_testkit::fresh_dir("rig-cli-xdg");
     std::fs::create_dir_all(xdg.join("rig")).unwrap();
     std::fs::set_permissions(xdg.join("rig"), std::fs::Permissions::from_mode(0o777)).unwrap();
     for (bin, args) in [
@@ -131,9 +128,7 @@ fn a_runtime_root_open_to_others_is_refused() {
 /// prints a panic message.
 #[test]
 fn every_process_refuses_bad_input_without_panicking() {
-    let dir = std::env::temp_dir().join(format!("rig-cli-bad-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = rig_testkit::fresh_dir("rig-cli-bad");
     let range = dir.join("range.toml");
     std::fs::write(
         &range,

@@ -9,9 +9,7 @@ use rig_testkit::fuzz::Mutator;
 use rig_testkit::logs::write_sample_log;
 
 fn sample_log() -> Vec<u8> {
-    let dir = std::env::temp_dir().join(format!("rig-logger-fuzz-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = rig_testkit::fresh_dir("rig-logger-fuzz");
     let path = write_sample_log(&dir, "fuzz", "[rig]\nkind = \"gymnast\"\n", "fuzz", 20);
     let bytes = std::fs::read(&path).unwrap();
     let _ = std::fs::remove_dir_all(&dir);

@@ -98,9 +98,7 @@ fn recovered_messages(report: &str) -> u64 {
 
 #[test]
 fn wrappers_work_on_a_file_and_fail_cleanly_on_garbage() {
-    let dir = std::env::temp_dir().join(format!("rig-logtools-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = rig_testkit::fresh_dir("rig-logtools");
     let file = write_file(&dir);
     let f = file.to_str().unwrap();
 
@@ -220,9 +218,7 @@ fn wrappers_work_on_a_file_and_fail_cleanly_on_garbage() {
 /// range. The log reads the same afterwards.
 #[test]
 fn the_tools_refuse_to_write_over_a_log() {
-    let dir = std::env::temp_dir().join(format!("rig-logtools-guard-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = rig_testkit::fresh_dir("rig-logtools-guard");
     let file = write_file(&dir);
     let f = file.to_str().unwrap();
     let before = std::fs::read(&file).unwrap();

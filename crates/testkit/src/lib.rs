@@ -1,7 +1,7 @@
 //! The plumbing the workspace's tests share, in one place: where the built binaries are
 //! ([`binary`]), child processes that cannot outlive a failing test ([`Child`]), stack instance
-//! names no other test or concurrent test run uses ([`instance_name`]), the logs a test finds
-//! ([`mcap_files`]) or writes as a sample ([`logs`], feature `logs`), and mutation fuzzing
+//! names no other test or concurrent test run uses ([`instance_name`]), a fresh directory
+//! ([`fresh_dir`]), the logs a test finds ([`mcap_files`]) or writes as a sample ([`logs`], feature `logs`), and mutation fuzzing
 //! ([`fuzz`]).
 //!
 //! A dev-dependency only (`rig-testkit.workspace = true` under `[dev-dependencies]`); nothing
@@ -63,6 +63,16 @@ pub fn instance_name(tag: &str) -> String {
         tag,
         N.fetch_add(1, Ordering::Relaxed)
     )
+}
+
+/// An empty directory of this test process: `<temp dir>/<name>-<pid>`, emptied if it is there
+/// from before (pid reuse). Removing it is the test's.
+pub fn fresh_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)
+        .unwrap_or_else(|e| panic!("cannot create {}: {e}", dir.display()));
+    dir
 }
 
 /// The `.mcap` files directly in `dir`, sorted by name (none if `dir` cannot be read).
