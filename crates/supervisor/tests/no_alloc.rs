@@ -57,6 +57,14 @@ impl Stack {
             last_tau: 0.0,
         }
     }
+    /// On `rig`, after one frame with every process beating, armed by the operator.
+    fn armed(rig: &RigFile) -> Self {
+        let mut s = Self::new(rig);
+        s.frame(&ALL, true, true);
+        let a = s.arm(1);
+        assert_eq!(a.refused, 0, "arm refused: {}", a.detail.as_str());
+        s
+    }
     fn beat(&mut self, kind: ProcessKind) {
         let hb = Heartbeat {
             t_ns: self.now,
@@ -143,10 +151,7 @@ const N: usize = 500;
 
 #[test]
 fn armed_frames_limiting_and_fault_transitions_do_not_allocate() {
-    let mut s = Stack::new(&RigFile::default_gymnast());
-    s.frame(&ALL, true, true);
-    let a = s.arm(1);
-    assert_eq!(a.refused, 0, "arm refused: {}", a.detail.as_str());
+    let mut s = Stack::armed(&RigFile::default_gymnast());
     let limit = RigFile::default_gymnast().safety.torque_limit_nm;
 
     // 1. Armed, commands inside the limit, of both signs.
@@ -193,10 +198,7 @@ fn armed_frames_limiting_and_fault_transitions_do_not_allocate() {
 fn per_cycle_path_does_not_allocate() {
     // Arm the gymnast, then let its controller go quiet: it disarms and, with auto_rearm and
     // the operator's intent standing, re-checks arming on every tick from then on.
-    let mut s = Stack::new(&RigFile::default_gymnast());
-    s.frame(&ALL, true, true);
-    let a = s.arm(1);
-    assert_eq!(a.refused, 0, "arm refused: {}", a.detail.as_str());
+    let mut s = Stack::armed(&RigFile::default_gymnast());
     for _ in 0..6 {
         s.frame(&ALL, true, false);
     }
