@@ -162,14 +162,14 @@ fn sample<T: Topic>(sub: &Sub<T>, stat: &mut TopicStat, seq: impl Fn(&T) -> u64)
 /// Prints processes, topic rates and the armed state, from `window` of listening.
 pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
     let e = |e: rig_bus::BusError| e.to_string();
-    let hb = bus.subscriber::<Heartbeat>(128).map_err(e)?;
-    let meas = bus.subscriber::<Measurement>(256).map_err(e)?;
-    let state = bus.subscriber::<State>(256).map_err(e)?;
-    let cmd = bus.subscriber::<Command>(256).map_err(e)?;
-    let act = bus.subscriber::<Actuation>(256).map_err(e)?;
-    let truth = bus.subscriber::<Truth>(256).map_err(e)?;
-    let io = bus.subscriber::<IoStatus>(16).map_err(e)?;
-    let lifecycle = bus.subscriber::<Lifecycle>(64).map_err(e)?;
+    let hb = bus.reader::<Heartbeat>(128).map_err(e)?;
+    let meas = bus.reader::<Measurement>(256).map_err(e)?;
+    let state = bus.reader::<State>(256).map_err(e)?;
+    let cmd = bus.reader::<Command>(256).map_err(e)?;
+    let act = bus.reader::<Actuation>(256).map_err(e)?;
+    let truth = bus.reader::<Truth>(256).map_err(e)?;
+    let io = bus.reader::<IoStatus>(16).map_err(e)?;
+    let lifecycle = bus.reader::<Lifecycle>(64).map_err(e)?;
     let mut events = ProcessEvents::new(EVENTS_LISTED);
     let mut stats = [
         TopicStat {
@@ -345,7 +345,7 @@ pub fn collect_latency(bus: &Bus, window: Duration) -> Result<Vec<StageLatency>,
     let mut subs = Vec::new();
     for kind in ProcessKind::STACK {
         let sub = bus
-            .subscriber_named::<LatencySnapshot>(&latency_service(kind), 16)
+            .reader_named::<LatencySnapshot>(&latency_service(kind), 16)
             .map_err(|e| e.to_string())?;
         subs.push((kind, sub));
     }

@@ -179,7 +179,7 @@ fn a_rogue_controller_never_gets_past_the_supervisor() {
     );
     // Each non-finite command: nothing but zero torque for its frame (an armed zero is the
     // expired frame's, sent before a late command came), and a disarm for it when the stack
-    // was armed at the frame before.
+    // was armed at the frame before (its newest actuation).
     let mut owed = 0;
     for c in seen.commands.iter().filter(|c| !c.tau_request.is_finite()) {
         let act = |seq| seen.actuations.iter().find(|a| a.stamp.seq == seq);
@@ -192,7 +192,14 @@ fn a_rogue_controller_never_gets_past_the_supervisor() {
                 a.tau
             );
         }
-        if act(c.stamp.seq - 1).is_some_and(|a| a.armed == 1) {
+        // The newest actuation before the frame: the frame before may have none of its own
+        // (the rogue, at normal scheduling, was late for it on a loaded host).
+        let before = seen
+            .actuations
+            .iter()
+            .filter(|a| a.stamp.seq < c.stamp.seq)
+            .max_by_key(|a| a.stamp.seq);
+        if before.is_some_and(|a| a.armed == 1) {
             owed += 1;
         }
     }

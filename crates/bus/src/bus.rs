@@ -2,7 +2,11 @@
 //!
 //! One [`Bus`] per process. Each topic is a publish-subscribe service plus an event service of
 //! the same name: the publisher notifies after every send, so a subscriber sleeps in the kernel
-//! (poll on the listener's fd) until data is there — no busy polling. Services are opened with
+//! (poll on the listener's fd) until data is there — no busy polling. A [`Bus::reader`] is a
+//! subscriber without a listener, for whoever only looks when something else woke it (the
+//! supervisor's states and heartbeats) or on its own timer (the logger, `rig top`): publishers
+//! pay one notification (a datagram and a wake-up) per listener, so a reader costs the control
+//! loop nothing. Services are opened with
 //! the same settings everywhere (from [`Topic`]); `rig up` creates them all once and holds them
 //! open so a process killed mid-creation cannot wedge them.
 
@@ -260,10 +264,30 @@ impl Bus {
         self.subscriber_named::<T>(T::NAME, buffer)
     }
 
+    /// A subscriber on topic `T` that is never woken (no listener, [`Sub::fd`] is -1): it
+    /// finds what was published when its owner looks. Publishers do not notify it.
+    pub fn reader<T: Topic>(&self, buffer: usize) -> Result<Sub<T>, BusError> {
+        self.reader_named::<T>(T::NAME, buffer)
+    }
+
+    /// [`Bus::reader`] on the service `name`.
+    pub fn reader_named<T: Topic>(&self, name: &str, buffer: usize) -> Result<Sub<T>, BusError> {
+        self.sub_named(name, buffer, false)
+    }
+
     pub fn subscriber_named<T: Topic>(
         &self,
         name: &str,
         buffer: usize,
+    ) -> Result<Sub<T>, BusError> {
+        self.sub_named(name, buffer, true)
+    }
+
+    fn sub_named<T: Topic>(
+        &self,
+        name: &str,
+        buffer: usize,
+        woken: bool,
     ) -> Result<Sub<T>, BusError> {
         let handle = self.service_named::<T>(name)?;
         let buffer = buffer.clamp(1, T::MAX_BUFFER.max(1));
@@ -273,11 +297,15 @@ impl Bus {
             .buffer_size(buffer)
             .create()
             .map_err(|e| err(format!("cannot create a subscriber on {name}: {e:?}")))?;
-        let listener = handle
-            .event
-            .listener_builder()
-            .create()
-            .map_err(|e| err(format!("cannot create a listener on {name}: {e:?}")))?;
+        let listener = woken
+            .then(|| {
+                handle
+                    .event
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| err(format!("cannot create a listener on {name}: {e:?}")))
+            })
+            .transpose()?;
         Ok(Sub {
             subscriber,
             listener,
@@ -379,23 +407,28 @@ impl<T: Topic> Pub<T> {
     }
 }
 
-/// Typed subscriber with an fd to wait on.
+/// Typed subscriber with an fd to wait on (none for a [`Bus::reader`]).
 pub struct Sub<T: Topic> {
     subscriber: Subscriber<ipc::Service, T, ()>,
-    listener: Listener<ipc::Service>,
+    listener: Option<Listener<ipc::Service>>,
     _handle: ServiceHandle<T>,
 }
 
 impl<T: Topic> Sub<T> {
-    /// The listener's file descriptor, readable when a publisher has notified.
+    /// The listener's file descriptor, readable when a publisher has notified; -1 for a
+    /// reader (poll(2) skips a negative descriptor).
     pub fn fd(&self) -> i32 {
         // SAFETY: the fd lives as long as the listener, which `self` owns.
-        unsafe { self.listener.file_descriptor().native_handle() }
+        self.listener
+            .as_ref()
+            .map_or(-1, |l| unsafe { l.file_descriptor().native_handle() })
     }
 
     /// Consumes pending notifications without blocking (call after the fd polled readable).
     pub fn clear_events(&self) {
-        let _ = self.listener.try_wait(|_| {});
+        if let Some(l) = &self.listener {
+            let _ = l.try_wait(|_| {});
+        }
     }
 
     /// Takes every unread sample and returns the newest (newest wins). Non-blocking.
@@ -434,7 +467,13 @@ impl<T: Topic> Sub<T> {
             self.clear_events();
             return Some(v);
         }
-        let _ = self.listener.timed_wait(|_| {}, timeout);
+        match &self.listener {
+            Some(l) => {
+                let _ = l.timed_wait(|_| {}, timeout);
+            }
+            // Never notified: look again after a while.
+            None => std::thread::sleep(timeout.min(Duration::from_millis(5))),
+        }
         self.latest()
     }
 }

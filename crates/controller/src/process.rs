@@ -61,7 +61,8 @@ pub fn run(args: Args) -> Result<(), String> {
     )?;
     let e = |e: rig_bus::BusError| e.to_string();
     let states = s.bus.subscriber::<State>(4).map_err(e)?;
-    let actuations = s.bus.subscriber::<Actuation>(4).map_err(e)?;
+    // Looked at when a state wakes us, never waking us itself (no notification to pay).
+    let actuations = s.bus.reader::<Actuation>(4).map_err(e)?;
     let commands = s.bus.publisher::<Command>().map_err(e)?;
     let mut last_actuation: Option<Actuation> = None;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;

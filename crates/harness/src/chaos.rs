@@ -409,10 +409,10 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
     let e = |e: rig_bus::BusError| e.to_string();
     let mut w = Watch {
         truth: bus.subscriber::<Truth>(256).map_err(e)?,
-        heartbeats: bus.subscriber::<Heartbeat>(128).map_err(e)?,
-        actuations: bus.subscriber::<Actuation>(16).map_err(e)?,
-        safety: bus.subscriber::<SafetyEvent>(64).map_err(e)?,
-        lifecycle: bus.subscriber::<Lifecycle>(64).map_err(e)?,
+        heartbeats: bus.reader::<Heartbeat>(128).map_err(e)?,
+        actuations: bus.reader::<Actuation>(16).map_err(e)?,
+        safety: bus.reader::<SafetyEvent>(64).map_err(e)?,
+        lifecycle: bus.reader::<Lifecycle>(64).map_err(e)?,
         disarms: 0,
         auto_rearms: 0,
         arms: Vec::new(),

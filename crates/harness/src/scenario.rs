@@ -254,6 +254,9 @@ fn base_rig(s: &Spec, opts: &ScenarioOptions) -> Result<RigFile, String> {
     Ok(rig)
 }
 
+/// How often a scenario takes the samples off the bus.
+const POLL: Duration = Duration::from_millis(4);
+
 /// rig-io's and the supervisor's wall-clock wait for a frame's answer in a scenario, ms.
 const LOCKSTEP_DEADLINE_MS: u32 = 2000;
 
@@ -309,10 +312,12 @@ fn run_stack(
     let instance = private.instance.clone();
     rig.logging.directory = instance.runtime_dir().join("logs");
     let bus = Bus::open(&instance, "rig-scenario").map_err(|e| e.to_string())?;
-    let truth = bus.subscriber::<Truth>(256).map_err(|e| e.to_string())?;
-    let states = bus.subscriber::<State>(256).map_err(|e| e.to_string())?;
-    let commands = bus.subscriber::<Command>(256).map_err(|e| e.to_string())?;
-    let beats = bus.subscriber::<Heartbeat>(64).map_err(|e| e.to_string())?;
+    // Readers, looked at every POLL: a listener would add a wake-up per frame to the lock-step
+    // chain on two cores. The buffers hold 256 frames, over 30 ms of wall time at 8000 frames/s.
+    let truth = bus.reader::<Truth>(256).map_err(|e| e.to_string())?;
+    let states = bus.reader::<State>(256).map_err(|e| e.to_string())?;
+    let commands = bus.reader::<Command>(256).map_err(|e| e.to_string())?;
+    let beats = bus.reader::<Heartbeat>(64).map_err(|e| e.to_string())?;
     let lockstep = vec!["--lockstep-deadline-ms".to_string(), d.to_string()];
     let io_args = vec![
         (rig_bus::msg::ProcessKind::Io, lockstep.clone()),
@@ -373,12 +378,10 @@ fn run_stack(
                 wall_limit.as_secs()
             ));
         }
-        if rig_bus::poll::wait_readable(&[truth.fd()], Duration::from_millis(20)) != 0 {
-            last_progress = Instant::now();
-        } else if last_progress.elapsed() > Duration::from_secs(10) {
+        std::thread::sleep(POLL);
+        if last_progress.elapsed() > Duration::from_secs(10) {
             return Err("the simulator stopped advancing (no rig/truth for 10 s)".into());
         }
-        truth.clear_events();
         states.drain(|st| {
             seq_of_ms.insert((st.t_board_s * 1000.0).round() as u32, st.stamp.seq);
         });
@@ -386,7 +389,7 @@ fn run_stack(
             mode_of_seq.insert(c.stamp.seq, c.mode);
         });
         let mut done = false;
-        truth.drain(|t| {
+        let taken = truth.drain(|t| {
             // The frames after the last one taken (a late reader finds several at once) are
             // not part of the run: its length must not depend on wall-clock timing.
             if done {
@@ -423,6 +426,9 @@ fn run_stack(
                 done = true;
             }
         });
+        if taken > 0 {
+            last_progress = Instant::now();
+        }
         if done {
             break;
         }

@@ -107,7 +107,7 @@ pub struct EstopOutcome {
 
 /// Newest `rig/io/status` within `timeout` satisfying `done`.
 fn wait_io(bus: &Bus, timeout: Duration, done: impl Fn(&IoStatus) -> bool) -> Option<IoStatus> {
-    let sub = bus.subscriber::<IoStatus>(16).ok()?;
+    let sub = bus.reader::<IoStatus>(16).ok()?;
     let start = Instant::now();
     let mut newest = None;
     loop {

@@ -379,9 +379,11 @@ impl Launcher {
             .bus
             .publisher::<Lifecycle>()
             .map_err(|e| e.to_string())?;
+        // Read at every turn of the watch loop, never waking it (a reader): heartbeats cost
+        // their senders no notification for us.
         let heartbeats = owner
             .bus
-            .subscriber::<Heartbeat>(128)
+            .reader::<Heartbeat>(128)
             .map_err(|e| e.to_string())?;
         let board_link = opts.instance.board_link();
         let guard = opts.processes.contains(&ProcessKind::Io).then(|| {

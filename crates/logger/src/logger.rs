@@ -7,11 +7,10 @@
 //! safe overflow: a subscriber that falls behind loses its oldest samples). On top of that,
 //! the logger's wake-up thread does nothing but copy samples out of shared memory into a
 //! fixed-capacity queue ([`crate::queue`]): no serialisation, no file I/O, no allocation. It
-//! sleeps in `poll(2)` on the listeners' fds (event-driven, no busy polling), with a timeout
-//! only for its heartbeat and latency snapshots, and after a wake-up that found data it waits
-//! at least 2 ms before the next, so one wake-up takes a whole cycle's samples rather than
-//! one each (the subscriber buffers hold a second of data; this halves the logger's CPU). The writer thread sleeps until the wake-up
-//! thread unparks it (once per batch: 512 items or 20 ms, whichever comes first, so the two
+//! wakes every 5 ms and takes what each topic holds: its subscribers are readers without a
+//! listener, so no publisher on the control path pays a notification for the logger, and one
+//! wake-up takes a whole period's samples (the buffers hold far more). The writer thread
+//! sleeps until the wake-up thread unparks it (once per batch: 512 items or 20 ms, whichever comes first, so the two
 //! threads do not ping-pong per sample) or until the next flush is due, then
 //! encodes JSON, compresses and writes. A backlog beyond the queue capacity is counted as
 //! dropped, reported on stderr and in the file (`/log` and `logger_stats`), never waited for.
@@ -59,8 +58,6 @@ impl LoggerOptions {
 
 /// A subscriber of one topic, type-erased for the wake-up loop.
 trait Source {
-    fn fd(&self) -> i32;
-    fn clear(&self);
     /// Copies every pending sample into the queue; returns how many.
     fn drain(&self, ctx: &mut DrainCtx) -> usize;
 }
@@ -78,12 +75,6 @@ struct TopicSource<T: Topic> {
 }
 
 impl<T: Topic> Source for TopicSource<T> {
-    fn fd(&self) -> i32 {
-        self.sub.fd()
-    }
-    fn clear(&self) {
-        self.sub.clear_events();
-    }
     fn drain(&self, ctx: &mut DrainCtx) -> usize {
         self.sub.drain(|m| {
             let item = (self.wrap)(m);
@@ -103,12 +94,6 @@ struct LatencySource {
 }
 
 impl Source for LatencySource {
-    fn fd(&self) -> i32 {
-        self.sub.fd()
-    }
-    fn clear(&self) {
-        self.sub.clear_events();
-    }
     fn drain(&self, ctx: &mut DrainCtx) -> usize {
         self.sub.drain(|s| {
             ctx.producer.push_latency(ctx.now, self.process, s);
@@ -117,49 +102,20 @@ impl Source for LatencySource {
 }
 
 fn topic<T: Topic>(bus: &Bus, wrap: fn(&T) -> Item) -> Result<Box<dyn Source>, String> {
-    let sub = bus
-        .subscriber::<T>(T::MAX_BUFFER)
-        .map_err(|e| e.to_string())?;
+    let sub = bus.reader::<T>(T::MAX_BUFFER).map_err(|e| e.to_string())?;
     Ok(Box::new(TopicSource { sub, wrap }))
 }
 
-/// Shortest time between two wake-ups that found data, ns.
-const MIN_WAKE_INTERVAL_NS: u64 = 2_000_000;
+/// The wake-up thread looks at the bus this often, ns. The subscribers are readers (no
+/// listener): a publisher on the control path pays nothing for the logger, where a listener
+/// cost it one notification (a datagram and a wake-up) per message. The buffers hold far more
+/// than one period of every topic (256 frames: a quarter of a second at 1 kHz).
+const WAKE_PERIOD_NS: u64 = 5_000_000;
 
 /// The writer is woken when this many items are queued …
 const WRITER_BATCH_ITEMS: usize = 512;
 /// … or when the oldest unannounced item is this old, ns.
 const WRITER_BATCH_NS: u64 = 20_000_000;
-
-/// Most fds polled at once (the 10 fixed topics and 6 latency services).
-const MAX_FDS: usize = 32;
-
-/// poll(2) over up to [`MAX_FDS`] fds; returns the readable mask, 0 on time-out or a signal.
-fn wait_readable(fds: &[i32], timeout: Duration) -> u64 {
-    let n = fds.len().min(MAX_FDS);
-    let mut set = [libc::pollfd {
-        fd: -1,
-        events: 0,
-        revents: 0,
-    }; MAX_FDS];
-    for (slot, fd) in set.iter_mut().zip(fds) {
-        slot.fd = *fd;
-        slot.events = libc::POLLIN;
-    }
-    let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32;
-    // SAFETY: `set` holds `n` initialised pollfds on our stack.
-    let rc = unsafe { libc::poll(set.as_mut_ptr(), n as libc::nfds_t, ms) };
-    if rc <= 0 {
-        return 0;
-    }
-    let mut mask = 0u64;
-    for (i, slot) in set.iter().take(n).enumerate() {
-        if slot.revents & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) != 0 {
-            mask |= 1 << i;
-        }
-    }
-    mask
-}
 
 fn resolve_rig(opts: &LoggerOptions) -> Result<(RigFile, String, String), String> {
     match &opts.rig {
@@ -258,14 +214,13 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
     ];
     for (i, p) in crate::queue::LATENCY_PROCESSES.into_iter().enumerate() {
         let sub = bus
-            .subscriber_named::<LatencySnapshot>(&latency_service(p), LatencySnapshot::MAX_BUFFER)
+            .reader_named::<LatencySnapshot>(&latency_service(p), LatencySnapshot::MAX_BUFFER)
             .map_err(|e| e.to_string())?;
         sources.push(Box::new(LatencySource {
             sub,
             process: i as u8,
         }));
     }
-    let fds: Vec<i32> = sources.iter().map(|s| s.fd()).collect();
 
     let (producer, consumer) = queue(opts.queue_capacity);
     let shared = Arc::new(Shared {
@@ -295,28 +250,16 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
     let mut cycles = 0u64;
     let mut pending = 0usize;
     let mut last_unpark = now_ns();
+    let mut next_wake = now_ns();
     while !shutdown.requested() {
-        let now = now_ns();
-        let mut due = node.due_in_ns(now, 0);
-        if pending > 0 {
-            due = due.min((last_unpark + WRITER_BATCH_NS).saturating_sub(now));
-        }
-        let due = due.max(1_000_000);
-        let mask = wait_readable(&fds, Duration::from_nanos(due));
+        // A fixed period, not a wait on the topics: see WAKE_PERIOD_NS. Behind (a stall), it
+        // starts again from now instead of catching up in a burst.
+        next_wake = (next_wake + WAKE_PERIOD_NS).max(now_ns());
+        rig_bus::clock::sleep_until_ns(next_wake);
         ctx.now = now_ns();
-        // Clear first, then drain: a sample published after the drain notifies again.
-        for (i, s) in sources.iter().enumerate() {
-            if mask & (1 << i) != 0 {
-                s.clear();
-            }
-        }
-        // Only the readable ones (a sample is in its queue before its notification is sent);
-        // on a time-out, all of them, as a safety net against a lost notification.
         let mut n = 0;
-        for (i, s) in sources.iter().enumerate() {
-            if mask == 0 || mask & (1 << i) != 0 {
-                n += s.drain(&mut ctx);
-            }
+        for s in &sources {
+            n += s.drain(&mut ctx);
         }
         if n > 0 {
             cycles += 1;
@@ -357,12 +300,6 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
         }
         if writer.is_finished() {
             break;
-        }
-        // Rate-limit wake-ups: the four control topics of one cycle arrive within a fraction
-        // of a millisecond of each other, and the subscriber buffers hold a second of data, so
-        // waiting a little lets one wake-up take them all instead of one each.
-        if n > 0 {
-            rig_bus::clock::sleep_until_ns(ctx.now + MIN_WAKE_INTERVAL_NS);
         }
     }
     // Take what is still pending, then let the writer finish the file.

@@ -51,12 +51,23 @@ pub fn run(args: Args) -> Result<(), String> {
         rig.timing.heartbeat_period_ms,
     )?;
     let e = |e: rig_bus::BusError| e.to_string();
-    let measurements = s.bus.subscriber::<Measurement>(4).map_err(e)?;
-    let states = s.bus.subscriber::<State>(4).map_err(e)?;
+    // A new frame wakes us in real time, to hold its command deadline. In lock-step that
+    // deadline is seconds long and the command follows the measurement anyway: a reader there
+    // saves a wake-up per frame on the critical path's cores.
+    let measurements = if args.lockstep_deadline_ms.is_some() {
+        s.bus.reader::<Measurement>(4)
+    } else {
+        s.bus.subscriber::<Measurement>(4)
+    }
+    .map_err(e)?;
+    // States, heartbeats and lifecycle events are read on every wake-up but never wake us
+    // (readers: nobody pays a notification for them): a state always precedes its frame's
+    // command, and the others matter at the housekeeping rate.
+    let states = s.bus.reader::<State>(4).map_err(e)?;
     let commands = s.bus.subscriber::<Command>(4).map_err(e)?;
     let operators = s.bus.subscriber::<OperatorRequest>(16).map_err(e)?;
-    let heartbeats = s.bus.subscriber::<Heartbeat>(64).map_err(e)?;
-    let lifecycle = s.bus.subscriber::<Lifecycle>(16).map_err(e)?;
+    let heartbeats = s.bus.reader::<Heartbeat>(64).map_err(e)?;
+    let lifecycle = s.bus.reader::<Lifecycle>(16).map_err(e)?;
     // The history is the past: a hang before we started is not ours to judge.
     lifecycle.latest();
     let actuations = s.bus.publisher::<Actuation>().map_err(e)?;
@@ -81,9 +92,6 @@ pub fn run(args: Args) -> Result<(), String> {
     let mut next_estop_check_ns = now_ns() + ESTOP_CHECK_NS;
     // Old operator requests queued before we started are not for us.
     operators.latest();
-    // States and heartbeats are read on every wake-up but do not wake us themselves: a state
-    // always precedes its frame's command, and heartbeats only matter at the housekeeping
-    // rate. Fewer wake-ups on two cores.
     let fds = [commands.fd(), measurements.fd(), operators.fd()];
     let mut last_seq = 0;
     let estop_watch = rig_bus::estop::Watch::new(&s.instance);
@@ -112,12 +120,8 @@ pub fn run(args: Args) -> Result<(), String> {
         }
         // Order matters: a new frame first (it expires the previous one), then its state and
         // command; heartbeats and operator requests in between are harmless.
-        // Their notifications must not pile up in the listener's socket.
-        states.clear_events();
-        heartbeats.clear_events();
         let now = now_ns();
         heartbeats.drain(|hb| sup.on_heartbeat(hb, now));
-        lifecycle.clear_events();
         lifecycle.drain(|ev| sup.on_lifecycle(ev, now));
         measurements.drain(|m| sup.on_measurement(m, now));
         states.drain(|st| sup.on_state(st, now));
