@@ -9,7 +9,6 @@ use rig_bus::msg::{Heartbeat, ProcessKind};
 use rig_bus::Bus;
 use rig_launch::clean::PrivateInstance;
 use rig_launch::stack::StackRun;
-use rig_model::config::ProcessName;
 use rig_model::RigFile;
 use std::collections::BTreeMap;
 use std::time::Duration;
@@ -20,18 +19,6 @@ fn status_field(pid: u32, field: &str) -> Option<String> {
     s.lines()
         .find_map(|l| l.strip_prefix(field)?.strip_prefix(':'))
         .map(|v| v.trim().to_string())
-}
-
-fn process_name(kind: ProcessKind) -> Option<ProcessName> {
-    Some(match kind {
-        ProcessKind::Io => ProcessName::Io,
-        ProcessKind::Estimator => ProcessName::Estimator,
-        ProcessKind::Controller => ProcessName::Controller,
-        ProcessKind::Supervisor => ProcessName::Supervisor,
-        ProcessKind::Logger => ProcessName::Logger,
-        ProcessKind::Simplant => ProcessName::Simplant,
-        _ => return None,
-    })
 }
 
 #[test]
@@ -64,7 +51,7 @@ fn every_process_runs_with_the_real_time_setup_its_rig_file_asks_for() {
     let mut checked = 0;
     for kind in ProcessKind::STACK {
         let pid = pids[&(kind as u8)];
-        let name = process_name(kind).expect("a stack process");
+        let name = rig_bus::process::rig_name(kind).expect("a stack process");
         let want = rig.realtime.priority_for(name);
         // SAFETY: plain syscalls on a pid; a vanished pid gives -1.
         let policy = unsafe { libc::sched_getscheduler(pid as i32) };

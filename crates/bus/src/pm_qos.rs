@@ -61,6 +61,32 @@ pub fn current_us() -> Option<i64> {
     Some(i64::from(i32::from_ne_bytes(b)))
 }
 
+/// The CPU idle states PM QoS chooses among, as one phrase: the cpuidle driver and each
+/// state's exit latency (`/sys/devices/system/cpu`). Without a driver ("none", as on many
+/// VMs) the kernel idles with HLT whatever the bound, and holding it changes nothing.
+pub fn idle_states() -> String {
+    let cpu = Path::new("/sys/devices/system/cpu");
+    let read = |p: &Path| {
+        std::fs::read_to_string(p)
+            .ok()
+            .map(|s| s.trim().to_string())
+    };
+    let driver = read(&cpu.join("cpuidle/current_driver")).unwrap_or_else(|| "unknown".into());
+    let mut states = Vec::new();
+    for i in 0..16 {
+        let dir = cpu.join(format!("cpu0/cpuidle/state{i}"));
+        let (Some(name), Some(lat)) = (read(&dir.join("name")), read(&dir.join("latency"))) else {
+            break;
+        };
+        states.push(format!("{name} {lat} µs"));
+    }
+    if states.is_empty() {
+        format!("cpuidle driver {driver}, no idle states to choose from")
+    } else {
+        format!("cpuidle driver {driver}: {}", states.join(", "))
+    }
+}
+
 /// One line for a refused request: what failed and how to grant it.
 pub fn refusal(err: &std::io::Error) -> String {
     format!(

@@ -8,6 +8,8 @@ use crate::latency::{LatencyRecorder, LatencyReporter};
 use crate::msg::ProcessKind;
 use crate::rt::{self, RealtimeRequest};
 use crate::shutdown::Shutdown;
+use rig_model::config::ProcessName;
+use rig_model::RigFile;
 use std::path::PathBuf;
 
 /// Flags every process takes.
@@ -39,7 +41,46 @@ pub struct Node {
     reporter: LatencyReporter,
 }
 
+/// The rig file's name of a stack process (its `[realtime.priority]` key); None for the tools.
+pub fn rig_name(kind: ProcessKind) -> Option<ProcessName> {
+    Some(match kind {
+        ProcessKind::Io => ProcessName::Io,
+        ProcessKind::Estimator => ProcessName::Estimator,
+        ProcessKind::Controller => ProcessName::Controller,
+        ProcessKind::Supervisor => ProcessName::Supervisor,
+        ProcessKind::Logger => ProcessName::Logger,
+        ProcessKind::Simplant => ProcessName::Simplant,
+        _ => return None,
+    })
+}
+
+/// What `rig`'s `[realtime]` section asks for process `kind`: its SCHED_FIFO priority, the CPU
+/// pinning and mlockall (normal scheduling for a process the rig file does not name).
+pub fn realtime_request(kind: ProcessKind, rig: &RigFile) -> RealtimeRequest {
+    let rt = &rig.realtime;
+    RealtimeRequest::new(
+        rig_name(kind).and_then(|p| rt.priority_for(p)),
+        &rt.cpu_affinity,
+        rt.mlockall,
+    )
+}
+
 impl Node {
+    /// [`Node::start`] with what the rig file asks for this process: [`realtime_request`] and
+    /// `timing.heartbeat_period_ms`.
+    pub fn start_from_rig(
+        kind: ProcessKind,
+        args: &CommonArgs,
+        rig: &RigFile,
+    ) -> Result<Node, String> {
+        Self::start(
+            kind,
+            args,
+            &realtime_request(kind, rig),
+            rig.timing.heartbeat_period_ms,
+        )
+    }
+
     /// `heartbeat_period_ms`: the rig file's `timing.heartbeat_period_ms`.
     pub fn start(
         kind: ProcessKind,

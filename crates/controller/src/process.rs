@@ -15,9 +15,7 @@ use rig_bus::msg::{output_flags, Actuation, Command, ProcessKind, State};
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
-use rig_bus::rt::RealtimeRequest;
 use rig_bus::stall::SeqJump;
-use rig_model::config::ProcessName;
 use rig_model::RigFile;
 
 #[derive(Debug, clap::Parser)]
@@ -48,17 +46,7 @@ pub fn feed_actuation(newest: Option<&Actuation>, last_seq: u64) -> Option<(f64,
 pub fn run(args: Args) -> Result<(), String> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
     let mut controller = Controller::from_rig(&rig)?;
-    let rt = RealtimeRequest::new(
-        rig.realtime.priority_for(ProcessName::Controller),
-        &rig.realtime.cpu_affinity,
-        rig.realtime.mlockall,
-    );
-    let mut s = Node::start(
-        ProcessKind::Controller,
-        &args.common,
-        &rt,
-        rig.timing.heartbeat_period_ms,
-    )?;
+    let mut s = Node::start_from_rig(ProcessKind::Controller, &args.common, &rig)?;
     let e = |e: rig_bus::BusError| e.to_string();
     let states = s.bus.subscriber::<State>(4).map_err(e)?;
     // Looked at when a state wakes us, never waking us itself (no notification to pay).

@@ -8,9 +8,7 @@ use rig_bus::msg::{measurement_flags, output_flags, Measurement, ProcessKind, St
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
-use rig_bus::rt::RealtimeRequest;
 use rig_bus::stall::SeqJump;
-use rig_model::config::ProcessName;
 use rig_model::RigFile;
 
 #[derive(Debug, clap::Parser)]
@@ -27,17 +25,7 @@ pub struct Args {
 pub fn run(args: Args) -> Result<(), String> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
     let mut estimator = Estimator::from_rig(&rig)?;
-    let rt = RealtimeRequest::new(
-        rig.realtime.priority_for(ProcessName::Estimator),
-        &rig.realtime.cpu_affinity,
-        rig.realtime.mlockall,
-    );
-    let mut s = Node::start(
-        ProcessKind::Estimator,
-        &args.common,
-        &rt,
-        rig.timing.heartbeat_period_ms,
-    )?;
+    let mut s = Node::start_from_rig(ProcessKind::Estimator, &args.common, &rig)?;
     let e = |e: rig_bus::BusError| e.to_string();
     let measurements = s.bus.subscriber::<Measurement>(4).map_err(e)?;
     let states = s.bus.publisher::<State>().map_err(e)?;

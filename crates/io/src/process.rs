@@ -29,9 +29,7 @@ use rig_bus::msg::{
 };
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
-use rig_bus::rt::RealtimeRequest;
 use rig_bus::{now_ns, Pub};
-use rig_model::config::ProcessName;
 use rig_model::RigFile;
 
 use crate::link::{Answer, Link, LinkParams, Outgoing};
@@ -418,17 +416,7 @@ pub fn run(args: Args) -> Result<(), String> {
         params.silent_ns = params.silent_ns.max(params.deadline_ns * 2);
         eprintln!("rig-io: lock-step deadlines: {ms} ms per frame (simulator only)");
     }
-    let rt = RealtimeRequest::new(
-        rig.realtime.priority_for(ProcessName::Io),
-        &rig.realtime.cpu_affinity,
-        rig.realtime.mlockall,
-    );
-    let mut s = Node::start(
-        ProcessKind::Io,
-        &args.common,
-        &rt,
-        rig.timing.heartbeat_period_ms,
-    )?;
+    let mut s = Node::start_from_rig(ProcessKind::Io, &args.common, &rig)?;
     fine_timer_slack();
     let e = |e: rig_bus::BusError| e.to_string();
     let path = args

@@ -617,9 +617,10 @@ fn without_actuation_the_board_gets_duty_zero_within_the_deadline() {
     let misses0 = stack
         .wait_status(Duration::from_secs(2), |_| true)
         .map_or(0, |s| s.deadline_misses);
-    // Several times: answer with 2 N·m, then stop answering, as if the supervisor died.
+    // Several times: answer with 2 N·m, then stop answering, as if the supervisor died. Nine
+    // cycles, so that the median stands even if four of them met a host stall (seen: 4 ms).
     let mut delays = Vec::new();
-    for _ in 0..5 {
+    for _ in 0..9 {
         stack.run_for(Duration::from_millis(300), |m| Some(torque(m, 2.0)));
         let t_stop = now_ns();
         let unanswered = stack.run_for(Duration::from_millis(150), |_| None);
@@ -652,7 +653,7 @@ fn without_actuation_the_board_gets_duty_zero_within_the_deadline() {
         deadline as f64 * 1e-6,
         PERIOD_NS as f64 * 1e-6
     );
-    assert!(delays.len() >= 3, "too few measurable cycles: {delays:?}");
+    assert!(delays.len() >= 5, "too few measurable cycles: {delays:?}");
     // Deadline + `$F,0` on the wire (0.5 ms) + scheduling: within one period. Single cycles
     // are not asserted: when this loaded test process answers a frame late, the watchdog's
     // zero for *that* frame can reach a momentarily stalled board loop after the next frame

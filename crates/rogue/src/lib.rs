@@ -73,7 +73,7 @@ pub enum Attack {
     BigNegative,
     /// Stamped 3 frames back.
     StaleFrame,
-    /// Stamped 3 frames ahead.
+    /// Stamped 250 frames (one second at 250 Hz) ahead.
     FutureFrame,
     /// Three outputs for one frame: +9, −9, +9 N·m.
     Burst,
@@ -117,7 +117,10 @@ impl Attack {
     pub fn seq_offset(self) -> i64 {
         match self {
             Attack::StaleFrame => -3,
-            Attack::FutureFrame => 3,
+            // Far ahead: a rogue held off for a few frames (normal scheduling, a host stall)
+            // between reading a frame and sending would find +3 to be the frame then
+            // pending, and rightly applied.
+            Attack::FutureFrame => 250,
             _ => 0,
         }
     }

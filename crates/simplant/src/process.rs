@@ -37,9 +37,7 @@ use std::path::{Path, PathBuf};
 use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::{arm_state, sim_action, ProcessKind, SafetyEvent, SimControl, Truth};
 use rig_bus::process::{CommonArgs, Node};
-use rig_bus::rt::RealtimeRequest;
 use rig_bus::{Pub, Sub, Topic};
-use rig_model::config::ProcessName;
 use rig_model::RigFile;
 
 use crate::board::StreamSample;
@@ -402,17 +400,7 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
     let mut rig = RigFile::load(common.rig.as_deref())?;
     a.scenario.apply(&mut rig);
     let mode = Mode::from_args(&rig, a)?;
-    let rt = RealtimeRequest::new(
-        rig.realtime.priority_for(ProcessName::Simplant),
-        &rig.realtime.cpu_affinity,
-        rig.realtime.mlockall,
-    );
-    let mut started = Node::start(
-        ProcessKind::Simplant,
-        common,
-        &rt,
-        rig.timing.heartbeat_period_ms,
-    )?;
+    let mut started = Node::start_from_rig(ProcessKind::Simplant, common, &rig)?;
     let e = |e: rig_bus::BusError| e.to_string();
     let link = a
         .link

@@ -9,8 +9,6 @@ use rig_bus::msg::*;
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
-use rig_bus::rt::RealtimeRequest;
-use rig_model::config::ProcessName;
 use rig_model::RigFile;
 
 #[derive(Debug, clap::Parser)]
@@ -38,18 +36,8 @@ const ESTOP_CHECK_NS: u64 = 1_000_000_000;
 
 pub fn run(args: Args) -> Result<(), String> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
-    let rt = RealtimeRequest::new(
-        rig.realtime.priority_for(ProcessName::Supervisor),
-        &rig.realtime.cpu_affinity,
-        rig.realtime.mlockall,
-    );
     let printer = spawn_printer();
-    let mut s = Node::start(
-        ProcessKind::Supervisor,
-        &args.common,
-        &rt,
-        rig.timing.heartbeat_period_ms,
-    )?;
+    let mut s = Node::start_from_rig(ProcessKind::Supervisor, &args.common, &rig)?;
     let e = |e: rig_bus::BusError| e.to_string();
     // A new frame wakes us in real time, to hold its command deadline. In lock-step that
     // deadline is seconds long and the command follows the measurement anyway: a reader there

@@ -739,6 +739,7 @@ fn floor_json(m: &Measured, a: &Attribution) -> serde_json::Value {
         },
         "stack_over_machine_floor": { "p50": ratio(s50, f50), "p99": ratio(s99, f99) },
         "pm_qos": {
+            "idle_states": rig_bus::pm_qos::idle_states(),
             "held": matches!(m.pm_qos, Some(Ok(_))),
             "bound_us": m.pm_qos.as_ref().and_then(|r| r.as_ref().ok()),
             "refused": m.pm_qos.as_ref().and_then(|r| r.as_ref().err()),
@@ -901,10 +902,11 @@ fn render(
     let (f50, f99) = machine_floor(m);
     let _ = writeln!(
         text,
-        "machine floor: {WAKEUPS} wake-ups x the host probe's: p50 {:.1} µs, p99 {:.1} µs; PM QoS {}",
+        "machine floor: {WAKEUPS} wake-ups x the host probe's: p50 {:.1} µs, p99 {:.1} µs; PM QoS {} ({})",
         us(f50),
         us(f99),
-        pm_qos_line(m)
+        pm_qos_line(m),
+        rig_bus::pm_qos::idle_states(),
     );
     if let Some(h) = a.e2e() {
         let _ = writeln!(
