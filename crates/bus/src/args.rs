@@ -11,38 +11,42 @@ fn number(s: &str) -> Result<f64, String> {
         .map_err(|_| format!("{s:?} is not a number"))
 }
 
-/// A duration in seconds, in [0, [`MAX_SECONDS`]].
-pub fn seconds(s: &str) -> Result<f64, String> {
+/// `s` as a number that `ok` accepts, else "must be `what`, got `s`" (NaN is never accepted:
+/// every comparison with it is false).
+fn number_where(s: &str, ok: impl Fn(f64) -> bool, what: &str) -> Result<f64, String> {
     let v = number(s)?;
-    if (0.0..=MAX_SECONDS).contains(&v) {
+    if ok(v) {
         Ok(v)
     } else {
-        Err(format!(
-            "must be a duration in [0, {MAX_SECONDS}] s, got {s}"
-        ))
+        Err(format!("must be {what}, got {s}"))
     }
+}
+
+/// A duration in seconds, in [0, [`MAX_SECONDS`]].
+pub fn seconds(s: &str) -> Result<f64, String> {
+    number_where(
+        s,
+        |v| (0.0..=MAX_SECONDS).contains(&v),
+        &format!("a duration in [0, {MAX_SECONDS}] s"),
+    )
 }
 
 /// A duration in seconds, in (0, [`MAX_SECONDS`]].
 pub fn positive_seconds(s: &str) -> Result<f64, String> {
-    let v = number(s)?;
-    if v > 0.0 && v <= MAX_SECONDS {
-        Ok(v)
-    } else {
-        Err(format!(
-            "must be a duration in (0, {MAX_SECONDS}] s, got {s}"
-        ))
-    }
+    number_where(
+        s,
+        |v| v > 0.0 && v <= MAX_SECONDS,
+        &format!("a duration in (0, {MAX_SECONDS}] s"),
+    )
 }
 
 /// A finite number greater than zero (a weight, a tolerance, a standard deviation).
 pub fn positive(s: &str) -> Result<f64, String> {
-    let v = number(s)?;
-    if v > 0.0 && v.is_finite() {
-        Ok(v)
-    } else {
-        Err(format!("must be a finite number greater than 0, got {s}"))
-    }
+    number_where(
+        s,
+        |v| v > 0.0 && v.is_finite(),
+        "a finite number greater than 0",
+    )
 }
 
 /// A serial baud rate, in [300, 12 000 000] bit/s.
@@ -77,12 +81,7 @@ pub fn micros(s: &str) -> Result<u64, String> {
 
 /// A rate in Hz, in (0, 100 000].
 pub fn rate_hz(s: &str) -> Result<f64, String> {
-    let v = number(s)?;
-    if v > 0.0 && v <= 100_000.0 {
-        Ok(v)
-    } else {
-        Err(format!("must be a rate in (0, 100000] Hz, got {s}"))
-    }
+    number_where(s, |v| v > 0.0 && v <= 100_000.0, "a rate in (0, 100000] Hz")
 }
 
 #[cfg(test)]
