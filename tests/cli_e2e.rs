@@ -164,6 +164,8 @@ fn every_process_refuses_bad_input_without_panicking() {
         ("rig", vec!["up", "--rig", r], "plant.link1_mass_kg"),
         ("rig", vec!["up", "--rig", g], "garbage.toml"),
         ("rig", vec!["up", "--instance", "no/such name"], "instance"),
+        // A simulator's fault on an instance without one (a real board cannot be reset).
+        ("rig", vec!["sim", "reset"], "no simulated board"),
         // Each process's own numeric flags.
         ("rig-io", vec!["--baud", "0"], "--baud"),
         (

@@ -697,6 +697,9 @@ pub mod sim_action {
     /// the same link. The board keeps running, and keeps its duty, as a real board whose USB
     /// cable was pulled.
     pub const UNPLUG: u8 = 2;
+    /// The plant goes back to the rig file's initial state (angles and rates; the backlash
+    /// gap closed), as if put back by hand. The board, its clock and its duty are untouched.
+    pub const RESET: u8 = 3;
 }
 
 /// Layout of every message, checked at compile time. The processes of a stack may come from

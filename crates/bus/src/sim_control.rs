@@ -23,7 +23,10 @@ pub const REQUEST_RESEND_MS: u64 = 50;
 /// lock-step simulator is refused there. Ids are unique (this process's pid mixed into a
 /// strictly increasing CLOCK_MONOTONIC stamp).
 pub fn request(bus: &Bus, action: u8, duration_ms: u32) -> Result<u64, String> {
-    if !matches!(action, sim_action::POWER_CYCLE | sim_action::UNPLUG) {
+    if !matches!(
+        action,
+        sim_action::POWER_CYCLE | sim_action::UNPLUG | sim_action::RESET
+    ) {
         return Err(format!("unknown sim action {action}"));
     }
     let publisher = bus.publisher::<SimControl>().map_err(|e| e.to_string())?;

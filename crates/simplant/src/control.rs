@@ -33,6 +33,7 @@ pub fn action_name(action: u8) -> &'static str {
     match action {
         sim_action::POWER_CYCLE => "power cycle",
         sim_action::UNPLUG => "unplug",
+        sim_action::RESET => "reset",
         _ => "unknown action",
     }
 }

@@ -188,6 +188,14 @@ impl SimPlant {
         self.state
     }
 
+    /// Puts the plant back at `s` at rest in its gearbox (backlash gap and transmitted torque
+    /// zero), as a hand would: `rig sim reset`. Time, pushes, hold and motor command stay.
+    pub fn reset_motion(&mut self, s: State) {
+        self.state = s;
+        self.gap_rad = 0.0;
+        self.transmitted_nm = 0.0;
+    }
+
     /// Overwrite the true state (tests, scenario resets).
     pub fn set_state(&mut self, s: State) {
         self.state = s;

@@ -8,6 +8,7 @@
 //!   its duty and the truth says `linked = 0`, then a new port appears at the same link; a
 //!   repeated request id is not acted on twice;
 //! * the wake-up: a request on the bus ends the board loop's wait at once, plugged or not;
+//! * reset: the plant goes back to its initial state while the board goes on;
 //! * lock-step refuses requests (a line on stderr) and keeps serving the port.
 //!
 //! Each run gets its own instance (`t<pid>flt<tag><n>`) and a temporary directory for the link.
@@ -198,6 +199,54 @@ fn stream_lines(lines: &[Line]) -> Vec<(u32, i32)> {
             Line::Other(_) => None,
         })
         .collect()
+}
+
+/// `rig sim reset`: the swinging plant is put back at its initial state (angles and rates)
+/// at once, the board's clock and stream going on as before.
+#[test]
+fn reset_puts_the_plant_back_at_its_initial_state_and_the_board_goes_on() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (theta0, phi0) = (0.6, 0.3);
+    let sim = Sim::start("reset", &["--no-noise", "--initial", "0.6,0.3"]);
+    let bus = sim.bus();
+    let mut truths = Truths::new(&bus);
+    // Released from 0.6 rad, the frictionless pendulum swings: wait until it is well away.
+    let (_, away) = truths.wait_for(0, 5000, "the pendulum swinging", |t| {
+        (t.theta - theta0).abs() > 0.3 && t.theta_dot.abs() > 1.0
+    });
+    let mark = truths.all.len();
+    request(&bus, sim_action::RESET, 0).expect("reset request");
+    // Physics moves θ by about 0.01 rad a frame here; a reset jumps it back at once. (Near
+    // the initial state at rest alone would not do: the frictionless swing comes back there.)
+    let jumped = |all: &[Truth]| {
+        all.windows(2).position(|w| {
+            let (a, b) = (&w[0], &w[1]);
+            (b.theta - a.theta).abs() > 0.1
+                && (b.theta - theta0).abs() < 0.01
+                && (b.phi - phi0).abs() < 0.01
+                && b.theta_dot.abs() < 0.1
+        })
+    };
+    let deadline = monotonic_ns() + 2_000_000_000;
+    let i = loop {
+        truths.pump();
+        if let Some(k) = jumped(&truths.all[mark.saturating_sub(1)..]) {
+            break mark.saturating_sub(1) + k + 1;
+        }
+        assert!(
+            monotonic_ns() < deadline,
+            "no jump back to the initial state within 2 s"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let back = truths.all[i];
+    println!("before the reset {away:?}\nafter it {back:?}");
+    // Time went on: the plant's and the board's clocks did not restart.
+    assert!(back.t_sim_s > away.t_sim_s && back.t_board_ms > away.t_board_ms);
+    assert_eq!(back.linked, 1);
+    // And it swings again from there, as released by hand.
+    let (_, later) = truths.wait_for(i, 5000, "the swing again", |t| t.theta_dot.abs() > 1.0);
+    assert!(later.t_sim_s > back.t_sim_s);
 }
 
 #[test]
