@@ -460,20 +460,4 @@ impl<T: Topic> Sub<T> {
         }
         n
     }
-
-    /// Waits up to `timeout` for a notification, then returns the newest sample, if any.
-    pub fn wait_latest(&self, timeout: Duration) -> Option<T> {
-        if let Some(v) = self.latest() {
-            self.clear_events();
-            return Some(v);
-        }
-        match &self.listener {
-            Some(l) => {
-                let _ = l.timed_wait(|_| {}, timeout);
-            }
-            // Never notified: look again after a while.
-            None => std::thread::sleep(timeout.min(Duration::from_millis(5))),
-        }
-        self.latest()
-    }
 }

@@ -54,6 +54,18 @@ pub fn rig_name(kind: ProcessKind) -> Option<ProcessName> {
     })
 }
 
+/// The process kind of a rig-file process name (the inverse of [`rig_name`]).
+pub fn kind_of(name: ProcessName) -> ProcessKind {
+    match name {
+        ProcessName::Io => ProcessKind::Io,
+        ProcessName::Estimator => ProcessKind::Estimator,
+        ProcessName::Controller => ProcessKind::Controller,
+        ProcessName::Supervisor => ProcessKind::Supervisor,
+        ProcessName::Logger => ProcessKind::Logger,
+        ProcessName::Simplant => ProcessKind::Simplant,
+    }
+}
+
 /// What `rig`'s `[realtime]` section asks for process `kind`: its SCHED_FIFO priority, the CPU
 /// pinning and mlockall (normal scheduling for a process the rig file does not name).
 pub fn realtime_request(kind: ProcessKind, rig: &RigFile) -> RealtimeRequest {

@@ -110,6 +110,8 @@ struct Io {
     inherited: Inherited,
     path: String,
     baud: u32,
+    /// The low-latency warnings given so far (each once, however often the port reopens).
+    warned: rig_port::lowlat::Warned,
     out: Outgoing,
     next_open_ns: u64,
     backoff_ns: u64,
@@ -195,7 +197,7 @@ impl Io {
                     // At every open (a replugged FTDI adapter is back at 16 ms), each warning
                     // once per process; it never fails the open (docs/SERIAL.md).
                     let tuned = rig_port::lowlat::tune_for_low_latency(p.fd(), &self.path);
-                    for w in rig_port::lowlat::first_time(tuned) {
+                    for w in self.warned.first_time(tuned) {
                         eprintln!("rig-io: {w}");
                     }
                 }
@@ -438,6 +440,7 @@ pub fn run(args: Args) -> Result<(), String> {
         inherited: args.port_fd.map_or(Inherited::No, Inherited::Fd),
         path,
         baud,
+        warned: Default::default(),
         out: Outgoing::new(),
         next_open_ns: 0,
         backoff_ns: REOPEN_MIN_NS,

@@ -10,9 +10,9 @@
 //! wakes every 5 ms and takes what each topic holds: its subscribers are readers without a
 //! listener, so no publisher on the control path pays a notification for the logger, and one
 //! wake-up takes a whole period's samples (the buffers hold far more). The writer thread
-//! sleeps until the wake-up thread unparks it (once per batch: 512 items or 20 ms, whichever comes first, so the two
-//! threads do not ping-pong per sample) or until the next flush is due, then
-//! encodes JSON, compresses and writes. A backlog beyond the queue capacity is counted as
+//! sleeps until the wake-up thread unparks it (once per batch: 512 items or 20 ms, whichever
+//! comes first, so the two threads do not ping-pong per sample) or until the next flush is
+//! due, then encodes JSON, compresses and writes. A backlog beyond the queue capacity is counted as
 //! dropped, reported on stderr and in the file (`/log` and `logger_stats`), never waited for.
 //!
 //! Latency stages published on `rig/latency/logger`: `logger.drain` (measurement `t_rx_ns` →

@@ -452,18 +452,19 @@ pub fn render(sys: &Path, ports: &[PortInfo]) -> Vec<String> {
         .collect()
 }
 
-/// Of `warnings`, those not returned before in this process: for printing each once however
-/// often the port is reopened.
-pub fn first_time(warnings: Vec<String>) -> Vec<String> {
-    use std::collections::HashSet;
-    use std::sync::Mutex;
-    static SEEN: Mutex<Option<HashSet<String>>> = Mutex::new(None);
-    let mut seen = SEEN.lock().unwrap_or_else(|p| p.into_inner());
-    let seen = seen.get_or_insert_with(HashSet::new);
-    warnings
-        .into_iter()
-        .filter(|w| seen.insert(w.clone()))
-        .collect()
+/// The warnings already given, so that each is printed once however often the port is
+/// reopened. Owned by whoever opens the port (rig-io's `Io`), not global.
+#[derive(Debug, Default)]
+pub struct Warned(std::collections::HashSet<String>);
+
+impl Warned {
+    /// Of `warnings`, those not returned before.
+    pub fn first_time(&mut self, warnings: Vec<String>) -> Vec<String> {
+        warnings
+            .into_iter()
+            .filter(|w| self.0.insert(w.clone()))
+            .collect()
+    }
 }
 
 #[cfg(test)]
@@ -523,22 +524,11 @@ mod tests {
             s.write(&format!("{dev}/idProduct"), "5740\n");
             s.write(&format!("{dev}/product"), "STM32 Virtual ComPort\n");
             let intf = format!("{dev}/1-2:1.0");
-            s.mkdir(&format!("{intf}/tty/ttyACM0"));
-            symlink(
+            s.add_tty(&intf, "ttyACM0");
+            s.link(
                 "../../../../../../bus/usb/drivers/cdc_acm",
-                s.root.join(format!("{intf}/driver")),
-            )
-            .unwrap();
-            symlink(
-                "../../../1-2:1.0",
-                s.root.join(format!("{intf}/tty/ttyACM0/device")),
-            )
-            .unwrap();
-            symlink(
-                format!("../../{intf}/tty/ttyACM0"),
-                s.root.join("class/tty/ttyACM0"),
-            )
-            .unwrap();
+                &format!("{intf}/driver"),
+            );
             s
         }
 
@@ -551,28 +541,36 @@ mod tests {
             self.write(&format!("{dev}/manufacturer"), "FTDI\n");
             self.write(&format!("{dev}/product"), "FT232R USB UART\n");
             let port = format!("{dev}/{usb}:1.0/{name}");
-            self.mkdir(&format!("{port}/tty/{name}"));
+            self.add_tty(&port, name);
             self.write(&format!("{port}/latency_timer"), &format!("{timer}\n"));
-            symlink(
+            self.link(
                 "../../../../../../../bus/usb-serial/drivers/ftdi_sio",
-                self.root.join(format!("{port}/driver")),
-            )
-            .unwrap();
-            symlink(
-                format!("../../../{name}"),
-                self.root.join(format!("{port}/tty/{name}/device")),
-            )
-            .unwrap();
-            symlink(
-                format!("../../{port}/tty/{name}"),
-                self.root.join(format!("class/tty/{name}")),
-            )
-            .unwrap();
-            symlink(
-                format!("../../../{port}"),
-                self.root.join(format!("bus/usb-serial/devices/{name}")),
-            )
-            .unwrap();
+                &format!("{port}/driver"),
+            );
+            self.link(
+                &format!("../../../{port}"),
+                &format!("bus/usb-serial/devices/{name}"),
+            );
+        }
+
+        /// tty `name` under device directory `dev`: `dev/tty/name`, its `device` link back to
+        /// `dev`, and `class/tty/name`, as the kernel lays them out.
+        fn add_tty(&self, dev: &str, name: &str) {
+            self.mkdir(&format!("{dev}/tty/{name}"));
+            let last = dev.rsplit('/').next().unwrap_or(dev);
+            self.link(
+                &format!("../../../{last}"),
+                &format!("{dev}/tty/{name}/device"),
+            );
+            self.link(
+                &format!("../../{dev}/tty/{name}"),
+                &format!("class/tty/{name}"),
+            );
+        }
+
+        /// A symbolic link at `rel` (under the root) to `target`.
+        fn link(&self, target: &str, rel: &str) {
+            symlink(target, self.root.join(rel)).unwrap();
         }
 
         fn mkdir(&self, rel: &str) {
@@ -647,28 +645,13 @@ mod tests {
             let name = format!("ttyS{i}");
             let pnp = format!("devices/pnp0/00:0{i}");
             let port = format!("{pnp}/00:0{i}:0/00:0{i}:0.0");
-            sys.mkdir(&format!("{port}/tty/{name}"));
+            sys.add_tty(&port, &name);
             sys.write(&format!("{port}/tty/{name}/type"), &format!("{ty}\n"));
-            symlink(
-                "../../../bus/pnp/drivers/serial",
-                sys.root.join(format!("{pnp}/driver")),
-            )
-            .unwrap();
-            symlink(
+            sys.link("../../../bus/pnp/drivers/serial", &format!("{pnp}/driver"));
+            sys.link(
                 "../../../../../bus/serial-base/drivers/port",
-                sys.root.join(format!("{port}/driver")),
-            )
-            .unwrap();
-            symlink(
-                format!("../../../00:0{i}:0.0"),
-                sys.root.join(format!("{port}/tty/{name}/device")),
-            )
-            .unwrap();
-            symlink(
-                format!("../../{port}/tty/{name}"),
-                sys.root.join(format!("class/tty/{name}")),
-            )
-            .unwrap();
+                &format!("{port}/driver"),
+            );
         }
         let ports = list_ports(&sys.root);
         let names: Vec<&str> = ports.iter().map(|p| p.name.as_str()).collect();
@@ -824,9 +807,13 @@ mod tests {
     fn each_warning_is_passed_on_once() {
         let a = "rig-port test: warning a".to_string();
         let b = "rig-port test: warning b".to_string();
-        assert_eq!(first_time(vec![a.clone()]), vec![a.clone()]);
-        assert_eq!(first_time(vec![a.clone(), b.clone()]), vec![b.clone()]);
-        assert_eq!(first_time(vec![a, b]), Vec::<String>::new());
+        let mut warned = Warned::default();
+        assert_eq!(warned.first_time(vec![a.clone()]), vec![a.clone()]);
+        assert_eq!(
+            warned.first_time(vec![a.clone(), b.clone()]),
+            vec![b.clone()]
+        );
+        assert_eq!(warned.first_time(vec![a, b]), Vec::<String>::new());
     }
 
     #[test]

@@ -32,6 +32,8 @@ pub struct SimPlant {
     plant: AnyPlant,
     motor: MotorConfig,
     state: State,
+    /// The state it was made with, for [`SimPlant::reset_motion`].
+    initial: State,
     t: f64,
     step_s: f64,
     command: MotorCommand,
@@ -76,6 +78,7 @@ impl SimPlant {
             plant,
             motor,
             state: initial,
+            initial,
             t: 0.0,
             step_s,
             command: MotorCommand::default(),
@@ -188,10 +191,11 @@ impl SimPlant {
         self.state
     }
 
-    /// Puts the plant back at `s` at rest in its gearbox (backlash gap and transmitted torque
-    /// zero), as a hand would: `rig sim reset`. Time, pushes, hold and motor command stay.
-    pub fn reset_motion(&mut self, s: State) {
-        self.state = s;
+    /// Puts the plant back at the state it was made with, at rest in its gearbox (backlash gap
+    /// and transmitted torque zero), as a hand would: `rig sim reset`. Time, pushes, hold and
+    /// motor command stay.
+    pub fn reset_motion(&mut self) {
+        self.state = self.initial;
         self.gap_rad = 0.0;
         self.transmitted_nm = 0.0;
     }

@@ -286,8 +286,6 @@ struct Faults {
     baud: u32,
     link: PathBuf,
     unplugged: Option<Unplugged>,
-    /// The rig file's initial state (with the command line's `--initial`), for a reset.
-    initial: rig_model::sim::State,
 }
 
 impl Faults {
@@ -368,8 +366,9 @@ impl Faults {
                 }
             }
             sim_action::RESET => {
-                let s = self.initial;
-                lp.hook_mut().plant_mut().reset_motion(s);
+                let plant = lp.hook_mut().plant_mut();
+                plant.reset_motion();
+                let s = plant.state();
                 eprintln!(
                     "rig-simplant: reset (request {id}, {after_ms:.1} ms after it was sent): \
                      plant back at q = [{:.3}, {:.3}] rad, q̇ = [{:.3}, {:.3}] rad/s",
@@ -428,10 +427,6 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
         baud: rig.link.baud,
         link: link.clone(),
         unplugged: None,
-        initial: rig_model::sim::State::new(
-            rig.simulation.initial_q_rad.into(),
-            rig.simulation.initial_qd_rad_s.into(),
-        ),
     };
     let pty = Pty::open(rig.link.baud, Some(&link))
         .map_err(|err| format!("pseudo-terminal at {}: {err}", link.display()))?;

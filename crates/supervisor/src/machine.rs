@@ -13,7 +13,7 @@ use rig_bus::msg::{
     State, Text,
 };
 use rig_bus::stall::SeqJump;
-use rig_model::config::{ProcessName, SafetyConfig, MAX_MISS_WINDOW_FRAMES};
+use rig_model::config::{SafetyConfig, MAX_MISS_WINDOW_FRAMES};
 use rig_model::RigFile;
 
 /// Most events one call can emit (more is a bug; extra ones are dropped and counted).
@@ -55,15 +55,7 @@ impl Limits {
         let s = &rig.safety;
         let mut required = [false; KINDS];
         for p in &s.required_processes {
-            let kind = match p {
-                ProcessName::Io => ProcessKind::Io,
-                ProcessName::Estimator => ProcessKind::Estimator,
-                ProcessName::Controller => ProcessKind::Controller,
-                ProcessName::Supervisor => ProcessKind::Supervisor,
-                ProcessName::Logger => ProcessKind::Logger,
-                ProcessName::Simplant => ProcessKind::Simplant,
-            };
-            required[kind as usize] = true;
+            required[rig_bus::process::kind_of(*p) as usize] = true;
         }
         // The supervisor itself is obviously alive when it runs.
         required[ProcessKind::Supervisor as usize] = false;
