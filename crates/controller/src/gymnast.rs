@@ -28,6 +28,17 @@
 //!     0.015 + 0.005 on the hip) leaves the fixed aim short of the capture box (no start
 //!     balances); a 0.02 J step recovers all 16 starts we swept in ≤ 16 s at that friction, but
 //!     costs 4 of 16 without friction, so it is not the default.
+//!   - Friction-tolerant aim (shipped): the simulated plant has friction the model does not
+//!     (rigs/gymnast.toml), and with it no start balanced: the pumping fades in proportion to
+//!     the energy still missing, so friction holds the energy short of the aim, and a model
+//!     error moves the top the model's energy aims at. Two corrections: (a) the aim is raised
+//!     by the bar's friction loss, estimated from the passive row (`energy_loss_horizon_s` ×
+//!     the low-passed loss power); (b) a swing that stalls short of the top (a turning point
+//!     within 1 rad of it with no more energy than the last) raises the aim by
+//!     `energy_aim_gain` × its potential-energy shortfall, and a pass over the top lowers it by
+//!     the gain × the kinetic energy left. In the in-process harness (12 starts, board sensors),
+//!     friction 0, 1 and 2 × the simulator's and m2 and I_A × 0.95, 1, 1.05: 106 of 108
+//!     balanced with (a) 2 s and (b) 0.8; with neither, none balanced with friction.
 //! * Balance: τ = −K x, x = [wrap(θ − π), φ, θ̇, φ̇], with K from LQR (Riccati solved by the
 //!   Hamiltonian sign method, checked against Newton–Kleinman in the tests) or from Ackermann's
 //!   formula at the report's poles.
@@ -262,6 +273,14 @@ const INTEGRAL_PHI_RAD: f64 = 0.12;
 /// predicted peak balance torque / τ_max, unsaturated τ (N·m)]`; balance `[E − E_top (J),
 /// predicted peak balance torque / τ_max, then the four
 /// terms −K_i x_i of τ (N·m) for θ − π, φ, θ̇, φ̇]`.
+/// Time constant of the friction loss estimate's low-pass, s (about two swings).
+const LOSS_FILTER_S: f64 = 2.0;
+/// A turning point near the top with less than this more energy than the last one has
+/// stalled, J.
+const STALL_J: f64 = 0.02;
+/// The most the loss estimate may raise the energy aim, J.
+const LOSS_AIM_MAX_J: f64 = 1.0;
+
 #[derive(Debug, Clone)]
 pub struct GymnastController {
     plant: Gymnast,
@@ -280,6 +299,13 @@ pub struct GymnastController {
     offset_adapt: f64,
     /// Previous swing-up sample's θ̇ (for turning points) and wrap(θ − π).
     last_swing: Option<(f64, f64)>,
+    /// Previous step's time (s), passive momentum p1 (kg·m²/s), ψ1 (N·m) and θ̇ (rad/s), for
+    /// the friction loss estimate.
+    loss_prev: Option<[f64; 4]>,
+    /// Power lost at the bar joint to unmodelled friction, low-passed, W.
+    loss_power_w: f64,
+    /// Total energy at the last turning point near the top (model), J.
+    last_turn_e: Option<f64>,
     /// Balance: ∫φ dt since capture (rad·s) and the time of the last balance step (s).
     phi_integral: f64,
     last_balance_t: Option<f64>,
@@ -353,6 +379,9 @@ impl GymnastController {
             u_prev: 0.0,
             offset_adapt: 0.0,
             last_swing: None,
+            loss_prev: None,
+            loss_power_w: 0.0,
+            last_turn_e: None,
             phi_integral: 0.0,
             last_balance_t: None,
             // u_i = −∫φ dt / (φ_per_nm · T): quasi-statically φ̇ = −φ / T.
@@ -371,6 +400,9 @@ impl GymnastController {
         self.u_prev = 0.0;
         self.offset_adapt = 0.0;
         self.last_swing = None;
+        self.loss_prev = None;
+        self.loss_power_w = 0.0;
+        self.last_turn_e = None;
         match &mut self.observer {
             Observer::None => {}
             Observer::Linear(o) => o.reset(),
@@ -471,13 +503,41 @@ impl GymnastController {
         let mut alpha = self.alpha(q[0]);
         if s.energy_band_j > 0.0 {
             let e = self.plant.energy(q, qd);
-            let off = s.energy_offset_j + self.offset_adapt;
+            let loss = (self.loss_power_w.max(0.0) * s.energy_loss_horizon_s).min(LOSS_AIM_MAX_J);
+            let off = s.energy_offset_j + self.offset_adapt + loss;
             alpha *= ((self.e_top + off - e) / s.energy_band_j).clamp(-1.0, 1.0);
         }
         let w = self.reference_rate(q, qd);
         let phi_d = alpha * (s.atan_gain_s * w).atan();
         let v2 = s.kp * (phi_d - q[1]) - s.kd * qd[1];
         (pfl_torque(&self.plant, q, qd, v2), phi_d, v2, alpha)
+    }
+
+    /// The bar joint's friction loss, from the model's passive row: the motor cannot change
+    /// p1 = d11 θ̇ + d12 φ̇, so ṗ1 = −ψ1 − f1 and the friction torque is f1 = −ψ1 − ṗ1 (trapezoid
+    /// over one step); its power f1 θ̇ is low-passed over [`LOSS_FILTER_S`]. Model errors show up
+    /// here too, as the loss (or gain) the aim must make up for.
+    fn estimate_loss(&mut self, t: f64, q: &Vector2<f64>, qd: &Vector2<f64>) {
+        let d = self.plant.mass_matrix(q);
+        let p1 = d[(0, 0)] * qd[0] + d[(0, 1)] * qd[1];
+        let psi1 = self.plant.gravity(q)[0];
+        if let Some([t0, p0, psi0, w0]) = self.loss_prev {
+            let dt = t - t0;
+            if dt > 0.0 && dt <= 0.05 {
+                let f1 = -0.5 * (psi1 + psi0) - (p1 - p0) / dt;
+                let power = f1 * 0.5 * (qd[0] + w0);
+                if power.is_finite() {
+                    let a = (dt / LOSS_FILTER_S).min(1.0);
+                    self.loss_power_w += a * (power - self.loss_power_w);
+                }
+            }
+        }
+        self.loss_prev = Some([t, p1, psi1, qd[0]]);
+    }
+
+    /// The bar joint's estimated friction loss, W (see `energy_loss_horizon_s`).
+    pub fn friction_loss_w(&self) -> f64 {
+        self.loss_power_w
     }
 
     /// Turning-point adaptation of the energy aim (`energy_offset_step_j` > 0): a swing that
@@ -495,6 +555,27 @@ impl GymnastController {
                 if xt.abs() < 0.5 && xt_prev.abs() < 0.5 && xt * xt_prev < 0.0 {
                     self.offset_adapt = (self.offset_adapt - step).max(-0.5);
                 }
+            }
+        }
+        // Outcome-based aim (`energy_aim_gain`): a swing that stalls short of the top (a turning
+        // point within 1 rad of it with no more energy than the last one) raises the aim by the
+        // gain × its potential-energy shortfall; a pass over the top lowers it by the gain × the
+        // kinetic energy it still had. Friction and model errors both show up as a shortfall
+        // that the model's energy cannot see.
+        let gain = self.swing.energy_aim_gain;
+        if let (Some((td, xt_prev)), true) = (self.last_swing, gain > 0.0) {
+            if xt.abs() < 1.0 && td * qd[0] < 0.0 {
+                let e = self.plant.energy(q, qd);
+                let stalled = self.last_turn_e.is_some_and(|e0| e - e0 < STALL_J);
+                if stalled {
+                    let deficit = (self.e_top - self.plant.potential_energy(q)).max(0.0);
+                    self.offset_adapt = (self.offset_adapt + gain * deficit).min(0.5);
+                }
+                self.last_turn_e = Some(e);
+            }
+            if xt.abs() < 0.5 && xt_prev.abs() < 0.5 && xt * xt_prev < 0.0 {
+                let excess = self.plant.kinetic_energy(q, qd);
+                self.offset_adapt = (self.offset_adapt - gain * excess).max(-0.5);
             }
         }
         self.last_swing = Some((qd[0], xt));
@@ -583,6 +664,7 @@ impl GymnastController {
             }
             GymnastMode::SwingUp => {
                 self.adapt_offset(q, qd);
+                self.estimate_loss(t, q, qd);
                 let (tau, phi_d, v2, alpha) = self.swing_up(q, qd);
                 Output {
                     tau: tau.clamp(-self.tau_max, self.tau_max),

@@ -175,9 +175,28 @@ pub enum AnyPlant {
 impl AnyPlant {
     /// The plant described by the `[plant]` section of a rig file.
     pub fn from_rig(rig: &crate::RigFile) -> Self {
-        match &rig.plant {
+        Self::from_config(&rig.plant)
+    }
+
+    /// The plant of a `[plant]`-shaped configuration.
+    pub fn from_config(c: &crate::config::PlantConfig) -> Self {
+        match c {
             crate::config::PlantConfig::Gymnast(p) => AnyPlant::Gymnast(Gymnast::new(*p)),
             crate::config::PlantConfig::Iwip(p) => AnyPlant::Iwip(Iwip::new(*p)),
+        }
+    }
+
+    /// The same plant without friction (e.g. to check the integrator by energy conservation).
+    pub fn without_friction(&self) -> Self {
+        match self {
+            AnyPlant::Gymnast(g) => AnyPlant::Gymnast(Gymnast::new(crate::GymnastParams {
+                friction: JointFriction::default(),
+                ..g.p
+            })),
+            AnyPlant::Iwip(w) => AnyPlant::Iwip(Iwip::new(crate::IwipParams {
+                friction: JointFriction::default(),
+                ..w.p
+            })),
         }
     }
 

@@ -69,8 +69,7 @@ pub struct Options {
     pub seed: u64,
     /// Time from the frame to the torque taking effect, s (0 ≤ delay < period).
     pub actuation_delay_s: f64,
-    /// The simulated plant, if not the rig file's model (e.g. with friction the controller
-    /// does not know about).
+    /// The simulated plant, if not the rig file's simulated one ([`RigFile::simulated_plant`]).
     pub plant: Option<AnyPlant>,
 }
 
@@ -124,7 +123,7 @@ fn push_torque(pushes: &[Push], t: f64) -> f64 {
 /// standard deviation) added to the potentiometer's noise. With `rig.sensors.noise_seed` and
 /// no extra noise this is exactly `rig-simplant`'s `Sensors::from_rig`.
 pub fn board_sensors(rig: &RigFile, seed: u64, extra_passive_noise_rad: f64) -> Sensors {
-    let mut cfg = rig.sensors;
+    let mut cfg = crate::sensors::board_config(rig);
     cfg.noise_seed = seed;
     let extra = extra_passive_noise_rad / cfg.passive_pot.rad_per_count();
     if extra.is_finite() && extra > 0.0 {
@@ -202,7 +201,9 @@ pub fn run<E: StateEstimator, L: ControlLaw>(
     est: &mut E,
     law: &mut L,
 ) -> Result<Trace, String> {
-    let plant: AnyPlant = opts.plant.clone().unwrap_or_else(|| rig.plant_model());
+    let plant: AnyPlant = opts.plant.clone().unwrap_or_else(|| rig.simulated_plant());
+    // The duty a torque asks for, at the simulated motor's torque per duty.
+    let motor_gain = rig.simulated_motor().stall_torque_nm / rig.motor.stall_torque_nm;
     let period = rig.link.period_s();
     let h_max = rig.simulation.step_s;
     let tau_max = rig.safety.torque_limit_nm;
@@ -249,6 +250,7 @@ pub fn run<E: StateEstimator, L: ControlLaw>(
                 .motor
                 .command_to_torque(rig.motor.torque_to_command_within(tau, tau_max));
         }
+        tau *= motor_gain;
         samples.push(Sample {
             t: tk,
             truth: x,

@@ -61,6 +61,20 @@ pub fn current_counts(cal: &CurrentSenseCalibration, tau: f64, noise_counts: f64
     c.clamp(0.0, ADC_MAX as f64) as u16
 }
 
+/// The calibration the simulated board really has: `[sensors]`, with the pot's zero moved by
+/// `simulation.passive_pot_zero_error_counts`, and the current sense reading the simulated
+/// motor's current (a torque constant off by k reads as torque / k through the nominal
+/// calibration, since the sense measures current, not torque).
+pub fn board_config(rig: &RigFile) -> SensorsConfig {
+    let mut cfg = rig.sensors;
+    cfg.passive_pot.zero_offset_counts += rig.simulation.passive_pot_zero_error_counts;
+    let k = rig.simulated_motor().torque_constant_nm_per_a / rig.motor.torque_constant_nm_per_a;
+    if k.is_finite() && k > 0.0 {
+        cfg.current.nm_per_count *= k;
+    }
+    cfg
+}
+
 /// The board's three channels with their noise generator.
 #[derive(Debug, Clone)]
 pub struct Sensors {
@@ -77,9 +91,9 @@ impl Sensors {
         }
     }
 
-    /// Sensors of a rig file.
+    /// Sensors of a rig file's simulated board ([`board_config`]).
     pub fn from_rig(rig: &RigFile) -> Self {
-        Self::new(&rig.sensors)
+        Self::new(&board_config(rig))
     }
 
     /// The calibration in use.

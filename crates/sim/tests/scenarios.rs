@@ -72,7 +72,10 @@ fn gymnast_balance_from_the_capture_box() {
             c.observer.kind = ObserverKind::None;
             c.balance.phi_integral_time_s = 0.0;
         }
-        let tr = run(&ideal, &Options::ideal(balance_start(), 3.0)).unwrap();
+        // And the model's own plant (no friction): the figures are the design's.
+        let mut o = Options::ideal(balance_start(), 3.0);
+        o.plant = Some(ideal.plant_model());
+        let tr = run(&ideal, &o).unwrap();
         let (os, ts) = tr.step_figures(|s| s.truth.q[0] - PI, 0.02);
         println!(
             "{m:?} ideal sensors: overshoot {:.1} %, 2 % settling {ts:.2} s, max |tau| {:.2} N*m",
@@ -254,8 +257,9 @@ fn gymnast_swing_up_from_small_pushes() {
 }
 
 /// Wider sweep (≈ 11 s in the dev profile): ideal sensors, other noise seeds, more starts
-/// (θ̇0 = 0.1, 2, −3 rad/s, θ0 = 0.3 rad), ±5 % model errors — all asserted within 20 s — and,
-/// printed only (not met yet), unmodelled friction with and without the adaptive energy aim.
+/// (θ̇0 = 0.1, 2, −3 rad/s, θ0 = 0.3 rad), ±5 % model errors — all asserted within 20 s, on the
+/// simulated plant with its friction (rigs/gymnast.toml), and twice that friction — and, printed
+/// only, twice the friction with the older turning-point step adaptation of the aim.
 #[test]
 fn gymnast_swing_up_sweep() {
     let rig = RigFile::default_gymnast();
@@ -270,8 +274,9 @@ fn gymnast_swing_up_sweep() {
     }
     let mut starts = SWING_UP_STARTS.to_vec();
     starts.extend([(0.0, 0.1), (0.0, 2.0), (0.0, -3.0), (0.3, 0.0)]);
-    let gp = match rig.plant {
-        rig_model::config::PlantConfig::Gymnast(p) => p,
+    // Variations of the simulated plant (the model's body, the simulator's friction).
+    let gp = match rig.simulated_plant_config() {
+        Ok(rig_model::config::PlantConfig::Gymnast(p)) => p,
         _ => unreachable!(),
     };
     let with = |f: &dyn Fn(&mut rig_model::GymnastParams)| {
@@ -280,10 +285,10 @@ fn gymnast_swing_up_sweep() {
         Some(rig_model::AnyPlant::Gymnast(rig_model::Gymnast::new(p)))
     };
     let friction = with(&|p| {
-        p.friction.passive_viscous_nm_s = 0.0005;
-        p.friction.passive_coulomb_nm = 0.0025;
-        p.friction.active_viscous_nm_s = 0.005;
-        p.friction.active_coulomb_nm = 0.015;
+        p.friction.passive_viscous_nm_s *= 2.0;
+        p.friction.passive_coulomb_nm *= 2.0;
+        p.friction.active_viscous_nm_s *= 2.0;
+        p.friction.active_coulomb_nm *= 2.0;
     });
     type Case = (&'static str, bool, u64, Option<rig_model::AnyPlant>, bool);
     let cases: Vec<Case> = vec![
@@ -312,14 +317,14 @@ fn gymnast_swing_up_sweep() {
             true,
         ),
         (
-            "board, unmodelled friction",
+            "board, twice the simulator's friction",
             false,
             1,
             friction.clone(),
-            false,
+            true,
         ),
         (
-            "board, unmodelled friction, energy_offset_step_j = 0.02",
+            "board, twice the simulator's friction, energy_offset_step_j = 0.02",
             false,
             1,
             friction,

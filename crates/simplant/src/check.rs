@@ -239,8 +239,14 @@ pub fn check(rig: &RigFile, initial: State, opts: &CheckOptions) -> Result<Check
     let s = plant.state();
     let final_dev = wrap_pi(s.q[0] - upright[0]);
 
-    // The free plant from the same state: energy drift with zero torque.
-    let mut free = SimPlant::new(rig);
+    // The free plant from the same state, without friction: energy drift with zero torque.
+    let sim = SimPlant::new(rig);
+    let mut free = SimPlant::with_parts(
+        sim.plant().without_friction(),
+        rig.simulated_motor(),
+        initial,
+        rig.simulation.step_s,
+    );
     free.set_state(initial);
     free.release();
     free.set_pushes(Vec::<Push>::new());
@@ -365,7 +371,7 @@ pub fn run(a: &CheckArgs) -> Result<(), String> {
         if r.hit_stop { ", HIT A STOP" } else { "" }
     );
     println!(
-        "free plant (zero torque, no pushes) energy drift over {:.3} s: {:.3e} J",
+        "free plant (zero torque, no pushes, no friction) energy drift over {:.3} s: {:.3e} J",
         r.seconds, r.free_energy_drift_j
     );
     if r.balanced {

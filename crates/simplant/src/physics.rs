@@ -48,12 +48,13 @@ pub struct SimPlant {
 }
 
 impl SimPlant {
-    /// The plant, motor, initial state, internal step, pushes, stops and hold of a rig file.
+    /// The simulated plant and motor (`[simulation.plant]`, `[simulation.motor]` over the model),
+    /// initial state, internal step, pushes, stops and hold of a rig file.
     pub fn new(rig: &RigFile) -> Self {
         let s = &rig.simulation;
         let mut p = SimPlant::with_parts(
-            rig.plant_model(),
-            rig.motor,
+            rig.simulated_plant(),
+            rig.simulated_motor(),
             State::new(
                 Vector2::from(s.initial_q_rad),
                 Vector2::from(s.initial_qd_rad_s),

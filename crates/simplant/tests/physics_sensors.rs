@@ -13,9 +13,15 @@ use rig_simplant::hook::SimHook;
 use rig_simplant::physics::SimPlant;
 use rig_simplant::sensors::{current_counts, encoder_edges, pot_counts, Sensors};
 
+/// A shipped rig whose simulated plant is the model: no friction, for the energy checks.
+fn frictionless(mut rig: RigFile) -> RigFile {
+    rig.simulation.plant = None;
+    rig
+}
+
 #[test]
 fn free_plant_conserves_energy_and_lands_on_time() {
-    let rig = RigFile::default_gymnast();
+    let rig = frictionless(RigFile::default_gymnast());
     let mut p = SimPlant::new(&rig);
     let e0 = p.energy();
     for k in 1..=2500 {
@@ -27,7 +33,7 @@ fn free_plant_conserves_energy_and_lands_on_time() {
 
 #[test]
 fn duty_and_direction_give_held_torque() {
-    let rig = RigFile::default_gymnast();
+    let rig = frictionless(RigFile::default_gymnast());
     let mut p = SimPlant::new(&rig);
     p.set_direction(false);
     p.set_duty(50);
@@ -68,7 +74,7 @@ fn pushes_act_on_the_passive_joint_at_their_times() {
 
     // An impulse J on the passive joint of a frictionless IWIP changes the total angular
     // momentum d11 q̇1 + I2 q̇2 by J (gravity adds ∫ m̄ g sin q1 dt, small near upright).
-    let mut q = SimPlant::new(&rig);
+    let mut q = SimPlant::new(&frictionless(rig));
     q.set_stops(None, 0.0);
     q.release();
     q.set_state(State::new(Vector2::zeros(), Vector2::zeros()));
@@ -236,4 +242,32 @@ fn harness_and_board_read_the_same_raw_counts() {
             assert!(wrapped, "the gymnast's pot did not wrap");
         }
     }
+}
+
+/// The simulator's friction (rigs/gymnast.toml) brings a gymnast that fell from the handstand
+/// back to rest inside the supervisor's arm envelope, so that `rig arm` works again; the
+/// controllers' model keeps no friction. (Without friction it swings for ever.)
+#[test]
+fn a_fallen_gymnast_comes_to_rest_inside_the_arm_envelope() {
+    let rig = RigFile::default_gymnast();
+    assert_eq!(rig.plant_model().friction().passive_coulomb_nm, 0.0);
+    let mut p = SimPlant::new(&rig);
+    p.set_state(State::new(Vector2::new(3.1, 0.05), Vector2::zeros()));
+    let mut inside_since = None;
+    let mut t = 0.0;
+    while t < 120.0 {
+        t += 0.02;
+        p.step_to(t);
+        let s = p.state();
+        let theta = rig_model::calibration::wrap_pi(s.q[0]);
+        let armable = rig.safety.in_arm_envelope(theta, [s.qd[0], s.qd[1]]);
+        inside_since = if armable {
+            inside_since.or(Some(t))
+        } else {
+            None
+        };
+    }
+    let since = inside_since.expect("still outside the arm envelope after 120 s");
+    println!("inside the arm envelope for good from {since:.1} s after the fall");
+    assert!(since < 60.0, "{since} s");
 }

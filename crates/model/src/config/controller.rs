@@ -54,6 +54,18 @@ pub struct SwingUpConfig {
     /// make up for unmodelled friction; 0 disables, J per turning point.
     #[serde(default)]
     pub energy_offset_step_j: f64,
+    /// Friction-tolerant aim (not in the report): the swing-up estimates the power that the bar
+    /// joint loses to friction the model does not know about, from the passive row of the
+    /// model (ṗ1 = −ψ1 − f1, p1 = d11 θ̇ + d12 φ̇, which the motor cannot change), low-passed
+    /// over a second, and aims that power × this horizon higher. 0 disables, s.
+    #[serde(default)]
+    pub energy_loss_horizon_s: f64,
+    /// Outcome-based aim (not in the report): a swing that stalls short of the top (a turning
+    /// point within 1 rad of it with no more energy than the previous one) raises the aim by
+    /// this × its potential-energy shortfall (model); a pass over the top lowers it by this ×
+    /// the kinetic energy left. The learnt part stays within ±0.5 J. 0 disables, dimensionless.
+    #[serde(default)]
+    pub energy_aim_gain: f64,
 }
 
 /// The rate in the swing-up reference φ_d = α atan(k w).
@@ -336,6 +348,18 @@ impl SwingUpConfig {
             1e3,
         );
         v.pos_max("controller.swing_up.atan_gain_s", s.atan_gain_s, 1e3);
+        v.range(
+            "controller.swing_up.energy_aim_gain",
+            s.energy_aim_gain,
+            0.0,
+            2.0,
+        );
+        v.range(
+            "controller.swing_up.energy_loss_horizon_s",
+            s.energy_loss_horizon_s,
+            0.0,
+            30.0,
+        );
         v.range(
             "controller.swing_up.energy_offset_step_j",
             s.energy_offset_step_j,

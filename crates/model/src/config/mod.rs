@@ -279,6 +279,46 @@ impl RigFile {
         AnyPlant::from_rig(self)
     }
 
+    /// The simulated (true) plant's parameters: `[plant]` with `[simulation.plant]`'s keys over
+    /// it. The error names the bad key (`simulation.plant: unknown field ...`).
+    pub fn simulated_plant_config(&self) -> Result<PlantConfig, String> {
+        let Some(over) = &self.simulation.plant else {
+            return Ok(self.plant);
+        };
+        let merged = overlay(&self.plant, over).map_err(|e| format!("simulation.plant: {e}"))?;
+        match self.plant {
+            PlantConfig::Gymnast(_) => merged.try_into().map(PlantConfig::Gymnast),
+            PlantConfig::Iwip(_) => merged.try_into().map(PlantConfig::Iwip),
+        }
+        .map_err(|e| format!("simulation.plant: {}", e.message()))
+    }
+
+    /// The plant the simulator integrates: [`RigFile::simulated_plant_config`] (the model in
+    /// `[plant]` where the rig file has no `[simulation.plant]`).
+    pub fn simulated_plant(&self) -> AnyPlant {
+        match self.simulated_plant_config() {
+            Ok(p) => AnyPlant::from_config(&p),
+            // Validation refuses such a file; an unvalidated one simulates the model.
+            Err(_) => self.plant_model(),
+        }
+    }
+
+    /// The simulated motor: `[motor]` with `[simulation.motor]`'s keys over it.
+    pub fn simulated_motor_config(&self) -> Result<MotorConfig, String> {
+        let Some(over) = &self.simulation.motor else {
+            return Ok(self.motor);
+        };
+        overlay(&self.motor, over)
+            .map_err(|e| format!("simulation.motor: {e}"))?
+            .try_into()
+            .map_err(|e: toml::de::Error| format!("simulation.motor: {}", e.message()))
+    }
+
+    /// The motor the simulator drives: [`RigFile::simulated_motor_config`], or `[motor]`.
+    pub fn simulated_motor(&self) -> MotorConfig {
+        self.simulated_motor_config().unwrap_or(self.motor)
+    }
+
     /// Gymnast controller gains, if this is a gymnast rig.
     pub fn gymnast_controller(&self) -> Option<&GymnastControllerConfig> {
         match &self.controller {
@@ -310,6 +350,33 @@ impl RigFile {
         self.logging.check(&mut v);
         self.realtime.check(&mut v);
         self.simulation.check(&mut v, &self.link, &self.safety);
+        // The simulated plant and motor pass the same checks as the model's, under their keys.
+        let mut sim = Checker::default();
+        match self.simulated_plant_config() {
+            Ok(p) => p.check(&mut sim),
+            Err(e) => sim.err("plant", e.trim_start_matches("simulation.plant: ").into()),
+        }
+        match self.simulated_motor_config() {
+            Ok(m) => motor::check(&m, &mut sim),
+            Err(e) => sim.err("motor", e.trim_start_matches("simulation.motor: ").into()),
+        }
+        // Only what the overrides made wrong: a bad `[plant]` value is reported once, as its own.
+        let own = |e: &FieldError| {
+            let section = if e.key.starts_with("plant") {
+                &self.simulation.plant
+            } else {
+                &self.simulation.motor
+            };
+            section.is_some()
+                && !v
+                    .errors
+                    .iter()
+                    .any(|b| b.key == e.key && b.message == e.message)
+        };
+        let sim: Vec<FieldError> = sim.errors.into_iter().filter(own).collect();
+        for e in sim {
+            v.err(&format!("simulation.{}", e.key), e.message);
+        }
         if v.errors.is_empty() {
             Ok(())
         } else {
@@ -319,6 +386,23 @@ impl RigFile {
             })
         }
     }
+}
+
+/// `base` as a TOML table with `over`'s keys put over it, sub-tables merged key by key.
+fn overlay<T: Serialize>(base: &T, over: &toml::Table) -> Result<toml::Table, String> {
+    fn merge(into: &mut toml::Table, over: &toml::Table) {
+        for (k, v) in over {
+            match (into.get_mut(k), v) {
+                (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+                _ => {
+                    into.insert(k.clone(), v.clone());
+                }
+            }
+        }
+    }
+    let mut t = toml::Table::try_from(base).map_err(|e| e.to_string())?;
+    merge(&mut t, over);
+    Ok(t)
 }
 
 impl std::str::FromStr for RigFile {

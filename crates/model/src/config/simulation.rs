@@ -42,6 +42,21 @@ pub struct SimulationConfig {
     /// push times then count from that release.
     #[serde(default)]
     pub hold_until_command: bool,
+    /// The simulated board's potentiometer reads this many counts more than
+    /// `sensors.passive_pot.zero_offset_counts` says (a drifted or misread pot zero), counts.
+    #[serde(default)]
+    pub passive_pot_zero_error_counts: f64,
+    /// `[simulation.plant]`: the simulated (true) plant where it differs from the model in
+    /// `[plant]`, which the estimators and controllers use. Any `[plant]` key may appear
+    /// (typically `[simulation.plant.friction]`); keys left out are `[plant]`'s. See
+    /// [`crate::RigFile::simulated_plant`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant: Option<toml::Table>,
+    /// `[simulation.motor]`: the simulated motor where it differs from `[motor]` (e.g. a torque
+    /// constant off by some percent: `stall_torque_nm` and `torque_constant_nm_per_a` both).
+    /// See [`crate::RigFile::simulated_motor`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motor: Option<toml::Table>,
 }
 
 fn default_step() -> f64 {
@@ -105,6 +120,12 @@ impl SimulationConfig {
                 100.0,
             );
         }
+        v.range(
+            "simulation.passive_pot_zero_error_counts",
+            sim.passive_pot_zero_error_counts,
+            -4096.0,
+            4096.0,
+        );
         v.urange(
             "simulation.lock_step_timeout_ms",
             sim.lock_step_timeout_ms as u64,

@@ -224,7 +224,7 @@ fn every_section_reports_in_order_with_its_full_key() {
     for (from, to) in [
         ("name = \"gymnast\"", "name = \" \""),
         ("link1_mass_kg = 0.576", "link1_mass_kg = -1"),
-        ("passive_coulomb_nm = 0.0", "passive_coulomb_nm = -1.0"),
+        ("passive_coulomb_nm = 0.0 ", "passive_coulomb_nm = -1.0 "),
         ("gear_ratio = 14.0", "gear_ratio = 0.5"),
         ("edges_per_rev = 896", "edges_per_rev = 2"),
         ("echo_timeout_ms = 20", "echo_timeout_ms = 0"),
@@ -240,6 +240,7 @@ fn every_section_reports_in_order_with_its_full_key() {
         ("rotate_mb = 256", "rotate_mb = 0"),
         ("base_priority = 80", "base_priority = 0"),
         ("lock_step_timeout_ms = 100", "lock_step_timeout_ms = 0"),
+        ("active_coulomb_nm = 0.015", "active_coulomb_nm = -0.015"),
     ] {
         t = replace_once(&t, from, to);
     }
@@ -264,6 +265,7 @@ fn every_section_reports_in_order_with_its_full_key() {
             "logging.rotate_mb: must be in [1, 1048576], got 0",
             "realtime.base_priority: must be in [1, 99], got 0",
             "simulation.lock_step_timeout_ms: must be in [1, 60000], got 0",
+            "simulation.plant.friction.active_coulomb_nm: must be in [0, 100], got -0.015",
         ]
         .join("; ")
     );
@@ -273,4 +275,70 @@ fn every_section_reports_in_order_with_its_full_key() {
         err_of(&t),
         "controller.rise.alpha2: must be > 0, got 0; controller.rise.beta: must be in [0, 10000], got -1"
     );
+}
+
+#[test]
+fn the_simulated_plant_is_the_model_with_the_overrides_over_it() {
+    use crate::plant::Plant;
+    let rig = RigFile::default_gymnast();
+    // The shipped files give the simulator friction and the controllers' model none.
+    assert_eq!(rig.plant_model().friction().passive_coulomb_nm, 0.0);
+    let sim = rig.simulated_plant();
+    assert_eq!(sim.friction().passive_coulomb_nm, 0.005);
+    assert_eq!(sim.friction().active_viscous_nm_s, 0.0005);
+    // Keys not overridden are the model's.
+    let (PlantConfig::Gymnast(model), Ok(PlantConfig::Gymnast(true_p))) =
+        (rig.plant, rig.simulated_plant_config())
+    else {
+        panic!("gymnast rig")
+    };
+    assert_eq!(model.link1_mass_kg, true_p.link1_mass_kg);
+    // A body parameter and the motor, overridden.
+    let t = replace_once(
+        GYMNAST_TOML,
+        "[simulation.plant.friction]",
+        "[simulation.motor]\nstall_torque_nm = 8.0\n\n[simulation.plant]\nlink2_mass_kg = 0.55\n\n[simulation.plant.friction]",
+    );
+    let r = RigFile::from_str(&t).unwrap();
+    let Ok(PlantConfig::Gymnast(p)) = r.simulated_plant_config() else {
+        panic!("gymnast rig")
+    };
+    assert_eq!(p.link2_mass_kg, 0.55);
+    assert_eq!(p.friction.passive_coulomb_nm, 0.005);
+    assert_eq!(r.simulated_motor().stall_torque_nm, 8.0);
+    assert_eq!(r.simulated_motor().gear_ratio, 14.0);
+    assert_eq!(r.motor.stall_torque_nm, 7.646);
+    // It survives the trip through TOML (the logger stores the rig file in each MCAP).
+    let back = RigFile::from_str(&toml::to_string(&r).unwrap()).unwrap();
+    assert_eq!(back, r);
+    assert_eq!(back.simulated_plant(), r.simulated_plant());
+}
+
+#[test]
+fn bad_simulated_plant_keys_are_named() {
+    let t = replace_once(
+        GYMNAST_TOML,
+        "[simulation.plant.friction]",
+        "[simulation.plant]\nlink1_mas_kg = 0.5\n\n[simulation.plant.friction]",
+    );
+    let e = err_of(&t);
+    assert!(
+        e.contains("simulation.plant: unknown field `link1_mas_kg`"),
+        "{e}"
+    );
+    let t = replace_once(
+        GYMNAST_TOML,
+        "[simulation.plant.friction]",
+        "[simulation.plant]\nlink1_mass_kg = -0.5\n\n[simulation.motor]\ngear_ratio = \"x\"\n\n[simulation.plant.friction]",
+    );
+    let e = err_of(&t);
+    assert!(
+        e.contains("simulation.plant.link1_mass_kg: must be > 0, got -0.5"),
+        "{e}"
+    );
+    assert!(e.contains("simulation.motor: invalid type"), "{e}");
+    // A bad [plant] value is reported once, under its own key.
+    let t = replace_once(GYMNAST_TOML, "link1_mass_kg = 0.576", "link1_mass_kg = -1");
+    let e = err_of(&t);
+    assert_eq!(e.matches("link1_mass_kg").count(), 1, "{e}");
 }
