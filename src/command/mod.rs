@@ -10,6 +10,7 @@
 pub mod arm;
 pub mod clean;
 pub mod estop;
+pub mod identify;
 pub mod latency;
 pub mod log;
 pub mod plot;
@@ -63,9 +64,12 @@ pub enum Command {
     Log(log::LogArgs),
     /// θ, φ (q1, q2), rates and τ against time with armed spans shaded, as a PNG.
     Plot(plot::PlotCommand),
+    /// The bar joint's Coulomb and viscous friction and the natural frequency from a
+    /// free-swing log, as rig-file values with their uncertainty (gymnast).
+    Identify(identify::IdentifyArgs),
     /// Run the whole stack in lock-step through a named scenario and score it (exit 1 if a
     /// target is missed). Names: gymnast-swingup, gymnast-balance, iwip-recover, iwip-push,
-    /// iwip-chatter.
+    /// iwip-chatter, free-swing (disarmed, for `rig identify`; -o FILE or --log-dir DIR).
     Scenario(scenario::ScenarioArgs),
 }
 
@@ -103,6 +107,7 @@ impl Command {
             Command::Sim(a) => a.run(instance),
             Command::Log(a) => a.run(),
             Command::Plot(a) => a.run(),
+            Command::Identify(a) => a.run(),
             Command::Scenario(a) => a.run(),
         }
     }

@@ -19,13 +19,17 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+#[path = "free_swing.rs"]
+pub mod free_swing;
+
 /// Scenario names, for the command line.
-pub const NAMES: [&str; 5] = [
+pub const NAMES: [&str; 6] = [
     "gymnast-swingup",
     "gymnast-balance",
     "iwip-recover",
     "iwip-push",
     "iwip-chatter",
+    free_swing::NAME,
 ];
 
 /// `rig scenario` on the command line.
@@ -54,6 +58,8 @@ pub struct ScenarioArgs {
     /// 1..=N and print one line per run and a summary (exit 1 if any run fails).
     #[arg(long, value_name = "N", conflicts_with = "initial")]
     sweep: Option<u64>,
+    #[command(flatten)]
+    log: free_swing::LogArgs,
 }
 
 impl ScenarioArgs {
@@ -75,6 +81,12 @@ impl ScenarioArgs {
             verbose: self.verbose,
         };
         let passed = match self.sweep {
+            None if self.name == free_swing::NAME => {
+                let report = free_swing::run(&opts, &self.log)?.report;
+                print!("{}", report.text);
+                println!("{}", if report.passed { "PASSED" } else { "FAILED" });
+                report.passed
+            }
             Some(n) => sweep(&self.name, &opts, n)?,
             None => {
                 let report = run(&self.name, &opts)?;
@@ -132,6 +144,8 @@ struct Run {
     trace: Trace,
     /// Wall-clock seconds from release to the last sample.
     wall_s: f64,
+    /// Where the logger wrote the run's MCAP.
+    log_dir: PathBuf,
 }
 
 impl Run {
@@ -219,6 +233,9 @@ fn spec(name: &str) -> Result<Spec, String> {
 
 /// Runs scenario `name`; Ok(report) whether or not targets were met (see `passed`).
 pub fn run(name: &str, opts: &ScenarioOptions) -> Result<ScenarioReport, String> {
+    if name == free_swing::NAME {
+        return free_swing::run(opts, &free_swing::LogArgs::default()).map(|r| r.report);
+    }
     let s = spec(name)?;
     if name == "iwip-chatter" {
         return chatter(&s, opts);
@@ -264,12 +281,36 @@ const LOCKSTEP_DEADLINE_MS: u32 = 2000;
 /// settles in a few frames).
 const ARM_GATE_S: f64 = 0.2;
 
+/// How a run's stack is set up beyond its rig file.
+struct StackSetup {
+    /// Arm the stack at the arming gate (false: it stays disarmed and the simulator has no
+    /// gate, for the free swing).
+    arm: bool,
+    /// The logger's directory (default: the private instance's `logs`).
+    log_dir: Option<PathBuf>,
+}
+
 /// Starts the stack for one run, arms it, records truth until `seconds` after release.
 fn run_stack(
     s: &Spec,
     opts: &ScenarioOptions,
     estimator: Option<EstimatorKind>,
     tag: &str,
+) -> Result<Run, String> {
+    let setup = StackSetup {
+        arm: true,
+        log_dir: None,
+    };
+    run_stack_with(s, opts, estimator, tag, &setup)
+}
+
+/// [`run_stack`] with its [`StackSetup`].
+fn run_stack_with(
+    s: &Spec,
+    opts: &ScenarioOptions,
+    estimator: Option<EstimatorKind>,
+    tag: &str,
+    setup: &StackSetup,
 ) -> Result<Run, String> {
     let mut rig = base_rig(s, opts)?;
     let initial = opts.initial.unwrap_or(s.initial);
@@ -310,7 +351,10 @@ fn run_stack(
         false,
     )?;
     let instance = private.instance.clone();
-    rig.logging.directory = instance.runtime_dir().join("logs");
+    rig.logging.directory = setup
+        .log_dir
+        .clone()
+        .unwrap_or_else(|| instance.runtime_dir().join("logs"));
     let bus = Bus::open(&instance, "rig-scenario").map_err(|e| e.to_string())?;
     // Readers, looked at every POLL: a listener would add a wake-up per frame to the lock-step
     // chain on two cores. The buffers hold 256 frames, over 30 ms of wall time at 8000 frames/s.
@@ -319,14 +363,16 @@ fn run_stack(
     let commands = bus.reader::<Command>(256).map_err(|e| e.to_string())?;
     let beats = bus.reader::<Heartbeat>(64).map_err(|e| e.to_string())?;
     let lockstep = vec!["--lockstep-deadline-ms".to_string(), d.to_string()];
-    let io_args = vec![
+    let mut io_args = vec![
         (rig_bus::msg::ProcessKind::Io, lockstep.clone()),
         (rig_bus::msg::ProcessKind::Supervisor, lockstep),
-        (
+    ];
+    if setup.arm {
+        io_args.push((
             rig_bus::msg::ProcessKind::Simplant,
             vec!["--arm-gate-s".to_string(), ARM_GATE_S.to_string()],
-        ),
-    ];
+        ));
+    }
     let stack = StackRun::start(instance.clone(), &rig, &[], io_args, opts.verbose)?;
     // Wait until simulated time stands at the arming gate with a settled estimate, then arm
     // (the supervisor checks the arm envelope): the stack is armed at the gate's frame in every
@@ -341,7 +387,7 @@ fn run_stack(
         });
         beats.clear_events();
         valid |= states.latest().is_some_and(|st| st.valid == 1);
-        (at_gate && valid).then_some(())
+        ((at_gate || !setup.arm) && valid).then_some(())
     });
     if ready.is_none() {
         return Err(format!(
@@ -349,14 +395,16 @@ fn run_stack(
              ({ARM_GATE_S} s): {at_gate}; valid state estimate: {valid}"
         ));
     }
-    let mut armed = Err(String::new());
-    for _ in 0..20 {
-        armed = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(500));
-        if armed.is_ok() {
-            break;
+    if setup.arm {
+        let mut armed = Err(String::new());
+        for _ in 0..20 {
+            armed = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(500));
+            if armed.is_ok() {
+                break;
+            }
         }
+        armed.map_err(|e| format!("could not arm: {e}"))?;
     }
-    armed.map_err(|e| format!("could not arm: {e}"))?;
     let mut samples: Vec<Sample> = Vec::new();
     let mut released_at: Option<f64> = None;
     // Modes are joined to truth after the run by frame (board ms -> seq from rig/state, seq ->
@@ -457,6 +505,7 @@ fn run_stack(
             samples,
         },
         wall_s,
+        log_dir: rig.logging.directory.clone(),
     })
 }
 

@@ -59,14 +59,18 @@ pub struct Swing<'a> {
     pub phi_rad: &'a [f64],
 }
 
+/// Default window length in periods of the swing: on simulated swings one period did best
+/// (shorter windows see more of the sensors' quantisation, longer ones start to cancel the
+/// friction they integrate).
+pub const WINDOW_PERIODS: f64 = 1.0;
+
 /// Tuning of the fit; [`Options::default`] suits a 250 Hz stream of a ~1 Hz pendulum.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Options {
     /// Half-width of the local cubic fit that smooths angles and gives rates, s.
     pub smoothing_half_width_s: f64,
-    /// Length of each window of the fit, s; None: 0.7 of the swing's period (from its turning
-    /// points), which did best on simulated swings (shorter windows see more of the sensors'
-    /// quantisation, longer ones start to cancel the friction they integrate).
+    /// Length of each window of the fit, s; None: [`WINDOW_PERIODS`] of the swing's period
+    /// (from its turning points).
     pub window_s: Option<f64>,
     /// Below this passive rate the joint counts as still, rad/s: windows that dwell there
     /// (stuck, or at rest) are left out, as Coulomb friction is not `c·sgn(q̇)` then.
@@ -192,6 +196,30 @@ fn check(swing: &Swing) -> Result<(), String> {
     Ok(())
 }
 
+/// Fastest plausible joint rate, rad/s: a bigger step between two samples is a jump (the plant
+/// put back by hand or by `rig sim reset`, a board reset), which no fit or window may span.
+pub const MAX_RATE_RAD_S: f64 = 60.0;
+
+/// Segment number of every sample: a new segment starts after a jump (see
+/// [`MAX_RATE_RAD_S`]) or a time gap longer than `max_gap_s`.
+fn segments(swing: &Swing, max_gap_s: f64) -> Vec<usize> {
+    let mut seg = 0;
+    let mut out = Vec::with_capacity(swing.t_s.len());
+    for k in 0..swing.t_s.len() {
+        if k > 0 {
+            let dt = swing.t_s[k] - swing.t_s[k - 1];
+            let jump = (swing.theta_rad[k] - swing.theta_rad[k - 1])
+                .abs()
+                .max((swing.phi_rad[k] - swing.phi_rad[k - 1]).abs());
+            if dt > max_gap_s || jump > MAX_RATE_RAD_S * dt {
+                seg += 1;
+            }
+        }
+        out.push(seg);
+    }
+    out
+}
+
 /// Median sample spacing, s.
 fn median_dt(t: &[f64]) -> f64 {
     let mut d: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
@@ -215,6 +243,8 @@ pub fn smooth(swing: &Swing, half_width_s: f64) -> Result<Smoothed, String> {
     }
     let t = swing.t_s;
     let n = t.len();
+    // Neighbours come from the sample's own segment: never across a jump or a long gap.
+    let seg = segments(swing, half_width_s);
     let mut out = Smoothed {
         theta: vec![f64::NAN; n],
         theta_dot: vec![f64::NAN; n],
@@ -223,11 +253,15 @@ pub fn smooth(swing: &Swing, half_width_s: f64) -> Result<Smoothed, String> {
     };
     let (mut lo, mut hi) = (0usize, 0usize);
     for i in 0..n {
-        while t[i] - t[lo] > half_width_s {
+        while t[i] - t[lo] > half_width_s || seg[lo] != seg[i] {
             lo += 1;
         }
-        while hi < n && t[hi] - t[i] <= half_width_s {
+        hi = hi.max(i + 1);
+        while hi < n && t[hi] - t[i] <= half_width_s && seg[hi] == seg[i] {
             hi += 1;
+        }
+        while hi > i + 1 && seg[hi - 1] != seg[i] {
+            hi -= 1;
         }
         let (left, right) = (i - lo, hi - i - 1);
         let reach = 0.6 * half_width_s;
@@ -315,6 +349,7 @@ fn windows<P: Plant + ?Sized>(
     let (q1, q2) = (swing.theta_rad, swing.phi_rad);
     let n = t.len();
     let max_gap = 2.5 * median_dt(t);
+    let seg = segments(swing, max_gap);
     let valid = |k: usize| sm.theta_dot[k].is_finite();
     // The final rest, for the amplitude: the last valid smoothed angle.
     let rest = (0..n)
@@ -332,7 +367,7 @@ fn windows<P: Plant + ?Sized>(
         // The window [t_a, t_a + len]: every sample in it valid, no gap.
         let mut b = a;
         while b + 1 < n && t[b + 1] - t[a] <= len + 1e-9 {
-            if !valid(b + 1) || t[b + 1] - t[b] > max_gap {
+            if !valid(b + 1) || seg[b + 1] != seg[a] {
                 break;
             }
             b += 1;
@@ -439,7 +474,7 @@ fn fit_smoothed<P: Plant + ?Sized>(
             ))
         }
         None => frequency_smoothed(swing, sm, opts)
-            .map(|f| 0.7 / f.hz.value)
+            .map(|f| WINDOW_PERIODS / f.hz.value)
             .map_err(|e| format!("too little motion to fit friction ({e})"))?,
     };
     let (ws, left_out) = windows(plant, swing, sm, opts, len);
@@ -573,16 +608,31 @@ fn frequency_smoothed(swing: &Swing, sm: &Smoothed, opts: &Options) -> Result<Fr
             tp.len()
         ));
     }
+    // A swing too slow for the hysteresis merges with its neighbours into one long "half
+    // swing" (near rest, or where the hip's mode beats against the bar's): durations far from
+    // the median are such merges or splits, not periods.
+    let mut d: Vec<f64> = halves.iter().map(|h| h.1).collect();
+    d.sort_by(f64::total_cmp);
+    let median = d[d.len() / 2];
+    let regular = |h: &&(f64, f64, f64)| h.1 > 0.75 * median && h.1 < 1.25 * median;
     let small: Vec<&(f64, f64, f64)> = halves
         .iter()
+        .filter(regular)
         .filter(|h| h.2 <= opts.small_amplitude_rad)
         .collect();
     let small_amplitude = small.len() >= 2;
     let used: Vec<&(f64, f64, f64)> = if small_amplitude {
         small
     } else {
-        halves.iter().collect()
+        halves.iter().filter(regular).collect()
     };
+    if used.len() < 2 {
+        return Err(format!(
+            "too little free motion for a frequency: {} half swings, {} of a regular length",
+            halves.len(),
+            used.len()
+        ));
+    }
     let n = used.len() as f64;
     let mean = used.iter().map(|h| h.1).sum::<f64>() / n;
     let sd = (used.iter().map(|h| (h.1 - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();

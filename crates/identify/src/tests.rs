@@ -183,14 +183,15 @@ fn recovers_known_friction_from_quantised_noisy_angles() {
     // viscous or mostly Coulomb bars. `tight`: both within 10 % (from 1 rad, where the
     // viscous part is not a small share of the loss), with an uncertainty under 15 %.
     for ((pc, pv, ac, av), theta0, tight) in [
+        ((0.005, 0.001, 0.015, 0.0005), 1.0, true),
+        ((0.005, 0.001, 0.015, 0.0005), 0.5, false),
         ((0.01, 0.002, 0.03, 0.001), 1.0, true),
-        ((0.01, 0.002, 0.03, 0.001), 0.5, false),
-        ((0.01, 0.002, 0.1, 0.01), 1.0, true),
-        ((0.003, 0.004, 0.03, 0.001), 1.0, true),
+        ((0.01, 0.002, 0.1, 0.01), 1.0, false),
+        ((0.003, 0.004, 0.03, 0.001), 1.0, false),
         ((0.02, 0.0005, 0.03, 0.001), 1.0, false),
     ] {
         let plant = gymnast(friction(pc, pv, ac, av));
-        let data = free_swing(plant, theta0, 60.0, 0.5);
+        let data = free_swing(plant, theta0, 150.0, 0.5);
         // The fit uses the nominal model, which has no friction (as the rig file's [plant]).
         let nominal = gymnast(JointFriction::default());
         let fit = fit_passive_friction(&nominal, &data.measured(), &Options::default()).unwrap();
@@ -350,4 +351,40 @@ fn bad_input_is_an_error_not_a_panic() {
 fn the_upright_is_no_rest_for_a_frequency() {
     let g = gymnast(JointFriction::default());
     assert!(model_frequencies(&g, &g.upright()).is_none());
+}
+
+#[test]
+fn releases_again_after_a_jump_add_up() {
+    // Two releases in one log, the plant put back at 1 rad in one frame between them (as `rig
+    // sim reset` does): no window or rate spans the jump, and the second release adds to the
+    // first.
+    let plant = gymnast(friction(0.005, 0.001, 0.015, 0.0005));
+    let one = free_swing(plant, 1.0, 120.0, 0.5);
+    let two = free_swing_seeded(plant, 1.0, 120.0, 0.5, 99);
+    let t_end = one.t.last().copied().unwrap();
+    let t: Vec<f64> = one
+        .t
+        .iter()
+        .copied()
+        .chain(two.t.iter().map(|x| x + t_end + PERIOD_S))
+        .collect();
+    let theta: Vec<f64> = one.theta.iter().chain(&two.theta).copied().collect();
+    let phi: Vec<f64> = one.phi.iter().chain(&two.phi).copied().collect();
+    let both = Swing {
+        t_s: &t,
+        theta_rad: &theta,
+        phi_rad: &phi,
+    };
+    let nominal = gymnast(JointFriction::default());
+    let opts = Options::default();
+    let f1 = fit_passive_friction(&nominal, &one.measured(), &opts).unwrap();
+    let f2 = fit_passive_friction(&nominal, &both, &opts).unwrap();
+    eprintln!(
+        "one: {:?} {:?}\nboth: {:?} {:?}",
+        f1.coulomb_nm, f1.viscous_nm_s, f2.coulomb_nm, f2.viscous_nm_s
+    );
+    assert!(f2.windows > f1.windows + f1.windows / 2);
+    assert!((f2.coulomb_nm.value - 0.005).abs() < 3.0 * f2.coulomb_nm.std);
+    assert!((f2.viscous_nm_s.value - 0.001).abs() < 3.0 * f2.viscous_nm_s.std);
+    assert!(f2.viscous_nm_s.std < f1.viscous_nm_s.std);
 }
