@@ -21,15 +21,19 @@ use std::time::{Duration, Instant};
 
 #[path = "free_swing.rs"]
 pub mod free_swing;
+#[path = "robust.rs"]
+pub mod robust;
 
 /// Scenario names, for the command line.
-pub const NAMES: [&str; 6] = [
+pub const NAMES: [&str; 8] = [
     "gymnast-swingup",
     "gymnast-balance",
     "iwip-recover",
     "iwip-push",
     "iwip-chatter",
     free_swing::NAME,
+    robust::GYMNAST,
+    robust::IWIP,
 ];
 
 /// `rig scenario` on the command line.
@@ -60,6 +64,8 @@ pub struct ScenarioArgs {
     sweep: Option<u64>,
     #[command(flatten)]
     log: free_swing::LogArgs,
+    #[command(flatten)]
+    robust: robust::RobustArgs,
 }
 
 impl ScenarioArgs {
@@ -81,6 +87,7 @@ impl ScenarioArgs {
             verbose: self.verbose,
         };
         let passed = match self.sweep {
+            None if robust::is_robust(&self.name) => robust::run(&self.name, &opts, &self.robust)?,
             None if self.name == free_swing::NAME => {
                 let report = free_swing::run(&opts, &self.log)?.report;
                 print!("{}", report.text);
@@ -235,6 +242,11 @@ fn spec(name: &str) -> Result<Spec, String> {
 pub fn run(name: &str, opts: &ScenarioOptions) -> Result<ScenarioReport, String> {
     if name == free_swing::NAME {
         return free_swing::run(opts, &free_swing::LogArgs::default()).map(|r| r.report);
+    }
+    if robust::is_robust(name) {
+        return Err(format!(
+            "{name} runs many plants and prints as it goes: use robust::run (`rig scenario {name}`)"
+        ));
     }
     let s = spec(name)?;
     if name == "iwip-chatter" {

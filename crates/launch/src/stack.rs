@@ -23,12 +23,7 @@ pub fn write_rig(instance: &Instance, rig: &RigFile) -> Result<PathBuf, String> 
     // Made (0700) and checked as the processes will check it.
     let dir = instance.ensure_runtime_dir().map_err(|e| e.to_string())?;
     let path = dir.join("rig.toml");
-    let text = toml::to_string(rig).map_err(|e| format!("cannot write the rig file: {e}"))?;
-    // Check it reads back the same, so the processes run what we meant.
-    let back = RigFile::from_str(&text).map_err(|e| format!("generated rig file invalid: {e}"))?;
-    if back != *rig {
-        return Err("generated rig file does not read back identically".into());
-    }
+    let text = rig.to_toml()?;
     std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(path)
 }

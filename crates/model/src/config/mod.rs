@@ -319,6 +319,35 @@ impl RigFile {
         self.simulated_motor_config().unwrap_or(self.motor)
     }
 
+    /// The rig file as TOML text, checked to read back as this rig (so a process started on
+    /// it runs what was meant).
+    pub fn to_toml(&self) -> Result<String, String> {
+        let text = toml::to_string(self).map_err(|e| format!("cannot write the rig file: {e}"))?;
+        let back = Self::from_str(&text).map_err(|e| format!("generated rig file invalid: {e}"))?;
+        if back != *self {
+            return Err("generated rig file does not read back identically".into());
+        }
+        Ok(text)
+    }
+
+    /// Makes `plant` the simulated plant (all of `[simulation.plant]`); the model in `[plant]`
+    /// stays. Refused, with the reason, when `plant` is of another kind than the rig.
+    pub fn set_simulated_plant(&mut self, plant: &PlantConfig) -> Result<(), String> {
+        if std::mem::discriminant(plant) != std::mem::discriminant(&self.plant) {
+            return Err(format!("the simulated plant must be a {:?}", self.kind()));
+        }
+        self.simulation.plant =
+            Some(toml::Table::try_from(plant).map_err(|e| format!("simulation.plant: {e}"))?);
+        Ok(())
+    }
+
+    /// Makes `motor` the simulated motor (all of `[simulation.motor]`); `[motor]` stays.
+    pub fn set_simulated_motor(&mut self, motor: &MotorConfig) -> Result<(), String> {
+        self.simulation.motor =
+            Some(toml::Table::try_from(motor).map_err(|e| format!("simulation.motor: {e}"))?);
+        Ok(())
+    }
+
     /// Gymnast controller gains, if this is a gymnast rig.
     pub fn gymnast_controller(&self) -> Option<&GymnastControllerConfig> {
         match &self.controller {

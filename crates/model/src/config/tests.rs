@@ -315,6 +315,25 @@ fn the_simulated_plant_is_the_model_with_the_overrides_over_it() {
 }
 
 #[test]
+fn a_simulated_plant_set_whole_is_the_one_simulated() {
+    let mut rig = RigFile::default_gymnast();
+    let Ok(PlantConfig::Gymnast(mut p)) = rig.simulated_plant_config() else {
+        panic!("gymnast rig")
+    };
+    p.link1_mass_kg *= 1.1;
+    rig.set_simulated_plant(&PlantConfig::Gymnast(p)).unwrap();
+    let mut m = rig.motor;
+    m.stall_torque_nm *= 0.9;
+    rig.set_simulated_motor(&m).unwrap();
+    rig.validate().unwrap();
+    assert_eq!(rig.simulated_plant_config(), Ok(PlantConfig::Gymnast(p)));
+    assert_eq!(rig.simulated_motor(), m);
+    assert_ne!(rig.plant, PlantConfig::Gymnast(p));
+    let iwip = RigFile::default_iwip().plant;
+    assert!(rig.set_simulated_plant(&iwip).is_err());
+}
+
+#[test]
 fn bad_simulated_plant_keys_are_named() {
     let t = replace_once(
         GYMNAST_TOML,
