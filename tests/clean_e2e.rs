@@ -23,6 +23,20 @@ fn shm_files(instance: &str) -> usize {
         .unwrap_or(0)
 }
 
+/// [`shm_files`] once it has been the same for three reads 200 ms apart (at most 10 s).
+fn settled_shm_files(instance: &str) -> usize {
+    let mut last = (shm_files(instance), 0);
+    for _ in 0..50 {
+        std::thread::sleep(Duration::from_millis(200));
+        let n = shm_files(instance);
+        last = if n == last.0 { (n, last.1 + 1) } else { (n, 0) };
+        if last.1 >= 2 {
+            break;
+        }
+    }
+    last.0
+}
+
 #[test]
 fn clean_stale_removes_killed_instances_and_spares_live_ones() {
     let dead = instance_name("stale");
@@ -44,7 +58,9 @@ fn clean_stale_removes_killed_instances_and_spares_live_ones() {
     // while creating a service can wedge it; that is not what this test is about).
     std::thread::sleep(Duration::from_millis(500));
     killed.kill();
-    let live_before = shm_files(&live);
+    // The live one's count once it has stopped growing: on a loaded machine it may still be
+    // opening services 500 ms in, and those are not files `clean` took away.
+    let live_before = settled_shm_files(&live);
     // Shared memory of an instance whose directory is already gone (as after `rm -rf` of the runtime root).
     let orphan = instance_name("orphan");
     let orphan_file = std::path::Path::new("/dev/shm").join(format!(

@@ -35,6 +35,11 @@ fn negative_nan_and_infinite_durations_are_refused_by_name() {
             "--seconds",
         ),
         (vec!["chaos", "--seconds", "NaN"], "--seconds"),
+        (
+            vec!["scenario", "gymnast-robust", "--perturb", "95"],
+            "--perturb",
+        ),
+        (vec!["scenario", "iwip-robust", "--plants", "0"], "--plants"),
         (vec!["bench", "--rate", "0"], "--rate"),
     ] {
         let (code, err) = refused(&args);

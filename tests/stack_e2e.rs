@@ -160,6 +160,39 @@ fn scenario_iwip_push() {
     scenario_passes("iwip-push", ScenarioOptions::default());
 }
 
+/// The robustness scenarios on a few seeded plants, as regression checks of what the laws
+/// survive today (the 20-plant sweeps and the sweep to failure are `rig scenario
+/// gymnast-robust [--to-failure]` and `iwip-robust`; docs/CONTROL.md "Robustness"). Each plant
+/// has the simulator's friction x0.5..2 and a pot zero up to 3 counts off; the body and motor
+/// parameters are perturbed by the given percentage.
+fn robust_plants_pass(name: &str, first: u64, plants: u32, perturb_pct: f64) {
+    let _g = serial();
+    let args = scenario::robust::RobustArgs {
+        plants: Some(plants),
+        first_plant: Some(first),
+        perturb: Some(perturb_pct),
+        ..Default::default()
+    };
+    let passed = scenario::robust::run(name, &ScenarioOptions::default(), &args).expect("run");
+    assert!(passed, "{name}: a plant missed its targets (see the lines above)");
+}
+
+#[test]
+fn scenario_gymnast_robust_friction_and_pot_zero() {
+    // Body and motor as the model: what the integral on phi and the friction-tolerant aim buy.
+    robust_plants_pass("gymnast-robust", 1, 3, 0.001);
+}
+
+#[test]
+fn scenario_gymnast_robust_5_percent() {
+    robust_plants_pass("gymnast-robust", 1, 2, 5.0);
+}
+
+#[test]
+fn scenario_iwip_robust_15_percent() {
+    robust_plants_pass("iwip-robust", 1, 2, 15.0);
+}
+
 #[test]
 fn scenario_iwip_chatter() {
     scenario_passes("iwip-chatter", ScenarioOptions::default());

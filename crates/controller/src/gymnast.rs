@@ -263,9 +263,12 @@ pub enum GymnastMode {
     Balance,
 }
 
-/// The balance integral on φ runs only while |θ − π| and |φ| are below these, rad.
-const INTEGRAL_THETA_RAD: f64 = 0.035;
-const INTEGRAL_PHI_RAD: f64 = 0.12;
+/// The balance integral on φ runs only while |θ − π| and |φ| are below these, rad: out of the
+/// capture transient, but wide enough for the offsets it exists to take out. A pot zero 2–3
+/// counts off (3–5 mrad) held the balance 4–5° off upright along the soft manifold, outside the
+/// earlier 0.035/0.12 rad gate, so the integral never ran (`rig scenario gymnast-robust`).
+const INTEGRAL_THETA_RAD: f64 = 0.1;
+const INTEGRAL_PHI_RAD: f64 = 0.4;
 
 /// The gymnast controller (swing-up + balance + switch).
 ///
