@@ -46,7 +46,7 @@
 //! Units: s, rad, rad/s, N·m, N·m·s/rad, Hz.
 
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix4, Vector2, Vector4};
-use rig_model::plant::Plant;
+use rig_model::plant::{sgn0, Plant};
 
 /// Measured angles against time.
 #[derive(Debug, Clone, Copy)]
@@ -290,22 +290,12 @@ pub fn smooth(swing: &Swing, half_width_s: f64) -> Result<Smoothed, String> {
 
 /// ∫ sgn(r) dt over one sample interval of length `dt` with r linear between `r0` and `r1`.
 fn sign_integral(r0: f64, r1: f64, dt: f64) -> f64 {
-    let (s0, s1) = (sgn(r0), sgn(r1));
+    let (s0, s1) = (sgn0(r0), sgn0(r1));
     if s0 == s1 || s0 == 0.0 || s1 == 0.0 {
         return 0.5 * (s0 + s1) * dt;
     }
     let f = r0 / (r0 - r1); // the zero crossing, as a fraction of the interval
     (s0 * f + s1 * (1.0 - f)) * dt
-}
-
-fn sgn(x: f64) -> f64 {
-    if x > 0.0 {
-        1.0
-    } else if x < 0.0 {
-        -1.0
-    } else {
-        0.0
-    }
 }
 
 /// One window's equation: `y = −c·s − b·v + τ0·w` (see the crate doc).
@@ -570,18 +560,18 @@ fn turning_points(t: &[f64], sm: &Smoothed, threshold: f64) -> Vec<(f64, f64)> {
             (sign, crossing) = (0.0, None); // a gap: start afresh
             continue;
         }
-        if sgn(r0) * sgn(r1) < 0.0 {
+        if sgn0(r0) * sgn0(r1) < 0.0 {
             let f = r0 / (r0 - r1);
             crossing = Some((
                 t[k - 1] + f * (t[k] - t[k - 1]),
                 sm.theta[k - 1] + f * (sm.theta[k] - sm.theta[k - 1]),
             ));
         }
-        if r1.abs() > threshold && sgn(r1) != sign {
+        if r1.abs() > threshold && sgn0(r1) != sign {
             if sign != 0.0 {
                 out.extend(crossing);
             }
-            (sign, crossing) = (sgn(r1), None);
+            (sign, crossing) = (sgn0(r1), None);
         }
     }
     out
