@@ -41,7 +41,11 @@
 //!     balanced with (a) 2 s and (b) 0.8; with neither, none balanced with friction.
 //! * Balance: τ = −K x, x = [wrap(θ − π), φ, θ̇, φ̇], with K from LQR (Riccati solved by the
 //!   Hamiltonian sign method, checked against Newton–Kleinman in the tests) or from Ackermann's
-//!   formula at the report's poles.
+//!   formula at the report's poles; plus the φ integral and a square-wave dither (`dither_nm`):
+//!   the loop goes unstable with a few hundredths of N·m·s/rad of bar damping, Coulomb friction
+//!   is unbounded damping at small amplitude, so bar friction held a limit cycle; keeping the
+//!   bar moving makes it a small viscous term. While balancing the observer may read φ as its
+//!   encoder edge interval (`balance_phi_interval`; docs/CONTROL.md "Balance").
 //! * Capture: the report's box (|θ − π|, |φ|, rates) and, not in the report, a saturation
 //!   check: the torque the linearised closed loop will request along its whole way from x to the
 //!   handstand, max_t |K e^{(A−BK)t} x| (precomputed rows, 3 s), must stay below
@@ -315,6 +319,12 @@ pub struct GymnastController {
     /// Balance integral gain (N·m per rad·s, from `phi_integral_time_s`) and its limit (N·m).
     phi_ki: f64,
     phi_i_limit_nm: f64,
+    /// Balance dither: amplitude (N·m), period (frames) and the frame within it.
+    dither_nm: f64,
+    dither_period_frames: u32,
+    dither_frame: u32,
+    /// `balance_phi_interval`: the EKF reads φ as an edge interval while balancing.
+    balance_phi_interval: bool,
 }
 
 /// The observer the laws run on (`[controller.observer]`).
@@ -360,14 +370,25 @@ impl GymnastController {
                 torque_std,
                 meas,
             )?),
-            ObserverKind::Ekf => Observer::Ekf(ModelObserver::new(
-                plant,
-                rig.link.period_s(),
-                torque_std,
-                meas,
-                o.actuation_delay_s,
-                o.substeps,
-            )),
+            ObserverKind::Ekf => Observer::Ekf(
+                ModelObserver::new(
+                    plant,
+                    rig.link.period_s(),
+                    torque_std,
+                    meas,
+                    o.actuation_delay_s,
+                    o.substeps,
+                )
+                .with_phi_interval(
+                    rig.sensors.active_encoder.rad_per_edge(),
+                    // An edge counter counts an edge once the shaft has passed it, so a reading
+                    // is the interval's lower end in the counting direction. On a real encoder
+                    // the zero at power-up sits anywhere in an edge, a constant offset the
+                    // balance integral takes out.
+                    0.5 * rig.sensors.active_encoder.sign as f64
+                        * rig.sensors.active_encoder.rad_per_edge(),
+                ),
+            ),
         };
         Ok(GymnastController {
             plant,
@@ -394,12 +415,25 @@ impl GymnastController {
                 0.0
             },
             phi_i_limit_nm: cfg.balance.phi_integral_limit_nm,
+            dither_nm: cfg.balance.dither_nm,
+            dither_period_frames: cfg.balance.dither_period_frames,
+            dither_frame: 0,
+            balance_phi_interval: o.balance_phi_interval,
         })
+    }
+
+    /// Enter `mode`, with what each law needs of the observer: the swing-up runs on the point
+    /// update of φ exactly as before, the balance on the edge interval if configured.
+    fn set_mode(&mut self, mode: GymnastMode) {
+        self.mode = mode;
+        if let Observer::Ekf(o) = &mut self.observer {
+            o.use_phi_interval(self.balance_phi_interval && mode == GymnastMode::Balance);
+        }
     }
 
     /// Back to swing-up.
     pub fn reset(&mut self) {
-        self.mode = GymnastMode::SwingUp;
+        self.set_mode(GymnastMode::SwingUp);
         self.u_prev = 0.0;
         self.offset_adapt = 0.0;
         self.last_swing = None;
@@ -415,7 +449,7 @@ impl GymnastController {
 
     /// Back to (or stay in) swing-up without touching the observer.
     pub fn hold_swing_up(&mut self) {
-        self.mode = GymnastMode::SwingUp;
+        self.set_mode(GymnastMode::SwingUp);
         if let Observer::Linear(o) = &mut self.observer {
             o.reset();
         }
@@ -619,12 +653,13 @@ impl GymnastController {
         let metric = self.predicted_peak_torque(&x) / self.tau_max;
         match self.mode {
             GymnastMode::SwingUp if self.can_capture(&x) => {
-                self.mode = GymnastMode::Balance;
+                self.set_mode(GymnastMode::Balance);
                 self.phi_integral = 0.0;
                 self.last_balance_t = None;
+                self.dither_frame = 0;
             }
             GymnastMode::Balance if x[0].abs() > self.switch.release_theta_rad => {
-                self.mode = GymnastMode::SwingUp
+                self.set_mode(GymnastMode::SwingUp)
             }
             _ => {}
         }
@@ -658,7 +693,16 @@ impl GymnastController {
                 } else {
                     0.0
                 };
-                let tau: f64 = terms.iter().sum::<f64>() + tau_i;
+                // Square-wave dither (see BalanceConfig::dither_nm), counted in balance frames
+                // so that it is independent of board time and restarts at each capture.
+                let half = (self.dither_period_frames / 2).max(1);
+                let dither = if (self.dither_frame / half).is_multiple_of(2) {
+                    self.dither_nm
+                } else {
+                    -self.dither_nm
+                };
+                self.dither_frame = (self.dither_frame + 1) % (2 * half);
+                let tau: f64 = terms.iter().sum::<f64>() + tau_i + dither;
                 Output {
                     tau: tau.clamp(-self.tau_max, self.tau_max),
                     mode: ControllerMode::Balance,

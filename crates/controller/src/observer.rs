@@ -12,7 +12,9 @@
 //!   joint (`passive_torque_std_nm`, `active_torque_std_nm` per stream period) mapped through
 //!   D(q)⁻¹ as in [`crate::gymnast::BalanceObserver`].
 //! * Correction: the standard EKF update with R = diag(σθ², σφ²) from `[estimator.kalman]`
-//!   (quantisation step²/12 plus ADC noise), Joseph form.
+//!   (quantisation step²/12 plus ADC noise), Joseph form, as two scalar updates (R is
+//!   diagonal). Optionally ([`ModelObserver::with_phi_interval`], used while balancing) φ is
+//!   read as the encoder's edge interval: the prior truncated to it ([`truncated_normal`]).
 //! * Start and gaps: the first update after [`ModelObserver::reset`], or a step outside
 //!   (0, `MAX_STEP_S`], seeds the state from the estimator's angles and rates with a wide prior.
 //!
@@ -24,7 +26,7 @@
 //!
 //! Nothing here allocates; one update costs ~30 plant evaluations.
 
-use nalgebra::{Matrix2, Matrix2x4, Matrix4, Matrix4x2, Vector2, Vector4};
+use nalgebra::{Matrix2, Matrix4, Matrix4x2, Vector2, Vector4};
 use rig_model::calibration::wrap_pi;
 use rig_model::sim::{rk4_step, State};
 use rig_model::Plant;
@@ -48,6 +50,11 @@ pub struct ModelObserver<P: Plant> {
     active: bool,
     /// Torque applied before the latest one (acts for the first `delay_s` of an interval).
     u_older: f64,
+    /// φ read as an edge interval (see [`ModelObserver::with_phi_interval`]): the edge
+    /// spacing (rad) and the interval's centre relative to the reading (rad); None: a point.
+    phi_interval: Option<(f64, f64)>,
+    /// Whether the interval update is in use ([`ModelObserver::use_phi_interval`]).
+    phi_interval_on: bool,
 }
 
 impl<P: Plant> ModelObserver<P> {
@@ -79,7 +86,30 @@ impl<P: Plant> ModelObserver<P> {
             last_t: f64::NAN,
             active: false,
             u_older: 0.0,
+            phi_interval: None,
+            phi_interval_on: false,
         }
+    }
+
+    /// Let φ be read as what an edge counter gives: the angle lies in an interval one edge
+    /// (`step_rad`, rad) wide, centred `centre_offset_rad` (rad) from the reading, with nothing
+    /// known inside it. When in use ([`ModelObserver::use_phi_interval`]) the φ correction
+    /// takes the moments of the prior truncated to that interval ([`truncated_normal`])
+    /// instead of a point measurement with variance step²/12: a slow φ reads the same edge for
+    /// many frames, one error repeated rather than independent noise, and a point update locks
+    /// onto the edge with ever more confidence (at the handstand the balance then settles
+    /// wherever that edge's error puts it).
+    pub fn with_phi_interval(mut self, step_rad: f64, centre_offset_rad: f64) -> Self {
+        if step_rad.is_finite() && step_rad > 0.0 && centre_offset_rad.is_finite() {
+            self.phi_interval = Some((step_rad, centre_offset_rad));
+        }
+        self
+    }
+
+    /// Use the interval update for φ from the next update on (if configured), or the point
+    /// update. Switching keeps the state and covariance.
+    pub fn use_phi_interval(&mut self, on: bool) {
+        self.phi_interval_on = on && self.phi_interval.is_some();
     }
 
     /// Forget the state; the next update starts from the measurement.
@@ -168,20 +198,112 @@ impl<P: Plant> ModelObserver<P> {
         let w = Matrix2::new(self.torque_var[0], 0.0, 0.0, self.torque_var[1]);
         let qm = g * w * g.transpose();
         let pm = fm * self.p * fm.transpose() + qm + Matrix4::identity() * 1e-14;
-        let c = Matrix2x4::<f64>::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
-        let s = c * pm * c.transpose() + self.r;
-        let Some(sinv) = s.try_inverse() else {
+        // Sequential scalar updates (R is diagonal, so this is the joint update): θ as a point
+        // measurement, then φ as a point or as an interval.
+        let mut x = xm;
+        let mut p = pm;
+        scalar_update(&mut x, &mut p, 0, wrap_pi(y[0] - xm[0]), self.r[(0, 0)]);
+        match self.phi_interval.filter(|_| self.phi_interval_on) {
+            None => {
+                let innov = y[1] - x[1];
+                scalar_update(&mut x, &mut p, 1, innov, self.r[(1, 1)]);
+            }
+            Some((step, offset)) => {
+                let centre = y[1] + offset;
+                let s2 = p[(1, 1)];
+                match truncated_normal(x[1], s2, centre - 0.5 * step, centre + 0.5 * step) {
+                    Some((mean, var)) => {
+                        // The Gaussian with this φ marginal and the prior's regression of the
+                        // other states on φ (exact for a likelihood that depends on φ alone).
+                        let g: Vector4<f64> = p.column(1) / s2;
+                        x += g * (mean - x[1]);
+                        p -= g * g.transpose() * (s2 - var);
+                    }
+                    // Far outside the interval (a start, a knock): an ordinary update on its
+                    // centre with the uniform variance.
+                    None => {
+                        let innov = centre - x[1];
+                        scalar_update(&mut x, &mut p, 1, innov, step * step / 12.0);
+                    }
+                }
+            }
+        }
+        if !(x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite())) {
             self.reset();
             return self.x;
-        };
-        let k = pm * c.transpose() * sinv;
-        let innov = Vector2::new(wrap_pi(y[0] - xm[0]), y[1] - xm[1]);
-        self.x = xm + k * innov;
-        let ikc = Matrix4::identity() - k * c;
-        let pn = ikc * pm * ikc.transpose() + k * self.r * k.transpose();
-        self.p = (pn + pn.transpose()) * 0.5;
+        }
+        self.x = x;
+        self.p = (p + p.transpose()) * 0.5;
         self.last_t = t;
         self.u_older = u_last;
         self.x
     }
+}
+
+/// Kalman update of state `i` alone with innovation `innov` and measurement variance `r`,
+/// Joseph form.
+fn scalar_update(x: &mut Vector4<f64>, p: &mut Matrix4<f64>, i: usize, innov: f64, r: f64) {
+    let s = p[(i, i)] + r;
+    if s.is_nan() || s <= 0.0 {
+        return;
+    }
+    let k: Vector4<f64> = p.column(i) / s;
+    *x += k * innov;
+    let mut ikc = Matrix4::<f64>::identity();
+    for row in 0..4 {
+        ikc[(row, i)] -= k[row];
+    }
+    *p = ikc * *p * ikc.transpose() + k * k.transpose() * r;
+}
+
+/// Standard normal density.
+fn normal_pdf(z: f64) -> f64 {
+    (-0.5 * z * z).exp() / (2.0 * std::f64::consts::PI).sqrt()
+}
+
+/// Standard normal upper tail Q(z) = P(Z > z), from erfc (Numerical Recipes' Chebyshev
+/// fit, relative error < 1.2e-7 everywhere).
+fn normal_tail(z: f64) -> f64 {
+    let x = z / std::f64::consts::SQRT_2;
+    let t = 1.0 / (1.0 + 0.5 * x.abs());
+    let y = t
+        * (-x * x - 1.265_512_23
+            + t * (1.000_023_68
+                + t * (0.374_091_96
+                    + t * (0.096_784_18
+                        + t * (-0.186_288_06
+                            + t * (0.278_868_07
+                                + t * (-1.135_203_98
+                                    + t * (1.488_515_87
+                                        + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
+            .exp();
+    let erfc = if x >= 0.0 { y } else { 2.0 - y };
+    0.5 * erfc
+}
+
+/// Mean and variance of N(`mean`, `var`) truncated to [`lo`, `hi`]; None when the interval
+/// is so far in a tail (more than 6 standard deviations) that the moments are not accurate.
+pub fn truncated_normal(mean: f64, var: f64, lo: f64, hi: f64) -> Option<(f64, f64)> {
+    if !(var > 0.0 && hi > lo) {
+        return None;
+    }
+    let s = var.sqrt();
+    let (mut a, mut b) = ((lo - mean) / s, (hi - mean) / s);
+    // Work in the lower tail for accuracy: mirror an interval above the mean.
+    let mirror = a > 0.0;
+    if mirror {
+        (a, b) = (-b, -a);
+    }
+    if b < -6.0 {
+        return None;
+    }
+    let z = normal_tail(-b) - normal_tail(-a);
+    if z.is_nan() || z <= 1e-300 {
+        return None;
+    }
+    let (pa, pb) = (normal_pdf(a), normal_pdf(b));
+    let m = (pa - pb) / z;
+    let v = 1.0 + (a * pa - b * pb) / z - m * m;
+    let m = if mirror { -m } else { m };
+    Some((mean + s * m, var * v.clamp(0.0, 1.0)))
 }

@@ -276,3 +276,114 @@ fn model_observer_tracks_the_rates_from_quantised_angles() {
     let est = obs.update(10.0, &y, &Vector2::new(0.7, -0.2), 0.0);
     assert_eq!([est[0], est[1], est[2], est[3]], [0.3, 0.1, 0.7, -0.2]);
 }
+
+#[test]
+fn truncated_normal_matches_quadrature() {
+    use crate::observer::truncated_normal;
+    // (mean, variance, lo, hi): inside, straddling, one-sided, and far into a tail.
+    let cases = [
+        (0.0, 1.0, -1.0, 1.0),
+        (0.3, 0.25, 0.0, 2.0),
+        (-2.0, 4.0, 1.0, 1.5),
+        (0.0, 1e-6, 0.004, 0.005),
+        (1.0, 1.0, -4.5, -4.0),
+        (0.0, 1.0, 5.0, 5.5),
+    ];
+    for (m, v, lo, hi) in cases {
+        let (mean, var) = truncated_normal(m, v, lo, hi).unwrap();
+        // Simpson's rule on the density over [lo, hi].
+        let n = 20_000;
+        let h = (hi - lo) / n as f64;
+        let (mut z, mut s1, mut s2) = (0.0, 0.0, 0.0);
+        for i in 0..=n {
+            let x = lo + i as f64 * h;
+            let w = if i == 0 || i == n {
+                1.0
+            } else if i % 2 == 1 {
+                4.0
+            } else {
+                2.0
+            };
+            let p = w * (-(x - m) * (x - m) / (2.0 * v)).exp();
+            z += p;
+            s1 += p * x;
+            s2 += p * x * x;
+        }
+        let (qm, qv) = (s1 / z, s2 / z - (s1 / z).powi(2));
+        let scale = hi - lo;
+        assert!(
+            (mean - qm).abs() < 1e-6 * scale,
+            "{m} {v} {lo} {hi}: mean {mean} vs {qm}"
+        );
+        assert!(
+            (var - qv).abs() < 1e-5 * scale * scale,
+            "{m} {v} {lo} {hi}: var {var} vs {qv}"
+        );
+    }
+    // More than 6 standard deviations away: not trusted.
+    assert!(truncated_normal(0.0, 1.0, 6.5, 7.0).is_none());
+    assert!(truncated_normal(0.0, 0.0, -1.0, 1.0).is_none());
+}
+
+/// φ moving slowly inside one encoder edge (a known small hip torque, the gymnast hanging):
+/// every reading is the same edge. The point update holds φ̂ near the reading (half an edge
+/// low on average); the interval update follows the model inside the edge. (Against a point
+/// update on the edge's centre the gain here is small, 1.28 against 1.36 mrad; in the closed
+/// balance loop it is RMS θ 0.35° against 0.41°, docs/CONTROL.md "State observer".)
+#[test]
+fn phi_interval_update_follows_motion_inside_one_edge() {
+    use crate::observer::ModelObserver;
+    use rig_model::sim::{rk4_step, State as SimState};
+    const AMP_NM: f64 = 0.002;
+    let plant = Gymnast::new(rig_model::GymnastParams::default());
+    let period = 0.004;
+    let q_th = std::f64::consts::TAU / 4096.0;
+    let e = std::f64::consts::TAU / 896.0;
+    let phi0 = 40.5 * e; // the middle of edge 40
+                         // Hanging at rest with link 2 at phi0: tan θ = −b sin φ / (a + b cos φ) puts the mass centre
+                         // under the bar (a = m1 l1 + m2 L1, b = m2 l2), and the hip holds ψ2.
+    let gp = rig_model::GymnastParams::default();
+    let (a, b) = (
+        gp.link1_mass_kg * gp.link1_com_m + gp.link2_mass_kg * gp.link1_length_m,
+        gp.link2_mass_kg * gp.link2_com_m,
+    );
+    let theta0 = (-b * phi0.sin()).atan2(a + b * phi0.cos());
+    let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+    let mut rms_error = |interval: bool| {
+        let mut obs = ModelObserver::new(plant, period, [0.05, 0.05], [0.0009, 0.002], 0.0, 4)
+            .with_phi_interval(e, 0.5 * e);
+        obs.use_phi_interval(interval);
+        let u0 = plant.gravity(&Vector2::new(theta0, phi0))[1];
+        let mut x = SimState::new(Vector2::new(theta0, phi0), Vector2::zeros());
+        let (mut u_prev, mut sum, mut n) = (u0, 0.0, 0.0);
+        for k in 0..2000 {
+            let t = k as f64 * period;
+            let edges = (x.q[1] / e).floor();
+            assert_eq!(edges, 40.0, "the test needs phi inside one edge");
+            lo = lo.min(x.q[1] / e - 40.0);
+            hi = hi.max(x.q[1] / e - 40.0);
+            let y = Vector2::new((x.q[0] / q_th).round() * q_th, edges * e);
+            let est = obs.update(t, &y, &Vector2::zeros(), u_prev);
+            if t > 1.0 {
+                sum += (est[1] - x.q[1]).powi(2);
+                n += 1.0;
+            }
+            // Holds phi0 against gravity, plus a slow swing inside the edge.
+            let u = u0 + AMP_NM * (std::f64::consts::TAU * 0.2 * t).sin();
+            for _ in 0..8 {
+                x = rk4_step(&plant, &x, u, 0.0, period / 8.0);
+            }
+            u_prev = u;
+        }
+        (sum / n).sqrt()
+    };
+    let (point, interval) = (rms_error(false), rms_error(true));
+    println!(
+        "phi within edge 40 from {lo:.2} to {hi:.2} edges; error: point {point:.2e} rad, interval {interval:.2e} rad"
+    );
+    assert!(
+        hi - lo > 0.3,
+        "the test needs phi to move inside the edge: {lo} {hi}"
+    );
+    assert!(interval < 0.6 * point, "point {point}, interval {interval}");
+}

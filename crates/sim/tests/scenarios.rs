@@ -65,12 +65,14 @@ fn with_method(m: BalanceMethod) -> RigFile {
 fn gymnast_balance_from_the_capture_box() {
     for m in [BalanceMethod::Lqr, BalanceMethod::Poles] {
         let rig = with_method(m);
-        // Ideal sensors: the exact state, so no observer, and no measurement bias for the
-        // balance integral to take out: the figures are the linear design's own.
+        // Ideal sensors: the exact state, so no observer, no measurement bias for the balance
+        // integral to take out, and no friction for the dither to smooth: the figures are the
+        // linear design's own.
         let mut ideal = rig.clone();
         if let ControllerConfig::Gymnast(c) = &mut ideal.controller {
             c.observer.kind = ObserverKind::None;
             c.balance.phi_integral_time_s = 0.0;
+            c.balance.dither_nm = 0.0;
         }
         // And the model's own plant (no friction): the figures are the design's.
         let mut o = Options::ideal(balance_start(), 3.0);
@@ -127,6 +129,71 @@ fn gymnast_balance_from_the_capture_box() {
             BalanceMethod::Lqr => assert!(os <= 0.10 && ts <= 1.0, "LQR {os} {ts}"),
             // The report's poles overshoot more than 10 % on this model (docs/CONTROL.md "Balance").
             BalanceMethod::Poles => assert!(os > 0.10 && ts <= 1.0, "poles {os} {ts}"),
+        }
+    }
+}
+
+/// Worst |θ − π| after 1 s (rad) and RMS θ − π from 2 s on (rad) of a 10 s balance from the
+/// report's start with the board's sensors, noise seed `seed`, on `plant` (None: the rig file's
+/// simulated plant, with its friction).
+fn balance_quality(rig: &RigFile, seed: u64, plant: Option<rig_model::AnyPlant>) -> (f64, f64) {
+    let mut o = Options::board(rig, balance_start(), 10.0);
+    o.seed = seed;
+    o.plant = plant;
+    let tr = run(rig, &o).unwrap();
+    let err = |s: &rig_sim::trace::Sample| rig_model::calibration::wrap_pi(s.truth.q[0] - PI);
+    let worst = tr
+        .samples
+        .iter()
+        .filter(|s| s.t >= 1.0)
+        .map(|s| err(s).abs())
+        .fold(0.0, f64::max);
+    let late: Vec<f64> = tr.samples.iter().filter(|s| s.t >= 2.0).map(err).collect();
+    let rms = (late.iter().map(|e| e * e).sum::<f64>() / late.len().max(1) as f64).sqrt();
+    (worst, rms)
+}
+
+/// The limit cycle of the balance with the board's sensors on the simulated plant, whose
+/// friction the controller does not know (rigs/gymnast.toml). Bar Coulomb friction is damping
+/// that grows without bound as the motion shrinks, and the balance loop goes unstable with a
+/// few hundredths of N·m·s/rad of bar damping: with ideal sensors the simulator's friction
+/// alone held a ±1.1° limit cycle. The dither (`dither_nm`) turns it into a small viscous
+/// term; the edge-interval update of φ (`balance_phi_interval`) stops the observer locking
+/// onto one encoder edge. Measured (seeds 1–4, worst |θ − π| after 1 s, RMS from 2 s): with
+/// both 1.17–1.36°, 0.34–0.35°; twice the friction 1.06–1.42°, 0.34–0.44°. Without the dither
+/// 1.13–1.54°, RMS 0.50–0.57° (twice the friction 2.4–2.6°); without the interval update up to
+/// 1.94°; with neither 1.85–2.13° (twice the friction 2.5–3.05°). What is left is near what the
+/// sensors allow: the potentiometer's 0.5-count noise alone gives σθ ≈ 0.2° to the best
+/// linear-Gaussian design (docs/CONTROL.md "Balance").
+#[test]
+fn gymnast_balance_limit_cycle_with_friction() {
+    let rig = RigFile::default_gymnast();
+    let gp = match rig.simulated_plant_config() {
+        Ok(rig_model::config::PlantConfig::Gymnast(p)) => p,
+        _ => unreachable!(),
+    };
+    let mut twice = gp;
+    twice.friction.passive_coulomb_nm *= 2.0;
+    twice.friction.passive_viscous_nm_s *= 2.0;
+    twice.friction.active_coulomb_nm *= 2.0;
+    let twice = rig_model::AnyPlant::Gymnast(rig_model::Gymnast::new(twice));
+    let cases: [(&str, Option<rig_model::AnyPlant>, f64, f64); 2] = [
+        ("the simulator's friction", None, 1.5, 0.45),
+        ("twice the simulator's friction", Some(twice), 1.8, 0.55),
+    ];
+    for (name, plant, worst_deg, rms_deg) in cases {
+        for seed in 1..=4 {
+            let (worst, rms) = balance_quality(&rig, seed, plant.clone());
+            println!(
+                "balance, board sensors, {name}, seed {seed}: worst |theta - pi| after 1 s {:.2} deg, RMS from 2 s {:.2} deg",
+                worst.to_degrees(),
+                rms.to_degrees()
+            );
+            assert!(
+                worst < worst_deg.to_radians(),
+                "{name}, seed {seed}: {worst}"
+            );
+            assert!(rms < rms_deg.to_radians(), "{name}, seed {seed}: {rms}");
         }
     }
 }

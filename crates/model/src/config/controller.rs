@@ -120,6 +120,19 @@ pub struct BalanceConfig {
     /// Largest torque the integral may contribute, N·m.
     #[serde(default)]
     pub phi_integral_limit_nm: f64,
+    /// Amplitude of a square-wave torque dither added while balancing, N·m (0: none). Coulomb
+    /// friction at the bar turns the balance into a limit cycle (the loop goes unstable with a
+    /// few hundredths of N·m·s/rad of bar damping, and Coulomb friction is that much damping at
+    /// small amplitude); a dither that keeps both joints moving makes it a small viscous term.
+    #[serde(default)]
+    pub dither_nm: f64,
+    /// Period of the dither in stream frames (even, 2…1000).
+    #[serde(default = "default_dither_period_frames")]
+    pub dither_period_frames: u32,
+}
+
+fn default_dither_period_frames() -> u32 {
+    8
 }
 
 /// Which state the gymnast laws run on.
@@ -155,6 +168,11 @@ pub struct ObserverConfig {
     pub actuation_delay_s: f64,
     /// `"ekf"`: RK4 steps per stream period of the prediction, 1…100.
     pub substeps: u32,
+    /// `"ekf"`, while balancing: read φ as the encoder's edge interval (one edge wide, from
+    /// `[sensors.active_encoder]`) and correct with the prior truncated to it, instead of a
+    /// point with variance `active_meas_std_rad`². A slow φ reads the same edge for many frames;
+    /// a point update takes those readings as independent and locks onto the edge.
+    pub balance_phi_interval: bool,
 }
 
 impl Default for ObserverConfig {
@@ -165,6 +183,7 @@ impl Default for ObserverConfig {
             active_torque_std_nm: 0.05,
             actuation_delay_s: 0.0,
             substeps: 4,
+            balance_phi_interval: false,
         }
     }
 }
@@ -414,6 +433,21 @@ impl BalanceConfig {
             0.0,
             safety.torque_limit_nm.max(0.0),
         );
+        // A dither is a small fraction of what the balance may use.
+        v.range(
+            "controller.balance.dither_nm",
+            b.dither_nm,
+            0.0,
+            0.25 * safety.torque_limit_nm.max(0.0),
+        );
+        let n = b.dither_period_frames;
+        v.urange("controller.balance.dither_period_frames", n as u64, 2, 1000);
+        if !n.is_multiple_of(2) {
+            v.err(
+                "controller.balance.dither_period_frames",
+                format!("must be even (half the period at each sign), got {n}"),
+            );
+        }
     }
 }
 

@@ -12,7 +12,20 @@ fn shipped_files_parse_and_validate() {
     let g = RigFile::from_str(GYMNAST_TOML).unwrap();
     assert_eq!(g.kind(), RigKind::Gymnast);
     assert_eq!(g.safety.torque_limit_nm, 3.823);
-    assert!(g.gymnast_controller().is_some());
+    let gc = g.gymnast_controller().unwrap();
+    assert!(gc.observer.balance_phi_interval && gc.balance.dither_nm > 0.0);
+    // Without the keys: no dither, a point update of φ.
+    let bare = GYMNAST_TOML
+        .replace("balance_phi_interval = true", "")
+        .replace("dither_nm = 0.45 ", "")
+        .replace("dither_period_frames = 8 ", "");
+    let bc = RigFile::from_str(&bare)
+        .unwrap()
+        .gymnast_controller()
+        .unwrap()
+        .clone();
+    assert!(!bc.observer.balance_phi_interval && bc.balance.dither_nm == 0.0);
+    assert_eq!(bc.balance.dither_period_frames, 8);
     let i = RigFile::from_str(IWIP_TOML).unwrap();
     assert_eq!(i.kind(), RigKind::Iwip);
     assert_eq!(i.simulation.pushes.len(), 3);
@@ -100,14 +113,32 @@ fn out_of_range_is_named() {
     );
     let rig = RigFile::from_str(&t).expect("allowed by name");
     assert_eq!(rig.safety.torque_limit_nm, 4.0);
-    let t = GYMNAST_TOML.replace("phi_integral_time_s = 3.0", "phi_integral_time_s = 0.01");
+    let t = GYMNAST_TOML.replace("phi_integral_time_s = 1.5 ", "phi_integral_time_s = 0.01 ");
     assert_eq!(
         err_of(&t),
         "controller.balance.phi_integral_time_s: must be in [0.05, 1000], got 0.01"
     );
-    let t = GYMNAST_TOML.replace("phi_integral_limit_nm = 0.3", "phi_integral_limit_nm = 5");
+    let t = GYMNAST_TOML.replace("phi_integral_limit_nm = 1.0", "phi_integral_limit_nm = 5");
     assert!(
         err_of(&t).starts_with("controller.balance.phi_integral_limit_nm: must be in [0, 3.823]"),
+        "{}",
+        err_of(&t)
+    );
+    let t = GYMNAST_TOML.replace("dither_nm = 0.45 ", "dither_nm = 1.0 ");
+    assert!(
+        err_of(&t).starts_with("controller.balance.dither_nm: must be in [0, 0.955"),
+        "{}",
+        err_of(&t)
+    );
+    let t = GYMNAST_TOML.replace("dither_period_frames = 8 ", "dither_period_frames = 7 ");
+    assert_eq!(
+        err_of(&t),
+        "controller.balance.dither_period_frames: must be even (half the period at each sign), got 7"
+    );
+    let t = GYMNAST_TOML.replace("dither_period_frames = 8 ", "dither_period_frames = 0 ");
+    assert!(
+        err_of(&t)
+            .starts_with("controller.balance.dither_period_frames: must be in [2, 1000], got 0"),
         "{}",
         err_of(&t)
     );
