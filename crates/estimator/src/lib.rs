@@ -34,6 +34,7 @@ pub mod process;
 
 use rig_bus::msg::{measurement_flags, EstimatorKind as BusKind, Measurement, State};
 use rig_model::calibration::AngleUnwrapper;
+use rig_model::plant::sgn0;
 use rig_model::config::{
     Backward3Config, EstimatorKind, KalmanConfig, KalmanModel, LevantConfig, RigFile,
 };
@@ -53,17 +54,6 @@ fn spow(x: f64, p: f64) -> f64 {
         x.powf(p)
     } else if x < 0.0 {
         -(-x).powf(p)
-    } else {
-        0.0
-    }
-}
-
-#[inline]
-fn sgn(x: f64) -> f64 {
-    if x > 0.0 {
-        1.0
-    } else if x < 0.0 {
-        -1.0
     } else {
         0.0
     }
@@ -200,7 +190,7 @@ impl Levant {
             let [z0, z1, z2] = self.z;
             let v0 = -self.k0 * spow(z0 - fj, 2.0 / 3.0) + z1;
             let v1 = -self.k1 * spow(z1 - v0, 0.5) + z2;
-            let v2 = -self.k2 * sgn(z2 - v1);
+            let v2 = -self.k2 * sgn0(z2 - v1);
             self.z = [z0 + h * v0, z1 + h * v1, z2 + h * v2];
         }
         self.f_prev = f;
