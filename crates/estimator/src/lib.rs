@@ -34,10 +34,10 @@ pub mod process;
 
 use rig_bus::msg::{measurement_flags, EstimatorKind as BusKind, Measurement, State};
 use rig_model::calibration::AngleUnwrapper;
-use rig_model::plant::sgn0;
 use rig_model::config::{
     Backward3Config, EstimatorKind, KalmanConfig, KalmanModel, LevantConfig, RigFile,
 };
+use rig_model::plant::sgn0;
 
 use nalgebra::{Matrix3, Vector3};
 

@@ -206,7 +206,13 @@ fn lockstep_runs_are_bit_identical_under_load() {
 
 #[test]
 fn zero_duty_conserves_energy_and_counts_match_truth_and_push_lands() {
-    let base = ["--duration", "1", "--no-noise"];
+    // The shipped rig's simulated plant has friction; energy is conserved without it.
+    let mut frictionless = RigFile::default_gymnast();
+    frictionless.simulation.plant = None;
+    let rig_path = std::env::temp_dir().join(format!("rig-energy-{}.toml", std::process::id()));
+    std::fs::write(&rig_path, frictionless.to_toml().unwrap()).unwrap();
+    let rig_arg = rig_path.to_str().unwrap().to_string();
+    let base = ["--duration", "1", "--no-noise", "--rig", rig_arg.as_str()];
     let (frames, csv) = lockstep_run("energy", &base, Answer::Zero, false);
     let r = rows(&csv);
     assert_eq!(r.len(), 250);
