@@ -35,6 +35,10 @@ pub struct UpArgs {
     /// Do not hold /dev/cpu_dma_latency (the rig file's `[realtime] pm_qos`) while running.
     #[arg(long)]
     no_pm_qos: bool,
+    /// Foxglove live view (rig-bridge) on HOST:PORT, or "off" (default: the rig file's
+    /// live.foxglove, shipped 127.0.0.1:8765).
+    #[arg(long, value_name = "ADDR|off")]
+    foxglove: Option<String>,
 }
 
 impl UpArgs {
@@ -51,7 +55,22 @@ impl UpArgs {
         if self.port.is_some() {
             processes.retain(|p| *p != ProcessKind::Simplant);
         }
+        if self.only.is_empty()
+            && self.foxglove_addr()?.is_some()
+            && !without.contains(&ProcessKind::Bridge)
+        {
+            processes.push(ProcessKind::Bridge);
+        }
         Ok(processes)
+    }
+
+    /// The live view's address (None: off): `--foxglove`, else the rig file's `live.foxglove`.
+    fn foxglove_addr(&self) -> Result<Option<String>, String> {
+        let addr = match &self.foxglove {
+            Some(a) => a.clone(),
+            None => rig_model::RigFile::load(self.rig.as_deref())?.live.foxglove,
+        };
+        Ok((addr != "off").then_some(addr))
     }
 
     pub fn run(&self, instance: &Instance) -> Result<ExitCode, String> {
@@ -64,7 +83,11 @@ impl UpArgs {
             processes,
             restart: !self.no_restart,
             max_restarts: self.max_restarts,
-            extra_args: vec![],
+            // The bridge is told the address so `--foxglove` wins over the rig file.
+            extra_args: match self.foxglove_addr()? {
+                Some(a) => vec![(ProcessKind::Bridge, vec!["--foxglove".into(), a])],
+                None => vec![],
+            },
             env: vec![],
             duration: self.seconds.map(Duration::from_secs_f64),
             verbose: true,

@@ -5,6 +5,7 @@
 //! - [`bus`]: node setup with dead-node cleanup, typed publish/subscribe with event wake-up;
 //! - [`instance`]: isolation of stacks that share a machine;
 //! - [`latency`], [`heartbeat`], [`stall`]: per-cycle latency histograms, liveness, stalls;
+//! - [`params`]: run-time parameters (`rig param`, Foxglove's Parameters panel);
 //! - [`estop`]: the durable e-stop record of an instance;
 //! - [`rt`], [`shutdown`], [`poll`], [`clock`]: real-time setup, signals, waiting, time;
 //! - [`pm_qos`]: holding the CPUs out of slow idle states while the stack runs;
@@ -19,6 +20,7 @@ pub mod heartbeat;
 pub mod instance;
 pub mod latency;
 pub mod msg;
+pub mod params;
 pub mod pm_qos;
 pub mod poll;
 pub mod process;

@@ -308,6 +308,21 @@ impl<const N: usize> Text<N> {
     }
 }
 
+/// `write!` into a [`Text`] without allocating (what does not fit is dropped at a char
+/// boundary): the control loops format refusals this way.
+impl<const N: usize> core::fmt::Write for Text<N> {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        let len = (self.len as usize).min(N);
+        let mut end = s.len().min(N - len);
+        while !s.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.bytes[len..len + end].copy_from_slice(&s.as_bytes()[..end]);
+        self.len = (len + end) as u16;
+        Ok(())
+    }
+}
+
 impl<const N: usize> core::fmt::Debug for Text<N> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         write!(f, "{:?}", self.as_str())
@@ -440,6 +455,9 @@ pub enum ProcessKind {
     Logger = 5,
     Simplant = 6,
     Launcher = 7,
+    /// `rig-bridge`: the Foxglove WebSocket live view (not on the control path, not in
+    /// [`ProcessKind::STACK`]: `rig up` adds it unless told `--foxglove off`).
+    Bridge = 8,
 }
 
 impl ProcessKind {
@@ -462,6 +480,7 @@ impl ProcessKind {
             5 => Some(Self::Logger),
             6 => Some(Self::Simplant),
             7 => Some(Self::Launcher),
+            8 => Some(Self::Bridge),
             _ => None,
         }
     }
@@ -475,6 +494,7 @@ impl ProcessKind {
             Self::Logger => "logger",
             Self::Simplant => "simplant",
             Self::Launcher => "launcher",
+            Self::Bridge => "bridge",
         }
     }
     /// Binary name: `rig-io`, …
@@ -487,6 +507,7 @@ impl ProcessKind {
             Self::Logger => "rig-logger",
             Self::Simplant => "rig-simplant",
             Self::Launcher => "rig",
+            Self::Bridge => "rig-bridge",
         }
     }
     pub fn from_name(name: &str) -> Option<Self> {
@@ -499,6 +520,7 @@ impl ProcessKind {
             Self::Logger,
             Self::Simplant,
             Self::Launcher,
+            Self::Bridge,
         ]
         .into_iter()
         .find(|p| p.name() == name)
@@ -702,6 +724,102 @@ pub mod sim_action {
     pub const RESET: u8 = 3;
 }
 
+/// Codes of [`ParamRequest::op`].
+pub mod param_op {
+    /// Every run-time parameter: one [`super::ParamEvent`] per key (status `INFO`).
+    pub const LIST: u8 = 1;
+    /// One key's current value and bounds.
+    pub const GET: u8 = 2;
+    /// Change one key (checked against its bounds by the process that owns it).
+    pub const SET: u8 = 3;
+}
+
+/// Codes of [`ParamEvent::status`].
+pub mod param_status {
+    /// An answer to a list or get: the key's current value, unchanged.
+    pub const INFO: u8 = 0;
+    /// A set was applied (`value` is in force from frame `applied_seq` on).
+    pub const APPLIED: u8 = 1;
+    /// A set was refused: `detail` names the bound (or why), nothing changed.
+    pub const REFUSED: u8 = 2;
+    /// A set was accepted and its new gains are being computed off the control path; an
+    /// `APPLIED` (or `REFUSED`) with the same request id follows.
+    pub const PENDING: u8 = 3;
+    /// No process owns that key (or it is not declared run-time in the rig file).
+    pub const UNKNOWN: u8 = 4;
+
+    pub fn name(code: u8) -> &'static str {
+        match code {
+            INFO => "info",
+            APPLIED => "applied",
+            REFUSED => "refused",
+            PENDING => "pending",
+            UNKNOWN => "unknown key",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Longest run-time parameter key, bytes (e.g. `controller.swing_up.energy_offset_j`).
+pub const PARAM_KEY_BYTES: usize = 54;
+
+/// A run-time parameter request from `rig param` or `rig-bridge` (Foxglove's Parameters
+/// panel) to the process that owns the key. `rig/param/request`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ParamRequest {
+    /// CLOCK_MONOTONIC, ns.
+    pub t_ns: u64,
+    /// Non-zero id chosen by the requester; every answer on `rig/params` carries it.
+    pub id: u64,
+    /// New value for a set, in the key's unit.
+    pub value: f64,
+    /// A [`param_op`] code.
+    pub op: u8,
+    /// Who asks: a [`ProcessKind`] code (launcher = `rig param`, bridge = a Foxglove client).
+    pub source: u8,
+    pub _pad: [u8; 6],
+    /// The dotted rig-file key (empty for a list).
+    pub key: Text<PARAM_KEY_BYTES>,
+}
+
+/// A run-time parameter's value, bounds and unit, as an answer or a change. Every applied
+/// change is one of these, so the MCAP (`/rig/params`) records each one. `rig/params`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ParamEvent {
+    /// CLOCK_MONOTONIC, ns.
+    pub t_ns: u64,
+    /// The [`ParamRequest::id`] this answers (0: none).
+    pub request_id: u64,
+    /// Measurement seq of the frame from which an applied value is in force (0 otherwise).
+    pub applied_seq: u64,
+    /// Current value (after an applied set: the new one), in `unit`.
+    pub value: f64,
+    /// Value before an applied set (else equal to `value`).
+    pub previous: f64,
+    /// Lowest value allowed.
+    pub min: f64,
+    /// Highest value allowed.
+    pub max: f64,
+    /// A [`param_status`] code.
+    pub status: u8,
+    /// Owner: a [`ProcessKind`] code.
+    pub owner: u8,
+    /// Who asked: a [`ProcessKind`] code (0 when not an answer).
+    pub source: u8,
+    /// Index of this key in a list answer and how many keys the owner has.
+    pub index: u8,
+    pub count: u8,
+    pub _pad: [u8; 1],
+    /// The dotted rig-file key.
+    pub key: Text<PARAM_KEY_BYTES>,
+    /// Unit, e.g. `J`, `N m`, `1/(N m)^2`.
+    pub unit: Text<22>,
+    /// Why a set was refused (naming the bound), or empty.
+    pub detail: Text<96>,
+}
+
 /// Layout of every message, checked at compile time. The processes of a stack may come from
 /// different builds (one restarted after a rebuild): a field added, moved or widened must
 /// change these numbers on purpose, never by accident. Every message is 8-aligned, its size a
@@ -729,6 +847,8 @@ const _: () = {
         IoStatus => 224,
         Lifecycle => 136,
         SimControl => 24,
+        ParamRequest => 88,
+        ParamEvent => 240,
     );
     assert!(offset_of!(Measurement, stamp) == 0);
     assert!(offset_of!(State, stamp) == 0);

@@ -43,6 +43,9 @@ fixed_topics! {
     IoStatus: "rig/io/status", HISTORY = 1, MAX_BUFFER = 16;
     Lifecycle: "rig/lifecycle", HISTORY = 8, MAX_BUFFER = 64;
     SimControl: "rig/sim/control", MAX_BUFFER = 16, MAX_PUBLISHERS = 8;
+    ParamRequest: "rig/param/request", MAX_BUFFER = 16, MAX_PUBLISHERS = 8;
+    // Late subscribers (the logger, the bridge, `rig top`) get the recent changes.
+    ParamEvent: "rig/params", HISTORY = 16, MAX_BUFFER = 64, MAX_PUBLISHERS = 8;
 }
 
 impl Topic for LatencySnapshot {

@@ -722,3 +722,33 @@ impl GymnastController {
         }
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Run-time parameters (`rig param`, issue 21): the entry points `crate::params` uses between
+// two steps. None allocates.
+
+impl GymnastController {
+    /// The model the balance is designed on (for a redesign off the control path).
+    pub fn plant(&self) -> &Gymnast {
+        &self.plant
+    }
+
+    /// Swaps in a balance design whole (computed off the control path). The φ integral's gain
+    /// follows the design's static φ response, with the same time constant.
+    pub fn set_design(&mut self, design: BalanceDesign) {
+        if design.phi_per_nm != 0.0 {
+            self.phi_ki *= self.design.phi_per_nm / design.phi_per_nm;
+        }
+        self.design = design;
+    }
+
+    /// The swing-up's gains and energy aim, changed in place.
+    pub fn swing_up_mut(&mut self) -> &mut SwingUpConfig {
+        &mut self.swing
+    }
+
+    /// The balance dither's amplitude, N·m.
+    pub fn set_dither_nm(&mut self, nm: f64) {
+        self.dither_nm = nm;
+    }
+}

@@ -25,6 +25,7 @@
 pub mod gymnast;
 pub mod iwip;
 pub mod observer;
+pub mod params;
 pub mod process;
 
 use nalgebra::Vector2;

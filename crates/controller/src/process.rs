@@ -61,6 +61,8 @@ pub fn run(args: Args) -> Result<(), String> {
     // we stood still (a restarted estimator also jumps, but leaves one state; see
     // docs/FAULTS.md "Stalls").
     let mut jump = SeqJump::new(rig.safety.max_consecutive_deadline_misses);
+    // Run-time parameters: looked at between two steps; a redesign runs on its own thread.
+    let mut tuning = crate::params::Tuning::new(&s.bus, &rig, &controller).map_err(e)?;
     // From here on this thread's allocations are counted (the heartbeat carries them).
     s.enter_loop();
     while s.running() {
@@ -91,6 +93,8 @@ pub fn run(args: Args) -> Result<(), String> {
                 last_seq = state.stamp.seq;
             }
         }
+        // A frame boundary: whatever changes here is in force from the next state on.
+        tuning.poll(&mut controller, last_seq + 1);
         let now = now_ns();
         s.tick(now, cycles, last_seq, 0, &mut [&mut latency]);
     }

@@ -109,7 +109,7 @@ pub fn parse_processes(names: &[String]) -> Result<Vec<ProcessKind>, String> {
                 .ok_or_else(|| {
                     format!(
                         "unknown process {n:?} (expected one of io, estimator, controller, \
-                         supervisor, logger, simplant)"
+                         supervisor, logger, simplant, bridge)"
                     )
                 })
         })
@@ -172,6 +172,8 @@ impl ServiceOwner {
             Box::new(bus.service::<IoStatus>()?),
             Box::new(bus.service::<Lifecycle>()?),
             Box::new(bus.service::<SimControl>()?),
+            Box::new(bus.service::<ParamRequest>()?),
+            Box::new(bus.service::<ParamEvent>()?),
         ];
         for p in ProcessKind::STACK {
             held.push(Box::new(bus.service_named::<LatencySnapshot>(
@@ -696,7 +698,8 @@ impl Launcher {
     /// at normal scheduling, where other work can hold it off that long, and is not on the
     /// control path: killing it early would only lose its open chunk).
     fn hang_timeout_ns(&self, kind: ProcessKind) -> u64 {
-        if kind == ProcessKind::Logger {
+        // The bridge too: normal scheduling, off the control path.
+        if matches!(kind, ProcessKind::Logger | ProcessKind::Bridge) {
             self.hang_timeout_ns
                 .max(LOGGER_HANG_TIMEOUT.as_nanos() as u64)
         } else {
@@ -867,6 +870,7 @@ impl Launcher {
             ProcessKind::Estimator,
             ProcessKind::Simplant,
             ProcessKind::Logger,
+            ProcessKind::Bridge,
         ];
         for kind in order {
             for m in self.procs.iter_mut().filter(|m| m.kind == kind) {

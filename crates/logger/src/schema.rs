@@ -223,6 +223,11 @@ impl Logged for Actuation {
     fn visit(&self, v: &mut dyn Visitor) {
         stamp(v, &self.stamp);
         v.f64("tau", "torque to apply, limited, N m", self.tau);
+        v.u64(
+            "t_ns",
+            "CLOCK_MONOTONIC ns when the supervisor decided it",
+            self.t_ns,
+        );
         v.u64("armed", "1 when armed", self.armed as u64);
         v.u64("estop", "1 when the e-stop is latched", self.estop as u64);
         v.u64(
@@ -493,6 +498,59 @@ impl Logged for LatencySnapshot {
             "histogram_v2_base64",
             "hdrhistogram V2 serialisation, base64",
             &b64,
+        );
+    }
+    fn origin_ns(&self) -> u64 {
+        self.t_ns
+    }
+}
+
+impl Logged for ParamEvent {
+    const SCHEMA: &'static str = "rig.ParamEvent";
+    const DESCRIPTION: &'static str =
+        "a run-time parameter's value and bounds: an answer, or a change applied (rig/params)";
+    fn visit(&self, v: &mut dyn Visitor) {
+        v.u64("t_ns", "CLOCK_MONOTONIC ns", self.t_ns);
+        v.u64(
+            "request_id",
+            "the request answered, 0 if none",
+            self.request_id,
+        );
+        v.str("key", "dotted rig-file key", self.key.as_str());
+        v.f64(
+            "value",
+            "value in force (after an applied set: the new one)",
+            self.value,
+        );
+        v.f64("previous", "value before an applied set", self.previous);
+        v.f64("min", "lowest value allowed", self.min);
+        v.f64("max", "highest value allowed", self.max);
+        v.str("unit", "unit of value, min and max", self.unit.as_str());
+        v.u64(
+            "status",
+            "0 info, 1 applied, 2 refused, 3 pending, 4 unknown key",
+            self.status as u64,
+        );
+        v.str("status_name", "status", param_status::name(self.status));
+        v.u64(
+            "applied_seq",
+            "first measurement seq an applied value is in force for, 0 otherwise",
+            self.applied_seq,
+        );
+        v.str(
+            "owner",
+            "process that applies it",
+            ProcessKind::from_code(self.owner).map_or("unknown", |k| k.name()),
+        );
+        v.str(
+            "source",
+            "who asked: launcher (rig param) or bridge (Foxglove)",
+            ProcessKind::from_code(self.source).map_or("none", |k| k.name()),
+        );
+        v.str(
+            "detail",
+            "why a set was refused, naming the bound",
+            self.detail.as_str(),
         );
     }
     fn origin_ns(&self) -> u64 {

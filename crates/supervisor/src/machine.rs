@@ -389,6 +389,12 @@ impl Supervisor {
         }
     }
 
+    /// The limits in force, changed between two frames by run-time parameters (`rig param`:
+    /// the torque limit only downwards, the arm envelope's rate; `rig_bus::params`).
+    pub fn limits_mut(&mut self) -> &mut Limits {
+        &mut self.limits
+    }
+
     pub fn state(&self) -> u8 {
         self.state
     }

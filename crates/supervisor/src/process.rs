@@ -83,6 +83,14 @@ pub fn run(args: Args) -> Result<(), String> {
     let fds = [commands.fd(), measurements.fd(), operators.fd()];
     let mut last_seq = 0;
     let estop_watch = rig_bus::estop::Watch::new(&s.instance);
+    // Run-time parameters (torque limit, arm envelope), applied between two frames.
+    let mut params = rig_bus::params::ParamServer::new(
+        &s.bus,
+        ProcessKind::Supervisor,
+        rig_model::config::ParamOwner::Supervisor,
+        &rig,
+    )
+    .map_err(e)?;
     // From here on this thread's allocations are counted (the heartbeat carries them).
     s.enter_loop();
     while s.running() {
@@ -155,6 +163,20 @@ pub fn run(args: Args) -> Result<(), String> {
             }
             sup.set_estop_recorded(estop_recorded.is_some(), now);
         }
+        params.poll(last_seq + 1, |_, _, key, value| {
+            let limits = sup.limits_mut();
+            match key {
+                // The bound (the rig file's limit) is the ceiling: it only goes down from there.
+                "safety.torque_limit_nm" => limits.torque_limit_nm = value,
+                "safety.arm_max_rate_rad_s" => limits.safety.arm_max_rate_rad_s = value,
+                _ => {
+                    let mut t = Text::<96>::default();
+                    t.set("not handled by rig-supervisor");
+                    return rig_bus::params::Decision::Refused(t);
+                }
+            }
+            rig_bus::params::Decision::Applied
+        });
         s.tick(
             now,
             sup.counters().frames,
@@ -164,7 +186,7 @@ pub fn run(args: Args) -> Result<(), String> {
         );
     }
     // Leave the motor at zero on the way out (rig-io's watchdog would do it anyway).
-    let _ = actuations.send(&sup.idle_actuation());
+    let _ = actuations.send(&sup.idle_actuation(now_ns()));
     // Let the printer finish the lines still queued.
     drop(printer.0);
     if let Some(t) = printer.1 {

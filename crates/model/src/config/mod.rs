@@ -29,6 +29,7 @@ mod estimator;
 mod link;
 mod logging;
 mod motor;
+mod params;
 mod plant;
 mod realtime;
 mod rig;
@@ -52,6 +53,9 @@ pub use estimator::{
 };
 pub use link::LinkConfig;
 pub use logging::LoggingConfig;
+pub use params::{
+    tunable, LiveConfig, ParamBounds, ParamOwner, RuntimeParam, Tunable, CATALOGUE, DEFAULT_FOXGLOVE,
+};
 pub use plant::PlantConfig;
 pub use realtime::{ProcessPriorities, RealtimeConfig};
 pub use rig::{RigKind, RigSection};
@@ -103,6 +107,8 @@ pub struct RigFile {
     pub realtime: RealtimeConfig,
     /// `[simulation]`.
     pub simulation: SimulationConfig,
+    /// `[live]` (optional): the live view and the run-time parameters (`params.rs`).
+    pub live: LiveConfig,
 }
 
 #[derive(Deserialize)]
@@ -120,6 +126,8 @@ struct Repr<P, C> {
     logging: LoggingConfig,
     realtime: RealtimeConfig,
     simulation: SimulationConfig,
+    #[serde(default)]
+    live: LiveConfig,
 }
 
 impl<P, C> Repr<P, C> {
@@ -137,6 +145,7 @@ impl<P, C> Repr<P, C> {
             logging: self.logging,
             realtime: self.realtime,
             simulation: self.simulation,
+            live: self.live,
         }
     }
 }
@@ -379,6 +388,7 @@ impl RigFile {
         self.logging.check(&mut v);
         self.realtime.check(&mut v);
         self.simulation.check(&mut v, &self.link, &self.safety);
+        self.live.check(&mut v, self);
         // The simulated plant and motor pass the same checks as the model's, under their keys.
         let mut sim = Checker::default();
         match self.simulated_plant_config() {

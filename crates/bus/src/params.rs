@@ -1,0 +1,334 @@
+//! Run-time parameters over the bus: `rig/param/request` (from `rig param` and `rig-bridge`)
+//! and `rig/params` (answers and every applied change, recorded by the logger).
+//!
+//! Why publish-subscribe with a reply topic rather than iceoryx2 request-response or a
+//! blackboard: every answer and every change is then an ordinary message on `rig/params`, which
+//! the logger records (the MCAP's `/rig/params`), `rig top` and the bridge read like any other
+//! topic, and late subscribers get the recent changes as history; the same fixed-size message,
+//! [`Topic`] settings and readers serve it as every other service, with nothing new to open or
+//! clean. A request reaches every owner at once (each answers for its own keys), which
+//! request-response, one server per service, does not give without a router.
+//!
+//! The owner ([`ParamServer`]) reads requests with a [`Bus::reader`] at its loop's wake-ups:
+//! nobody notifies it, so a tool asking costs the control path nothing until the owner looks,
+//! and a change is applied between two frames. Checking a request, the answer and its detail
+//! text do not allocate ([`Text`] is written with `write!`).
+
+use crate::bus::{Bus, BusError, Pub, Sub};
+use crate::clock::now_ns;
+use crate::msg::*;
+use core::fmt::Write;
+use rig_model::config::{ParamOwner, RuntimeParam};
+use rig_model::RigFile;
+use std::time::{Duration, Instant};
+
+/// What the owner does with a set that is within bounds.
+pub enum Decision {
+    /// Applied now (from the next frame on).
+    Applied,
+    /// Accepted; the owner calls [`ParamServer::complete`] when it is in force (an LQR
+    /// redesign running off the control path).
+    Pending,
+    /// Refused by the owner (e.g. the new design is not stable).
+    Refused(Text<96>),
+}
+
+/// The run-time parameters one process owns, and their current values.
+pub struct ParamServer {
+    kind: ProcessKind,
+    params: Vec<RuntimeParam>,
+    requests: Sub<ParamRequest>,
+    events: Pub<ParamEvent>,
+}
+
+impl ParamServer {
+    /// The parameters of `rig` that `owner` applies (none: still answers nothing, costs one
+    /// empty read per wake-up).
+    pub fn new(
+        bus: &Bus,
+        kind: ProcessKind,
+        owner: ParamOwner,
+        rig: &RigFile,
+    ) -> Result<Self, BusError> {
+        let params = rig
+            .runtime_params()
+            .into_iter()
+            .filter(|p| p.owner == owner)
+            .collect();
+        let requests = bus.reader::<ParamRequest>(16)?;
+        // Requests queued before we started were for a predecessor.
+        requests.latest();
+        Ok(ParamServer {
+            kind,
+            params,
+            requests,
+            events: bus.publisher::<ParamEvent>()?,
+        })
+    }
+
+    /// The parameters owned and their current values.
+    pub fn params(&self) -> &[RuntimeParam] {
+        &self.params
+    }
+
+    fn event(&self, i: usize, status: u8, req: &ParamRequest) -> ParamEvent {
+        let p = &self.params[i];
+        ParamEvent {
+            t_ns: now_ns(),
+            request_id: req.id,
+            value: p.value,
+            previous: p.value,
+            min: p.min,
+            max: p.max,
+            status,
+            owner: self.kind as u8,
+            source: req.source,
+            index: i as u8,
+            count: self.params.len() as u8,
+            key: Text::new(p.key),
+            unit: Text::new(p.unit),
+            ..Default::default()
+        }
+    }
+
+    /// Handles the requests queued since the last call. `set(request id, source, key, value)`
+    /// is called for a set of one of ours within its bounds; `next_seq` is the first frame a change applied now is
+    /// in force for. Returns how many requests were read.
+    pub fn poll(
+        &mut self,
+        next_seq: u64,
+        mut set: impl FnMut(u64, u8, &str, f64) -> Decision,
+    ) -> usize {
+        // Copied out first (at most the reader's buffer, on the stack): handling one needs
+        // `self`, and the order must stay (a set followed by a get must see the set).
+        let mut queued = [ParamRequest::default(); 16];
+        let mut n = 0;
+        self.requests.drain(|r| {
+            if n < queued.len() {
+                queued[n] = *r;
+                n += 1;
+            }
+        });
+        for req in queued.into_iter().take(n) {
+            match req.op {
+                param_op::LIST => {
+                    for i in 0..self.params.len() {
+                        let _ = self.events.send(&self.event(i, param_status::INFO, &req));
+                    }
+                }
+                param_op::GET => {
+                    if let Some(i) = self.index(req.key.as_str()) {
+                        let _ = self.events.send(&self.event(i, param_status::INFO, &req));
+                    }
+                }
+                param_op::SET => {
+                    let Some(i) = self.index(req.key.as_str()) else {
+                        continue;
+                    };
+                    let p = &self.params[i];
+                    let mut ev = self.event(i, param_status::REFUSED, &req);
+                    let v = req.value;
+                    if !v.is_finite() {
+                        let _ = write!(ev.detail, "{} must be a finite number", p.key);
+                    } else if v < p.min {
+                        let _ = write!(
+                            ev.detail,
+                            "{v} is below the bound min = {} {} of {}",
+                            p.min, p.unit, p.key
+                        );
+                    } else if v > p.max {
+                        let _ = write!(
+                            ev.detail,
+                            "{v} is above the bound max = {} {} of {}",
+                            p.max, p.unit, p.key
+                        );
+                    } else {
+                        match set(req.id, req.source, p.key, v) {
+                            Decision::Applied => {
+                                ev.status = param_status::APPLIED;
+                                ev.value = v;
+                                ev.applied_seq = next_seq;
+                                self.params[i].value = v;
+                            }
+                            Decision::Pending => {
+                                ev.status = param_status::PENDING;
+                                ev.value = v;
+                            }
+                            Decision::Refused(why) => ev.detail = why,
+                        }
+                    }
+                    let _ = self.events.send(&ev);
+                }
+                _ => {}
+            }
+        }
+        n
+    }
+
+    fn index(&self, key: &str) -> Option<usize> {
+        self.params.iter().position(|p| p.key == key)
+    }
+
+    /// A [`Decision::Pending`] set is in force from frame `seq` on (`refused`: it could not be
+    /// applied, with why).
+    pub fn complete(
+        &mut self,
+        request_id: u64,
+        source: u8,
+        key: &str,
+        value: f64,
+        seq: u64,
+        refused: Option<Text<96>>,
+    ) {
+        let Some(i) = self.index(key) else {
+            return;
+        };
+        let req = ParamRequest {
+            id: request_id,
+            source,
+            ..Default::default()
+        };
+        let mut ev = self.event(i, param_status::APPLIED, &req);
+        match refused {
+            Some(why) => {
+                ev.status = param_status::REFUSED;
+                ev.detail = why;
+            }
+            None => {
+                ev.value = value;
+                ev.applied_seq = seq;
+                self.params[i].value = value;
+            }
+        }
+        let _ = self.events.send(&ev);
+    }
+}
+
+/// The asking side: `rig param` and `rig-bridge`.
+pub struct ParamClient {
+    requests: Pub<ParamRequest>,
+    events: Sub<ParamEvent>,
+    source: ProcessKind,
+    next_id: u64,
+}
+
+/// How long an owner has to answer: it looks at every wake-up (each frame, at least every few
+/// ms), and an LQR redesign takes well under this.
+pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
+
+impl ParamClient {
+    pub fn new(bus: &Bus, source: ProcessKind) -> Result<Self, BusError> {
+        let events = bus.reader::<ParamEvent>(64)?;
+        // The history is past changes, not answers to us.
+        events.latest();
+        Ok(ParamClient {
+            requests: bus.publisher::<ParamRequest>()?,
+            events,
+            source,
+            // Unique across clients of one instance: time-based start, then counting.
+            next_id: now_ns() | 1,
+        })
+    }
+
+    /// Sends a request; returns its id.
+    pub fn send(&mut self, op: u8, key: &str, value: f64) -> Result<u64, BusError> {
+        self.next_id += 2;
+        let id = self.next_id;
+        self.requests.send(&ParamRequest {
+            t_ns: now_ns(),
+            id,
+            value,
+            op,
+            source: self.source as u8,
+            key: Text::new(key),
+            ..Default::default()
+        })?;
+        Ok(id)
+    }
+
+    /// Every event on `rig/params` since the last call (answers to anyone, and changes).
+    pub fn drain(&self, f: impl FnMut(&ParamEvent)) -> usize {
+        self.events.drain(f)
+    }
+
+    /// Sends a request and collects the answers with its id until `done` says enough (or
+    /// [`ANSWER_TIMEOUT`]). Other events are handed to `other`.
+    pub fn ask(
+        &mut self,
+        op: u8,
+        key: &str,
+        value: f64,
+        mut done: impl FnMut(&[ParamEvent]) -> bool,
+        mut other: impl FnMut(&ParamEvent),
+    ) -> Result<Vec<ParamEvent>, BusError> {
+        let id = self.send(op, key, value)?;
+        let start = Instant::now();
+        let mut got = Vec::new();
+        while start.elapsed() < ANSWER_TIMEOUT {
+            self.events.drain(|e| {
+                if e.request_id == id {
+                    got.push(*e);
+                } else {
+                    other(e);
+                }
+            });
+            if done(&got) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        Ok(got)
+    }
+
+    /// One set, waiting for its final answer (applied or refused, past a pending).
+    pub fn set(&mut self, key: &str, value: f64) -> Result<Option<ParamEvent>, BusError> {
+        let got = self.ask(
+            param_op::SET,
+            key,
+            value,
+            |g| g.iter().any(|e| e.status != param_status::PENDING),
+            |_| {},
+        )?;
+        Ok(got
+            .into_iter()
+            .rev()
+            .find(|e| e.status != param_status::PENDING))
+    }
+
+    /// One get.
+    pub fn get(&mut self, key: &str) -> Result<Option<ParamEvent>, BusError> {
+        let got = self.ask(param_op::GET, key, 0.0, |g| !g.is_empty(), |_| {})?;
+        Ok(got.into_iter().next())
+    }
+
+    /// Every parameter the rig file declares, as its owners answer (`expected` keys: stops as
+    /// soon as all have answered).
+    pub fn list(&mut self, expected: usize) -> Result<Vec<ParamEvent>, BusError> {
+        let mut got = self.ask(param_op::LIST, "", 0.0, |g| g.len() >= expected, |_| {})?;
+        got.sort_by(|a, b| a.key.as_str().cmp(b.key.as_str()));
+        Ok(got)
+    }
+}
+
+/// One line for people: `controller.balance.lqr_r = 2 1/(N m)^2 [0.1 .. 10] (applied from
+/// frame 1234)`.
+pub fn describe(e: &ParamEvent) -> String {
+    let mut s = format!(
+        "{} = {} {} [{} .. {}]",
+        e.key.as_str(),
+        e.value,
+        e.unit.as_str(),
+        e.min,
+        e.max
+    );
+    match e.status {
+        param_status::APPLIED => s.push_str(&format!(
+            " (applied from frame {}, was {})",
+            e.applied_seq, e.previous
+        )),
+        param_status::REFUSED => s = format!("refused: {}", e.detail.as_str()),
+        param_status::PENDING => s.push_str(" (pending)"),
+        _ => {}
+    }
+    s
+}
