@@ -13,6 +13,7 @@ pub mod estop;
 pub mod identify;
 pub mod latency;
 pub mod log;
+pub mod param;
 pub mod plot;
 pub mod ports;
 pub mod sim;
@@ -40,6 +41,8 @@ pub enum Command {
     Arm(arm::ArmArgs),
     /// Ask the supervisor to disarm (torque 0).
     Disarm(arm::DisarmArgs),
+    /// Run-time parameters of a running stack: list, get KEY, set KEY VALUE.
+    Param(param::ParamArgs),
     /// Emergency stop: `X` to the board, latched until it is power-cycled; recorded in the
     /// instance, so every process that restarts stays stopped. Exit 1 if the board was not
     /// reached (rig-io sends X as soon as the link is back).
@@ -98,6 +101,7 @@ impl Command {
             Command::Top(a) => a.run(instance),
             Command::Arm(a) => a.run(instance),
             Command::Disarm(a) => a.run(instance),
+            Command::Param(a) => a.run(instance),
             Command::Estop(a) => a.run(instance),
             Command::Clean(a) => a.run(instance),
             Command::Ports(a) => a.run(),
