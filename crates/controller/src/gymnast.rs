@@ -79,7 +79,7 @@ use rig_bus::msg::ControllerMode;
 use rig_model::calibration::wrap_pi;
 use rig_model::config::{
     BalanceMethod, GymnastControllerConfig, ObserverKind, ReferenceRate, SwingUpConfig,
-    SwitchConfig,
+    SwingUpMethod, SwitchConfig,
 };
 use rig_model::linalg;
 use rig_model::{Gymnast, Plant};
@@ -325,6 +325,8 @@ pub struct GymnastController {
     dither_frame: u32,
     /// `balance_phi_interval`: the EKF reads φ as an edge interval while balancing.
     balance_phi_interval: bool,
+    /// `method = "trajectory"`: the planner's hand-over and the TVLQR tracker.
+    tracker: Option<Box<crate::trajectory::Tracker>>,
 }
 
 /// The observer the laws run on (`[controller.observer]`).
@@ -390,7 +392,14 @@ impl GymnastController {
                 ),
             ),
         };
+        let tracker = match cfg.swing_up.method {
+            SwingUpMethod::Energy => None,
+            SwingUpMethod::Trajectory => Some(Box::new(Self::start_tracker(
+                plant, rig, cfg, &design, tau_max,
+            )?)),
+        };
         Ok(GymnastController {
+            tracker,
             plant,
             swing: cfg.swing_up,
             switch: cfg.switching,
@@ -422,10 +431,87 @@ impl GymnastController {
         })
     }
 
+    /// The trajectory swing-up's planner thread (started here, at process start) and tracker.
+    /// The planner predicts the energy law's path with an energy-method copy of this
+    /// controller (no observer, no tracker).
+    fn start_tracker(
+        plant: Gymnast,
+        rig: &rig_model::RigFile,
+        cfg: &GymnastControllerConfig,
+        design: &BalanceDesign,
+        tau_max: f64,
+    ) -> Result<crate::trajectory::Tracker, String> {
+        use crate::trajectory::{PlanConfig, Planner, TrackWeights, Tracker, TrackerConfig};
+        let tc = &cfg.swing_up.trajectory;
+        let plan = PlanConfig {
+            dt_s: rig.link.period_s(),
+            substeps: 1,
+            tau_max_nm: tc.torque_fraction * tau_max,
+            back_emf_nm_s: if rig.motor.no_load_speed_rad_s > 0.0 {
+                rig.motor.stall_torque_nm / rig.motor.no_load_speed_rad_s
+            } else {
+                0.0
+            },
+            phi_limit_rad: tc.phi_limit_rad,
+            phi_weight: 2000.0,
+            r: tc.torque_weight,
+            target_box: [
+                tc.target_angle_rad,
+                tc.target_angle_rad,
+                tc.target_rate_rad_s,
+            ],
+            horizon_max_s: tc.horizon_max_s,
+            horizon_min_s: tc.horizon_min_s,
+            horizon_step_s: tc.horizon_step_s,
+            max_iterations: tc.max_iterations,
+            box_scale: 1.0,
+            energy_weight: 0.0,
+            // Within 4 × the target box (0.2 rad, 2 rad/s) is well inside the capture region.
+            accept_scale: 4.0,
+        };
+        let weights = TrackWeights {
+            q: Matrix4::from_diagonal(&Vector4::from(cfg.balance.lqr_q_diag)),
+            r: cfg.balance.lqr_r,
+            s_final: design.p,
+        };
+        let mut ecfg = cfg.clone();
+        ecfg.swing_up.method = SwingUpMethod::Energy;
+        ecfg.observer.kind = ObserverKind::None;
+        let energy = GymnastController::new(plant, rig, &ecfg, tau_max)?;
+        let law = move |x: &Vector4<f64>| {
+            let (q, qd) = (Vector2::new(x[0], x[1]), Vector2::new(x[2], x[3]));
+            energy.swing_up(&q, &qd).0.clamp(-tau_max, tau_max)
+        };
+        let planner = Planner::start(plant, plan, weights, law)?;
+        Ok(Tracker::new(
+            planner,
+            TrackerConfig {
+                error_rad: tc.track_error_rad,
+                rate_error_rad_s: tc.track_rate_error_rad_s,
+                lead_s: tc.lead_s,
+            },
+        ))
+    }
+
+    /// The trajectory tracker (`method = "trajectory"`).
+    pub fn tracker(&self) -> Option<&crate::trajectory::Tracker> {
+        self.tracker.as_deref()
+    }
+
+    /// Whether the motor follows the commands (the trajectory tracker starts only then).
+    pub fn set_armed(&mut self, armed: bool) {
+        if let Some(t) = self.tracker.as_deref_mut() {
+            t.set_armed(armed);
+        }
+    }
+
     /// Enter `mode`, with what each law needs of the observer: the swing-up runs on the point
     /// update of φ exactly as before, the balance on the edge interval if configured.
     fn set_mode(&mut self, mode: GymnastMode) {
         self.mode = mode;
+        if let Some(t) = self.tracker.as_deref_mut() {
+            t.stop();
+        }
         if let Observer::Ekf(o) = &mut self.observer {
             o.use_phi_interval(self.balance_phi_interval && mode == GymnastMode::Balance);
         }
@@ -712,11 +798,28 @@ impl GymnastController {
             GymnastMode::SwingUp => {
                 self.adapt_offset(q, qd);
                 self.estimate_loss(t, q, qd);
+                // `method = "trajectory"`: the plan's TVLQR while it tracks, else the energy
+                // law (signals[5] then says why: 0 waiting for a plan, −1 fell back).
+                let mut status = None;
+                if let Some(tr) = self.tracker.as_deref_mut() {
+                    let xs = Vector4::new(q[0], q[1], qd[0], qd[1]);
+                    if let Some(o) = tr.step(t, &xs) {
+                        return Output {
+                            tau: o.tau.clamp(-self.tau_max, self.tau_max),
+                            mode: ControllerMode::SwingUp,
+                            signals: [de, o.x_plan[0], o.x_plan[1], o.u_plan, metric, 1.0],
+                        };
+                    }
+                    status = Some(match tr.status() {
+                        crate::trajectory::TrackStatus::FellBack => -1.0,
+                        _ => 0.0,
+                    });
+                }
                 let (tau, phi_d, v2, alpha) = self.swing_up(q, qd);
                 Output {
                     tau: tau.clamp(-self.tau_max, self.tau_max),
                     mode: ControllerMode::SwingUp,
-                    signals: [de, phi_d, v2, alpha, metric, tau],
+                    signals: [de, phi_d, v2, alpha, metric, status.unwrap_or(tau)],
                 }
             }
         }

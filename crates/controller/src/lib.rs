@@ -27,6 +27,7 @@ pub mod iwip;
 pub mod observer;
 pub mod params;
 pub mod process;
+pub mod trajectory;
 
 use nalgebra::Vector2;
 use rig_bus::msg::{Command, ControllerMode, State};
@@ -114,6 +115,7 @@ impl Controller {
         };
         match &mut self.law {
             Law::Gymnast(g) => {
+                g.set_armed(armed);
                 if !armed {
                     if was_armed != Some(false) {
                         g.reset();

@@ -66,6 +66,118 @@ pub struct SwingUpConfig {
     /// the kinetic energy left. The learnt part stays within ±0.5 J. 0 disables, dimensionless.
     #[serde(default)]
     pub energy_aim_gain: f64,
+    /// `"energy"` (the law above, the default) or `"trajectory"`: an optimised trajectory
+    /// tracked by time-varying LQR (`[controller.swing_up.trajectory]`), with the energy law
+    /// running until the plan is ready and again if tracking fails.
+    #[serde(default)]
+    pub method: SwingUpMethod,
+    /// `[controller.swing_up.trajectory]` (used with `method = "trajectory"`).
+    #[serde(default)]
+    pub trajectory: TrajectoryConfig,
+}
+
+/// How the gymnast swings up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SwingUpMethod {
+    /// Energy shaping on collocated PFL (the report's law with the departures above).
+    #[default]
+    Energy,
+    /// iLQR trajectory and time-varying LQR tracking.
+    Trajectory,
+}
+
+/// `[controller.swing_up.trajectory]` (not in the report): the trajectory swing-up's planner
+/// and tracker (docs/CONTROL.md "Trajectory swing-up").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrajectoryConfig {
+    /// The plan keeps |φ| within this (a penalty outside), rad.
+    pub phi_limit_rad: f64,
+    /// The plan's torque bound as a fraction of `safety.torque_limit_nm` (also on the motor's
+    /// speed–torque line); the rest is the tracker's headroom.
+    pub torque_fraction: f64,
+    /// Torque weight r of the plan's cost, 1/(N·m)²/s (small: near minimum time).
+    pub torque_weight: f64,
+    /// The plan must end within these of the handstand: |θ − π|, |φ|, rad.
+    pub target_angle_rad: f64,
+    /// … and |θ̇|, |φ̇|, rad/s.
+    pub target_rate_rad_s: f64,
+    /// Horizon search: from the seed's horizon (at most this), s.
+    pub horizon_max_s: f64,
+    /// … down to at most this, s.
+    pub horizon_min_s: f64,
+    /// … in steps of this, s.
+    pub horizon_step_s: f64,
+    /// iLQR iterations per horizon and continuation stage.
+    pub max_iterations: u32,
+    /// The plan starts this long (board time) after the state it is asked for; the planner
+    /// predicts the energy law's path over it. Doubled (up to 8 s) each time a plan comes too
+    /// late for its start, s.
+    pub lead_s: f64,
+    /// Tracking: fall back to the energy law when |θ − θ_plan| or |φ − φ_plan| exceeds this,
+    /// rad (also the bound for starting to track a plan).
+    pub track_error_rad: f64,
+    /// … or |θ̇ − θ̇_plan| or |φ̇ − φ̇_plan| exceeds this, rad/s.
+    pub track_rate_error_rad_s: f64,
+}
+
+impl Default for TrajectoryConfig {
+    fn default() -> Self {
+        TrajectoryConfig {
+            phi_limit_rad: 2.5,
+            torque_fraction: 0.9,
+            torque_weight: 1e-3,
+            target_angle_rad: 0.05,
+            target_rate_rad_s: 0.5,
+            horizon_max_s: 3.0,
+            horizon_min_s: 0.8,
+            horizon_step_s: 0.2,
+            max_iterations: 30,
+            lead_s: 0.5,
+            track_error_rad: 0.3,
+            track_rate_error_rad_s: 3.0,
+        }
+    }
+}
+
+impl TrajectoryConfig {
+    fn check(&self, v: &mut Checker) {
+        let t = self;
+        let k = |n: &str| format!("controller.swing_up.trajectory.{n}");
+        v.pos_max(&k("phi_limit_rad"), t.phi_limit_rad, std::f64::consts::PI);
+        v.pos_max(&k("torque_fraction"), t.torque_fraction, 1.0);
+        v.pos_max(&k("torque_weight"), t.torque_weight, 1e3);
+        v.pos_max(&k("target_angle_rad"), t.target_angle_rad, 1.0);
+        v.pos_max(&k("target_rate_rad_s"), t.target_rate_rad_s, 10.0);
+        // 4 s at 4 ms is the tracker's pre-allocated plan.
+        v.pos_max(&k("horizon_max_s"), t.horizon_max_s, 4.0);
+        v.pos_max(&k("horizon_min_s"), t.horizon_min_s, 4.0);
+        if t.horizon_min_s > t.horizon_max_s {
+            v.err(
+                &k("horizon_min_s"),
+                format!(
+                    "must be <= {} ({}), got {}",
+                    k("horizon_max_s"),
+                    t.horizon_max_s,
+                    t.horizon_min_s
+                ),
+            );
+        }
+        v.pos_max(&k("horizon_step_s"), t.horizon_step_s, 4.0);
+        v.urange(&k("max_iterations"), t.max_iterations as u64, 1, 10_000);
+        v.pos_max(&k("lead_s"), t.lead_s, 8.0);
+        v.pos_max(
+            &k("track_error_rad"),
+            t.track_error_rad,
+            std::f64::consts::PI,
+        );
+        v.pos_max(
+            &k("track_rate_error_rad_s"),
+            t.track_rate_error_rad_s,
+            100.0,
+        );
+    }
 }
 
 /// The rate in the swing-up reference φ_d = α atan(k w).
@@ -385,6 +497,7 @@ impl SwingUpConfig {
             0.0,
             0.5,
         );
+        s.trajectory.check(v);
     }
 }
 

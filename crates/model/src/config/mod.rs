@@ -44,7 +44,7 @@ mod tests;
 pub use controller::{
     BalanceConfig, BalanceMethod, ControllerConfig, GymnastControllerConfig, IwipControllerConfig,
     ObserverConfig, ObserverKind, ReferenceRate, RiseConfig, RiseOutputScale, SwingUpConfig,
-    SwitchConfig,
+    SwingUpMethod, SwitchConfig, TrajectoryConfig,
 };
 use error::Checker;
 pub use error::{ConfigError, FieldError};

@@ -1,0 +1,212 @@
+//! The planner thread and its hand-over slots: the control loop posts its state into a
+//! request slot and picks up finished plans from a plan slot, each with `try_lock` only (it
+//! never waits for the planner) and by swapping whole pre-allocated [`Plan`]s (it never
+//! allocates). The planner runs at normal scheduling: it must not hold off the real-time
+//! threads of the stack.
+
+use super::{plan_shortest, tvlqr, Plan, PlanConfig, PlantDynamics};
+use nalgebra::{Matrix4, Vector4};
+use rig_model::Plant;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Most steps a plan may have (4 s at 4 ms): the slots' buffers are this large.
+pub const MAX_STEPS: usize = 1000;
+
+/// A state to plan from: board time (s) and x = [θ, φ, θ̇, φ̇].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Request {
+    /// Board time, s.
+    pub t_s: f64,
+    /// State, rad and rad/s.
+    pub x: Vector4<f64>,
+    /// Increasing id (0: none).
+    pub id: u64,
+    /// The plan starts this long after `t_s` (board time), from the state the energy law is
+    /// predicted to reach by then, s.
+    pub lead_s: f64,
+}
+
+/// What the planner and the control loop share.
+#[derive(Debug)]
+pub struct PlanSlot {
+    request: Mutex<Request>,
+    plan: Mutex<Plan>,
+    /// A plan newer than the control loop's is waiting in `plan`.
+    fresh: AtomicBool,
+    /// Planner wall time of the last plan, µs (for the report).
+    last_compute_us: AtomicU64,
+}
+
+impl PlanSlot {
+    fn new() -> Self {
+        PlanSlot {
+            request: Mutex::new(Request::default()),
+            plan: Mutex::new(Plan::with_capacity(MAX_STEPS)),
+            fresh: AtomicBool::new(false),
+            last_compute_us: AtomicU64::new(0),
+        }
+    }
+
+    /// Control loop: post a state to plan from (dropped if the planner holds the slot this
+    /// instant; the next cycle posts again). No allocation, no wait.
+    pub fn post(&self, req: Request) {
+        if let Ok(mut r) = self.request.try_lock() {
+            *r = req;
+        }
+    }
+
+    /// Control loop: swap a waiting plan into `mine` (the old one goes back to the planner as
+    /// a buffer). True if a new plan was taken. No allocation, no wait.
+    pub fn take(&self, mine: &mut Plan) -> bool {
+        if !self.fresh.load(Ordering::Acquire) {
+            return false;
+        }
+        match self.plan.try_lock() {
+            Ok(mut p) => {
+                std::mem::swap(&mut *p, mine);
+                self.fresh.store(false, Ordering::Release);
+                true
+            }
+            Err(_) => false,
+        }
+    }
+
+    /// Wall time the last plan took, s.
+    pub fn last_compute_s(&self) -> f64 {
+        self.last_compute_us.load(Ordering::Relaxed) as f64 * 1e-6
+    }
+}
+
+/// The planner: a thread that plans from the newest posted state whenever there is one it
+/// has not served, and publishes each plan into the slot.
+#[derive(Debug, Clone)]
+pub struct Planner {
+    /// The slot shared with the thread.
+    pub slot: Arc<PlanSlot>,
+}
+
+/// Tracking weights of the TVLQR: Q (per state unit² per s), R (per (N·m)² per s) and the
+/// terminal weight.
+#[derive(Debug, Clone, Copy)]
+pub struct TrackWeights {
+    /// State weight.
+    pub q: Matrix4<f64>,
+    /// Torque weight.
+    pub r: f64,
+    /// Terminal weight (the balance LQR's Riccati solution).
+    pub s_final: Matrix4<f64>,
+}
+
+/// One plan from x0 at t0: the horizon search, then the tracking gains. Err if no horizon
+/// lands in the target box.
+pub fn make_plan<P: Plant + Copy>(
+    plant: &P,
+    c: &PlanConfig,
+    w: &TrackWeights,
+    t0: f64,
+    x0: &Vector4<f64>,
+    out: &mut Plan,
+) -> Result<(), String> {
+    let search = plan_shortest(plant, c, x0);
+    let d = PlantDynamics(*plant);
+    let best = search.best.ok_or_else(|| {
+        format!(
+            "no horizon from {:.2} s down lands in the target box",
+            c.horizon_max_s
+        )
+    })?;
+    let k = tvlqr(
+        &d, c.dt_s, c.substeps, &best.x, &best.u, &w.q, w.r, &w.s_final,
+    );
+    let n = best.u.len().min(MAX_STEPS);
+    out.t0_s = t0;
+    out.dt_s = c.dt_s;
+    out.cost = best.cost;
+    out.lands = true;
+    out.x.clear();
+    out.x.extend_from_slice(&best.x[..=n]);
+    out.u.clear();
+    out.u.extend_from_slice(&best.u[..n]);
+    out.k.clear();
+    out.k.extend_from_slice(&k[..n]);
+    Ok(())
+}
+
+impl Planner {
+    /// Starts the planner thread. It stops when every [`Planner`] handle is dropped.
+    /// `energy_law` is the torque (N·m) the energy swing-up applies at a state: the planner
+    /// predicts its path over each request's lead.
+    pub fn start<P, F>(
+        plant: P,
+        c: PlanConfig,
+        w: TrackWeights,
+        energy_law: F,
+    ) -> Result<Planner, String>
+    where
+        P: Plant + Copy + Send + 'static,
+        F: FnMut(&Vector4<f64>) -> f64 + Send + 'static,
+    {
+        let slot = Arc::new(PlanSlot::new());
+        let shared = Arc::clone(&slot);
+        std::thread::Builder::new()
+            .name("planner".into())
+            .spawn(move || {
+                rig_bus::rt::with_normal_scheduling(|| run(&shared, &plant, &c, &w, energy_law));
+            })
+            .map_err(|e| format!("controller.swing_up.trajectory: planner thread: {e}"))?;
+        Ok(Planner { slot })
+    }
+}
+
+fn run<P: Plant + Copy, F: FnMut(&Vector4<f64>) -> f64>(
+    slot: &Arc<PlanSlot>,
+    plant: &P,
+    c: &PlanConfig,
+    w: &TrackWeights,
+    mut energy_law: F,
+) {
+    let d = PlantDynamics(*plant);
+    let mut served = 0u64;
+    let mut buf = Plan::with_capacity(MAX_STEPS);
+    let mut failed_msg = false;
+    // The control loop holds the other handle; when it is gone, so is the need for plans.
+    while Arc::strong_count(slot) > 1 {
+        let req = slot.request.lock().map(|r| *r).unwrap_or_default();
+        if req.id == served || slot.fresh.load(Ordering::Acquire) {
+            std::thread::sleep(Duration::from_millis(2));
+            continue;
+        }
+        served = req.id;
+        let start = Instant::now();
+        // The energy law's path over the lead, on the model, torque held per step.
+        let mut x = req.x;
+        let n_lead = (req.lead_s / c.dt_s).round().max(0.0) as usize;
+        for _ in 0..n_lead {
+            let u = energy_law(&x);
+            x = super::step(&d, &x, u, c.dt_s, c.substeps);
+        }
+        let t0 = req.t_s + n_lead as f64 * c.dt_s;
+        match make_plan(plant, c, w, t0, &x, &mut buf) {
+            Ok(()) => {
+                slot.last_compute_us
+                    .store(start.elapsed().as_micros() as u64, Ordering::Relaxed);
+                if let Ok(mut p) = slot.plan.lock() {
+                    std::mem::swap(&mut *p, &mut buf);
+                    slot.fresh.store(true, Ordering::Release);
+                }
+                failed_msg = false;
+            }
+            Err(e) => {
+                // Once per run of failures: the energy law carries on meanwhile.
+                if !failed_msg {
+                    eprintln!(
+                        "rig-controller: trajectory planner: {e}; the energy swing-up continues"
+                    );
+                    failed_msg = true;
+                }
+            }
+        }
+    }
+}

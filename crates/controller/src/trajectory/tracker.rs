@@ -1,0 +1,229 @@
+//! The control-path side of the trajectory swing-up: asks the planner thread for plans, swaps
+//! a finished one in whole, tracks it with its time-varying LQR gains, and gives up (back to
+//! the energy law, which then asks for a new plan) when the state leaves the tracking bound.
+//! Nothing here allocates or waits ([`super::PlanSlot`]).
+
+use super::planner::{Request, MAX_STEPS};
+use super::{state_error, Plan, Planner};
+use nalgebra::Vector4;
+
+/// What the tracker is doing (`Command::signals[5]` while swinging up: 1, 0, −1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrackStatus {
+    /// Tracking a plan.
+    Tracking,
+    /// Energy law, waiting for a plan.
+    Waiting,
+    /// Energy law after the tracking error left its bound (or the plan ended outside the
+    /// capture region); a new plan has been asked for.
+    FellBack,
+}
+
+/// One tracking step's output.
+#[derive(Debug, Clone, Copy)]
+pub struct Tracked {
+    /// Torque u_k − K_k (x − x_k), N·m (not yet clamped).
+    pub tau: f64,
+    /// The plan's state now, [θ, φ, θ̇, φ̇] (rad, rad/s).
+    pub x_plan: Vector4<f64>,
+    /// The plan's torque now, N·m.
+    pub u_plan: f64,
+}
+
+/// Bounds and lead of the tracker.
+#[derive(Debug, Clone, Copy)]
+pub struct TrackerConfig {
+    /// |Δθ|, |Δφ| bound, rad.
+    pub error_rad: f64,
+    /// |Δθ̇|, |Δφ̇| bound, rad/s.
+    pub rate_error_rad_s: f64,
+    /// Initial lead of a plan over its request, s.
+    pub lead_s: f64,
+}
+
+/// Longest lead the tracker asks for, s.
+const LEAD_MAX_S: f64 = 8.0;
+/// A request with no plan after this much board time past its start is asked again, s.
+const REQUEST_TIMEOUT_S: f64 = 10.0;
+/// Rates below this are "at rest" (a plan from rest may start at any time), rad/s.
+const REST_RATE_RAD_S: f64 = 0.02;
+
+/// The tracker (owned by the gymnast controller).
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    planner: Planner,
+    cfg: TrackerConfig,
+    plan: Plan,
+    have_plan: bool,
+    tracking: bool,
+    /// Armed (the motor follows the commands): only then does tracking start.
+    armed: bool,
+    lead_s: f64,
+    next_id: u64,
+    /// Board time of the request still waiting for its plan.
+    pending_since: Option<f64>,
+    status: TrackStatus,
+    fallbacks: u32,
+    plans_taken: u32,
+}
+
+impl Tracker {
+    /// A tracker over a started planner.
+    pub fn new(planner: Planner, cfg: TrackerConfig) -> Tracker {
+        Tracker {
+            planner,
+            cfg,
+            plan: Plan::with_capacity(MAX_STEPS),
+            have_plan: false,
+            tracking: false,
+            armed: false,
+            lead_s: cfg.lead_s,
+            next_id: 1,
+            pending_since: None,
+            status: TrackStatus::Waiting,
+            fallbacks: 0,
+            plans_taken: 0,
+        }
+    }
+
+    /// Stop tracking (capture, disarm, reset); a plan from rest is kept, others are dropped.
+    pub fn stop(&mut self) {
+        self.tracking = false;
+        self.status = TrackStatus::Waiting;
+    }
+
+    /// Whether the motor follows the commands.
+    pub fn set_armed(&mut self, armed: bool) {
+        if !armed {
+            self.stop();
+        }
+        self.armed = armed;
+    }
+
+    /// Current status.
+    pub fn status(&self) -> TrackStatus {
+        self.status
+    }
+
+    /// Times tracking gave up since start.
+    pub fn fallbacks(&self) -> u32 {
+        self.fallbacks
+    }
+
+    /// Plans taken from the planner since start.
+    pub fn plans_taken(&self) -> u32 {
+        self.plans_taken
+    }
+
+    /// The plan in hand (empty if none).
+    pub fn plan(&self) -> &Plan {
+        &self.plan
+    }
+
+    /// Wall time the planner's last plan took, s.
+    pub fn last_compute_s(&self) -> f64 {
+        self.planner.slot.last_compute_s()
+    }
+
+    fn within(&self, e: &Vector4<f64>, scale: f64) -> bool {
+        let (a, r) = (
+            self.cfg.error_rad * scale,
+            self.cfg.rate_error_rad_s * scale,
+        );
+        e[0].abs() <= a && e[1].abs() <= a && e[2].abs() <= r && e[3].abs() <= r
+    }
+
+    fn at_rest(x: &Vector4<f64>) -> bool {
+        x[2].abs() < REST_RATE_RAD_S && x[3].abs() < REST_RATE_RAD_S
+    }
+
+    fn request(&mut self, t: f64, x: &Vector4<f64>) {
+        self.planner.slot.post(Request {
+            t_s: t,
+            x: *x,
+            id: self.next_id,
+            lead_s: self.lead_s,
+        });
+        self.next_id += 1;
+        self.pending_since = Some(t);
+    }
+
+    fn fall_back(&mut self, t: f64, x: &Vector4<f64>) {
+        self.tracking = false;
+        self.have_plan = false;
+        self.fallbacks += 1;
+        self.status = TrackStatus::FellBack;
+        self.request(t, x);
+    }
+
+    /// Index of the plan step at board time t.
+    fn index(&self, t: f64) -> i64 {
+        ((t - self.plan.t0_s) / self.plan.dt_s).round() as i64
+    }
+
+    /// One step at board time t (s) on the state x = [θ, φ, θ̇, φ̇]: the tracking torque, or
+    /// None for the energy law.
+    pub fn step(&mut self, t: f64, x: &Vector4<f64>) -> Option<Tracked> {
+        if !self.tracking {
+            if self.planner.slot.take(&mut self.plan) {
+                self.have_plan = self.plan.steps() > 0;
+                self.pending_since = None;
+                self.plans_taken += 1;
+            }
+            if self.have_plan {
+                // A plan from rest holds for as long as the gymnast stays at rest there.
+                let x0 = self.plan.x[0];
+                if Self::at_rest(x) && Self::at_rest(&x0) && self.within(&state_error(x, &x0), 0.2)
+                {
+                    self.plan.t0_s = self.plan.t0_s.min(t);
+                    if self.armed {
+                        self.plan.t0_s = t;
+                    }
+                }
+                let k = self.index(t);
+                if k >= 0 {
+                    let ok = (k as usize) < self.plan.steps()
+                        && self.within(&state_error(x, &self.plan.x[k as usize]), 1.0);
+                    if ok && self.armed {
+                        self.tracking = true;
+                        self.status = TrackStatus::Tracking;
+                    } else {
+                        // Too late (the energy law went on past the plan's start) or too far
+                        // from the prediction: ask again, with more lead if it was late.
+                        if k > 1 {
+                            self.lead_s = (2.0 * self.lead_s).min(LEAD_MAX_S);
+                        }
+                        self.have_plan = false;
+                        self.request(t, x);
+                    }
+                }
+            }
+            let stale = self
+                .pending_since
+                .is_some_and(|t0| t - t0 > self.lead_s + REQUEST_TIMEOUT_S);
+            if !self.have_plan && (self.pending_since.is_none() || stale) {
+                self.request(t, x);
+            }
+            if !self.tracking {
+                return None;
+            }
+        }
+        let k = self.index(t).max(0) as usize;
+        if k >= self.plan.steps() {
+            // The plan is over and the capture test (run before this) did not take it.
+            self.fall_back(t, x);
+            return None;
+        }
+        let e = state_error(x, &self.plan.x[k]);
+        if !self.within(&e, 1.0) {
+            self.fall_back(t, x);
+            return None;
+        }
+        let u = self.plan.u[k];
+        Some(Tracked {
+            tau: u - (self.plan.k[k] * e)[(0, 0)],
+            x_plan: self.plan.x[k],
+            u_plan: u,
+        })
+    }
+}
