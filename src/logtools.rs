@@ -41,8 +41,10 @@ pub enum LogCmd {
 /// `rig plot FILE -o out.png`
 #[derive(Args, Debug)]
 pub struct PlotArgs {
-    /// MCAP file.
-    pub file: PathBuf,
+    /// MCAP file; two or three draw them over each other (a recording and its `rig replay`,
+    /// or two replays), each in its own colours, against its own start.
+    #[arg(required = true, num_args = 1..=3, value_name = "FILE")]
+    pub files: Vec<PathBuf>,
     /// PNG to write; never the input, and an existing MCAP file only with --force.
     #[arg(short, long, default_value = "plot.png")]
     pub output: PathBuf,
@@ -141,14 +143,17 @@ pub fn csv(file: &Path, topic: &str, output: Option<&Path>) -> Result<String, St
     }
 }
 
-/// `rig plot FILE -o out.png`: one line saying what was drawn.
+/// `rig plot FILE [FILE ...] -o out.png`: one line saying what was drawn.
 pub fn plot(args: &PlotArgs) -> Result<String, String> {
-    check_output(&args.file, &args.output, args.force)?;
+    for f in &args.files {
+        check_output(f, &args.output, args.force)?;
+    }
     let opts = rig_logger::tools::PlotOptions {
         width: args.width,
         height: args.height,
     };
-    let r = rig_logger::tools::plot(&args.file, &args.output, &opts)?;
+    let inputs: Vec<&Path> = args.files.iter().map(PathBuf::as_path).collect();
+    let r = rig_logger::tools::plot_runs(&inputs, &args.output, &opts)?;
     Ok(format!(
         "wrote {}: {:.1} s on the {} clock, {} samples, {} armed span(s)\n",
         r.output.display(),

@@ -16,6 +16,7 @@ pub mod log;
 pub mod param;
 pub mod plot;
 pub mod ports;
+pub mod replay;
 pub mod sim;
 pub mod status;
 pub mod top;
@@ -70,6 +71,10 @@ pub enum Command {
     /// The bar joint's Coulomb and viscous friction and the natural frequency from a
     /// free-swing log, as rig-file values with their uncertainty (gymnast).
     Identify(identify::IdentifyArgs),
+    /// A recorded run through the estimator, controller and supervisor again (with its own
+    /// rig file, or a changed one), compared with the recording: exit 0 and `identical`, or
+    /// exit 1 naming the first frame that differs.
+    Replay(replay::ReplayArgs),
     /// Run the whole stack in lock-step through a named scenario and score it (exit 1 if a
     /// target is missed). Names: gymnast-swingup, gymnast-balance, iwip-recover, iwip-push,
     /// iwip-chatter, free-swing (disarmed, for `rig identify`; -o FILE or --log-dir DIR).
@@ -112,6 +117,7 @@ impl Command {
             Command::Log(a) => a.run(),
             Command::Plot(a) => a.run(),
             Command::Identify(a) => a.run(),
+            Command::Replay(a) => a.run(),
             Command::Scenario(a) => a.run(),
         }
     }

@@ -9,7 +9,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Identity of the measurement a message descends from.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, ZeroCopySend)]
 #[repr(C)]
 pub struct Stamp {
     /// Sequence number assigned by `rig-io`, one per stream frame, starting at 1.
@@ -246,6 +246,10 @@ pub struct Actuation {
     pub stamp: Stamp,
     /// Torque to apply, already limited, N·m at the output shaft. Always 0 when not armed.
     pub tau: f64,
+    /// CLOCK_MONOTONIC ns at which the supervisor decided it: when the frame's command came,
+    /// or when its deadline expired. With the frame's `t_rx_ns` this places the command in
+    /// the supervisor's own time line, which `rig replay` needs to reproduce its decisions.
+    pub t_ns: u64,
     /// 1 when armed.
     pub armed: u8,
     /// 1 when the e-stop is latched: `rig-io` sends `X` to the board.
@@ -838,7 +842,7 @@ const _: () = {
         Measurement => 72,
         State => 80,
         Command => 80,
-        Actuation => 32,
+        Actuation => 40,
         SafetyEvent => 144,
         OperatorRequest => 24,
         LatencySnapshot => 12368,

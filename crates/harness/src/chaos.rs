@@ -91,6 +91,10 @@ pub struct ChaosArgs {
     /// turn, this many rounds; `--seconds` is then only a cap.
     #[arg(long)]
     pub rounds: Option<usize>,
+    /// Keep the run's MCAP log in DIR (default: the private instance's, removed at the end),
+    /// e.g. for `rig replay`, which replays it segment by segment across the restarts.
+    #[arg(long, value_name = "DIR")]
+    pub log_dir: Option<PathBuf>,
     #[arg(long, short)]
     pub verbose: bool,
 }
@@ -121,6 +125,7 @@ impl ChaosArgs {
             rig,
             auto_rearm: self.auto_rearm,
             rounds: self.rounds,
+            log_dir: self.log_dir.clone(),
             verbose: self.verbose,
         })?;
         print!("{}", report.text);
@@ -146,6 +151,8 @@ pub struct ChaosOptions {
     /// Some(n): a fixed schedule, every (kind, target) pair in turn, n rounds; `seconds` is
     /// then a cap. None: random picks from the seed until `seconds` have passed.
     pub rounds: Option<usize>,
+    /// Where the run's MCAP log goes (None: the private instance's, removed with it).
+    pub log_dir: Option<PathBuf>,
     pub verbose: bool,
 }
 
@@ -160,6 +167,7 @@ impl ChaosOptions {
             rig: None,
             auto_rearm: false,
             rounds: None,
+            log_dir: None,
             verbose: false,
         }
     }
@@ -404,7 +412,10 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
     let private =
         rig_launch::clean::PrivateInstance::new(&format!("chaos{}", std::process::id()), false)?;
     let instance = private.instance.clone();
-    rig.logging.directory = instance.runtime_dir().join("logs");
+    rig.logging.directory = opts
+        .log_dir
+        .clone()
+        .unwrap_or_else(|| instance.runtime_dir().join("logs"));
     let bus = Bus::open(&instance, "rig-chaos").map_err(|e| e.to_string())?;
     let e = |e: rig_bus::BusError| e.to_string();
     let mut w = Watch {

@@ -20,8 +20,8 @@ pub struct LogArgs {
     /// free-swing: write the MCAP log to FILE (not overwritten if it exists).
     #[arg(short, long, value_name = "FILE", conflicts_with = "log_dir")]
     pub output: Option<PathBuf>,
-    /// free-swing: write the MCAP log into DIR (default: the private instance's logs
-    /// directory under the runtime root).
+    /// Write the run's MCAP log into DIR (default: the private instance's logs directory
+    /// under the runtime root), for `rig replay` or `rig identify`.
     #[arg(long, value_name = "DIR")]
     pub log_dir: Option<PathBuf>,
 }

@@ -21,8 +21,11 @@ use std::time::{Duration, Instant};
 
 #[path = "free_swing.rs"]
 pub mod free_swing;
+#[path = "replay_score.rs"]
+mod replay_score;
 #[path = "robust.rs"]
 pub mod robust;
+pub use replay_score::score_replay;
 
 /// Scenario names, for the command line.
 pub const NAMES: [&str; 8] = [
@@ -62,6 +65,10 @@ pub struct ScenarioArgs {
     /// 1..=N and print one line per run and a summary (exit 1 if any run fails).
     #[arg(long, value_name = "N", conflicts_with = "initial")]
     sweep: Option<u64>,
+    /// Change one rig-file key of the run (repeatable), e.g. `--set
+    /// controller.balance.lqr_r=2`: the closed-loop counterpart of `rig replay --set`.
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = rig_model::config::parse_set)]
+    sets: Vec<(String, String)>,
     #[command(flatten)]
     log: free_swing::LogArgs,
     #[command(flatten)]
@@ -69,6 +76,25 @@ pub struct ScenarioArgs {
 }
 
 impl ScenarioArgs {
+    /// `--rig` (or the scenario's compiled-in rig file) with the `--set` keys changed.
+    fn rig_file(&self) -> Result<Option<RigFile>, String> {
+        let given = self
+            .rig
+            .as_ref()
+            .map(|p| RigFile::from_path(p).map_err(|e| e.to_string()))
+            .transpose()?;
+        if self.sets.is_empty() {
+            return Ok(given);
+        }
+        let base = match given {
+            Some(r) => r,
+            None if self.name.starts_with("iwip") => RigFile::default_iwip(),
+            None => RigFile::default_gymnast(),
+        };
+        let (_, rig) = rig_model::config::with_overrides(&base.to_toml()?, &self.sets)?;
+        Ok(Some(rig))
+    }
+
     /// Runs the scenario (or the sweep) and prints its report; exit 1 when a target was missed.
     pub fn run(&self) -> Result<ExitCode, String> {
         let opts = ScenarioOptions {
@@ -79,13 +105,16 @@ impl ScenarioArgs {
                 .map(|t| parse_initial(t, self.deg))
                 .transpose()?,
             seconds: self.seconds,
-            rig: self
-                .rig
-                .as_ref()
-                .map(|p| RigFile::from_path(p).map_err(|e| e.to_string()))
-                .transpose()?,
+            rig: self.rig_file()?,
             verbose: self.verbose,
+            log_dir: match self.name.as_str() {
+                free_swing::NAME => None,
+                _ => self.log.log_dir.clone(),
+            },
         };
+        if self.log.output.is_some() && self.name != free_swing::NAME {
+            return Err("-o FILE is for free-swing; other scenarios take --log-dir DIR".into());
+        }
         let passed = match self.sweep {
             None if robust::is_robust(&self.name) => robust::run(&self.name, &opts, &self.robust)?,
             None if self.name == free_swing::NAME => {
@@ -133,6 +162,8 @@ pub struct ScenarioOptions {
     /// Base rig file (default: the compiled-in one of the scenario's kind).
     pub rig: Option<RigFile>,
     pub verbose: bool,
+    /// Where the run's MCAP log goes (default: the private instance's `logs` directory).
+    pub log_dir: Option<PathBuf>,
 }
 
 /// The outcome.
@@ -311,7 +342,7 @@ fn run_stack(
 ) -> Result<Run, String> {
     let setup = StackSetup {
         arm: true,
-        log_dir: None,
+        log_dir: opts.log_dir.clone(),
     };
     run_stack_with(s, opts, estimator, tag, &setup)
 }

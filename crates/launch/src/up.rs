@@ -71,6 +71,10 @@ const TICK: Duration = Duration::from_millis(10);
 /// A child that has sent no heartbeat this long after its start is hung (start-up takes
 /// real-time setup and shared-memory work; a debug build on a loaded 2-core runner is slow).
 pub const STARTUP_GRACE: Duration = Duration::from_secs(10);
+/// How long the first start of `rig-io` waits for the logger to be reading (see
+/// `io_may_start`); a logger that takes longer loses the first frames, nothing else.
+const LOGGER_FIRST_WAIT: Duration = Duration::from_secs(3);
+
 /// The least heartbeat age at which the logger counts as hung.
 pub const LOGGER_HANG_TIMEOUT: Duration = Duration::from_secs(1);
 /// Port reopen back-off.
@@ -644,9 +648,24 @@ impl Launcher {
         any
     }
 
-    /// `rig-io` starts on the port `rig up` holds: only once it is open.
+    /// `rig-io` starts on the port `rig up` holds: only once it is open. Its first start also
+    /// waits (up to [`LOGGER_FIRST_WAIT`]) for the logger's first heartbeat, sent once it reads
+    /// every topic: the log then holds the run from its first frame, and every process's first
+    /// outputs, which `rig replay` needs to reproduce them.
     fn io_may_start(&self) -> bool {
-        self.guard.as_ref().is_none_or(|g| g.fd().is_some())
+        let port_open = self.guard.as_ref().is_none_or(|g| g.fd().is_some());
+        let first_io = self
+            .procs
+            .iter()
+            .any(|m| m.kind == ProcessKind::Io && m.pid == 0);
+        let logger_ready = self
+            .procs
+            .iter()
+            .filter(|m| m.kind == ProcessKind::Logger)
+            .all(|m| {
+                m.last_beat_ns != 0 || m.gave_up || m.started_at.elapsed() > LOGGER_FIRST_WAIT
+            });
+        port_open && (!first_io || logger_ready)
     }
 
     /// Zero duty on `rig up`'s own descriptor of the port: the text to append to the line

@@ -7,8 +7,10 @@
 //! - [`schema`]: JSON encoding and JSON Schema of each message (and why JSON);
 //! - [`sink`]: MCAP files, channels, metadata, flushing, rotation, file names;
 //! - [`read`]: lenient reading of complete or crash-truncated files;
+//! - [`decode`]: the messages back from their JSON (`rig replay`);
 //! - [`tools`], [`plot`]: `info`, `recover`, `csv`, `plot`.
 
+pub mod decode;
 pub mod logger;
 pub mod plot;
 pub mod queue;

@@ -204,15 +204,25 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
 }
 
 /// One curve: legend label, colour, points (s, value).
-type Line<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+type Line = (String, RGBColor, Vec<(f64, f64)>);
 
-struct Panel<'a> {
+struct Panel {
     label: String,
-    lines: Vec<Line<'a>>,
+    lines: Vec<Line>,
 }
 
-/// Draws `input`'s θ/φ (or q1/q2), their rates and τ against time into the PNG `output`.
-pub fn plot(input: &Path, output: &Path, opts: &PlotOptions) -> Result<PlotReport, String> {
+/// One log's series, on one time base.
+struct RunData {
+    state: Series,
+    meas: Series,
+    act: Series,
+    cmd: Series,
+    rig_text: String,
+    time_base: TimeBase,
+}
+
+/// Reads the series `plot` draws from `input`.
+fn read_run(input: &Path) -> Result<RunData, String> {
     let bytes = read::read_file(input)?;
     let mut state = Series::default();
     let mut meas = Series::default();
@@ -267,33 +277,118 @@ pub fn plot(input: &Path, output: &Path, opts: &PlotOptions) -> Result<PlotRepor
     // whatever speed the machine allowed. Otherwise (seqs reused after a rig-io restart,
     // messages without a measurement), the wall clock.
     let time_base = board_times(&mut [&mut state, &mut meas, &mut act, &mut cmd]);
-    let positions = if state.t.is_empty() { &meas } else { &state };
-    if positions.t.is_empty() {
+    if state.t.is_empty() && meas.t.is_empty() {
         return Err(format!(
             "{}: no /rig/state or /rig/measurement messages to plot{}",
             input.display(),
             scan.stopped.map(|s| format!(" ({s})")).unwrap_or_default()
         ));
     }
-    let t0 = [&state, &meas, &act, &cmd]
+    Ok(RunData {
+        state,
+        meas,
+        act,
+        cmd,
+        rig_text,
+        time_base,
+    })
+}
+
+impl RunData {
+    fn all(&self) -> [&Series; 4] {
+        [&self.state, &self.meas, &self.act, &self.cmd]
+    }
+    fn t0(&self) -> u64 {
+        self.all()
+            .iter()
+            .filter_map(|s| s.t.iter().min())
+            .min()
+            .copied()
+            .unwrap_or(0)
+    }
+    fn t1(&self) -> u64 {
+        self.all()
+            .iter()
+            .filter_map(|s| s.t.iter().max())
+            .max()
+            .copied()
+            .unwrap_or(0)
+    }
+    fn positions(&self) -> &Series {
+        if self.state.t.is_empty() {
+            &self.meas
+        } else {
+            &self.state
+        }
+    }
+}
+
+/// Draws `input`'s θ/φ (or q1/q2), their rates and τ against time into the PNG `output`.
+pub fn plot(input: &Path, output: &Path, opts: &PlotOptions) -> Result<PlotReport, String> {
+    plot_runs(&[input], output, opts)
+}
+
+/// Colours of the first run (the one whose armed spans are shaded) and of the others, in
+/// the order: position and rate, applied τ, requested τ, measured τ.
+const PALETTES: [[RGBColor; 4]; 3] = [
+    [
+        RGBColor(31, 90, 180),
+        RGBColor(200, 40, 40),
+        RGBColor(110, 110, 110),
+        RGBColor(230, 150, 30),
+    ],
+    [
+        RGBColor(240, 120, 20),
+        RGBColor(130, 40, 170),
+        RGBColor(60, 160, 150),
+        RGBColor(150, 110, 60),
+    ],
+    [
+        RGBColor(20, 150, 60),
+        RGBColor(220, 60, 160),
+        RGBColor(90, 90, 200),
+        RGBColor(120, 120, 40),
+    ],
+];
+
+/// Draws one or more runs over each other (`rig plot A.mcap B.mcap`: a recording and its
+/// replay, or two replays), each against its own start, each run in its own colours; the
+/// first run's armed spans are shaded. The report is the first run's.
+pub fn plot_runs(
+    inputs: &[&Path],
+    output: &Path,
+    opts: &PlotOptions,
+) -> Result<PlotReport, String> {
+    if inputs.is_empty() || inputs.len() > PALETTES.len() {
+        return Err(format!(
+            "plot takes 1 to {} logs, got {}",
+            PALETTES.len(),
+            inputs.len()
+        ));
+    }
+    let runs_data = inputs
         .iter()
-        .filter_map(|s| s.t.iter().min())
-        .min()
-        .copied()
-        .unwrap_or(0);
-    let t1 = [&state, &meas, &act, &cmd]
+        .map(|p| read_run(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let overlay = runs_data.len() > 1;
+    let names: Vec<String> = inputs
         .iter()
-        .filter_map(|s| s.t.iter().max())
-        .max()
-        .copied()
-        .unwrap_or(t0);
-    let secs = |t: u64| t.saturating_sub(t0) as f64 * 1e-9;
-    let x1 = secs(t1).max(1e-3);
-    let col = |s: &Series, k: usize| -> Vec<(f64, f64)> {
+        .map(|p| {
+            p.file_name()
+                .map_or("log".into(), |n| n.to_string_lossy().into_owned())
+        })
+        .collect();
+    let x1 = runs_data
+        .iter()
+        .map(|r| r.t1().saturating_sub(r.t0()) as f64 * 1e-9)
+        .fold(1e-3, f64::max);
+    let first = &runs_data[0];
+    let col = |r: &RunData, s: &Series, k: usize| -> Vec<(f64, f64)> {
+        let t0 = r.t0();
         let mut p: Vec<(f64, f64)> =
             s.t.iter()
                 .zip(&s.v)
-                .map(|(t, v)| (secs(*t), v[k]))
+                .map(|(t, v)| (t.saturating_sub(t0) as f64 * 1e-9, v[k]))
                 .collect();
         p.sort_by(|a, b| a.0.total_cmp(&b.0));
         p
@@ -302,7 +397,7 @@ pub fn plot(input: &Path, output: &Path, opts: &PlotOptions) -> Result<PlotRepor
     // Armed spans from actuation.armed.
     let mut armed = Vec::new();
     let mut start: Option<f64> = None;
-    for (x, a) in col(&act, 1) {
+    for (x, a) in col(first, &first.act, 1) {
         match (a >= 0.5, start) {
             (true, None) => start = Some(x),
             (false, Some(s)) => {
@@ -316,64 +411,89 @@ pub fn plot(input: &Path, output: &Path, opts: &PlotOptions) -> Result<PlotRepor
         armed.push((s, x1));
     }
 
-    let iwip = rig_model::config::RigFile::parse_unvalidated(&rig_text)
+    let iwip = rig_model::config::RigFile::parse_unvalidated(&first.rig_text)
         .map(|r| r.kind() == rig_model::config::RigKind::Iwip)
         .unwrap_or(false);
     let (p, a) = if iwip { ("q1", "q2") } else { ("θ", "φ") };
-    let blue = RGBColor(31, 90, 180);
-    let red = RGBColor(200, 40, 40);
-    let grey = RGBColor(110, 110, 110);
     let mut panels = vec![
         Panel {
             label: format!("{p} (rad)"),
-            lines: vec![(p, blue, col(positions, 0))],
+            lines: vec![],
         },
         Panel {
             label: format!("{a} (rad)"),
-            lines: vec![(a, blue, col(positions, 1))],
+            lines: vec![],
         },
     ];
-    if !state.t.is_empty() {
+    if !first.state.t.is_empty() {
         panels.push(Panel {
             label: format!("d{p}/dt (rad/s)"),
-            lines: vec![("rate", blue, col(&state, 2))],
+            lines: vec![],
         });
         panels.push(Panel {
             label: format!("d{a}/dt (rad/s)"),
-            lines: vec![("rate", blue, col(&state, 3))],
+            lines: vec![],
         });
-    }
-    let mut tau = Vec::new();
-    if !cmd.t.is_empty() {
-        tau.push(("requested", grey, col(&cmd, 0)));
-    }
-    if !meas.t.is_empty() {
-        tau.push(("measured", RGBColor(230, 150, 30), col(&meas, 2)));
-    }
-    if !act.t.is_empty() {
-        tau.push(("applied", red, col(&act, 0)));
     }
     panels.push(Panel {
         label: "τ (N·m)".into(),
-        lines: tau,
+        lines: vec![],
     });
+    let tau_panel = panels.len() - 1;
+    for (i, r) in runs_data.iter().enumerate() {
+        let [pos, applied, requested, measured] = PALETTES[i];
+        // In an overlay each line's legend names its log; alone, the τ lines are named.
+        let tag = |what: &str| {
+            if overlay {
+                format!("{what} {}", names[i])
+            } else {
+                what.to_string()
+            }
+        };
+        panels[0]
+            .lines
+            .push((tag(p), pos, col(r, r.positions(), 0)));
+        panels[1]
+            .lines
+            .push((tag(a), pos, col(r, r.positions(), 1)));
+        if !first.state.t.is_empty() && !r.state.t.is_empty() {
+            panels[2]
+                .lines
+                .push((tag("rate"), pos, col(r, &r.state, 2)));
+            panels[3]
+                .lines
+                .push((tag("rate"), pos, col(r, &r.state, 3)));
+        }
+        let tau = &mut panels[tau_panel].lines;
+        if !r.cmd.t.is_empty() {
+            tau.push((tag("requested"), requested, col(r, &r.cmd, 0)));
+        }
+        if !r.meas.t.is_empty() && !overlay {
+            tau.push((tag("measured"), measured, col(r, &r.meas, 2)));
+        }
+        if !r.act.t.is_empty() {
+            tau.push((tag("applied"), applied, col(r, &r.act, 0)));
+        }
+    }
 
     register_font();
-    let x_desc = match time_base {
+    let x_desc = match first.time_base {
         TimeBase::Board => "t (s), board clock",
         TimeBase::Wall => "t (s), wall clock",
     };
+    let title = names.join(" vs ");
     let labels = Labels {
-        input,
+        input: Path::new(&title),
         iwip,
         x_desc,
     };
     draw(output, opts, &panels, &armed, x1, &labels)
         .map_err(|e| format!("cannot draw {}: {e}", output.display()))?;
+    let positions = first.positions();
     Ok(PlotReport {
-        time_base,
+        time_base: first.time_base,
         output: output.to_path_buf(),
-        samples: positions.t.len() + act.t.len() + cmd.t.len(),
+        samples: positions.t.len() + first.act.t.len() + first.cmd.t.len(),
         duration_s: x1,
         armed,
     })
@@ -450,7 +570,7 @@ fn draw(
                     .draw_series(LineSeries::new(pts, color.stroke_width(1)))
                     .map_err(|x| e(&x))?;
                 if first && panel.lines.len() > 1 {
-                    s.label(*label).legend(move |(x, y)| {
+                    s.label(label.as_str()).legend(move |(x, y)| {
                         PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
                     });
                     legend = true;

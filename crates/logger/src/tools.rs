@@ -13,7 +13,7 @@ use std::fmt;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-pub use crate::plot::{plot, PlotOptions, PlotReport, TimeBase};
+pub use crate::plot::{plot, plot_runs, PlotOptions, PlotReport, TimeBase};
 
 // ---------------------------------------------------------------------------------------------
 // info

@@ -488,10 +488,11 @@ impl Supervisor {
         }
     }
 
-    fn actuation(&self, stamp: Stamp, tau: f64, why: u8) -> Actuation {
+    fn actuation(&self, now: u64, stamp: Stamp, tau: f64, why: u8) -> Actuation {
         Actuation {
             stamp,
             tau,
+            t_ns: now,
             armed: (self.state == arm_state::ARMED) as u8,
             estop: (self.state == arm_state::ESTOPPED) as u8,
             reason: why,
@@ -629,7 +630,7 @@ impl Supervisor {
                 reason::NONE
             };
         }
-        self.out_actuation = Some(self.actuation(c.stamp, tau, why));
+        self.out_actuation = Some(self.actuation(now, c.stamp, tau, why));
     }
 
     /// A frame whose command did not come by its deadline gets zero torque. `force`: the next
@@ -646,7 +647,7 @@ impl Supervisor {
         self.consecutive_misses += 1;
         let misses = self.window.push(true);
         if !force {
-            self.out_actuation = Some(self.actuation(pending, 0.0, reason::NO_COMMAND));
+            self.out_actuation = Some(self.actuation(now, pending, 0.0, reason::NO_COMMAND));
         }
         if misses > self.limits.max_misses_in_window {
             let detail = Detail::WindowMisses {
@@ -901,8 +902,8 @@ impl Supervisor {
     }
 
     /// The actuation to send when nothing else is known (start-up, e-stop): zero torque.
-    pub fn idle_actuation(&self) -> Actuation {
-        self.actuation(self.stamp(), 0.0, self.last_reason)
+    pub fn idle_actuation(&self, now: u64) -> Actuation {
+        self.actuation(now, self.stamp(), 0.0, self.last_reason)
     }
 }
 

@@ -225,6 +225,7 @@ pub fn samples(seq: u64, t_rx_ns: u64, armed: bool) -> (Measurement, State, Comm
         } else {
             reason::NONE
         },
+        t_ns: 0,
         _pad: [0; 5],
     };
     (m, s, c, a)

@@ -29,6 +29,7 @@ mod estimator;
 mod link;
 mod logging;
 mod motor;
+mod overrides;
 mod params;
 mod plant;
 mod realtime;
@@ -53,8 +54,10 @@ pub use estimator::{
 };
 pub use link::LinkConfig;
 pub use logging::LoggingConfig;
+pub use overrides::{parse_set, with_overrides};
 pub use params::{
-    tunable, LiveConfig, ParamBounds, ParamOwner, RuntimeParam, Tunable, CATALOGUE, DEFAULT_FOXGLOVE,
+    tunable, LiveConfig, ParamBounds, ParamOwner, RuntimeParam, Tunable, CATALOGUE,
+    DEFAULT_FOXGLOVE,
 };
 pub use plant::PlantConfig;
 pub use realtime::{ProcessPriorities, RealtimeConfig};

@@ -1,0 +1,278 @@
+//! `rig replay` on logs the whole stack wrote (real processes, real MCAP files), with the
+//! real `rig` binary: a recording replays identically with its own rig file; a changed balance
+//! weight changes the commands and the report names the first frame; a log with process
+//! restarts replays segment by segment; a damaged or cut-off log gets a clear error and is
+//! never written over.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+fn rig() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_rig"))
+}
+
+fn run(args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(rig())
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run rig")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// The one MCAP log in `dir`.
+fn only_log(dir: &Path) -> PathBuf {
+    let logs = rig_testkit::mcap_files(dir);
+    assert_eq!(
+        logs.len(),
+        1,
+        "expected one log in {}: {logs:?}",
+        dir.display()
+    );
+    logs[0].clone()
+}
+
+/// A 6 s `rig scenario gymnast-balance` log (lock-step, the whole stack).
+fn balance_log(dir: &Path) -> PathBuf {
+    let out = run(&[
+        "scenario".as_ref(),
+        "gymnast-balance".as_ref(),
+        "--seconds".as_ref(),
+        "6".as_ref(),
+        "--log-dir".as_ref(),
+        dir.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "scenario failed:\n{}\n{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    only_log(dir)
+}
+
+#[test]
+fn a_recorded_balance_replays_identically_and_a_changed_weight_does_not() {
+    let dir = rig_testkit::fresh_dir("rig-replay-e2e");
+    let log = balance_log(&dir.join("run"));
+    let before = std::fs::read(&log).unwrap();
+
+    // Its own rig file, the same build: identical, and the replay is a log like any other.
+    let replayed = dir.join("replay.mcap");
+    let out = run(&[
+        "replay".as_ref(),
+        log.as_os_str(),
+        "-o".as_ref(),
+        replayed.as_os_str(),
+    ]);
+    let report = text(&out.stdout);
+    assert!(out.status.success(), "{report}\n{}", text(&out.stderr));
+    assert!(report.lines().any(|l| l == "identical"), "{report}");
+    for topic in ["state", "command", "actuation", "safety"] {
+        let line = report
+            .lines()
+            .find(|l| l.starts_with(topic))
+            .unwrap_or_else(|| panic!("no {topic} line:\n{report}"));
+        assert!(line.contains("identical"), "{line}");
+    }
+    // The log starts with the run (the logger reads before rig-io starts): the arming is in
+    // it, so the supervisor's decisions are compared too, and no segment lacks its start.
+    assert!(!report.contains("lacks its first"), "{report}");
+    let safety = report.lines().find(|l| l.starts_with("safety")).unwrap();
+    assert!(!safety.contains("(0 messages)"), "{safety}");
+    let info = rig_logger::tools::info(&replayed).expect("the replay's MCAP reads back");
+    assert!(info.scan.complete);
+    for topic in [
+        "/rig/state",
+        "/rig/command",
+        "/rig/actuation",
+        "/rig/measurement",
+    ] {
+        let ch = info.channel(topic).unwrap_or_else(|| panic!("no {topic}"));
+        assert!(ch.count > 900, "{topic}: {} messages", ch.count);
+    }
+
+    // A changed balance weight: the commands differ, from the first balancing frame.
+    let out = run(&[
+        "replay".as_ref(),
+        log.as_os_str(),
+        "--set".as_ref(),
+        "controller.balance.lqr_r=4".as_ref(),
+    ]);
+    let report = text(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{report}\n{}",
+        text(&out.stderr)
+    );
+    let command = report.lines().find(|l| l.starts_with("command")).unwrap();
+    assert!(
+        command.contains("differ") && command.contains("tau_request"),
+        "{command}"
+    );
+    let first = report
+        .lines()
+        .find(|l| l.starts_with("differs: first at frame "))
+        .unwrap_or_else(|| panic!("no first difference named:\n{report}"));
+    let frame: u64 = first["differs: first at frame ".len()..]
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(frame >= 1, "{first}");
+    // The estimator is upstream of the change: still identical.
+    let state = report.lines().find(|l| l.starts_with("state")).unwrap();
+    assert!(state.contains("identical"), "{state}");
+
+    // A bad key or value is named, as in a rig file; nothing runs.
+    let out = run(&[
+        "replay".as_ref(),
+        log.as_os_str(),
+        "--set".as_ref(),
+        "controller.balance.lqr_rr=4".as_ref(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("lqr_rr"),
+        "{}",
+        text(&out.stderr)
+    );
+    let out = run(&[
+        "replay".as_ref(),
+        log.as_os_str(),
+        "--set".as_ref(),
+        "controller.balance.lqr_r=-1".as_ref(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("controller.balance.lqr_r"),
+        "{}",
+        text(&out.stderr)
+    );
+
+    // Scored as the scenario (open loop, and said so).
+    let out = run(&[
+        "replay".as_ref(),
+        log.as_os_str(),
+        "--score".as_ref(),
+        "gymnast-balance".as_ref(),
+    ]);
+    let report = text(&out.stdout);
+    assert!(report.contains("open loop"), "{report}");
+    assert!(report.contains("|tau| <= 3.823"), "{report}");
+
+    // The recording and its replay, drawn over each other.
+    let png = dir.join("cmp.png");
+    let out = run(&[
+        "plot".as_ref(),
+        log.as_os_str(),
+        replayed.as_os_str(),
+        "-o".as_ref(),
+        png.as_os_str(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(std::fs::metadata(&png).unwrap().len() > 10_000);
+
+    // The input was never touched.
+    assert_eq!(std::fs::read(&log).unwrap(), before);
+}
+
+#[test]
+fn a_damaged_or_cut_off_log_is_refused_clearly_and_never_written_over() {
+    let dir = rig_testkit::fresh_dir("rig-replay-bad");
+    let log = balance_log(&dir.join("run"));
+    let bytes = std::fs::read(&log).unwrap();
+
+    // Cut off in the middle (a logger killed mid-chunk, without `rig log recover`).
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let out = run(&["replay".as_ref(), cut.as_os_str()]);
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("cut.mcap") && err.contains("rig log recover"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(std::fs::read(&cut).unwrap(), &bytes[..bytes.len() / 2]);
+
+    // Damaged bytes inside a chunk (its CRC no longer matches).
+    let mut damaged = bytes.clone();
+    let mid = damaged.len() / 3;
+    for b in &mut damaged[mid..mid + 64] {
+        *b ^= 0x5a;
+    }
+    let bad = dir.join("damaged.mcap");
+    std::fs::write(&bad, &damaged).unwrap();
+    let out = run(&["replay".as_ref(), bad.as_os_str()]);
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("damaged.mcap"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+
+    // Not MCAP at all.
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, b"not a log").unwrap();
+    let out = run(&["replay".as_ref(), junk.as_os_str()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("not an MCAP file"));
+
+    // The output may not be the input, by any name.
+    let alias = dir.join("run").join(".").join(log.file_name().unwrap());
+    let out = run(&[
+        "replay".as_ref(),
+        log.as_os_str(),
+        "-o".as_ref(),
+        alias.as_os_str(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("the log being replayed"));
+    assert_eq!(std::fs::read(&log).unwrap(), bytes);
+}
+
+/// A `rig chaos` log: the controller, the estimator and the supervisor each killed and
+/// restarted by `rig up`. Each restart is a segment; every segment replays identically.
+#[test]
+fn a_log_with_process_restarts_replays_segment_by_segment() {
+    let dir = rig_testkit::fresh_dir("rig-replay-chaos");
+    let logs = dir.join("logs");
+    let out = run(&[
+        "chaos".as_ref(),
+        "--faults".as_ref(),
+        "kill".as_ref(),
+        "--processes".as_ref(),
+        "controller,estimator,supervisor".as_ref(),
+        "--rounds".as_ref(),
+        "1".as_ref(),
+        "--seconds".as_ref(),
+        "30".as_ref(),
+        "--log-dir".as_ref(),
+        logs.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "chaos failed:\n{}\n{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    let files = rig_testkit::mcap_files(&logs);
+    assert!(!files.is_empty());
+    let mut args: Vec<&std::ffi::OsStr> = vec!["replay".as_ref()];
+    args.extend(files.iter().map(|p| p.as_os_str()));
+    let out = run(&args);
+    let report = text(&out.stdout);
+    for p in ["rig-controller", "rig-estimator", "rig-supervisor"] {
+        let n = report
+            .lines()
+            .filter(|l| l.trim_start().starts_with(p))
+            .count();
+        assert!(n >= 2, "{p}: {n} segments, expected a restart:\n{report}");
+    }
+    assert!(out.status.success(), "{report}\n{}", text(&out.stderr));
+    assert!(report.lines().any(|l| l == "identical"), "{report}");
+}
