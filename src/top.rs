@@ -111,6 +111,8 @@ pub struct Model {
     actuations: Sub<Actuation>,
     io_status: Sub<IoStatus>,
     lifecycle: Sub<Lifecycle>,
+    /// Run-time parameter changes and refusals (`rig param`, Foxglove), shown as the note.
+    params: Sub<ParamEvent>,
     latency_subs: Vec<(ProcessKind, Sub<LatencySnapshot>)>,
     now_ns: u64,
     beats: BTreeMap<u8, Heartbeat>,
@@ -168,6 +170,7 @@ impl Model {
             actuations: bus.reader::<Actuation>(256).map_err(e)?,
             io_status: bus.reader::<IoStatus>(16).map_err(e)?,
             lifecycle: bus.reader::<Lifecycle>(64).map_err(e)?,
+            params: bus.reader::<ParamEvent>(64).map_err(e)?,
             latency_subs,
             now_ns: now,
             beats: BTreeMap::new(),
@@ -236,6 +239,22 @@ impl Model {
         self.io_status.drain(|s| *last = Some(*s));
         let process_events = &mut self.process_events;
         self.lifecycle.drain(|ev| process_events.record(ev));
+        let note = &mut self.note;
+        self.params.drain(|ev| match ev.status {
+            param_status::APPLIED => {
+                *note = Some((
+                    ev.t_ns,
+                    Ok(format!("param {}", rig_bus::params::describe(ev))),
+                ))
+            }
+            param_status::REFUSED => {
+                *note = Some((
+                    ev.t_ns,
+                    Err(format!("param {}", rig_bus::params::describe(ev))),
+                ))
+            }
+            _ => {}
+        });
         // A small file in the runtime directory; ten reads a second cost nothing here.
         self.estop_record = rig_bus::estop::latched(&self.instance);
         for (kind, sub) in &self.latency_subs {

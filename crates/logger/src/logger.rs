@@ -211,6 +211,7 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
         topic::<Heartbeat>(bus, |m| Item::Heartbeat(*m))?,
         topic::<IoStatus>(bus, |m| Item::IoStatus(*m))?,
         topic::<Lifecycle>(bus, |m| Item::Lifecycle(*m))?,
+        topic::<ParamEvent>(bus, |m| Item::Params(*m))?,
     ];
     for (i, p) in crate::queue::LATENCY_PROCESSES.into_iter().enumerate() {
         let sub = bus

@@ -30,6 +30,8 @@ pub enum Item {
     Heartbeat(Heartbeat),
     IoStatus(IoStatus),
     Lifecycle(Lifecycle),
+    /// Run-time parameter answers and changes (`rig/params`).
+    Params(ParamEvent),
     /// Index into [`LATENCY_PROCESSES`], and the snapshot.
     Latency(u8, Box<LatencySnapshot>),
 }

@@ -118,7 +118,7 @@ impl SinkConfig {
 
 /// Channel ids of one open file.
 struct Channels {
-    fixed: [u16; 10],
+    fixed: [u16; 11],
     latency: [u16; LATENCY_PROCESSES.len()],
     log: u16,
 }
@@ -422,6 +422,7 @@ impl McapSink {
                 let (level, name, text) = schema::lifecycle_log(m);
                 self.log(rx, level, name, &text)
             }
+            Item::Params(m) => self.put_msg(c[10], rx, m),
             Item::Latency(process, m) => {
                 let ch =
                     self.channels.latency[(*process as usize).min(LATENCY_PROCESSES.len() - 1)];
@@ -481,6 +482,7 @@ fn register_channels(w: &mut Writer<DurableFile>) -> mcap::McapResult<Channels> 
         add::<Heartbeat>(w, Heartbeat::NAME)?,
         add::<IoStatus>(w, IoStatus::NAME)?,
         add::<Lifecycle>(w, Lifecycle::NAME)?,
+        add::<ParamEvent>(w, ParamEvent::NAME)?,
     ];
     let mut latency = [0u16; LATENCY_PROCESSES.len()];
     for (slot, p) in latency.iter_mut().zip(LATENCY_PROCESSES) {

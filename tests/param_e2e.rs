@@ -1,0 +1,148 @@
+//! Run-time parameters through the whole stack: a simulated gymnast balancing at the handstand
+//! (lock-step), `rig param set controller.balance.lqr_r` changes its balance gains from the
+//! frame the answer names on (the LQR redesign ran off the control path), and an
+//! out-of-bounds value is refused, naming the bound, and changes nothing.
+
+use rig_bus::msg::{operator, simplant_state, Command, Heartbeat, ProcessKind, State};
+use rig_bus::Bus;
+use rig_model::calibration::wrap_pi;
+use rig_model::RigFile;
+use std::process::Command as Process;
+use std::time::{Duration, Instant};
+
+/// Median of term₀ / wrap(θ − π) over balance frames from `from_seq` on: the balance law's
+/// gain on θ − π, as the controller applied it (its signals carry the four terms −K_i x_i).
+fn theta_gain(pairs: &[(State, Command)], from_seq: u64, until_seq: u64) -> (f64, usize) {
+    let mut g: Vec<f64> = pairs
+        .iter()
+        .filter(|(s, c)| c.mode == 2 && s.stamp.seq >= from_seq && s.stamp.seq < until_seq)
+        .filter_map(|(s, c)| {
+            let x = wrap_pi(s.theta - std::f64::consts::PI);
+            (x.abs() > 3e-3).then(|| c.signals[2] / x)
+        })
+        .collect();
+    g.sort_by(f64::total_cmp);
+    let n = g.len();
+    (if n == 0 { f64::NAN } else { g[n / 2] }, n)
+}
+
+fn rig_param(instance: &str, args: &[&str]) -> (bool, String) {
+    let out = Process::new(rig_testkit::binary("rig"))
+        .args(["--instance", instance, "param"])
+        .args(args)
+        .output()
+        .expect("rig param");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr),
+    )
+}
+
+#[test]
+fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothing() {
+    let mut rig = RigFile::default_gymnast();
+    rig.simulation.initial_q_rad = [std::f64::consts::PI - 0.02, 0.0];
+    rig.simulation.lock_step = true;
+    rig.simulation.hold_until_command = false;
+    let d = 2000u32;
+    rig.simulation.lock_step_timeout_ms = 3 * d;
+    rig.safety.stale_measurement_ms = 10_000;
+    rig.safety.stale_state_ms = 10_000;
+    rig.timing.heartbeat_timeout_ms = 2 * d;
+    rig.safety.max_consecutive_deadline_misses = 50;
+    let private =
+        rig_launch::clean::PrivateInstance::new(&format!("t{}par", std::process::id()), true)
+            .unwrap();
+    let instance = private.instance.clone();
+    rig.logging.directory = instance.runtime_dir().join("logs");
+    let bus = Bus::open(&instance, "rig-test").unwrap();
+    let states = bus.reader::<State>(256).unwrap();
+    let commands = bus.reader::<Command>(256).unwrap();
+    let beats = bus.reader::<Heartbeat>(64).unwrap();
+    let lockstep = vec!["--lockstep-deadline-ms".to_string(), d.to_string()];
+    let args = vec![
+        (ProcessKind::Io, lockstep.clone()),
+        (ProcessKind::Supervisor, lockstep),
+        (
+            ProcessKind::Simplant,
+            vec!["--arm-gate-s".to_string(), "0.2".to_string()],
+        ),
+    ];
+    let stack = rig_launch::stack::StackRun::start(instance.clone(), &rig, &[], args, false)
+        .expect("stack start");
+    let start = Instant::now();
+    let (mut at_gate, mut valid) = (false, false);
+    while !(at_gate && valid) {
+        assert!(start.elapsed() < Duration::from_secs(30), "stack not up");
+        beats.drain(|b| {
+            at_gate |=
+                b.process == ProcessKind::Simplant as u8 && b.state & simplant_state::AT_GATE != 0
+        });
+        valid |= states.latest().is_some_and(|s| s.valid == 1);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let mut armed = Err(String::new());
+    for _ in 0..20 {
+        armed = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(500));
+        if armed.is_ok() {
+            break;
+        }
+    }
+    armed.expect("arm at the handstand");
+
+    // Pairs of (state, command) of one frame, as they go by.
+    let mut pairs: Vec<(State, Command)> = Vec::new();
+    let mut pending: Vec<State> = Vec::new();
+    let mut collect = |pairs: &mut Vec<(State, Command)>, for_s: Duration| {
+        let until = Instant::now() + for_s;
+        while Instant::now() < until {
+            states.drain(|s| pending.push(*s));
+            commands.drain(|c| {
+                if let Some(s) = pending.iter().find(|s| s.stamp.seq == c.stamp.seq) {
+                    pairs.push((*s, *c));
+                }
+            });
+            pending.retain(|s| pairs.last().is_none_or(|(p, _)| s.stamp.seq > p.stamp.seq));
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    collect(&mut pairs, Duration::from_secs(3));
+    let inst = instance.name().to_string();
+    let (ok, out) = rig_param(&inst, &["set", "controller.balance.lqr_r", "10"]);
+    assert!(ok, "set refused: {out}");
+    let from: u64 = out
+        .split("applied from frame ")
+        .nth(1)
+        .and_then(|r| r.split(',').next())
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no frame in {out:?}"));
+    collect(&mut pairs, Duration::from_secs(3));
+    // Out of bounds: refused with the bound, nothing changes.
+    let (ok, out) = rig_param(&inst, &["set", "controller.balance.lqr_r", "1000"]);
+    assert!(!ok, "1000 accepted: {out}");
+    assert!(out.contains("max = 10"), "{out}");
+    let (ok, got) = rig_param(&inst, &["get", "controller.balance.lqr_r"]);
+    assert!(ok && got.contains("lqr_r = 10 "), "{got}");
+    let refused_at = pairs.last().map_or(0, |(s, _)| s.stamp.seq);
+    collect(&mut pairs, Duration::from_secs(2));
+    stack.stop();
+
+    let (before, n0) = theta_gain(&pairs, 0, from);
+    let (after, n1) = theta_gain(&pairs, from, refused_at);
+    let (later, n2) = theta_gain(&pairs, refused_at + 1, u64::MAX);
+    println!(
+        "gain on theta - pi: {before:.2} N m/rad before ({n0} frames), {after:.2} after r = 10 \
+         ({n1}), {later:.2} after the refused set ({n2})"
+    );
+    assert!(n0 >= 20 && n1 >= 20, "too few balance frames: {n0}, {n1}");
+    assert!(
+        after.abs() < 0.8 * before.abs(),
+        "r 1 -> 10 should lower the balance gain: {before} -> {after}"
+    );
+    if n2 >= 20 {
+        assert!(
+            (later - after).abs() < 0.25 * after.abs(),
+            "the refused set changed the gain: {after} -> {later}"
+        );
+    }
+}
