@@ -16,7 +16,9 @@
 //!   an operator request is handled when its answer was. Heartbeats and lifecycle events are
 //!   handed over at the supervisor's next recorded wake-up after they were sent. With the
 //!   recording's own rig file this reproduces its decisions; with another one (a shorter
-//!   deadline, say) they are judged on the same wake-ups.
+//!   deadline, say) they are judged on the same wake-ups: the replay does not invent the
+//!   housekeeping wake-ups the log does not show (they decided nothing), so a changed limit
+//!   that would have fired between two recorded wake-ups fires at the next one.
 //!
 //! # Restarts
 //!
@@ -34,9 +36,6 @@ use rig_supervisor::machine::{Limits, Supervisor};
 use std::collections::HashMap;
 
 use crate::recording::Recording;
-
-/// The supervisor's housekeeping period when nothing else wakes it, ns (as the process).
-const HOUSEKEEPING_NS: u64 = 4_000_000;
 
 /// The supervisor's command deadline in `rig scenario`'s lock-step runs, ms (the harness passes
 /// it as `--lockstep-deadline-ms`; a rig file with `simulation.lock_step` was run that way).
@@ -250,9 +249,24 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
         let i = wakes.partition_point(|&w| w < t);
         wakes.get(i).copied().unwrap_or(t)
     };
+    // When the supervisor took each frame: when rig-io read it, unless a recorded decision
+    // says the supervisor had not seen it yet (rig-io publishes a pile of frames read at once
+    // one after another, all with the same read time; an event names the newest it had).
+    // (An event made while taking the next frame of another read carries the frame before:
+    // only frames of the same read are held back.)
+    let mut taken: Vec<u64> = frames.iter().map(|m| m.stamp.t_rx_ns).collect();
+    for e in &rec.safety {
+        if let Some(&k) = index.get(&e.stamp) {
+            for j in k + 1..frames.len() {
+                if frames[j].stamp.t_rx_ns != e.stamp.t_rx_ns || taken[j] > e.t_ns {
+                    break;
+                }
+                taken[j] = e.t_ns + 1;
+            }
+        }
+    }
     let mut items: Vec<Item> = Vec::with_capacity(frames.len() * 4 + rec.heartbeats.len());
-    for (i, m) in frames.iter().enumerate() {
-        let t_rx = m.stamp.t_rx_ns;
+    for (i, &t_rx) in taken.iter().enumerate() {
         items.push(Item::at(t_rx, Input::Measurement(i)));
         // When the supervisor handled the frame's command: the decision it recorded for it.
         let t_cmd = match rec_actuation[i] {
@@ -348,18 +362,9 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
     let mut commands: Vec<Option<Command>> = vec![None; frames.len()];
     let mut sup: Option<(usize, Supervisor)> = None;
     let mut sup_seg_done = vec![false; sup_segs.len()];
-    let mut last_wake = 0u64;
     let mut k = 0;
     while k < items.len() {
         let t = items[k].t;
-        // Housekeeping wake-ups where the log is silent (rig-io dead, say), as the process.
-        while sup.is_some() && last_wake != 0 && t > last_wake + HOUSEKEEPING_NS {
-            last_wake += HOUSEKEEPING_NS;
-            if let Some((_, s)) = sup.as_mut() {
-                s.tick(last_wake);
-                collect(s, &mut out);
-            }
-        }
         // The supervisor alive at t: a restarted one starts afresh, a dead one sees nothing.
         let seg = segment_at(&sup_segs, t);
         let alive = sup_segs[seg].t_start_ns <= t && t < sup_segs[seg].t_end_ns;
@@ -433,7 +438,6 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
         if let Some((_, s)) = sup.as_mut() {
             s.tick(t);
             collect(s, &mut out);
-            last_wake = t;
         }
         k = end;
     }

@@ -236,6 +236,48 @@ pub fn run(opts: &Options) -> Result<Report, String> {
         frames.iter().map(|m| (m.stamp, m.t_board_s)).collect();
     let b0 = frames.first().map_or(0.0, |m| m.t_board_s);
     let time_of = |s: &rig_bus::msg::Stamp| board.get(s).map_or(f64::NAN, |t| t - b0);
+    // Once `rig up` stops the stack, what each process saw in its last moments (rig-io gone,
+    // the logger going) is not in the log: decisions are compared up to there.
+    let stopping = recording
+        .lifecycle
+        .iter()
+        .filter(|e| e.event == rig_bus::msg::lifecycle_event::STOPPED)
+        .map(|e| e.t_ns)
+        .min()
+        .unwrap_or(u64::MAX);
+    let before = |t: u64| t < stopping;
+    let rec_act: Vec<_> = recording
+        .actuations
+        .iter()
+        .filter(|a| before(a.t_ns))
+        .copied()
+        .collect();
+    let rep_act: Vec<_> = replayed
+        .actuations
+        .iter()
+        .filter(|a| before(a.t_ns))
+        .copied()
+        .collect();
+    let rec_safety: Vec<_> = recording
+        .safety
+        .iter()
+        .filter(|e| before(e.t_ns))
+        .copied()
+        .collect();
+    let rep_safety: Vec<_> = replayed
+        .safety
+        .iter()
+        .filter(|e| before(e.t_ns))
+        .copied()
+        .collect();
+    let mut replayed = replayed;
+    let cut = recording.safety.len() - rec_safety.len() + replayed.safety.len() - rep_safety.len();
+    if cut > 0 {
+        replayed.notes.push(format!(
+            "{cut} safety decisions made after rig up began stopping the stack are not \
+             compared (what the supervisor saw then is not in the log)"
+        ));
+    }
     let diffs = vec![
         compare::per_frame(
             "state",
@@ -251,14 +293,8 @@ pub fn run(opts: &Options) -> Result<Report, String> {
             |m| m.stamp,
             &time_of,
         ),
-        compare::per_frame(
-            "actuation",
-            &recording.actuations,
-            &replayed.actuations,
-            |m| m.stamp,
-            &time_of,
-        ),
-        compare::safety(&recording.safety, &replayed.safety, &time_of),
+        compare::per_frame("actuation", &rec_act, &rep_act, |m| m.stamp, &time_of),
+        compare::safety(&rec_safety, &rep_safety, &time_of),
     ];
     let mut report = Report {
         recording,
