@@ -390,7 +390,7 @@ pub fn ilqr<D: Dynamics>(d: &D, c: &PlanConfig, x0: &Vector4<f64>, u_init: &[f64
                 let qux: RowVector4<f64> = fu.transpose() * vxx_reg * fx;
                 let quu0 = luu + (fu.transpose() * vxx * fu)[(0, 0)];
                 let qux0: RowVector4<f64> = fu.transpose() * vxx * fx;
-                if !(quu > 0.0) {
+                if quu.is_nan() || quu <= 0.0 {
                     bad = true;
                     break;
                 }
@@ -482,6 +482,9 @@ pub fn ilqr<D: Dynamics>(d: &D, c: &PlanConfig, x0: &Vector4<f64>, u_init: &[f64
     }
 }
 
+// The trajectory, the model and the three weights are what the recursion is; a struct for
+// them would only be unpacked again.
+#[allow(clippy::too_many_arguments)]
 /// Time-varying LQR gains along (xs, us): τ = u_k − K_k (x − x_k) minimising
 /// Σ (δxᵀ Q δx + R δu²) dt + δx_Nᵀ S δx_N on the discrete model's Jacobians.
 pub fn tvlqr<D: Dynamics>(
@@ -624,6 +627,18 @@ fn solve_staged<D: Dynamics>(d: &D, c: &PlanConfig, x0: &Vector4<f64>, u: Vec<f6
 /// shorten the horizon by `horizon_step_s` (each solve warm-started from the last, time
 /// rescaled) while the plan still lands, down to `horizon_min_s`.
 pub fn plan_shortest<P: Plant + Copy>(plant: &P, c: &PlanConfig, x0: &Vector4<f64>) -> Search {
+    plan_shortest_with(plant, c, x0, &mut |_| true)
+}
+
+/// [`plan_shortest`], handing each plan that lands to `on_land` as it is found (the planner
+/// thread publishes the first at once and each shorter one after it); the search stops when
+/// it returns false.
+pub fn plan_shortest_with<P: Plant + Copy>(
+    plant: &P,
+    c: &PlanConfig,
+    x0: &Vector4<f64>,
+    on_land: &mut dyn FnMut(&Solution) -> bool,
+) -> Search {
     let d = PlantDynamics(*plant);
     let steps = |t: f64| ((t / c.dt_s).round() as usize).max(1);
     let seed_cfg = PlanConfig {
@@ -643,19 +658,29 @@ pub fn plan_shortest<P: Plant + Copy>(plant: &P, c: &PlanConfig, x0: &Vector4<f6
             .last()
             .is_some_and(|x| c.in_scaled_box(x, c.accept_scale))
     };
-    // The fastest seed whose polished plan lands (landing is sensitive to the seed: try three).
+    // The fastest seed whose polished plan lands (landing is sensitive to the seed).
     let mut first = None;
-    for seed in seeds.iter().take(3) {
+    // Every seed, then the fastest again with three times the iterations.
+    let retry = PlanConfig {
+        max_iterations: 3 * c.max_iterations,
+        ..*c
+    };
+    let attempts = seeds
+        .iter()
+        .map(|s| (s, c))
+        .chain(seeds.first().map(|s| (s, &retry)));
+    for (seed, cfg) in attempts {
         let t = seed.len() as f64 * c.dt_s;
-        let sol = solve_staged(&d, c, x0, seed.clone());
+        let sol = solve_staged(&d, cfg, x0, seed.clone());
         let ok = lands(&sol);
         tried.push((t, ok));
         if ok {
-            first = Some((t, sol));
+            let more = on_land(&sol);
+            first = Some((t, sol, more));
             break;
         }
     }
-    let Some((seed_s, first)) = first else {
+    let Some((seed_s, first, mut more)) = first else {
         return Search {
             best: None,
             tried,
@@ -666,11 +691,12 @@ pub fn plan_shortest<P: Plant + Copy>(plant: &P, c: &PlanConfig, x0: &Vector4<f6
     let mut best = Some(first);
     let mut t = seed_s - c.horizon_step_s;
     let mut failures = 0;
-    while t >= c.horizon_min_s - 1e-9 {
+    while more && t >= c.horizon_min_s - 1e-9 {
         let sol = solve_staged(&d, c, x0, resample(&guess, steps(t)));
         let ok = lands(&sol);
         tried.push((t, ok));
         if ok {
+            more = on_land(&sol);
             guess = sol.u.clone();
             best = Some(sol);
             failures = 0;

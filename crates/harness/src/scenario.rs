@@ -19,6 +19,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+#[path = "fast_swingup.rs"]
+pub mod fast_swingup;
 #[path = "free_swing.rs"]
 pub mod free_swing;
 #[path = "replay_score.rs"]
@@ -28,8 +30,9 @@ pub mod robust;
 pub use replay_score::score_replay;
 
 /// Scenario names, for the command line.
-pub const NAMES: [&str; 8] = [
+pub const NAMES: [&str; 9] = [
     "gymnast-swingup",
+    fast_swingup::NAME,
     "gymnast-balance",
     "iwip-recover",
     "iwip-push",
@@ -116,6 +119,7 @@ impl ScenarioArgs {
             return Err("-o FILE is for free-swing; other scenarios take --log-dir DIR".into());
         }
         let passed = match self.sweep {
+            n if self.name == fast_swingup::NAME => fast_swingup::run(&opts, n)?,
             None if robust::is_robust(&self.name) => robust::run(&self.name, &opts, &self.robust)?,
             None if self.name == free_swing::NAME => {
                 let report = free_swing::run(&opts, &self.log)?.report;

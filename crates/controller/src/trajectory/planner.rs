@@ -4,7 +4,7 @@
 //! allocates). The planner runs at normal scheduling: it must not hold off the real-time
 //! threads of the stack.
 
-use super::{plan_shortest, tvlqr, Plan, PlanConfig, PlantDynamics};
+use super::{plan_shortest, plan_shortest_with, tvlqr, Plan, PlanConfig, PlantDynamics};
 use nalgebra::{Matrix4, Vector4};
 use rig_model::Plant;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -99,8 +99,40 @@ pub struct TrackWeights {
     pub s_final: Matrix4<f64>,
 }
 
-/// One plan from x0 at t0: the horizon search, then the tracking gains. Err if no horizon
-/// lands in the target box.
+/// Fills `out` with the plan `sol` from t0 and its tracking gains.
+pub fn fill_plan<P: Plant + Copy>(
+    plant: &P,
+    c: &PlanConfig,
+    w: &TrackWeights,
+    t0: f64,
+    sol: &super::Solution,
+    out: &mut Plan,
+) {
+    let d = PlantDynamics(*plant);
+    let n = sol.u.len().min(MAX_STEPS);
+    let k = tvlqr(
+        &d,
+        c.dt_s,
+        c.substeps,
+        &sol.x[..=n],
+        &sol.u[..n],
+        &w.q,
+        w.r,
+        &w.s_final,
+    );
+    out.t0_s = t0;
+    out.dt_s = c.dt_s;
+    out.cost = sol.cost;
+    out.lands = true;
+    out.x.clear();
+    out.x.extend_from_slice(&sol.x[..=n]);
+    out.u.clear();
+    out.u.extend_from_slice(&sol.u[..n]);
+    out.k.clear();
+    out.k.extend_from_slice(&k);
+}
+
+/// One plan from x0 at t0 (the shortest the search finds). Err if none lands.
 pub fn make_plan<P: Plant + Copy>(
     plant: &P,
     c: &PlanConfig,
@@ -109,29 +141,16 @@ pub fn make_plan<P: Plant + Copy>(
     x0: &Vector4<f64>,
     out: &mut Plan,
 ) -> Result<(), String> {
-    let search = plan_shortest(plant, c, x0);
-    let d = PlantDynamics(*plant);
-    let best = search.best.ok_or_else(|| {
-        format!(
-            "no horizon from {:.2} s down lands in the target box",
-            c.horizon_max_s
-        )
-    })?;
-    let k = tvlqr(
-        &d, c.dt_s, c.substeps, &best.x, &best.u, &w.q, w.r, &w.s_final,
-    );
-    let n = best.u.len().min(MAX_STEPS);
-    out.t0_s = t0;
-    out.dt_s = c.dt_s;
-    out.cost = best.cost;
-    out.lands = true;
-    out.x.clear();
-    out.x.extend_from_slice(&best.x[..=n]);
-    out.u.clear();
-    out.u.extend_from_slice(&best.u[..n]);
-    out.k.clear();
-    out.k.extend_from_slice(&k[..n]);
+    let best = plan_shortest(plant, c, x0).best.ok_or_else(|| no_plan(c))?;
+    fill_plan(plant, c, w, t0, &best, out);
     Ok(())
+}
+
+fn no_plan(c: &PlanConfig) -> String {
+    format!(
+        "no horizon up to {:.2} s lands in the target box",
+        c.horizon_max_s
+    )
 }
 
 impl Planner {
@@ -188,25 +207,33 @@ fn run<P: Plant + Copy, F: FnMut(&Vector4<f64>) -> f64>(
             x = super::step(&d, &x, u, c.dt_s, c.substeps);
         }
         let t0 = req.t_s + n_lead as f64 * c.dt_s;
-        match make_plan(plant, c, w, t0, &x, &mut buf) {
-            Ok(()) => {
+        // Each plan that lands goes out at once (a shorter one replaces it if the control
+        // loop has not taken it yet): the first is ready long before the search ends.
+        let mut landed = false;
+        let search = plan_shortest_with(plant, c, &x, &mut |sol| {
+            fill_plan(plant, c, w, t0, sol, &mut buf);
+            if let Ok(mut p) = slot.plan.lock() {
+                std::mem::swap(&mut *p, &mut buf);
+                slot.fresh.store(true, Ordering::Release);
+            }
+            if !landed {
                 slot.last_compute_us
                     .store(start.elapsed().as_micros() as u64, Ordering::Relaxed);
-                if let Ok(mut p) = slot.plan.lock() {
-                    std::mem::swap(&mut *p, &mut buf);
-                    slot.fresh.store(true, Ordering::Release);
-                }
-                failed_msg = false;
             }
-            Err(e) => {
-                // Once per run of failures: the energy law carries on meanwhile.
-                if !failed_msg {
-                    eprintln!(
-                        "rig-controller: trajectory planner: {e}; the energy swing-up continues"
-                    );
-                    failed_msg = true;
-                }
-            }
+            landed = true;
+            // A newer request (this plan came too late, or the swing-up restarted) makes the
+            // rest of this search worthless.
+            slot.request.lock().map_or(true, |r| r.id == served)
+        });
+        if search.best.is_some() {
+            failed_msg = false;
+        } else if !failed_msg {
+            // Once per run of failures: the energy law carries on meanwhile.
+            eprintln!(
+                "rig-controller: trajectory planner: {}; the energy swing-up continues",
+                no_plan(c)
+            );
+            failed_msg = true;
         }
     }
 }

@@ -205,33 +205,40 @@ fn min_time_from_hanging_rest() {
     );
 }
 
+/// Hanging "rest" as the board's sensors and the observer report it: small offsets and
+/// rates. The search must land from each (it failed from some before every seed was tried).
 #[test]
 #[ignore]
-fn explore() {
+fn plans_from_noisy_rest() {
     let g = Gymnast::new(GymnastParams::default());
-    let env = |k: &str, d: f64| std::env::var(k).map(|r| r.parse().unwrap()).unwrap_or(d);
     let c = PlanConfig {
-        tau_max_nm: env("TAU", 3.44),
-        max_iterations: env("IT", 30.0) as u32,
-        horizon_step_s: env("HS", 0.2),
-        accept_scale: env("ACC", 4.0),
+        tau_max_nm: 0.9 * 3.823,
+        accept_scale: 4.0,
         ..config()
     };
-    for x0 in [
-        Vector4::zeros(),
-        Vector4::new(0.0, 0.0, 0.3, 0.0),
-        Vector4::new(0.0, 0.0, -1.2, 0.0),
-        Vector4::new(0.2, 0.0, 0.0, 0.0),
-        Vector4::new(-0.1, 0.0, 0.0, 0.0),
-    ] {
+    let mut failed = vec![];
+    for i in 0..12 {
+        let f = i as f64;
+        let x0 = Vector4::new(
+            0.0015 * (f * 1.3).sin(),
+            0.007 * (f * 0.7).cos(),
+            0.01 * (f * 2.1).sin(),
+            0.01 * (f * 1.7).cos(),
+        );
         let t = std::time::Instant::now();
-        let s = plan_shortest(&g, &c, &x0);
+        let mut first = None;
+        let s = plan_shortest_with(&g, &c, &x0, &mut |_| {
+            first.get_or_insert(t.elapsed());
+            true
+        });
         println!(
-            "{:?} took {:?}: seed {:.3} {:?}",
-            x0.as_slice(),
+            "{x0:?}: first {first:?}, all {:?}, {:?}",
             t.elapsed(),
-            s.seed_s,
             s.tried
         );
+        if s.best.is_none() {
+            failed.push(x0);
+        }
     }
+    assert!(failed.is_empty(), "{failed:?}");
 }

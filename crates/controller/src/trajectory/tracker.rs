@@ -42,7 +42,7 @@ pub struct TrackerConfig {
 }
 
 /// Longest lead the tracker asks for, s.
-const LEAD_MAX_S: f64 = 8.0;
+const LEAD_MAX_S: f64 = 16.0;
 /// A request with no plan after this much board time past its start is asked again, s.
 const REQUEST_TIMEOUT_S: f64 = 10.0;
 /// Rates below this are "at rest" (a plan from rest may start at any time), rad/s.
@@ -171,17 +171,17 @@ impl Tracker {
                 self.plans_taken += 1;
             }
             if self.have_plan {
-                // A plan from rest holds for as long as the gymnast stays at rest there.
+                // A plan from rest holds for as long as the gymnast stays at rest there: it
+                // starts now (armed) or waits (disarmed).
                 let x0 = self.plan.x[0];
-                if Self::at_rest(x) && Self::at_rest(&x0) && self.within(&state_error(x, &x0), 0.2)
-                {
-                    self.plan.t0_s = self.plan.t0_s.min(t);
-                    if self.armed {
-                        self.plan.t0_s = t;
-                    }
+                let rest_plan = Self::at_rest(x)
+                    && Self::at_rest(&x0)
+                    && self.within(&state_error(x, &x0), 0.2);
+                if rest_plan {
+                    self.plan.t0_s = t;
                 }
                 let k = self.index(t);
-                if k >= 0 {
+                if k >= 0 && (!rest_plan || self.armed) {
                     let ok = (k as usize) < self.plan.steps()
                         && self.within(&state_error(x, &self.plan.x[k as usize]), 1.0);
                     if ok && self.armed {
