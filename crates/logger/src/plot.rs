@@ -54,7 +54,27 @@ struct Row {
     armed: Option<u8>,
     t_board_s: Option<f64>,
     stamp: Option<RowStamp>,
+    /// `rig/command`: the controller's mode and plotting signals.
+    mode: Option<u8>,
+    signals: Option<Vec<f64>>,
 }
+
+/// The gymnast's planned θ and φ (rad) of a `rig/command` row while the trajectory swing-up
+/// tracks its plan (swing-up mode with signals[5] = 1: docs/CONTROL.md "Trajectory
+/// swing-up"), else NaN.
+fn planned(r: &Row) -> [f64; 2] {
+    let tracking = r.mode == Some(rig_bus::msg::ControllerMode::SwingUp as u8)
+        && r.signals
+            .as_ref()
+            .is_some_and(|s| s.len() > 5 && s[5] == 1.0);
+    match (&r.signals, tracking) {
+        (Some(s), true) => [s[1], s[2]],
+        _ => [f64::NAN; 2],
+    }
+}
+
+/// Lines whose label starts with this are drawn dashed (the plan beside the measurement).
+const PLANNED: &str = "planned";
 
 #[derive(Deserialize)]
 struct RowStamp {
@@ -260,7 +280,10 @@ fn read_run(input: &Path) -> Result<RunData, String> {
                         f64::NAN,
                         f64::NAN,
                     ],
-                    _ => [nan(r.tau_request), f64::NAN, f64::NAN, f64::NAN],
+                    _ => {
+                        let [theta, phi] = planned(&r);
+                        [nan(r.tau_request), theta, phi, f64::NAN]
+                    }
                 });
             }
             Rec::Metadata(m) if m.name == "rig" => {
@@ -456,6 +479,13 @@ pub fn plot_runs(
         panels[1]
             .lines
             .push((tag(a), pos, col(r, r.positions(), 1)));
+        // The trajectory swing-up's plan, dashed beside the measured angles.
+        for (k, panel) in panels.iter_mut().take(2).enumerate() {
+            let plan = col(r, &r.cmd, k + 1);
+            if plan.iter().any(|p| p.1.is_finite()) {
+                panel.lines.push((tag(PLANNED), applied, plan));
+            }
+        }
         if !first.state.t.is_empty() && !r.state.t.is_empty() {
             panels[2]
                 .lines
@@ -566,9 +596,12 @@ fn draw(
             let mut first = true;
             for run in runs(points.iter().copied()) {
                 let pts = envelope(&run, 0.0, x1, buckets);
-                let s = chart
-                    .draw_series(LineSeries::new(pts, color.stroke_width(1)))
-                    .map_err(|x| e(&x))?;
+                let s = if label.starts_with(PLANNED) {
+                    chart.draw_series(DashedLineSeries::new(pts, 6, 4, color.stroke_width(2)))
+                } else {
+                    chart.draw_series(LineSeries::new(pts, color.stroke_width(1)))
+                }
+                .map_err(|x| e(&x))?;
                 if first && panel.lines.len() > 1 {
                     s.label(label.as_str()).legend(move |(x, y)| {
                         PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
