@@ -547,6 +547,7 @@ pub const PUMPS: [Pump; 8] = [
         atan_gain_s: 1.0,
         kp: 150.0,
         kd: 10.0,
+        kick: 0.0,
     },
     Pump {
         amplitude_rad: 2.5,
@@ -554,6 +555,7 @@ pub const PUMPS: [Pump; 8] = [
         atan_gain_s: 3.0,
         kp: 400.0,
         kd: 25.0,
+        kick: 0.0,
     },
     Pump {
         amplitude_rad: 2.5,
@@ -561,6 +563,7 @@ pub const PUMPS: [Pump; 8] = [
         atan_gain_s: 3.0,
         kp: 400.0,
         kd: 10.0,
+        kick: 0.0,
     },
     Pump {
         amplitude_rad: 2.5,
@@ -568,6 +571,7 @@ pub const PUMPS: [Pump; 8] = [
         atan_gain_s: 30.0,
         kp: 150.0,
         kd: 10.0,
+        kick: 0.0,
     },
     Pump {
         amplitude_rad: 2.5,
@@ -575,6 +579,7 @@ pub const PUMPS: [Pump; 8] = [
         atan_gain_s: 1.0,
         kp: 400.0,
         kd: 10.0,
+        kick: 0.0,
     },
     Pump {
         amplitude_rad: 1.5,
@@ -582,6 +587,7 @@ pub const PUMPS: [Pump; 8] = [
         atan_gain_s: 3.0,
         kp: 150.0,
         kd: 10.0,
+        kick: 0.0,
     },
     Pump {
         amplitude_rad: 2.0,
@@ -589,6 +595,7 @@ pub const PUMPS: [Pump; 8] = [
         atan_gain_s: 3.0,
         kp: 150.0,
         kd: 10.0,
+        kick: 0.0,
     },
     Pump {
         amplitude_rad: 1.5,
@@ -596,6 +603,7 @@ pub const PUMPS: [Pump; 8] = [
         atan_gain_s: 30.0,
         kp: 400.0,
         kd: 25.0,
+        kick: 0.0,
     },
 ];
 
@@ -647,7 +655,27 @@ pub fn plan_shortest_with<P: Plant + Copy>(
     };
     let mut seeds: Vec<Vec<f64>> = PUMPS
         .iter()
-        .map(|p| pump_guess(plant, &seed_cfg, x0, c.horizon_max_s, p, 1.0))
+        .flat_map(|p| {
+            // Near rest the first swing may go either way: seed both.
+            let kicks: &[f64] = if x0[2].abs() + x0[3].abs() < 0.2 {
+                &[1.0, -1.0]
+            } else {
+                &[0.0]
+            };
+            kicks
+                .iter()
+                .map(|&kick| {
+                    pump_guess(
+                        plant,
+                        &seed_cfg,
+                        x0,
+                        c.horizon_max_s,
+                        &Pump { kick, ..*p },
+                        1.0,
+                    )
+                })
+                .collect::<Vec<_>>()
+        })
         .filter(|(_, j)| *j < 1.0)
         .map(|(u, _)| u)
         .collect();
@@ -732,6 +760,8 @@ pub struct Pump {
     pub kp: f64,
     /// Derivative gain, 1/s.
     pub kd: f64,
+    /// The first swing's direction from rest (±1; 0: the sign of the rate).
+    pub kick: f64,
 }
 
 /// An energy pump as the first guess (iLQR from a guess far from any swing-up stalls in a
@@ -759,7 +789,13 @@ pub fn pump_guess<P: Plant + Copy>(
         let dm = plant.mass_matrix(&q);
         let w = (dm[(0, 0)] * qd[0] + dm[(0, 1)] * qd[1]) / dm[(0, 0)];
         // From rest the reference would stay at zero: start the first swing either way.
-        let w = if w.abs() < 0.1 { 0.1f64.copysign(w) } else { w };
+        let w = if w.abs() >= 0.1 {
+            w
+        } else if p.kick != 0.0 {
+            0.1 * p.kick
+        } else {
+            0.1f64.copysign(w)
+        };
         let de = d.energy_above_top(&x);
         let a = p.amplitude_rad.min(c.phi_limit_rad) * (-de / p.band_j).clamp(-1.0, 1.0);
         let phi_d = a * (p.atan_gain_s * w).atan();

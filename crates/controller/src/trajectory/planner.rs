@@ -37,6 +37,8 @@ pub struct PlanSlot {
     fresh: AtomicBool,
     /// Planner wall time of the last plan, µs (for the report).
     last_compute_us: AtomicU64,
+    /// Id of the last request no plan landed for.
+    failed_id: AtomicU64,
 }
 
 impl PlanSlot {
@@ -46,6 +48,7 @@ impl PlanSlot {
             plan: Mutex::new(Plan::with_capacity(MAX_STEPS)),
             fresh: AtomicBool::new(false),
             last_compute_us: AtomicU64::new(0),
+            failed_id: AtomicU64::new(0),
         }
     }
 
@@ -71,6 +74,11 @@ impl PlanSlot {
             }
             Err(_) => false,
         }
+    }
+
+    /// Id of the last request no plan landed for (0: none).
+    pub fn failed_id(&self) -> u64 {
+        self.failed_id.load(Ordering::Acquire)
     }
 
     /// Wall time the last plan took, s.
@@ -227,11 +235,20 @@ fn run<P: Plant + Copy, F: FnMut(&Vector4<f64>) -> f64>(
         });
         if search.best.is_some() {
             failed_msg = false;
-        } else if !failed_msg {
+        } else {
+            // The control loop asks again at once, from its newest state.
+            slot.failed_id.store(served, Ordering::Release);
+        }
+        if search.best.is_none() && !failed_msg {
             // Once per run of failures: the energy law carries on meanwhile.
             eprintln!(
-                "rig-controller: trajectory planner: {}; the energy swing-up continues",
-                no_plan(c)
+                "rig-controller: trajectory planner: {} from x = [{:.4}, {:.4}, {:.4}, {:.4}]; \
+                 the energy swing-up continues",
+                no_plan(c),
+                x[0],
+                x[1],
+                x[2],
+                x[3]
             );
             failed_msg = true;
         }

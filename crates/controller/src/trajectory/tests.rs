@@ -242,3 +242,24 @@ fn plans_from_noisy_rest() {
     }
     assert!(failed.is_empty(), "{failed:?}");
 }
+
+/// The rig file's trajectory keys are checked like the others: the error names the key.
+#[test]
+fn trajectory_keys_are_checked() {
+    let text =
+        rig_model::config::GYMNAST_TOML.replace("phi_limit_rad = 2.5", "phi_limit_rad = 0.0");
+    let err = RigFile::from_str(&text)
+        .expect_err("phi_limit_rad = 0 is refused")
+        .to_string();
+    assert!(
+        err.contains("controller.swing_up.trajectory.phi_limit_rad: must be > 0"),
+        "{err}"
+    );
+    let text =
+        rig_model::config::GYMNAST_TOML.replace("method = \"energy\"", "method = \"trajectory\"");
+    let rig = RigFile::from_str(&text).expect("trajectory is a method");
+    assert_eq!(
+        rig.gymnast_controller().unwrap().swing_up.method,
+        rig_model::config::SwingUpMethod::Trajectory
+    );
+}

@@ -198,9 +198,14 @@ impl Tracker {
                     }
                 }
             }
-            let stale = self
-                .pending_since
-                .is_some_and(|t0| t - t0 > self.lead_s + REQUEST_TIMEOUT_S);
+            // No answer for long, or the planner found no plan from that state: ask again
+            // from this one (the chaotic problem may well land from a slightly different
+            // state).
+            let failed = self.planner.slot.failed_id() == self.next_id - 1;
+            let stale = failed
+                || self
+                    .pending_since
+                    .is_some_and(|t0| t - t0 > self.lead_s + REQUEST_TIMEOUT_S);
             if !self.have_plan && (self.pending_since.is_none() || stale) {
                 self.request(t, x);
             }
