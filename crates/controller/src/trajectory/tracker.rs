@@ -45,8 +45,9 @@ pub struct TrackerConfig {
 const LEAD_MAX_S: f64 = 16.0;
 /// A request with no plan after this much board time past its start is asked again, s.
 const REQUEST_TIMEOUT_S: f64 = 10.0;
-/// Rates below this are "at rest" (a plan from rest may start at any time), rad/s.
-const REST_RATE_RAD_S: f64 = 0.02;
+/// Rates below this are "at rest" (a plan from rest may start at any time), rad/s: above the
+/// observer's rate noise with the board's sensors at rest.
+const REST_RATE_RAD_S: f64 = 0.1;
 
 /// The tracker (owned by the gymnast controller).
 #[derive(Debug, Clone)]
@@ -190,7 +191,10 @@ impl Tracker {
                     } else {
                         // Too late (the energy law went on past the plan's start) or too far
                         // from the prediction: ask again, with more lead if it was late.
-                        if k > 1 {
+                        // (Not while disarmed: a plan dropped then was not late, and
+                        // doubling there ran the lead up to 16 s, over which the predicted
+                        // energy law pumped the resting gymnast over the top.)
+                        if k > 1 && self.armed {
                             self.lead_s = (2.0 * self.lead_s).min(LEAD_MAX_S);
                         }
                         self.have_plan = false;
