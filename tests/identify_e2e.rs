@@ -5,24 +5,14 @@
 //! bad logs get a clear error, never a panic.
 
 use rig_model::{Plant, RigFile};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
-
-fn rig() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_rig"))
-}
+use std::path::Path;
+use std::process::Output;
 
 fn run(args: &[&std::ffi::OsStr]) -> Output {
-    Command::new(rig())
-        .args(args)
-        .stdin(Stdio::null())
-        .output()
-        .expect("run rig")
+    rig_testkit::run_output(env!("CARGO_BIN_EXE_rig"), args)
 }
 
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
+use rig_testkit::text;
 
 /// The value on the line `key = VALUE  # ± STD …` of identify's output.
 fn value(out: &str, key: &str) -> (f64, f64) {

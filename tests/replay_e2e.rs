@@ -5,23 +5,13 @@
 //! never written over.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
-
-fn rig() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_rig"))
-}
+use std::process::Output;
 
 fn run(args: &[&std::ffi::OsStr]) -> Output {
-    Command::new(rig())
-        .args(args)
-        .stdin(Stdio::null())
-        .output()
-        .expect("run rig")
+    rig_testkit::run_output(env!("CARGO_BIN_EXE_rig"), args)
 }
 
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
+use rig_testkit::text;
 
 /// The one MCAP log in `dir`.
 fn only_log(dir: &Path) -> PathBuf {

@@ -31,14 +31,19 @@ macro_rules! fixed_topics {
     };
 }
 
+/// Buffer of the per-frame topics' slowest reader, the logger (it wakes every 5 ms): 1024
+/// frames are 4 s at 250 Hz and 128 ms of a lock-step run at 8000 frames/s on a busy machine,
+/// where 256 lost frames and left logs that `rig replay` could not reproduce.
+const FRAME_BUFFER: usize = 1024;
+
 fixed_topics! {
-    Measurement: "rig/measurement";
-    State: "rig/state";
-    Command: "rig/command";
-    Actuation: "rig/actuation";
+    Measurement: "rig/measurement", MAX_BUFFER = FRAME_BUFFER;
+    State: "rig/state", MAX_BUFFER = FRAME_BUFFER;
+    Command: "rig/command", MAX_BUFFER = FRAME_BUFFER;
+    Actuation: "rig/actuation", MAX_BUFFER = FRAME_BUFFER;
     SafetyEvent: "rig/safety", HISTORY = 4, MAX_BUFFER = 64;
     OperatorRequest: "rig/operator", MAX_BUFFER = 16, MAX_PUBLISHERS = 8;
-    Truth: "rig/truth";
+    Truth: "rig/truth", MAX_BUFFER = FRAME_BUFFER;
     Heartbeat: "rig/heartbeat", MAX_BUFFER = 128, MAX_PUBLISHERS = 24;
     IoStatus: "rig/io/status", HISTORY = 1, MAX_BUFFER = 16;
     Lifecycle: "rig/lifecycle", HISTORY = 8, MAX_BUFFER = 64;

@@ -184,6 +184,26 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
              they are not replayed"
         ));
     }
+    // rig-io numbers every frame it reads: a gap in the log's numbering is frames the logger
+    // lost (it fell behind), not frames the stack never had.
+    let mut lost = 0u64;
+    let mut first_lost = None;
+    for w in frames.windows(2) {
+        let new_numbering =
+            w[1].flags & measurement_flags::FIRST != 0 || w[1].stamp.seq <= w[0].stamp.seq;
+        if !new_numbering && w[1].stamp.seq > w[0].stamp.seq + 1 {
+            lost += w[1].stamp.seq - w[0].stamp.seq - 1;
+            first_lost.get_or_insert(w[0].stamp.seq + 1);
+        }
+    }
+    if let Some(k) = first_lost {
+        out.notes.push(format!(
+            "the log lacks {lost} measurements the stack had (the first: frame {k}): the logger \
+             fell behind, and the laws' inputs there are not in the log, so the replay cannot \
+             be identical after frame {}",
+            k - 1
+        ));
+    }
     if rec.actuations.iter().any(|a| a.t_ns == 0) {
         out.notes.push(
             "the log's actuations carry no decision times (a log from before they were \
@@ -458,7 +478,7 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
             .iter()
             .filter(|a| a.t_ns >= s.t_start_ns && a.t_ns < s.t_end_ns);
         s.first_seq = acts.clone().map(|a| a.stamp.seq).next();
-        s.last_seq = acts.map(|a| a.stamp.seq).last();
+        s.last_seq = acts.map(|a| a.stamp.seq).next_back();
     }
     out.states = states.into_iter().flatten().collect();
     out.commands = commands.into_iter().flatten().collect();

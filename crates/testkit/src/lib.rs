@@ -48,6 +48,21 @@ pub fn binary(name: &str) -> PathBuf {
     elsewhere
 }
 
+/// Runs the built binary `bin` (e.g. `env!("CARGO_BIN_EXE_rig")`) with `args` to completion,
+/// stdin closed, and returns its output.
+pub fn run_output<S: AsRef<std::ffi::OsStr>>(bin: &str, args: &[S]) -> std::process::Output {
+    Command::new(bin)
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {bin}: {e}"))
+}
+
+/// Captured output as text (lossy UTF-8).
+pub fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
 /// A stack instance name unique to this process and call: `t<pid><tag><n>`, `n` counting the
 /// calls of this process.
 ///
