@@ -86,7 +86,7 @@ impl Report {
         );
         let _ = writeln!(
             o,
-            "  {:.2} s on the wall clock: {:.0}x real time",
+            "  the laws replayed in {:.2} s of wall time: {:.0}x real time (reading, comparing and writing not counted)",
             self.wall_s,
             self.span_s / self.wall_s.max(1e-9)
         );
