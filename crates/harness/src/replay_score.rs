@@ -6,11 +6,10 @@
 //! the scores on the plant's motion are the recording's, those on the commands (torque limit,
 //! chatter, mode) are the replay's.
 
-use super::{score, spec, ARM_GATE_S};
+use super::{score, spec, truth_sample};
 use rig_bus::msg::{Actuation, Command, ControllerMode};
-use rig_model::sim::State as SimState;
 use rig_replay::Report;
-use rig_sim::{Sample, Trace};
+use rig_sim::Trace;
 use std::collections::HashMap;
 
 /// Scores `report`'s replay with scenario `name`'s targets: (passed, the score's text).
@@ -45,7 +44,7 @@ pub fn score_replay(name: &str, report: &Report) -> Result<(bool, String), Strin
     let mut released_at = None;
     let mut mode = ControllerMode::Idle as u8;
     for t in &rec.truth {
-        if released_at.is_none() && (t.duty != 0 || !s.hold) && t.t_sim_s > ARM_GATE_S {
+        if released_at.is_none() && s.releases_at(t) {
             released_at = Some(t.t_sim_s);
         }
         let Some(t0) = released_at else { continue };
@@ -54,19 +53,12 @@ pub fn score_replay(name: &str, report: &Report) -> Result<(bool, String), Strin
         if let Some(c) = c {
             mode = c.mode;
         }
-        let tau = seq.and_then(|q| act.get(q)).map_or(0.0, |a| a.tau);
-        samples.push(Sample {
-            t: t.t_sim_s - t0,
-            truth: SimState::new(
-                nalgebra::Vector2::new(t.theta, t.phi),
-                nalgebra::Vector2::new(t.theta_dot, t.phi_dot),
-            ),
-            est: Default::default(),
-            tau,
-            tau_request: c.map_or(tau, |c| c.tau_request),
-            mode,
-            signals: [t.energy, t.tau_push, 0.0, 0.0, 0.0, 0.0],
-        });
+        // The scenario's sample, with the replay's torque, request and mode.
+        let mut x = truth_sample(t, t.t_sim_s - t0);
+        x.tau = seq.and_then(|q| act.get(q)).map_or(0.0, |a| a.tau);
+        x.tau_request = c.map_or(x.tau, |c| c.tau_request);
+        x.mode = mode;
+        samples.push(x);
     }
     let trace = Trace {
         period_s: report.rig.link.period_s(),

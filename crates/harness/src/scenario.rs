@@ -219,6 +219,31 @@ struct Spec {
     passive_noise_counts: Option<f64>,
 }
 
+impl Spec {
+    /// Scenario time starts at this frame: the first after the arming gate where the armed
+    /// stack drives the motor (a held plant is released then), or any for a moving plant.
+    fn releases_at(&self, t: &Truth) -> bool {
+        (t.duty != 0 || !self.hold) && t.t_sim_s > ARM_GATE_S
+    }
+}
+
+/// The sample of one `rig/truth` frame, `rel` s after release: the torque the plant got, the
+/// mode idle until the commands say otherwise.
+fn truth_sample(t: &Truth, rel: f64) -> Sample {
+    Sample {
+        t: rel,
+        truth: SimState::new(
+            nalgebra::Vector2::new(t.theta, t.phi),
+            nalgebra::Vector2::new(t.theta_dot, t.phi_dot),
+        ),
+        est: Default::default(),
+        tau: t.tau_applied,
+        tau_request: t.tau_applied,
+        mode: ControllerMode::Idle as u8,
+        signals: [t.energy, t.tau_push, 0.0, 0.0, 0.0, 0.0],
+    }
+}
+
 fn spec(name: &str) -> Result<Spec, String> {
     let deg = PI / 180.0;
     Ok(match name {
@@ -498,25 +523,14 @@ fn run_stack_with(
             last_frame_ms = Some(t.t_board_ms);
             // Scenario time starts when the armed stack first drives the motor (a held plant
             // is released then), or at the first frame after the gate for a moving one.
-            if released_at.is_none() && (t.duty != 0 || !s.hold) && t.t_sim_s > ARM_GATE_S {
+            if released_at.is_none() && s.releases_at(t) {
                 released_at = Some(t.t_sim_s);
                 released_wall = Some(Instant::now());
             }
             let Some(t0) = released_at else { return };
             let rel = t.t_sim_s - t0;
             sample_ms.push(t.t_board_ms);
-            samples.push(Sample {
-                t: rel,
-                truth: SimState::new(
-                    nalgebra::Vector2::new(t.theta, t.phi),
-                    nalgebra::Vector2::new(t.theta_dot, t.phi_dot),
-                ),
-                est: Default::default(),
-                tau: t.tau_applied,
-                tau_request: t.tau_applied,
-                mode: ControllerMode::Idle as u8,
-                signals: [t.energy, t.tau_push, 0.0, 0.0, 0.0, 0.0],
-            });
+            samples.push(truth_sample(t, rel));
             if rel >= seconds {
                 done = true;
             }

@@ -83,12 +83,12 @@ impl TopicDiff {
 
 /// Compares two messages field by field: (the first differing field, the largest numeric
 /// difference) — None when identical.
-fn diff_one<T: Logged>(a: &T, b: &T, skip: &[&str]) -> Option<(String, Option<(String, f64)>)> {
+fn diff_one<T: Logged>(a: &T, b: &T) -> Option<(String, Option<(String, f64)>)> {
     let (fa, fb) = (Fields::of(a), Fields::of(b));
     let mut first = None;
     let mut largest: Option<(String, f64)> = None;
     for ((name, va, ba), (_, vb, bb)) in fa.nums.iter().zip(&fb.nums) {
-        if skip.contains(&name.as_str()) || same_bits(*ba, *bb) {
+        if same_bits(*ba, *bb) {
             continue;
         }
         first.get_or_insert_with(|| name.clone());
@@ -98,7 +98,7 @@ fn diff_one<T: Logged>(a: &T, b: &T, skip: &[&str]) -> Option<(String, Option<(S
         }
     }
     for ((name, ta), (_, tb)) in fa.texts.iter().zip(&fb.texts) {
-        if !skip.contains(&name.as_str()) && ta != tb {
+        if ta != tb {
             first.get_or_insert_with(|| name.clone());
         }
     }
@@ -135,7 +135,7 @@ pub fn per_frame<T: Logged + Copy>(
         };
         matched += 1;
         d.compared += 1;
-        if let Some((field, largest)) = diff_one(r, *p, &[]) {
+        if let Some((field, largest)) = diff_one(r, *p) {
             d.differing += 1;
             if d.first.is_none() {
                 d.first = Some((s.seq, time_of(&s), field));
@@ -224,12 +224,9 @@ mod tests {
             ..Default::default()
         };
         let mut b = a;
-        assert!(
-            diff_one(&a, &b, &[]).is_none(),
-            "NaN is NaN, the rest the same"
-        );
+        assert!(diff_one(&a, &b).is_none(), "NaN is NaN, the rest the same");
         b.phi_dot = 0.25;
-        let (first, largest) = diff_one(&a, &b, &[]).unwrap();
+        let (first, largest) = diff_one(&a, &b).unwrap();
         assert_eq!(first, "phi_dot");
         assert_eq!(largest, Some(("phi_dot".to_string(), 0.25)));
         let recorded = [a];

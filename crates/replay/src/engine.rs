@@ -571,7 +571,6 @@ impl ControllerRun {
             let t_rx = rec.measurements[i].stamp.t_rx_ns;
             let k = segment_at(segs, t_rx);
             if k != self.seg {
-                self.seg = k;
                 *self = Self {
                     seg: k,
                     seen: self.seen,

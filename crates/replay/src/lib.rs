@@ -21,7 +21,6 @@ pub mod recording;
 use compare::TopicDiff;
 use engine::{Replayed, Segment};
 use recording::Recording;
-use rig_bus::msg::ProcessKind;
 use rig_logger::queue::{Item, Queued};
 use rig_logger::sink::{McapSink, SinkConfig};
 use rig_model::RigFile;
@@ -245,31 +244,13 @@ pub fn run(opts: &Options) -> Result<Report, String> {
         .map(|e| e.t_ns)
         .min()
         .unwrap_or(u64::MAX);
-    let before = |t: u64| t < stopping;
-    let rec_act: Vec<_> = recording
-        .actuations
-        .iter()
-        .filter(|a| before(a.t_ns))
-        .copied()
-        .collect();
-    let rep_act: Vec<_> = replayed
-        .actuations
-        .iter()
-        .filter(|a| before(a.t_ns))
-        .copied()
-        .collect();
-    let rec_safety: Vec<_> = recording
-        .safety
-        .iter()
-        .filter(|e| before(e.t_ns))
-        .copied()
-        .collect();
-    let rep_safety: Vec<_> = replayed
-        .safety
-        .iter()
-        .filter(|e| before(e.t_ns))
-        .copied()
-        .collect();
+    fn until<T: Copy>(xs: &[T], stopping: u64, t_ns: impl Fn(&T) -> u64) -> Vec<T> {
+        xs.iter().filter(|x| t_ns(x) < stopping).copied().collect()
+    }
+    let rec_act = until(&recording.actuations, stopping, |a| a.t_ns);
+    let rep_act = until(&replayed.actuations, stopping, |a| a.t_ns);
+    let rec_safety = until(&recording.safety, stopping, |e| e.t_ns);
+    let rep_safety = until(&replayed.safety, stopping, |e| e.t_ns);
     let mut replayed = replayed;
     let cut = recording.safety.len() - rec_safety.len() + replayed.safety.len() - rep_safety.len();
     if cut > 0 {
@@ -399,10 +380,3 @@ pub fn write(report: &Report, out: &Path) -> Result<(), String> {
 fn t0_of(rec: &Recording) -> u64 {
     rec.measurements.first().map_or(0, |m| m.stamp.t_rx_ns)
 }
-
-/// Which processes' laws a replay runs (for help texts).
-pub const REPLAYED: [ProcessKind; 3] = [
-    ProcessKind::Estimator,
-    ProcessKind::Controller,
-    ProcessKind::Supervisor,
-];
