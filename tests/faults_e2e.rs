@@ -1553,3 +1553,105 @@ fn a_controller_answering_only_some_frames_trips_the_miss_window() {
 // when rig-io's stream retry fell due, 1 s after the open (the retry timer is not restarted at
 // the first silence), and came back at board time 596 ms against a last frame at 548 ms:
 // flags GAP | FIRST, no disarm. The test therefore power-cycles a board that has been up 3 s.
+
+/// `rig param set`, the real tool, against this stack: its output, and whether it succeeded.
+fn rig_param(s: &Stack, args: &[&str]) -> (bool, String) {
+    let out = std::process::Command::new(rig_testkit::binary("rig"))
+        .args(["--instance", s.instance().name(), "param"])
+        .args(args)
+        .output()
+        .expect("rig param");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr),
+    )
+}
+
+/// The largest |τ| the supervisor let through, armed, from `wall_ns` on, and how many armed
+/// actuations there were.
+fn armed_tau_since(l: &Log, wall_ns: u64) -> (f64, usize) {
+    since(&l.acts, wall_ns)
+        .iter()
+        .filter(|(_, a)| a.armed == 1)
+        .fold((0.0, 0), |(m, n), (_, a)| (a.tau.abs().max(m), n + 1))
+}
+
+/// A torque limit lowered while running (`rig param set`) is the supervisor's limit, not the rig
+/// file's, after the supervisor is killed and after it hangs and `rig up` replaces it: a
+/// restarted supervisor starts from the values in force (docs/LIVE.md "Restarts"). The swinging
+/// gymnast's swing-up asks for more than the lowered limit most of the time, so the limit binds.
+#[test]
+fn a_lowered_torque_limit_survives_a_killed_and_a_hung_supervisor() {
+    let _serial = serial();
+    let mut rig = gymnast();
+    widen_heartbeat_and_staleness(&mut rig, 300);
+    let file_limit = rig.safety.torque_limit_nm;
+    let low = 0.6;
+    let s = Stack::start("lim", rig);
+    let (ok, out) = rig_param(&s, &["set", "safety.torque_limit_nm", &low.to_string()]);
+    assert!(ok, "rig param set: {out}");
+    let sup = ProcessKind::Supervisor;
+
+    // Armed under each supervisor in turn, the limit in force is the lowered one.
+    let check = |what: &str, t0: u64| {
+        assert!(s.drive(Duration::from_secs(20)), "{what}: not driving");
+        let t = now_ns().max(t0);
+        sleep_ms(1500);
+        let (max_tau, n) = armed_tau_since(&s.log(), t);
+        println!("{what}: max |tau| {max_tau:.3} N m over {n} armed actuations");
+        assert!(n > 100, "{what}: only {n} armed actuations");
+        assert!(
+            max_tau <= low + 1e-9,
+            "{what}: |tau| reached {max_tau} N m above the lowered limit {low} (the rig file's \
+             is {file_limit})"
+        );
+        assert!(
+            max_tau > 0.9 * low,
+            "{what}: the limit did not bind (max |tau| {max_tau}): the test shows nothing"
+        );
+    };
+    check("first supervisor", 0);
+
+    let (_, t_new, _) = s.kill_and_wait(sup);
+    check("after SIGKILL", t_new);
+
+    let pid = s.pid(sup);
+    let t_stop = now_ns();
+    let stopped = Stopped::new(pid);
+    s.wait_for(Duration::from_secs(5), |l| {
+        l.lifecycle_of(sup, pid, lifecycle_event::HUNG)
+    })
+    .expect("rig up did not report the stopped supervisor hung within 5 s");
+    stopped.killed();
+    let (t_new, _) = s
+        .wait_for(Duration::from_secs(30), |l| {
+            l.new_pid_since(sup, pid, t_stop)
+        })
+        .expect("no new supervisor after the hang");
+    check("after a hang", t_new);
+
+    let (ok, out) = rig_param(&s, &["get", "safety.torque_limit_nm"]);
+    assert!(
+        ok && out.contains(&format!("safety.torque_limit_nm = {low} ")),
+        "rig param get after two restarts: {out}"
+    );
+
+    // A record that cannot be parsed is the worst case: the limit drops to its bound's minimum
+    // (0 here), whatever the rig file says.
+    let record = rig_bus::params::record_path(s.instance(), sup);
+    std::fs::write(&record, "safety.torque_limit_nm = 0.6 N m\n").unwrap();
+    let (_, t_new, _) = s.kill_and_wait(sup);
+    let _ = s.arm(Duration::from_secs(5));
+    sleep_ms(1000);
+    let (max_tau, n) = armed_tau_since(&s.log(), t_new);
+    println!("damaged record: max |tau| {max_tau} over {n} armed actuations");
+    assert_eq!(
+        max_tau, 0.0,
+        "torque through a supervisor with a damaged record"
+    );
+    let (ok, out) = rig_param(&s, &["get", "safety.torque_limit_nm"]);
+    assert!(
+        ok && out.contains("safety.torque_limit_nm = 0 "),
+        "rig param get after a damaged record: {out}"
+    );
+}

@@ -125,14 +125,58 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
     assert!(ok && got.contains("lqr_r = 10 "), "{got}");
     let refused_at = pairs.last().map_or(0, |(s, _)| s.stamp.seq);
     collect(&mut pairs, Duration::from_secs(2));
+
+    // A controller killed and restarted by `rig up` starts from the weights in force, not the
+    // rig file's: its successor redesigns with r = 10 before its first step.
+    let controller_pid = |beats: &rig_bus::Sub<Heartbeat>| {
+        let mut pid = None;
+        beats.drain(|b| {
+            if b.process == ProcessKind::Controller as u8 {
+                pid = Some(b.pid);
+            }
+        });
+        pid
+    };
+    let old_pid = controller_pid(&beats).expect("no controller heartbeat");
+    // SAFETY: kill(2) has no memory effects; the pid is the stack's controller.
+    unsafe { libc::kill(old_pid as libc::pid_t, libc::SIGKILL) };
+    let t_kill = Instant::now();
+    loop {
+        assert!(
+            t_kill.elapsed() < Duration::from_secs(20),
+            "no new controller"
+        );
+        if controller_pid(&beats).is_some_and(|p| p != old_pid) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let restarted_at = pairs.last().map_or(0, |(s, _)| s.stamp.seq) + 1;
+    for _ in 0..40 {
+        if rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(500)).is_ok() {
+            break;
+        }
+    }
+    collect(&mut pairs, Duration::from_secs(3));
     stack.stop();
 
     let (before, n0) = theta_gain(&pairs, 0, from);
     let (after, n1) = theta_gain(&pairs, from, refused_at);
-    let (later, n2) = theta_gain(&pairs, refused_at + 1, u64::MAX);
+    let (later, n2) = theta_gain(&pairs, refused_at + 1, restarted_at);
+    let (restarted, n3) = theta_gain(&pairs, restarted_at, u64::MAX);
     println!(
         "gain on theta - pi: {before:.2} N m/rad before ({n0} frames), {after:.2} after r = 10 \
-         ({n1}), {later:.2} after the refused set ({n2})"
+         ({n1}), {later:.2} after the refused set ({n2}), {restarted:.2} after a controller \
+         restart ({n3})"
+    );
+    assert!(
+        n3 >= 20,
+        "too few balance frames after the controller restart: {n3}"
+    );
+    assert!(
+        (restarted - after).abs() < 0.25 * after.abs(),
+        "the restarted controller did not keep r = 10: gain {after} -> {restarted} (the rig \
+         file's gave {before})"
     );
     assert!(n0 >= 20 && n1 >= 20, "too few balance frames: {n0}, {n1}");
     assert!(

@@ -13,6 +13,14 @@
 //! nobody notifies it, so a tool asking costs the control path nothing until the owner looks,
 //! and a change is applied between two frames. Checking a request, the answer and its detail
 //! text do not allocate ([`Text`] is written with `write!`).
+//!
+//! An applied value outlives its owner: each owner keeps the values in force in a record in the
+//! instance's runtime directory (`<runtime dir>/params.<process>`, e.g. `params.supervisor`, [`record_path`]), rewritten
+//! at each applied change (once per operator action, never per frame; no allocation), and a
+//! restarted owner starts from it ([`ParamServer::restore`]). Without it, a torque limit lowered
+//! with `rig param set` would silently go back up when the supervisor dies or hangs and is
+//! restarted. `rig up` removes the records when it starts ([`clear_records`]): a new stack
+//! starts from its rig file.
 
 use crate::bus::{Bus, BusError, Pub, Sub};
 use crate::clock::now_ns;
@@ -20,6 +28,8 @@ use crate::msg::*;
 use core::fmt::Write;
 use rig_model::config::{ParamOwner, RuntimeParam};
 use rig_model::RigFile;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 /// What the owner does with a set that is within bounds.
@@ -39,6 +49,65 @@ pub struct ParamServer {
     params: Vec<RuntimeParam>,
     requests: Sub<ParamRequest>,
     events: Pub<ParamEvent>,
+    record: Record,
+}
+
+/// The owner's record of the values in force: paths built and the text buffer reserved once, so
+/// that rewriting it in the loop does not allocate (std builds short paths' C strings on the
+/// stack).
+struct Record {
+    path: PathBuf,
+    tmp: PathBuf,
+    text: Vec<u8>,
+}
+
+/// Path of `kind`'s record of its applied run-time parameters in `instance`.
+pub fn record_path(instance: &crate::Instance, kind: ProcessKind) -> PathBuf {
+    instance
+        .runtime_dir()
+        .join(format!("params.{}", kind.name()))
+}
+
+/// Removes every process's record (a new stack starts from its rig file); how many there were.
+pub fn clear_records(instance: &crate::Instance) -> usize {
+    let Ok(dir) = std::fs::read_dir(instance.runtime_dir()) else {
+        return 0;
+    };
+    dir.flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("params."))
+        .filter(|e| std::fs::remove_file(e.path()).is_ok())
+        .count()
+}
+
+/// What [`ParamServer::restore`] found in the record a predecessor left.
+#[derive(Debug, Default)]
+pub struct Restored {
+    /// Keys applied again, with their values.
+    pub applied: Vec<(&'static str, f64)>,
+    /// Lines for people: entries not applied (unknown key, out of bounds, refused) and why.
+    pub problems: Vec<String>,
+    /// The record is there but could not be read or parsed in full: the owner must assume the
+    /// worst (the supervisor holds its torque limit at the bound's minimum).
+    pub damaged: bool,
+}
+
+/// Parses a record: `key = value` lines, `#` comments. Err names the first bad line.
+fn parse_record(text: &str) -> Result<Vec<(&str, f64)>, String> {
+    let mut out = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let parsed = line
+            .split_once('=')
+            .and_then(|(k, v)| Some((k.trim(), v.trim().parse::<f64>().ok()?)));
+        match parsed {
+            Some((k, v)) if !k.is_empty() => out.push((k, v)),
+            _ => return Err(format!("line {}: {line:?} is not `key = number`", n + 1)),
+        }
+    }
+    Ok(out)
 }
 
 impl ParamServer {
@@ -58,12 +127,137 @@ impl ParamServer {
         let requests = bus.reader::<ParamRequest>(16)?;
         // Requests queued before we started were for a predecessor.
         requests.latest();
+        let path = record_path(bus.instance(), kind);
+        let mut tmp = path.clone().into_os_string();
+        tmp.push(".tmp");
         Ok(ParamServer {
             kind,
             params,
             requests,
             events: bus.publisher::<ParamEvent>()?,
+            record: Record {
+                path,
+                tmp: tmp.into(),
+                text: Vec::with_capacity(8192),
+            },
         })
+    }
+
+    /// Applies again the values a predecessor (this process before a restart) had in force,
+    /// from its record; call before the loop. `set` is asked as for a request (the bounds are
+    /// checked first); each value applied is announced on `rig/params` as applied, with this
+    /// process as its source. No record: nothing to do.
+    pub fn restore(&mut self, mut set: impl FnMut(&str, f64) -> Decision) -> Restored {
+        let mut out = Restored::default();
+        let path = self.record.path.clone();
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return out,
+            Err(e) => {
+                out.damaged = true;
+                out.problems
+                    .push(format!("{}: cannot be read: {e}", path.display()));
+                return out;
+            }
+        };
+        let entries = match parse_record(&text) {
+            Ok(v) => v,
+            Err(e) => {
+                out.damaged = true;
+                out.problems.push(format!("{}: {e}", path.display()));
+                return out;
+            }
+        };
+        for (key, value) in entries {
+            let Some(i) = self.index(key) else {
+                out.problems
+                    .push(format!("{key}: not a run-time parameter of this rig file"));
+                continue;
+            };
+            let p = &self.params[i];
+            if value.to_bits() == p.value.to_bits() {
+                // The rig file's value (the record lists every key): nothing to restore.
+                continue;
+            }
+            if !(value >= p.min && value <= p.max) {
+                out.problems.push(format!(
+                    "{key} = {value} lies outside {} .. {} {}",
+                    p.min, p.max, p.unit
+                ));
+                continue;
+            }
+            let (pkey, previous) = (p.key, p.value);
+            match set(pkey, value) {
+                Decision::Applied => {
+                    self.params[i].value = value;
+                    let req = ParamRequest {
+                        source: self.kind as u8,
+                        ..Default::default()
+                    };
+                    let mut ev = self.event(i, param_status::APPLIED, &req);
+                    ev.previous = previous;
+                    let _ = write!(ev.detail, "restored after a restart");
+                    let _ = self.events.send(&ev);
+                    out.applied.push((pkey, value));
+                }
+                Decision::Pending => out
+                    .problems
+                    .push(format!("{key}: cannot be applied before the loop")),
+                Decision::Refused(why) => out.problems.push(format!("{key}: {}", why.as_str())),
+            }
+        }
+        // The record now says what is in force.
+        self.save();
+        out
+    }
+
+    /// Puts `key` at `value` without a request (within its bounds, else nothing): the owner's
+    /// own decision, e.g. the worst case after a damaged record. Announced on `rig/params` with
+    /// `why`, and recorded. Call before the loop.
+    pub fn assume(&mut self, key: &str, value: f64, why: &str) -> bool {
+        let Some(i) = self.index(key) else {
+            return false;
+        };
+        let p = &self.params[i];
+        if !(value >= p.min && value <= p.max) {
+            return false;
+        }
+        let previous = p.value;
+        self.params[i].value = value;
+        let req = ParamRequest {
+            source: self.kind as u8,
+            ..Default::default()
+        };
+        let mut ev = self.event(i, param_status::APPLIED, &req);
+        ev.previous = previous;
+        ev.detail.set(why);
+        let _ = self.events.send(&ev);
+        self.save();
+        true
+    }
+
+    /// Rewrites the record with the values in force: to a temporary name, then renamed, so a
+    /// reader never sees half of it. Not synced to disk: it must outlive a process, not a
+    /// power cut. Does not allocate (the text buffer is reserved, the paths are short).
+    fn save(&mut self) {
+        let Record { path, tmp, text } = &mut self.record;
+        text.clear();
+        let _ = writeln!(
+            text,
+            "# run-time parameters in force, read by a restarted process (rig param)"
+        );
+        for p in &self.params {
+            // `{:?}` prints the shortest text that reads back to the same f64.
+            let _ = writeln!(text, "{} = {:?}", p.key, p.value);
+        }
+        if let Err(e) = write_atomically(tmp, path, text) {
+            // Said on stderr once per applied change (an operator action), never per frame.
+            eprintln!(
+                "rig: cannot record the run-time parameters in {}: {e}; a restarted process \
+                 would start from the rig file's values",
+                path.display()
+            );
+        }
     }
 
     /// The parameters owned and their current values.
@@ -149,6 +343,7 @@ impl ParamServer {
                                 ev.value = v;
                                 ev.applied_seq = next_seq;
                                 self.params[i].value = v;
+                                self.save();
                             }
                             Decision::Pending => {
                                 ev.status = param_status::PENDING;
@@ -198,10 +393,18 @@ impl ParamServer {
                 ev.value = value;
                 ev.applied_seq = seq;
                 self.params[i].value = value;
+                self.save();
             }
         }
         let _ = self.events.send(&ev);
     }
+}
+
+fn write_atomically(tmp: &Path, path: &Path, text: &[u8]) -> std::io::Result<()> {
+    let mut f = std::fs::File::create(tmp)?;
+    f.write_all(text)?;
+    drop(f);
+    std::fs::rename(tmp, path)
 }
 
 /// The asking side: `rig param` and `rig-bridge`.
@@ -331,4 +534,29 @@ pub fn describe(e: &ParamEvent) -> String {
         _ => {}
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_record;
+
+    #[test]
+    fn a_record_reads_back_its_values_and_a_bad_line_is_named() {
+        let text = "# comment\n\nsafety.torque_limit_nm = 0.6\ncontroller.balance.lqr_r = 1e-3\n";
+        assert_eq!(
+            parse_record(text).unwrap(),
+            vec![
+                ("safety.torque_limit_nm", 0.6),
+                ("controller.balance.lqr_r", 1e-3)
+            ]
+        );
+        // `{:?}` (what the record is written with) reads back to the same bits.
+        let v: f64 = 0.1 + 0.2;
+        let line = format!("k = {v:?}");
+        assert_eq!(parse_record(&line).unwrap()[0].1.to_bits(), v.to_bits());
+        let err = parse_record("a = 1\nsafety.torque_limit_nm = 0.6 N m\n").unwrap_err();
+        assert!(err.contains("line 2") && err.contains("0.6 N m"), "{err}");
+        assert!(parse_record("= 3").is_err());
+        assert!(parse_record("k 3").is_err());
+    }
 }

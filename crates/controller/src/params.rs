@@ -60,8 +60,12 @@ fn lqr_index(key: &str) -> Option<usize> {
 
 impl Tuning {
     /// Call before the loop (it starts the design thread, which allocates).
-    pub fn new(bus: &Bus, rig: &RigFile, controller: &Controller) -> Result<Self, BusError> {
-        let server = ParamServer::new(bus, ProcessKind::Controller, ParamOwner::Controller, rig)?;
+    /// A controller restarted while the stack runs starts from the values its predecessor had
+    /// in force (`rig param set`), from the record [`ParamServer::restore`] reads; a balance
+    /// weight is redesigned here, before the loop.
+    pub fn new(bus: &Bus, rig: &RigFile, controller: &mut Controller) -> Result<Self, BusError> {
+        let mut server =
+            ParamServer::new(bus, ProcessKind::Controller, ParamOwner::Controller, rig)?;
         let (mut jobs, mut results, mut weights) = (
             None,
             None,
@@ -91,6 +95,40 @@ impl Tuning {
                 jobs = Some(jtx);
                 results = Some(rrx);
             }
+        }
+        let tau_max = rig.safety.torque_limit_nm;
+        let restored = server.restore(|key, value| {
+            let Law::Gymnast(g) = &mut controller.law else {
+                return refuse(format_args!("{key}: not a parameter of this law"));
+            };
+            let (Some(i), ControllerConfig::Gymnast(c)) = (lqr_index(key), &rig.controller) else {
+                return apply_plain(g, key, value);
+            };
+            let mut job = weights;
+            if i < 4 {
+                job.q[i] = value;
+            } else {
+                job.r = value;
+            }
+            let mut cfg = c.balance.clone();
+            cfg.lqr_q_diag = job.q;
+            cfg.lqr_r = job.r;
+            match BalanceDesign::new(g.plant(), &cfg, tau_max) {
+                Ok(design) => {
+                    g.set_design(design);
+                    weights = job;
+                    Decision::Applied
+                }
+                Err(e) => refuse(format_args!("{key}: the redesign failed: {e}")),
+            }
+        });
+        for (key, value) in &restored.applied {
+            eprintln!("rig-controller: {key} = {value}, in force before the restart");
+        }
+        for line in &restored.problems {
+            eprintln!(
+                "rig-controller: run-time parameter record: {line}; the rig file's value holds"
+            );
         }
         Ok(Tuning {
             server,
@@ -166,16 +204,21 @@ impl Tuning {
                 });
                 return Decision::Pending;
             }
-            match key {
-                "controller.swing_up.energy_offset_j" => g.swing_up_mut().energy_offset_j = value,
-                "controller.swing_up.kp" => g.swing_up_mut().kp = value,
-                "controller.swing_up.kd" => g.swing_up_mut().kd = value,
-                "controller.balance.dither_nm" => g.set_dither_nm(value),
-                _ => return refuse(format_args!("{key}: not handled by rig-controller")),
-            }
-            Decision::Applied
+            apply_plain(g, key, value)
         });
     }
+}
+
+/// A value written in place (no redesign), in force from the next step.
+fn apply_plain(g: &mut crate::gymnast::GymnastController, key: &str, value: f64) -> Decision {
+    match key {
+        "controller.swing_up.energy_offset_j" => g.swing_up_mut().energy_offset_j = value,
+        "controller.swing_up.kp" => g.swing_up_mut().kp = value,
+        "controller.swing_up.kd" => g.swing_up_mut().kd = value,
+        "controller.balance.dither_nm" => g.set_dither_nm(value),
+        _ => return refuse(format_args!("{key}: not handled by rig-controller")),
+    }
+    Decision::Applied
 }
 
 /// The catalogue's own `&'static str` for a key (the request's text does not live on).

@@ -62,7 +62,7 @@ pub fn run(args: Args) -> Result<(), String> {
     // docs/FAULTS.md "Stalls").
     let mut jump = SeqJump::new(rig.safety.max_consecutive_deadline_misses);
     // Run-time parameters: looked at between two steps; a redesign runs on its own thread.
-    let mut tuning = crate::params::Tuning::new(&s.bus, &rig, &controller).map_err(e)?;
+    let mut tuning = crate::params::Tuning::new(&s.bus, &rig, &mut controller).map_err(e)?;
     // From here on this thread's allocations are counted (the heartbeat carries them).
     s.enter_loop();
     while s.running() {

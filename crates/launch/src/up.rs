@@ -381,6 +381,11 @@ impl Launcher {
             );
         }
         let owner = ServiceOwner::create(&opts.instance).map_err(|e| e.to_string())?;
+        // Run-time parameters set on an earlier stack of this instance are not this one's:
+        // only a process restarted under this launcher starts from its predecessor's values.
+        if rig_bus::params::clear_records(&opts.instance) > 0 {
+            eprintln!("rig: run-time parameters start from the rig file (earlier changes dropped)");
+        }
         let lifecycle = owner
             .bus
             .publisher::<Lifecycle>()

@@ -91,6 +91,7 @@ pub fn run(args: Args) -> Result<(), String> {
         &rig,
     )
     .map_err(e)?;
+    restore_params(&mut params, &mut sup);
     // From here on this thread's allocations are counted (the heartbeat carries them).
     s.enter_loop();
     while s.running() {
@@ -164,18 +165,7 @@ pub fn run(args: Args) -> Result<(), String> {
             sup.set_estop_recorded(estop_recorded.is_some(), now);
         }
         params.poll(last_seq + 1, |_, _, key, value| {
-            let limits = sup.limits_mut();
-            match key {
-                // The bound (the rig file's limit) is the ceiling: it only goes down from there.
-                "safety.torque_limit_nm" => limits.torque_limit_nm = value,
-                "safety.arm_max_rate_rad_s" => limits.safety.arm_max_rate_rad_s = value,
-                _ => {
-                    let mut t = Text::<96>::default();
-                    t.set("not handled by rig-supervisor");
-                    return rig_bus::params::Decision::Refused(t);
-                }
-            }
-            rig_bus::params::Decision::Applied
+            apply_param(sup.limits_mut(), key, value)
         });
         s.tick(
             now,
@@ -193,6 +183,52 @@ pub fn run(args: Args) -> Result<(), String> {
         let _ = t.join();
     }
     Ok(())
+}
+
+/// One run-time parameter of the supervisor, set between two frames.
+fn apply_param(limits: &mut Limits, key: &str, value: f64) -> rig_bus::params::Decision {
+    match key {
+        // The bound (the rig file's limit) is the ceiling: it only goes down from there.
+        "safety.torque_limit_nm" => limits.torque_limit_nm = value,
+        "safety.arm_max_rate_rad_s" => limits.safety.arm_max_rate_rad_s = value,
+        _ => {
+            let mut t = Text::<96>::default();
+            t.set("not handled by rig-supervisor");
+            return rig_bus::params::Decision::Refused(t);
+        }
+    }
+    rig_bus::params::Decision::Applied
+}
+
+/// A supervisor restarted while the stack runs starts from the limits its predecessor had in
+/// force (`rig param set`), not the rig file's: a lowered torque limit must not go back up
+/// because the supervisor died or hung. A record that cannot be read is the worst case: the
+/// torque limit drops to its lowest allowed value until someone sets it again.
+fn restore_params(params: &mut rig_bus::params::ParamServer, sup: &mut Supervisor) {
+    let restored = params.restore(|key, value| apply_param(sup.limits_mut(), key, value));
+    for (key, value) in &restored.applied {
+        eprintln!("rig-supervisor: {key} = {value}, in force before the restart");
+    }
+    for line in &restored.problems {
+        eprintln!("rig-supervisor: run-time parameter record: {line}");
+    }
+    if restored.damaged {
+        let floor = params
+            .params()
+            .iter()
+            .find(|p| p.key == "safety.torque_limit_nm")
+            .map_or(0.0, |p| p.min);
+        sup.limits_mut().torque_limit_nm = floor;
+        params.assume(
+            "safety.torque_limit_nm",
+            floor,
+            "the parameter record was damaged",
+        );
+        eprintln!(
+            "rig-supervisor: the record is damaged, so the torque limit may have been lowered: \
+             holding it at {floor} N·m until `rig param set safety.torque_limit_nm VALUE`"
+        );
+    }
 }
 
 /// Events kept for printing when stderr is slow, before new ones are dropped.
