@@ -1587,7 +1587,7 @@ fn a_lowered_torque_limit_survives_a_killed_and_a_hung_supervisor() {
     widen_heartbeat_and_staleness(&mut rig, 300);
     let file_limit = rig.safety.torque_limit_nm;
     let low = 0.6;
-    let s = Stack::start("lim", rig);
+    let mut s = Stack::start("lim", rig);
     let (ok, out) = rig_param(&s, &["set", "safety.torque_limit_nm", &low.to_string()]);
     assert!(ok, "rig param set: {out}");
     let sup = ProcessKind::Supervisor;
@@ -1653,5 +1653,22 @@ fn a_lowered_torque_limit_survives_a_killed_and_a_hung_supervisor() {
     assert!(
         ok && out.contains("safety.torque_limit_nm = 0 "),
         "rig param get after a damaged record: {out}"
+    );
+
+    // `rig replay` applies the change and what each restarted supervisor restored: its
+    // actuations are the recorded ones (a replay with the rig file's limit would let 3.7 N·m
+    // through after the first restart).
+    if let Some(run) = s.run.take() {
+        run.stop();
+    }
+    let logs = rig_testkit::mcap_files(&s.rig.logging.directory);
+    let mut replay: Vec<&std::ffi::OsStr> = vec!["replay".as_ref()];
+    replay.extend(logs.iter().map(|p| p.as_os_str()));
+    let out = rig_testkit::run_output(rig_testkit::binary("rig").to_str().unwrap(), &replay);
+    let report = rig_testkit::text(&out.stdout) + &rig_testkit::text(&out.stderr);
+    println!("{report}");
+    assert!(
+        out.status.success() && report.contains("identical"),
+        "the replay of the run differs:\n{report}"
     );
 }

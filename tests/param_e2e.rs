@@ -160,6 +160,24 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
     collect(&mut pairs, Duration::from_secs(3));
     stack.stop();
 
+    // `rig replay` applies the recorded changes where they were in force (the set, and the
+    // value the restarted controller restored): the replayed commands are the recorded ones.
+    let logs = rig_testkit::mcap_files(&rig.logging.directory);
+    assert!(
+        !logs.is_empty(),
+        "no log in {}",
+        rig.logging.directory.display()
+    );
+    let mut replay: Vec<&std::ffi::OsStr> = vec!["replay".as_ref()];
+    replay.extend(logs.iter().map(|p| p.as_os_str()));
+    let out = rig_testkit::run_output(rig_testkit::binary("rig").to_str().unwrap(), &replay);
+    let report = rig_testkit::text(&out.stdout) + &rig_testkit::text(&out.stderr);
+    println!("{report}");
+    assert!(
+        out.status.success() && report.contains("identical"),
+        "the replay of a run with a parameter change and a controller restart differs:\n{report}"
+    );
+
     let (before, n0) = theta_gain(&pairs, 0, from);
     let (after, n1) = theta_gain(&pairs, from, refused_at);
     let (later, n2) = theta_gain(&pairs, refused_at + 1, restarted_at);

@@ -96,32 +96,9 @@ impl Tuning {
                 results = Some(rrx);
             }
         }
-        let tau_max = rig.safety.torque_limit_nm;
-        let restored = server.restore(|key, value| {
-            let Law::Gymnast(g) = &mut controller.law else {
-                return refuse(format_args!("{key}: not a parameter of this law"));
-            };
-            let (Some(i), ControllerConfig::Gymnast(c)) = (lqr_index(key), &rig.controller) else {
-                return apply_plain(g, key, value);
-            };
-            let mut job = weights;
-            if i < 4 {
-                job.q[i] = value;
-            } else {
-                job.r = value;
-            }
-            let mut cfg = c.balance.clone();
-            cfg.lqr_q_diag = job.q;
-            cfg.lqr_r = job.r;
-            match BalanceDesign::new(g.plant(), &cfg, tau_max) {
-                Ok(design) => {
-                    g.set_design(design);
-                    weights = job;
-                    Decision::Applied
-                }
-                Err(e) => refuse(format_args!("{key}: the redesign failed: {e}")),
-            }
-        });
+        let mut applier = Applier { weights };
+        let restored = server.restore(|key, value| applier.apply(controller, rig, key, value));
+        weights = applier.weights;
         for (key, value) in &restored.applied {
             eprintln!("rig-controller: {key} = {value}, in force before the restart");
         }
@@ -206,6 +183,65 @@ impl Tuning {
             }
             apply_plain(g, key, value)
         });
+    }
+}
+
+/// Run-time parameters applied to a controller at once, where the loop cannot wait for the
+/// design thread: a restarted controller's restore (before its loop) and `rig replay` (which
+/// applies each recorded change at the frame it was in force from). A balance weight is
+/// redesigned here, by the same computation as the design thread's, so the gains are the same
+/// to the bit.
+pub struct Applier {
+    weights: Job,
+}
+
+impl Applier {
+    /// The rig file's weights in force.
+    pub fn new(rig: &RigFile) -> Self {
+        let weights = match &rig.controller {
+            ControllerConfig::Gymnast(c) => Job {
+                q: c.balance.lqr_q_diag,
+                r: c.balance.lqr_r,
+            },
+            _ => Job {
+                q: [0.0; 4],
+                r: 1.0,
+            },
+        };
+        Applier { weights }
+    }
+
+    /// Sets `key` to `value` now (bounds are the caller's: [`ParamServer`] checked them).
+    pub fn apply(
+        &mut self,
+        controller: &mut Controller,
+        rig: &RigFile,
+        key: &str,
+        value: f64,
+    ) -> Decision {
+        let Law::Gymnast(g) = &mut controller.law else {
+            return refuse(format_args!("{key}: not a parameter of this law"));
+        };
+        let (Some(i), ControllerConfig::Gymnast(c)) = (lqr_index(key), &rig.controller) else {
+            return apply_plain(g, key, value);
+        };
+        let mut job = self.weights;
+        if i < 4 {
+            job.q[i] = value;
+        } else {
+            job.r = value;
+        }
+        let mut cfg = c.balance.clone();
+        cfg.lqr_q_diag = job.q;
+        cfg.lqr_r = job.r;
+        match BalanceDesign::new(g.plant(), &cfg, rig.safety.torque_limit_nm) {
+            Ok(design) => {
+                g.set_design(design);
+                self.weights = job;
+                Decision::Applied
+            }
+            Err(e) => refuse(format_args!("{key}: the redesign failed: {e}")),
+        }
     }
 }
 

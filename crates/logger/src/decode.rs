@@ -323,6 +323,51 @@ impl Decode for Truth {
     }
 }
 
+#[derive(Deserialize)]
+struct JParam {
+    t_ns: u64,
+    request_id: u64,
+    key: String,
+    value: Option<f64>,
+    previous: Option<f64>,
+    min: Option<f64>,
+    max: Option<f64>,
+    unit: String,
+    status: u64,
+    applied_seq: u64,
+    owner: String,
+    source: String,
+    detail: String,
+}
+
+/// A process name as the log writes it (`none`/`unknown`: 0).
+fn kind_code(name: &str) -> u8 {
+    ProcessKind::from_name(name).map_or(0, |k| k as u8)
+}
+
+/// `index` and `count` (a list answer's position) are not logged: they read back as 0.
+impl Decode for ParamEvent {
+    fn decode(json: &[u8]) -> Result<Self, String> {
+        let j: JParam = parse(json)?;
+        Ok(ParamEvent {
+            t_ns: j.t_ns,
+            request_id: j.request_id,
+            applied_seq: j.applied_seq,
+            value: f(j.value),
+            previous: f(j.previous),
+            min: f(j.min),
+            max: f(j.max),
+            status: narrow("status", j.status)?,
+            owner: kind_code(&j.owner),
+            source: kind_code(&j.source),
+            key: Text::new(&j.key),
+            unit: Text::new(&j.unit),
+            detail: Text::new(&j.detail),
+            ..Default::default()
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -443,6 +488,24 @@ mod tests {
         };
         ev.text = Text::new("rig-controller (pid 2) hung");
         round_trip(ev);
+        for (i, &x) in FLOATS.iter().enumerate() {
+            round_trip(ParamEvent {
+                t_ns: 3,
+                request_id: u64::MAX - 1,
+                applied_seq: 1234 + i as u64,
+                value: x,
+                previous: -x,
+                min: 0.0,
+                max: f64::INFINITY,
+                status: param_status::APPLIED,
+                owner: ProcessKind::Supervisor as u8,
+                source: ProcessKind::Bridge as u8,
+                key: Text::new("safety.torque_limit_nm"),
+                unit: Text::new("N m"),
+                detail: Text::new("restored after a restart"),
+                ..Default::default()
+            });
+        }
     }
 
     #[test]

@@ -20,19 +20,31 @@
 //!   housekeeping wake-ups the log does not show (they decided nothing), so a changed limit
 //!   that would have fired between two recorded wake-ups fires at the next one.
 //!
+//! # Run-time parameters
+//!
+//! Every change the log records as applied (`/rig/params`: `rig param set`, Foxglove, and the
+//! values a restarted process restored) is applied again where it was in force: a controller
+//! change before the controller steps the frame the change names (`applied_seq`; a balance
+//! weight is redesigned there, by the same computation as the process's design thread), a
+//! supervisor change at the time it was made, after that wake-up's decisions, as the process
+//! polls its requests after them.
+//!
 //! # Restarts
 //!
 //! Every process start in the log (its heartbeats' pid and start time) begins a segment: the
 //! replay starts that law afresh where the restarted process did, at its first recorded
-//! output. A supervisor segment ends where `rig up` saw the process end.
+//! output, with the rig file's parameters and then those it restored. A supervisor segment
+//! ends where `rig up` saw the process end.
 
 use rig_bus::msg::*;
 use rig_bus::stall::SeqJump;
+use rig_controller::params::Applier;
 use rig_controller::process::feed_actuation;
 use rig_controller::Controller;
 use rig_estimator::Estimator;
 use rig_model::RigFile;
 use rig_supervisor::machine::{Limits, Supervisor};
+use rig_supervisor::process::apply_param;
 use std::collections::HashMap;
 
 use crate::recording::Recording;
@@ -345,6 +357,24 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
             .map_or(op.t_ns, |e| e.t_ns);
         items.push(Item::at(answered, Input::Operator(i)));
     }
+    let applied = |owner: ProcessKind| {
+        rec.params
+            .iter()
+            .enumerate()
+            .filter(move |(_, e)| e.status == param_status::APPLIED && e.owner == owner as u8)
+    };
+    // A change is polled after the decisions of the wake-up it was made in (the newest
+    // recorded one before it); one a restarted supervisor restored is in force from its start.
+    let mut restored_sup: Vec<usize> = Vec::new();
+    for (i, e) in applied(ProcessKind::Supervisor) {
+        if restored(e) {
+            restored_sup.push(i);
+        } else {
+            let w = wakes.partition_point(|&w| w <= e.t_ns);
+            let t = if w == 0 { e.t_ns } else { wakes[w - 1] };
+            items.push(Item::at(t, Input::Param(i)));
+        }
+    }
     for &w in &wakes {
         items.push(Item::at(w, Input::Tick));
     }
@@ -379,6 +409,10 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
     }
     let limits = supervisor_limits(rig);
     let mut ctl = ControllerRun::new(rig)?;
+    ctl.changes = applied(ProcessKind::Controller)
+        .filter_map(|(i, e)| Some((frame_in_force(frames, e)?, i)))
+        .collect();
+    ctl.changes.sort_unstable();
     let mut commands: Vec<Option<Command>> = vec![None; frames.len()];
     let mut sup: Option<(usize, Supervisor)> = None;
     let mut sup_seg_done = vec![false; sup_segs.len()];
@@ -401,6 +435,12 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
                 .find(|a| a.t_ns != 0 && a.t_ns < t)
                 .is_some_and(|a| a.estop != 0);
             s.set_estop_recorded(latched, t);
+            let (from, until) = (sup_segs[seg].t_start_ns, sup_segs[seg].t_end_ns);
+            for e in restored_sup.iter().map(|&i| &rec.params[i]) {
+                if e.t_ns >= from && e.t_ns < until {
+                    let _ = apply_param(s.limits_mut(), e.key.as_str(), e.value);
+                }
+            }
             sup = Some((seg, s));
         }
         let start_ns = sup_segs[seg].t_start_ns;
@@ -408,6 +448,7 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
         let framed = |i: usize| frames[i].stamp.t_rx_ns >= active_ns;
         // One wake-up: everything handled at t, in the order the process drains its topics.
         let end = k + items[k..].iter().take_while(|it| it.t == t).count();
+        let mut polled: Vec<usize> = Vec::new();
         for it in &items[k..end] {
             match it.input {
                 Input::Command(i) => {
@@ -434,6 +475,7 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
                                 s.on_state(st, t)
                             }
                         }
+                        Input::Param(i) => polled.push(i),
                         Input::Operator(i) => {
                             // Handled at its answer's time, which is in this segment (a
                             // requester re-sends until it hears back).
@@ -458,6 +500,9 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
         if let Some((_, s)) = sup.as_mut() {
             s.tick(t);
             collect(s, &mut out);
+            for e in polled.iter().map(|&i| &rec.params[i]) {
+                let _ = apply_param(s.limits_mut(), e.key.as_str(), e.value);
+            }
         }
         k = end;
     }
@@ -489,6 +534,32 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
         .filter(|s| s.pid != 0 || s.first_seq.is_some())
         .collect();
     Ok(out)
+}
+
+/// A value a restarted process applied again from its record before its loop (or assumed
+/// after a damaged one): announced with the owner as its source and no frame.
+fn restored(e: &ParamEvent) -> bool {
+    e.applied_seq == 0 && e.source == e.owner
+}
+
+/// The frame (index) from which an applied change was in force: the frame numbered
+/// `applied_seq` nearest in time to the change (rig-io's numbering restarts with rig-io), or,
+/// for a value restored by a restarted process (`applied_seq` 0: in force from its first
+/// step), the first frame read after it.
+fn frame_in_force(frames: &[Measurement], e: &ParamEvent) -> Option<usize> {
+    let after = frames.partition_point(|m| m.stamp.t_rx_ns < e.t_ns);
+    if restored(e) || e.applied_seq == 0 {
+        return (after < frames.len()).then_some(after);
+    }
+    let gap = |m: &Measurement| m.stamp.t_rx_ns.abs_diff(e.t_ns);
+    frames
+        .iter()
+        .enumerate()
+        .filter(|(_, m)| m.stamp.seq == e.applied_seq)
+        .min_by_key(|(_, m)| gap(m))
+        .map(|(j, _)| j)
+        // A frame the logger lost: the next one read.
+        .or_else(|| (after < frames.len()).then_some(after))
 }
 
 /// The request an answer answers: what the supervisor says it did, or refused to do.
@@ -530,6 +601,12 @@ type Inputs<'a> = (
 /// The controller's run through the recorded frames, one law per process segment.
 struct ControllerRun {
     law: Controller,
+    /// Run-time parameters applied to `law` since its segment began.
+    applier: Applier,
+    /// The controller's applied changes: (frame index in force from, index into the
+    /// recording's params), in frame order; `changes[next_change..]` are still to come.
+    changes: Vec<(usize, usize)>,
+    next_change: usize,
     seg: usize,
     last_seq: u64,
     last_actuation: Option<Actuation>,
@@ -543,6 +620,9 @@ impl ControllerRun {
     fn new(rig: &RigFile) -> Result<Self, String> {
         Ok(Self {
             law: Controller::from_rig(rig)?,
+            applier: Applier::new(rig),
+            changes: Vec::new(),
+            next_change: 0,
             seg: usize::MAX,
             last_seq: 0,
             last_actuation: None,
@@ -571,13 +651,28 @@ impl ControllerRun {
             let t_rx = rec.measurements[i].stamp.t_rx_ns;
             let k = segment_at(segs, t_rx);
             if k != self.seg {
+                // A fresh law, with the rig file's parameters: the changes before are its
+                // predecessor's (those it restored come again, after its start).
+                let changes = std::mem::take(&mut self.changes);
                 *self = Self {
                     seg: k,
                     seen: self.seen,
                     next: self.next,
+                    next_change: self.next_change,
+                    changes,
                     ..Self::new(rig)?
                 };
                 segs[k].first_seq = Some(state.stamp.seq);
+            }
+            while let Some(&(j, e)) = self.changes.get(self.next_change) {
+                if j > i {
+                    break;
+                }
+                self.next_change += 1;
+                let e = &rec.params[e];
+                let _ = self
+                    .applier
+                    .apply(&mut self.law, rig, e.key.as_str(), e.value);
             }
             segs[k].last_seq = Some(state.stamp.seq);
             if state.stamp.seq <= self.last_seq {
@@ -631,6 +726,8 @@ enum Input {
     State(usize),
     Command(usize),
     Operator(usize),
+    /// An applied supervisor parameter (index into the recording's params).
+    Param(usize),
     Tick,
 }
 
@@ -645,6 +742,8 @@ impl Input {
             Input::Command(_) => 4,
             Input::Operator(_) => 5,
             Input::Tick => 6,
+            // Polled after the wake-up's decisions.
+            Input::Param(_) => 7,
         }
     }
 }

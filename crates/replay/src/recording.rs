@@ -25,6 +25,8 @@ pub struct Recording {
     pub operators: Vec<OperatorRequest>,
     pub heartbeats: Vec<Heartbeat>,
     pub lifecycle: Vec<Lifecycle>,
+    /// Run-time parameter answers and changes (`rig param`, Foxglove), by `t_ns`.
+    pub params: Vec<ParamEvent>,
     /// The simulator's truth, by simulated time (copied into a replay's log, for plots).
     pub truth: Vec<Truth>,
 }
@@ -86,6 +88,7 @@ impl Recording {
                             "/rig/heartbeat" => decode_into(&mut rec.heartbeats, data, path, t, n)?,
                             "/rig/lifecycle" => decode_into(&mut rec.lifecycle, data, path, t, n)?,
                             "/rig/truth" => decode_into(&mut rec.truth, data, path, t, n)?,
+                            "/rig/params" => decode_into(&mut rec.params, data, path, t, n)?,
                             _ => {}
                         }
                     }
@@ -139,6 +142,7 @@ impl Recording {
         rec.operators.sort_by_key(|m| m.t_ns);
         rec.heartbeats.sort_by_key(|m| m.t_ns);
         rec.lifecycle.sort_by_key(|m| m.t_ns);
+        rec.params.sort_by_key(|m| m.t_ns);
         rec.truth.sort_by(|a, b| a.t_sim_s.total_cmp(&b.t_sim_s));
         // The same message in two parts (a rotation boundary) counts once.
         rec.measurements.dedup_by_key(|m| m.stamp);

@@ -185,8 +185,9 @@ pub fn run(args: Args) -> Result<(), String> {
     Ok(())
 }
 
-/// One run-time parameter of the supervisor, set between two frames.
-fn apply_param(limits: &mut Limits, key: &str, value: f64) -> rig_bus::params::Decision {
+/// One run-time parameter of the supervisor, set between two frames (and by `rig replay`, at
+/// the recorded change's time).
+pub fn apply_param(limits: &mut Limits, key: &str, value: f64) -> rig_bus::params::Decision {
     match key {
         // The bound (the rig file's limit) is the ceiling: it only goes down from there.
         "safety.torque_limit_nm" => limits.torque_limit_nm = value,
