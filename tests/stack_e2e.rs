@@ -283,7 +283,7 @@ fn scenario_repeats_exactly_under_load() {
 }
 
 /// A short `rig bench` run; its JSON report.
-fn bench_json(trace: bool, ab_pm_qos: bool) -> serde_json::Value {
+fn bench_json(trace: bool, ab_pm_qos: bool, ab_foxglove: bool) -> serde_json::Value {
     let json = std::env::temp_dir().join(format!("rig-bench-test-{}.json", std::process::id()));
     let report = rig_harness::bench::run(&rig_harness::bench::BenchOptions {
         seconds: BENCH_S,
@@ -293,6 +293,7 @@ fn bench_json(trace: bool, ab_pm_qos: bool) -> serde_json::Value {
         json: Some(json.clone()),
         trace,
         ab_pm_qos,
+        ab_foxglove,
         verbose: false,
     })
     .expect("bench run");
@@ -326,7 +327,7 @@ const BENCH_S: f64 = 3.0;
 #[test]
 fn bench_reports_every_stage_the_floor_and_each_process() {
     let _one = serial();
-    let j = bench_json(false, true);
+    let j = bench_json(false, true, true);
     let (frames, seconds) = (250.0 * BENCH_S, BENCH_S);
     for stage in [
         "io.measurement",
@@ -390,6 +391,26 @@ fn bench_reports_every_stage_the_floor_and_each_process() {
         j["ab_pm_qos"]
     );
     assert!(j["ab_pm_qos"]["gain_p50"].as_f64().unwrap_or(0.0) > 0.0);
+    // With rig-bridge and a Foxglove client streaming every topic (--ab-foxglove): the stack
+    // ran and the client really received the topics (the ratio is a figure, not judged).
+    let fox = &j["ab_foxglove"];
+    let with = &fox["with_client"];
+    let n = with["stages"]["io.loop"]["count"].as_f64().unwrap_or(0.0);
+    assert!(
+        n > 0.5 * frames,
+        "with a client: io.loop {n} samples: {fox}"
+    );
+    assert!(
+        with["client_channels"].as_u64().unwrap_or(0) >= 12,
+        "channels subscribed: {fox}"
+    );
+    assert!(
+        with["client_messages"].as_f64().unwrap_or(0.0) > 2.0 * frames,
+        "the client got too few messages for every topic at 250 Hz: {fox}"
+    );
+    assert!(with["client_error"].is_null(), "{fox}");
+    assert!(with["bridge_cpu_percent"].as_f64().is_some(), "{fox}");
+    assert!(fox["ratio_p50"].as_f64().unwrap_or(0.0) > 0.0, "{fox}");
     if rig_bus::pm_qos::PmQos::hold(0).is_ok() {
         assert_eq!(j["pm_qos"]["held"], true, "{}", j["pm_qos"]);
         assert_eq!(j["pm_qos"]["bound_us"], 0);
@@ -406,7 +427,7 @@ fn bench_kernel_trace_sees_every_frame_cross_the_pty_and_cleans_up() {
         std::path::Path::new("/sys/kernel/tracing").exists(),
         "no tracefs at /sys/kernel/tracing (mount it: mount -t tracefs nodev /sys/kernel/tracing)"
     );
-    let j = bench_json(true, false);
+    let j = bench_json(true, false, false);
     let frames = 250.0 * BENCH_S;
     let k = &j["kernel_trace"];
     assert!(

@@ -15,6 +15,11 @@
 //! them, the benchmark holds it for its whole run too, and `--ab-pm-qos` runs everything a
 //! second time without it, so that its gain is a ratio from one invocation.
 //!
+//! `--ab-foxglove` runs the stack a second time with `rig-bridge` and a Foxglove client
+//! subscribed to every topic it advertises ([`crate::foxglove_client`]), so that what a live
+//! view costs the loop is a ratio from one invocation too: the bridge runs at normal
+//! scheduling and reads the bus without waking anyone, so the loop should not see it.
+//!
 //! [`run`] goes in three steps with the data handed from one to the next: `measure` (the
 //! stack, the host probes, the optional kernel trace, then the floor; nothing interpreted),
 //! `attribute` (per-stage differences, rig-io's counters over the window, and for each moment
@@ -65,6 +70,10 @@ pub struct BenchArgs {
     /// ratio.
     #[arg(long)]
     pub ab_pm_qos: bool,
+    /// Run the stack a second time with rig-bridge and a Foxglove client streaming every
+    /// topic, and report the ratio against the run without.
+    #[arg(long)]
+    pub ab_foxglove: bool,
     #[arg(long, short)]
     pub verbose: bool,
 }
@@ -80,6 +89,7 @@ impl BenchArgs {
             json: self.json.clone(),
             trace: self.trace,
             ab_pm_qos: self.ab_pm_qos,
+            ab_foxglove: self.ab_foxglove,
             verbose: self.verbose,
         })?;
         print!("{}", report.text);
@@ -99,6 +109,8 @@ pub struct BenchOptions {
     pub trace: bool,
     /// A second run without PM QoS, for the A/B ratio.
     pub ab_pm_qos: bool,
+    /// A run with rig-bridge and a Foxglove client streaming every topic, for the A/B ratio.
+    pub ab_foxglove: bool,
     pub verbose: bool,
 }
 
@@ -303,16 +315,29 @@ pub(crate) fn distribution_json(h: &Histogram<u64>) -> serde_json::Value {
 /// Runs the stack benchmark and then the floor, returns the report (and writes its JSON to
 /// `opts.json` when given).
 pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
-    let measured = measure(opts, true)?;
+    let measured = measure(opts, true, false)?;
     let attribution = attribute(&measured);
     let without = if opts.ab_pm_qos {
-        let m = measure(opts, false)?;
+        let m = measure(opts, false, false)?;
         let a = attribute(&m);
         Some((m, a))
     } else {
         None
     };
-    let report = render(opts, &measured, &attribution, without.as_ref());
+    let live = if opts.ab_foxglove {
+        let m = measure(opts, true, true)?;
+        let a = attribute(&m);
+        Some((m, a))
+    } else {
+        None
+    };
+    let report = render(
+        opts,
+        &measured,
+        &attribution,
+        without.as_ref(),
+        live.as_ref(),
+    );
     if let Some(path) = &opts.json {
         std::fs::write(path, &report.json).map_err(|e| format!("{}: {e}", path.display()))?;
     }
@@ -384,11 +409,13 @@ struct Measured {
     floor_host: ProbeResult,
     /// The PM QoS bound held over the run, µs; None when not asked for, or refused (`Err`).
     pm_qos: Option<Result<u32, String>>,
+    /// With rig-bridge and a Foxglove client (`--ab-foxglove`): what the client received.
+    live: Option<crate::foxglove_client::Streamed>,
 }
 
 /// The stack in a private instance for the warm-up and the window, with the probes (and the
 /// kernel trace) recording during the window; then the floor, in the same instance.
-fn measure(opts: &BenchOptions, pm_qos: bool) -> Result<Measured, String> {
+fn measure(opts: &BenchOptions, pm_qos: bool, live: bool) -> Result<Measured, String> {
     let mut rig = bench_rig(opts.rate_hz)?;
     rig.realtime.pm_qos &= pm_qos;
     // Held by the benchmark too, so that the probes and the floor run under the same bound as
@@ -421,7 +448,37 @@ fn measure(opts: &BenchOptions, pm_qos: bool) -> Result<Measured, String> {
     } else {
         vec![]
     };
-    let stack = StackRun::start(instance.clone(), &rig, &[], vec![], opts.verbose)?;
+    let (processes, extra) = if live {
+        // A free port of this host's, for this run's bridge.
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map_err(|e| format!("no free TCP port for rig-bridge: {e}"))?
+            .port();
+        let mut p = ProcessKind::STACK.to_vec();
+        p.push(ProcessKind::Bridge);
+        let args = vec!["--foxglove".to_string(), format!("127.0.0.1:{port}")];
+        (p, vec![(ProcessKind::Bridge, args)])
+    } else {
+        (vec![], vec![])
+    };
+    let stack = StackRun::start(
+        instance.clone(),
+        &rig,
+        &processes,
+        extra.clone(),
+        opts.verbose,
+    )?;
+    let client = match extra.first() {
+        Some((_, args)) => {
+            let port = args[1].rsplit(':').next().and_then(|p| p.parse().ok());
+            let port = port.ok_or("rig bench: the bridge's port")?;
+            Some(crate::foxglove_client::StreamingClient::start(
+                port,
+                Duration::from_secs(20),
+            )?)
+        }
+        None => None,
+    };
     // Warm-up, then the baseline snapshots.
     std::thread::sleep(Duration::from_secs_f64(opts.warmup_s.max(1.0)));
     let t_base = now_ns();
@@ -478,6 +535,7 @@ fn measure(opts: &BenchOptions, pm_qos: bool) -> Result<Measured, String> {
         .filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t)))
         .collect();
     let end = snaps.fresh(t_end, Duration::from_secs(5));
+    let live = client.map(|c| c.stop());
     stack.stop();
     let trace_from = wall0.saturating_sub(timing.lookback_ns);
     let ktrace =
@@ -523,6 +581,7 @@ fn measure(opts: &BenchOptions, pm_qos: bool) -> Result<Measured, String> {
         floor,
         floor_host,
         pm_qos,
+        live,
     })
 }
 
@@ -753,6 +812,7 @@ fn render(
     m: &Measured,
     a: &Attribution,
     without: Option<&(Measured, Attribution)>,
+    live: Option<&(Measured, Attribution)>,
 ) -> BenchReport {
     let t = &m.timing;
     let (host, host_normal) = (&m.host, &m.host_normal);
@@ -945,6 +1005,55 @@ fn render(
             "gain_p99": ratio(b99, a99),
         })
     });
+    let fox = live.map(|(ml, al)| {
+        let q = |x: &Attribution, p: f64| x.e2e().map_or(0, |h| h.value_at_quantile(p));
+        let (a50, a99, b50, b99) = (q(a, 0.5), q(a, 0.99), q(al, 0.5), q(al, 0.99));
+        let got = ml.live.clone().unwrap_or_default();
+        let bridge_cpu = al
+            .cpu
+            .iter()
+            .find(|(k, _)| *k == ProcessKind::Bridge)
+            .map(|(_, c)| *c);
+        let _ = writeln!(
+            text,
+            "Foxglove A/B: io.loop p50 {:.1} µs without a client, {:.1} µs with one streaming every topic = {:.2}x; p99 {:.1} / {:.1} µs = {:.2}x; deadline misses {} / {}; the client got {} messages ({:.1} MB) on {} channels{}; rig-bridge {}",
+            us(a50),
+            us(b50),
+            ratio(b50, a50),
+            us(a99),
+            us(b99),
+            ratio(b99, a99),
+            a.io.misses,
+            al.io.misses,
+            got.messages,
+            got.bytes as f64 / 1e6,
+            got.channels,
+            got.error.as_deref().map_or(String::new(), |e| format!(" (stopped early: {e})")),
+            bridge_cpu.map_or("CPU not measured".into(), |c| format!("{c:.1} % of a core")),
+        );
+        let mut stages = serde_json::Map::new();
+        for s in al.stages.iter() {
+            if let Some((h, misses)) = &s.figures {
+                let mut j = distribution_json(h);
+                j["deadline_misses"] = serde_json::json!(misses);
+                stages.insert(s.name.to_string(), j);
+            }
+        }
+        serde_json::json!({
+            "with_client": {
+                "stages": stages,
+                "io_deadline_misses": al.io.misses,
+                "host_probe": distribution_json(&ml.host.hist),
+                "bridge_cpu_percent": bridge_cpu,
+                "client_channels": got.channels,
+                "client_messages": got.messages,
+                "client_bytes": got.bytes,
+                "client_error": got.error,
+            },
+            "ratio_p50": ratio(b50, a50),
+            "ratio_p99": ratio(b99, a99),
+        })
+    });
     let mut json = serde_json::json!({
         "rate_hz": opts.rate_hz, "seconds": opts.seconds, "warmup_s": opts.warmup_s, "hog": opts.hog,
         "stages": json_stages, "cpu_percent": json_cpu, "floor_4hops": distribution_json(floor),
@@ -967,6 +1076,7 @@ fn render(
     if let (Some(o), serde_json::Value::Object(f)) = (json.as_object_mut(), floor_json(m, a)) {
         o.extend(f);
         o.insert("ab_pm_qos".into(), ab.unwrap_or(serde_json::Value::Null));
+        o.insert("ab_foxglove".into(), fox.unwrap_or(serde_json::Value::Null));
     }
     let json = json.to_string();
     BenchReport { text, json }
