@@ -232,7 +232,12 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
     out.push_str(
         "process      pid      alive  restarts  heartbeat age  cycles     hung  last event\n",
     );
-    for kind in ProcessKind::STACK {
+    // The stack's processes, and rig-bridge when it runs (`--foxglove off`: no row).
+    let mut kinds = ProcessKind::STACK.to_vec();
+    if beats.contains_key(&(ProcessKind::Bridge as u8)) {
+        kinds.push(ProcessKind::Bridge);
+    }
+    for kind in kinds {
         match beats.get(&(kind as u8)) {
             Some(b) => {
                 let age_ms = now.saturating_sub(b.t_ns) as f64 / 1e6;

@@ -36,6 +36,39 @@ fn chaos_run(
     report.faults
 }
 
+/// The live view and the logger are off the control path: `rig chaos` kills and stops
+/// (SIGSTOP, 0.05–3 s) rig-bridge and rig-logger of a driven stack, and the loop never notices
+/// (no disarm, the torque stays on, the limit holds); each comes back.
+#[test]
+fn killing_or_stopping_the_bridge_or_the_logger_changes_nothing_in_the_loop() {
+    let _g = serial();
+    let targets = [ProcessKind::Bridge, ProcessKind::Logger];
+    let report = chaos::run(&ChaosOptions {
+        rounds: Some(1),
+        faults: vec![chaos::FaultKind::Kill, chaos::FaultKind::Stop],
+        ..ChaosOptions::kills(&targets, 60.0)
+    })
+    .expect("chaos run");
+    println!("{}", report.text);
+    assert_eq!(report.unmade, 0, "not every scheduled fault was made");
+    assert_eq!(report.faults.len(), 4, "{}", report.text);
+    for f in &report.faults {
+        assert!(
+            !f.disarmed,
+            "{} {} disarmed the loop:\n{}",
+            f.kind.name(),
+            f.process.name(),
+            report.text
+        );
+        assert!(
+            !f.limit_broken && f.back_after_s.is_some(),
+            "{}",
+            report.text
+        );
+    }
+    assert!(report.passed, "{}", report.text);
+}
+
 /// A fixed schedule: the controller, the estimator and the supervisor killed in turn, twice
 /// each. After each kill the board's duty must be zero within 3 stream periods (plus any time
 /// the host probe saw a CPU taken from everyone meanwhile) and stay zero until the stack is

@@ -489,6 +489,7 @@ impl GymnastController {
                 error_rad: tc.track_error_rad,
                 rate_error_rad_s: tc.track_rate_error_rad_s,
                 lead_s: tc.lead_s,
+                lock_step: rig.simulation.lock_step,
             },
         ))
     }

@@ -228,6 +228,13 @@ pub struct Plan {
     pub cost: f64,
     /// Whether the open-loop rollout ends in the target box.
     pub lands: bool,
+    /// The planner's request id this plan answers (0: none).
+    pub request_id: u64,
+    /// CLOCK_MONOTONIC (`rig_bus::now_ns`) when this plan was ready, ns.
+    pub ready_ns: u64,
+    /// Steps of the lead at the plan's start: the energy law's path predicted from the
+    /// request's state (the optimised part starts after them).
+    pub lead_steps: usize,
 }
 
 impl Plan {
@@ -257,6 +264,9 @@ impl Plan {
         self.dt_s = other.dt_s;
         self.cost = other.cost;
         self.lands = other.lands;
+        self.request_id = other.request_id;
+        self.ready_ns = other.ready_ns;
+        self.lead_steps = other.lead_steps;
         self.x.clear();
         self.x.extend_from_slice(&other.x);
         self.u.clear();

@@ -73,8 +73,8 @@ pub struct ChaosArgs {
     /// Kinds of fault (default: all).
     #[arg(long, value_enum, num_args = 1.., value_delimiter = ',')]
     pub faults: Vec<FaultKind>,
-    /// Processes to kill or stop (default: every process of the stack, the simulator
-    /// included).
+    /// Processes to kill or stop (default: every process of the stack, the simulator and
+    /// rig-bridge included).
     #[arg(long, num_args = 1.., value_delimiter = ',')]
     pub processes: Vec<String>,
     /// Seed of the fault schedule.
@@ -103,7 +103,9 @@ impl ChaosArgs {
     /// Runs it; the report is printed, and the exit is 1 when a fault was not handled.
     pub fn run(&self) -> Result<ExitCode, String> {
         let targets = if self.processes.is_empty() {
-            ProcessKind::STACK.to_vec()
+            let mut all = ProcessKind::STACK.to_vec();
+            all.push(ProcessKind::Bridge);
+            all
         } else {
             rig_launch::up::parse_processes(&self.processes)
                 .map_err(|e| format!("--processes: {e}"))?
@@ -236,12 +238,21 @@ impl FaultOutcome {
         }
     }
 
+    /// A fault of a process off the control path (the logger, the live view) that disarmed:
+    /// killing or stopping one must change nothing in the loop.
+    pub fn disturbed_the_loop(&self) -> bool {
+        matches!(self.process, ProcessKind::Logger | ProcessKind::Bridge)
+            && matches!(self.kind, FaultKind::Kill | FaultKind::Stop)
+            && self.disarmed
+    }
+
     /// Anything wrong with how this fault was handled.
     pub fn failed(&self) -> bool {
         self.limit_broken
             || self.rearmed_without_request
             || self.too_slow()
             || self.back_after_s.is_none()
+            || self.disturbed_the_loop()
     }
 }
 
@@ -432,7 +443,17 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         pids: BTreeMap::new(),
         last_act: None,
     };
-    let stack = StackRun::start(instance.clone(), &rig, &[], vec![], opts.verbose)?;
+    // As `rig up` runs it: with the live view (on a port of its own), which chaos may fault.
+    let (_, bridge) = crate::foxglove_client::bridge_args()?;
+    let mut processes = ProcessKind::STACK.to_vec();
+    processes.push(ProcessKind::Bridge);
+    let stack = StackRun::start(
+        instance.clone(),
+        &rig,
+        &processes,
+        vec![(ProcessKind::Bridge, bridge)],
+        opts.verbose,
+    )?;
     // Time the host takes a CPU from everyone is time no process can act: it is measured (as
     // `rig bench` does) and taken off each torque-off time before it is held to its bound.
     let probe = crate::probe::Probe::start(true, crate::probe::PERIOD_NS);
@@ -676,7 +697,7 @@ fn describe(o: &FaultOutcome) -> String {
         .map_or(", no bound)".to_string(), |b| format!(", bound {b:.0})"));
     format!(
         "{:<6} {:<10} pid {:<7}{dur}  duty {:>3} % at fault  torque on after {torque}{bound}  \
-         back after {:>8}  re-armed without request: {}  max |tau| {:.3} N·m{}{}{}{}{}",
+         back after {:>8}  re-armed without request: {}  max |tau| {:.3} N·m{}{}{}{}{}{}",
         o.kind.name(),
         o.process.name(),
         o.pid,
@@ -691,6 +712,11 @@ fn describe(o: &FaultOutcome) -> String {
         if o.reported_hung { "  (hung)" } else { "" },
         if o.disarmed { "  (disarmed)" } else { "" },
         if o.limit_broken { "  LIMIT BROKEN" } else { "" },
+        if o.disturbed_the_loop() {
+            "  DISARMED THE LOOP"
+        } else {
+            ""
+        },
         if o.too_slow() { "  TOO SLOW" } else { "" },
         if o.excused_by_host() {
             format!("  (host stalled {:.1} ms)", o.host_stall_s * 1e3)
@@ -727,6 +753,7 @@ fn summary(mut text: String, faults: &[FaultOutcome]) -> String {
     let slow = faults.iter().filter(|f| f.too_slow()).count();
     let excused = faults.iter().filter(|f| f.excused_by_host()).count();
     let not_back = faults.iter().filter(|f| f.back_after_s.is_none()).count();
+    let disturbed = faults.iter().filter(|f| f.disturbed_the_loop()).count();
     let worst = |kind: FaultKind| {
         faults
             .iter()
@@ -747,11 +774,12 @@ fn summary(mut text: String, faults: &[FaultOutcome]) -> String {
         text,
         "{} faults: {broken} torque-limit violations, {rearmed} re-arms without a request, \
          {slow} torque-off times over their bound ({excused} more over it only by a measured \
-         host stall), {not_back} not back within 15 s: {}",
+         host stall), {not_back} not back within 15 s, {disturbed} disarms by a process off \
+         the control path: {}",
         faults.len(),
         if faults.is_empty() {
             "FAILED (no fault made)"
-        } else if broken + rearmed + slow + not_back == 0 {
+        } else if broken + rearmed + slow + not_back + disturbed == 0 {
             "every fault handled"
         } else {
             "FAILED"

@@ -15,6 +15,16 @@ use tungstenite::{Message, WebSocket};
 
 type Ws = WebSocket<MaybeTlsStream<TcpStream>>;
 
+/// A free TCP port on 127.0.0.1 for a harness stack's `rig-bridge` (many may run at once), and
+/// the `--foxglove` arguments that put the bridge there.
+pub fn bridge_args() -> Result<(u16, Vec<String>), String> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map_err(|e| format!("no free TCP port for rig-bridge: {e}"))?
+        .port();
+    Ok((port, vec!["--foxglove".into(), format!("127.0.0.1:{port}")]))
+}
+
 /// What the client received.
 #[derive(Debug, Clone, Default)]
 pub struct Streamed {

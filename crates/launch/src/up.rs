@@ -179,7 +179,9 @@ impl ServiceOwner {
             Box::new(bus.service::<ParamRequest>()?),
             Box::new(bus.service::<ParamEvent>()?),
         ];
-        for p in ProcessKind::STACK {
+        // rig-bridge's too (its Node publishes one): a bridge killed while creating it would
+        // wedge it for every later bridge.
+        for p in ProcessKind::STACK.into_iter().chain([ProcessKind::Bridge]) {
             held.push(Box::new(bus.service_named::<LatencySnapshot>(
                 &rig_bus::topic::latency_service(p),
             )?));

@@ -11,8 +11,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// Most steps a plan may have (4 s at 4 ms): the slots' buffers are this large.
-pub const MAX_STEPS: usize = 1000;
+/// Most steps a plan may have, its lead included (8 s at 4 ms): the slots' buffers are this
+/// large.
+pub const MAX_STEPS: usize = 2000;
 
 /// A state to plan from: board time (s) and x = [θ, φ, θ̇, φ̇].
 #[derive(Debug, Clone, Copy, Default)]
@@ -26,6 +27,31 @@ pub struct Request {
     /// The plan starts this long after `t_s` (board time), from the state the energy law is
     /// predicted to reach by then, s.
     pub lead_s: f64,
+    /// Why the control loop asked (for the planner's log line): [`Why`].
+    pub why: Why,
+    /// The tracking error then, [θ, φ, θ̇, φ̇] − the plan's (late, far, error, ended), and
+    /// the plan's time then, s.
+    pub error: Vector4<f64>,
+    /// Time into the plan at the request, s (late, error, ended).
+    pub into_plan_s: f64,
+}
+
+/// Why a plan was asked for.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Why {
+    /// The swing-up's first request, or no plan in hand.
+    #[default]
+    Start,
+    /// The plan came after its start.
+    Late,
+    /// The state was too far from the plan's start (the prediction over the lead).
+    Far,
+    /// The tracking error left its bound.
+    Error,
+    /// The plan ended outside the capture region.
+    Ended,
+    /// The last request got no plan (none landed, or none came in time).
+    Failed,
 }
 
 /// What the planner and the control loop share.
@@ -39,6 +65,8 @@ pub struct PlanSlot {
     last_compute_us: AtomicU64,
     /// Id of the last request no plan landed for.
     failed_id: AtomicU64,
+    /// Id of the request being searched (0: idle).
+    searching_id: AtomicU64,
 }
 
 impl PlanSlot {
@@ -49,14 +77,19 @@ impl PlanSlot {
             fresh: AtomicBool::new(false),
             last_compute_us: AtomicU64::new(0),
             failed_id: AtomicU64::new(0),
+            searching_id: AtomicU64::new(0),
         }
     }
 
-    /// Control loop: post a state to plan from (dropped if the planner holds the slot this
-    /// instant; the next cycle posts again). No allocation, no wait.
-    pub fn post(&self, req: Request) {
-        if let Ok(mut r) = self.request.try_lock() {
-            *r = req;
+    /// Control loop: post a state to plan from; false if the planner holds the slot this
+    /// instant (the next cycle posts again). No allocation, no wait.
+    pub fn post(&self, req: Request) -> bool {
+        match self.request.try_lock() {
+            Ok(mut r) => {
+                *r = req;
+                true
+            }
+            Err(_) => false,
         }
     }
 
@@ -74,6 +107,16 @@ impl PlanSlot {
             }
             Err(_) => false,
         }
+    }
+
+    /// Whether a plan is waiting to be taken.
+    pub fn fresh(&self) -> bool {
+        self.fresh.load(Ordering::Acquire)
+    }
+
+    /// Id of the request the planner is searching (0: idle).
+    pub fn searching_id(&self) -> u64 {
+        self.searching_id.load(Ordering::Acquire)
     }
 
     /// Id of the last request no plan landed for (0: none).
@@ -206,20 +249,61 @@ fn run<P: Plant + Copy, F: FnMut(&Vector4<f64>) -> f64>(
             continue;
         }
         served = req.id;
+        slot.searching_id.store(served, Ordering::Release);
+        if req.why != Why::Start {
+            let e = req.error;
+            eprintln!(
+                "rig-controller: trajectory planner: request {served} at t = {:.3} s: {:?} \
+                 ({:.2} s into the plan, error [{:.3}, {:.3}, {:.3}, {:.3}])",
+                req.t_s,
+                req.why,
+                req.into_plan_s,
+                e[0],
+                e[1],
+                e[2],
+                e[3]
+            );
+        }
         let start = Instant::now();
-        // The energy law's path over the lead, on the model, torque held per step.
+        // The energy law's path over the lead, on the model, torque held per step: the plan's
+        // first part, tracked with the same gains (the plan arrives within it, and the
+        // tracker then keeps the state near the path the optimised part starts from).
         let mut x = req.x;
         let n_lead = (req.lead_s / c.dt_s).round().max(0.0) as usize;
+        let mut whole = super::Solution {
+            x: Vec::with_capacity(MAX_STEPS + 1),
+            u: Vec::with_capacity(MAX_STEPS),
+            k: Vec::new(),
+            cost: 0.0,
+            iterations: 0,
+        };
         for _ in 0..n_lead {
             let u = energy_law(&x);
+            whole.x.push(x);
+            whole.u.push(u);
             x = super::step(&d, &x, u, c.dt_s, c.substeps);
         }
-        let t0 = req.t_s + n_lead as f64 * c.dt_s;
+        let t0 = req.t_s;
         // Each plan that lands goes out at once (a shorter one replaces it if the control
         // loop has not taken it yet): the first is ready long before the search ends.
         let mut landed = false;
         let search = plan_shortest_with(plant, c, &x, &mut |sol| {
-            fill_plan(plant, c, w, t0, sol, &mut buf);
+            whole.x.truncate(n_lead);
+            whole.u.truncate(n_lead);
+            whole.x.extend_from_slice(&sol.x);
+            whole.u.extend_from_slice(&sol.u);
+            whole.cost = sol.cost;
+            fill_plan(plant, c, w, t0, &whole, &mut buf);
+            buf.lead_steps = n_lead;
+            buf.request_id = served;
+            buf.ready_ns = rig_bus::now_ns();
+            eprintln!(
+                "rig-controller: trajectory planner: request {served}: {:.2} s plan after {:.3} s \
+                 (lead {:.2} s)",
+                buf.horizon_s() - req.lead_s,
+                start.elapsed().as_secs_f64(),
+                req.lead_s
+            );
             if let Ok(mut p) = slot.plan.lock() {
                 std::mem::swap(&mut *p, &mut buf);
                 slot.fresh.store(true, Ordering::Release);
@@ -233,6 +317,7 @@ fn run<P: Plant + Copy, F: FnMut(&Vector4<f64>) -> f64>(
             // rest of this search worthless.
             slot.request.lock().map_or(true, |r| r.id == served)
         });
+        slot.searching_id.store(0, Ordering::Release);
         if search.best.is_some() {
             failed_msg = false;
         } else {

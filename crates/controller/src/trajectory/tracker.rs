@@ -3,7 +3,7 @@
 //! the energy law, which then asks for a new plan) when the state leaves the tracking bound.
 //! Nothing here allocates or waits ([`super::PlanSlot`]).
 
-use super::planner::{Request, MAX_STEPS};
+use super::planner::{Request, Why, MAX_STEPS};
 use super::{state_error, Plan, Planner};
 use nalgebra::Vector4;
 
@@ -39,12 +39,25 @@ pub struct TrackerConfig {
     pub rate_error_rad_s: f64,
     /// Initial lead of a plan over its request, s.
     pub lead_s: f64,
+    /// The simulator runs in lock-step (`simulation.lock_step`): board time is paced to the
+    /// wall clock while a plan is computed ([`Tracker::step`]).
+    pub lock_step: bool,
 }
 
+/// The bounds on the active joint's errors (φ, φ̇) are this many times those on the bar's:
+/// the motor corrects them directly, and the energy law's φ (a saturated atan of the bar's
+/// momentum) is the least predictable part of the path over the lead.
+const ACTIVE_ERROR_FACTOR: f64 = 2.0;
 /// Longest lead the tracker asks for, s.
-const LEAD_MAX_S: f64 = 16.0;
+const LEAD_MAX_S: f64 = 4.0;
 /// A request with no plan after this much board time past its start is asked again, s.
 const REQUEST_TIMEOUT_S: f64 = 10.0;
+/// Lock-step pacing: while a plan is computed, board time may run ahead of the wall clock
+/// (both counted from the request) by at most this, s. A real board's clock never leads the
+/// host's by this much, so on a rig the pacing never waits.
+const PACE_SLACK_S: f64 = 0.02;
+/// Longest the pacing holds one step, s (far below the lock-step deadlines of 2 s).
+const PACE_MAX_WAIT_S: f64 = 0.1;
 /// Rates below this are "at rest" (a plan from rest may start at any time), rad/s: above the
 /// observer's rate noise with the board's sensors at rest.
 const REST_RATE_RAD_S: f64 = 0.1;
@@ -63,6 +76,12 @@ pub struct Tracker {
     next_id: u64,
     /// Board time of the request still waiting for its plan.
     pending_since: Option<f64>,
+    /// The last request: board time (s) and CLOCK_MONOTONIC (ns).
+    req_t_s: f64,
+    req_wall_ns: u64,
+    /// Board time from which the plan in hand may be used (lock-step: the request's board
+    /// time plus the planner's wall time), s.
+    usable_t_s: f64,
     status: TrackStatus,
     fallbacks: u32,
     plans_taken: u32,
@@ -81,6 +100,9 @@ impl Tracker {
             lead_s: cfg.lead_s,
             next_id: 1,
             pending_since: None,
+            req_t_s: 0.0,
+            req_wall_ns: 0,
+            usable_t_s: f64::NEG_INFINITY,
             status: TrackStatus::Waiting,
             fallbacks: 0,
             plans_taken: 0,
@@ -131,30 +153,82 @@ impl Tracker {
             self.cfg.error_rad * scale,
             self.cfg.rate_error_rad_s * scale,
         );
-        e[0].abs() <= a && e[1].abs() <= a && e[2].abs() <= r && e[3].abs() <= r
+        let f = ACTIVE_ERROR_FACTOR;
+        e[0].abs() <= a && e[1].abs() <= f * a && e[2].abs() <= r && e[3].abs() <= f * r
     }
 
     fn at_rest(x: &Vector4<f64>) -> bool {
         x[2].abs() < REST_RATE_RAD_S && x[3].abs() < REST_RATE_RAD_S
     }
 
-    fn request(&mut self, t: f64, x: &Vector4<f64>) {
-        self.planner.slot.post(Request {
+    fn request(&mut self, t: f64, x: &Vector4<f64>, why: Why) {
+        let (error, into_plan_s) = if self.plan.steps() > 0 {
+            let k = self.index(t).clamp(0, self.plan.steps() as i64) as usize;
+            (
+                state_error(x, &self.plan.x[k]),
+                t - self.plan.t0_s,
+            )
+        } else {
+            (Vector4::zeros(), 0.0)
+        };
+        let posted = self.planner.slot.post(Request {
             t_s: t,
             x: *x,
             id: self.next_id,
             lead_s: self.lead_s,
+            why,
+            error,
+            into_plan_s,
         });
+        if !posted {
+            // Posted again next step (nothing pending).
+            self.pending_since = None;
+            return;
+        }
         self.next_id += 1;
         self.pending_since = Some(t);
+        self.req_t_s = t;
+        self.req_wall_ns = rig_bus::now_ns();
     }
 
-    fn fall_back(&mut self, t: f64, x: &Vector4<f64>) {
+    /// Lock-step only: while the planner works on the last request (no plan yet, or a
+    /// shorter one still searched for), hold this step until the wall clock since the request
+    /// has caught up with board time since it (within [`PACE_SLACK_S`], at most
+    /// [`PACE_MAX_WAIT_S`] per step), so that each plan reaches the board when it would on a
+    /// rig running in real time: the stack, which in lock-step runs many times faster than
+    /// real time, is slowed to real time while it waits for the planner. No allocation;
+    /// never called on the real-time path (`lock_step` false).
+    fn pace(&self, t: f64) {
+        let slot = &self.planner.slot;
+        let last = self.next_id - 1;
+        if self.pending_since.is_none() && slot.searching_id() != last {
+            return;
+        }
+        let t_req = self.req_t_s;
+        let start = rig_bus::now_ns();
+        loop {
+            if slot.fresh() || (last > 0 && slot.failed_id() == last) {
+                return;
+            }
+            if self.pending_since.is_none() && slot.searching_id() != last {
+                return;
+            }
+            let now = rig_bus::now_ns();
+            let wall_s = now.saturating_sub(self.req_wall_ns) as f64 * 1e-9;
+            let ahead_s = (t - t_req) - wall_s - PACE_SLACK_S;
+            if ahead_s <= 0.0 || now.saturating_sub(start) as f64 * 1e-9 > PACE_MAX_WAIT_S {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_secs_f64(ahead_s.min(0.001)));
+        }
+    }
+
+    fn fall_back(&mut self, t: f64, x: &Vector4<f64>, why: Why) {
         self.tracking = false;
         self.have_plan = false;
         self.fallbacks += 1;
         self.status = TrackStatus::FellBack;
-        self.request(t, x);
+        self.request(t, x, why);
     }
 
     /// Index of the plan step at board time t.
@@ -166,12 +240,31 @@ impl Tracker {
     /// None for the energy law.
     pub fn step(&mut self, t: f64, x: &Vector4<f64>) -> Option<Tracked> {
         if !self.tracking {
-            if self.planner.slot.take(&mut self.plan) {
-                self.have_plan = self.plan.steps() > 0;
-                self.pending_since = None;
-                self.plans_taken += 1;
+            if self.cfg.lock_step {
+                self.pace(t);
             }
-            if self.have_plan {
+            if self.planner.slot.take(&mut self.plan) {
+                if self.plan.request_id == self.next_id - 1 {
+                    self.have_plan = self.plan.steps() > 0;
+                    self.pending_since = None;
+                    self.plans_taken += 1;
+                    // Lock-step: usable from the board time at which a rig running in real
+                    // time would have it (the planner's wall time after the request; the
+                    // pacing keeps board time from running ahead of it, so this only waits
+                    // when the stack lagged behind real time).
+                    self.usable_t_s = if self.cfg.lock_step {
+                        let wall_s = self.plan.ready_ns.saturating_sub(self.req_wall_ns) as f64;
+                        self.req_t_s + wall_s * 1e-9 - PACE_SLACK_S
+                    } else {
+                        f64::NEG_INFINITY
+                    };
+                } else {
+                    // A plan of an earlier request (its search had not yet seen the newer
+                    // one): the newer request's plan follows.
+                    self.have_plan = false;
+                }
+            }
+            if self.have_plan && t >= self.usable_t_s {
                 // A plan from rest holds for as long as the gymnast stays at rest there: it
                 // starts now (armed) or waits (disarmed).
                 let x0 = self.plan.x[0];
@@ -179,7 +272,8 @@ impl Tracker {
                     && Self::at_rest(&x0)
                     && self.within(&state_error(x, &x0), 0.2);
                 if rest_plan {
-                    self.plan.t0_s = t;
+                    // The lead (at rest) is skipped: the optimised part starts now.
+                    self.plan.t0_s = t - self.plan.lead_steps as f64 * self.plan.dt_s;
                 }
                 let k = self.index(t);
                 if k >= 0 && (!rest_plan || self.armed) {
@@ -194,24 +288,27 @@ impl Tracker {
                         // (Not while disarmed: a plan dropped then was not late, and
                         // doubling there ran the lead up to 16 s, over which the predicted
                         // energy law pumped the resting gymnast over the top.)
-                        if k > 1 && self.armed {
-                            self.lead_s = (2.0 * self.lead_s).min(LEAD_MAX_S);
+                        let late = k > self.plan.lead_steps as i64 + 1 && self.armed;
+                        if late {
+                            // At least 1.5 × the time this plan took to come.
+                            let took = t - self.req_t_s;
+                            self.lead_s = (1.25 * self.lead_s).max(1.5 * took).min(LEAD_MAX_S);
                         }
+                        self.request(t, x, if late { Why::Late } else { Why::Far });
                         self.have_plan = false;
-                        self.request(t, x);
                     }
                 }
             }
             // No answer for long, or the planner found no plan from that state: ask again
             // from this one (the chaotic problem may well land from a slightly different
             // state).
-            let failed = self.planner.slot.failed_id() == self.next_id - 1;
+            let failed = self.next_id > 1 && self.planner.slot.failed_id() == self.next_id - 1;
             let stale = failed
                 || self
                     .pending_since
                     .is_some_and(|t0| t - t0 > self.lead_s + REQUEST_TIMEOUT_S);
             if !self.have_plan && (self.pending_since.is_none() || stale) {
-                self.request(t, x);
+                self.request(t, x, if stale { Why::Failed } else { Why::Start });
             }
             if !self.tracking {
                 return None;
@@ -220,12 +317,15 @@ impl Tracker {
         let k = self.index(t).max(0) as usize;
         if k >= self.plan.steps() {
             // The plan is over and the capture test (run before this) did not take it.
-            self.fall_back(t, x);
+            // (Holding the handstand with the last TVLQR gain instead was tried: with the
+            // stream's delay that gain chatters, the observer's rates grow to 5-13 rad/s at
+            // angle errors of 0.02 rad, and the hold fell back anyway.)
+            self.fall_back(t, x, Why::Ended);
             return None;
         }
         let e = state_error(x, &self.plan.x[k]);
         if !self.within(&e, 1.0) {
-            self.fall_back(t, x);
+            self.fall_back(t, x, Why::Error);
             return None;
         }
         let u = self.plan.u[k];

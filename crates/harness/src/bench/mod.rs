@@ -448,37 +448,18 @@ fn measure(opts: &BenchOptions, pm_qos: bool, live: bool) -> Result<Measured, St
     } else {
         vec![]
     };
-    let (processes, extra) = if live {
-        // A free port of this host's, for this run's bridge.
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .and_then(|l| l.local_addr())
-            .map_err(|e| format!("no free TCP port for rig-bridge: {e}"))?
-            .port();
+    let (processes, extra, port) = if live {
+        let (port, args) = crate::foxglove_client::bridge_args()?;
         let mut p = ProcessKind::STACK.to_vec();
         p.push(ProcessKind::Bridge);
-        let args = vec!["--foxglove".to_string(), format!("127.0.0.1:{port}")];
-        (p, vec![(ProcessKind::Bridge, args)])
+        (p, vec![(ProcessKind::Bridge, args)], Some(port))
     } else {
-        (vec![], vec![])
+        (vec![], vec![], None)
     };
-    let stack = StackRun::start(
-        instance.clone(),
-        &rig,
-        &processes,
-        extra.clone(),
-        opts.verbose,
-    )?;
-    let client = match extra.first() {
-        Some((_, args)) => {
-            let port = args[1].rsplit(':').next().and_then(|p| p.parse().ok());
-            let port = port.ok_or("rig bench: the bridge's port")?;
-            Some(crate::foxglove_client::StreamingClient::start(
-                port,
-                Duration::from_secs(20),
-            )?)
-        }
-        None => None,
-    };
+    let stack = StackRun::start(instance.clone(), &rig, &processes, extra, opts.verbose)?;
+    let client = port
+        .map(|p| crate::foxglove_client::StreamingClient::start(p, Duration::from_secs(20)))
+        .transpose()?;
     // Warm-up, then the baseline snapshots.
     std::thread::sleep(Duration::from_secs_f64(opts.warmup_s.max(1.0)));
     let t_base = now_ns();
