@@ -293,8 +293,13 @@ pub struct GymnastController {
     plant: Gymnast,
     swing: SwingUpConfig,
     switch: SwitchConfig,
-    /// Balance design.
+    /// Balance design (the capture test's, and the balance law's at capture).
     pub design: BalanceDesign,
+    /// `quiet_lqr_q_diag`: the design blended in after capture over `quiet_ramp_s`.
+    quiet: Option<BalanceDesign>,
+    quiet_ramp_s: f64,
+    /// Board time of the last capture, s.
+    capture_t: Option<f64>,
     tau_max: f64,
     e_top: f64,
     mode: GymnastMode,
@@ -359,6 +364,28 @@ impl GymnastController {
         tau_max: f64,
     ) -> Result<Self, String> {
         let design = BalanceDesign::new(&plant, &cfg.balance, tau_max)?;
+        let quiet = match cfg.balance.quiet_lqr_q_diag {
+            Some(q) => {
+                let mut qc = cfg.balance.clone();
+                qc.method = BalanceMethod::Lqr;
+                qc.lqr_q_diag = q;
+                let quiet = BalanceDesign::new(&plant, &qc, tau_max)?;
+                // Every gain on the way from one design to the other must hold the handstand.
+                let (a, b) = plant.linearize();
+                for i in 0..=20 {
+                    let s = i as f64 / 20.0;
+                    let k = design.k * (1.0 - s) + quiet.k * s;
+                    if linalg::eigenvalues(&(a - b * k)).iter().any(|e| e.0 >= 0.0) {
+                        return Err(format!(
+                            "controller.balance.quiet_lqr_q_diag: the blend at {s:.2} from \
+                             lqr_q_diag's design is not stable"
+                        ));
+                    }
+                }
+                Some(quiet)
+            }
+            None => None,
+        };
         let e_top = plant.potential_energy(&plant.upright());
         let o = &cfg.observer;
         let k = &rig.estimator.kalman;
@@ -400,6 +427,9 @@ impl GymnastController {
         };
         Ok(GymnastController {
             tracker,
+            quiet,
+            quiet_ramp_s: cfg.balance.quiet_ramp_s,
+            capture_t: None,
             plant,
             swing: cfg.swing_up,
             switch: cfg.switching,
@@ -741,6 +771,7 @@ impl GymnastController {
         match self.mode {
             GymnastMode::SwingUp if self.can_capture(&x) => {
                 self.set_mode(GymnastMode::Balance);
+                self.capture_t = Some(t);
                 self.phi_integral = 0.0;
                 self.last_balance_t = None;
                 self.dither_frame = 0;
@@ -761,11 +792,32 @@ impl GymnastController {
         let de = self.plant.energy(q, qd) - self.e_top;
         match self.mode {
             GymnastMode::Balance => {
-                let k = &self.design.k;
+                // The capture design's gain, blended into the quiet design's after capture
+                // (`quiet_lqr_q_diag`); the integral's gain follows each design's static φ
+                // response.
+                let (k, ki) = match &self.quiet {
+                    Some(qd) => {
+                        let since = t - self.capture_t.unwrap_or(t);
+                        let s = if self.quiet_ramp_s > 0.0 {
+                            (since / self.quiet_ramp_s).clamp(0.0, 1.0)
+                        } else {
+                            1.0
+                        };
+                        let ki_q = if qd.phi_per_nm != 0.0 {
+                            self.phi_ki * self.design.phi_per_nm / qd.phi_per_nm
+                        } else {
+                            self.phi_ki
+                        };
+                        (
+                            self.design.k * (1.0 - s) + qd.k * s,
+                            self.phi_ki * (1.0 - s) + ki_q * s,
+                        )
+                    }
+                    None => (self.design.k, self.phi_ki),
+                };
                 let terms = [-k[0] * x[0], -k[1] * x[1], -k[2] * x[2], -k[3] * x[3]];
                 // Integral action on φ (see BalanceConfig): clamped so that it never adds more
                 // than its limit (anti-windup); a long gap between frames adds at most 50 ms.
-                let ki = self.phi_ki;
                 // Only near the handstand: the capture transient would wind it up and leave a
                 // slow tail; a bias-held equilibrium (≈ 1.2°, 0.06 rad) is well inside.
                 let near = x[0].abs() < INTEGRAL_THETA_RAD && x[1].abs() < INTEGRAL_PHI_RAD;

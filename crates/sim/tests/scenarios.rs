@@ -73,6 +73,10 @@ fn gymnast_balance_from_the_capture_box() {
             c.observer.kind = ObserverKind::None;
             c.balance.phi_integral_time_s = 0.0;
             c.balance.dither_nm = 0.0;
+            // The capture design's own step: the quiet design blended in after capture
+            // (`quiet_lqr_q_diag`) overshoots 14 % and settles in 1.5 s from this start with
+            // ideal sensors (its slow pole is at -2.5 1/s); it is for the sensors' noise.
+            c.balance.quiet_lqr_q_diag = None;
         }
         // And the model's own plant (no friction): the figures are the design's.
         let mut o = Options::ideal(balance_start(), 3.0);
@@ -162,9 +166,11 @@ fn balance_quality(rig: &RigFile, seed: u64, plant: Option<rig_model::AnyPlant>)
 /// onto one encoder edge. Measured (seeds 1–4, worst |θ − π| after 1 s, RMS from 2 s): with
 /// both 1.17–1.36°, 0.34–0.35°; twice the friction 1.06–1.42°, 0.34–0.44°. Without the dither
 /// 1.13–1.54°, RMS 0.50–0.57° (twice the friction 2.4–2.6°); without the interval update up to
-/// 1.94°; with neither 1.85–2.13° (twice the friction 2.5–3.05°). What is left is near what the
-/// sensors allow: the potentiometer's 0.5-count noise alone gives σθ ≈ 0.2° to the best
-/// linear-Gaussian design (docs/CONTROL.md "Balance").
+/// 1.94°; with neither 1.85–2.13° (twice the friction 2.5–3.05°). The quiet design blended in
+/// after capture (`quiet_lqr_q_diag`) took the simulator's-friction case from 1.17–1.36°, RMS
+/// 0.34–0.35° to 0.66–0.77°, RMS 0.22–0.25° (seeds 1–4; bound 1.0°, was 1.5°). What is left
+/// is the sensors' noise fed back: a linear-Gaussian analysis of the loop predicts σθ 0.234°
+/// for it (0.337° before), 0.175° of that the potentiometer's (docs/CONTROL.md "Balance").
 #[test]
 fn gymnast_balance_limit_cycle_with_friction() {
     let rig = RigFile::default_gymnast();
@@ -178,7 +184,7 @@ fn gymnast_balance_limit_cycle_with_friction() {
     twice.friction.active_coulomb_nm *= 2.0;
     let twice = rig_model::AnyPlant::Gymnast(rig_model::Gymnast::new(twice));
     let cases: [(&str, Option<rig_model::AnyPlant>, f64, f64); 2] = [
-        ("the simulator's friction", None, 1.5, 0.45),
+        ("the simulator's friction", None, 1.0, 0.3),
         ("twice the simulator's friction", Some(twice), 1.8, 0.55),
     ];
     for (name, plant, worst_deg, rms_deg) in cases {

@@ -241,6 +241,21 @@ pub struct BalanceConfig {
     /// Period of the dither in stream frames (even, 2…1000).
     #[serde(default = "default_dither_period_frames")]
     pub dither_period_frames: u32,
+    /// A second, quieter LQR design (`lqr_q_diag` for it, same `lqr_r`) blended in after
+    /// capture: K goes from the capture design's (`lqr_q_diag`, which the capture test, the
+    /// swing-up hand-over and the trajectory tracker keep using) to this one's over
+    /// `quiet_ramp_s`. None: the one design throughout. Measured on the sensors' noise
+    /// (docs/CONTROL.md "Balance"): stiffer hip-rate weights halve the wander along the
+    /// equilibrium manifold, but a capture test on their larger gains hands over later.
+    #[serde(default)]
+    pub quiet_lqr_q_diag: Option<[f64; 4]>,
+    /// Time from capture over which K is blended into the quiet design, s (0: at once).
+    #[serde(default = "default_quiet_ramp_s")]
+    pub quiet_ramp_s: f64,
+}
+
+fn default_quiet_ramp_s() -> f64 {
+    0.1
 }
 
 fn default_dither_period_frames() -> u32 {
@@ -531,6 +546,20 @@ impl BalanceConfig {
         for (i, q) in b.lqr_q_diag.iter().enumerate() {
             v.range(&format!("controller.balance.lqr_q_diag[{i}]"), *q, 0.0, 1e9);
         }
+        for (i, q) in b.quiet_lqr_q_diag.iter().flatten().enumerate() {
+            v.range(
+                &format!("controller.balance.quiet_lqr_q_diag[{i}]"),
+                *q,
+                0.0,
+                1e9,
+            );
+        }
+        v.range(
+            "controller.balance.quiet_ramp_s",
+            b.quiet_ramp_s,
+            0.0,
+            100.0,
+        );
         v.pos_max("controller.balance.lqr_r", b.lqr_r, 1e9);
         if b.phi_integral_time_s != 0.0 {
             v.range(
