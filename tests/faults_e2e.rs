@@ -1662,13 +1662,5 @@ fn a_lowered_torque_limit_survives_a_killed_and_a_hung_supervisor() {
         run.stop();
     }
     let logs = rig_testkit::mcap_files(&s.rig.logging.directory);
-    let mut replay: Vec<&std::ffi::OsStr> = vec!["replay".as_ref()];
-    replay.extend(logs.iter().map(|p| p.as_os_str()));
-    let out = rig_testkit::run_output(rig_testkit::binary("rig").to_str().unwrap(), &replay);
-    let report = rig_testkit::text(&out.stdout) + &rig_testkit::text(&out.stderr);
-    println!("{report}");
-    assert!(
-        out.status.success() && report.contains("identical"),
-        "the replay of the run differs:\n{report}"
-    );
+    rig_testkit::assert_replays_identically(&logs);
 }

@@ -26,6 +26,26 @@ fn theta_gain(pairs: &[(State, Command)], from_seq: u64, until_seq: u64) -> (f64
     (if n == 0 { f64::NAN } else { g[n / 2] }, n)
 }
 
+/// The frame a `rig param set` answer says the change is in force from.
+fn applied_frame(out: &str) -> u64 {
+    out.split("applied from frame ")
+        .nth(1)
+        .and_then(|r| r.split(',').next())
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no frame in {out:?}"))
+}
+
+/// Mean |θ̇ₖ − θ̇ₖ₋₁| over consecutive frames in [from, until): how rough the published rate is.
+fn rate_roughness(pairs: &[(State, Command)], from: u64, until: u64) -> (f64, usize) {
+    let d: Vec<f64> = pairs
+        .windows(2)
+        .filter(|w| w[0].0.stamp.seq >= from && w[1].0.stamp.seq < until)
+        .filter(|w| w[1].0.stamp.seq == w[0].0.stamp.seq + 1)
+        .map(|w| (w[1].0.theta_dot - w[0].0.theta_dot).abs())
+        .collect();
+    (d.iter().sum::<f64>() / d.len().max(1) as f64, d.len())
+}
+
 fn rig_param(instance: &str, args: &[&str]) -> (bool, String) {
     let out = Process::new(rig_testkit::binary("rig"))
         .args(["--instance", instance, "param"])
@@ -110,12 +130,7 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
     let inst = instance.name().to_string();
     let (ok, out) = rig_param(&inst, &["set", "controller.balance.lqr_r", "10"]);
     assert!(ok, "set refused: {out}");
-    let from: u64 = out
-        .split("applied from frame ")
-        .nth(1)
-        .and_then(|r| r.split(',').next())
-        .and_then(|n| n.trim().parse().ok())
-        .unwrap_or_else(|| panic!("no frame in {out:?}"));
+    let from = applied_frame(&out);
     collect(&mut pairs, Duration::from_secs(3));
     // Out of bounds: refused with the bound, nothing changes.
     let (ok, out) = rig_param(&inst, &["set", "controller.balance.lqr_r", "1000"]);
@@ -124,6 +139,14 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
     let (ok, got) = rig_param(&inst, &["get", "controller.balance.lqr_r"]);
     assert!(ok && got.contains("lqr_r = 10 "), "{got}");
     let refused_at = pairs.last().map_or(0, |(s, _)| s.stamp.seq);
+    collect(&mut pairs, Duration::from_secs(2));
+
+    // An estimator setting: the rate filter off (cutoff 0). The published rates get rougher
+    // from the frame the answer names (the raw 3-point difference of quantised angles).
+    let (ok, out) = rig_param(&inst, &["set", "estimator.backward3.cutoff_hz", "0"]);
+    assert!(ok, "cutoff set refused: {out}");
+    let unfiltered_from = applied_frame(&out);
+    println!("cutoff set: {out}");
     collect(&mut pairs, Duration::from_secs(2));
 
     // A controller killed and restarted by `rig up` starts from the weights in force, not the
@@ -168,19 +191,22 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
         "no log in {}",
         rig.logging.directory.display()
     );
-    let mut replay: Vec<&std::ffi::OsStr> = vec!["replay".as_ref()];
-    replay.extend(logs.iter().map(|p| p.as_os_str()));
-    let out = rig_testkit::run_output(rig_testkit::binary("rig").to_str().unwrap(), &replay);
-    let report = rig_testkit::text(&out.stdout) + &rig_testkit::text(&out.stderr);
-    println!("{report}");
-    assert!(
-        out.status.success() && report.contains("identical"),
-        "the replay of a run with a parameter change and a controller restart differs:\n{report}"
-    );
+    rig_testkit::assert_replays_identically(&logs);
 
     let (before, n0) = theta_gain(&pairs, 0, from);
     let (after, n1) = theta_gain(&pairs, from, refused_at);
-    let (later, n2) = theta_gain(&pairs, refused_at + 1, restarted_at);
+    let (later, n2) = theta_gain(&pairs, refused_at + 1, unfiltered_from);
+    let (filtered, nf) = rate_roughness(&pairs, from, unfiltered_from);
+    let (raw, nr) = rate_roughness(&pairs, unfiltered_from, restarted_at);
+    println!(
+        "rate roughness: {filtered:.4} rad/s per frame with the 20 Hz filter ({nf} frames), \
+         {raw:.4} without ({nr})"
+    );
+    assert!(nf >= 100 && nr >= 100, "too few frames: {nf}, {nr}");
+    assert!(
+        raw > 1.5 * filtered,
+        "the estimator's cutoff 20 -> 0 Hz did not make its rates rougher: {filtered} -> {raw}"
+    );
     let (restarted, n3) = theta_gain(&pairs, restarted_at, u64::MAX);
     println!(
         "gain on theta - pi: {before:.2} N m/rad before ({n0} frames), {after:.2} after r = 10 \

@@ -57,6 +57,12 @@ impl RiseController {
         }
     }
 
+    /// The gains, for run-time parameters (`rig param`): changed between two steps, the
+    /// integral ν kept. The output scale is fixed at construction.
+    pub fn config_mut(&mut self) -> &mut RiseConfig {
+        &mut self.cfg
+    }
+
     /// Forget e2(0) and the integral ν.
     pub fn reset(&mut self) {
         self.started = false;

@@ -151,8 +151,9 @@ impl Tuning {
             ..
         } = self;
         server.poll(next_seq, |id, source, key, value| {
-            let Law::Gymnast(g) = &mut controller.law else {
-                return refuse(format_args!("{key}: not a parameter of this law"));
+            let g = match &mut controller.law {
+                Law::Gymnast(g) => g,
+                Law::Iwip(r) => return apply_rise(r, key, value),
             };
             if let Some(i) = lqr_index(key) {
                 if in_flight.is_some() {
@@ -219,8 +220,9 @@ impl Applier {
         key: &str,
         value: f64,
     ) -> Decision {
-        let Law::Gymnast(g) = &mut controller.law else {
-            return refuse(format_args!("{key}: not a parameter of this law"));
+        let g = match &mut controller.law {
+            Law::Gymnast(g) => g,
+            Law::Iwip(r) => return apply_rise(r, key, value),
         };
         let (Some(i), ControllerConfig::Gymnast(c)) = (lqr_index(key), &rig.controller) else {
             return apply_plain(g, key, value);
@@ -243,6 +245,19 @@ impl Applier {
             Err(e) => refuse(format_args!("{key}: the redesign failed: {e}")),
         }
     }
+}
+
+/// A RISE gain, written in place: in force from the next step (the integral ν is kept).
+fn apply_rise(r: &mut crate::iwip::RiseController, key: &str, value: f64) -> Decision {
+    let c = r.config_mut();
+    match key {
+        "controller.rise.alpha1" => c.alpha1 = value,
+        "controller.rise.alpha2" => c.alpha2 = value,
+        "controller.rise.ks" => c.ks = value,
+        "controller.rise.beta" => c.beta = value,
+        _ => return refuse(format_args!("{key}: not handled by rig-controller")),
+    }
+    Decision::Applied
 }
 
 /// A value written in place (no redesign), in force from the next step.

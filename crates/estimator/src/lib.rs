@@ -95,6 +95,12 @@ impl Backward3 {
         *self = Backward3::new(self.cutoff_hz);
     }
 
+    /// A new low-pass cutoff (Hz, 0 = none) from the next sample on; the history and the
+    /// filtered rate are kept (a run-time parameter: no restart transient).
+    pub fn set_cutoff_hz(&mut self, cutoff_hz: f64) {
+        self.cutoff_hz = Backward3::new(cutoff_hz).cutoff_hz;
+    }
+
     /// Add the sample `f` (rad) at time `t` (s, strictly increasing); returns (rate rad/s,
     /// acceleration rad/s²). With fewer than three samples the rate is the two-point difference
     /// (or 0) and the acceleration 0.
@@ -142,6 +148,8 @@ impl Backward3 {
 /// linearly from the previous sample to the new one across them.
 #[derive(Debug, Clone, Copy)]
 pub struct Levant {
+    /// λ0, λ1, λ2 (the gains are λ_i L^{…}).
+    lambda: [f64; 3],
     k0: f64,
     k1: f64,
     k2: f64,
@@ -154,16 +162,27 @@ pub struct Levant {
 impl Levant {
     /// A differentiator with the given gains (see [`LevantConfig`]).
     pub fn new(c: &LevantConfig) -> Self {
-        let l = c.lipschitz.max(0.0);
-        Levant {
-            k0: c.lambda0 * l.cbrt(),
-            k1: c.lambda1 * l.sqrt(),
-            k2: c.lambda2 * l,
+        let mut lv = Levant {
+            lambda: [c.lambda0, c.lambda1, c.lambda2],
+            k0: 0.0,
+            k1: 0.0,
+            k2: 0.0,
             substeps: c.substeps.clamp(1, 1000),
             z: [0.0; 3],
             f_prev: 0.0,
             started: false,
-        }
+        };
+        lv.set_lipschitz(c.lipschitz);
+        lv
+    }
+
+    /// A new bound L on |f⃛| (rad/s³) from the next sample on; the state is kept (a run-time
+    /// parameter: no restart transient).
+    pub fn set_lipschitz(&mut self, lipschitz: f64) {
+        let l = lipschitz.max(0.0);
+        self.k0 = self.lambda[0] * l.cbrt();
+        self.k1 = self.lambda[1] * l.sqrt();
+        self.k2 = self.lambda[2] * l;
     }
 
     /// Forget the state; the next sample initialises z0 (z1 = z2 = 0).
@@ -429,6 +448,27 @@ impl Estimator {
             samples: 0,
             last: State::default(),
         }
+    }
+
+    /// A run-time parameter (`estimator.backward3.cutoff_hz`, `estimator.levant.lipschitz`),
+    /// in force from the next measurement for every joint that uses that estimator; false
+    /// for a key no joint's estimator takes. Does not allocate.
+    pub fn set_param(&mut self, key: &str, value: f64) -> bool {
+        let mut used = false;
+        for joint in [&mut self.passive, &mut self.active] {
+            match (key, joint) {
+                ("estimator.backward3.cutoff_hz", JointEstimator::Backward3(b)) => {
+                    b.set_cutoff_hz(value);
+                    used = true;
+                }
+                ("estimator.levant.lipschitz", JointEstimator::Levant(l)) => {
+                    l.set_lipschitz(value);
+                    used = true;
+                }
+                _ => {}
+            }
+        }
+        used
     }
 
     /// Forget everything; the next measurement starts the estimate afresh.

@@ -4,11 +4,13 @@
 use crate::Estimator;
 use core::time::Duration;
 use rig_bus::latency::LatencyRecorder;
-use rig_bus::msg::{measurement_flags, output_flags, Measurement, ProcessKind, State};
+use rig_bus::msg::{measurement_flags, output_flags, Measurement, ProcessKind, State, Text};
 use rig_bus::now_ns;
+use rig_bus::params::{Decision, ParamServer};
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
 use rig_bus::stall::SeqJump;
+use rig_model::config::ParamOwner;
 use rig_model::RigFile;
 
 #[derive(Debug, clap::Parser)]
@@ -36,6 +38,17 @@ pub fn run(args: Args) -> Result<(), String> {
     // Frames that came while we stood still are skipped by `latest()`: a jump of more than
     // the stall limit says so to the supervisor (docs/FAULTS.md "Stalls").
     let mut jump = SeqJump::new(rig.safety.max_consecutive_deadline_misses);
+    // Run-time parameters (the rate filters), applied between two measurements; a restarted
+    // estimator starts from those in force.
+    let mut params =
+        ParamServer::new(&s.bus, ProcessKind::Estimator, ParamOwner::Estimator, &rig).map_err(e)?;
+    let restored = params.restore(|key, value| apply_param(&mut estimator, key, value));
+    for (key, value) in &restored.applied {
+        eprintln!("rig-estimator: {key} = {value}, in force before the restart");
+    }
+    for line in &restored.problems {
+        eprintln!("rig-estimator: run-time parameter record: {line}; the rig file's value holds");
+    }
     // From here on this thread's allocations are counted (the heartbeat carries them).
     s.enter_loop();
     while s.running() {
@@ -60,8 +73,23 @@ pub fn run(args: Args) -> Result<(), String> {
                 last_seq = m.stamp.seq;
             }
         }
+        params.poll(last_seq + 1, |_, _, key, value| {
+            apply_param(&mut estimator, key, value)
+        });
         let now = now_ns();
         s.tick(now, cycles, last_seq, 0, &mut [&mut latency]);
     }
     Ok(())
+}
+
+/// One run-time parameter, set between two measurements (and by `rig replay`, before the frame
+/// it was in force from).
+pub fn apply_param(estimator: &mut Estimator, key: &str, value: f64) -> Decision {
+    if estimator.set_param(key, value) {
+        Decision::Applied
+    } else {
+        let mut t = Text::<96>::default();
+        t.set("no joint's estimator takes this key");
+        Decision::Refused(t)
+    }
 }

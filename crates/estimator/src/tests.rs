@@ -206,3 +206,45 @@ fn bad_input_never_panics() {
         assert!(s.theta.is_finite() && s.theta_dot.is_finite());
     }
 }
+
+/// A run-time parameter changes the gains from the next sample on and keeps the state: the
+/// estimator changed mid-run gives what one built with the new value and carried the same state
+/// gives, and a key no joint takes is refused.
+#[test]
+fn a_runtime_parameter_changes_the_gains_and_keeps_the_state() {
+    let mut rig = RigFile::default_gymnast();
+    rig.estimator.kind = EstimatorKind::Levant;
+    rig.estimator.levant.lipschitz = 100.0;
+    let mut a = Estimator::from_rig(&rig).unwrap();
+    let mut b = a.clone();
+    for k in 0..50 {
+        let t = k as f64 * 0.004;
+        a.step(&meas(k + 1, t, (2.0 * t).sin(), 0.0));
+    }
+    b.clone_from(&a);
+    assert!(a.set_param("estimator.levant.lipschitz", 400.0));
+    // The same state, then the gains of L = 400.
+    let lv = LevantConfig {
+        lipschitz: 400.0,
+        ..rig.estimator.levant
+    };
+    let fresh = JointEstimator::Levant(Levant::new(&lv));
+    if let (JointEstimator::Levant(now), JointEstimator::Levant(want)) = (&a.passive, &fresh) {
+        assert_eq!((now.k0, now.k1, now.k2), (want.k0, want.k1, want.k2));
+    } else {
+        panic!("not Levant");
+    }
+    let (sa, sb) = (
+        a.step(&meas(51, 0.2, 0.4f64.sin(), 0.0)),
+        b.step(&meas(51, 0.2, 0.4f64.sin(), 0.0)),
+    );
+    // Both continue from the same state (no restart: the rate is not reset to 0) ...
+    assert!(
+        sa.theta_dot.abs() > 0.5 && sb.theta_dot.abs() > 0.5,
+        "{sa:?} {sb:?}"
+    );
+    // ... with different gains.
+    assert_ne!(sa.theta_dot.to_bits(), sb.theta_dot.to_bits());
+    assert!(!a.set_param("estimator.backward3.cutoff_hz", 10.0));
+    assert!(!a.set_param("controller.balance.lqr_r", 1.0));
+}

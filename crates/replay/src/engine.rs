@@ -23,8 +23,8 @@
 //! # Run-time parameters
 //!
 //! Every change the log records as applied (`/rig/params`: `rig param set`, Foxglove, and the
-//! values a restarted process restored) is applied again where it was in force: a controller
-//! change before the controller steps the frame the change names (`applied_seq`; a balance
+//! values a restarted process restored) is applied again where it was in force: an estimator
+//! or controller change before that law steps the frame the change names (`applied_seq`; a balance
 //! weight is redesigned there, by the same computation as the process's design thread), a
 //! supervisor change at the time it was made, after that wake-up's decisions, as the process
 //! polls its requests after them.
@@ -224,10 +224,27 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
         );
     }
 
+    let applied = |owner: ProcessKind| {
+        rec.params
+            .iter()
+            .enumerate()
+            .filter(move |(_, e)| e.status == param_status::APPLIED && e.owner == owner as u8)
+    };
+    // Each owner's changes as (frame index in force from, index into the recording's params).
+    let changes_of = |owner: ProcessKind| {
+        let mut c: Vec<(usize, usize)> = applied(owner)
+            .filter_map(|(i, e)| Some((frame_in_force(frames, e)?, i)))
+            .collect();
+        c.sort_unstable();
+        c
+    };
+
     // ---- rig-estimator -----------------------------------------------------------------
     let mut est_segs = segments(rec, ProcessKind::Estimator);
     let mut states: Vec<Option<State>> = vec![None; frames.len()];
     {
+        let est_changes = changes_of(ProcessKind::Estimator);
+        let mut next_change = 0;
         let stall = rig.safety.max_consecutive_deadline_misses;
         let mut seg = usize::MAX;
         let mut est = Estimator::from_rig(rig)?;
@@ -249,6 +266,14 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
             est_segs[k].last_seq = Some(m.stamp.seq);
             if m.stamp.seq <= last_seq {
                 est.reset();
+            }
+            while let Some(&(j, e)) = est_changes.get(next_change) {
+                if j > i {
+                    break;
+                }
+                next_change += 1;
+                let e = &rec.params[e];
+                let _ = est.set_param(e.key.as_str(), e.value);
             }
             let mut s = est.step(m);
             let first = m.flags & measurement_flags::FIRST != 0;
@@ -357,12 +382,6 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
             .map_or(op.t_ns, |e| e.t_ns);
         items.push(Item::at(answered, Input::Operator(i)));
     }
-    let applied = |owner: ProcessKind| {
-        rec.params
-            .iter()
-            .enumerate()
-            .filter(move |(_, e)| e.status == param_status::APPLIED && e.owner == owner as u8)
-    };
     // A change is polled after the decisions of the wake-up it was made in (the newest
     // recorded one before it); one a restarted supervisor restored is in force from its start.
     let mut restored_sup: Vec<usize> = Vec::new();
@@ -409,10 +428,7 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
     }
     let limits = supervisor_limits(rig);
     let mut ctl = ControllerRun::new(rig)?;
-    ctl.changes = applied(ProcessKind::Controller)
-        .filter_map(|(i, e)| Some((frame_in_force(frames, e)?, i)))
-        .collect();
-    ctl.changes.sort_unstable();
+    ctl.changes = changes_of(ProcessKind::Controller);
     let mut commands: Vec<Option<Command>> = vec![None; frames.len()];
     let mut sup: Option<(usize, Supervisor)> = None;
     let mut sup_seg_done = vec![false; sup_segs.len()];

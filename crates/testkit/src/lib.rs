@@ -58,6 +58,37 @@ pub fn run_output<S: AsRef<std::ffi::OsStr>>(bin: &str, args: &[S]) -> std::proc
         .unwrap_or_else(|e| panic!("cannot run {bin}: {e}"))
 }
 
+/// Runs `rig replay` on `logs` (the parts of one run) and returns its report. Panics unless
+/// the replay is identical, or differs only from a frame the logger lost on: a lock-step run
+/// on a loaded machine can outrun the logger, and the replay then says where its inputs end
+/// ("the log lacks N measurements … (the first: frame K)"); a difference before that is real.
+pub fn assert_replays_identically(logs: &[PathBuf]) -> String {
+    assert!(!logs.is_empty(), "no log to replay");
+    let mut args: Vec<&std::ffi::OsStr> = vec!["replay".as_ref()];
+    args.extend(logs.iter().map(|p| p.as_os_str()));
+    let rig = binary("rig");
+    let out = run_output(rig.to_str().expect("a UTF-8 path"), &args);
+    let report = text(&out.stdout) + &text(&out.stderr);
+    println!("{report}");
+    if out.status.success() && report.lines().any(|l| l.trim() == "identical") {
+        return report;
+    }
+    let frame_after = |text: &str, marker: &str| -> Option<u64> {
+        let rest = &text[text.find(marker)? + marker.len()..];
+        let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+        digits.parse().ok()
+    };
+    let lost = frame_after(&report, "(the first: frame ");
+    let first_diff = frame_after(&report, "differs: first at frame ");
+    match (lost, first_diff) {
+        (Some(k), Some(f)) if f >= k.saturating_sub(1) => {
+            println!("(differs from frame {f}, after the logger lost frame {k}: accepted)");
+            report
+        }
+        _ => panic!("the replay differs where the log is complete:\n{report}"),
+    }
+}
+
 /// Captured output as text (lossy UTF-8).
 pub fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).into_owned()

@@ -66,6 +66,7 @@ pub struct ParamBounds {
 /// The process that applies a parameter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ParamOwner {
+    Estimator,
     Controller,
     Supervisor,
 }
@@ -99,6 +100,32 @@ fn lqr(rig: &RigFile) -> Option<&super::BalanceConfig> {
         .filter(|b| b.method == BalanceMethod::Lqr)
 }
 
+fn rise(rig: &RigFile) -> Option<&super::RiseConfig> {
+    match &rig.controller {
+        ControllerConfig::Iwip(c) => Some(&c.rise),
+        ControllerConfig::Gymnast(_) => None,
+    }
+}
+
+/// The estimator's `[estimator.<kind>]` value, when a joint uses that kind.
+fn estimator_uses(rig: &RigFile, kind: super::EstimatorKind) -> bool {
+    rig.estimator.passive() == kind || rig.estimator.active() == kind
+}
+
+fn cutoff(rig: &RigFile) -> Option<f64> {
+    estimator_uses(rig, super::EstimatorKind::Backward3)
+        .then_some(rig.estimator.backward3.cutoff_hz)
+}
+
+fn lipschitz(rig: &RigFile) -> Option<f64> {
+    estimator_uses(rig, super::EstimatorKind::Levant).then_some(rig.estimator.levant.lipschitz)
+}
+
+/// Half to twice the value: a gain nudged, not redesigned.
+fn halve_double(x: f64) -> (f64, f64) {
+    (0.5 * x, 2.0 * x)
+}
+
 /// A factor of 10 either way: wide enough to explore, narrow enough to stay sane.
 fn decade(x: f64) -> (f64, f64) {
     (x / 10.0, x * 10.0)
@@ -106,6 +133,82 @@ fn decade(x: f64) -> (f64, f64) {
 
 /// Every key that may change while running.
 pub const CATALOGUE: &[Tunable] = &[
+    // The estimators: the rate filter's cutoff (0 = none; any value is stable, above Nyquist
+    // it filters nothing) and Levant's bound on the third derivative; both keep the filter's
+    // state when changed.
+    Tunable {
+        key: "estimator.backward3.cutoff_hz",
+        owner: ParamOwner::Estimator,
+        unit: "Hz",
+        kind: RigKind::Gymnast,
+        hard: (0.0, 1e4),
+        value: cutoff,
+        default: |x| (0.0, (2.0 * x).max(50.0)),
+    },
+    Tunable {
+        key: "estimator.backward3.cutoff_hz",
+        owner: ParamOwner::Estimator,
+        unit: "Hz",
+        kind: RigKind::Iwip,
+        hard: (0.0, 1e4),
+        value: cutoff,
+        default: |x| (0.0, (2.0 * x).max(50.0)),
+    },
+    Tunable {
+        key: "estimator.levant.lipschitz",
+        owner: ParamOwner::Estimator,
+        unit: "rad/s^3",
+        kind: RigKind::Gymnast,
+        hard: (1e-3, 1e6),
+        value: lipschitz,
+        default: decade,
+    },
+    Tunable {
+        key: "estimator.levant.lipschitz",
+        owner: ParamOwner::Estimator,
+        unit: "rad/s^3",
+        kind: RigKind::Iwip,
+        hard: (1e-3, 1e6),
+        value: lipschitz,
+        default: decade,
+    },
+    // The IWIP's RISE gains (IWIP paper Table 2 as mapped in docs/CONTROL.md).
+    Tunable {
+        key: "controller.rise.alpha1",
+        owner: ParamOwner::Controller,
+        unit: "1/s",
+        kind: RigKind::Iwip,
+        hard: (0.0, 100.0),
+        value: |r| rise(r).map(|c| c.alpha1),
+        default: halve_double,
+    },
+    Tunable {
+        key: "controller.rise.alpha2",
+        owner: ParamOwner::Controller,
+        unit: "1/s",
+        kind: RigKind::Iwip,
+        hard: (0.0, 100.0),
+        value: |r| rise(r).map(|c| c.alpha2),
+        default: halve_double,
+    },
+    Tunable {
+        key: "controller.rise.ks",
+        owner: ParamOwner::Controller,
+        unit: "1",
+        kind: RigKind::Iwip,
+        hard: (0.0, 1e3),
+        value: |r| rise(r).map(|c| c.ks),
+        default: halve_double,
+    },
+    Tunable {
+        key: "controller.rise.beta",
+        owner: ParamOwner::Controller,
+        unit: "1",
+        kind: RigKind::Iwip,
+        hard: (0.0, 1e3),
+        value: |r| rise(r).map(|c| c.beta),
+        default: halve_double,
+    },
     Tunable {
         key: "controller.balance.lqr_r",
         owner: ParamOwner::Controller,
