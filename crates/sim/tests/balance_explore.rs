@@ -65,8 +65,16 @@ fn explore_balance() {
             d.k[0], d.k[1], d.k[2], d.k[3], d.phi_per_nm
         );
     }
+    let robust: f64 = std::env::var("BAL_ROBUST")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.0);
     for seed in 1..=seeds {
-        let mut rig = rig.clone();
+        let mut rig = if robust > 0.0 {
+            perturbed(&rig, seed, robust)
+        } else {
+            rig.clone()
+        };
         if noise >= 0.0 {
             rig.sensors.passive_pot.noise_std_counts = noise;
         }
@@ -157,4 +165,43 @@ fn explore_balance() {
         worsts[worsts.len() - 1],
         0.5 * (worsts[(worsts.len() - 1) / 2] + worsts[worsts.len() / 2])
     );
+}
+
+/// `rig scenario gymnast-robust`'s plant `seed` at `pct` percent (crates/harness/src/robust.rs).
+fn perturbed(base: &rig_model::config::RigFile, seed: u64, pct: f64) -> rig_model::config::RigFile {
+    use rand::{Rng, SeedableRng};
+    let mut rng =
+        rand_chacha::ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x5EED);
+    let mut u = || rng.random_range(-1.0..=1.0);
+    let p = pct / 100.0;
+    let body: Vec<f64> = (0..8).map(|_| 1.0 + p * u()).collect();
+    let motor = 1.0 + p * u();
+    let mut fr = [0.0; 4];
+    for f in &mut fr {
+        *f = 0.5 + 1.5 * 0.5 * (u() + 1.0);
+    }
+    let pot = 3.0 * u();
+    let mut rig = base.clone();
+    let mut plant = base.simulated_plant_config().unwrap();
+    if let rig_model::config::PlantConfig::Gymnast(g) = &mut plant {
+        g.link1_length_m *= body[0];
+        g.link1_com_m *= body[1];
+        g.link1_mass_kg *= body[2];
+        g.link1_inertia_kg_m2 *= body[3];
+        g.link2_length_m *= body[4];
+        g.link2_com_m = (g.link2_com_m * body[5]).min(g.link2_length_m);
+        g.link2_mass_kg *= body[6];
+        g.link2_inertia_kg_m2 *= body[7];
+        g.friction.passive_coulomb_nm *= fr[0];
+        g.friction.passive_viscous_nm_s *= fr[1];
+        g.friction.active_coulomb_nm *= fr[2];
+        g.friction.active_viscous_nm_s *= fr[3];
+    }
+    rig.set_simulated_plant(&plant).unwrap();
+    let mut m = base.simulated_motor_config().unwrap();
+    m.stall_torque_nm *= motor;
+    m.torque_constant_nm_per_a *= motor;
+    rig.set_simulated_motor(&m).unwrap();
+    rig.simulation.passive_pot_zero_error_counts += pot;
+    rig
 }

@@ -167,10 +167,11 @@ fn balance_quality(rig: &RigFile, seed: u64, plant: Option<rig_model::AnyPlant>)
 /// both 1.17–1.36°, 0.34–0.35°; twice the friction 1.06–1.42°, 0.34–0.44°. Without the dither
 /// 1.13–1.54°, RMS 0.50–0.57° (twice the friction 2.4–2.6°); without the interval update up to
 /// 1.94°; with neither 1.85–2.13° (twice the friction 2.5–3.05°). The quiet design blended in
-/// after capture (`quiet_lqr_q_diag`) took the simulator's-friction case from 1.17–1.36°, RMS
-/// 0.34–0.35° to 0.66–0.77°, RMS 0.22–0.25° (seeds 1–4; bound 1.0°, was 1.5°). What is left
-/// is the sensors' noise fed back: a linear-Gaussian analysis of the loop predicts σθ 0.234°
-/// for it (0.337° before), 0.175° of that the potentiometer's (docs/CONTROL.md "Balance").
+/// after capture (`quiet_lqr_q_diag = [100, 10, 1, 3]`, off as shipped: it costs robustness
+/// on perturbed plants) takes the simulator's-friction case from 1.17–1.36°, RMS 0.34–0.35° to
+/// 0.66–0.77°, RMS 0.22–0.25° (seeds 1–4; its bound 1.0°). What is left is the sensors' noise
+/// fed back: a linear-Gaussian analysis of the loop predicts σθ 0.234° for it (0.337° for one
+/// design), 0.175° of that the potentiometer's (docs/CONTROL.md "Balance").
 #[test]
 fn gymnast_balance_limit_cycle_with_friction() {
     let rig = RigFile::default_gymnast();
@@ -183,13 +184,30 @@ fn gymnast_balance_limit_cycle_with_friction() {
     twice.friction.passive_viscous_nm_s *= 2.0;
     twice.friction.active_coulomb_nm *= 2.0;
     let twice = rig_model::AnyPlant::Gymnast(rig_model::Gymnast::new(twice));
-    let cases: [(&str, Option<rig_model::AnyPlant>, f64, f64); 2] = [
-        ("the simulator's friction", None, 1.0, 0.3),
-        ("twice the simulator's friction", Some(twice), 1.8, 0.55),
+    let mut quiet = rig.clone();
+    if let ControllerConfig::Gymnast(c) = &mut quiet.controller {
+        c.balance.quiet_lqr_q_diag = Some([100.0, 10.0, 1.0, 3.0]);
+    }
+    let cases: [(&str, &RigFile, Option<rig_model::AnyPlant>, f64, f64); 3] = [
+        ("the simulator's friction", &rig, None, 1.5, 0.45),
+        (
+            "twice the simulator's friction",
+            &rig,
+            Some(twice),
+            1.8,
+            0.55,
+        ),
+        (
+            "the simulator's friction, quiet design",
+            &quiet,
+            None,
+            1.0,
+            0.3,
+        ),
     ];
-    for (name, plant, worst_deg, rms_deg) in cases {
+    for (name, rig, plant, worst_deg, rms_deg) in cases {
         for seed in 1..=4 {
-            let (worst, rms) = balance_quality(&rig, seed, plant.clone());
+            let (worst, rms) = balance_quality(rig, seed, plant.clone());
             println!(
                 "balance, board sensors, {name}, seed {seed}: worst |theta - pi| after 1 s {:.2} deg, RMS from 2 s {:.2} deg",
                 worst.to_degrees(),
