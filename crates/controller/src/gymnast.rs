@@ -496,8 +496,9 @@ impl GymnastController {
             max_iterations: tc.max_iterations,
             box_scale: 1.0,
             energy_weight: 0.0,
-            // Within 4 × the target box (0.2 rad, 2 rad/s) is well inside the capture region.
-            accept_scale: 4.0,
+            // Within 2 × the target box (0.1 rad, 1 rad/s): plans ending within 4 × (2 rad/s)
+            // were refused by the capture test on the whole stack and fell back.
+            accept_scale: 2.0,
         };
         let weights = TrackWeights {
             q: Matrix4::from_diagonal(&Vector4::from(cfg.balance.lqr_q_diag)),

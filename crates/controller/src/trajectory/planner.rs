@@ -255,13 +255,7 @@ fn run<P: Plant + Copy, F: FnMut(&Vector4<f64>) -> f64>(
             eprintln!(
                 "rig-controller: trajectory planner: request {served} at t = {:.3} s: {:?} \
                  ({:.2} s into the plan, error [{:.3}, {:.3}, {:.3}, {:.3}])",
-                req.t_s,
-                req.why,
-                req.into_plan_s,
-                e[0],
-                e[1],
-                e[2],
-                e[3]
+                req.t_s, req.why, req.into_plan_s, e[0], e[1], e[2], e[3]
             );
         }
         let start = Instant::now();

@@ -48,6 +48,11 @@ pub struct TrackerConfig {
 /// the motor corrects them directly, and the energy law's φ (a saturated atan of the bar's
 /// momentum) is the least predictable part of the path over the lead.
 const ACTIVE_ERROR_FACTOR: f64 = 2.0;
+/// After this many fallbacks (tracking error, or a plan ending uncaptured) the energy law
+/// finishes the swing-up alone until the next disarm or reset: a planner that keeps missing
+/// (the plan's end chatters on the board's delay, the capture test refuses its rates) must not
+/// keep the energy law from capturing (2 seeds x 20 starts ran 30 s without capture before).
+const MAX_FALLBACKS: u32 = 2;
 /// Longest lead the tracker asks for, s.
 const LEAD_MAX_S: f64 = 4.0;
 /// A request with no plan after this much board time past its start is asked again, s.
@@ -84,6 +89,8 @@ pub struct Tracker {
     usable_t_s: f64,
     status: TrackStatus,
     fallbacks: u32,
+    /// Fallbacks since the last disarm or reset ([`MAX_FALLBACKS`]).
+    run_fallbacks: u32,
     plans_taken: u32,
 }
 
@@ -105,6 +112,7 @@ impl Tracker {
             usable_t_s: f64::NEG_INFINITY,
             status: TrackStatus::Waiting,
             fallbacks: 0,
+            run_fallbacks: 0,
             plans_taken: 0,
         }
     }
@@ -119,6 +127,7 @@ impl Tracker {
     pub fn set_armed(&mut self, armed: bool) {
         if !armed {
             self.stop();
+            self.run_fallbacks = 0;
         }
         self.armed = armed;
     }
@@ -164,10 +173,7 @@ impl Tracker {
     fn request(&mut self, t: f64, x: &Vector4<f64>, why: Why) {
         let (error, into_plan_s) = if self.plan.steps() > 0 {
             let k = self.index(t).clamp(0, self.plan.steps() as i64) as usize;
-            (
-                state_error(x, &self.plan.x[k]),
-                t - self.plan.t0_s,
-            )
+            (state_error(x, &self.plan.x[k]), t - self.plan.t0_s)
         } else {
             (Vector4::zeros(), 0.0)
         };
@@ -227,8 +233,13 @@ impl Tracker {
         self.tracking = false;
         self.have_plan = false;
         self.fallbacks += 1;
+        self.run_fallbacks += 1;
         self.status = TrackStatus::FellBack;
-        self.request(t, x, why);
+        if self.run_fallbacks < MAX_FALLBACKS {
+            self.request(t, x, why);
+        } else {
+            self.pending_since = None;
+        }
     }
 
     /// Index of the plan step at board time t.
@@ -239,6 +250,9 @@ impl Tracker {
     /// One step at board time t (s) on the state x = [θ, φ, θ̇, φ̇]: the tracking torque, or
     /// None for the energy law.
     pub fn step(&mut self, t: f64, x: &Vector4<f64>) -> Option<Tracked> {
+        if self.run_fallbacks >= MAX_FALLBACKS {
+            return None;
+        }
         if !self.tracking {
             if self.cfg.lock_step {
                 self.pace(t);
