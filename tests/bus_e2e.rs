@@ -305,3 +305,50 @@ fn a_hangup_stops_a_process_cleanly() {
         "rig-estimator did not stop cleanly on SIGHUP: {status:?}"
     );
 }
+
+/// `rig up` SIGKILLed: its children do not run on unwatched (no hang detection, no restarts, no
+/// duty 0 for a hung rig-io): each gets SIGTERM from the kernel and exits.
+#[test]
+fn the_stack_stops_when_rig_up_is_killed() {
+    let inst = instance_name("orphan");
+    let bus = join(&inst);
+    let heartbeats = bus.subscriber::<Heartbeat>(128).unwrap();
+    let mut up = Child::start("rig", &["--instance", &inst, "up", "--foxglove", "off"]);
+    let mut pids = std::collections::BTreeMap::new();
+    let all = wait_for(Duration::from_secs(30), || {
+        heartbeats.drain(|h| {
+            pids.insert(h.process, h.pid);
+        });
+        ProcessKind::STACK
+            .iter()
+            .all(|k| pids.contains_key(&(*k as u8)))
+            .then_some(())
+    });
+    assert!(all.is_some(), "not every process started: {pids:?}");
+    up.signal(libc::SIGKILL);
+    let _ = up.wait_exit(Duration::from_secs(5));
+    let alive = |pid: u32| {
+        // A zombie (not yet reaped by init) has exited too.
+        std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+            !s.rsplit(')')
+                .next()
+                .unwrap_or("")
+                .trim_start()
+                .starts_with('Z')
+        })
+    };
+    let gone = wait_for(Duration::from_secs(10), || {
+        pids.values().all(|p| !alive(*p)).then_some(())
+    });
+    println!("stack pids {pids:?}");
+    let left: Vec<_> = pids.iter().filter(|(_, p)| alive(**p)).collect();
+    for (_, pid) in &left {
+        // Not left running (holding the test's output open) when the test fails.
+        // SAFETY: kill(2) on the pids this test's stack reported.
+        unsafe { libc::kill(**pid as libc::pid_t, libc::SIGKILL) };
+    }
+    assert!(
+        gone.is_some(),
+        "still running after rig up was killed: {left:?}"
+    );
+}

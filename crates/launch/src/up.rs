@@ -518,6 +518,25 @@ impl Launcher {
         for (k, v) in &self.opts.env {
             cmd.env(k, v);
         }
+        // A stack without its launcher has nobody to notice a hang, write duty 0 for a hung
+        // rig-io or restart anything: when the launcher dies, however (SIGKILL of `rig up`, a
+        // harness killed), every child is sent SIGTERM and stops as on Ctrl-C (rig-io leaves
+        // the board at duty 0). The signal follows the thread that spawned the child, which is
+        // the launcher's loop for as long as it runs.
+        let launcher = std::process::id();
+        // SAFETY: prctl and getppid in the forked child; nothing allocates.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) == -1 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The launcher died between the fork and the prctl: nobody would send it.
+                if libc::getppid() as u32 != launcher {
+                    return Err(std::io::Error::other("the launcher is gone"));
+                }
+                Ok(())
+            });
+        }
         if kind == ProcessKind::Io {
             if let Some(fd) = self.guard.as_ref().and_then(PortGuard::fd) {
                 // Only rig-io inherits the port: its copy loses close-on-exec in the child.
