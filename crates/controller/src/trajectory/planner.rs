@@ -29,8 +29,7 @@ pub struct Request {
     pub lead_s: f64,
     /// Why the control loop asked (for the planner's log line): [`Why`].
     pub why: Why,
-    /// The tracking error then, [θ, φ, θ̇, φ̇] − the plan's (late, far, error, ended), and
-    /// the plan's time then, s.
+    /// The state then minus the plan's, [θ, φ, θ̇, φ̇] (late, far, error, ended).
     pub error: Vector4<f64>,
     /// Time into the plan at the request, s (late, error, ended).
     pub into_plan_s: f64,
