@@ -53,8 +53,10 @@ fn killing_or_stopping_the_bridge_or_the_logger_changes_nothing_in_the_loop() {
     assert_eq!(report.unmade, 0, "not every scheduled fault was made");
     assert_eq!(report.faults.len(), 4, "{}", report.text);
     for f in &report.faults {
+        // A disarm the host's own stall explains (the probe saw a CPU taken from everyone
+        // just before) is the host's, whatever process is faulted meanwhile.
         assert!(
-            !f.disarmed,
+            !f.disturbed_the_loop(),
             "{} {} disarmed the loop:\n{}",
             f.kind.name(),
             f.process.name(),

@@ -206,6 +206,11 @@ pub struct FaultOutcome {
     pub max_passive_rad: f64,
     /// The supervisor disarmed during this fault's window.
     pub disarmed: bool,
+    /// When it first disarmed then (receive time, ns), and why (a [`reason`] code).
+    pub disarm: Option<(u64, u8)>,
+    /// The longest time the host took a CPU from everyone in the 100 ms before that disarm, s:
+    /// a stall disarms whatever process is being faulted.
+    pub disarm_host_stall_s: f64,
     /// `rig up` reported the process hung.
     pub reported_hung: bool,
     /// Wall time until the process's successor (or, after a short stop, the process itself)
@@ -244,6 +249,7 @@ impl FaultOutcome {
         matches!(self.process, ProcessKind::Logger | ProcessKind::Bridge)
             && matches!(self.kind, FaultKind::Kill | FaultKind::Stop)
             && self.disarmed
+            && self.disarm_host_stall_s < self.period_s
     }
 
     /// Anything wrong with how this fault was handled.
@@ -296,6 +302,8 @@ struct Watch {
     safety: Sub<SafetyEvent>,
     lifecycle: Sub<Lifecycle>,
     disarms: u64,
+    /// Each disarm: receive time, ns, and reason.
+    disarm_log: Vec<(u64, u8)>,
     auto_rearms: u64,
     /// Receive times of every transition to armed, ns.
     arms: Vec<u64>,
@@ -323,9 +331,11 @@ impl Watch {
             self.last_act = Some((now, a));
         }
         let (disarms, auto, arms) = (&mut self.disarms, &mut self.auto_rearms, &mut self.arms);
+        let log = &mut self.disarm_log;
         self.safety.drain(|ev| {
             if ev.from == arm_state::ARMED && ev.to != arm_state::ARMED {
                 *disarms += 1;
+                log.push((now, ev.reason));
             }
             if ev.to == arm_state::ARMED && ev.from != arm_state::ARMED {
                 arms.push(now);
@@ -436,6 +446,7 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
         safety: bus.reader::<SafetyEvent>(64).map_err(e)?,
         lifecycle: bus.reader::<Lifecycle>(64).map_err(e)?,
         disarms: 0,
+        disarm_log: Vec::new(),
         auto_rearms: 0,
         arms: Vec::new(),
         hung: Vec::new(),
@@ -619,6 +630,8 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
             max_tau_nm: max_tau,
             max_passive_rad: max_passive,
             disarmed: w.disarms > disarms_before,
+            disarm: w.disarm_log.iter().copied().find(|&(t, _)| t >= t_fault),
+            disarm_host_stall_s: 0.0,
             reported_hung: w.hung[hung_before..].contains(&(process as u8)),
             restarted_after_s: restarted_after,
             host_stall_s: 0.0,
@@ -649,6 +662,10 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
     }
     for (f, &(t0, t1)) in faults.iter_mut().zip(&windows) {
         f.host_stall_s = host.stalled_within_ns(t0, t1) as f64 / 1e9;
+        if let Some((t, _)) = f.disarm {
+            f.disarm_host_stall_s =
+                host.stalled_within_ns(t.saturating_sub(100_000_000), t) as f64 / 1e9;
+        }
         let _ = writeln!(text, "{}", describe(f));
     }
     let unmade = fixed.len();
@@ -712,10 +729,15 @@ fn describe(o: &FaultOutcome) -> String {
         if o.reported_hung { "  (hung)" } else { "" },
         if o.disarmed { "  (disarmed)" } else { "" },
         if o.limit_broken { "  LIMIT BROKEN" } else { "" },
-        if o.disturbed_the_loop() {
-            "  DISARMED THE LOOP"
-        } else {
-            ""
+        match o.disarm {
+            Some((_, r)) if o.disturbed_the_loop() =>
+                format!("  DISARMED THE LOOP ({})", reason::name(r)),
+            Some((_, r)) if o.bound_periods.is_none() && o.disarmed => format!(
+                "  (disarmed: {}, the host stalled {:.1} ms before)",
+                reason::name(r),
+                o.disarm_host_stall_s * 1e3
+            ),
+            _ => String::new(),
         },
         if o.too_slow() { "  TOO SLOW" } else { "" },
         if o.excused_by_host() {
