@@ -186,18 +186,10 @@ impl ParamServer {
                 ));
                 continue;
             }
-            let (pkey, previous) = (p.key, p.value);
+            let pkey = p.key;
             match set(pkey, value) {
                 Decision::Applied => {
-                    self.params[i].value = value;
-                    let req = ParamRequest {
-                        source: self.kind as u8,
-                        ..Default::default()
-                    };
-                    let mut ev = self.event(i, param_status::APPLIED, &req);
-                    ev.previous = previous;
-                    let _ = write!(ev.detail, "restored after a restart");
-                    let _ = self.events.send(&ev);
+                    self.own_change(i, value, "restored after a restart");
                     out.applied.push((pkey, value));
                 }
                 Decision::Pending => out
@@ -211,6 +203,21 @@ impl ParamServer {
         out
     }
 
+    /// Key `i` is at `value` by the owner's own doing (no request): announced on `rig/params`
+    /// as applied, with the owner as its source and `why`.
+    fn own_change(&mut self, i: usize, value: f64, why: &str) {
+        let previous = self.params[i].value;
+        self.params[i].value = value;
+        let req = ParamRequest {
+            source: self.kind as u8,
+            ..Default::default()
+        };
+        let mut ev = self.event(i, param_status::APPLIED, &req);
+        ev.previous = previous;
+        ev.detail.set(why);
+        let _ = self.events.send(&ev);
+    }
+
     /// Puts `key` at `value` without a request (within its bounds, else nothing): the owner's
     /// own decision, e.g. the worst case after a damaged record. Announced on `rig/params` with
     /// `why`, and recorded. Call before the loop.
@@ -222,16 +229,7 @@ impl ParamServer {
         if !(value >= p.min && value <= p.max) {
             return false;
         }
-        let previous = p.value;
-        self.params[i].value = value;
-        let req = ParamRequest {
-            source: self.kind as u8,
-            ..Default::default()
-        };
-        let mut ev = self.event(i, param_status::APPLIED, &req);
-        ev.previous = previous;
-        ev.detail.set(why);
-        let _ = self.events.send(&ev);
+        self.own_change(i, value, why);
         self.save();
         true
     }

@@ -787,6 +787,12 @@ fn floor_json(m: &Measured, a: &Attribution) -> serde_json::Value {
     })
 }
 
+/// io.loop p50 and p99 of run A, then of run B, ns (0 without a snapshot): an A/B's figures.
+fn loop_p50_p99(a: &Attribution, b: &Attribution) -> (u64, u64, u64, u64) {
+    let q = |x: &Attribution, p: f64| x.e2e().map_or(0, |h| h.value_at_quantile(p));
+    (q(a, 0.5), q(a, 0.99), q(b, 0.5), q(b, 0.99))
+}
+
 /// The report's text and JSON; `without` is the run without PM QoS (`--ab-pm-qos`).
 fn render(
     opts: &BenchOptions,
@@ -958,8 +964,7 @@ fn render(
         );
     }
     let ab = without.map(|(mb, ab)| {
-        let q = |x: &Attribution, p: f64| x.e2e().map_or(0, |h| h.value_at_quantile(p));
-        let (a50, a99, b50, b99) = (q(a, 0.5), q(a, 0.99), q(ab, 0.5), q(ab, 0.99));
+        let (a50, a99, b50, b99) = loop_p50_p99(a, ab);
         let probe = |x: &Measured| x.host.hist.value_at_quantile(0.5);
         let _ = writeln!(
             text,
@@ -987,8 +992,7 @@ fn render(
         })
     });
     let fox = live.map(|(ml, al)| {
-        let q = |x: &Attribution, p: f64| x.e2e().map_or(0, |h| h.value_at_quantile(p));
-        let (a50, a99, b50, b99) = (q(a, 0.5), q(a, 0.99), q(al, 0.5), q(al, 0.99));
+        let (a50, a99, b50, b99) = loop_p50_p99(a, al);
         let got = ml.live.clone().unwrap_or_default();
         let bridge_cpu = al
             .cpu

@@ -76,8 +76,8 @@ pub struct Tunable {
     pub key: &'static str,
     pub owner: ParamOwner,
     pub unit: &'static str,
-    /// Rig kind it exists for.
-    pub kind: RigKind,
+    /// Rig kinds it exists for.
+    pub kinds: &'static [RigKind],
     /// Hard limits: no declaration may go outside them.
     pub hard: (f64, f64),
     /// The value in force in a rig file (None: the key does not apply to this file, e.g. the
@@ -140,16 +140,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "estimator.backward3.cutoff_hz",
         owner: ParamOwner::Estimator,
         unit: "Hz",
-        kind: RigKind::Gymnast,
-        hard: (0.0, 1e4),
-        value: cutoff,
-        default: |x| (0.0, (2.0 * x).max(50.0)),
-    },
-    Tunable {
-        key: "estimator.backward3.cutoff_hz",
-        owner: ParamOwner::Estimator,
-        unit: "Hz",
-        kind: RigKind::Iwip,
+        kinds: &[RigKind::Gymnast, RigKind::Iwip],
         hard: (0.0, 1e4),
         value: cutoff,
         default: |x| (0.0, (2.0 * x).max(50.0)),
@@ -158,16 +149,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "estimator.levant.lipschitz",
         owner: ParamOwner::Estimator,
         unit: "rad/s^3",
-        kind: RigKind::Gymnast,
-        hard: (1e-3, 1e6),
-        value: lipschitz,
-        default: decade,
-    },
-    Tunable {
-        key: "estimator.levant.lipschitz",
-        owner: ParamOwner::Estimator,
-        unit: "rad/s^3",
-        kind: RigKind::Iwip,
+        kinds: &[RigKind::Gymnast, RigKind::Iwip],
         hard: (1e-3, 1e6),
         value: lipschitz,
         default: decade,
@@ -177,7 +159,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.rise.alpha1",
         owner: ParamOwner::Controller,
         unit: "1/s",
-        kind: RigKind::Iwip,
+        kinds: &[RigKind::Iwip],
         hard: (0.0, 100.0),
         value: |r| rise(r).map(|c| c.alpha1),
         default: halve_double,
@@ -186,7 +168,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.rise.alpha2",
         owner: ParamOwner::Controller,
         unit: "1/s",
-        kind: RigKind::Iwip,
+        kinds: &[RigKind::Iwip],
         hard: (0.0, 100.0),
         value: |r| rise(r).map(|c| c.alpha2),
         default: halve_double,
@@ -195,7 +177,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.rise.ks",
         owner: ParamOwner::Controller,
         unit: "1",
-        kind: RigKind::Iwip,
+        kinds: &[RigKind::Iwip],
         hard: (0.0, 1e3),
         value: |r| rise(r).map(|c| c.ks),
         default: halve_double,
@@ -204,7 +186,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.rise.beta",
         owner: ParamOwner::Controller,
         unit: "1",
-        kind: RigKind::Iwip,
+        kinds: &[RigKind::Iwip],
         hard: (0.0, 1e3),
         value: |r| rise(r).map(|c| c.beta),
         default: halve_double,
@@ -213,7 +195,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.balance.lqr_r",
         owner: ParamOwner::Controller,
         unit: "1/(N m)^2",
-        kind: RigKind::Gymnast,
+        kinds: &[RigKind::Gymnast],
         hard: (1e-4, 1e4),
         value: |r| lqr(r).map(|b| b.lqr_r),
         default: decade,
@@ -222,7 +204,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.balance.lqr_q_diag.0",
         owner: ParamOwner::Controller,
         unit: "1/rad^2",
-        kind: RigKind::Gymnast,
+        kinds: &[RigKind::Gymnast],
         hard: (1e-6, 1e6),
         value: |r| lqr(r).map(|b| b.lqr_q_diag[0]),
         default: decade,
@@ -231,7 +213,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.balance.lqr_q_diag.1",
         owner: ParamOwner::Controller,
         unit: "1/rad^2",
-        kind: RigKind::Gymnast,
+        kinds: &[RigKind::Gymnast],
         hard: (1e-6, 1e6),
         value: |r| lqr(r).map(|b| b.lqr_q_diag[1]),
         default: decade,
@@ -240,7 +222,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.balance.lqr_q_diag.2",
         owner: ParamOwner::Controller,
         unit: "s^2/rad^2",
-        kind: RigKind::Gymnast,
+        kinds: &[RigKind::Gymnast],
         hard: (1e-6, 1e6),
         value: |r| lqr(r).map(|b| b.lqr_q_diag[2]),
         default: decade,
@@ -249,7 +231,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.balance.lqr_q_diag.3",
         owner: ParamOwner::Controller,
         unit: "s^2/rad^2",
-        kind: RigKind::Gymnast,
+        kinds: &[RigKind::Gymnast],
         hard: (1e-6, 1e6),
         value: |r| lqr(r).map(|b| b.lqr_q_diag[3]),
         default: decade,
@@ -258,7 +240,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.balance.dither_nm",
         owner: ParamOwner::Controller,
         unit: "N m",
-        kind: RigKind::Gymnast,
+        kinds: &[RigKind::Gymnast],
         hard: (0.0, 2.0),
         value: |r| gymnast(r).map(|c| c.balance.dither_nm),
         default: |_| (0.0, 1.0),
@@ -267,7 +249,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.swing_up.energy_offset_j",
         owner: ParamOwner::Controller,
         unit: "J",
-        kind: RigKind::Gymnast,
+        kinds: &[RigKind::Gymnast],
         hard: (-2.0, 2.0),
         value: |r| gymnast(r).map(|c| c.swing_up.energy_offset_j),
         default: |_| (-0.5, 0.5),
@@ -276,7 +258,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.swing_up.kp",
         owner: ParamOwner::Controller,
         unit: "1/s^2",
-        kind: RigKind::Gymnast,
+        kinds: &[RigKind::Gymnast],
         hard: (0.0, 1e4),
         value: |r| gymnast(r).map(|c| c.swing_up.kp),
         default: |x| (0.5 * x, 2.0 * x),
@@ -285,7 +267,7 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "controller.swing_up.kd",
         owner: ParamOwner::Controller,
         unit: "1/s",
-        kind: RigKind::Gymnast,
+        kinds: &[RigKind::Gymnast],
         hard: (0.0, 1e3),
         value: |r| gymnast(r).map(|c| c.swing_up.kd),
         default: |x| (0.5 * x, 2.0 * x),
@@ -294,35 +276,17 @@ pub const CATALOGUE: &[Tunable] = &[
         key: "safety.torque_limit_nm",
         owner: ParamOwner::Supervisor,
         unit: "N m",
-        kind: RigKind::Gymnast,
+        kinds: &[RigKind::Gymnast, RigKind::Iwip],
         hard: (0.0, f64::INFINITY),
         value: |r| Some(r.safety.torque_limit_nm),
         // Only down: the file's limit is the ceiling.
         default: |x| (0.0, x),
     },
     Tunable {
-        key: "safety.torque_limit_nm",
-        owner: ParamOwner::Supervisor,
-        unit: "N m",
-        kind: RigKind::Iwip,
-        hard: (0.0, f64::INFINITY),
-        value: |r| Some(r.safety.torque_limit_nm),
-        default: |x| (0.0, x),
-    },
-    Tunable {
         key: "safety.arm_max_rate_rad_s",
         owner: ParamOwner::Supervisor,
         unit: "rad/s",
-        kind: RigKind::Gymnast,
-        hard: (0.0, 10.0),
-        value: |r| Some(r.safety.arm_max_rate_rad_s),
-        default: |x| (0.0, x),
-    },
-    Tunable {
-        key: "safety.arm_max_rate_rad_s",
-        owner: ParamOwner::Supervisor,
-        unit: "rad/s",
-        kind: RigKind::Iwip,
+        kinds: &[RigKind::Gymnast, RigKind::Iwip],
         hard: (0.0, 10.0),
         value: |r| Some(r.safety.arm_max_rate_rad_s),
         default: |x| (0.0, x),
@@ -343,7 +307,9 @@ pub struct RuntimeParam {
 
 /// The catalogue entry of `key` for `kind`.
 pub fn tunable(kind: RigKind, key: &str) -> Option<&'static Tunable> {
-    CATALOGUE.iter().find(|t| t.kind == kind && t.key == key)
+    CATALOGUE
+        .iter()
+        .find(|t| t.kinds.contains(&kind) && t.key == key)
 }
 
 impl LiveConfig {
@@ -366,7 +332,7 @@ impl LiveConfig {
             let Some(t) = tunable(rig.kind(), key) else {
                 let known: Vec<&str> = CATALOGUE
                     .iter()
-                    .filter(|t| t.kind == rig.kind())
+                    .filter(|t| t.kinds.contains(&rig.kind()))
                     .map(|t| t.key)
                     .collect();
                 v.err(
@@ -449,7 +415,7 @@ impl RigFile {
                 .collect(),
             None => CATALOGUE
                 .iter()
-                .filter(|t| t.kind == kind)
+                .filter(|t| t.kinds.contains(&kind))
                 .filter_map(|t| {
                     let value = (t.value)(self)?;
                     let (lo, hi) = (t.default)(value);
