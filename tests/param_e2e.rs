@@ -58,10 +58,25 @@ fn rig_param(instance: &str, args: &[&str]) -> (bool, String) {
     )
 }
 
-#[test]
-fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothing() {
-    let mut rig = RigFile::default_gymnast();
-    rig.simulation.initial_q_rad = [std::f64::consts::PI - 0.02, 0.0];
+/// A lock-step stack of `rig` in a private instance (`tag`), armed once the simulator waits at
+/// its arm gate and the estimate is valid, with readers of its states, commands and heartbeats.
+struct Armed {
+    private: rig_launch::clean::PrivateInstance,
+    bus: Bus,
+    stack: rig_launch::stack::StackRun,
+    states: rig_bus::Sub<State>,
+    commands: rig_bus::Sub<Command>,
+    beats: rig_bus::Sub<Heartbeat>,
+}
+
+/// One lock-step stack at a time: two at once outrun the logger on two cores, and the replay
+/// check needs complete logs.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static ONE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    ONE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn start_armed(mut rig: RigFile, tag: &str) -> (Armed, RigFile) {
     rig.simulation.lock_step = true;
     rig.simulation.hold_until_command = false;
     let d = 2000u32;
@@ -71,7 +86,7 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
     rig.timing.heartbeat_timeout_ms = 2 * d;
     rig.safety.max_consecutive_deadline_misses = 50;
     let private =
-        rig_launch::clean::PrivateInstance::new(&format!("t{}par", std::process::id()), true)
+        rig_launch::clean::PrivateInstance::new(&format!("t{}{tag}", std::process::id()), true)
             .unwrap();
     let instance = private.instance.clone();
     rig.logging.directory = instance.runtime_dir().join("logs");
@@ -108,30 +123,101 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
             break;
         }
     }
-    armed.expect("arm at the handstand");
+    armed.expect("arm at the start");
+    let run = Armed {
+        private,
+        bus,
+        stack,
+        states,
+        commands,
+        beats,
+    };
+    (run, rig)
+}
+
+/// (state, command) pairs of the same frame, collected for `for_s` from the readers.
+fn collect_pairs(run: &Armed, pairs: &mut Vec<(State, Command)>, for_s: Duration) {
+    let mut pending: Vec<State> = Vec::new();
+    let until = Instant::now() + for_s;
+    while Instant::now() < until {
+        run.states.drain(|s| pending.push(*s));
+        run.commands.drain(|c| {
+            if let Some(s) = pending.iter().find(|s| s.stamp.seq == c.stamp.seq) {
+                pairs.push((*s, *c));
+            }
+        });
+        pending.retain(|s| pairs.last().is_none_or(|(p, _)| s.stamp.seq > p.stamp.seq));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// A RISE gain set while the IWIP balances is in force from the frame the answer names: the
+/// law's μ − ν = (ks + 1) e2 (its signals) takes the new ks + 1.
+#[test]
+fn a_rise_gain_set_while_the_iwip_balances_changes_its_law() {
+    let _one = serial();
+    let mut rig = RigFile::default_iwip();
+    rig.simulation.initial_q_rad = [0.02, 0.0];
+    let ks0 = match &rig.controller {
+        rig_model::config::ControllerConfig::Iwip(c) => c.rise.ks,
+        _ => unreachable!("the IWIP's rig file"),
+    };
+    let (run, _rig) = start_armed(rig, "rise");
+    let mut pairs = Vec::new();
+    collect_pairs(&run, &mut pairs, Duration::from_secs(2));
+    let inst = run.private.instance.name().to_string();
+    let ks1 = (ks0 * 1.5 * 100.0).round() / 100.0;
+    let (ok, out) = rig_param(&inst, &["set", "controller.rise.ks", &ks1.to_string()]);
+    assert!(ok, "set refused: {out}");
+    let from = applied_frame(&out);
+    collect_pairs(&run, &mut pairs, Duration::from_secs(2));
+    run.stack.stop();
+    // (μ − ν) / e2 per frame, where e2 is not tiny.
+    let gain = |lo: u64, hi: u64| {
+        let mut g: Vec<f64> = pairs
+            .iter()
+            .filter(|(s, _)| s.stamp.seq >= lo && s.stamp.seq < hi)
+            .filter(|(_, c)| c.signals[1].abs() > 1e-4)
+            .map(|(_, c)| (c.signals[3] - c.signals[2]) / c.signals[1])
+            .collect();
+        g.sort_by(f64::total_cmp);
+        (g.get(g.len() / 2).copied().unwrap_or(f64::NAN), g.len())
+    };
+    let (before, n0) = gain(0, from);
+    let (after, n1) = gain(from, u64::MAX);
+    println!(
+        "(mu - nu) / e2: {before:.3} before ({n0} frames), {after:.3} from frame {from} ({n1})"
+    );
+    assert!(n0 >= 20 && n1 >= 20, "too few frames: {n0}, {n1}");
+    assert!(
+        (before - (ks0 + 1.0)).abs() < 1e-6,
+        "before: {before}, ks + 1 = {}",
+        ks0 + 1.0
+    );
+    assert!(
+        (after - (ks1 + 1.0)).abs() < 1e-6,
+        "after: {after}, ks + 1 = {}",
+        ks1 + 1.0
+    );
+}
+
+#[test]
+fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothing() {
+    let _one = serial();
+    let mut rig = RigFile::default_gymnast();
+    rig.simulation.initial_q_rad = [std::f64::consts::PI - 0.02, 0.0];
+    let (run, rig) = start_armed(rig, "par");
+    let instance = run.private.instance.clone();
+    let (bus, beats) = (&run.bus, &run.beats);
 
     // Pairs of (state, command) of one frame, as they go by.
     let mut pairs: Vec<(State, Command)> = Vec::new();
-    let mut pending: Vec<State> = Vec::new();
-    let mut collect = |pairs: &mut Vec<(State, Command)>, for_s: Duration| {
-        let until = Instant::now() + for_s;
-        while Instant::now() < until {
-            states.drain(|s| pending.push(*s));
-            commands.drain(|c| {
-                if let Some(s) = pending.iter().find(|s| s.stamp.seq == c.stamp.seq) {
-                    pairs.push((*s, *c));
-                }
-            });
-            pending.retain(|s| pairs.last().is_none_or(|(p, _)| s.stamp.seq > p.stamp.seq));
-            std::thread::sleep(Duration::from_millis(5));
-        }
-    };
-    collect(&mut pairs, Duration::from_secs(3));
+    collect_pairs(&run, &mut pairs, Duration::from_secs(3));
     let inst = instance.name().to_string();
     let (ok, out) = rig_param(&inst, &["set", "controller.balance.lqr_r", "10"]);
     assert!(ok, "set refused: {out}");
     let from = applied_frame(&out);
-    collect(&mut pairs, Duration::from_secs(3));
+    collect_pairs(&run, &mut pairs, Duration::from_secs(3));
     // Out of bounds: refused with the bound, nothing changes.
     let (ok, out) = rig_param(&inst, &["set", "controller.balance.lqr_r", "1000"]);
     assert!(!ok, "1000 accepted: {out}");
@@ -139,7 +225,7 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
     let (ok, got) = rig_param(&inst, &["get", "controller.balance.lqr_r"]);
     assert!(ok && got.contains("lqr_r = 10 "), "{got}");
     let refused_at = pairs.last().map_or(0, |(s, _)| s.stamp.seq);
-    collect(&mut pairs, Duration::from_secs(2));
+    collect_pairs(&run, &mut pairs, Duration::from_secs(2));
 
     // An estimator setting: the rate filter off (cutoff 0). The published rates get rougher
     // from the frame the answer names (the raw 3-point difference of quantised angles).
@@ -147,7 +233,7 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
     assert!(ok, "cutoff set refused: {out}");
     let unfiltered_from = applied_frame(&out);
     println!("cutoff set: {out}");
-    collect(&mut pairs, Duration::from_secs(2));
+    collect_pairs(&run, &mut pairs, Duration::from_secs(2));
 
     // A controller killed and restarted by `rig up` starts from the weights in force, not the
     // rig file's: its successor redesigns with r = 10 before its first step.
@@ -160,7 +246,7 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
         });
         pid
     };
-    let old_pid = controller_pid(&beats).expect("no controller heartbeat");
+    let old_pid = controller_pid(beats).expect("no controller heartbeat");
     // SAFETY: kill(2) has no memory effects; the pid is the stack's controller.
     unsafe { libc::kill(old_pid as libc::pid_t, libc::SIGKILL) };
     let t_kill = Instant::now();
@@ -169,19 +255,19 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
             t_kill.elapsed() < Duration::from_secs(20),
             "no new controller"
         );
-        if controller_pid(&beats).is_some_and(|p| p != old_pid) {
+        if controller_pid(beats).is_some_and(|p| p != old_pid) {
             break;
         }
         std::thread::sleep(Duration::from_millis(10));
     }
     let restarted_at = pairs.last().map_or(0, |(s, _)| s.stamp.seq) + 1;
     for _ in 0..40 {
-        if rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(500)).is_ok() {
+        if rig_launch::operator::request(bus, operator::ARM, Duration::from_millis(500)).is_ok() {
             break;
         }
     }
-    collect(&mut pairs, Duration::from_secs(3));
-    stack.stop();
+    collect_pairs(&run, &mut pairs, Duration::from_secs(3));
+    run.stack.stop();
 
     // `rig replay` applies the recorded changes where they were in force (the set, and the
     // value the restarted controller restored): the replayed commands are the recorded ones.
