@@ -1554,19 +1554,6 @@ fn a_controller_answering_only_some_frames_trips_the_miss_window() {
 // the first silence), and came back at board time 596 ms against a last frame at 548 ms:
 // flags GAP | FIRST, no disarm. The test therefore power-cycles a board that has been up 3 s.
 
-/// `rig param set`, the real tool, against this stack: its output, and whether it succeeded.
-fn rig_param(s: &Stack, args: &[&str]) -> (bool, String) {
-    let out = std::process::Command::new(rig_testkit::binary("rig"))
-        .args(["--instance", s.instance().name(), "param"])
-        .args(args)
-        .output()
-        .expect("rig param");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr),
-    )
-}
-
 /// The largest |τ| the supervisor let through, armed, from `wall_ns` on, and how many armed
 /// actuations there were.
 fn armed_tau_since(l: &Log, wall_ns: u64) -> (f64, usize) {
@@ -1588,7 +1575,10 @@ fn a_lowered_torque_limit_survives_a_killed_and_a_hung_supervisor() {
     let file_limit = rig.safety.torque_limit_nm;
     let low = 0.6;
     let mut s = Stack::start("lim", rig);
-    let (ok, out) = rig_param(&s, &["set", "safety.torque_limit_nm", &low.to_string()]);
+    let (ok, out) = rig_testkit::rig_param(
+        s.instance().name(),
+        &["set", "safety.torque_limit_nm", &low.to_string()],
+    );
     assert!(ok, "rig param set: {out}");
     let sup = ProcessKind::Supervisor;
 
@@ -1630,7 +1620,7 @@ fn a_lowered_torque_limit_survives_a_killed_and_a_hung_supervisor() {
         .expect("no new supervisor after the hang");
     check("after a hang", t_new);
 
-    let (ok, out) = rig_param(&s, &["get", "safety.torque_limit_nm"]);
+    let (ok, out) = rig_testkit::rig_param(s.instance().name(), &["get", "safety.torque_limit_nm"]);
     assert!(
         ok && out.contains(&format!("safety.torque_limit_nm = {low} ")),
         "rig param get after two restarts: {out}"
@@ -1649,7 +1639,7 @@ fn a_lowered_torque_limit_survives_a_killed_and_a_hung_supervisor() {
         max_tau, 0.0,
         "torque through a supervisor with a damaged record"
     );
-    let (ok, out) = rig_param(&s, &["get", "safety.torque_limit_nm"]);
+    let (ok, out) = rig_testkit::rig_param(s.instance().name(), &["get", "safety.torque_limit_nm"]);
     assert!(
         ok && out.contains("safety.torque_limit_nm = 0 "),
         "rig param get after a damaged record: {out}"

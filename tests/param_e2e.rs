@@ -7,7 +7,6 @@ use rig_bus::msg::{operator, simplant_state, Command, Heartbeat, ProcessKind, St
 use rig_bus::Bus;
 use rig_model::calibration::wrap_pi;
 use rig_model::RigFile;
-use std::process::Command as Process;
 use std::time::{Duration, Instant};
 
 /// Median of term₀ / wrap(θ − π) over balance frames from `from_seq` on: the balance law's
@@ -44,18 +43,6 @@ fn rate_roughness(pairs: &[(State, Command)], from: u64, until: u64) -> (f64, us
         .map(|w| (w[1].0.theta_dot - w[0].0.theta_dot).abs())
         .collect();
     (d.iter().sum::<f64>() / d.len().max(1) as f64, d.len())
-}
-
-fn rig_param(instance: &str, args: &[&str]) -> (bool, String) {
-    let out = Process::new(rig_testkit::binary("rig"))
-        .args(["--instance", instance, "param"])
-        .args(args)
-        .output()
-        .expect("rig param");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr),
-    )
 }
 
 /// A lock-step stack of `rig` in a private instance (`tag`), armed once the simulator waits at
@@ -167,7 +154,7 @@ fn a_rise_gain_set_while_the_iwip_balances_changes_its_law() {
     collect_pairs(&run, &mut pairs, Duration::from_secs(2));
     let inst = run.private.instance.name().to_string();
     let ks1 = (ks0 * 1.5 * 100.0).round() / 100.0;
-    let (ok, out) = rig_param(&inst, &["set", "controller.rise.ks", &ks1.to_string()]);
+    let (ok, out) = rig_testkit::rig_param(&inst, &["set", "controller.rise.ks", &ks1.to_string()]);
     assert!(ok, "set refused: {out}");
     let from = applied_frame(&out);
     collect_pairs(&run, &mut pairs, Duration::from_secs(2));
@@ -214,22 +201,22 @@ fn a_balance_weight_set_while_balancing_changes_the_commands_and_a_bad_one_nothi
     let mut pairs: Vec<(State, Command)> = Vec::new();
     collect_pairs(&run, &mut pairs, Duration::from_secs(3));
     let inst = instance.name().to_string();
-    let (ok, out) = rig_param(&inst, &["set", "controller.balance.lqr_r", "10"]);
+    let (ok, out) = rig_testkit::rig_param(&inst, &["set", "controller.balance.lqr_r", "10"]);
     assert!(ok, "set refused: {out}");
     let from = applied_frame(&out);
     collect_pairs(&run, &mut pairs, Duration::from_secs(3));
     // Out of bounds: refused with the bound, nothing changes.
-    let (ok, out) = rig_param(&inst, &["set", "controller.balance.lqr_r", "1000"]);
+    let (ok, out) = rig_testkit::rig_param(&inst, &["set", "controller.balance.lqr_r", "1000"]);
     assert!(!ok, "1000 accepted: {out}");
     assert!(out.contains("max = 10"), "{out}");
-    let (ok, got) = rig_param(&inst, &["get", "controller.balance.lqr_r"]);
+    let (ok, got) = rig_testkit::rig_param(&inst, &["get", "controller.balance.lqr_r"]);
     assert!(ok && got.contains("lqr_r = 10 "), "{got}");
     let refused_at = pairs.last().map_or(0, |(s, _)| s.stamp.seq);
     collect_pairs(&run, &mut pairs, Duration::from_secs(2));
 
     // An estimator setting: the rate filter off (cutoff 0). The published rates get rougher
     // from the frame the answer names (the raw 3-point difference of quantised angles).
-    let (ok, out) = rig_param(&inst, &["set", "estimator.backward3.cutoff_hz", "0"]);
+    let (ok, out) = rig_testkit::rig_param(&inst, &["set", "estimator.backward3.cutoff_hz", "0"]);
     assert!(ok, "cutoff set refused: {out}");
     let unfiltered_from = applied_frame(&out);
     println!("cutoff set: {out}");

@@ -58,6 +58,18 @@ pub fn run_output<S: AsRef<std::ffi::OsStr>>(bin: &str, args: &[S]) -> std::proc
         .unwrap_or_else(|e| panic!("cannot run {bin}: {e}"))
 }
 
+/// `rig --instance INSTANCE param ARGS…`, the real tool: whether it succeeded, and its stdout
+/// and stderr.
+pub fn rig_param(instance: &str, args: &[&str]) -> (bool, String) {
+    let out = Command::new(binary("rig"))
+        .args(["--instance", instance, "param"])
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("rig param");
+    (out.status.success(), text(&out.stdout) + &text(&out.stderr))
+}
+
 /// Runs `rig replay` on `logs` (the parts of one run) and returns its report. Panics unless
 /// the replay is identical, or differs only from a frame the logger lost on: a lock-step run
 /// on a loaded machine can outrun the logger, and the replay then says where its inputs end

@@ -787,6 +787,21 @@ fn floor_json(m: &Measured, a: &Attribution) -> serde_json::Value {
     })
 }
 
+/// Each stage's distribution, label and deadline misses, by name (stages without a snapshot
+/// left out).
+fn stages_json(a: &Attribution) -> serde_json::Map<String, serde_json::Value> {
+    let mut out = serde_json::Map::new();
+    for s in &a.stages {
+        if let Some((h, misses)) = &s.figures {
+            let mut j = distribution_json(h);
+            j["label"] = serde_json::json!(s.label);
+            j["deadline_misses"] = serde_json::json!(misses);
+            out.insert(s.name.to_string(), j);
+        }
+    }
+    out
+}
+
 /// io.loop p50 and p99 of run A, then of run B, ns (0 without a snapshot): an A/B's figures.
 fn loop_p50_p99(a: &Attribution, b: &Attribution) -> (u64, u64, u64, u64) {
     let q = |x: &Attribution, p: f64| x.e2e().map_or(0, |h| h.value_at_quantile(p));
@@ -820,18 +835,15 @@ fn render(
         text,
         "stage (cumulative from frame rx)  count   min µs   p50 µs   p90 µs   p99 µs p99.9 µs   max µs  misses"
     );
-    let mut json_stages = serde_json::Map::new();
     for s in &a.stages {
-        let Some((h, misses)) = &s.figures else {
-            let _ = writeln!(text, "{:<16} (no snapshot)", s.name);
-            continue;
-        };
-        row(&mut text, s.name, h, *misses);
-        let mut j = distribution_json(h);
-        j["label"] = serde_json::json!(s.label);
-        j["deadline_misses"] = serde_json::json!(misses);
-        json_stages.insert(s.name.to_string(), j);
+        match &s.figures {
+            Some((h, misses)) => row(&mut text, s.name, h, *misses),
+            None => {
+                let _ = writeln!(text, "{:<16} (no snapshot)", s.name);
+            }
+        }
     }
+    let json_stages = stages_json(a);
     if let Some(h) = a.e2e() {
         let _ = writeln!(
             text,
@@ -1016,14 +1028,7 @@ fn render(
             got.error.as_deref().map_or(String::new(), |e| format!(" (stopped early: {e})")),
             bridge_cpu.map_or("CPU not measured".into(), |c| format!("{c:.1} % of a core")),
         );
-        let mut stages = serde_json::Map::new();
-        for s in al.stages.iter() {
-            if let Some((h, misses)) = &s.figures {
-                let mut j = distribution_json(h);
-                j["deadline_misses"] = serde_json::json!(misses);
-                stages.insert(s.name.to_string(), j);
-            }
-        }
+        let stages = stages_json(al);
         serde_json::json!({
             "with_client": {
                 "stages": stages,
