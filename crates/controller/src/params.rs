@@ -66,20 +66,9 @@ impl Tuning {
     pub fn new(bus: &Bus, rig: &RigFile, controller: &mut Controller) -> Result<Self, BusError> {
         let mut server =
             ParamServer::new(bus, ProcessKind::Controller, ParamOwner::Controller, rig)?;
-        let (mut jobs, mut results, mut weights) = (
-            None,
-            None,
-            Job {
-                q: [0.0; 4],
-                r: 1.0,
-            },
-        );
+        let (mut jobs, mut results) = (None, None);
         if let (Law::Gymnast(g), ControllerConfig::Gymnast(c)) = (&controller.law, &rig.controller)
         {
-            weights = Job {
-                q: c.balance.lqr_q_diag,
-                r: c.balance.lqr_r,
-            };
             let (jtx, jrx) = sync_channel::<Job>(1);
             let (rtx, rrx) = sync_channel::<Designed>(1);
             let plant = *g.plant();
@@ -96,9 +85,10 @@ impl Tuning {
                 results = Some(rrx);
             }
         }
-        let mut applier = Applier { weights };
+        // The rig file's weights, then those restored: the design thread's jobs start there.
+        let mut applier = Applier::new(rig);
         let restored = server.restore(|key, value| applier.apply(controller, rig, key, value));
-        weights = applier.weights;
+        let weights = applier.weights;
         for (key, value) in &restored.applied {
             eprintln!("rig-controller: {key} = {value}, in force before the restart");
         }
