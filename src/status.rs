@@ -152,6 +152,49 @@ struct TopicStat {
     newest_seq: u64,
 }
 
+/// Which instance of a standby pair its consumers use (`rig up --standby`): of the frames
+/// seen, how many had their first warm output from each instance, and whether each one's
+/// newest output was still warming.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Roles {
+    last_seq: u64,
+    firsts: [u64; 2],
+    warming: [bool; 2],
+    seen: [bool; 2],
+}
+
+impl Roles {
+    /// One output of frame `seq` from `replica` with `flags`, in the order published.
+    pub fn offer(&mut self, seq: u64, flags: u8, replica: u8) {
+        let r = usize::from(replica.min(1));
+        self.seen[r] = true;
+        self.warming[r] = flags & rig_bus::msg::output_flags::WARMING != 0;
+        if !self.warming[r] && seq > self.last_seq {
+            self.last_seq = seq;
+            self.firsts[r] += 1;
+        }
+    }
+
+    /// "active, 97 % of frames first", "standby, warm", "standby, warming", or "" when
+    /// this instance sent nothing.
+    pub fn text(&self, replica: u8) -> String {
+        let r = usize::from(replica.min(1));
+        if !self.seen[r] {
+            return String::new();
+        }
+        if self.warming[r] {
+            return "standby, warming".into();
+        }
+        let total = (self.firsts[0] + self.firsts[1]).max(1);
+        let share = 100.0 * self.firsts[r] as f64 / total as f64;
+        if self.firsts[r] >= self.firsts[1 - r] {
+            format!("active, first in {share:.0} % of frames")
+        } else {
+            format!("standby, warm (first in {share:.0} %)")
+        }
+    }
+}
+
 fn sample<T: Topic>(sub: &Sub<T>, stat: &mut TopicStat, seq: impl Fn(&T) -> u64) {
     sub.drain(|m| {
         stat.count += 1;
@@ -198,7 +241,9 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
             newest_seq: 0,
         },
     ];
-    let mut beats: BTreeMap<u8, Heartbeat> = BTreeMap::new();
+    let mut beats: BTreeMap<(u8, u8), Heartbeat> = BTreeMap::new();
+    // Estimator, controller and supervisor roles under standby (by ProcessKind code).
+    let mut roles: BTreeMap<u8, Roles> = BTreeMap::new();
     let mut last_act: Option<Actuation> = None;
     let mut last_io: Option<IoStatus> = None;
     // Discard samples that queued before the window opened, so the rate is honest.
@@ -210,16 +255,30 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
     let t0 = Instant::now();
     while t0.elapsed() < window + Duration::from_millis(50) {
         sample(&meas, &mut stats[0], |m| m.stamp.seq);
-        sample(&state, &mut stats[1], |m| m.stamp.seq);
-        sample(&cmd, &mut stats[2], |m| m.stamp.seq);
+        state.drain(|m| {
+            stats[1].count += 1;
+            stats[1].newest_seq = stats[1].newest_seq.max(m.stamp.seq);
+            let r = roles.entry(ProcessKind::Estimator as u8).or_default();
+            r.offer(m.stamp.seq, m.flags, m.replica);
+        });
+        cmd.drain(|m| {
+            stats[2].count += 1;
+            stats[2].newest_seq = stats[2].newest_seq.max(m.stamp.seq);
+            let r = roles.entry(ProcessKind::Controller as u8).or_default();
+            r.offer(m.stamp.seq, m.flags, m.replica);
+        });
         act.drain(|m| {
             stats[3].count += 1;
             stats[3].newest_seq = stats[3].newest_seq.max(m.stamp.seq);
-            last_act = Some(*m);
+            let r = roles.entry(ProcessKind::Supervisor as u8).or_default();
+            r.offer(m.stamp.seq, m.flags, m.replica);
+            if m.flags & rig_bus::msg::output_flags::WARMING == 0 {
+                last_act = Some(*m);
+            }
         });
         sample(&truth, &mut stats[4], |m| m.t_board_ms as u64);
         hb.drain(|b| {
-            beats.insert(b.process, *b);
+            beats.insert((b.process, b.replica), *b);
         });
         io.drain(|s| last_io = Some(*s));
         lifecycle.drain(|ev| events.record(ev));
@@ -234,17 +293,39 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
     );
     // The stack's processes, and rig-bridge when it runs (`--foxglove off`: no row).
     let mut kinds = ProcessKind::STACK.to_vec();
-    if beats.contains_key(&(ProcessKind::Bridge as u8)) {
+    if beats.contains_key(&(ProcessKind::Bridge as u8, 0)) {
         kinds.push(ProcessKind::Bridge);
     }
-    for kind in kinds {
-        match beats.get(&(kind as u8)) {
+    // Under standby the second instance of a pair has a row of its own ("controller.1"),
+    // and both rows say which one the stack uses.
+    let standby = beats.keys().any(|(_, r)| *r == 1);
+    let rows = kinds.into_iter().flat_map(|k| {
+        let pair = standby && rig_launch::up::has_standby(k);
+        (0..if pair { 2u8 } else { 1 }).map(move |r| (k, r))
+    });
+    for (kind, replica) in rows {
+        let name = if replica == 0 {
+            kind.name().to_string()
+        } else {
+            format!("{}.{replica}", kind.name())
+        };
+        let role = if standby {
+            roles
+                .get(&(kind as u8))
+                .map(|r| r.text(replica))
+                .filter(|t| !t.is_empty())
+                .map(|t| format!("  [{t}]"))
+                .unwrap_or_default()
+        } else {
+            String::new()
+        };
+        match beats.get(&(kind as u8, replica)) {
             Some(b) => {
                 let age_ms = now.saturating_sub(b.t_ns) as f64 / 1e6;
                 let alive = age_ms < 500.0;
                 out.push_str(&format!(
-                    "{:<12} {:<8} {:<6} {:<9} {:>10.0} ms  {:<10} {:<5} {}\n",
-                    kind.name(),
+                    "{:<12} {:<8} {:<6} {:<9} {:>10.0} ms  {:<10} {:<5} {}{role}\n",
+                    name,
                     b.pid,
                     if alive { "yes" } else { "no" },
                     b.restarts,
@@ -256,7 +337,7 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
             }
             None => out.push_str(&format!(
                 "{:<12} {:<8} {:<6} {:<9} {:>13}  {:<10} {:<5} {}\n",
-                kind.name(),
+                name,
                 "-",
                 "no",
                 "-",
@@ -280,7 +361,7 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
             }
         ));
     }
-    let armed = match (&last_act, beats.get(&(ProcessKind::Supervisor as u8))) {
+    let armed = match (&last_act, beats.get(&(ProcessKind::Supervisor as u8, 0))) {
         (Some(a), _) if a.estop == 1 => "e-stopped".to_string(),
         (Some(a), _) => format!(
             "{} (last reason: {})",
@@ -292,7 +373,7 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
     };
     out.push_str(&format!("\narmed: {armed}\n"));
     let logger = beats
-        .get(&(ProcessKind::Logger as u8))
+        .get(&(ProcessKind::Logger as u8, 0))
         .filter(|b| now.saturating_sub(b.t_ns) < 500_000_000);
     if logger.is_some_and(|b| b.state == rig_bus::msg::logger_state::NOT_WRITING) {
         out.push_str(

@@ -39,6 +39,11 @@ pub struct UpArgs {
     /// live.foxglove, shipped 127.0.0.1:8765).
     #[arg(long, value_name = "ADDR|off")]
     foxglove: Option<String>,
+    /// Hot standby: two instances each of the estimator, the controller and the supervisor;
+    /// either takes over when the other dies or hangs, without a lost frame (the rig file's
+    /// `standby.enabled`; docs/STANDBY.md).
+    #[arg(long)]
+    standby: bool,
 }
 
 impl UpArgs {
@@ -92,6 +97,7 @@ impl UpArgs {
             duration: self.seconds.map(Duration::from_secs_f64),
             verbose: true,
             pm_qos: !self.no_pm_qos,
+            standby: self.standby,
         })?;
         Ok(ExitCode::from(launcher.run(&shutdown) as u8))
     }

@@ -17,8 +17,14 @@ pub struct HeartbeatSender {
 }
 
 impl HeartbeatSender {
-    /// `period_ms`: the rig file's `timing.heartbeat_period_ms` (at least 1 ms).
-    pub fn new(bus: &Bus, process: ProcessKind, period_ms: u32) -> Result<Self, BusError> {
+    /// `period_ms`: the rig file's `timing.heartbeat_period_ms` (at least 1 ms); `replica`:
+    /// which instance of a standby pair (0 without standby).
+    pub fn new(
+        bus: &Bus,
+        process: ProcessKind,
+        replica: u8,
+        period_ms: u32,
+    ) -> Result<Self, BusError> {
         let restarts = std::env::var(RESTART_COUNT_ENV)
             .ok()
             .and_then(|v| v.parse().ok())
@@ -31,6 +37,7 @@ impl HeartbeatSender {
                 pid: std::process::id(),
                 restarts,
                 process: process as u8,
+                replica,
                 ..Default::default()
             },
             next_ns: now,

@@ -28,6 +28,7 @@ pub mod rt;
 pub mod shutdown;
 pub mod sim_control;
 pub mod stall;
+pub mod standby;
 pub mod topic;
 
 pub use bus::{Bus, BusError, Pub, Sub};

@@ -42,6 +42,10 @@ pub mod output_flags {
     /// suspended machine) and this output is its first since. The supervisor disarms and
     /// never re-arms by itself after it.
     pub const STALLED: u8 = 1 << 0;
+    /// A standby instance (`rig up --standby`) that is not warm yet: it computes every frame
+    /// from the same inputs as its peer, but its output is not used until it has matched its
+    /// peer's long enough (docs/STANDBY.md). Consumers skip such outputs.
+    pub const WARMING: u8 = 1 << 1;
 }
 
 /// One stream frame from the board, converted to SI units. `rig/measurement`.
@@ -124,7 +128,9 @@ pub struct State {
     pub valid: u8,
     /// See [`output_flags`].
     pub flags: u8,
-    pub _pad: [u8; 5],
+    /// Which instance produced it: 0, or 1 for the second of a standby pair.
+    pub replica: u8,
+    pub _pad: [u8; 4],
 }
 
 /// Controller modes carried in [`Command::mode`].
@@ -180,7 +186,9 @@ pub struct Command {
     pub mode: u8,
     /// See [`output_flags`].
     pub flags: u8,
-    pub _pad: [u8; 6],
+    /// Which instance produced it: 0, or 1 for the second of a standby pair.
+    pub replica: u8,
+    pub _pad: [u8; 5],
 }
 
 /// Reason codes for [`Actuation::reason`] and [`SafetyEvent::reason`].
@@ -209,6 +217,8 @@ pub mod reason {
     pub const BOARD_RESET: u8 = 19;
     /// The operator cleared a latched e-stop (`rig estop --clear`).
     pub const ESTOP_CLEARED: u8 = 20;
+    /// A supervisor started beside its armed standby peer joined armed (docs/STANDBY.md).
+    pub const JOINED_PEER: u8 = 21;
 
     /// Human-readable name of a reason code.
     pub fn name(code: u8) -> &'static str {
@@ -234,6 +244,7 @@ pub mod reason {
             STALL => "stall",
             BOARD_RESET => "board reset",
             ESTOP_CLEARED => "e-stop cleared",
+            JOINED_PEER => "joined its armed standby peer",
             _ => "unknown",
         }
     }
@@ -256,7 +267,11 @@ pub struct Actuation {
     pub estop: u8,
     /// A [`reason`] code for the latest limiting or disarm.
     pub reason: u8,
-    pub _pad: [u8; 5],
+    /// See [`output_flags`] (`WARMING`: a standby supervisor not yet warm; rig-io skips it).
+    pub flags: u8,
+    /// Which supervisor decided it: 0, or 1 for the second of a standby pair.
+    pub replica: u8,
+    pub _pad: [u8; 3],
 }
 
 /// Supervisor states in [`SafetyEvent`].
@@ -551,7 +566,9 @@ pub struct Heartbeat {
     pub process: u8,
     /// Process-specific state (supervisor: [`arm_state`]; io: 1 = link up).
     pub state: u8,
-    pub _pad: [u8; 6],
+    /// Which instance: 0, or 1 for the second of a standby pair (`rig up --standby`).
+    pub replica: u8,
+    pub _pad: [u8; 5],
     /// Heap allocations since start ([`crate::alloc`]); [`NOT_COUNTED`] when the process does
     /// not count them. Constant while a loop runs without allocating.
     pub allocations: u64,
@@ -682,7 +699,9 @@ pub struct Lifecycle {
     pub process: u8,
     /// A [`lifecycle_event`] code.
     pub event: u8,
-    pub _pad: [u8; 2],
+    /// Which instance: 0, or 1 for the second of a standby pair.
+    pub replica: u8,
+    pub _pad: [u8; 1],
     /// The line `rig up` printed.
     pub text: Text<110>,
 }

@@ -21,6 +21,14 @@ pub struct CommonArgs {
     /// Rig file (default: the compiled-in rigs/gymnast.toml).
     #[arg(long)]
     pub rig: Option<PathBuf>,
+    /// Which instance of a standby pair this is (`rig up --standby`, docs/STANDBY.md): 0, or
+    /// 1 for the second. Its outputs carry it; it starts warming when its peer runs.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=1))]
+    pub replica: u8,
+    /// This instance is one of a standby pair (`rig up --standby`): its outputs count only
+    /// once it is warm (`rig_bus::standby`).
+    #[arg(long)]
+    pub standby: bool,
 }
 
 /// A running process of the stack: the one way every process starts, beats and stops.
@@ -34,6 +42,8 @@ pub struct CommonArgs {
 /// latency snapshot on the way out.
 pub struct Node {
     pub kind: ProcessKind,
+    /// 0, or 1 for the second instance of a standby pair.
+    pub replica: u8,
     pub bus: Bus,
     pub shutdown: Shutdown,
     pub instance: Instance,
@@ -102,7 +112,14 @@ impl Node {
     ) -> Result<Node, String> {
         let shutdown = Shutdown::install();
         let instance = Instance::resolve(args.instance.as_deref()).map_err(|e| e.to_string())?;
-        Self::join(kind, instance, shutdown, realtime, heartbeat_period_ms)
+        Self::join_replica(
+            kind,
+            args.replica,
+            instance,
+            shutdown,
+            realtime,
+            heartbeat_period_ms,
+        )
     }
 
     /// As [`Node::start`], for a process that resolved its instance and installed its
@@ -114,13 +131,27 @@ impl Node {
         realtime: &RealtimeRequest,
         heartbeat_period_ms: u32,
     ) -> Result<Node, String> {
+        Self::join_replica(kind, 0, instance, shutdown, realtime, heartbeat_period_ms)
+    }
+
+    fn join_replica(
+        kind: ProcessKind,
+        replica: u8,
+        instance: Instance,
+        shutdown: Shutdown,
+        realtime: &RealtimeRequest,
+        heartbeat_period_ms: u32,
+    ) -> Result<Node, String> {
         let e = |e: BusError| e.to_string();
-        let bus = Bus::open(&instance, kind.binary()).map_err(e)?;
+        let name = node_name(kind, replica);
+        let bus = Bus::open(&instance, &name).map_err(e)?;
         rt::apply(kind.binary(), realtime);
-        let heartbeat = HeartbeatSender::new(&bus, kind, heartbeat_period_ms).map_err(e)?;
+        let heartbeat =
+            HeartbeatSender::new(&bus, kind, replica, heartbeat_period_ms).map_err(e)?;
         let reporter = LatencyReporter::new(&bus, kind).map_err(e)?;
         Ok(Node {
             kind,
+            replica,
             bus,
             shutdown,
             instance,
@@ -180,6 +211,16 @@ impl Node {
     /// The last latency snapshot, on the way out (a short run is reported too).
     pub fn finish(&mut self, recorders: &mut [&mut LatencyRecorder]) {
         self.reporter.publish(recorders);
+    }
+}
+
+/// The node (and display) name of instance `replica` of `kind`: `rig-controller`, and
+/// `rig-controller.1` for the second of a standby pair.
+pub fn node_name(kind: ProcessKind, replica: u8) -> String {
+    if replica == 0 {
+        kind.binary().to_string()
+    } else {
+        format!("{}.{replica}", kind.binary())
     }
 }
 

@@ -16,6 +16,7 @@ use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
 use rig_bus::stall::SeqJump;
+use rig_bus::standby::{safer, Join, JoinParams, Offer, Pick, Signature};
 use rig_model::RigFile;
 
 #[derive(Debug, clap::Parser)]
@@ -43,6 +44,33 @@ pub fn feed_actuation(newest: Option<&Actuation>, last_seq: u64) -> Option<(f64,
     }
 }
 
+/// How close a warming controller's command must be to its peer's to count as warm: the same
+/// mode, the torque to 0.2 N·m.
+const JOIN_TOLERANCE: [f64; 4] = [f64::INFINITY, 0.0, 0.0, 0.0];
+
+/// What a command is compared on between the two instances of a standby pair.
+fn signature(c: &Command) -> Signature {
+    Signature {
+        tag: c.mode,
+        values: [c.tau_request, 0.0, 0.0, 0.0],
+    }
+}
+
+/// The newest frame's actuation from the warm supervisors: with two answering, the safer of
+/// their answers, as rig-io applies it.
+fn newest_actuation(actuations: &rig_bus::Sub<Actuation>, last: &mut Option<Actuation>) {
+    actuations.drain(|a| {
+        if a.flags & output_flags::WARMING != 0 {
+            return;
+        }
+        *last = Some(match *last {
+            Some(l) if l.stamp.seq == a.stamp.seq => safer(&l, a),
+            Some(l) if l.stamp.seq > a.stamp.seq && a.stamp.seq > Pick::RESTART_FIRST => l,
+            _ => *a,
+        });
+    });
+}
+
 pub fn run(args: Args) -> Result<(), String> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
     let mut controller = Controller::from_rig(&rig)?;
@@ -52,6 +80,19 @@ pub fn run(args: Args) -> Result<(), String> {
     // Looked at when a state wakes us, never waking us itself (no notification to pay).
     let actuations = s.bus.reader::<Actuation>(4).map_err(e)?;
     let commands = s.bus.publisher::<Command>().map_err(e)?;
+    // Standby (rig_bus::standby): the first warm state of each frame, from either estimator;
+    // our commands count once they matched the peer controller's (a reader of them).
+    let replica = s.replica;
+    let name = rig_bus::process::node_name(ProcessKind::Controller, replica);
+    let mut pick = Pick::default();
+    let mut standby = if args.common.standby {
+        Some((
+            Join::new(JoinParams::from_rig(&rig, JOIN_TOLERANCE), now_ns()),
+            s.bus.reader::<Command>(16).map_err(e)?,
+        ))
+    } else {
+        None
+    };
     let mut last_actuation: Option<Actuation> = None;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("controller", deadline_ns);
@@ -70,18 +111,49 @@ pub fn run(args: Args) -> Result<(), String> {
         let timeout = s.due_in_ns(now, 1_000_000);
         if wait_readable(&[states.fd()], Duration::from_nanos(timeout)) != 0 {
             states.clear_events();
-            if let Some((state, queued)) = states.latest_counted() {
-                let stalled = jump.on_seq(state.stamp.seq, false).is_some() && queued > 1;
-                if state.stamp.seq <= last_seq {
+            // The newest frame's first warm state (a standby pair sends each frame twice).
+            let mut newest: Option<(State, bool)> = None;
+            let mut queued = 0;
+            states.drain(|st| match pick.offer(st.stamp.seq, st.flags, st.replica) {
+                Offer::Take => {
+                    queued += 1;
+                    newest = Some((*st, false));
+                }
+                Offer::Restart => {
+                    queued = 1;
+                    newest = Some((*st, true));
+                }
+                Offer::Skip => {}
+            });
+            if let Some((state, restart)) = newest {
+                let mut stalled = jump.on_seq(state.stamp.seq, false).is_some() && queued > 1;
+                if restart {
                     controller.reset();
                 }
-                if let Some(a) = actuations.latest() {
-                    last_actuation = Some(a);
-                }
+                newest_actuation(&actuations, &mut last_actuation);
                 if let Some(a) = feed_actuation(last_actuation.as_ref(), last_seq) {
                     controller.applied(a.0, a.1);
                 }
                 let mut command = controller.step(&state);
+                command.replica = replica;
+                if let Some((join, peers)) = standby.as_mut() {
+                    let now = now_ns();
+                    if stalled {
+                        // What the peer sent while we stood still (it is read after our send
+                        // otherwise, off the critical path): a warm peer ran meanwhile, so
+                        // ours is to warm again, not a stall.
+                        peers.drain(|p| {
+                            if p.replica != replica {
+                                let warming = p.flags & output_flags::WARMING != 0;
+                                join.on_peer(p.stamp.seq, signature(p), warming, now);
+                            }
+                        });
+                        if join.on_own_stall(now) {
+                            stalled = false;
+                        }
+                    }
+                    command.flags |= join.on_own(state.stamp.seq, signature(&command), now);
+                }
                 if stalled {
                     command.flags |= output_flags::STALLED;
                 }
@@ -91,6 +163,20 @@ pub fn run(args: Args) -> Result<(), String> {
                 commands.send(&command).map_err(e)?;
                 cycles += 1;
                 last_seq = state.stamp.seq;
+            }
+        }
+        if let Some((join, peers)) = standby.as_mut() {
+            let now = now_ns();
+            peers.drain(|c| {
+                if c.replica != replica {
+                    let warming = c.flags & output_flags::WARMING != 0;
+                    join.on_peer(c.stamp.seq, signature(c), warming, now);
+                }
+            });
+            join.tick(now);
+            if let Some(ev) = join.take_event() {
+                // Once per join or leave, never per frame.
+                eprintln!("{name}: {ev}");
             }
         }
         // A frame boundary: whatever changes here is in force from the next state on.

@@ -471,6 +471,19 @@ impl Estimator {
         used
     }
 
+    /// The newest state estimate (all zero before the first measurement).
+    pub fn last(&self) -> &State {
+        &self.last
+    }
+
+    /// Starts afresh counting the passive angle `turns` revolutions further: a standby
+    /// estimator that started on another revolution than its running peer (the pot wraps;
+    /// the unwrapped count depends on where each began).
+    pub fn align_turns(&mut self, turns: i64) {
+        self.reset();
+        self.unwrap.shift_turns(turns);
+    }
+
     /// Forget everything; the next measurement starts the estimate afresh.
     pub fn reset(&mut self) {
         self.passive.reset();
@@ -521,7 +534,8 @@ impl Estimator {
             estimator: self.kind_code,
             valid: u8::from(self.samples >= VALID_AFTER_SAMPLES),
             flags: 0,
-            _pad: [0; 5],
+            replica: 0,
+            _pad: [0; 4],
         };
         self.last
     }

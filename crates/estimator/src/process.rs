@@ -10,6 +10,7 @@ use rig_bus::params::{Decision, ParamServer};
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
 use rig_bus::stall::SeqJump;
+use rig_bus::standby::{Join, JoinParams, Signature};
 use rig_model::config::ParamOwner;
 use rig_model::RigFile;
 
@@ -31,6 +32,18 @@ pub fn run(args: Args) -> Result<(), String> {
     let e = |e: rig_bus::BusError| e.to_string();
     let measurements = s.bus.subscriber::<Measurement>(4).map_err(e)?;
     let states = s.bus.publisher::<State>().map_err(e)?;
+    // One of a standby pair: the peer's states (a reader: it never wakes us) tell when ours
+    // are warm enough to be used (rig_bus::standby).
+    let replica = s.replica;
+    let name = rig_bus::process::node_name(ProcessKind::Estimator, replica);
+    let mut standby = if args.common.standby {
+        Some((
+            Join::new(JoinParams::from_rig(&rig, JOIN_TOLERANCE), now_ns()),
+            s.bus.reader::<State>(16).map_err(e)?,
+        ))
+    } else {
+        None
+    };
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("estimator", deadline_ns);
     let mut cycles = 0u64;
@@ -63,7 +76,27 @@ pub fn run(args: Args) -> Result<(), String> {
                 }
                 let mut state = estimator.step(&m);
                 let first = m.flags & measurement_flags::FIRST != 0;
-                if jump.on_seq(m.stamp.seq, first).is_some() {
+                let mut stalled = jump.on_seq(m.stamp.seq, first).is_some();
+                state.replica = replica;
+                if let Some((join, peers)) = standby.as_mut() {
+                    let now = now_ns();
+                    if stalled {
+                        // What the peer sent while we stood still (it is read after our send
+                        // otherwise, off the critical path): a warm peer ran meanwhile, so
+                        // ours is to warm again, not a stall.
+                        peers.drain(|p| {
+                            if p.replica != replica {
+                                let warming = p.flags & output_flags::WARMING != 0;
+                                join.on_peer(p.stamp.seq, signature(p), warming, now);
+                            }
+                        });
+                        if join.on_own_stall(now) {
+                            stalled = false;
+                        }
+                    }
+                    state.flags |= join.on_own(m.stamp.seq, signature(&state), now);
+                }
+                if stalled {
                     state.flags |= output_flags::STALLED;
                 }
                 // Recorded before the send (which may hand the core to the controller).
@@ -73,6 +106,30 @@ pub fn run(args: Args) -> Result<(), String> {
                 last_seq = m.stamp.seq;
             }
         }
+        if let Some((join, peers)) = standby.as_mut() {
+            let now = now_ns();
+            let own = estimator.last();
+            let mut turns = 0;
+            peers.drain(|p| {
+                if p.replica == replica {
+                    return;
+                }
+                let warming = p.flags & output_flags::WARMING != 0;
+                if !join.joined() && !warming && own.stamp.seq != 0 {
+                    // Started on another revolution than the peer: count the same one.
+                    turns = ((p.theta - own.theta) / std::f64::consts::TAU).round() as i64;
+                }
+                join.on_peer(p.stamp.seq, signature(p), warming, now);
+            });
+            if turns != 0 {
+                estimator.align_turns(turns);
+            }
+            join.tick(now);
+            if let Some(ev) = join.take_event() {
+                // Once per join or leave, never per frame.
+                eprintln!("{name}: {ev}");
+            }
+        }
         params.poll(last_seq + 1, |_, _, key, value| {
             apply_param(&mut estimator, key, value)
         });
@@ -80,6 +137,18 @@ pub fn run(args: Args) -> Result<(), String> {
         s.tick(now, cycles, last_seq, 0, &mut [&mut latency]);
     }
     Ok(())
+}
+
+/// How close a warming estimator's state must be to its peer's to count as warm: the angle
+/// (as sine and cosine, the revolution aside) to 1 mrad, the rates to 0.02 rad/s.
+const JOIN_TOLERANCE: [f64; 4] = [1e-3, 1e-3, 0.02, 0.02];
+
+/// What a state is compared on between the two instances of a standby pair.
+fn signature(st: &State) -> Signature {
+    Signature {
+        tag: st.valid,
+        values: [st.theta.sin(), st.theta.cos(), st.theta_dot, st.phi_dot],
+    }
 }
 
 /// One run-time parameter, set between two measurements (and by `rig replay`, before the frame

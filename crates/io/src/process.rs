@@ -430,7 +430,11 @@ pub fn run(args: Args) -> Result<(), String> {
     if baud == 0 {
         return Err("--baud: must be > 0".into());
     }
-    let actuations = s.bus.subscriber::<Actuation>(4).map_err(e)?;
+    // Two supervisors answer each frame under `rig up --standby`: the buffer holds both.
+    let actuations = s.bus.subscriber::<Actuation>(8).map_err(e)?;
+    // The safer of the supervisors' answers (rig_bus::standby::Vote); with one supervisor,
+    // its answer at once, as before.
+    let mut vote = rig_bus::standby::Vote::new(u64::from(rig.standby.vote_wait_us) * 1000);
     let operators = s.bus.subscriber::<OperatorRequest>(16).map_err(e)?;
     // Old requests queued before we started are not for us (the record says what holds).
     operators.latest();
@@ -486,6 +490,9 @@ pub fn run(args: Args) -> Result<(), String> {
         if let Some(t) = io.link.next_deadline_ns() {
             due = due.min(t);
         }
+        if let Some(t) = vote.due_ns() {
+            due = due.min(t);
+        }
         if io.port.is_none() {
             due = due.min(io.next_open_ns);
         }
@@ -509,7 +516,15 @@ pub fn run(args: Args) -> Result<(), String> {
             actuations.clear_events();
             // Oldest first: only the one for the pending frame is acted upon. Without a port
             // they are still drained, so stale ones do not pile up.
-            actuations.drain(|a| io.on_actuation(a));
+            actuations.drain(|a| {
+                if let Some(a) = vote.offer(a, now_ns()) {
+                    io.on_actuation(&a);
+                }
+            });
+        }
+        if let Some(a) = vote.expire(now_ns()) {
+            // The other supervisor did not answer within the wait: this one's alone.
+            io.on_actuation(&a);
         }
         let now = now_ns();
         io.timers(now);

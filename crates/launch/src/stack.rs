@@ -55,6 +55,8 @@ impl StackRun {
             duration: None,
             verbose,
             pm_qos: true,
+            // The rig file's `standby.enabled` says it.
+            standby: false,
         };
         let shutdown = Shutdown::manual();
         let flag = shutdown.clone();

@@ -55,6 +55,17 @@ pub struct UpOptions {
     /// Hold the rig file's PM QoS bound (`[realtime] pm_qos`) while running; false overrides
     /// the rig file (`rig up --no-pm-qos`).
     pub pm_qos: bool,
+    /// Run a standby pair of the estimator, the controller and the supervisor (`rig up
+    /// --standby`, or the rig file's `standby.enabled`; docs/STANDBY.md).
+    pub standby: bool,
+}
+
+/// The processes that run as a pair under standby.
+pub fn has_standby(kind: ProcessKind) -> bool {
+    matches!(
+        kind,
+        ProcessKind::Estimator | ProcessKind::Controller | ProcessKind::Supervisor
+    )
 }
 
 /// Window over which restarts are counted for the limit.
@@ -83,6 +94,10 @@ const PORT_RETRY_MAX: Duration = Duration::from_secs(1);
 
 struct Managed {
     kind: ProcessKind,
+    /// 0, or 1 for the second of a standby pair.
+    replica: u8,
+    /// `rig-controller`, `rig-controller.1`: what lines and the bus call it.
+    name: String,
     child: Option<Child>,
     /// Readable when the child has exited (None where pidfds are not available: the loop's
     /// tick then notices exits).
@@ -406,11 +421,18 @@ impl Launcher {
                 .unwrap_or_else(|| board_link.display().to_string());
             PortGuard::new(path, rig.link.baud)
         });
+        let standby = opts.standby || rig.standby.enabled;
         let procs = opts
             .processes
             .iter()
-            .map(|&kind| Managed {
+            .flat_map(|&kind| {
+                let pair = standby && has_standby(kind);
+                (0..if pair { 2u8 } else { 1 }).map(move |r| (kind, r))
+            })
+            .map(|(kind, replica)| Managed {
                 kind,
+                replica,
+                name: rig_bus::process::node_name(kind, replica),
                 child: None,
                 pidfd: None,
                 last_beat_ns: 0,
@@ -427,6 +449,8 @@ impl Launcher {
             })
             .collect();
         let pm_qos_bound_us = rig.realtime.pm_qos_bound_us().filter(|_| opts.pm_qos);
+        let mut opts = opts;
+        opts.standby = standby;
         Ok(Self {
             pm_qos_bound_us,
             opts,
@@ -448,8 +472,9 @@ impl Launcher {
         }
     }
 
-    fn say(&self, kind: ProcessKind, event: u8, pid: u32, status: i32, restarts: u32, line: &str) {
+    fn say(&self, idx: usize, event: u8, pid: u32, status: i32, restarts: u32, line: &str) {
         self.note(line.to_string());
+        let (kind, replica) = (self.procs[idx].kind, self.procs[idx].replica);
         let _ = self.lifecycle.send(&Lifecycle {
             t_ns: now_ns(),
             pid,
@@ -457,16 +482,20 @@ impl Launcher {
             restarts,
             process: kind as u8,
             event,
-            _pad: [0; 2],
+            replica,
+            _pad: [0; 1],
             text: Text::new(line),
         });
     }
 
-    fn args_for(&self, kind: ProcessKind) -> Vec<String> {
+    fn args_for(&self, kind: ProcessKind, replica: u8) -> Vec<String> {
         let mut args = vec![
             "--instance".to_string(),
             self.opts.instance.name().to_string(),
         ];
+        if self.opts.standby && has_standby(kind) {
+            args.extend(["--standby".into(), "--replica".into(), replica.to_string()]);
+        }
         if let Some(rig) = &self.opts.rig {
             args.push("--rig".into());
             args.push(rig.display().to_string());
@@ -509,7 +538,8 @@ impl Launcher {
                 return;
             }
         };
-        let args = self.args_for(kind);
+        let args = self.args_for(kind, self.procs[idx].replica);
+        let name = self.procs[idx].name.clone();
         let restarts = self.procs[idx].restarts;
         let mut cmd = Command::new(&path);
         cmd.args(&args)
@@ -567,18 +597,15 @@ impl Launcher {
                 let (event, line) = if restarts == 0 {
                     (
                         lifecycle_event::STARTED,
-                        format!("{} started (pid {pid})", kind.binary()),
+                        format!("{name} started (pid {pid})"),
                     )
                 } else {
                     (
                         lifecycle_event::RESTARTED,
-                        format!(
-                            "{} restarted (pid {pid}, restart {restarts})",
-                            kind.binary()
-                        ),
+                        format!("{name} restarted (pid {pid}, restart {restarts})"),
                     )
                 };
-                self.say(kind, event, pid, 0, restarts, &line);
+                self.say(idx, event, pid, 0, restarts, &line);
             }
             Err(e) => {
                 eprintln!("rig: cannot start {}: {e}", path.display());
@@ -604,14 +631,14 @@ impl Launcher {
         }
         if m.recent.len() >= max {
             m.gave_up = true;
-            let (kind, pid, restarts) = (m.kind, m.pid, m.restarts);
+            let (pid, restarts) = (m.pid, m.restarts);
             let line = format!(
                 "{} died {} times within {}s: giving up on it",
-                kind.binary(),
+                m.name,
                 max,
                 RESTART_WINDOW.as_secs()
             );
-            self.say(kind, lifecycle_event::GAVE_UP, pid, 0, restarts, &line);
+            self.say(idx, lifecycle_event::GAVE_UP, pid, 0, restarts, &line);
             return;
         }
         m.recent.push_back(now);
@@ -647,16 +674,16 @@ impl Launcher {
                 let port_lost =
                     kind == ProcessKind::Io && status.code() == Some(EXIT_PORT_LOST.into());
                 let line = if hung {
-                    format!("{} (pid {pid}) killed as hung{zero}", kind.binary())
+                    format!("{} (pid {pid}) killed as hung{zero}", self.procs[idx].name)
                 } else if port_lost {
                     format!(
                         "{} (pid {pid}) lost the port{zero}; starting it once the port is back",
                         kind.binary()
                     )
                 } else {
-                    format!("{} (pid {pid}) {text}{zero}", kind.binary())
+                    format!("{} (pid {pid}) {text}{zero}", self.procs[idx].name)
                 };
-                self.say(kind, lifecycle_event::EXITED, pid, code, restarts, &line);
+                self.say(idx, lifecycle_event::EXITED, pid, code, restarts, &line);
                 if port_lost {
                     // Not a crash: the port went away (simulator restarted, cable pulled).
                     if let Some(g) = &mut self.guard {
@@ -785,8 +812,11 @@ impl Launcher {
                     self.hang_timeout_ns(kind) / 1_000_000
                 )
             };
-            let line = format!("{} (pid {pid}) hung: {age}: killed{zero}", kind.binary());
-            self.say(kind, lifecycle_event::HUNG, pid, 0, restarts, &line);
+            let line = format!(
+                "{} (pid {pid}) hung: {age}: killed{zero}",
+                self.procs[idx].name
+            );
+            self.say(idx, lifecycle_event::HUNG, pid, 0, restarts, &line);
         }
     }
 
@@ -938,7 +968,7 @@ impl Launcher {
         }
         for m in self.procs.iter_mut() {
             if let Some(mut child) = m.child.take() {
-                eprintln!("rig: {} did not stop in time; killing it", m.kind.binary());
+                eprintln!("rig: {} did not stop in time; killing it", m.name);
                 let _ = child.kill();
                 let _ = child.wait();
             }
@@ -971,10 +1001,10 @@ impl Launcher {
         let m = &mut self.procs[idx];
         m.child = None;
         m.pidfd = None;
-        let (kind, pid, restarts) = (m.kind, m.pid, m.restarts);
+        let (pid, restarts) = (m.pid, m.restarts);
         let (text, code) = describe(status);
-        let line = format!("{} (pid {pid}) stopped: {text}", kind.binary());
-        self.say(kind, lifecycle_event::STOPPED, pid, code, restarts, &line);
+        let line = format!("{} (pid {pid}) stopped: {text}", m.name);
+        self.say(idx, lifecycle_event::STOPPED, pid, code, restarts, &line);
     }
 
     /// Children killed as hung so far, per process.

@@ -95,6 +95,9 @@ struct JState {
     estimator: u64,
     valid: u64,
     flags: u64,
+    /// Added with standby instances: 0 in older logs.
+    #[serde(default)]
+    replica: u64,
 }
 
 impl Decode for State {
@@ -112,7 +115,8 @@ impl Decode for State {
             estimator: narrow("estimator", j.estimator)?,
             valid: narrow("valid", j.valid)?,
             flags: narrow("flags", j.flags)?,
-            _pad: [0; 5],
+            replica: narrow("replica", j.replica)?,
+            _pad: [0; 4],
         })
     }
 }
@@ -124,6 +128,9 @@ struct JCommand {
     signals: Vec<Option<f64>>,
     mode: u64,
     flags: u64,
+    /// Added with standby instances: 0 in older logs.
+    #[serde(default)]
+    replica: u64,
 }
 
 impl Decode for Command {
@@ -145,7 +152,8 @@ impl Decode for Command {
             signals,
             mode: narrow("mode", j.mode)?,
             flags: narrow("flags", j.flags)?,
-            _pad: [0; 6],
+            replica: narrow("replica", j.replica)?,
+            _pad: [0; 5],
         })
     }
 }
@@ -160,6 +168,11 @@ struct JActuation {
     armed: u64,
     estop: u64,
     reason: u64,
+    /// Added with standby instances: 0 in older logs.
+    #[serde(default)]
+    flags: u64,
+    #[serde(default)]
+    replica: u64,
 }
 
 impl Decode for Actuation {
@@ -172,7 +185,9 @@ impl Decode for Actuation {
             armed: narrow("armed", j.armed)?,
             estop: narrow("estop", j.estop)?,
             reason: narrow("reason", j.reason)?,
-            _pad: [0; 5],
+            flags: narrow("flags", j.flags)?,
+            replica: narrow("replica", j.replica)?,
+            _pad: [0; 3],
         })
     }
 }
@@ -236,6 +251,9 @@ struct JHeartbeat {
     process: u64,
     state: u64,
     allocations: u64,
+    /// Added with standby instances: 0 in older logs.
+    #[serde(default)]
+    replica: u64,
 }
 
 impl Decode for Heartbeat {
@@ -250,7 +268,8 @@ impl Decode for Heartbeat {
             restarts: narrow("restarts", j.restarts)?,
             process: narrow("process", j.process)?,
             state: narrow("state", j.state)?,
-            _pad: [0; 6],
+            replica: narrow("replica", j.replica)?,
+            _pad: [0; 5],
             allocations: j.allocations,
         })
     }
@@ -428,7 +447,8 @@ mod tests {
                 estimator: 3,
                 valid: 1,
                 flags: 1,
-                _pad: [0; 5],
+                replica: 1,
+                _pad: [0; 4],
             });
             round_trip(Command {
                 stamp,
@@ -436,7 +456,8 @@ mod tests {
                 signals: [x, -x, f64::NAN, 1.5, 0.0, x],
                 mode: 2,
                 flags: 1,
-                _pad: [0; 6],
+                replica: 1,
+                _pad: [0; 5],
             });
             round_trip(Actuation {
                 stamp,
@@ -445,7 +466,9 @@ mod tests {
                 armed: 1,
                 estop: 0,
                 reason: 7,
-                _pad: [0; 5],
+                flags: 2,
+                replica: 1,
+                _pad: [0; 3],
             });
             round_trip(SafetyEvent {
                 t_ns: 9,
@@ -474,7 +497,8 @@ mod tests {
             restarts: 6,
             process: 7,
             state: 1,
-            _pad: [0; 6],
+            replica: 1,
+            _pad: [0; 5],
             allocations: u64::MAX,
         });
         let mut ev = Lifecycle {

@@ -166,8 +166,13 @@ impl Logged for State {
         v.u64("valid", "1 once rates are meaningful", self.valid as u64);
         v.u64(
             "flags",
-            "1 = stalled: first output after standing still",
+            "1 = stalled: first output after standing still; 2 = standby not yet warm",
             self.flags as u64,
+        );
+        v.u64(
+            "replica",
+            "instance: 0, or 1 for a standby's second",
+            self.replica as u64,
         );
     }
     fn seq(&self) -> Option<u64> {
@@ -200,8 +205,13 @@ impl Logged for Command {
         );
         v.u64(
             "flags",
-            "1 = stalled: first output after standing still",
+            "1 = stalled: first output after standing still; 2 = standby not yet warm",
             self.flags as u64,
+        );
+        v.u64(
+            "replica",
+            "instance: 0, or 1 for a standby's second",
+            self.replica as u64,
         );
         v.str(
             "mode_name",
@@ -236,6 +246,16 @@ impl Logged for Actuation {
             self.reason as u64,
         );
         v.str("reason_name", "reason", reason::name(self.reason));
+        v.u64(
+            "flags",
+            "2 = standby supervisor not yet warm",
+            self.flags as u64,
+        );
+        v.u64(
+            "replica",
+            "instance: 0, or 1 for a standby's second",
+            self.replica as u64,
+        );
     }
     fn seq(&self) -> Option<u64> {
         Some(self.stamp.seq)
@@ -347,6 +367,11 @@ impl Logged for Heartbeat {
             ProcessKind::from_code(self.process).map_or("unknown", |p| p.name()),
         );
         v.u64("state", "process-specific state", self.state as u64);
+        v.u64(
+            "replica",
+            "instance: 0, or 1 for a standby's second",
+            self.replica as u64,
+        );
         v.u64(
             "allocations",
             "heap allocations since start (2^64-1: not counted)",

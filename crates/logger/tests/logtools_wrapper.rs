@@ -121,7 +121,7 @@ fn wrappers_work_on_a_file_and_fail_cleanly_on_garbage() {
     let text = std::fs::read_to_string(&csv_path).unwrap();
     assert!(
         text.starts_with(
-            "log_time_ns,stamp.seq,stamp.t_rx_ns,tau,t_ns,armed,estop,reason,reason_name\n"
+            "log_time_ns,stamp.seq,stamp.t_rx_ns,tau,t_ns,armed,estop,reason,reason_name,flags,replica\n"
         ),
         "{text}"
     );

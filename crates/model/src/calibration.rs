@@ -248,6 +248,12 @@ impl AngleUnwrapper {
     pub fn reset(&mut self) {
         *self = Self::default();
     }
+
+    /// Adds `turns` whole revolutions to every angle from now on (a standby estimator
+    /// counting the same revolution as its peer).
+    pub fn shift_turns(&mut self, turns: i64) {
+        self.offset += TAU * turns as f64;
+    }
 }
 
 #[cfg(test)]

@@ -188,7 +188,8 @@ fn ideal_state(x: &State, seq: u64, t: f64) -> BusState {
         estimator: 0,
         valid: 1,
         flags: 0,
-        _pad: [0; 5],
+        replica: 0,
+        _pad: [0; 4],
     }
 }
 

@@ -20,6 +20,8 @@ use rig_model::RigFile;
 const OUTBOX: usize = 8;
 /// Processes are indexed by their [`ProcessKind`] code.
 const KINDS: usize = 8;
+/// Instances per process kind (hot standby: two).
+const REPLICAS: usize = 2;
 
 /// Everything the supervisor needs from the rig file, in the units it works in.
 #[derive(Debug, Clone)]
@@ -348,8 +350,13 @@ pub struct Supervisor {
     rearm_block: Option<u8>,
     /// An e-stop record exists in the instance (the process keeps this up to date).
     estop_recorded: bool,
-    heartbeat_ns: [u64; KINDS],
-    heartbeat_pid: [u32; KINDS],
+    /// Newest heartbeat time and pid per process kind and instance (standby pairs: two).
+    heartbeat_ns: [[u64; REPLICAS]; KINDS],
+    heartbeat_pid: [[u32; REPLICAS]; KINDS],
+    /// A warm peer supervisor runs (`rig up --standby`): a stall of this one's own is not a
+    /// fault of the stack (the peer kept the frames going), see [`Supervisor::take_own_stall`].
+    peer_live: bool,
+    own_stall: bool,
     last_request: Option<(u64, SafetyEvent)>,
     counters: Counters,
     out_actuation: Option<Actuation>,
@@ -379,14 +386,21 @@ impl Supervisor {
             last_tick_ns: 0,
             rearm_block: None,
             estop_recorded: false,
-            heartbeat_ns: [0; KINDS],
-            heartbeat_pid: [0; KINDS],
+            heartbeat_ns: [[0; REPLICAS]; KINDS],
+            heartbeat_pid: [[0; REPLICAS]; KINDS],
+            peer_live: false,
+            own_stall: false,
             last_request: None,
             counters: Counters::default(),
             out_actuation: None,
             out_events: [SafetyEvent::default(); OUTBOX],
             out_len: 0,
         }
+    }
+
+    /// The limits in force.
+    pub fn limits(&self) -> &Limits {
+        &self.limits
     }
 
     /// The limits in force, changed between two frames by run-time parameters (`rig param`:
@@ -496,7 +510,9 @@ impl Supervisor {
             armed: (self.state == arm_state::ARMED) as u8,
             estop: (self.state == arm_state::ESTOPPED) as u8,
             reason: why,
-            _pad: [0; 5],
+            flags: 0,
+            replica: 0,
+            _pad: [0; 3],
         }
     }
 
@@ -522,7 +538,7 @@ impl Supervisor {
                 who: "supervisor",
                 skipped,
             };
-            self.fault(now, Refusal::new(reason::STALL, detail));
+            self.own_stall_fault(now, detail);
         }
         if !finite(&[m.theta, m.phi, m.tau_measured]) {
             self.fault(
@@ -562,8 +578,15 @@ impl Supervisor {
         if idx >= KINDS {
             return;
         }
-        let old_pid = self.heartbeat_pid[idx];
-        if old_pid != 0 && old_pid != hb.pid && self.limits.required[idx] {
+        let r = usize::from(hb.replica).min(REPLICAS - 1);
+        let old_pid = self.heartbeat_pid[idx][r];
+        // With a live standby instance of the same kind, a restart of the other is a takeover,
+        // not a lost process: the peer's outputs covered every frame.
+        if old_pid != 0
+            && old_pid != hb.pid
+            && self.limits.required[idx]
+            && !self.other_alive(idx, r, now)
+        {
             let detail = Detail::Restarted {
                 kind: hb.process,
                 old_pid,
@@ -571,8 +594,53 @@ impl Supervisor {
             };
             self.fault(now, Refusal::new(reason::PROCESS_MISSING, detail));
         }
-        self.heartbeat_pid[idx] = hb.pid;
-        self.heartbeat_ns[idx] = self.heartbeat_ns[idx].max(hb.t_ns);
+        self.heartbeat_pid[idx][r] = hb.pid;
+        self.heartbeat_ns[idx][r] = self.heartbeat_ns[idx][r].max(hb.t_ns);
+    }
+
+    /// Whether the other instance than `replica` of kind `idx` beat within the heartbeat
+    /// time-out (standby pairs; never true without standby).
+    fn other_alive(&self, idx: usize, replica: usize, now: u64) -> bool {
+        let t = self.heartbeat_ns[idx][(replica + 1) % REPLICAS];
+        t != 0 && now.saturating_sub(t) <= self.limits.heartbeat_timeout_ns
+    }
+
+    /// The process tells whether a warm peer supervisor runs (`rig up --standby`). While one
+    /// does, this supervisor's own stalls (a loop gap, a jump in the frames it saw) are not
+    /// faults: they are noted for [`Supervisor::take_own_stall`] and the process leaves the
+    /// pair to warm again.
+    pub fn set_peer_live(&mut self, live: bool) {
+        self.peer_live = live;
+    }
+
+    /// Whether this supervisor stood still while a warm peer ran, since the last call.
+    pub fn take_own_stall(&mut self) -> bool {
+        core::mem::take(&mut self.own_stall)
+    }
+
+    /// A stall of this supervisor itself: a fault, unless a warm peer covered it.
+    fn own_stall_fault(&mut self, now: u64, detail: Detail) {
+        if self.peer_live {
+            self.own_stall = true;
+        } else {
+            self.fault(now, Refusal::new(reason::STALL, detail));
+        }
+    }
+
+    /// A supervisor started while its warm peer is armed joins armed, if it would accept
+    /// `rig arm` now. Only a fresh one (never armed or faulted since its start): this is the
+    /// only way to become armed without an operator's request. Returns whether it armed.
+    pub fn join_armed(&mut self, now: u64) -> bool {
+        if self.state != arm_state::DISARMED
+            || self.last_reason != reason::STARTUP
+            || self.rearm_block.is_some()
+            || self.arm_refusal(now).is_some()
+        {
+            return false;
+        }
+        self.intent_armed = true;
+        self.transition(now, arm_state::ARMED, reason::JOINED_PEER, NO_DETAIL);
+        true
     }
 
     /// A lifecycle event from `rig up`: a process of the control path killed as hung is a
@@ -582,6 +650,10 @@ impl Supervisor {
             return;
         }
         let idx = ev.process as usize;
+        // One of a standby pair killed as hung while its peer runs: the peer took over.
+        if idx < KINDS && self.other_alive(idx, usize::from(ev.replica).min(REPLICAS - 1), now) {
+            return;
+        }
         let control_path = matches!(
             ProcessKind::from_code(ev.process),
             Some(ProcessKind::Io | ProcessKind::Estimator | ProcessKind::Controller)
@@ -675,7 +747,7 @@ impl Supervisor {
     pub fn tick(&mut self, now: u64) {
         let gap = now.saturating_sub(self.last_tick_ns);
         if self.last_tick_ns != 0 && self.limits.stall_gap_ns.is_some_and(|g| gap > g) {
-            self.fault(now, Refusal::new(reason::STALL, Detail::LoopGap(gap)));
+            self.own_stall_fault(now, Detail::LoopGap(gap));
         }
         self.last_tick_ns = now;
         self.expire(now, false);
@@ -739,15 +811,17 @@ impl Supervisor {
             if !required {
                 continue;
             }
-            let hb_age = age(self.heartbeat_ns[idx]);
-            if self.heartbeat_ns[idx] == 0 || hb_age > self.limits.heartbeat_timeout_ns {
+            // Either instance of a standby pair keeps the process kind alive.
+            let newest = self.heartbeat_ns[idx].iter().copied().max().unwrap_or(0);
+            let hb_age = age(newest);
+            if newest == 0 || hb_age > self.limits.heartbeat_timeout_ns {
                 let code = idx as u8;
                 let why = match ProcessKind::from_code(code) {
                     Some(ProcessKind::Controller) => reason::CONTROLLER_LOST,
                     Some(ProcessKind::Estimator) => reason::ESTIMATOR_LOST,
                     _ => reason::PROCESS_MISSING,
                 };
-                let detail = if self.heartbeat_ns[idx] == 0 {
+                let detail = if newest == 0 {
                     Detail::NoHeartbeat(code)
                 } else {
                     Detail::HeartbeatAge {

@@ -9,6 +9,7 @@ use rig_bus::msg::*;
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
+use rig_bus::standby::{Join, JoinParams, Offer, Pick, Signature};
 use rig_model::RigFile;
 
 #[derive(Debug, clap::Parser)]
@@ -36,7 +37,10 @@ const ESTOP_CHECK_NS: u64 = 1_000_000_000;
 
 pub fn run(args: Args) -> Result<(), String> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
-    let printer = spawn_printer();
+    let printer = spawn_printer(rig_bus::process::node_name(
+        ProcessKind::Supervisor,
+        args.common.replica,
+    ));
     let mut s = Node::start_from_rig(ProcessKind::Supervisor, &args.common, &rig)?;
     let e = |e: rig_bus::BusError| e.to_string();
     // A new frame wakes us in real time, to hold its command deadline. In lock-step that
@@ -70,7 +74,23 @@ pub fn run(args: Args) -> Result<(), String> {
         limits.stall_gap_ns = None;
         eprintln!("rig-supervisor: lock-step deadlines: {ms} ms per frame (simulator only)");
     }
-    let mut sup = Supervisor::new(limits);
+    let mut sup = Supervisor::new(limits.clone());
+    // Standby (rig_bus::standby): the first warm command of each frame, from either
+    // controller; our actuations count (rig-io votes on them) once they matched the peer
+    // supervisor's, read here without waking us.
+    let replica = s.replica;
+    let name = rig_bus::process::node_name(ProcessKind::Supervisor, replica);
+    let mut pick = Pick::default();
+    let mut standby = if args.common.standby {
+        Some(Standby {
+            join: Join::new(JoinParams::from_rig(&rig, JOIN_TOLERANCE), now_ns()),
+            peers: s.bus.reader::<Actuation>(16).map_err(e)?,
+            peer_armed_frames: 0,
+            join_frames: rig.standby.join_frames,
+        })
+    } else {
+        None
+    };
     // A latched e-stop outlives every process: one recorded before we started holds.
     let mut estop_recorded = rig_bus::estop::latched(&s.instance);
     if let Some(text) = &estop_recorded {
@@ -121,8 +141,16 @@ pub fn run(args: Args) -> Result<(), String> {
         heartbeats.drain(|hb| sup.on_heartbeat(hb, now));
         lifecycle.drain(|ev| sup.on_lifecycle(ev, now));
         measurements.drain(|m| sup.on_measurement(m, now));
-        states.drain(|st| sup.on_state(st, now));
-        commands.drain(|c| sup.on_command(c, now));
+        states.drain(|st| {
+            if st.flags & output_flags::WARMING == 0 {
+                sup.on_state(st, now);
+            }
+        });
+        commands.drain(|c| {
+            if pick.offer(c.stamp.seq, c.flags, c.replica) != Offer::Skip {
+                sup.on_command(c, now);
+            }
+        });
         operators.drain(|r| {
             if r.request == operator::ESTOP_CLEAR {
                 // `rig estop --clear` removes the record first: look again before judging.
@@ -132,7 +160,27 @@ pub fn run(args: Args) -> Result<(), String> {
             sup.on_operator(r, now)
         });
         sup.tick(now_ns());
-        if let Some(act) = sup.take_actuation() {
+        if let Some(sb) = standby.as_mut() {
+            let now = now_ns();
+            sb.look_at_peer(replica, &mut sup, now);
+            if sup.take_own_stall() && sb.join.on_own_stall(now) {
+                // We stood still while the peer held the frames: what we concluded about the
+                // frames we missed is void (its answer and events go with it). Start again as
+                // a fresh instance, disarmed; warm again and rejoin, armed if the peer is.
+                sup = Supervisor::new(limits_in_force(&sup, &limits));
+                sup.set_estop_recorded(estop_recorded.is_some(), now);
+                sb.peer_armed_frames = 0;
+            }
+            if let Some(ev) = sb.join.take_event() {
+                // Once per join or leave, never per frame.
+                eprintln!("{name}: {ev}");
+            }
+        }
+        if let Some(mut act) = sup.take_actuation() {
+            act.replica = replica;
+            if let Some(sb) = standby.as_mut() {
+                act.flags |= sb.join.on_own(act.stamp.seq, signature(&act), now_ns());
+            }
             // Recorded before the send (which may hand the core to rig-io).
             latency.record_since(act.stamp.t_rx_ns);
             actuations.send(&act).map_err(e)?;
@@ -176,13 +224,70 @@ pub fn run(args: Args) -> Result<(), String> {
         );
     }
     // Leave the motor at zero on the way out (rig-io's watchdog would do it anyway).
-    let _ = actuations.send(&sup.idle_actuation(now_ns()));
+    let mut idle = sup.idle_actuation(now_ns());
+    idle.replica = replica;
+    let _ = actuations.send(&idle);
     // Let the printer finish the lines still queued.
     drop(printer.0);
     if let Some(t) = printer.1 {
         let _ = t.join();
     }
     Ok(())
+}
+
+/// How close a warming supervisor's answer must be to its peer's to count as warm: the same
+/// arm state, the torque to 0.2 N·m (the controllers' own tolerance).
+const JOIN_TOLERANCE: [f64; 4] = [f64::INFINITY, 0.0, 0.0, 0.0];
+
+/// What an actuation is compared on between the two supervisors of a standby pair.
+fn signature(a: &Actuation) -> Signature {
+    Signature {
+        tag: a.armed | (a.estop << 1),
+        values: [a.tau, 0.0, 0.0, 0.0],
+    }
+}
+
+/// The limits a restarted machine starts from: those in force (run-time changes kept), which
+/// `Limits` the machine holds; `base` only supplies what is not run-time settable.
+fn limits_in_force(sup: &Supervisor, base: &Limits) -> Limits {
+    let mut l = base.clone();
+    l.torque_limit_nm = sup.limits().torque_limit_nm;
+    l.safety.arm_max_rate_rad_s = sup.limits().safety.arm_max_rate_rad_s;
+    l
+}
+
+/// One supervisor of a standby pair.
+struct Standby {
+    join: Join,
+    peers: rig_bus::Sub<Actuation>,
+    /// Frames in a row the warm peer answered armed.
+    peer_armed_frames: u32,
+    join_frames: u32,
+}
+
+impl Standby {
+    /// Reads the peer's answers: for the join decision, and to join armed beside an armed
+    /// peer (only a fresh machine does: `Supervisor::join_armed`).
+    fn look_at_peer(&mut self, replica: u8, sup: &mut Supervisor, now: u64) {
+        let join = &mut self.join;
+        let armed_frames = &mut self.peer_armed_frames;
+        self.peers.drain(|a| {
+            if a.replica == replica {
+                return;
+            }
+            let warming = a.flags & output_flags::WARMING != 0;
+            if !warming {
+                *armed_frames = if a.armed != 0 { *armed_frames + 1 } else { 0 };
+            }
+            join.on_peer(a.stamp.seq, signature(a), warming, now);
+        });
+        join.tick(now);
+        sup.set_peer_live(join.peer_live(now));
+        if !join.joined() && *armed_frames >= self.join_frames && sup.state() == arm_state::DISARMED
+        {
+            sup.join_armed(now);
+        }
+    }
 }
 
 /// One run-time parameter of the supervisor, set between two frames (and by `rig replay`, at
@@ -244,13 +349,13 @@ type Printer = (
     Option<std::thread::JoinHandle<()>>,
 );
 
-fn spawn_printer() -> Printer {
+fn spawn_printer(name: String) -> Printer {
     let (tx, rx) = std::sync::mpsc::sync_channel::<SafetyEvent>(PRINT_QUEUE);
     let handle = std::thread::Builder::new()
         .name("safety-print".into())
         .spawn(move || {
             for ev in rx {
-                eprintln!("rig-supervisor: {}", describe(&ev));
+                eprintln!("{name}: {}", describe(&ev));
             }
         })
         .ok();

@@ -201,7 +201,8 @@ pub fn samples(seq: u64, t_rx_ns: u64, armed: bool) -> (Measurement, State, Comm
         estimator: 1,
         valid: 1,
         flags: 0,
-        _pad: [0; 5],
+        replica: 0,
+        _pad: [0; 4],
     };
     let c = Command {
         stamp,
@@ -209,7 +210,8 @@ pub fn samples(seq: u64, t_rx_ns: u64, armed: bool) -> (Measurement, State, Comm
         signals: [x, -x, 1e-9 * seq as f64, 0.0, f64::NAN, 42.0],
         mode: ControllerMode::SwingUp as u8,
         flags: 0,
-        _pad: [0; 6],
+        replica: 0,
+        _pad: [0; 5],
     };
     let a = Actuation {
         stamp,
@@ -226,7 +228,9 @@ pub fn samples(seq: u64, t_rx_ns: u64, armed: bool) -> (Measurement, State, Comm
             reason::NONE
         },
         t_ns: 0,
-        _pad: [0; 5],
+        flags: 0,
+        replica: 0,
+        _pad: [0; 3],
     };
     (m, s, c, a)
 }

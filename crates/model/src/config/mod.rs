@@ -37,6 +37,7 @@ mod rig;
 mod safety;
 mod sensors;
 mod simulation;
+mod standby;
 mod timing;
 
 #[cfg(test)]
@@ -65,6 +66,7 @@ pub use rig::{RigKind, RigSection};
 pub use safety::{ProcessName, SafetyConfig, MAX_MISS_WINDOW_FRAMES};
 pub use sensors::SensorsConfig;
 pub use simulation::{Push, SimulationConfig};
+pub use standby::StandbyConfig;
 pub use timing::TimingConfig;
 
 /// The gymnast rig file shipped in `rigs/gymnast.toml`, compiled in.
@@ -112,6 +114,8 @@ pub struct RigFile {
     pub simulation: SimulationConfig,
     /// `[live]` (optional): the live view and the run-time parameters (`params.rs`).
     pub live: LiveConfig,
+    /// `[standby]` (optional): hot standby instances.
+    pub standby: StandbyConfig,
 }
 
 #[derive(Deserialize)]
@@ -131,6 +135,8 @@ struct Repr<P, C> {
     simulation: SimulationConfig,
     #[serde(default)]
     live: LiveConfig,
+    #[serde(default)]
+    standby: StandbyConfig,
 }
 
 impl<P, C> Repr<P, C> {
@@ -149,6 +155,7 @@ impl<P, C> Repr<P, C> {
             realtime: self.realtime,
             simulation: self.simulation,
             live: self.live,
+            standby: self.standby,
         }
     }
 }
@@ -392,6 +399,8 @@ impl RigFile {
         self.realtime.check(&mut v);
         self.simulation.check(&mut v, &self.link, &self.safety);
         self.live.check(&mut v, self);
+        self.standby
+            .check(&mut v, self.timing.actuation_deadline_us);
         // The simulated plant and motor pass the same checks as the model's, under their keys.
         let mut sim = Checker::default();
         match self.simulated_plant_config() {

@@ -1,0 +1,582 @@
+//! Hot standby (`rig up --standby`, docs/STANDBY.md): two instances ("replicas" 0 and 1) of
+//! the estimator, the controller and the supervisor compute every frame from the same inputs
+//! and publish on the same topics. Their outputs carry [`crate::msg`]'s `replica` field and,
+//! until the instance is warm, [`output_flags::WARMING`]; consumers skip warming outputs and
+//! take the first warm output for each frame ([`Pick`]), so a replica that dies or hangs costs
+//! no frame as long as its peer runs.
+//!
+//! [`Join`] is the decision, per instance, of when its outputs count. The promises:
+//!
+//! - An instance that sees no warm peer output for [`JoinParams::alone_ns`] is alone and joins
+//!   at once (cold, as without standby): a stack of one instance behaves as before.
+//! - An instance that sees a warm peer joins only after its own outputs matched the peer's for
+//!   [`JoinParams::frames`] frames in a row (same frame, the discrete tag equal, every value
+//!   within its tolerance): its filter, differentiator, integrator and mode state are then
+//!   those of its peer, to within the tolerance.
+//! - A joined instance that stood still (a jump in its input, SIGSTOP) while its peer ran
+//!   leaves ([`Join::on_own_stall`]) and warms again instead of raising a stall: its peer
+//!   kept the frames going. Alone, it stays joined and the stall is the supervisor's, as
+//!   before.
+//!
+//! Pure and allocation-free: time is passed in, tests drive it directly.
+
+use crate::msg::{output_flags, Actuation};
+
+/// Values compared between the two instances' outputs of one frame.
+pub const SIGNATURE_VALUES: usize = 4;
+
+/// What one output of an instance is compared on: a discrete tag (the controller's mode, the
+/// estimator's `valid`, the supervisor's arm state) that must be equal, and values that must
+/// agree within [`JoinParams::tolerance`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Signature {
+    pub tag: u8,
+    pub values: [f64; SIGNATURE_VALUES],
+}
+
+/// How [`Join`] decides.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JoinParams {
+    /// Frames in a row that must match the peer's before a warming instance joins.
+    pub frames: u32,
+    /// No warm peer output for this long: the instance is alone and joins, ns.
+    pub alone_ns: u64,
+    /// Largest difference, per value of the [`Signature`], that still matches.
+    pub tolerance: [f64; SIGNATURE_VALUES],
+}
+
+impl JoinParams {
+    /// From the rig file's `[standby]`: `join_frames`, and alone after five stream periods
+    /// (at least 20 ms) without a warm peer output.
+    pub fn from_rig(rig: &rig_model::RigFile, tolerance: [f64; SIGNATURE_VALUES]) -> Self {
+        Self {
+            frames: rig.standby.join_frames.max(1),
+            alone_ns: (5 * u64::from(rig.link.stream_period_us) * 1000).max(20_000_000),
+            tolerance,
+        }
+    }
+}
+
+/// Why an instance joined or left.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum JoinEvent {
+    /// No warm peer: joined cold.
+    Alone,
+    /// Matched the peer's outputs for this many frames.
+    Warm { frames: u32 },
+    /// Stood still while its peer ran: warming again.
+    Left,
+}
+
+impl core::fmt::Display for JoinEvent {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            JoinEvent::Alone => f.write_str("no warm peer: active from its first frame"),
+            JoinEvent::Warm { frames } => {
+                write!(f, "warm: matched its peer for {frames} frames; joined")
+            }
+            JoinEvent::Left => f.write_str("stood still while its peer ran: warming again"),
+        }
+    }
+}
+
+/// Own outputs kept for comparison with the peer's (the peer may answer a few frames later).
+const RING: usize = 8;
+
+/// One instance's join decision ([`crate::standby`]).
+#[derive(Debug, Clone)]
+pub struct Join {
+    params: JoinParams,
+    joined: bool,
+    matched: u32,
+    started_ns: u64,
+    /// Newest warm peer output: when it was seen (0: never) and its frame.
+    peer_seen_ns: u64,
+    peer_seq: u64,
+    /// Last matched peer frame (each frame counts once).
+    matched_seq: u64,
+    own: [(u64, Signature); RING],
+    event: Option<JoinEvent>,
+}
+
+impl Join {
+    pub fn new(params: JoinParams, now_ns: u64) -> Self {
+        Self {
+            params,
+            joined: false,
+            matched: 0,
+            started_ns: now_ns,
+            peer_seen_ns: 0,
+            peer_seq: 0,
+            matched_seq: 0,
+            own: [(
+                0,
+                Signature {
+                    tag: 0,
+                    values: [0.0; SIGNATURE_VALUES],
+                },
+            ); RING],
+            event: None,
+        }
+    }
+
+    /// Whether this instance's outputs count now.
+    pub fn joined(&self) -> bool {
+        self.joined
+    }
+
+    /// Whether a warm peer was seen within [`JoinParams::alone_ns`] of `now`.
+    pub fn peer_live(&self, now_ns: u64) -> bool {
+        self.peer_seen_ns != 0 && now_ns.saturating_sub(self.peer_seen_ns) <= self.params.alone_ns
+    }
+
+    /// The newest frame a warm peer answered.
+    pub fn peer_seq(&self) -> u64 {
+        self.peer_seq
+    }
+
+    /// The join or leave since the last call, to be said once (off the per-frame path).
+    pub fn take_event(&mut self) -> Option<JoinEvent> {
+        self.event.take()
+    }
+
+    /// This instance's own output for frame `seq`. Returns the flags to add to it
+    /// ([`output_flags::WARMING`] while not joined).
+    pub fn on_own(&mut self, seq: u64, sig: Signature, now_ns: u64) -> u8 {
+        self.own[(seq % RING as u64) as usize] = (seq, sig);
+        self.tick(now_ns);
+        if self.joined {
+            0
+        } else {
+            output_flags::WARMING
+        }
+    }
+
+    /// A peer output (from the other replica) for frame `seq`; `warming` from its flags.
+    pub fn on_peer(&mut self, seq: u64, sig: Signature, warming: bool, now_ns: u64) {
+        if warming {
+            return;
+        }
+        self.peer_seen_ns = now_ns;
+        self.peer_seq = self.peer_seq.max(seq);
+        if self.joined || seq <= self.matched_seq {
+            return;
+        }
+        let (own_seq, own) = self.own[(seq % RING as u64) as usize];
+        if own_seq != seq {
+            // Not computed by us (yet, or any more): neither a match nor a mismatch.
+            return;
+        }
+        self.matched_seq = seq;
+        if matches(&own, &sig, &self.params.tolerance) {
+            self.matched += 1;
+            if self.matched >= self.params.frames {
+                self.joined = true;
+                self.event = Some(JoinEvent::Warm {
+                    frames: self.matched,
+                });
+            }
+        } else {
+            self.matched = 0;
+        }
+    }
+
+    /// Joins alone once no warm peer has been seen for [`JoinParams::alone_ns`] (and this
+    /// instance has run that long: a peer's outputs may take a moment to reach a new reader).
+    pub fn tick(&mut self, now_ns: u64) {
+        if self.joined {
+            return;
+        }
+        let ran = now_ns.saturating_sub(self.started_ns) >= self.params.alone_ns;
+        if ran && !self.peer_live(now_ns) {
+            self.joined = true;
+            self.event = Some(JoinEvent::Alone);
+        }
+    }
+
+    /// This instance found that it stood still. Returns true if it left (a warm peer ran
+    /// meanwhile: the stall is not the stack's), false if it stays joined (alone: the stall
+    /// is to be reported as without standby).
+    pub fn on_own_stall(&mut self, now_ns: u64) -> bool {
+        if !self.peer_live(now_ns) {
+            return false;
+        }
+        if self.joined {
+            self.event = Some(JoinEvent::Left);
+        }
+        self.joined = false;
+        self.matched = 0;
+        true
+    }
+}
+
+fn matches(a: &Signature, b: &Signature, tol: &[f64; SIGNATURE_VALUES]) -> bool {
+    a.tag == b.tag
+        && a.values
+            .iter()
+            .zip(&b.values)
+            .zip(tol)
+            // NaN never matches: a non-finite output is no proof of warmth.
+            .all(|((x, y), t)| (x - y).abs() <= *t)
+}
+
+/// The consumer's side: the first warm output per frame, once. Frames only go forward, except
+/// when the producer chain restarted from frame 1 (a restarted rig-io): an older frame among
+/// the first [`Pick::RESTART_FIRST`] counts as a new run. An older frame beyond those is a late
+/// copy (a replica that stood still mid-frame) and is skipped.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Pick {
+    last_seq: u64,
+    /// Which replica's output was taken last, and since when it has been the one.
+    last_replica: u8,
+}
+
+/// What [`Pick::offer`] says about one output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Offer {
+    /// Use it: the first warm output of a newer frame.
+    Take,
+    /// Use it, and start afresh: the frames went back (a restarted rig-io).
+    Restart,
+    /// Skip it: warming, or a frame already taken (the other replica's copy), or older.
+    Skip,
+}
+
+impl Pick {
+    /// A lower frame number up to this is a restarted chain (rig-io numbers from 1; the
+    /// estimator may skip a frame or two while it starts) rather than a late copy.
+    pub const RESTART_FIRST: u64 = 8;
+
+    /// Decides on one output of frame `seq` with `flags` from `replica`.
+    pub fn offer(&mut self, seq: u64, flags: u8, replica: u8) -> Offer {
+        if flags & output_flags::WARMING != 0 {
+            return Offer::Skip;
+        }
+        if seq > self.last_seq {
+            self.last_seq = seq;
+            self.last_replica = replica;
+            Offer::Take
+        } else if seq < self.last_seq && seq <= Self::RESTART_FIRST {
+            self.last_seq = seq;
+            self.last_replica = replica;
+            Offer::Restart
+        } else {
+            Offer::Skip
+        }
+    }
+
+    /// The newest frame taken.
+    pub fn last_seq(&self) -> u64 {
+        self.last_seq
+    }
+
+    /// The replica whose output was taken last.
+    pub fn last_replica(&self) -> u8 {
+        self.last_replica
+    }
+}
+
+/// The safer of two supervisors' answers for one frame: disarmed over armed, the e-stop over
+/// none, the smaller torque (none where they push opposite ways).
+pub fn safer(a: &Actuation, b: &Actuation) -> Actuation {
+    let armed = a.armed != 0 && b.armed != 0;
+    let tau = if !armed || a.tau.signum() != b.tau.signum() {
+        0.0
+    } else if a.tau.abs() <= b.tau.abs() {
+        a.tau
+    } else {
+        b.tau
+    };
+    // The reason of the answer that decided (the disarmed one, else the smaller torque).
+    let decider = if (a.armed == 0) != (b.armed == 0) {
+        if a.armed == 0 {
+            a
+        } else {
+            b
+        }
+    } else if a.tau.abs() <= b.tau.abs() {
+        a
+    } else {
+        b
+    };
+    Actuation {
+        tau,
+        armed: u8::from(armed),
+        estop: a.estop | b.estop,
+        reason: decider.reason,
+        t_ns: a.t_ns.max(b.t_ns),
+        ..*decider
+    }
+}
+
+/// rig-io's side: the actuation to apply for each frame, from one or two supervisors. The
+/// promises:
+///
+/// - A warming supervisor's answer is never used.
+/// - With one supervisor answering, its answer goes out at once (no wait, as without standby).
+/// - With two answering (each answered one of the last two frames), the first answer is held
+///   until the other's for the same frame comes, then [`safer`] of the two goes out; or, if
+///   the other's does not come within the wait, the held one goes out alone
+///   ([`Vote::due_ns`], [`Vote::expire`]) and the late supervisor is left out until it answers
+///   again.
+/// - An answer that is already the safest (disarmed, or e-stop) goes out at once.
+#[derive(Debug, Clone, Copy)]
+pub struct Vote {
+    wait_ns: u64,
+    /// Newest frame each supervisor answered (warm).
+    answered: [u64; 2],
+    held: Option<(Actuation, u64)>,
+    /// The newest frame an answer went out for: later copies for it are dropped here.
+    sent_seq: u64,
+}
+
+impl Vote {
+    /// `wait_ns`: the rig file's `standby.vote_wait_us`.
+    pub fn new(wait_ns: u64) -> Self {
+        Self {
+            wait_ns,
+            answered: [0; 2],
+            held: None,
+            sent_seq: 0,
+        }
+    }
+
+    /// One supervisor's answer; returns what to apply now, if anything.
+    pub fn offer(&mut self, a: &Actuation, now_ns: u64) -> Option<Actuation> {
+        let out = self.decide(a, now_ns);
+        self.sent(out)
+    }
+
+    fn sent(&mut self, out: Option<Actuation>) -> Option<Actuation> {
+        let a = out?;
+        // A frame answered already (the other supervisor's copy after a lone or safest
+        // answer) is not answered again; a lower frame number is a restarted rig-io's.
+        if a.stamp.seq == self.sent_seq {
+            return None;
+        }
+        self.sent_seq = a.stamp.seq;
+        Some(a)
+    }
+
+    fn decide(&mut self, a: &Actuation, now_ns: u64) -> Option<Actuation> {
+        if a.flags & output_flags::WARMING != 0 {
+            return None;
+        }
+        let r = usize::from(a.replica.min(1));
+        let seq = a.stamp.seq;
+        let other = self.answered[1 - r];
+        self.answered[r] = self.answered[r].max(seq);
+        if let Some((h, _)) = self.held {
+            if h.stamp.seq == seq && usize::from(h.replica.min(1)) != r {
+                self.held = None;
+                return Some(safer(&h, a));
+            }
+            if h.stamp.seq < seq {
+                // Its frame is over; whatever comes next is for a newer one.
+                self.held = None;
+            }
+        }
+        let other_votes = other != 0 && other + 2 >= seq;
+        if !other_votes || a.armed == 0 || a.estop != 0 {
+            return Some(*a);
+        }
+        self.held = Some((*a, now_ns.saturating_add(self.wait_ns)));
+        None
+    }
+
+    /// When a held answer must go out alone, if one is held.
+    pub fn due_ns(&self) -> Option<u64> {
+        self.held.map(|(_, due)| due)
+    }
+
+    /// The held answer, alone, once its wait is over.
+    pub fn expire(&mut self, now_ns: u64) -> Option<Actuation> {
+        match self.held {
+            Some((h, due)) if now_ns >= due => {
+                self.held = None;
+                self.sent(Some(h))
+            }
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::Stamp;
+
+    const MS: u64 = 1_000_000;
+
+    fn params() -> JoinParams {
+        JoinParams {
+            frames: 3,
+            alone_ns: 20 * MS,
+            tolerance: [0.01; SIGNATURE_VALUES],
+        }
+    }
+
+    fn sig(tag: u8, x: f64) -> Signature {
+        Signature {
+            tag,
+            values: [x, 0.0, 0.0, 0.0],
+        }
+    }
+
+    #[test]
+    fn an_instance_without_a_peer_joins_alone_after_the_wait() {
+        let mut j = Join::new(params(), 0);
+        assert_eq!(j.on_own(1, sig(1, 0.0), MS), output_flags::WARMING);
+        assert!(!j.joined());
+        assert_eq!(j.on_own(6, sig(1, 0.0), 21 * MS), 0);
+        assert!(j.joined());
+        assert_eq!(j.take_event(), Some(JoinEvent::Alone));
+        assert_eq!(j.take_event(), None);
+    }
+
+    #[test]
+    fn a_warming_instance_joins_only_after_matching_its_peer_frames_in_a_row() {
+        let mut j = Join::new(params(), 0);
+        let mut t = MS;
+        for seq in 1..=2 {
+            j.on_own(seq, sig(1, 0.5), t);
+            j.on_peer(seq, sig(1, 0.5), false, t);
+            t += 4 * MS;
+        }
+        // A mismatch (value out of tolerance) starts the count again.
+        j.on_own(3, sig(1, 0.6), t);
+        j.on_peer(3, sig(1, 0.5), false, t);
+        // A different tag is a mismatch whatever the values.
+        j.on_own(4, sig(2, 0.5), t);
+        j.on_peer(4, sig(1, 0.5), false, t);
+        for seq in 5..=6 {
+            t += 4 * MS;
+            j.on_own(seq, sig(1, 0.5), t);
+            j.on_peer(seq, sig(1, 0.505), false, t);
+            assert!(!j.joined(), "joined after {seq}");
+        }
+        // Copies of one frame count once.
+        j.on_peer(6, sig(1, 0.5), false, t);
+        assert!(!j.joined());
+        // Over a long run the peer keeps it from joining alone.
+        for _ in 0..10 {
+            t += 4 * MS;
+            j.tick(t);
+            j.on_peer(6, sig(1, 0.5), false, t);
+        }
+        assert!(!j.joined());
+        j.on_own(7, sig(1, 0.5), t);
+        j.on_peer(7, sig(1, 0.5), false, t);
+        assert!(j.joined());
+        assert_eq!(j.take_event(), Some(JoinEvent::Warm { frames: 3 }));
+    }
+
+    #[test]
+    fn warming_peers_and_non_finite_values_prove_nothing() {
+        let mut j = Join::new(params(), 0);
+        for seq in 1..=10 {
+            j.on_own(seq, sig(1, 0.5), seq * MS);
+            j.on_peer(seq, sig(1, 0.5), true, seq * MS);
+        }
+        assert!(!j.joined());
+        assert!(!j.peer_live(10 * MS));
+        let mut j = Join::new(params(), 0);
+        for seq in 1..=10 {
+            j.on_own(seq, sig(1, f64::NAN), seq * MS);
+            j.on_peer(seq, sig(1, f64::NAN), false, seq * MS);
+        }
+        assert!(!j.joined());
+    }
+
+    #[test]
+    fn a_stall_leaves_only_when_a_peer_ran_meanwhile() {
+        let mut j = Join::new(params(), 0);
+        j.tick(30 * MS);
+        assert!(j.joined());
+        j.take_event();
+        // Alone: the stall stays ours to report.
+        assert!(!j.on_own_stall(200 * MS));
+        assert!(j.joined());
+        j.on_peer(50, sig(1, 0.0), false, 210 * MS);
+        assert!(j.on_own_stall(215 * MS));
+        assert!(!j.joined());
+        assert_eq!(j.take_event(), Some(JoinEvent::Left));
+    }
+
+    #[test]
+    fn pick_takes_the_first_warm_copy_of_each_frame() {
+        let mut p = Pick::default();
+        assert_eq!(p.offer(1, 0, 0), Offer::Take);
+        assert_eq!(p.offer(1, 0, 1), Offer::Skip);
+        assert_eq!(p.offer(2, output_flags::WARMING, 1), Offer::Skip);
+        assert_eq!(p.offer(2, output_flags::STALLED, 1), Offer::Take);
+        assert_eq!(p.last_replica(), 1);
+        // A late copy of an older frame is skipped; a chain restarted from 1 is taken.
+        for seq in 3..200 {
+            assert_eq!(p.offer(seq, 0, 0), Offer::Take);
+        }
+        assert_eq!(p.offer(150, 0, 1), Offer::Skip);
+        assert_eq!(p.offer(9, 0, 1), Offer::Skip);
+        assert_eq!(p.offer(2, 0, 0), Offer::Restart);
+        assert_eq!(p.offer(3, 0, 0), Offer::Take);
+    }
+
+    fn act(seq: u64, replica: u8, tau: f64, armed: bool) -> Actuation {
+        Actuation {
+            stamp: Stamp { seq, t_rx_ns: 0 },
+            tau,
+            armed: u8::from(armed),
+            replica,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_safer_answer_wins() {
+        let s = safer(&act(1, 0, 2.0, true), &act(1, 1, 0.5, true));
+        assert_eq!((s.tau, s.armed), (0.5, 1));
+        let s = safer(&act(1, 0, -2.0, true), &act(1, 1, -3.0, true));
+        assert_eq!(s.tau, -2.0);
+        let s = safer(&act(1, 0, 2.0, true), &act(1, 1, -0.1, true));
+        assert_eq!(s.tau, 0.0);
+        let s = safer(&act(1, 0, 2.0, true), &act(1, 1, 0.0, false));
+        assert_eq!((s.tau, s.armed), (0.0, 0));
+        let mut e = act(1, 1, 1.0, true);
+        e.estop = 1;
+        assert_eq!(safer(&act(1, 0, 1.0, true), &e).estop, 1);
+    }
+
+    #[test]
+    fn one_supervisor_goes_out_at_once_two_are_voted_and_a_silent_one_is_left_out() {
+        let mut v = Vote::new(500_000);
+        // Alone: at once.
+        assert_eq!(v.offer(&act(1, 0, 1.0, true), 0).map(|a| a.tau), Some(1.0));
+        // A warming peer changes nothing.
+        let mut w = act(2, 1, 0.1, true);
+        w.flags = output_flags::WARMING;
+        assert_eq!(v.offer(&w, 0), None);
+        assert_eq!(v.offer(&act(2, 0, 1.0, true), 0).map(|a| a.tau), Some(1.0));
+        // The peer answers warm: the first answer of a frame waits for the other's.
+        assert_eq!(v.offer(&act(3, 1, 0.4, true), 0), None);
+        assert_eq!(v.offer(&act(3, 0, 1.0, true), 5).map(|a| a.tau), Some(0.4));
+        assert_eq!(v.offer(&act(4, 0, 1.0, true), 10), None);
+        assert_eq!(v.due_ns(), Some(500_010));
+        assert_eq!(v.offer(&act(4, 1, 0.4, true), 20).map(|a| a.tau), Some(0.4));
+        // A disarmed answer needs no vote.
+        assert_eq!(
+            v.offer(&act(5, 1, 0.0, false), 30).map(|a| a.armed),
+            Some(0)
+        );
+        // The peer goes silent: the held answer goes out alone after the wait ...
+        assert_eq!(v.offer(&act(6, 0, 1.0, true), 40), None);
+        assert_eq!(v.expire(100), None);
+        assert_eq!(v.expire(500_040).map(|a| a.tau), Some(1.0));
+        assert_eq!(v.offer(&act(7, 0, 1.0, true), 600_000), None);
+        assert_eq!(v.expire(1_100_000).map(|a| a.tau), Some(1.0));
+        // ... and two frames later it is no longer waited for.
+        assert_eq!(
+            v.offer(&act(8, 0, 1.0, true), 1_200_000).map(|a| a.tau),
+            Some(1.0)
+        );
+    }
+}
