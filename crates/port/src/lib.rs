@@ -7,6 +7,15 @@
 //! is thrown away at open (`tcflush(TCIFLUSH)`): a pty keeps what the board wrote while nobody
 //! was reading, and those old frames must not be taken for new ones.
 //!
+//! Whole lines only ([`set_line_mode`]): the tty's line discipline is put in canonical mode with
+//! every editing character disabled, so `poll(2)` says readable only once a line's `\n` is in,
+//! and nothing but `\n` is special (no erase, kill, end-of-file, signals, flow control, echo or
+//! CR/NL mapping: every other byte, NUL and `0xff` included, arrives as sent). A stream line
+//! comes off a 115200-baud wire, or the simulator's paced pty, in several pieces; in raw mode
+//! each piece woke `rig-io` (4-5 wake-ups a frame), now only the line's last byte does, at the
+//! same moment as before, so a complete line is not held up at all. [`Port::read`] takes every
+//! complete line there is (a canonical read returns one line per call).
+//!
 //! Two users: `rig-io` ([`Port::open`] by path when run on its own, or [`Port::adopt`] of a
 //! descriptor inherited from `rig up`), and `rig up`, which opens the port first, hands a
 //! duplicate to each `rig-io` it starts and keeps its own, on which it writes [`ZERO_DUTY`] the
@@ -51,6 +60,8 @@ impl Port {
             .timeout(Duration::from_millis(10))
             .open_native()
             .map_err(|e| format!("cannot open {path} at {baud} baud: {e}"))?;
+        set_line_mode(port.as_raw_fd())
+            .map_err(|e| format!("cannot set line mode on {path}: {e}"))?;
         port.clear(ClearBuffer::Input)
             .map_err(|e| format!("cannot flush {path}: {e}"))?;
         set_nonblocking(port.as_raw_fd())
@@ -79,6 +90,7 @@ impl Port {
             .map_err(|err| e("stop bits", err))?;
         port.set_flow_control(FlowControl::None)
             .map_err(|err| e("flow control", err))?;
+        set_line_mode(fd).map_err(|err| format!("{name}: cannot set line mode: {err}"))?;
         port.clear(ClearBuffer::Input)
             .map_err(|err| e("flush", err))?;
         set_nonblocking(fd).map_err(|err| format!("{name}: cannot make it non-blocking: {err}"))?;
@@ -110,9 +122,29 @@ impl Port {
         self.port.as_raw_fd()
     }
 
-    /// One non-blocking read. EOF and errors (EIO when a pty's other side closed, ENODEV /
-    /// EIO when a USB adapter is pulled) are `Err`: the port is gone.
+    /// Non-blocking: every complete line there is, as far as `buf` holds them (a canonical read
+    /// returns one line per call, so this reads until nothing is left or `buf` is full: frames
+    /// that queued up still arrive in one call, which is how `rig-io` tells a stall). EOF and
+    /// errors (EIO when a pty's other side closed, ENODEV / EIO when a USB adapter is pulled)
+    /// are `Err`: the port is gone (after lines read in the same call, at the next call).
     pub fn read(&self, buf: &mut [u8]) -> io::Result<ReadOutcome> {
+        let mut n = 0;
+        while n < buf.len() {
+            match self.read_once(&mut buf[n..]) {
+                Ok(ReadOutcome::Data(k)) => n += k,
+                Ok(ReadOutcome::Empty) => break,
+                Err(e) if n == 0 => return Err(e),
+                Err(_) => break,
+            }
+        }
+        Ok(if n > 0 {
+            ReadOutcome::Data(n)
+        } else {
+            ReadOutcome::Empty
+        })
+    }
+
+    fn read_once(&self, buf: &mut [u8]) -> io::Result<ReadOutcome> {
         loop {
             // SAFETY: `buf` is valid for writes of its length; the fd is owned by `self.port`.
             let n = unsafe { libc::read(self.fd(), buf.as_mut_ptr().cast(), buf.len()) };
@@ -161,6 +193,63 @@ impl Port {
 /// writes on its own descriptor when `rig-io` is lost. `rig-io`'s tests check that its
 /// protocol encoder gives the same bytes.
 pub const ZERO_DUTY: &[u8] = b"$F,0\r\n";
+
+/// Canonical input with nothing special but `\n`: see the crate docs. Output and the line
+/// settings (baud, 8N1, no flow control) stay as they are (raw). A NUL control character is
+/// `_POSIX_VDISABLE` on Linux: the line discipline then never matches it, NUL bytes included.
+pub fn set_line_mode(fd: RawFd) -> io::Result<()> {
+    // SAFETY: tcgetattr/tcsetattr on a descriptor the caller owns, into a zeroed termios.
+    let mut t: libc::termios = unsafe { core::mem::zeroed() };
+    if unsafe { libc::tcgetattr(fd, &mut t) } != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    t.c_lflag |= libc::ICANON;
+    t.c_lflag &= !(libc::ECHO
+        | libc::ECHOE
+        | libc::ECHOK
+        | libc::ECHONL
+        | libc::ECHOCTL
+        | libc::ECHOPRT
+        | libc::ECHOKE
+        | libc::ISIG
+        | libc::IEXTEN
+        | libc::EXTPROC);
+    t.c_iflag &= !(libc::ICRNL
+        | libc::INLCR
+        | libc::IGNCR
+        | libc::IXON
+        | libc::IXOFF
+        | libc::IXANY
+        | libc::ISTRIP
+        | libc::IUCLC
+        | libc::IUTF8
+        | libc::INPCK
+        | libc::PARMRK
+        | libc::BRKINT);
+    for c in [
+        libc::VINTR,
+        libc::VQUIT,
+        libc::VERASE,
+        libc::VKILL,
+        libc::VEOF,
+        libc::VEOL,
+        libc::VEOL2,
+        libc::VSTART,
+        libc::VSTOP,
+        libc::VSUSP,
+        libc::VREPRINT,
+        libc::VDISCARD,
+        libc::VWERASE,
+        libc::VLNEXT,
+    ] {
+        t.c_cc[c] = 0;
+    }
+    // SAFETY: as above, with the termios read from the same descriptor.
+    if unsafe { libc::tcsetattr(fd, libc::TCSANOW, &t) } != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(())
+}
 
 fn set_nonblocking(fd: RawFd) -> io::Result<()> {
     // SAFETY: F_GETFL/F_SETFL on a descriptor the caller owns.
@@ -239,6 +328,89 @@ mod pty_tests {
         println!("{written} bytes went in before the buffer was full");
         assert!(written > 0);
         assert_eq!(kind, std::io::ErrorKind::WouldBlock);
+        // SAFETY: closing the descriptors openpty gave us.
+        unsafe {
+            libc::close(slave);
+            libc::close(master);
+        }
+    }
+
+    fn readable(port: &Port, timeout_ms: i32) -> bool {
+        let mut p = libc::pollfd {
+            fd: port.fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd.
+        let n = unsafe { libc::poll(&mut p, 1, timeout_ms) };
+        n > 0 && p.revents & libc::POLLIN != 0
+    }
+
+    fn write_master(master: i32, bytes: &[u8]) {
+        // SAFETY: `bytes` is valid for reads of its length.
+        let n = unsafe { libc::write(master, bytes.as_ptr().cast(), bytes.len()) };
+        assert_eq!(n, bytes.len() as isize, "{}", std::io::Error::last_os_error());
+    }
+
+    fn read_all(port: &Port) -> Vec<u8> {
+        let mut buf = [0u8; 256];
+        match port.read(&mut buf).expect("read") {
+            ReadOutcome::Data(n) => buf[..n].to_vec(),
+            ReadOutcome::Empty => Vec::new(),
+        }
+    }
+
+    /// Line mode: a line in pieces (as off a wire) is not readable until its `\n` is in, then
+    /// it and every other complete line come in one read; the start of the next line stays
+    /// for later.
+    #[test]
+    fn only_complete_lines_are_readable_and_come_in_one_read() {
+        let (master, slave) = open_pty();
+        let port = Port::open(&slave_name(slave), 115_200).expect("open the pty slave");
+        for piece in [&b"$1234,10"[..], b"24,-5", b"5,0\r"] {
+            write_master(master, piece);
+            assert!(!readable(&port, 20), "readable after {piece:?}");
+            assert_eq!(read_all(&port), b"", "a partial line was read");
+        }
+        write_master(master, b"\n$F,37\r\n$2000,1,2,3\r\n$F,");
+        assert!(readable(&port, 1000), "a complete line is not readable");
+        assert_eq!(
+            read_all(&port),
+            b"$1234,1024,-55,0\r\n$F,37\r\n$2000,1,2,3\r\n".to_vec()
+        );
+        assert!(!readable(&port, 20), "the next line's start is readable");
+        write_master(master, b"0\r\n");
+        assert!(readable(&port, 1000));
+        assert_eq!(read_all(&port), b"$F,0\r\n".to_vec());
+        // SAFETY: closing the descriptors openpty gave us.
+        unsafe {
+            libc::close(slave);
+            libc::close(master);
+        }
+    }
+
+    /// Line mode edits nothing: NUL, DEL, ^D, ^U, ^C, ^S, ^Q, ^V, ^W, CR and 0xff arrive as
+    /// sent (none is erase, kill, end-of-file, a signal or flow control), and nothing is
+    /// echoed back to the board.
+    #[test]
+    fn line_mode_passes_every_byte_and_echoes_nothing() {
+        let (master, slave) = open_pty();
+        let port = Port::open(&slave_name(slave), 115_200).expect("open the pty slave");
+        let mut line: Vec<u8> = b"$1,2".to_vec();
+        line.extend([0u8, 0x7f, 0x04, 0x15, 0x03, 0x13, 0x11, 0x16, 0x17, b'\r', 0xff, 0x80]);
+        line.extend(b"x\r\n");
+        write_master(master, &line);
+        assert!(readable(&port, 1000));
+        assert_eq!(read_all(&port), line);
+        // Nothing came back on the master side (no echo).
+        let mut p = libc::pollfd {
+            fd: master,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd.
+        let n = unsafe { libc::poll(&mut p, 1, 50) };
+        assert_eq!(n, 0, "the slave echoed something to the board");
         // SAFETY: closing the descriptors openpty gave us.
         unsafe {
             libc::close(slave);
