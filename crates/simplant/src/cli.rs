@@ -88,6 +88,14 @@ pub struct BoardArgs {
     /// Do not pace the bytes (default in lock-step).
     #[arg(long, overrides_with = "pace")]
     pub no_pace: bool,
+    /// Paced bytes: most written to the pty at once (each burst when its last byte is due; a
+    /// burst still ends after every `$` and `\n`, so a line's first and last bytes keep their
+    /// wire times). The default holds a whole line: `rig-io` reads whole lines only
+    /// (`rig_port` line mode), so smaller bursts only cost wake-ups of the simulator and the
+    /// tty layer (8 gave 4-5 writes per stream line).
+    #[arg(long, value_name = "BYTES", default_value_t = crate::process::LINE_BURST,
+          value_parser = clap::value_parser!(u16).range(1..))]
+    pub max_burst: u16,
     /// Write one CSV row of truth per stream period to this file.
     #[arg(long, value_name = "FILE.csv")]
     pub truth_out: Option<PathBuf>,

@@ -47,7 +47,7 @@ use crate::control::{action_name, clamp_unplug_ms, RecentIds};
 use crate::hook::{CsvTruth, SimHook, TruthSink};
 use crate::lockstep::{LockStepConfig, LockStepLoop};
 use crate::physics::SimPlant;
-use crate::pty::{monotonic_ns, set_timer_slack_ns, Pty, DEFAULT_MAX_BURST};
+use crate::pty::{monotonic_ns, set_timer_slack_ns, Pty};
 use crate::sensors::Sensors;
 
 /// Heartbeat `state` of `rig-simplant` (defined with the message in `rig-bus`).
@@ -58,6 +58,10 @@ const SLICE_NS: u64 = 100_000_000;
 
 /// Slice while waiting at the arming gate, ns (how soon an arm is noticed).
 const GATE_POLL_NS: u64 = 2_000_000;
+
+/// Default `--max-burst`: longer than any line of the protocol (35 bytes), so a paced line goes
+/// out in two writes, its `$` and the rest, each at its own byte's wire time.
+pub const LINE_BURST: u16 = 64;
 
 /// Runs the command line.
 pub fn run(args: Args) -> Result<(), String> {
@@ -135,7 +139,12 @@ impl Mode {
                 pc_latency_ns: a.pc_latency_us * 1000,
                 pace,
                 end_ns,
-                max_burst: DEFAULT_MAX_BURST,
+                // 0 only from a `BoardArgs::default()`, which has no clap default.
+                max_burst: usize::from(if a.max_burst == 0 {
+                    LINE_BURST
+                } else {
+                    a.max_burst
+                }),
                 gate_ns,
             },
         })
@@ -472,7 +481,7 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
             // Unpaced real time: a wire so fast that every byte is due at once.
             baud: if mode.pace { rig.link.baud } else { u32::MAX },
             period_ns,
-            max_burst: DEFAULT_MAX_BURST,
+            max_burst: mode.lock.max_burst,
         };
         let mut lp = BoardLoop::new(pty, cfg, hook);
         lp.set_first_tick(origin + period_ns);
