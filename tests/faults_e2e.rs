@@ -21,8 +21,9 @@
 //! One stack at a time (2 cores): every test holds `ONE_STACK`.
 
 use rig_bus::msg::{
-    arm_state, lifecycle_event, measurement_flags, reason, sim_action, simplant_state, Actuation,
-    Command, Heartbeat, IoStatus, Lifecycle, Measurement, ProcessKind, SafetyEvent, Truth,
+    arm_state, lifecycle_event, measurement_flags, output_flags, reason, sim_action,
+    simplant_state, Actuation, Command, Heartbeat, IoStatus, Lifecycle, Measurement, ProcessKind,
+    SafetyEvent, State, Truth,
 };
 use rig_bus::poll::wait_readable;
 use rig_bus::{now_ns, Bus, Instance};
@@ -118,6 +119,9 @@ struct Log {
     command: Option<(u64, Command)>,
     /// rig-io's counters (once a second).
     io: Vec<(u64, IoStatus)>,
+    /// Standby: when each instance (ProcessKind code, replica) last sent a warm output
+    /// (state, command or actuation), CLOCK_MONOTONIC ns.
+    warm: std::collections::BTreeMap<(u8, u8), u64>,
 }
 
 fn since<T>(v: &[(u64, T)], wall_ns: u64) -> &[(u64, T)] {
@@ -154,6 +158,15 @@ impl Log {
             .iter()
             .rev()
             .find(|(_, h)| h.process == kind as u8)
+            .map(|(_, h)| h.pid)
+    }
+
+    /// pid of the newest heartbeat of instance `replica` of `kind` (standby pairs).
+    fn pid_of(&self, kind: ProcessKind, replica: u8) -> Option<u32> {
+        self.beats
+            .iter()
+            .rev()
+            .find(|(_, h)| h.process == kind as u8 && h.replica == replica)
             .map(|(_, h)| h.pid)
     }
 
@@ -260,10 +273,11 @@ fn record(
             bus.subscriber::<Measurement>(256)?,
             bus.subscriber::<Command>(16)?,
             bus.subscriber::<IoStatus>(16)?,
+            bus.reader::<State>(256)?,
         );
         Ok((bus, subs))
     })();
-    let (_bus, (truth, safety, lifecycle, beats, acts, meas, commands, io)) = match opened {
+    let (_bus, (truth, safety, lifecycle, beats, acts, meas, commands, io, states)) = match opened {
         Ok(v) => {
             let _ = ready.send(Ok(()));
             v
@@ -299,11 +313,21 @@ fn record(
         safety.drain(|e| l.safety.push(*e));
         lifecycle.drain(|e| l.lifecycle.push(*e));
         beats.drain(|h| l.beats.push((now_ns(), *h)));
-        acts.drain(|a| l.acts.push((now_ns(), *a)));
+        let warm = |l: &mut Log, kind: ProcessKind, flags: u8, replica: u8| {
+            if flags & output_flags::WARMING == 0 {
+                l.warm.insert((kind as u8, replica), now_ns());
+            }
+        };
+        acts.drain(|a| {
+            warm(&mut l, ProcessKind::Supervisor, a.flags, a.replica);
+            l.acts.push((now_ns(), *a));
+        });
         meas.drain(|m| l.meas.push((now_ns(), *m)));
-        if let Some(c) = commands.latest() {
-            l.command = Some((now_ns(), c));
-        }
+        commands.drain(|c| {
+            warm(&mut l, ProcessKind::Controller, c.flags, c.replica);
+            l.command = Some((now_ns(), *c));
+        });
+        states.drain(|st| warm(&mut l, ProcessKind::Estimator, st.flags, st.replica));
         io.drain(|st| l.io.push((now_ns(), *st)));
     }
 }
@@ -1653,4 +1677,222 @@ fn a_lowered_torque_limit_survives_a_killed_and_a_hung_supervisor() {
     }
     let logs = rig_testkit::mcap_files(&s.rig.logging.directory);
     rig_testkit::assert_replays_identically(&logs);
+}
+
+/// The gymnast balancing under `rig up --standby` (issue 18): held near upright until the first
+/// command, as `rig scenario gymnast-balance` starts, with two instances each of the estimator,
+/// the controller and the supervisor.
+fn balancing_with_standby() -> RigFile {
+    let mut rig = RigFile::default_gymnast();
+    rig.simulation.lock_step = false;
+    rig.simulation.initial_q_rad = [183.6f64.to_radians(), (-9.0f64).to_radians()];
+    rig.simulation.initial_qd_rad_s = [0.0, 0.0];
+    rig.simulation.hold_until_command = true;
+    rig.safety.auto_rearm = false;
+    rig.standby.enabled = true;
+    // A 0.2 s stop stays under the hang time-out (the instance resumes), a 1 s one does not
+    // (rig up kills it); staleness widened past host stalls, which are not the subject here.
+    widen_heartbeat_and_staleness(&mut rig, 500);
+    rig
+}
+
+/// Hot standby: with the gymnast balancing, each instance of the estimator, the controller and
+/// the supervisor in turn is SIGKILLed, stopped for 0.2 s (it resumes) or stopped for 1 s (rig
+/// up kills it as hung). After every fault the stack stays armed, the pendulum stays within
+/// 10° of upright, every frame gets a fresh command (no supervisor answer for want of one, no
+/// zero duty from rig-io's watchdog, allowing 2 in all for host stalls), and the instance that
+/// was killed comes back and sends warm outputs again (it is the new standby).
+///
+/// Fails without standby (a killed controller disarms), if consumers do not take the peer's
+/// outputs (frames without a command, a disarm), if a supervisor counts its peer's death or
+/// hang as a lost process, or if a resumed instance's stale outputs are used.
+#[test]
+fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
+    let _serial = serial();
+    let s = Stack::start("sby", balancing_with_standby());
+    s.wait_for(Duration::from_secs(30), |l| {
+        [
+            ProcessKind::Estimator,
+            ProcessKind::Controller,
+            ProcessKind::Supervisor,
+        ]
+        .iter()
+        .all(|k| l.pid_of(*k, 1).is_some())
+        .then_some(())
+    })
+    .expect("no second instance of each process under standby");
+    s.arm(Duration::from_secs(20)).expect("arm");
+    let t_armed = now_ns();
+    sleep_ms(1500);
+    let upright = |l: &Log, since_ns: u64| {
+        l.truth_since(since_ns)
+            .map(|t| (t.theta - std::f64::consts::PI).abs().to_degrees())
+            .fold(0.0f64, f64::max)
+    };
+    let counters = |l: &Log| {
+        l.io.last()
+            .map_or((0, 0), |(_, st)| (st.watchdog_zero, st.deadline_misses))
+    };
+    let (zero0, _) = counters(&s.log());
+    assert!(
+        upright(&s.log(), t_armed + 1_000 * MS) < 10.0,
+        "not balancing before the faults"
+    );
+    let kinds = [
+        ProcessKind::Controller,
+        ProcessKind::Estimator,
+        ProcessKind::Supervisor,
+    ];
+    for kind in kinds {
+        for (replica, stop_ms) in [(0u8, None), (1, Some(200u64)), (0, Some(1000))] {
+            let what = format!(
+                "{} {}.{replica}",
+                match stop_ms {
+                    None => "SIGKILL of".to_string(),
+                    Some(ms) => format!("{ms} ms SIGSTOP of"),
+                },
+                kind.name()
+            );
+            let pid = s
+                .log()
+                .pid_of(kind, replica)
+                .unwrap_or_else(|| panic!("{what}: no pid"));
+            let t = now_ns();
+            match stop_ms {
+                None => signal(pid, libc::SIGKILL),
+                Some(ms) => {
+                    let stopped = Stopped::new(pid);
+                    sleep_ms(ms);
+                    if s.log()
+                        .lifecycle_of(kind, pid, lifecycle_event::HUNG)
+                        .is_some()
+                    {
+                        stopped.killed();
+                    } else {
+                        stopped.cont();
+                    }
+                }
+            }
+            // Back and warm: the instance (restarted, or resumed) sends warm outputs again.
+            let back = s.wait_for(Duration::from_secs(15), |l| {
+                l.warm
+                    .get(&(kind as u8, replica))
+                    .is_some_and(|w| *w > t + 300 * MS)
+                    .then_some(())
+            });
+            sleep_ms(500);
+            let l = s.log();
+            let worst = upright(&l, t);
+            let no_command = since(&l.acts, t)
+                .iter()
+                .filter(|(_, a)| {
+                    a.reason == reason::NO_COMMAND && a.flags & output_flags::WARMING == 0
+                })
+                .count();
+            let disarm = l.disarm_since(t_armed);
+            let new_pid = l.pid_of(kind, replica);
+            println!(
+                "{what} (pid {pid}): worst |theta - pi| {worst:.2} deg, {no_command} answers \
+                 without a command, back warm: {}, pid now {new_pid:?}",
+                back.is_some()
+            );
+            assert!(
+                disarm.is_none(),
+                "{what}: disarmed: {}",
+                why(&disarm.unwrap())
+            );
+            assert!(worst < 10.0, "{what}: the pendulum fell ({worst:.1} deg)");
+            assert_eq!(no_command, 0, "{what}: frames without a fresh command");
+            assert!(
+                back.is_some(),
+                "{what}: the instance did not come back warm"
+            );
+        }
+    }
+    let (zero1, _) = counters(&s.log());
+    println!(
+        "rig-io watchdog zero-duty frames during the faults: {}",
+        zero1 - zero0
+    );
+    assert!(
+        zero1 - zero0 <= 2,
+        "rig-io's watchdog zeroed {} frames",
+        zero1 - zero0
+    );
+}
+
+/// Two supervisors that disagree give the safer answer (issue 18): a swinging gymnast under
+/// standby, both supervisors armed; the second is killed and restarts from a parameter record
+/// that says 0.6 N·m (as a `rig param set` it alone had seen would leave), so it limits the
+/// swing-up's torque to 0.6 N·m while its peer still lets up to 3.8 N·m through. The board
+/// must get the lower of the two: its applied torque stays within 0.6 N·m (plus one duty
+/// step) while the first supervisor's own answers go well above it.
+///
+/// Fails if rig-io applies the first answer of each frame instead of voting (the board gets
+/// the peer's torque), or if the restarted supervisor does not rejoin armed.
+#[test]
+fn two_supervisors_that_disagree_give_the_safer_answer() {
+    let _serial = serial();
+    let mut rig = gymnast();
+    rig.standby.enabled = true;
+    widen_heartbeat_and_staleness(&mut rig, 500);
+    let step = rig.motor.stall_torque_nm / 100.0;
+    let low = 0.6;
+    let s = Stack::start("vote", rig);
+    let sup = ProcessKind::Supervisor;
+    s.wait_for(Duration::from_secs(30), |l| l.pid_of(sup, 1))
+        .expect("no second supervisor under standby");
+    assert!(s.drive(Duration::from_secs(20)), "not driving");
+    let record = rig_bus::params::record_path(s.instance(), sup);
+    std::fs::write(&record, format!("safety.torque_limit_nm = {low:?}\n")).unwrap();
+    let pid = s.log().pid_of(sup, 1).expect("pid");
+    let t = now_ns();
+    signal(pid, libc::SIGKILL);
+    s.wait_for(Duration::from_secs(15), |l| {
+        l.warm
+            .get(&(sup as u8, 1))
+            .is_some_and(|w| *w > t + 300 * MS)
+            .then_some(())
+    })
+    .expect("the restarted supervisor did not come back warm");
+    let t_both = now_ns();
+    sleep_ms(2000);
+    let l = s.log();
+    let max_tau = |replica: u8| {
+        since(&l.acts, t_both)
+            .iter()
+            .filter(|(_, a)| {
+                a.replica == replica && a.armed == 1 && a.flags & output_flags::WARMING == 0
+            })
+            .map(|(_, a)| a.tau.abs())
+            .fold(0.0f64, f64::max)
+    };
+    let (first, second) = (max_tau(0), max_tau(1));
+    // The commanded torque at the board: its duty (the applied torque also has the motor's
+    // back-EMF in it).
+    let board = l
+        .truth_since(t_both)
+        .map(|t| f64::from(t.duty) * step)
+        .fold(0.0f64, f64::max);
+    println!(
+        "max |tau|: supervisor.0 {first:.3} N m, supervisor.1 {second:.3} N m, at the board \
+         {board:.3} N m (one duty step {step:.3})"
+    );
+    assert!(l.disarm_since(t).is_none(), "disarmed");
+    assert!(
+        first > 2.0 * low,
+        "the supervisors did not disagree ({first:.3})"
+    );
+    assert!(
+        second <= low + 1e-9,
+        "supervisor.1 over its limit ({second:.3})"
+    );
+    assert!(
+        second > 0.9 * low,
+        "supervisor.1's limit did not bind ({second:.3})"
+    );
+    assert!(
+        board <= low + step,
+        "the board got {board:.3} N m: not the safer answer"
+    );
 }

@@ -129,7 +129,8 @@ impl ParamServer {
         requests.latest();
         let path = record_path(bus.instance(), kind);
         let mut tmp = path.clone().into_os_string();
-        tmp.push(".tmp");
+        // Per process: the two instances of a standby pair keep one record between them.
+        tmp.push(format!(".{}.tmp", std::process::id()));
         Ok(ParamServer {
             kind,
             params,
