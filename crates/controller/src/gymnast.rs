@@ -318,6 +318,8 @@ pub struct GymnastController {
     loss_power_w: f64,
     /// Total energy at the last turning point near the top (model), J.
     last_turn_e: Option<f64>,
+    /// Braking (`brake_energy_j`) is on.
+    braking: bool,
     /// Balance: ∫φ dt since capture (rad·s) and the time of the last balance step (s).
     phi_integral: f64,
     last_balance_t: Option<f64>,
@@ -330,6 +332,9 @@ pub struct GymnastController {
     dither_frame: u32,
     /// `balance_phi_interval`: the EKF reads φ as an edge interval while balancing.
     balance_phi_interval: bool,
+    /// The EKF's unmodelled torque [passive, active] (N·m) in swing-up and while balancing.
+    swing_torque_std: [f64; 2],
+    balance_torque_std: [f64; 2],
     /// `method = "trajectory"`: the planner's hand-over and the TVLQR tracker.
     tracker: Option<Box<crate::trajectory::Tracker>>,
 }
@@ -445,6 +450,7 @@ impl GymnastController {
             loss_prev: None,
             loss_power_w: 0.0,
             last_turn_e: None,
+            braking: false,
             phi_integral: 0.0,
             last_balance_t: None,
             // u_i = −∫φ dt / (φ_per_nm · T): quasi-statically φ̇ = −φ / T.
@@ -458,6 +464,11 @@ impl GymnastController {
             dither_period_frames: cfg.balance.dither_period_frames,
             dither_frame: 0,
             balance_phi_interval: o.balance_phi_interval,
+            swing_torque_std: torque_std,
+            balance_torque_std: [
+                o.balance_passive_torque_std_nm.unwrap_or(torque_std[0]),
+                o.balance_active_torque_std_nm.unwrap_or(torque_std[1]),
+            ],
         })
     }
 
@@ -545,7 +556,13 @@ impl GymnastController {
             t.stop();
         }
         if let Observer::Ekf(o) = &mut self.observer {
-            o.use_phi_interval(self.balance_phi_interval && mode == GymnastMode::Balance);
+            let balance = mode == GymnastMode::Balance;
+            o.use_phi_interval(self.balance_phi_interval && balance);
+            o.set_torque_std(if balance {
+                self.balance_torque_std
+            } else {
+                self.swing_torque_std
+            });
         }
     }
 
@@ -558,6 +575,7 @@ impl GymnastController {
         self.loss_prev = None;
         self.loss_power_w = 0.0;
         self.last_turn_e = None;
+        self.braking = false;
         match &mut self.observer {
             Observer::None => {}
             Observer::Linear(o) => o.reset(),
@@ -668,6 +686,22 @@ impl GymnastController {
         (pfl_torque(&self.plant, q, qd, v2), phi_d, v2, alpha)
     }
 
+    /// The braking law (`brake_energy_j`): link 2 folded by `brake_phi_rad`, trailing the bar,
+    /// while the bar descends (sin θ · θ̇ < 0), straight while it climbs; (unsaturated τ, φ_d,
+    /// v2, 0). The motor's work over a swing or a turn is negative because of where link 2
+    /// moves (out at the bottom against the largest pull, in near the top against the least),
+    /// not because of the model, which only makes φ track φ_d.
+    pub fn brake(&self, q: &Vector2<f64>, qd: &Vector2<f64>) -> (f64, f64, f64, f64) {
+        let s = &self.swing;
+        let phi_d = if q[0].sin() * qd[0] < 0.0 {
+            -s.brake_phi_rad * qd[0].signum()
+        } else {
+            0.0
+        };
+        let v2 = s.kp * (phi_d - q[1]) - s.kd * qd[1];
+        (pfl_torque(&self.plant, q, qd, v2), phi_d, v2, 0.0)
+    }
+
     /// The bar joint's friction loss, from the model's passive row: the motor cannot change
     /// p1 = d11 θ̇ + d12 φ̇, so ṗ1 = −ψ1 − f1 and the friction torque is f1 = −ψ1 − ṗ1 (trapezoid
     /// over one step); its power f1 θ̇ is low-passed over [`LOSS_FILTER_S`]. Model errors show up
@@ -728,9 +762,17 @@ impl GymnastController {
                 }
                 self.last_turn_e = Some(e);
             }
-            if xt.abs() < 0.5 && xt_prev.abs() < 0.5 && xt * xt_prev < 0.0 {
+            // Not while braking: the passes of a spin say nothing about the aim, and lowering
+            // it for each left the swing-up far short of the top once the spin was braked.
+            if xt.abs() < 0.5 && xt_prev.abs() < 0.5 && xt * xt_prev < 0.0 && !self.braking {
+                // Down to −(0.5 J + the most the loss term may add): on a plant whose body is
+                // not the model's, the passive-row loss estimate reads the model error as a
+                // loss and raises the aim (up to LOSS_AIM_MAX_J); with the learnt part held at
+                // −0.5 J the swing then circled over the top for ever, too fast to capture
+                // (gymnast-robust at ±15 %).
                 let excess = self.plant.kinetic_energy(q, qd);
-                self.offset_adapt = (self.offset_adapt - gain * excess).max(-0.5);
+                self.offset_adapt =
+                    (self.offset_adapt - gain * excess).max(-(0.5 + LOSS_AIM_MAX_J));
             }
         }
         self.last_swing = Some((qd[0], xt));
@@ -772,6 +814,7 @@ impl GymnastController {
         match self.mode {
             GymnastMode::SwingUp if self.can_capture(&x) => {
                 self.set_mode(GymnastMode::Balance);
+                self.braking = false;
                 self.capture_t = Some(t);
                 self.phi_integral = 0.0;
                 self.last_balance_t = None;
@@ -869,7 +912,20 @@ impl GymnastController {
                         _ => 0.0,
                     });
                 }
-                let (tau, phi_d, v2, alpha) = self.swing_up(q, qd);
+                let sw = &self.swing;
+                if sw.brake_energy_j > 0.0 {
+                    let excess = de - sw.energy_offset_j;
+                    if excess > sw.brake_energy_j {
+                        self.braking = true;
+                    } else if excess < sw.brake_energy_j / 3.0 {
+                        self.braking = false;
+                    }
+                }
+                let (tau, phi_d, v2, alpha) = if self.braking {
+                    self.brake(q, qd)
+                } else {
+                    self.swing_up(q, qd)
+                };
                 Output {
                     tau: tau.clamp(-self.tau_max, self.tau_max),
                     mode: ControllerMode::SwingUp,

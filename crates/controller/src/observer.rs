@@ -112,6 +112,15 @@ impl<P: Plant> ModelObserver<P> {
         self.phi_interval_on = on && self.phi_interval.is_some();
     }
 
+    /// The unmodelled torque on [passive, active] (N·m per stream period) from the next
+    /// prediction on; the state and covariance are kept. Non-finite or non-positive values are
+    /// ignored.
+    pub fn set_torque_std(&mut self, torque_std_nm: [f64; 2]) {
+        if torque_std_nm.iter().all(|s| s.is_finite() && *s > 0.0) {
+            self.torque_var = [torque_std_nm[0].powi(2), torque_std_nm[1].powi(2)];
+        }
+    }
+
     /// Forget the state; the next update starts from the measurement.
     pub fn reset(&mut self) {
         self.active = false;

@@ -205,3 +205,147 @@ fn perturbed(base: &rig_model::config::RigFile, seed: u64, pct: f64) -> rig_mode
     rig.simulation.passive_pot_zero_error_counts += pot;
     rig
 }
+
+/// Exploration (ignored): `rig scenario gymnast-robust` in-process. Plants `ROB_FIRST` (1) …
+/// (`ROB_PLANTS`, 20) at `ROB_PCT` (15) percent, each from the sweep's start of its seed, 40 s,
+/// scored as the scenario scores them (the last capture by 20 s, |θ − π| ≤ 5° from 1 s after,
+/// |τ| as commanded ≤ the limit). `ROB_SETS="key=value;..."` changes the rig file;
+/// `ROB_DUMP=FILE` writes the first plant's trace.
+#[test]
+#[ignore]
+fn explore_robust_swing_up() {
+    const STARTS: [(f64, f64); 20] = [
+        (0.0, 0.2),
+        (0.0, -0.2),
+        (0.0, 0.3),
+        (0.0, -0.3),
+        (0.0, 0.4),
+        (0.0, -0.4),
+        (0.0, 0.5),
+        (0.0, -0.5),
+        (0.0, 0.6),
+        (0.0, -0.6),
+        (0.0, 0.8),
+        (0.0, -0.8),
+        (0.0, 1.0),
+        (0.0, -1.0),
+        (0.0, 1.2),
+        (0.0, -1.2),
+        (0.1, 0.0),
+        (-0.1, 0.0),
+        (0.2, 0.0),
+        (-0.2, 0.0),
+    ];
+    let env = |k: &str, d: f64| {
+        std::env::var(k)
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(d)
+    };
+    let sets: Vec<(String, String)> = std::env::var("ROB_SETS")
+        .unwrap_or_default()
+        .split(';')
+        .filter(|s| !s.trim().is_empty())
+        .map(|s| rig_model::config::parse_set(s).unwrap())
+        .collect();
+    let (_, base) =
+        rig_model::config::with_overrides(rig_model::config::GYMNAST_TOML, &sets).unwrap();
+    let pct = env("ROB_PCT", 15.0);
+    let first = env("ROB_FIRST", 1.0) as u64;
+    let plants = env("ROB_PLANTS", 20.0) as u64;
+    let seconds = env("ROB_SECONDS", 40.0);
+    let dump = std::env::var("ROB_DUMP").ok();
+    let limit = base.safety.torque_limit_nm + 1e-9;
+    let (mut passed, mut caps) = (0, vec![]);
+    for seed in first..first + plants {
+        let rig = perturbed(&base, seed, pct);
+        let motor = rig.simulated_motor().stall_torque_nm / rig.motor.stall_torque_nm;
+        let (th0, td0) = STARTS[((seed - 1) % 20) as usize];
+        let start = State::new(Vector2::new(th0, 0.0), Vector2::new(td0, 0.0));
+        let mut o = Options::board(&rig, start, seconds);
+        o.seed = seed;
+        let mut est = Est(Estimator::from_rig(&rig).unwrap());
+        let mut law = Law(Controller::from_rig(&rig).unwrap());
+        let tr = match rig_sim::closed_loop::run(&rig, &o, &mut est, &mut law) {
+            Ok(t) => t,
+            Err(e) => {
+                println!("plant {seed}: {e}");
+                continue;
+            }
+        };
+        let bal = rig_bus::msg::ControllerMode::Balance as u8;
+        let s = &tr.samples;
+        let cap = s
+            .iter()
+            .rposition(|x| x.mode != bal)
+            .map_or(Some(0), |i| (i + 1 < s.len()).then_some(i + 1))
+            .map(|i| s[i].t);
+        let captures = s
+            .windows(2)
+            .filter(|w| w[1].mode == bal && w[0].mode != bal)
+            .count();
+        let max_tau = s.iter().map(|x| (x.tau / motor).abs()).fold(0.0, f64::max);
+        let max_de = s
+            .iter()
+            .filter(|x| x.mode != bal)
+            .map(|x| x.signals[0])
+            .fold(f64::NEG_INFINITY, f64::max);
+        let err = |x: &rig_sim::trace::Sample| {
+            rig_model::calibration::wrap_pi(x.truth.q[0] - PI)
+                .abs()
+                .to_degrees()
+        };
+        let (ok, line) = match cap {
+            Some(tc) => {
+                let worst = s
+                    .iter()
+                    .filter(|x| x.t >= tc + 1.0)
+                    .map(err)
+                    .fold(0.0, f64::max);
+                caps.push(tc);
+                (
+                    tc <= 20.0 && worst <= 5.0 && max_tau <= limit,
+                    format!("captured at {tc:.2} s, worst {worst:.2} deg"),
+                )
+            }
+            None => (false, "never captured and held".to_string()),
+        };
+        passed += u32::from(ok);
+        println!(
+            "plant {seed}: {line}, max |tau| {max_tau:.3}, captures {captures}, max swing-up E-Etop {max_de:.2} J{}",
+            if ok { "" } else { "  FAILED" }
+        );
+        if let (Some(d), true) = (&dump, seed == first) {
+            let mut f = std::fs::File::create(d).unwrap();
+            writeln!(f, "t,th,ph,thd,phd,tau,s0,s1,s2,s3,s4,s5,mode").unwrap();
+            for x in s {
+                writeln!(
+                    f,
+                    "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                    x.t,
+                    x.truth.q[0],
+                    x.truth.q[1],
+                    x.truth.qd[0],
+                    x.truth.qd[1],
+                    x.tau,
+                    x.signals[0],
+                    x.signals[1],
+                    x.signals[2],
+                    x.signals[3],
+                    x.signals[4],
+                    x.signals[5],
+                    x.mode
+                )
+                .unwrap();
+            }
+        }
+    }
+    caps.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    println!(
+        "SUMMARY {passed} of {plants} at +-{pct} %; captures {}",
+        caps.iter()
+            .map(|c| format!("{c:.1}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+}

@@ -164,7 +164,9 @@ fn balance_quality(rig: &RigFile, seed: u64, plant: Option<rig_model::AnyPlant>)
 /// alone held a ±1.1° limit cycle. The dither (`dither_nm`) turns it into a small viscous
 /// term; the edge-interval update of φ (`balance_phi_interval`) stops the observer locking
 /// onto one encoder edge. Measured (seeds 1–4, worst |θ − π| after 1 s, RMS from 2 s): with
-/// both 1.17–1.36°, 0.34–0.35°; twice the friction 1.06–1.42°, 0.34–0.44°. Without the dither
+/// both 1.17–1.36°, 0.34–0.35°; twice the friction 1.06–1.42°, 0.34–0.44°; with the robust
+/// balance observer as shipped (`balance_*_torque_std_nm` = 0.2, 0.35: docs/CONTROL.md
+/// "Robustness") 1.30–1.55°, 0.42–0.46°, twice the friction 1.40–1.68°, 0.46–0.53°. Without the dither
 /// 1.13–1.54°, RMS 0.50–0.57° (twice the friction 2.4–2.6°); without the interval update up to
 /// 1.94°; with neither 1.85–2.13° (twice the friction 2.5–3.05°). The quiet design blended in
 /// after capture (`quiet_lqr_q_diag = [100, 10, 1, 3]`, off as shipped: it costs robustness
@@ -187,15 +189,19 @@ fn gymnast_balance_limit_cycle_with_friction() {
     let mut quiet = rig.clone();
     if let ControllerConfig::Gymnast(c) = &mut quiet.controller {
         c.balance.quiet_lqr_q_diag = Some([100.0, 10.0, 1.0, 3.0]);
+        // A rig identified well enough for the quiet design also trusts its model in the
+        // observer while balancing (the shipped balance observer is the robust one).
+        c.observer.balance_passive_torque_std_nm = None;
+        c.observer.balance_active_torque_std_nm = None;
     }
     let cases: [(&str, &RigFile, Option<rig_model::AnyPlant>, f64, f64); 3] = [
-        ("the simulator's friction", &rig, None, 1.5, 0.45),
+        ("the simulator's friction", &rig, None, 1.8, 0.55),
         (
             "twice the simulator's friction",
             &rig,
             Some(twice),
-            1.8,
-            0.55,
+            2.0,
+            0.62,
         ),
         (
             "the simulator's friction, quiet design",

@@ -66,6 +66,18 @@ pub struct SwingUpConfig {
     /// the kinetic energy left. The learnt part stays within ±0.5 J. 0 disables, dimensionless.
     #[serde(default)]
     pub energy_aim_gain: f64,
+    /// Braking (not in the report): while the model's energy exceeds E_top +
+    /// `energy_offset_j` by more than this, the swing-up folds link 2 by `brake_phi_rad`
+    /// (trailing the bar) while the bar descends and straightens it while it climbs. Letting
+    /// link 2 out at the bottom, where the links pull hardest, and in near the top, where they
+    /// pull least, takes energy out whatever the body's parameters are; the energy law's
+    /// reversed reference, whose α follows the bar's angle, pumps a spin over the top instead.
+    /// Back to the energy law below a third of this excess. 0 disables, J.
+    #[serde(default)]
+    pub brake_energy_j: f64,
+    /// How far link 2 folds while braking, rad.
+    #[serde(default = "default_brake_phi")]
+    pub brake_phi_rad: f64,
     /// `"energy"` (the law above, the default) or `"trajectory"`: an optimised trajectory
     /// tracked by time-varying LQR (`[controller.swing_up.trajectory]`), with the energy law
     /// running until the plan is ready and again if tracking fails.
@@ -199,6 +211,10 @@ fn default_energy_band() -> f64 {
     0.0
 }
 
+fn default_brake_phi() -> f64 {
+    1.2
+}
+
 /// Balance design methods.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -300,6 +316,13 @@ pub struct ObserverConfig {
     /// point with variance `active_meas_std_rad`². A slow φ reads the same edge for many frames;
     /// a point update takes those readings as independent and locks onto the edge.
     pub balance_phi_interval: bool,
+    /// `"ekf"`, while balancing: the unmodelled torque on the passive joint, N·m per stream
+    /// period (default: `passive_torque_std_nm`). Larger trusts the measured angles more and
+    /// the model less: on a plant whose body is not the model's, the balance loop through an
+    /// observer that trusts the nominal model went unstable (docs/CONTROL.md "Robustness").
+    pub balance_passive_torque_std_nm: Option<f64>,
+    /// … and on the actuated joint (default: `active_torque_std_nm`).
+    pub balance_active_torque_std_nm: Option<f64>,
 }
 
 impl Default for ObserverConfig {
@@ -311,6 +334,8 @@ impl Default for ObserverConfig {
             actuation_delay_s: 0.0,
             substeps: 4,
             balance_phi_interval: false,
+            balance_passive_torque_std_nm: None,
+            balance_active_torque_std_nm: None,
         }
     }
 }
@@ -507,6 +532,18 @@ impl SwingUpConfig {
             30.0,
         );
         v.range(
+            "controller.swing_up.brake_energy_j",
+            s.brake_energy_j,
+            0.0,
+            100.0,
+        );
+        v.range(
+            "controller.swing_up.brake_phi_rad",
+            s.brake_phi_rad,
+            0.0,
+            std::f64::consts::PI,
+        );
+        v.range(
             "controller.swing_up.energy_offset_step_j",
             s.energy_offset_step_j,
             0.0,
@@ -606,6 +643,12 @@ impl ObserverConfig {
             o.active_torque_std_nm,
             1e3,
         );
+        if let Some(x) = o.balance_passive_torque_std_nm {
+            v.pos_max("controller.observer.balance_passive_torque_std_nm", x, 1e3);
+        }
+        if let Some(x) = o.balance_active_torque_std_nm {
+            v.pos_max("controller.observer.balance_active_torque_std_nm", x, 1e3);
+        }
         v.range(
             "controller.observer.actuation_delay_s",
             o.actuation_delay_s,
