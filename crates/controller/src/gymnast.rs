@@ -39,6 +39,11 @@
 //!     the gain × the kinetic energy left. In the in-process harness (12 starts, board sensors),
 //!     friction 0, 1 and 2 × the simulator's and m2 and I_A × 0.95, 1, 1.05: 106 of 108
 //!     balanced with (a) 2 s and (b) 0.8; with neither, none balanced with friction.
+//!   - Braking (`brake_energy_j`, [`GymnastController::brake`]): on plants whose body is not the
+//!     model's (`rig scenario gymnast-robust`) the swing-up went over the top and spun, and the
+//!     reversed energy law pumps a spin (its α follows θ: link 2 folded at the bottom, straight
+//!     at the top). Well above the aim, link 2 folds while the bar descends and straightens
+//!     while it climbs instead, which takes energy out whatever the parameters.
 //! * Balance: τ = −K x, x = [wrap(θ − π), φ, θ̇, φ̇], with K from LQR (Riccati solved by the
 //!   Hamiltonian sign method, checked against Newton–Kleinman in the tests) or from Ackermann's
 //!   formula at the report's poles; plus the φ integral and a square-wave dither (`dither_nm`):
@@ -731,7 +736,8 @@ impl GymnastController {
 
     /// Turning-point adaptation of the energy aim (`energy_offset_step_j` > 0): a swing that
     /// turns back within 1 rad of the top raises the aim by one step, a pass over the top
-    /// lowers it; the learnt part stays within ±0.5 J and is forgotten on reset.
+    /// lowers it; the learnt part stays within ±0.5 J (the outcome-based aim below: −1.5 … +0.5 J)
+    /// and is forgotten on reset.
     fn adapt_offset(&mut self, q: &Vector2<f64>, qd: &Vector2<f64>) {
         let step = self.swing.energy_offset_step_j;
         let xt = wrap_pi(q[0] - std::f64::consts::PI);

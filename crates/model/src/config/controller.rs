@@ -63,7 +63,9 @@ pub struct SwingUpConfig {
     /// Outcome-based aim (not in the report): a swing that stalls short of the top (a turning
     /// point within 1 rad of it with no more energy than the previous one) raises the aim by
     /// this × its potential-energy shortfall (model); a pass over the top lowers it by this ×
-    /// the kinetic energy left. The learnt part stays within ±0.5 J. 0 disables, dimensionless.
+    /// the kinetic energy left (not while braking). The learnt part stays within −1.5 … +0.5 J
+    /// (down to −1.5 so that it can cancel the loss term, which reads a model error as a loss).
+    /// 0 disables, dimensionless.
     #[serde(default)]
     pub energy_aim_gain: f64,
     /// Braking (not in the report): while the model's energy exceeds E_top +
