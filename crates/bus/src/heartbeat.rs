@@ -45,6 +45,13 @@ impl HeartbeatSender {
         })
     }
 
+    /// Stamps the start time (`Heartbeat::t_start_ns`) now: a process calls it once its inputs
+    /// are open, so that `rig replay` feeds it what it could have seen (a reader sees nothing
+    /// published before it was made).
+    pub fn mark_start(&mut self) {
+        self.beat.t_start_ns = now_ns();
+    }
+
     /// Nanoseconds until the next beat is due.
     pub fn due_in_ns(&self, now: u64) -> u64 {
         self.next_ns.saturating_sub(now)

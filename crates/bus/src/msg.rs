@@ -552,7 +552,8 @@ impl ProcessKind {
 pub struct Heartbeat {
     /// CLOCK_MONOTONIC, ns.
     pub t_ns: u64,
-    /// CLOCK_MONOTONIC, ns, when the process started.
+    /// CLOCK_MONOTONIC, ns, when the process started (the supervisor: when its inputs were
+    /// open, which is where `rig replay` starts feeding it).
     pub t_start_ns: u64,
     /// Cycles (frames handled) since start.
     pub cycles: u64,

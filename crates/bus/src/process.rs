@@ -160,6 +160,13 @@ impl Node {
         })
     }
 
+    /// The process's inputs are open: its heartbeats' start time is now (see
+    /// [`HeartbeatSender::mark_start`]; the supervisor, whose decisions `rig replay` rebuilds
+    /// from the heartbeats and lifecycle events it saw).
+    pub fn inputs_open(&mut self) {
+        self.heartbeat.mark_start();
+    }
+
     /// No stop asked for.
     #[inline]
     pub fn running(&self) -> bool {

@@ -95,6 +95,12 @@ pub struct ChaosArgs {
     /// e.g. for `rig replay`, which replays it segment by segment across the restarts.
     #[arg(long, value_name = "DIR")]
     pub log_dir: Option<PathBuf>,
+    /// Hot standby (docs/STANDBY.md): the rig balancing near upright under `--standby`, armed,
+    /// while kills and stops (0.05–3 s) hit one instance at a time (default targets: the
+    /// estimator, controller and supervisor). One line per fault; exit 1 if the pendulum fell,
+    /// the torque limit broke or the stack disarmed.
+    #[arg(long)]
+    pub keep_balance: bool,
     #[arg(long, short)]
     pub verbose: bool,
 }
@@ -102,6 +108,9 @@ pub struct ChaosArgs {
 impl ChaosArgs {
     /// Runs it; the report is printed, and the exit is 1 when a fault was not handled.
     pub fn run(&self) -> Result<ExitCode, String> {
+        if self.keep_balance {
+            return self.run_keep_balance();
+        }
         let targets = if self.processes.is_empty() {
             let mut all = ProcessKind::STACK.to_vec();
             all.push(ProcessKind::Bridge);
@@ -130,6 +139,35 @@ impl ChaosArgs {
             log_dir: self.log_dir.clone(),
             verbose: self.verbose,
         })?;
+        print!("{}", report.text);
+        Ok(if report.passed {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(1)
+        })
+    }
+}
+
+impl ChaosArgs {
+    fn run_keep_balance(&self) -> Result<ExitCode, String> {
+        let targets = if self.processes.is_empty() {
+            vec![
+                ProcessKind::Estimator,
+                ProcessKind::Controller,
+                ProcessKind::Supervisor,
+            ]
+        } else {
+            rig_launch::up::parse_processes(&self.processes)
+                .map_err(|e| format!("--processes: {e}"))?
+        };
+        let rig = self
+            .rig
+            .as_ref()
+            .map(|p| RigFile::from_path(p).map_err(|e| e.to_string()))
+            .transpose()?;
+        let rig = crate::keep_balance::keep_balance_rig(rig);
+        let report =
+            crate::keep_balance::run(rig, &targets, self.seconds, self.seed, self.verbose)?;
         print!("{}", report.text);
         Ok(if report.passed {
             ExitCode::SUCCESS
@@ -272,18 +310,18 @@ pub struct ChaosReport {
 }
 
 /// Seeded xorshift: repeatable fault schedules.
-struct Rng(u64);
+pub(crate) struct Rng(pub(crate) u64);
 impl Rng {
-    fn next(&mut self) -> f64 {
+    pub(crate) fn next(&mut self) -> f64 {
         self.0 ^= self.0 << 13;
         self.0 ^= self.0 >> 7;
         self.0 ^= self.0 << 17;
         (self.0 >> 11) as f64 / (1u64 << 53) as f64
     }
-    fn pick<T: Copy>(&mut self, xs: &[T]) -> T {
+    pub(crate) fn pick<T: Copy>(&mut self, xs: &[T]) -> T {
         xs[(self.next() * xs.len() as f64) as usize % xs.len()]
     }
-    fn range(&mut self, lo: f64, hi: f64) -> f64 {
+    pub(crate) fn range(&mut self, lo: f64, hi: f64) -> f64 {
         lo + (hi - lo) * self.next()
     }
 }

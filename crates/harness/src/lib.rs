@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod chaos;
 pub mod foxglove_client;
+pub mod keep_balance;
 pub mod ktrace;
 pub mod probe;
 pub mod scenario;

@@ -59,6 +59,8 @@ pub fn run(args: Args) -> Result<(), String> {
     let commands = s.bus.subscriber::<Command>(4).map_err(e)?;
     let operators = s.bus.subscriber::<OperatorRequest>(16).map_err(e)?;
     let heartbeats = s.bus.reader::<Heartbeat>(64).map_err(e)?;
+    // The heartbeats we can see start here (rig replay feeds them from this time).
+    s.inputs_open();
     let lifecycle = s.bus.reader::<Lifecycle>(16).map_err(e)?;
     // The history is the past: a hang before we started is not ours to judge.
     lifecycle.latest();
