@@ -7,9 +7,11 @@
 //! safe overflow: a subscriber that falls behind loses its oldest samples). On top of that,
 //! the logger's wake-up thread does nothing but copy samples out of shared memory into a
 //! fixed-capacity queue ([`crate::queue`]): no serialisation, no file I/O, no allocation. It
-//! wakes every 5 ms and takes what each topic holds: its subscribers are readers without a
-//! listener, so no publisher on the control path pays a notification for the logger, and one
-//! wake-up takes a whole period's samples (the buffers hold far more). The writer thread
+//! wakes every 20 ms (sooner when a topic's buffer fills faster, as in a fast lock-step run:
+//! [`DrainPeriod`]; and at every heartbeat) and takes what each topic holds: its subscribers
+//! are readers without a listener, so no publisher on the control path pays a notification for
+//! the logger, and one wake-up takes many frames' samples (the buffers hold far more). The
+//! writer thread
 //! sleeps until the wake-up thread unparks it (once per batch: 512 items or 20 ms, whichever
 //! comes first, so the two threads do not ping-pong per sample) or until the next flush is
 //! due, then encodes JSON, compresses and writes. A backlog beyond the queue capacity is counted as
@@ -60,6 +62,8 @@ impl LoggerOptions {
 trait Source {
     /// Copies every pending sample into the queue; returns how many.
     fn drain(&self, ctx: &mut DrainCtx) -> usize;
+    /// Samples the subscriber's buffer holds (per publisher).
+    fn capacity(&self) -> usize;
 }
 
 struct DrainCtx {
@@ -86,6 +90,9 @@ impl<T: Topic> Source for TopicSource<T> {
             ctx.producer.push(ctx.now, item);
         })
     }
+    fn capacity(&self) -> usize {
+        T::MAX_BUFFER
+    }
 }
 
 struct LatencySource {
@@ -99,6 +106,9 @@ impl Source for LatencySource {
             ctx.producer.push_latency(ctx.now, self.process, s);
         })
     }
+    fn capacity(&self) -> usize {
+        LatencySnapshot::MAX_BUFFER
+    }
 }
 
 fn topic<T: Topic>(bus: &Bus, wrap: fn(&T) -> Item) -> Result<Box<dyn Source>, String> {
@@ -106,11 +116,48 @@ fn topic<T: Topic>(bus: &Bus, wrap: fn(&T) -> Item) -> Result<Box<dyn Source>, S
     Ok(Box::new(TopicSource { sub, wrap }))
 }
 
-/// The wake-up thread looks at the bus this often, ns. The subscribers are readers (no
-/// listener): a publisher on the control path pays nothing for the logger, where a listener
-/// cost it one notification (a datagram and a wake-up) per message. The buffers hold far more
-/// than one period of every topic (256 frames: a quarter of a second at 1 kHz).
-const WAKE_PERIOD_NS: u64 = 5_000_000;
+/// The wake-up thread looks at the bus at most this far apart, ns (and at every heartbeat).
+/// The subscribers are readers (no listener): a publisher on the control path pays nothing for
+/// the logger, where a listener cost it one notification (a datagram and a wake-up) per
+/// message. The per-frame buffers hold 1024 frames (1 s at 1 kHz; 20 ms is 5 frames of the
+/// gymnast, 20 of the IWIP). It was 5 ms: 200 wake-ups a second, each asking 17 topics for
+/// their samples, a third of the logger's CPU at 250 Hz.
+const DRAIN_PERIOD_MAX_NS: u64 = 20_000_000;
+/// … and at least this far apart, however fast the topics fill (a lock-step run), ns.
+const DRAIN_PERIOD_MIN_NS: u64 = 1_000_000;
+
+/// How far apart the wake-up thread drains the bus: halved (down to [`DRAIN_PERIOD_MIN_NS`])
+/// when a drain found a topic's buffer more than a quarter full, doubled back (up to
+/// [`DRAIN_PERIOD_MAX_NS`]) when every topic was under a sixteenth full. A lock-step run makes
+/// thousands of frames a second: the period follows it down, so a buffer never comes near full
+/// (a sample lost there is lost for good), and back up when the run ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct DrainPeriod {
+    ns: u64,
+}
+
+impl DrainPeriod {
+    const fn new() -> Self {
+        Self {
+            ns: DRAIN_PERIOD_MAX_NS,
+        }
+    }
+
+    /// A drain took `n` samples from a buffer of `capacity`, for each source.
+    fn after_drain(&mut self, fills: impl Iterator<Item = (usize, usize)>) {
+        let (mut high, mut low) = (false, true);
+        for (n, cap) in fills {
+            let cap = cap.max(1);
+            high |= n * 4 > cap;
+            low &= n * 16 < cap;
+        }
+        if high {
+            self.ns = (self.ns / 2).max(DRAIN_PERIOD_MIN_NS);
+        } else if low {
+            self.ns = (self.ns * 2).min(DRAIN_PERIOD_MAX_NS);
+        }
+    }
+}
 
 /// The writer is woken when this many items are queued …
 const WRITER_BATCH_ITEMS: usize = 512;
@@ -251,17 +298,30 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
     let mut cycles = 0u64;
     let mut pending = 0usize;
     let mut last_unpark = now_ns();
-    let mut next_wake = now_ns();
+    let mut last_drain = now_ns();
+    let mut period = DrainPeriod::new();
+    let mut drained = vec![0usize; sources.len()];
     while !shutdown.requested() {
-        // A fixed period, not a wait on the topics: see WAKE_PERIOD_NS. Behind (a stall), it
-        // starts again from now instead of catching up in a burst.
-        next_wake = (next_wake + WAKE_PERIOD_NS).max(now_ns());
-        rig_bus::clock::sleep_until_ns(next_wake);
+        // A period, not a wait on the topics: see DRAIN_PERIOD_MAX_NS. Behind (a stall), it
+        // starts again from now instead of catching up in a burst. The heartbeat may be due
+        // sooner (the IWIP's 10 ms): the bus is drained then too.
+        let now = now_ns();
+        let next = last_drain.saturating_add(period.ns).max(now);
+        let wake = next.min(now.saturating_add(node.due_in_ns(now, 0)));
+        rig_bus::clock::sleep_until_ns(wake);
+        last_drain = wake;
         ctx.now = now_ns();
         let mut n = 0;
-        for s in &sources {
-            n += s.drain(&mut ctx);
+        for (s, d) in sources.iter().zip(drained.iter_mut()) {
+            *d = s.drain(&mut ctx);
+            n += *d;
         }
+        period.after_drain(
+            sources
+                .iter()
+                .zip(&drained)
+                .map(|(s, d)| (*d, s.capacity())),
+        );
         if n > 0 {
             cycles += 1;
             pending += n;
@@ -491,5 +551,36 @@ fn writer_loop(
         std::thread::park_timeout(Duration::from_nanos(
             next_flush.saturating_sub(now_ns()).max(1),
         ));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The drain period follows a fast run down and comes back up when it ends; a quiet stack
+    /// keeps the longest period.
+    #[test]
+    fn the_drain_period_follows_how_fast_the_buffers_fill() {
+        let mut p = DrainPeriod::new();
+        // 250 Hz for 20 ms: 5 of 1024 frames, one heartbeat of 128.
+        p.after_drain([(5, 1024), (1, 128), (0, 16)].into_iter());
+        assert_eq!(p.ns, DRAIN_PERIOD_MAX_NS);
+        // A lock-step run at 15 000 frames/s: 300 frames in 20 ms, more than a quarter.
+        p.after_drain([(300, 1024), (1, 128)].into_iter());
+        assert_eq!(p.ns, DRAIN_PERIOD_MAX_NS / 2);
+        // 150 in 10 ms: between a sixteenth and a quarter, stays.
+        p.after_drain([(150, 1024), (1, 128)].into_iter());
+        assert_eq!(p.ns, DRAIN_PERIOD_MAX_NS / 2);
+        // Never below the minimum, however full.
+        for _ in 0..20 {
+            p.after_drain([(1024, 1024)].into_iter());
+        }
+        assert_eq!(p.ns, DRAIN_PERIOD_MIN_NS);
+        // The run ended: back up to the longest period.
+        for _ in 0..20 {
+            p.after_drain([(0, 1024), (0, 128)].into_iter());
+        }
+        assert_eq!(p.ns, DRAIN_PERIOD_MAX_NS);
     }
 }
