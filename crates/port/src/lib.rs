@@ -349,7 +349,12 @@ mod pty_tests {
     fn write_master(master: i32, bytes: &[u8]) {
         // SAFETY: `bytes` is valid for reads of its length.
         let n = unsafe { libc::write(master, bytes.as_ptr().cast(), bytes.len()) };
-        assert_eq!(n, bytes.len() as isize, "{}", std::io::Error::last_os_error());
+        assert_eq!(
+            n,
+            bytes.len() as isize,
+            "{}",
+            std::io::Error::last_os_error()
+        );
     }
 
     fn read_all(port: &Port) -> Vec<u8> {
@@ -397,7 +402,9 @@ mod pty_tests {
         let (master, slave) = open_pty();
         let port = Port::open(&slave_name(slave), 115_200).expect("open the pty slave");
         let mut line: Vec<u8> = b"$1,2".to_vec();
-        line.extend([0u8, 0x7f, 0x04, 0x15, 0x03, 0x13, 0x11, 0x16, 0x17, b'\r', 0xff, 0x80]);
+        line.extend([
+            0u8, 0x7f, 0x04, 0x15, 0x03, 0x13, 0x11, 0x16, 0x17, b'\r', 0xff, 0x80,
+        ]);
         line.extend(b"x\r\n");
         write_master(master, &line);
         assert!(readable(&port, 1000));

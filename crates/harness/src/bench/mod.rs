@@ -239,6 +239,49 @@ impl Snapshots {
     }
 }
 
+/// What a process used so far: CPU time and the times it went to sleep (its wake-ups).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct CpuUse {
+    /// CPU time, ns.
+    ns: u64,
+    /// Voluntary context switches (each one a sleep, so a wake-up after it).
+    wakeups: u64,
+}
+
+/// Per thread from `/proc/<pid>/task/*/schedstat` (the scheduler's own account, in ns; the
+/// tick-based utime + stime of `/proc/<pid>/stat` has 10 ms steps, coarse for 1-2 % over 20 s)
+/// and `voluntary_ctxt_switches`, summed over the threads alive at the end (the stack's
+/// threads live as long as their process). Falls back to the ticks without schedstat.
+fn cpu_use(pid: u32) -> Option<CpuUse> {
+    let mut u = CpuUse::default();
+    let mut threads = 0;
+    for t in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .ok()?
+        .flatten()
+    {
+        let dir = t.path();
+        let Some(ns) = std::fs::read_to_string(dir.join("schedstat"))
+            .ok()
+            .and_then(|s| s.split_whitespace().next()?.parse::<u64>().ok())
+        else {
+            continue;
+        };
+        u.ns += ns;
+        threads += 1;
+        if let Ok(st) = std::fs::read_to_string(dir.join("status")) {
+            u.wakeups += st
+                .lines()
+                .find_map(|l| l.strip_prefix("voluntary_ctxt_switches:"))
+                .and_then(|v| v.trim().parse::<u64>().ok())
+                .unwrap_or(0);
+        }
+    }
+    if threads == 0 {
+        u.ns = (cpu_ticks(pid)? as f64 / clock_ticks_per_s() * 1e9) as u64;
+    }
+    Some(u)
+}
+
 fn cpu_ticks(pid: u32) -> Option<u64> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     // Fields after the command name (which may contain spaces) start after the last ')'.
@@ -397,9 +440,9 @@ struct Measured {
     /// Start of the window, ns (bus clock), and its length, s.
     wall0: u64,
     wall_s: f64,
-    /// CPU clock ticks per process (by code) at the start and the end of the window.
-    cpu0: BTreeMap<u8, u64>,
-    cpu1: BTreeMap<u8, u64>,
+    /// CPU use per process (by code) at the start and the end of the window.
+    cpu0: BTreeMap<u8, CpuUse>,
+    cpu1: BTreeMap<u8, CpuUse>,
     /// The host probes during the window: SCHED_FIFO 99, and normal scheduling.
     host: ProbeResult,
     host_normal: ProbeResult,
@@ -468,9 +511,9 @@ fn measure(opts: &BenchOptions, pm_qos: bool, live: bool) -> Result<Measured, St
     heartbeats.drain(|h| {
         pids.insert(h.process, h.pid);
     });
-    let cpu0: BTreeMap<u8, u64> = pids
+    let cpu0: BTreeMap<u8, CpuUse> = pids
         .iter()
-        .filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t)))
+        .filter_map(|(k, p)| cpu_use(*p).map(|t| (*k, t)))
         .collect();
     // Setting up the trace's buffers takes a while: before the baseline status, so that no
     // status falls between the baseline and the recording.
@@ -511,9 +554,9 @@ fn measure(opts: &BenchOptions, pm_qos: bool, live: bool) -> Result<Measured, St
     probe_normal.record(false);
     let t_end = now_ns();
     let wall_s = (t_end - wall0) as f64 / 1e9;
-    let cpu1: BTreeMap<u8, u64> = pids
+    let cpu1: BTreeMap<u8, CpuUse> = pids
         .iter()
-        .filter_map(|(k, p)| cpu_ticks(*p).map(|t| (*k, t)))
+        .filter_map(|(k, p)| cpu_use(*p).map(|t| (*k, t)))
         .collect();
     let end = snaps.fresh(t_end, Duration::from_secs(5));
     let live = client.map(|c| c.stop());
@@ -619,8 +662,17 @@ struct Attribution {
     io: IoCounts,
     moments: MissMoments,
     sim: Option<SimTicks>,
-    /// Per process: CPU use, % of one core.
-    cpu: Vec<(ProcessKind, f64)>,
+    /// Per process: CPU use and wake-ups.
+    cpu: Vec<ProcessCpu>,
+}
+
+/// One process's CPU use over the window.
+struct ProcessCpu {
+    kind: ProcessKind,
+    /// % of one core.
+    percent: f64,
+    /// Voluntary context switches per second.
+    wakeups_per_s: f64,
 }
 
 impl Attribution {
@@ -716,13 +768,16 @@ fn attribute(m: &Measured) -> Attribution {
         }
         _ => None,
     };
-    let tck = clock_ticks_per_s();
     let cpu = m
         .cpu1
         .iter()
         .filter_map(
-            |(k, t1)| match (m.cpu0.get(k), ProcessKind::from_code(*k)) {
-                (Some(t0), Some(kind)) => Some((kind, (t1 - t0) as f64 / tck / m.wall_s * 100.0)),
+            |(k, u1)| match (m.cpu0.get(k), ProcessKind::from_code(*k)) {
+                (Some(u0), Some(kind)) => Some(ProcessCpu {
+                    kind,
+                    percent: u1.ns.saturating_sub(u0.ns) as f64 / 1e9 / m.wall_s * 100.0,
+                    wakeups_per_s: u1.wakeups.saturating_sub(u0.wakeups) as f64 / m.wall_s,
+                }),
                 _ => None,
             },
         )
@@ -929,11 +984,26 @@ fn render(
             s.max_ns as f64 / 1e6
         );
     }
-    let _ = writeln!(text, "CPU per process (% of one core):");
+    let _ = writeln!(
+        text,
+        "CPU per process (% of one core; wake-ups: voluntary context switches):"
+    );
     let mut json_cpu = serde_json::Map::new();
-    for (kind, pct) in &a.cpu {
-        let _ = writeln!(text, "  {:<11} {:>5.1} %", kind.name(), pct);
-        json_cpu.insert(kind.name().to_string(), serde_json::json!(pct));
+    let mut json_wakeups = serde_json::Map::new();
+    for c in &a.cpu {
+        let _ = writeln!(
+            text,
+            "  {:<11} {:>5.2} %  {:>6.0} wake-ups/s = {:>4.1} per frame",
+            c.kind.name(),
+            c.percent,
+            c.wakeups_per_s,
+            c.wakeups_per_s / opts.rate_hz
+        );
+        json_cpu.insert(c.kind.name().to_string(), serde_json::json!(c.percent));
+        json_wakeups.insert(
+            c.kind.name().to_string(),
+            serde_json::json!(c.wakeups_per_s),
+        );
     }
     let fl = &m.floor;
     let floor = &fl.hist;
@@ -1009,8 +1079,8 @@ fn render(
         let bridge_cpu = al
             .cpu
             .iter()
-            .find(|(k, _)| *k == ProcessKind::Bridge)
-            .map(|(_, c)| *c);
+            .find(|c| c.kind == ProcessKind::Bridge)
+            .map(|c| c.percent);
         let _ = writeln!(
             text,
             "Foxglove A/B: io.loop p50 {:.1} µs without a client, {:.1} µs with one streaming every topic = {:.2}x; p99 {:.1} / {:.1} µs = {:.2}x; deadline misses {} / {}; the client got {} messages ({:.1} MB) on {} channels{}; rig-bridge {}",
@@ -1046,7 +1116,7 @@ fn render(
     });
     let mut json = serde_json::json!({
         "rate_hz": opts.rate_hz, "seconds": opts.seconds, "warmup_s": opts.warmup_s, "hog": opts.hog,
-        "stages": json_stages, "cpu_percent": json_cpu, "floor_4hops": distribution_json(floor),
+        "stages": json_stages, "cpu_percent": json_cpu, "wakeups_per_s": json_wakeups, "floor_4hops": distribution_json(floor),
         "floor_periods": fl.periods, "floor_missed": fl.missed,
         "io_deadline_misses": io.misses, "frames": io.frames, "superseded": io.superseded,
         "answer_timeouts": io.timeouts, "late_actuations": io.late, "miss_moments": mo.total,
