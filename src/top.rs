@@ -116,6 +116,8 @@ pub struct Model {
     latency_subs: Vec<(ProcessKind, Sub<LatencySnapshot>)>,
     now_ns: u64,
     beats: BTreeMap<u8, Heartbeat>,
+    /// The second instances of a standby pair (`rig up --standby`), by process code.
+    standby_beats: BTreeMap<u8, Heartbeat>,
     /// Newest last.
     events: VecDeque<SafetyEvent>,
     measurement: Option<Measurement>,
@@ -174,6 +176,7 @@ impl Model {
             latency_subs,
             now_ns: now,
             beats: BTreeMap::new(),
+            standby_beats: BTreeMap::new(),
             events: VecDeque::new(),
             measurement: None,
             state: None,
@@ -200,9 +203,13 @@ impl Model {
     /// Drains every subscriber and collects a finished operator request's answer.
     pub fn update(&mut self, now_ns: u64) {
         self.now_ns = now_ns;
-        let beats = &mut self.beats;
+        let (beats, standby) = (&mut self.beats, &mut self.standby_beats);
         self.heartbeats.drain(|b| {
-            beats.insert(b.process, *b);
+            if b.replica == 0 {
+                beats.insert(b.process, *b);
+            } else {
+                standby.insert(b.process, *b);
+            }
         });
         let events = &mut self.events;
         self.safety.drain(|ev| {
@@ -588,7 +595,7 @@ pub fn draw(frame: &mut Frame, model: &Model) {
     let kinds = process_kinds(model);
     let [header, processes, safety, plant, link, latency, footer] = Layout::vertical([
         Constraint::Length(1),
-        Constraint::Length(kinds.len() as u16 + 3),
+        Constraint::Length((kinds.len() + model.standby_beats.len()) as u16 + 3),
         Constraint::Length(10),
         Constraint::Length(7),
         Constraint::Length(6),
@@ -700,14 +707,25 @@ fn lifecycle_cells(model: &Model, kind: ProcessKind) -> [Cell<'static>; 2] {
 }
 
 fn draw_processes(frame: &mut Frame, area: Rect, model: &Model) {
-    let rows = process_kinds(model).into_iter().map(|kind| {
+    // Under standby each pair's second instance has a row of its own, after the first's.
+    let instances = process_kinds(model).into_iter().flat_map(|kind| {
+        let second = model.standby_beats.contains_key(&(kind as u8));
+        (0..if second { 2u8 } else { 1 }).map(move |r| (kind, r))
+    });
+    let rows = instances.map(|(kind, replica)| {
         let [hung, latest] = lifecycle_cells(model, kind);
-        match model.beats.get(&(kind as u8)) {
+        let beats = if replica == 0 {
+            &model.beats
+        } else {
+            &model.standby_beats
+        };
+        let name = rig_bus::process::node_name(kind, replica);
+        match beats.get(&(kind as u8)) {
             Some(b) => {
                 let age = model.age(b.t_ns);
                 let alive = age < ALIVE_NS;
                 Row::new(vec![
-                    Cell::from(kind.binary()),
+                    Cell::from(name),
                     Cell::from(b.pid.to_string()),
                     Cell::from(if alive { "alive" } else { "stale" }).style(if alive {
                         Style::new().fg(Color::Green)
@@ -724,7 +742,7 @@ fn draw_processes(frame: &mut Frame, area: Rect, model: &Model) {
                 ])
             }
             None => Row::new(vec![
-                Cell::from(kind.binary()),
+                Cell::from(name),
                 Cell::from("-"),
                 Cell::from("never").style(Style::new().fg(Color::Red)),
                 Cell::from("-"),
@@ -740,7 +758,7 @@ fn draw_processes(frame: &mut Frame, area: Rect, model: &Model) {
     let table = titled_table(
         rows,
         &[
-            ("process", Constraint::Length(14)),
+            ("process", Constraint::Length(18)),
             ("pid", Constraint::Length(7)),
             ("beat", Constraint::Length(5)),
             ("age", Constraint::Length(7)),
