@@ -1435,6 +1435,11 @@ fn an_estop_survives_the_death_of_every_process() {
         "the e-stop record went away"
     );
 
+    // At least a second of the latched board watched, however fast the restarts were.
+    let watched_ms = now_ns().saturating_sub(w_latched) / MS;
+    if watched_ms < 1200 {
+        sleep_ms(1200 - watched_ms);
+    }
     // Cleared, after a power cycle (a latched board ignores everything until then).
     s.power_cycle();
     let t_clear = now_ns();
@@ -1462,8 +1467,8 @@ fn an_estop_survives_the_death_of_every_process() {
             (t_clear - w_latched) as f64 / 1e9,
             on.len()
         );
-        // At least a second of the board watched (the restarts take some 50–600 ms each, so
-        // the span itself depends on the machine's speed).
+        // At least a second of the board watched (waited for above: the restarts take some
+        // 50–600 ms each, so their span depends on the machine's speed).
         assert!(
             checked.len() > 250,
             "too few truth samples: {}",

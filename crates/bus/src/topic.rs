@@ -31,7 +31,8 @@ macro_rules! fixed_topics {
     };
 }
 
-/// Buffer of the per-frame topics' slowest reader, the logger (it wakes every 5 ms): 1024
+/// Buffer of the per-frame topics' slowest reader, the logger (it drains every 20 ms, faster
+/// while a buffer fills): 1024
 /// frames are 4 s at 250 Hz and 128 ms of a lock-step run at 8000 frames/s on a busy machine,
 /// where 256 lost frames and left logs that `rig replay` could not reproduce.
 const FRAME_BUFFER: usize = 1024;
