@@ -220,6 +220,109 @@ fn matches(a: &Signature, b: &Signature, tol: &[f64; SIGNATURE_VALUES]) -> bool 
             .all(|((x, y), t)| (x - y).abs() <= *t)
 }
 
+/// An output of a standby pair's instance: what [`Member`] needs to read of it.
+pub trait Replicated {
+    /// The frame it answers.
+    fn seq(&self) -> u64;
+    /// Its [`output_flags`].
+    fn flags(&self) -> u8;
+    /// Which instance made it.
+    fn replica(&self) -> u8;
+}
+
+macro_rules! replicated {
+    ($($t:ty),*) => {$(
+        impl Replicated for $t {
+            fn seq(&self) -> u64 {
+                self.stamp.seq
+            }
+            fn flags(&self) -> u8 {
+                self.flags
+            }
+            fn replica(&self) -> u8 {
+                self.replica
+            }
+        }
+    )*};
+}
+replicated!(crate::msg::State, crate::msg::Command, Actuation);
+
+/// One instance of a standby pair as its process loop uses it: its [`Join`], a reader of the
+/// topic it publishes on (the peer's outputs, read without waking), and what its outputs are
+/// compared on.
+pub struct Member<T: crate::topic::Topic + Replicated> {
+    pub join: Join,
+    peers: crate::bus::Sub<T>,
+    replica: u8,
+    /// `rig-controller.1`, for the join and leave lines.
+    name: String,
+    signature: fn(&T) -> Signature,
+}
+
+impl<T: crate::topic::Topic + Replicated> Member<T> {
+    /// Instance `replica` of `kind` on `bus`, its outputs compared by `signature` within
+    /// `tolerance` (the rig file's `[standby]` for the rest).
+    pub fn new(
+        bus: &crate::bus::Bus,
+        rig: &rig_model::RigFile,
+        kind: crate::msg::ProcessKind,
+        replica: u8,
+        tolerance: [f64; SIGNATURE_VALUES],
+        signature: fn(&T) -> Signature,
+    ) -> Result<Self, crate::bus::BusError> {
+        Ok(Self {
+            join: Join::new(JoinParams::from_rig(rig, tolerance), crate::clock::now_ns()),
+            peers: bus.reader::<T>(16)?,
+            replica,
+            name: crate::process::node_name(kind, replica),
+            signature,
+        })
+    }
+
+    /// Reads what the peer published since the last call; `each` sees every peer output
+    /// first (with the join as it stands).
+    pub fn absorb(&mut self, now_ns: u64, mut each: impl FnMut(&T, &Join)) {
+        let (join, replica, signature) = (&mut self.join, self.replica, self.signature);
+        self.peers.drain(|p| {
+            if p.replica() != replica {
+                each(p, join);
+                let warming = p.flags() & output_flags::WARMING != 0;
+                join.on_peer(p.seq(), signature(p), warming, now_ns);
+            }
+        });
+    }
+
+    /// Our own output for its frame, before it is sent. `stalled`: we found that we stood
+    /// still. Returns the flags to add to it: [`output_flags::WARMING`] while not joined, and
+    /// [`output_flags::STALLED`] for a stall that is ours to report (none ran meanwhile: a warm
+    /// peer that ran makes us leave instead).
+    pub fn own(&mut self, out: &T, stalled: bool, now_ns: u64) -> u8 {
+        let mut report = stalled;
+        if stalled {
+            // What the peer sent while we stood still (read after our send otherwise, off the
+            // critical path).
+            self.absorb(now_ns, |_, _| {});
+            if self.join.on_own_stall(now_ns) {
+                report = false;
+            }
+        }
+        let mut flags = self.join.on_own(out.seq(), (self.signature)(out), now_ns);
+        if report {
+            flags |= output_flags::STALLED;
+        }
+        flags
+    }
+
+    /// After our send: the join's clock, and its line once per join or leave (never per
+    /// frame).
+    pub fn tick(&mut self, now_ns: u64) {
+        self.join.tick(now_ns);
+        if let Some(ev) = self.join.take_event() {
+            eprintln!("{}: {ev}", self.name);
+        }
+    }
+}
+
 /// The consumer's side: the first warm output per frame, once. Frames only go forward, except
 /// when the producer chain restarted from frame 1 (a restarted rig-io): an older frame among
 /// the first [`Pick::RESTART_FIRST`] counts as a new run. An older frame beyond those is a late

@@ -16,7 +16,7 @@ use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
 use rig_bus::stall::SeqJump;
-use rig_bus::standby::{safer, Join, JoinParams, Offer, Pick, Signature};
+use rig_bus::standby::{safer, Member, Offer, Pick, Signature};
 use rig_model::RigFile;
 
 #[derive(Debug, clap::Parser)]
@@ -83,13 +83,10 @@ pub fn run(args: Args) -> Result<(), String> {
     // Standby (rig_bus::standby): the first warm state of each frame, from either estimator;
     // our commands count once they matched the peer controller's (a reader of them).
     let replica = s.replica;
-    let name = rig_bus::process::node_name(ProcessKind::Controller, replica);
     let mut pick = Pick::default();
     let mut standby = if args.common.standby {
-        Some((
-            Join::new(JoinParams::from_rig(&rig, JOIN_TOLERANCE), now_ns()),
-            s.bus.reader::<Command>(16).map_err(e)?,
-        ))
+        let kind = ProcessKind::Controller;
+        Some(Member::new(&s.bus, &rig, kind, replica, JOIN_TOLERANCE, signature).map_err(e)?)
     } else {
         None
     };
@@ -126,7 +123,7 @@ pub fn run(args: Args) -> Result<(), String> {
                 Offer::Skip => {}
             });
             if let Some((state, restart)) = newest {
-                let mut stalled = jump.on_seq(state.stamp.seq, false).is_some() && queued > 1;
+                let stalled = jump.on_seq(state.stamp.seq, false).is_some() && queued > 1;
                 if restart {
                     controller.reset();
                 }
@@ -136,27 +133,12 @@ pub fn run(args: Args) -> Result<(), String> {
                 }
                 let mut command = controller.step(&state);
                 command.replica = replica;
-                if let Some((join, peers)) = standby.as_mut() {
-                    let now = now_ns();
-                    if stalled {
-                        // What the peer sent while we stood still (it is read after our send
-                        // otherwise, off the critical path): a warm peer ran meanwhile, so
-                        // ours is to warm again, not a stall.
-                        peers.drain(|p| {
-                            if p.replica != replica {
-                                let warming = p.flags & output_flags::WARMING != 0;
-                                join.on_peer(p.stamp.seq, signature(p), warming, now);
-                            }
-                        });
-                        if join.on_own_stall(now) {
-                            stalled = false;
-                        }
-                    }
-                    command.flags |= join.on_own(state.stamp.seq, signature(&command), now);
-                }
-                if stalled {
-                    command.flags |= output_flags::STALLED;
-                }
+                command.flags |= match standby.as_mut() {
+                    // A warm peer ran while we stood still: ours to warm again, not a stall.
+                    Some(member) => member.own(&command, stalled, now_ns()),
+                    None if stalled => output_flags::STALLED,
+                    None => 0,
+                };
                 // Recorded before the send: the notify wakes the supervisor, which may run
                 // first on this core and would otherwise be counted here too.
                 latency.record_since(state.stamp.t_rx_ns);
@@ -165,19 +147,10 @@ pub fn run(args: Args) -> Result<(), String> {
                 last_seq = state.stamp.seq;
             }
         }
-        if let Some((join, peers)) = standby.as_mut() {
+        if let Some(member) = standby.as_mut() {
             let now = now_ns();
-            peers.drain(|c| {
-                if c.replica != replica {
-                    let warming = c.flags & output_flags::WARMING != 0;
-                    join.on_peer(c.stamp.seq, signature(c), warming, now);
-                }
-            });
-            join.tick(now);
-            if let Some(ev) = join.take_event() {
-                // Once per join or leave, never per frame.
-                eprintln!("{name}: {ev}");
-            }
+            member.absorb(now, |_, _| {});
+            member.tick(now);
         }
         // A frame boundary: whatever changes here is in force from the next state on.
         tuning.poll(&mut controller, last_seq + 1);

@@ -10,7 +10,7 @@ use rig_bus::params::{Decision, ParamServer};
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
 use rig_bus::stall::SeqJump;
-use rig_bus::standby::{Join, JoinParams, Signature};
+use rig_bus::standby::{Member, Signature};
 use rig_model::config::ParamOwner;
 use rig_model::RigFile;
 
@@ -35,12 +35,9 @@ pub fn run(args: Args) -> Result<(), String> {
     // One of a standby pair: the peer's states (a reader: it never wakes us) tell when ours
     // are warm enough to be used (rig_bus::standby).
     let replica = s.replica;
-    let name = rig_bus::process::node_name(ProcessKind::Estimator, replica);
     let mut standby = if args.common.standby {
-        Some((
-            Join::new(JoinParams::from_rig(&rig, JOIN_TOLERANCE), now_ns()),
-            s.bus.reader::<State>(16).map_err(e)?,
-        ))
+        let kind = ProcessKind::Estimator;
+        Some(Member::new(&s.bus, &rig, kind, replica, JOIN_TOLERANCE, signature).map_err(e)?)
     } else {
         None
     };
@@ -76,29 +73,14 @@ pub fn run(args: Args) -> Result<(), String> {
                 }
                 let mut state = estimator.step(&m);
                 let first = m.flags & measurement_flags::FIRST != 0;
-                let mut stalled = jump.on_seq(m.stamp.seq, first).is_some();
+                let stalled = jump.on_seq(m.stamp.seq, first).is_some();
                 state.replica = replica;
-                if let Some((join, peers)) = standby.as_mut() {
-                    let now = now_ns();
-                    if stalled {
-                        // What the peer sent while we stood still (it is read after our send
-                        // otherwise, off the critical path): a warm peer ran meanwhile, so
-                        // ours is to warm again, not a stall.
-                        peers.drain(|p| {
-                            if p.replica != replica {
-                                let warming = p.flags & output_flags::WARMING != 0;
-                                join.on_peer(p.stamp.seq, signature(p), warming, now);
-                            }
-                        });
-                        if join.on_own_stall(now) {
-                            stalled = false;
-                        }
-                    }
-                    state.flags |= join.on_own(m.stamp.seq, signature(&state), now);
-                }
-                if stalled {
-                    state.flags |= output_flags::STALLED;
-                }
+                state.flags |= match standby.as_mut() {
+                    // A warm peer ran while we stood still: ours to warm again, not a stall.
+                    Some(member) => member.own(&state, stalled, now_ns()),
+                    None if stalled => output_flags::STALLED,
+                    None => 0,
+                };
                 // Recorded before the send (which may hand the core to the controller).
                 latency.record_since(m.stamp.t_rx_ns);
                 states.send(&state).map_err(e)?;
@@ -106,29 +88,21 @@ pub fn run(args: Args) -> Result<(), String> {
                 last_seq = m.stamp.seq;
             }
         }
-        if let Some((join, peers)) = standby.as_mut() {
+        if let Some(member) = standby.as_mut() {
             let now = now_ns();
             let own = estimator.last();
             let mut turns = 0;
-            peers.drain(|p| {
-                if p.replica == replica {
-                    return;
-                }
+            member.absorb(now, |p, join| {
                 let warming = p.flags & output_flags::WARMING != 0;
                 if !join.joined() && !warming && own.stamp.seq != 0 {
                     // Started on another revolution than the peer: count the same one.
                     turns = ((p.theta - own.theta) / std::f64::consts::TAU).round() as i64;
                 }
-                join.on_peer(p.stamp.seq, signature(p), warming, now);
             });
             if turns != 0 {
                 estimator.align_turns(turns);
             }
-            join.tick(now);
-            if let Some(ev) = join.take_event() {
-                // Once per join or leave, never per frame.
-                eprintln!("{name}: {ev}");
-            }
+            member.tick(now);
         }
         params.poll(last_seq + 1, |_, _, key, value| {
             apply_param(&mut estimator, key, value)

@@ -9,7 +9,7 @@ use rig_bus::msg::*;
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
-use rig_bus::standby::{Join, JoinParams, Offer, Pick, Signature};
+use rig_bus::standby::{Member, Offer, Pick, Signature};
 use rig_model::RigFile;
 
 #[derive(Debug, clap::Parser)]
@@ -81,12 +81,12 @@ pub fn run(args: Args) -> Result<(), String> {
     // controller; our actuations count (rig-io votes on them) once they matched the peer
     // supervisor's, read here without waking us.
     let replica = s.replica;
-    let name = rig_bus::process::node_name(ProcessKind::Supervisor, replica);
     let mut pick = Pick::default();
     let mut standby = if args.common.standby {
+        let kind = ProcessKind::Supervisor;
         Some(Standby {
-            join: Join::new(JoinParams::from_rig(&rig, JOIN_TOLERANCE), now_ns()),
-            peers: s.bus.reader::<Actuation>(16).map_err(e)?,
+            member: Member::new(&s.bus, &rig, kind, replica, JOIN_TOLERANCE, signature)
+                .map_err(e)?,
             peer_armed_frames: 0,
             join_frames: rig.standby.join_frames,
         })
@@ -164,8 +164,8 @@ pub fn run(args: Args) -> Result<(), String> {
         sup.tick(now_ns());
         if let Some(sb) = standby.as_mut() {
             let now = now_ns();
-            sb.look_at_peer(replica, &mut sup, now);
-            if sup.take_own_stall() && sb.join.on_own_stall(now) {
+            sb.look_at_peer(&mut sup, now);
+            if sup.take_own_stall() && sb.member.join.on_own_stall(now) {
                 // We stood still while the peer held the frames: what we concluded about the
                 // frames we missed is void (its answer and events go with it). Start again as
                 // a fresh instance, disarmed; warm again and rejoin, armed if the peer is.
@@ -173,15 +173,12 @@ pub fn run(args: Args) -> Result<(), String> {
                 sup.set_estop_recorded(estop_recorded.is_some(), now);
                 sb.peer_armed_frames = 0;
             }
-            if let Some(ev) = sb.join.take_event() {
-                // Once per join or leave, never per frame.
-                eprintln!("{name}: {ev}");
-            }
         }
         if let Some(mut act) = sup.take_actuation() {
             act.replica = replica;
             if let Some(sb) = standby.as_mut() {
-                act.flags |= sb.join.on_own(act.stamp.seq, signature(&act), now_ns());
+                // Our own stalls are the machine's to judge (above), never flagged here.
+                act.flags |= sb.member.own(&act, false, now_ns());
             }
             // Recorded before the send (which may hand the core to rig-io).
             latency.record_since(act.stamp.t_rx_ns);
@@ -260,8 +257,7 @@ fn limits_in_force(sup: &Supervisor, base: &Limits) -> Limits {
 
 /// One supervisor of a standby pair.
 struct Standby {
-    join: Join,
-    peers: rig_bus::Sub<Actuation>,
+    member: Member<Actuation>,
     /// Frames in a row the warm peer answered armed.
     peer_armed_frames: u32,
     join_frames: u32,
@@ -270,20 +266,16 @@ struct Standby {
 impl Standby {
     /// Reads the peer's answers: for the join decision, and to join armed beside an armed
     /// peer (only a fresh machine does: `Supervisor::join_armed`).
-    fn look_at_peer(&mut self, replica: u8, sup: &mut Supervisor, now: u64) {
-        let join = &mut self.join;
+    fn look_at_peer(&mut self, sup: &mut Supervisor, now: u64) {
         let armed_frames = &mut self.peer_armed_frames;
-        self.peers.drain(|a| {
-            if a.replica == replica {
-                return;
-            }
-            let warming = a.flags & output_flags::WARMING != 0;
-            if !warming {
+        self.member.absorb(now, |a, _| {
+            if a.flags & output_flags::WARMING == 0 {
                 *armed_frames = if a.armed != 0 { *armed_frames + 1 } else { 0 };
             }
-            join.on_peer(a.stamp.seq, signature(a), warming, now);
         });
-        join.tick(now);
+        // The join or leave line is said here, once per event.
+        self.member.tick(now);
+        let join = &self.member.join;
         sup.set_peer_live(join.peer_live(now));
         if !join.joined() && *armed_frames >= self.join_frames && sup.state() == arm_state::DISARMED
         {
