@@ -309,7 +309,15 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
         } else {
             format!("{}.{replica}", kind.name())
         };
-        let role = if standby {
+        let role = if standby && kind == ProcessKind::Io {
+            // The standby rig-io says so in its heartbeat; it publishes nothing until it
+            // takes the port over.
+            match beats.get(&(kind as u8, replica)) {
+                Some(b) if b.state == rig_bus::msg::io_state::STANDBY => "  [standby]".into(),
+                Some(_) => "  [active: has the port]".into(),
+                None => String::new(),
+            }
+        } else if standby {
             roles
                 .get(&(kind as u8))
                 .map(|r| r.text(replica))

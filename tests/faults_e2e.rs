@@ -1832,6 +1832,162 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
     );
 }
 
+/// Frames the simulated board streamed after `since_ns` that got no duty command (`$F`): the
+/// frames less the duty commands it executed meanwhile, from its truth's count of them. A late
+/// command (executed after the next frame went out) still counts; a frame nobody answered
+/// does not. The newest two frames, whose answers may still be on the way, are left out.
+fn frames_without_command(l: &Log, since_ns: u64) -> usize {
+    let t: Vec<&Truth> = l.truth_since(since_ns).filter(|t| t.stopped == 0).collect();
+    let n = t.len().saturating_sub(2);
+    if n < 2 {
+        return 0;
+    }
+    let commands = t[n - 1].duty_commands.wrapping_sub(t[0].duty_commands) as usize;
+    (n - 1).saturating_sub(commands)
+}
+
+/// The rig-io instance that has the port (its heartbeat is not the standby's), and its pid.
+fn active_io(l: &Log) -> Option<(u8, u32)> {
+    (0..2u8)
+        .filter_map(|r| {
+            l.beats
+                .iter()
+                .rev()
+                .find(|(_, h)| h.process == ProcessKind::Io as u8 && h.replica == r)
+                .map(|(w, h)| (*w, r, *h))
+        })
+        .filter(|(_, _, h)| h.state != rig_bus::msg::io_state::STANDBY)
+        .max_by_key(|(w, _, _)| *w)
+        .map(|(_, r, h)| (r, h.pid))
+}
+
+/// Hot standby of rig-io (issue 18): with the gymnast balancing, the rig-io that has the port
+/// is SIGKILLed, stopped for 0.2 s, stopped for 1 s, and then its standby is SIGKILLed. After
+/// each the other instance has the port (the standby took over: it saw a frame left unread,
+/// stopped the old one for good and answered from the next frame on), the board went at most
+/// 2 frames without a fresh duty command (counted at the simulated board), the stack stayed
+/// armed, the pendulum within 10° of upright, and the faulted instance is back as the new
+/// standby.
+///
+/// Fails without the takeover (a rig-io death then disarms and the pendulum falls), with `rig
+/// up` writing duty 0 for a lost rig-io beside a running peer, or with a takeover that starts
+/// the link afresh (duty 0 first, frames numbered from 1 again: the estimator restarts).
+#[test]
+fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_or_hangs() {
+    let _serial = serial();
+    let s = Stack::start("sbyio", balancing_with_standby());
+    s.wait_for(Duration::from_secs(30), |l| {
+        l.pid_of(ProcessKind::Io, 1).and(active_io(l))
+    })
+    .expect("no standby rig-io beside the active one");
+    s.arm(Duration::from_secs(20)).expect("arm");
+    let t_armed = now_ns();
+    sleep_ms(1500);
+    let worst = |l: &Log, since_ns: u64| {
+        l.truth_since(since_ns)
+            .map(|t| (t.theta - std::f64::consts::PI).abs().to_degrees())
+            .fold(0.0f64, f64::max)
+    };
+    let calm = frames_without_command(&s.log(), t_armed + 500 * MS);
+    println!("frames without a duty command before the faults: {calm}");
+    assert!(
+        worst(&s.log(), t_armed + 1_000 * MS) < 10.0,
+        "not balancing before the faults"
+    );
+    for (standby, stop_ms) in [
+        (false, None),
+        (false, Some(200u64)),
+        (false, Some(1000)),
+        (true, None),
+    ] {
+        let (active, active_pid) = active_io(&s.log()).expect("no active rig-io");
+        let replica = if standby { 1 - active } else { active };
+        let pid = s
+            .log()
+            .pid_of(ProcessKind::Io, replica)
+            .expect("no pid for the faulted rig-io");
+        let what = format!(
+            "{} rig-io.{replica} ({}, pid {pid})",
+            match stop_ms {
+                None => "SIGKILL of".to_string(),
+                Some(ms) => format!("{ms} ms SIGSTOP of"),
+            },
+            if standby { "standby" } else { "active" }
+        );
+        let seq_before = s.log().acts.last().map_or(0, |(_, a)| a.stamp.seq);
+        let t = now_ns();
+        match stop_ms {
+            None => signal(pid, libc::SIGKILL),
+            Some(ms) => {
+                let stopped = Stopped::new(pid);
+                sleep_ms(ms);
+                // The standby killed it when it took over (SIGCONT to a gone pid is harmless
+                // here: not reused this quickly).
+                stopped.cont();
+            }
+        }
+        // Back as the new standby: a heartbeat of that replica from another pid.
+        let back = s.wait_for(Duration::from_secs(15), |l| {
+            l.beats
+                .iter()
+                .rev()
+                .find(|(w, h)| {
+                    *w > t
+                        && h.process == ProcessKind::Io as u8
+                        && h.replica == replica
+                        && h.pid != pid
+                        && h.state == rig_bus::msg::io_state::STANDBY
+                })
+                .map(|(_, h)| h.pid)
+        });
+        sleep_ms(700);
+        let l = s.log();
+        let worst = worst(&l, t);
+        let missing = frames_without_command(&l, t);
+        let now_active = active_io(&l);
+        let disarm = l.disarm_since(t_armed);
+        println!(
+            "{what}: {missing} frames without a duty command, worst |theta - pi| {worst:.2} \
+             deg, active now {now_active:?} (was rig-io.{active}, pid {active_pid}), back as \
+             standby: {back:?}"
+        );
+        assert!(
+            disarm.is_none(),
+            "{what}: disarmed: {}",
+            why(&disarm.unwrap())
+        );
+        assert!(worst < 10.0, "{what}: the pendulum fell ({worst:.1} deg)");
+        assert!(
+            missing <= 2,
+            "{what}: {missing} frames without a fresh command"
+        );
+        // Warm: the link went on from the old one's frame numbers (a fresh start numbers
+        // frames from 1 again and restarts the estimator), and rig up wrote no duty 0.
+        let renumbered = since(&l.acts, t)
+            .iter()
+            .map(|(_, a)| a.stamp.seq)
+            .find(|&q| q + 10 < seq_before);
+        assert_eq!(
+            renumbered, None,
+            "{what}: frames numbered afresh after {seq_before}"
+        );
+        let zeroed = l.lifecycle.iter().find(|e| {
+            e.process == ProcessKind::Io as u8 && e.text.as_str().contains("duty 0 written")
+        });
+        assert!(zeroed.is_none(), "{what}: {:?}", zeroed.map(|e| e.text));
+        let expected = if standby { active } else { 1 - active };
+        assert_eq!(
+            now_active.map(|(r, _)| r),
+            Some(expected),
+            "{what}: the port is not with rig-io.{expected}"
+        );
+        assert!(
+            back.is_some(),
+            "{what}: rig-io.{replica} did not come back as the standby"
+        );
+    }
+}
+
 /// Two supervisors that disagree give the safer answer (issue 18): a swinging gymnast under
 /// standby, both supervisors armed; the second is killed and restarts from a parameter record
 /// that says 0.6 N·m (as a `rig param set` it alone had seen would leave), so it limits the

@@ -35,6 +35,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::board::{Board, RxOutcome, StreamSample};
 use crate::pty::{monotonic_ns, set_timer_slack_ns, wait_any, Pacer, Pty, DEFAULT_MAX_BURST};
+use rig_protocol::Command;
 
 /// Incoming staging capacity (bytes read from the pty, not yet arrived at the board).
 pub const RX_STAGE_CAPACITY: usize = 4096;
@@ -60,6 +61,11 @@ pub trait PlantHook {
     /// The board applied a new duty cycle (percent) and direction (`true` = positive torque)
     /// at `t_ns`, the wire arrival time of the command's last byte.
     fn actuation(&mut self, t_ns: u64, duty: u8, direction: bool);
+
+    /// The board executed a duty command (`$F`, whatever its value, changed or not) at
+    /// `t_ns`: a fresh command reached it. For counting frames without one (the truth's
+    /// `duty_commands`). Default: ignored.
+    fn duty_command(&mut self, _t_ns: u64) {}
 
     /// Called just before [`PlantHook::sample`] with the board's streaming and `X`-latched
     /// flags, for hooks that report them (the truth). Default: ignored.
@@ -465,8 +471,11 @@ impl<H: PlantHook> BoardLoop<H> {
         self.pacer.rx_taken(1);
         let was_empty = self.board.tx_len() == 0;
         let before = (self.board.duty(), self.board.direction());
-        if let Some(RxOutcome::Executed(_)) = self.board.on_rx_byte(byte, t) {
+        if let Some(RxOutcome::Executed(cmd)) = self.board.on_rx_byte(byte, t) {
             self.pacer.tx_enqueued(t, was_empty);
+            if matches!(cmd, Command::Duty(_)) {
+                self.hook.duty_command(t);
+            }
             let after = (self.board.duty(), self.board.direction());
             if after != before {
                 self.hook.actuation(t, after.0, after.1);

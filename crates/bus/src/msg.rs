@@ -461,6 +461,10 @@ pub struct Truth {
     pub tau_push: f64,
     /// Total mechanical energy, J.
     pub energy: f64,
+    /// Duty commands (`$F`) the board executed since the simulator started (wraps): one that
+    /// did not grow from the previous frame's truth marks a frame without a fresh command.
+    pub duty_commands: u32,
+    pub _pad: [u8; 4],
 }
 
 /// Processes of the stack, in [`Heartbeat::process`] and [`Lifecycle::process`].
@@ -565,7 +569,7 @@ pub struct Heartbeat {
     pub restarts: u32,
     /// [`ProcessKind`] code.
     pub process: u8,
-    /// Process-specific state (supervisor: [`arm_state`]; io: 1 = link up).
+    /// Process-specific state (supervisor: [`arm_state`]; io: [`io_state`]).
     pub state: u8,
     /// Which instance: 0, or 1 for the second of a standby pair (`rig up --standby`).
     pub replica: u8,
@@ -573,6 +577,16 @@ pub struct Heartbeat {
     /// Heap allocations since start ([`crate::alloc`]); [`NOT_COUNTED`] when the process does
     /// not count them. Constant while a loop runs without allocating.
     pub allocations: u64,
+}
+
+/// Heartbeat `state` of `rig-io`.
+pub mod io_state {
+    /// The port is not open, or the board is silent.
+    pub const LINK_DOWN: u8 = 0;
+    /// Frames arriving.
+    pub const LINK_UP: u8 = 1;
+    /// The standby of a pair (`rig up --standby`): watching, never touching the port.
+    pub const STANDBY: u8 = 2;
 }
 
 /// [`Heartbeat::allocations`] of a process that does not count its allocations.
@@ -866,7 +880,7 @@ const _: () = {
         SafetyEvent => 144,
         OperatorRequest => 24,
         LatencySnapshot => 12368,
-        Truth => 72,
+        Truth => 80,
         Heartbeat => 56,
         IoStatus => 224,
         Lifecycle => 136,

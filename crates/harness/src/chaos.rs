@@ -96,8 +96,8 @@ pub struct ChaosArgs {
     #[arg(long, value_name = "DIR")]
     pub log_dir: Option<PathBuf>,
     /// Hot standby (docs/STANDBY.md): the rig balancing near upright under `--standby`, armed,
-    /// while kills and stops (0.05–3 s) hit one instance at a time (default targets: the
-    /// estimator, controller and supervisor). One line per fault; exit 1 if the pendulum fell,
+    /// while kills and stops (0.05–3 s) hit one instance at a time (default targets: rig-io,
+    /// the estimator, the controller and the supervisor). One line per fault; exit 1 if the pendulum fell,
     /// the torque limit broke or the stack disarmed.
     #[arg(long)]
     pub keep_balance: bool,
@@ -108,72 +108,61 @@ pub struct ChaosArgs {
 impl ChaosArgs {
     /// Runs it; the report is printed, and the exit is 1 when a fault was not handled.
     pub fn run(&self) -> Result<ExitCode, String> {
-        if self.keep_balance {
-            return self.run_keep_balance();
-        }
-        let targets = if self.processes.is_empty() {
+        let (passed, text) = if self.keep_balance {
+            // Standby: the instances of the pairs by default.
+            let targets = self.targets(vec![
+                ProcessKind::Io,
+                ProcessKind::Estimator,
+                ProcessKind::Controller,
+                ProcessKind::Supervisor,
+            ])?;
+            let rig = crate::keep_balance::keep_balance_rig(self.rig_file()?);
+            let r = crate::keep_balance::run(rig, &targets, self.seconds, self.seed, self.verbose)?;
+            (r.passed, r.text)
+        } else {
             let mut all = ProcessKind::STACK.to_vec();
             all.push(ProcessKind::Bridge);
-            all
-        } else {
-            rig_launch::up::parse_processes(&self.processes)
-                .map_err(|e| format!("--processes: {e}"))?
+            let r = run(&ChaosOptions {
+                seconds: self.seconds,
+                faults: if self.faults.is_empty() {
+                    FaultKind::ALL.to_vec()
+                } else {
+                    self.faults.clone()
+                },
+                targets: self.targets(all)?,
+                seed: self.seed,
+                rig: self.rig_file()?,
+                auto_rearm: self.auto_rearm,
+                rounds: self.rounds,
+                log_dir: self.log_dir.clone(),
+                verbose: self.verbose,
+            })?;
+            (r.passed, r.text)
         };
-        let rig = self
-            .rig
-            .as_ref()
-            .map(|p| RigFile::from_path(p).map_err(|e| e.to_string()))
-            .transpose()?;
-        let report = run(&ChaosOptions {
-            seconds: self.seconds,
-            faults: if self.faults.is_empty() {
-                FaultKind::ALL.to_vec()
-            } else {
-                self.faults.clone()
-            },
-            targets,
-            seed: self.seed,
-            rig,
-            auto_rearm: self.auto_rearm,
-            rounds: self.rounds,
-            log_dir: self.log_dir.clone(),
-            verbose: self.verbose,
-        })?;
-        print!("{}", report.text);
-        Ok(if report.passed {
+        print!("{text}");
+        Ok(if passed {
             ExitCode::SUCCESS
         } else {
             ExitCode::from(1)
         })
     }
-}
 
-impl ChaosArgs {
-    fn run_keep_balance(&self) -> Result<ExitCode, String> {
-        let targets = if self.processes.is_empty() {
-            vec![
-                ProcessKind::Estimator,
-                ProcessKind::Controller,
-                ProcessKind::Supervisor,
-            ]
+    /// `--processes`, or `default`.
+    fn targets(&self, default: Vec<ProcessKind>) -> Result<Vec<ProcessKind>, String> {
+        if self.processes.is_empty() {
+            Ok(default)
         } else {
             rig_launch::up::parse_processes(&self.processes)
-                .map_err(|e| format!("--processes: {e}"))?
-        };
-        let rig = self
-            .rig
+                .map_err(|e| format!("--processes: {e}"))
+        }
+    }
+
+    /// `--rig`, read and checked.
+    fn rig_file(&self) -> Result<Option<RigFile>, String> {
+        self.rig
             .as_ref()
             .map(|p| RigFile::from_path(p).map_err(|e| e.to_string()))
-            .transpose()?;
-        let rig = crate::keep_balance::keep_balance_rig(rig);
-        let report =
-            crate::keep_balance::run(rig, &targets, self.seconds, self.seed, self.verbose)?;
-        print!("{}", report.text);
-        Ok(if report.passed {
-            ExitCode::SUCCESS
-        } else {
-            ExitCode::from(1)
-        })
+            .transpose()
     }
 }
 

@@ -5,9 +5,11 @@
 //! fails if the pendulum fell (gymnast more than 10° from upright, IWIP at its stops), a torque
 //! above the limit reached the board, or the stack disarmed.
 //!
-//! Frames without a fresh command are counted from what the stack says of them: supervisor
-//! answers made for want of a command (reason `no command`, from a warm supervisor), and
-//! rig-io's watchdog zero-duty frames (its status counter), over the second after the fault.
+//! Frames without a fresh command, over the second after the fault, are those the simulated
+//! board streamed and got no duty command (`$F`) for: its frames less the duty commands it
+//! executed meanwhile (its truth's `duty_commands`; a lost or stalled rig-io), plus those answered with duty 0
+//! for want of one: supervisor answers of reason `no command` (from a warm supervisor) and
+//! rig-io's watchdog zero-duty frames (its status counter).
 
 use crate::chaos::Rng;
 use core::fmt::Write as _;
@@ -118,7 +120,11 @@ struct Watch {
     no_command: Vec<u64>,
     pids: BTreeMap<(u8, u8), u32>,
     firsts: BTreeMap<u8, Firsts>,
+    /// rig-io's watchdog zero-duty frames in all (its counter starts again in a new rig-io).
     watchdog_zero: u64,
+    last_watchdog_zero: u64,
+    /// The rig-io instance that has the port (its heartbeat is not the standby's).
+    active_io: Option<u8>,
     newest_seq: u64,
     disarms: Vec<u64>,
     armed: bool,
@@ -129,9 +135,12 @@ impl Watch {
         let now = now_ns();
         let seen = &mut self.seen;
         self.truth.drain(|t| seen.push((now, *t)));
-        let pids = &mut self.pids;
+        let (pids, active_io) = (&mut self.pids, &mut self.active_io);
         self.beats.drain(|h| {
             pids.insert((h.process, h.replica), h.pid);
+            if h.process == ProcessKind::Io as u8 && h.state != rig_bus::msg::io_state::STANDBY {
+                *active_io = Some(h.replica);
+            }
         });
         let firsts = &mut self.firsts;
         let (no_command, newest) = (&mut self.no_command, &mut self.newest_seq);
@@ -157,8 +166,15 @@ impl Watch {
                 .or_default()
                 .offer(c.stamp.seq, c.flags, c.replica)
         });
-        let zero = &mut self.watchdog_zero;
-        self.io.drain(|s| *zero = (*zero).max(s.watchdog_zero));
+        let (zero, last) = (&mut self.watchdog_zero, &mut self.last_watchdog_zero);
+        self.io.drain(|s| {
+            // Only the rig-io with the port publishes its status; a smaller count is a new one.
+            *zero += s
+                .watchdog_zero
+                .checked_sub(*last)
+                .unwrap_or(s.watchdog_zero);
+            *last = s.watchdog_zero;
+        });
         let (disarms, armed) = (&mut self.disarms, &mut self.armed);
         self.safety.drain(|ev| {
             if ev.from != ev.to && ev.refused == 0 {
@@ -213,6 +229,8 @@ pub fn run(
         pids: BTreeMap::new(),
         firsts: BTreeMap::new(),
         watchdog_zero: 0,
+        last_watchdog_zero: 0,
+        active_io: None,
         newest_seq: 0,
         disarms: Vec::new(),
         armed: false,
@@ -260,10 +278,13 @@ pub fn run(
         };
         let stop = rng.next() < 0.5;
         let (seq0, zero0, first) = (w.newest_seq, w.watchdog_zero, w.seen.len());
-        let main_before = w
-            .firsts
-            .get(&(process as u8))
-            .and_then(|f| f.main_in(seq0.saturating_sub(50), seq0 + 1));
+        let main_before = if process == ProcessKind::Io {
+            w.active_io
+        } else {
+            w.firsts
+                .get(&(process as u8))
+                .and_then(|f| f.main_in(seq0.saturating_sub(50), seq0 + 1))
+        };
         let t_fault = now_ns();
         let duration_s = if stop {
             let d = rng.range(0.05, 3.0);
@@ -290,26 +311,16 @@ pub fn run(
             .iter()
             .filter(|(t, _)| *t >= t_fault && *t <= t_fault + AFTER_NS)
             .map(|(_, t)| t);
-        let worst = in_second
-            .clone()
-            .map(|t| {
-                if iwip {
-                    t.theta.abs()
-                } else {
-                    (t.theta - std::f64::consts::PI).abs()
-                }
-            })
-            .fold(0.0f64, f64::max);
-        let worst_all = window
-            .iter()
-            .map(|(_, t)| {
-                if iwip {
-                    t.theta.abs()
-                } else {
-                    (t.theta - std::f64::consts::PI).abs()
-                }
-            })
-            .fold(0.0f64, f64::max);
+        // How far from upright: |q1| (IWIP), |θ − π| (gymnast), rad.
+        let off = |t: &Truth| {
+            if iwip {
+                t.theta.abs()
+            } else {
+                (t.theta - std::f64::consts::PI).abs()
+            }
+        };
+        let worst = in_second.map(off).fold(0.0f64, f64::max);
+        let worst_all = window.iter().map(|(_, t)| off(t)).fold(0.0f64, f64::max);
         let max_duty_nm = window
             .iter()
             .map(|(_, t)| f64::from(t.duty) * step)
@@ -319,10 +330,30 @@ pub fn run(
             .iter()
             .filter(|&&t| t >= t_fault && t <= t_watch)
             .count() as u64;
-        let main_after = w
-            .firsts
-            .get(&(process as u8))
-            .and_then(|f| f.main_in(seq0 + 1, seq1 + 1));
+        let main_after = if process == ProcessKind::Io {
+            w.active_io
+        } else {
+            w.firsts
+                .get(&(process as u8))
+                .and_then(|f| f.main_in(seq0 + 1, seq1 + 1))
+        };
+        // Board frames that got no `$F`: the frames less the duty commands executed meanwhile
+        // (a late command still counts; the newest two frames, whose answers may be on the
+        // way, left out).
+        let in_watch: Vec<&Truth> = window
+            .iter()
+            .filter(|(t, tr)| *t >= t_fault && *t <= t_watch && tr.stopped == 0)
+            .map(|(_, t)| t)
+            .collect();
+        let n = in_watch.len().saturating_sub(2);
+        let unanswered = if n < 2 {
+            0
+        } else {
+            let commands = in_watch[n - 1]
+                .duty_commands
+                .wrapping_sub(in_watch[0].duty_commands);
+            ((n - 1) as u64).saturating_sub(u64::from(commands))
+        };
         let fell = if iwip {
             trip.is_some_and(|trip| worst_all >= trip)
         } else {
@@ -333,7 +364,7 @@ pub fn run(
             process,
             replica,
             duration_s,
-            frames_without_command: no_command + w.watchdog_zero.saturating_sub(zero0),
+            frames_without_command: unanswered + no_command + w.watchdog_zero.saturating_sub(zero0),
             worst_rad: worst,
             takeover: has_pair && main_before == Some(replica) && main_after == Some(1 - replica),
             fell,

@@ -424,6 +424,51 @@ impl Link {
         out.push(Command::Stream(true));
     }
 
+    /// The port was taken over at `now` from another `rig-io` that stopped working it (a hot
+    /// standby's takeover, docs/STANDBY.md), `last` being the newest measurement it
+    /// published. Nothing is queued: the board holds the duty of a fresh command, and duty 0
+    /// here would be the very gap the takeover exists to avoid. The link continues where the
+    /// other left off: frames numbered on from `last.stamp.seq`, θ in the same revolution,
+    /// board time and gap detection from `last`'s board time, no `FIRST` flag (the estimator
+    /// keeps its state). What the other sent is unknown: the direction is sent again before
+    /// the next non-zero duty, and echoes of its commands count as mismatches. A latched
+    /// e-stop queues `$X`.
+    pub fn on_takeover(&mut self, now: u64, last: &Measurement, out: &mut Outgoing) {
+        self.framer.reset();
+        self.tracker.reset();
+        let _ = self.tracker.on_frame(last.t_board_ms);
+        // The board's 64-bit time of `last`: its wrap count comes back with its next frame.
+        let total_ms = (last.t_board_s * 1e3).round().max(0.0) as u64;
+        self.clock = BoardClock {
+            last: Some(last.t_board_ms),
+            high: total_ms & !0xffff_ffff,
+        };
+        // The wrapped reading of `last` gives the unwrapper its history; the turns make its
+        // output `last.theta` again.
+        self.theta_unwrap.reset();
+        let wrapped = self.p.sensors.passive_pot.counts_to_angle(last.theta_raw);
+        let here = self.theta_unwrap.unwrap(wrapped);
+        let turns = ((last.theta - here) / core::f64::consts::TAU).round();
+        if turns.is_finite() {
+            self.theta_unwrap.shift_turns(turns as i64);
+        }
+        self.seq = last.stamp.seq;
+        self.first = false;
+        self.pending = None;
+        self.last_missed_seq = 0;
+        self.open = true;
+        self.opened_ns = now;
+        self.last_frame_ns = Some(last.stamp.t_rx_ns);
+        self.silent = false;
+        self.next_stream_retry_ns = now.saturating_add(STREAM_RETRY_NS);
+        self.last_duty = None;
+        self.last_dir = None;
+        self.echoes.clear();
+        if self.estop {
+            out.push(Command::Stop);
+        }
+    }
+
     /// Latches the e-stop from outside the actuation path. Queues `$X` if the port is open
     /// (else [`Link::on_open`] sends it). Returns true if something was queued.
     pub fn latch_estop(&mut self, out: &mut Outgoing) -> bool {

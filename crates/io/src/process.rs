@@ -25,14 +25,16 @@ use core::time::Duration;
 
 use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::{
-    operator, Actuation, IoStatus, Measurement, OperatorRequest, ProcessKind, Text,
+    io_state, operator, Actuation, Heartbeat, IoStatus, Measurement, OperatorRequest, ProcessKind,
+    Text,
 };
 use rig_bus::poll::wait_readable;
-use rig_bus::process::{CommonArgs, Node};
-use rig_bus::{now_ns, Pub};
+use rig_bus::process::{node_name, CommonArgs, Node};
+use rig_bus::{now_ns, Pub, Sub};
 use rig_model::RigFile;
 
 use crate::link::{Answer, Link, LinkParams, Outgoing};
+use crate::standby::{fence, Verdict, Watch, WatchParams};
 use rig_port::{Port, ReadOutcome};
 
 /// First reopen delay after the port is lost, ns.
@@ -89,6 +91,11 @@ pub struct Args {
     /// frame. Never use it with a real board.
     #[arg(long, value_name = "MS", value_parser = rig_bus::args::millis)]
     pub lockstep_deadline_ms: Option<u32>,
+    /// Start as the standby of a `rig up --standby` pair: watch the active `rig-io` and take
+    /// its port (`--port-fd`, shared) over when it stops reading it, never touching the port
+    /// before (docs/STANDBY.md "rig-io"). `rig up` sets it.
+    #[arg(long, requires = "port_fd", requires = "standby")]
+    pub passive: bool,
     #[command(flatten)]
     pub common: CommonArgs,
 }
@@ -227,6 +234,25 @@ impl Io {
         Ok(())
     }
 
+    /// A standby's warm takeover: the port from `rig up`'s descriptor, as the old `rig-io`
+    /// left it (not flushed, not configured again), the link continuing from `last`.
+    fn take_over(&mut self, now: u64, last: &Measurement) -> Result<(), String> {
+        let Inherited::Fd(fd) = self.inherited else {
+            return Err("a takeover needs --port-fd".into());
+        };
+        self.inherited = Inherited::Adopted;
+        // SAFETY: `--port-fd` is a descriptor `rig up` opened for us; nothing else in this
+        // process touches it, and the standby never read it.
+        let port = unsafe { Port::take_over(fd, &self.path) }?;
+        self.port = Some(port);
+        self.out.clear();
+        self.link.on_takeover(now, last, &mut self.out);
+        if !self.flush(now) {
+            self.lost(now, "write failed right after the takeover");
+        }
+        Ok(())
+    }
+
     fn lost(&mut self, now: u64, why: &str) {
         eprintln!("rig-io: link down: {} lost ({why}); reopening", self.path);
         self.port = None;
@@ -307,6 +333,28 @@ impl Io {
                     return;
                 }
                 self.clear_estop();
+            }
+            _ => {}
+        }
+    }
+
+    /// `rig/operator` while standing by: the e-stop is latched (and cleared) in the link only,
+    /// for a takeover to honour; the active one reaches the board.
+    fn on_standby_operator(
+        &mut self,
+        r: &OperatorRequest,
+        instance: &rig_bus::Instance,
+        name: &str,
+    ) {
+        match r.request {
+            operator::ESTOP if !self.link.estopped() => {
+                self.link.latch_estop(&mut self.out);
+                eprintln!("{name}: e-stop latched (standby): only X if it takes over");
+            }
+            operator::ESTOP_CLEAR
+                if self.link.estopped() && rig_bus::estop::latched(instance).is_none() =>
+            {
+                self.link.clear_estop(now_ns(), &mut self.out);
             }
             _ => {}
         }
@@ -404,6 +452,139 @@ impl Io {
     }
 }
 
+/// How a standby's watch ended.
+enum StandbyEnd {
+    /// Take the port over, continuing from this frame.
+    Warm(Measurement),
+    /// Open the port as a fresh `rig-io` does.
+    Cold,
+    /// Asked to stop while standing by.
+    Stop,
+    /// The port from `rig up` is gone.
+    PortLost,
+}
+
+/// The standby's loop (`--passive`, [`crate::standby`]): woken by the active's frames, by
+/// operator requests and when the watch is due; it never reads or writes the port. An e-stop
+/// asked for meanwhile is latched in `io.link`, so a takeover sends `$X` and nothing else.
+fn stand_by(
+    s: &mut Node,
+    io: &mut Io,
+    fd: i32,
+    watch: &mut Watch,
+    operators: &Sub<OperatorRequest>,
+) -> Result<StandbyEnd, String> {
+    let e = |e: rig_bus::BusError| e.to_string();
+    let frames = s.bus.subscriber::<Measurement>(8).map_err(e)?;
+    let beats = s.bus.subscriber::<Heartbeat>(64).map_err(e)?;
+    let name = node_name(ProcessKind::Io, s.replica);
+    eprintln!(
+        "{name}: standby: watching the active rig-io; the port is its until it stops reading"
+    );
+    while s.running() {
+        let now = now_ns();
+        let due = watch
+            .due_ns()
+            .min(now + s.due_in_ns(now, 0))
+            .min(now + MAX_WAIT_NS);
+        let mask = wait_readable(
+            &[frames.fd(), operators.fd()],
+            Duration::from_nanos(due.saturating_sub(now)),
+        );
+        let now = now_ns();
+        let late_ns = now.saturating_sub(due);
+        if late_ns > 0 && watch.stood_still(late_ns) {
+            // Woken late: the machine may have stood still for all of us; the active gets
+            // time to catch up before its silence counts.
+            watch.on_own_stall(now);
+        }
+        if mask & 0b01 != 0 {
+            frames.clear_events();
+        }
+        frames.drain(|m| watch.on_measurement(m, now));
+        beats.drain(|hb| watch.on_heartbeat(hb, now));
+        if mask & 0b10 != 0 {
+            operators.clear_events();
+            operators.drain(|r| io.on_standby_operator(r, &s.instance, &name));
+        }
+        if rig_port::fd_hung_up(fd) {
+            return Ok(StandbyEnd::PortLost);
+        }
+        let Ok(pending) = rig_port::pending_input(fd) else {
+            return Ok(StandbyEnd::PortLost);
+        };
+        let verdict = watch.check(now, pending);
+        let pid = match verdict {
+            Verdict::Wait => {
+                s.tick(
+                    now,
+                    0,
+                    watch.last().map_or(0, |m| m.stamp.seq),
+                    io_state::STANDBY,
+                    &mut [],
+                );
+                continue;
+            }
+            Verdict::Warm { pid, .. } | Verdict::Cold { pid } => pid,
+        };
+        // The old one must never write again: stopped for good before we touch the port.
+        let fenced = pid.map(|pid| (pid, fence(pid), wait_gone(pid)));
+        if rig_bus::estop::latched(&s.instance).is_some() && !io.link.estopped() {
+            io.link.latch_estop(&mut io.out);
+        }
+        let old = match fenced {
+            Some((pid, true, gone)) => {
+                format!(
+                    "killed the active rig-io (pid {pid}{})",
+                    if gone { "" } else { ", not yet gone" }
+                )
+            }
+            Some((pid, false, _)) => format!("the active rig-io (pid {pid}) is gone"),
+            None => "no active rig-io".into(),
+        };
+        return Ok(match verdict {
+            Verdict::Warm { last, .. } => {
+                eprintln!(
+                    "{name}: takeover: {pending} bytes unread {} us after frame {}; {old}; \
+                     answering from frame {} on",
+                    now.saturating_sub(last.stamp.t_rx_ns) / 1000,
+                    last.stamp.seq,
+                    last.stamp.seq + 1
+                );
+                StandbyEnd::Warm(last)
+            }
+            _ => {
+                eprintln!(
+                    "{name}: takeover: {old} for {} ms; opening the port (duty 0 first)",
+                    watch.params().lonely_ns / 1_000_000
+                );
+                StandbyEnd::Cold
+            }
+        });
+    }
+    Ok(StandbyEnd::Stop)
+}
+
+/// Waits up to 2 ms for `pid` to be gone (dead or a zombie), so a write it was about to make
+/// cannot land after ours. Returns whether it went.
+fn wait_gone(pid: u32) -> bool {
+    let path = format!("/proc/{pid}/stat");
+    for _ in 0..20 {
+        match std::fs::read_to_string(&path) {
+            // The state follows the parenthesised name (which may itself hold spaces).
+            Ok(stat) => {
+                let state = stat.rsplit_once(") ").and_then(|(_, r)| r.chars().next());
+                if matches!(state, Some('Z' | 'X')) {
+                    return true;
+                }
+            }
+            Err(_) => return true,
+        }
+        std::thread::sleep(Duration::from_micros(100));
+    }
+    false
+}
+
 pub fn run(args: Args) -> Result<(), String> {
     if args.list_ports {
         for p in rig_port::list_ports()? {
@@ -467,14 +648,35 @@ pub fn run(args: Args) -> Result<(), String> {
         eprintln!("rig-io: {text}: sending nothing but X until `rig estop --clear`");
         io.link.latch_estop(&mut io.out);
     }
+    let mut port_lost = false;
+    let mut stopped = false;
+    if args.passive {
+        let fd = args.port_fd.ok_or("--passive needs --port-fd")?;
+        let p = WatchParams::new(
+            u64::from(rig.link.stream_period_us) * 1000,
+            u64::from(rig.timing.heartbeat_timeout_ms) * 1_000_000,
+            params.silent_ns,
+            s.replica,
+        );
+        let mut watch = Watch::new(p, now_ns());
+        match stand_by(&mut s, &mut io, fd, &mut watch, &operators)? {
+            StandbyEnd::Warm(last) => {
+                // Answers queued for frames the old one had: none is for a frame of ours.
+                actuations.drain(|_| {});
+                io.take_over(now_ns(), &last)?;
+            }
+            StandbyEnd::Cold => {}
+            StandbyEnd::Stop => stopped = true,
+            StandbyEnd::PortLost => port_lost = true,
+        }
+    }
     let mut next_estop_check_ns = now_ns() + ESTOP_CHECK_NS;
     let mut estop_code = io.link.estop_code();
-    let mut port_lost = false;
     let estop_watch = rig_bus::estop::Watch::new(&s.instance);
     // From here on this thread's allocations are counted (the heartbeat carries them).
     s.enter_loop();
 
-    while s.running() {
+    while s.running() && !port_lost && !stopped {
         let now = now_ns();
         if io.port.is_none() && now >= io.next_open_ns {
             if io.inherited == Inherited::Adopted {

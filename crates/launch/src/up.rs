@@ -64,7 +64,10 @@ pub struct UpOptions {
 pub fn has_standby(kind: ProcessKind) -> bool {
     matches!(
         kind,
-        ProcessKind::Estimator | ProcessKind::Controller | ProcessKind::Supervisor
+        ProcessKind::Io
+            | ProcessKind::Estimator
+            | ProcessKind::Controller
+            | ProcessKind::Supervisor
     )
 }
 
@@ -512,6 +515,11 @@ impl Launcher {
                 if let Some(fd) = self.guard.as_ref().and_then(PortGuard::fd) {
                     args.push("--port-fd".into());
                     args.push(fd.to_string());
+                    // Beside a running rig-io, a (re)started one is its standby: it never
+                    // touches the port until the active one stops reading it.
+                    if self.opts.standby && self.io_peer_running(replica) {
+                        args.push("--passive".into());
+                    }
                 }
             }
             ProcessKind::Simplant => {
@@ -659,10 +667,16 @@ impl Launcher {
             if let Some(status) = exited {
                 any = true;
                 let kind = self.procs[idx].kind;
-                // A hung rig-io got its duty 0 when it was found hung.
-                let zero = if kind == ProcessKind::Io && !self.procs[idx].hung {
+                // A hung rig-io got its duty 0 when it was found hung; beside a running
+                // standby pair's peer, the peer answers (it takes over, or it is active).
+                let replica = self.procs[idx].replica;
+                let peer = kind == ProcessKind::Io && self.io_peer_running(replica);
+                let zero = if kind == ProcessKind::Io && !self.procs[idx].hung && !peer {
                     // First, before any line is written: the board must not keep the duty.
                     self.zero_duty()
+                } else if peer {
+                    // Its standby fences an active it takes the port from with SIGKILL.
+                    "; the other rig-io of the pair has the port".into()
                 } else {
                     String::new()
                 };
@@ -719,6 +733,17 @@ impl Launcher {
                 m.last_beat_ns != 0 || m.gave_up || m.started_at.elapsed() > LOGGER_FIRST_WAIT
             });
         port_open && (!first_io || logger_ready)
+    }
+
+    /// Whether the other `rig-io` of a standby pair runs (started, not found hung): it is
+    /// active, or takes the port over within 1.5 stream periods of this one's loss, so `rig
+    /// up` must not write duty 0 (that would be a frame without a fresh command, and a third
+    /// writer on the port).
+    fn io_peer_running(&self, replica: u8) -> bool {
+        self.opts.standby
+            && self.procs.iter().any(|m| {
+                m.kind == ProcessKind::Io && m.replica != replica && m.child.is_some() && !m.hung
+            })
     }
 
     /// Zero duty on `rig up`'s own descriptor of the port: the text to append to the line
@@ -788,8 +813,8 @@ impl Launcher {
             if m.child.is_none() || m.hung || now <= self.hang_deadline_ns(m) {
                 continue;
             }
-            let kind = m.kind;
-            let zero = if kind == ProcessKind::Io {
+            let (kind, replica) = (m.kind, m.replica);
+            let zero = if kind == ProcessKind::Io && !self.io_peer_running(replica) {
                 self.zero_duty()
             } else {
                 String::new()

@@ -319,6 +319,9 @@ struct JTruth {
     tau_applied: Option<f64>,
     tau_push: Option<f64>,
     energy: Option<f64>,
+    /// Absent in logs from before it existed.
+    #[serde(default)]
+    duty_commands: u64,
 }
 
 impl Decode for Truth {
@@ -338,6 +341,8 @@ impl Decode for Truth {
             tau_applied: f(j.tau_applied),
             tau_push: f(j.tau_push),
             energy: f(j.energy),
+            duty_commands: narrow("duty_commands", j.duty_commands)?,
+            _pad: [0; 4],
         })
     }
 }

@@ -340,6 +340,11 @@ impl Logged for Truth {
         v.f64("tau_applied", "motor torque applied, N m", self.tau_applied);
         v.f64("tau_push", "external push, N m", self.tau_push);
         v.f64("energy", "total mechanical energy, J", self.energy);
+        v.u64(
+            "duty_commands",
+            "duty commands the board executed since start",
+            self.duty_commands as u64,
+        );
     }
     fn origin_ns(&self) -> u64 {
         0

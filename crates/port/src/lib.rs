@@ -97,17 +97,24 @@ impl Port {
         Ok(Port { port })
     }
 
+    /// Takes over `fd` from a `rig-io` that stopped working it (a hot standby's takeover,
+    /// docs/STANDBY.md): the descriptor shares its open file description with the one the old
+    /// `rig-io` configured, so nothing is set again and, unlike [`Port::adopt`], the input is
+    /// *not* flushed: the frame waiting there is the next one to answer.
+    ///
+    /// # Safety
+    /// As [`Port::adopt`].
+    pub unsafe fn take_over(fd: RawFd, name: &str) -> Result<Port, String> {
+        // SAFETY: the caller hands over `fd`; TTYPort closes it on drop.
+        let port = unsafe { <TTYPort as std::os::fd::FromRawFd>::from_raw_fd(fd) };
+        set_nonblocking(fd).map_err(|err| format!("{name}: cannot make it non-blocking: {err}"))?;
+        Ok(Port { port })
+    }
+
     /// Whether the other side is gone (`POLLHUP`/`POLLERR`: a pty whose simulator exited, a
     /// pulled USB adapter). Never reads: the bytes are `rig-io`'s.
     pub fn hung_up(&self) -> bool {
-        let mut p = libc::pollfd {
-            fd: self.fd(),
-            events: 0,
-            revents: 0,
-        };
-        // SAFETY: one valid pollfd, zero timeout.
-        let n = unsafe { libc::poll(&mut p, 1, 0) };
-        n > 0 && p.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0
+        fd_hung_up(self.fd())
     }
 
     /// Whether the port is the slave side of a Unix98 pseudo-terminal (character device, major
@@ -294,6 +301,32 @@ fn is_pty_slave(st: &libc::stat) -> bool {
     st.st_mode & libc::S_IFMT == libc::S_IFCHR && (136..=143).contains(&libc::major(st.st_rdev))
 }
 
+/// Bytes of complete lines waiting in `fd`'s input (`FIONREAD`; in line mode the tty counts
+/// only what a read would return). Never reads: a standby `rig-io` watches the port this way
+/// while the active one owns its bytes.
+pub fn pending_input(fd: RawFd) -> io::Result<usize> {
+    let mut n: libc::c_int = 0;
+    // SAFETY: FIONREAD writes one c_int through the pointer.
+    let rc = unsafe { libc::ioctl(fd, libc::FIONREAD, &mut n) };
+    if rc < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(usize::try_from(n).unwrap_or(0))
+}
+
+/// Whether `fd`'s other side is gone (see [`Port::hung_up`]), for a descriptor not yet
+/// wrapped in a [`Port`].
+pub fn fd_hung_up(fd: RawFd) -> bool {
+    let mut p = libc::pollfd {
+        fd,
+        events: 0,
+        revents: 0,
+    };
+    // SAFETY: one valid pollfd, zero timeout.
+    let n = unsafe { libc::poll(&mut p, 1, 0) };
+    n > 0 && p.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0
+}
+
 #[cfg(test)]
 mod pty_tests {
     use super::*;
@@ -392,6 +425,50 @@ mod pty_tests {
             libc::close(slave);
             libc::close(master);
         }
+    }
+
+    /// A standby's view of the port: `pending_input` counts complete lines without reading
+    /// them (a partial line is not counted), and a takeover of a duplicate descriptor keeps
+    /// what is waiting (an adopt would flush it).
+    #[test]
+    fn a_standby_sees_waiting_lines_without_reading_and_takes_them_over() {
+        let (master, slave) = open_pty();
+        let active = Port::open(&slave_name(slave), 115_200).expect("open the pty slave");
+        // SAFETY: dup of a valid descriptor.
+        let dup = unsafe { libc::dup(active.fd()) };
+        assert!(dup >= 0);
+        assert_eq!(pending_input(dup).expect("FIONREAD"), 0);
+        write_master(master, b"$1234,1024,-55,0\r\n$12");
+        assert!(readable(&active, 1000));
+        assert_eq!(
+            pending_input(dup).expect("FIONREAD"),
+            18,
+            "complete line only"
+        );
+        assert_eq!(
+            pending_input(dup).expect("FIONREAD"),
+            18,
+            "FIONREAD read something"
+        );
+        drop(active);
+        // SAFETY: `dup` is ours and used by nothing else.
+        let standby = unsafe { Port::take_over(dup, "pty") }.expect("take over");
+        write_master(master, b"38,1,2,3\r\n");
+        assert!(readable(&standby, 1000));
+        assert_eq!(
+            read_all(&standby),
+            b"$1234,1024,-55,0\r\n$1238,1,2,3\r\n".to_vec()
+        );
+        assert!(!fd_hung_up(standby.fd()));
+        // SAFETY: closing the descriptors openpty gave us (the standby's dup closes on drop).
+        unsafe {
+            libc::close(slave);
+            libc::close(master);
+        }
+        assert!(
+            fd_hung_up(standby.fd()),
+            "no hang-up seen with the board side gone"
+        );
     }
 
     /// Line mode edits nothing: NUL, DEL, ^D, ^U, ^C, ^S, ^Q, ^V, ^W, CR and 0xff arrive as

@@ -149,6 +149,8 @@ pub struct SimHook<S> {
     /// Encoder edges of the true angle at the board's last power-up.
     phi_raw_offset: i32,
     frames: u64,
+    /// `$F` commands executed, for [`Truth::duty_commands`].
+    duty_commands: u32,
     truth: Truth,
     raw: StreamSample,
     sink: S,
@@ -176,6 +178,7 @@ impl<S: TruthSink> SimHook<S> {
             board_epoch_ns: 0,
             phi_raw_offset: 0,
             frames: 0,
+            duty_commands: 0,
             truth: Truth::default(),
             raw: StreamSample::default(),
             sink,
@@ -267,6 +270,8 @@ impl<S: TruthSink> PlantHook for SimHook<S> {
             tau_applied: tau,
             tau_push: self.plant.push_torque_at(t),
             energy: self.plant.energy(),
+            duty_commands: self.duty_commands,
+            _pad: [0; 4],
         };
         self.frames += 1;
         self.sink.frame(&self.truth, &self.raw);
@@ -278,6 +283,10 @@ impl<S: TruthSink> PlantHook for SimHook<S> {
         self.plant.step_to(t);
         self.plant.set_direction(direction);
         self.plant.set_duty(duty);
+    }
+
+    fn duty_command(&mut self, _t_ns: u64) {
+        self.duty_commands = self.duty_commands.wrapping_add(1);
     }
 
     fn board_state(&mut self, streaming: bool, stopped: bool) {

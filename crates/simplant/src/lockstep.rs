@@ -274,6 +274,9 @@ impl<H: PlantHook> LockStepLoop<H> {
         let before = (self.board.duty(), self.board.direction());
         if let Some(RxOutcome::Executed(cmd)) = self.board.on_rx_byte(byte, t) {
             self.pacer.tx_enqueued(now, was_empty);
+            if matches!(cmd, Command::Duty(_)) {
+                self.hook.duty_command(t);
+            }
             let after = (self.board.duty(), self.board.direction());
             if after != before {
                 self.hook.actuation(t, after.0, after.1);

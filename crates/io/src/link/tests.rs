@@ -739,3 +739,64 @@ fn a_limit_between_duty_steps_rounds_toward_zero() {
         out.clear();
     }
 }
+
+/// A standby's takeover continues the link the other `rig-io` ran: fed the same next frames,
+/// the taking-over link publishes exactly what the old one would have (frame numbers, θ in
+/// the same revolution after turns over the pot's wrap, board time past a u32 wrap, no
+/// `FIRST`), queues nothing at the takeover (no duty 0: that would be the gap), and sends the
+/// direction again before its first non-zero duty.
+#[test]
+fn a_takeover_continues_the_old_links_frames_angles_and_board_time() {
+    let mut old = opened();
+    // Two and a bit turns backwards through the pot's wrap, across a board-time wrap.
+    let mut t = u32::MAX - 40;
+    let mut counts = 2000i32;
+    let mut last = None;
+    for k in 0..40u64 {
+        last = Some(
+            feed(
+                &mut old,
+                &line(t, counts.rem_euclid(4096) as u16, 7, 0),
+                k * MS,
+            )[0],
+        );
+        t = t.wrapping_add(4);
+        counts -= 230;
+    }
+    let last = last.unwrap();
+    assert!(last.theta < -3.0 * PI, "{}", last.theta);
+    let mut new = Link::new(params());
+    let mut out = Outgoing::new();
+    new.on_takeover(41 * MS, &last, &mut out);
+    assert!(out.is_empty(), "queued at takeover: {:?}", cmds(&out));
+    assert!(new.link_up());
+    // The frame the old rig-io never read, and one more.
+    for k in 0..2u64 {
+        let bytes = line(t, counts.rem_euclid(4096) as u16, 9, 0);
+        let (a, b) = (
+            feed(&mut old, &bytes, (42 + k) * MS),
+            feed(&mut new, &bytes, (42 + k) * MS),
+        );
+        assert_eq!(a, b);
+        assert_eq!(b[0].flags & measurement_flags::FIRST, 0);
+        t = t.wrapping_add(4);
+        counts -= 230;
+    }
+    let m = feed(&mut new, &line(t, 100, 0, 0), 50 * MS)[0];
+    assert_eq!(m.stamp.seq, last.stamp.seq + 3);
+    let r = new.on_actuation(&act(m.stamp.seq, 2.0), 50 * MS, &mut out);
+    assert!(matches!(r, Answer::Commanded { .. }));
+    assert_eq!(cmds(&out), [Command::Direction(true), Command::Duty(26)]);
+}
+
+/// A takeover while the e-stop is latched sends `$X` again and nothing else.
+#[test]
+fn a_takeover_while_estopped_sends_x() {
+    let mut old = opened();
+    let last = feed(&mut old, &line(4, 1024, 0, 0), MS)[0];
+    let mut new = Link::new(params());
+    let mut out = Outgoing::new();
+    new.latch_estop(&mut out);
+    new.on_takeover(2 * MS, &last, &mut out);
+    assert_eq!(cmds(&out), [Command::Stop]);
+}

@@ -1,0 +1,362 @@
+//! The standby `rig-io` of `rig up --standby` (docs/STANDBY.md "rig-io"): when to take the
+//! port over from the active one, as a pure machine driven with CLOCK_MONOTONIC times.
+//!
+//! Both instances hold a descriptor of the same open port (`--port-fd`, from `rig up`). Only
+//! the active one reads and writes it. The standby ([`Watch`]) never reads it: it sees the
+//! active's measurements on `rig/measurement` (which wake it), the active's heartbeats (its
+//! pid), and how many bytes of complete lines wait in the port ([`rig_port::pending_input`]).
+//!
+//! - [`Watch::on_measurement`]: the active published a frame. That frame is what a takeover
+//!   continues from ([`crate::link::Link::on_takeover`]): the next frame gets the next number,
+//!   θ stays in its revolution, the estimator keeps its state.
+//! - [`Watch::on_heartbeat`]: an active `rig-io` beat (any heartbeat of the other instance
+//!   whose state is not [`io_state::STANDBY`]); its pid is the one to fence.
+//! - [`Watch::check`]: what to do now, given the bytes waiting.
+//!   - **Warm**: a line waits and no frame came for [`WatchParams::takeover_after_ns`]
+//!     (1.5 stream periods) since the last one: the active stopped reading (dead, hung,
+//!     stuck in a driver call). The standby fences it (SIGKILL: a stopped process cannot wake
+//!     up to write) and answers that very frame, so the board goes at most one frame without a
+//!     fresh command.
+//!   - **Cold**: no active at all (no heartbeat, no frame for `lonely_ns`: both instances
+//!     were restarted, or the active never got going). The standby opens the port as a new
+//!     `rig-io` does: duty 0 first.
+//!   - A warm takeover waits until the standby has seen [`WARM_AFTER_FRAMES`] frames of the
+//!     active: a standby that has just started (its memory locked and faulted in, its
+//!     services opened, on a 2-core machine) loads the machine enough to hold the active up
+//!     for a few milliseconds, and must not take that for a stall.
+//!   - Two standbys never take over together. Warm: with two instances there is one standby
+//!     while an active runs, and a standby that started after the active was lost has seen no
+//!     frames to be settled with. Cold (both restarted): instance 1 waits `lonely_ns` longer
+//!     than instance 0, whose heartbeats reach it before its own time comes.
+//! - [`Watch::due_ns`]: when to check next, for the standby's `ppoll`.
+//!
+//! Nothing here allocates or panics.
+
+use rig_bus::msg::{Heartbeat, Measurement, ProcessKind};
+
+/// [`Heartbeat::state`] of `rig-io`.
+pub use rig_bus::msg::io_state;
+
+/// Frames of the active a standby must have seen before it may take over warm.
+pub const WARM_AFTER_FRAMES: u32 = 5;
+
+/// The numbers a [`Watch`] works with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WatchParams {
+    /// The board's stream period, ns.
+    pub period_ns: u64,
+    /// No frame for this long with a line waiting: the active stopped reading, ns.
+    pub takeover_after_ns: u64,
+    /// No active heartbeat and no frame for this long: there is no active, ns.
+    pub lonely_ns: u64,
+    /// A measurement older than this is not continued from (the board's state is unknown:
+    /// the link's silence time-out), ns.
+    pub warm_for_ns: u64,
+    /// This instance: 0 or 1.
+    pub replica: u8,
+}
+
+impl WatchParams {
+    /// 1.5 periods to notice a stalled active, the heartbeat time-out to notice a missing
+    /// one, the link's silence time-out for how old a frame may be to continue from.
+    pub fn new(period_ns: u64, heartbeat_timeout_ns: u64, silent_ns: u64, replica: u8) -> Self {
+        Self {
+            period_ns,
+            takeover_after_ns: period_ns + period_ns / 2,
+            lonely_ns: heartbeat_timeout_ns,
+            warm_for_ns: silent_ns,
+            replica,
+        }
+    }
+
+    /// Instance 1's extra patience (see the module docs).
+    fn extra_ns(&self, warm: bool) -> u64 {
+        match (self.replica, warm) {
+            (1, false) => self.lonely_ns,
+            _ => 0,
+        }
+    }
+}
+
+/// What the standby should do.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Verdict {
+    /// Keep watching.
+    Wait,
+    /// Take the port over and continue from `last` (fence `pid` first, if known).
+    Warm { last: Measurement, pid: Option<u32> },
+    /// Open the port as a fresh `rig-io` does (fence `pid` first, if known).
+    Cold { pid: Option<u32> },
+}
+
+/// The standby's view of the active `rig-io`: see the module docs.
+#[derive(Debug, Clone, Copy)]
+pub struct Watch {
+    p: WatchParams,
+    started_ns: u64,
+    last: Option<Measurement>,
+    /// When the newest frame reached us.
+    last_seen_ns: u64,
+    /// Frames seen (saturating at [`WARM_AFTER_FRAMES`]).
+    seen: u32,
+    active_pid: Option<u32>,
+    active_beat_ns: u64,
+}
+
+impl Watch {
+    pub fn new(p: WatchParams, now: u64) -> Self {
+        Self {
+            p,
+            started_ns: now,
+            last: None,
+            last_seen_ns: 0,
+            seen: 0,
+            active_pid: None,
+            active_beat_ns: 0,
+        }
+    }
+
+    pub fn params(&self) -> &WatchParams {
+        &self.p
+    }
+
+    /// A frame the active published reached us at `now`.
+    pub fn on_measurement(&mut self, m: &Measurement, now: u64) {
+        self.last = Some(*m);
+        self.last_seen_ns = now;
+        self.seen = (self.seen + 1).min(WARM_AFTER_FRAMES);
+    }
+
+    /// A heartbeat; only an active `rig-io` other than this instance counts.
+    pub fn on_heartbeat(&mut self, hb: &Heartbeat, now: u64) {
+        if hb.process == ProcessKind::Io as u8
+            && hb.replica != self.p.replica
+            && hb.state != io_state::STANDBY
+        {
+            self.active_pid = Some(hb.pid);
+            self.active_beat_ns = now;
+        }
+    }
+
+    /// The standby woke more than half a period after it was due: it stood still itself, so
+    /// the whole machine may have (a host stall), and the active gets as long again to catch
+    /// up before its silence counts, as if a frame had just come.
+    pub fn on_own_stall(&mut self, now: u64) {
+        self.last_seen_ns = self.last_seen_ns.max(now);
+    }
+
+    /// Whether waking `late_ns` after the due time is a stall of the standby itself.
+    pub fn stood_still(&self, late_ns: u64) -> bool {
+        late_ns > self.p.period_ns / 2
+    }
+
+    /// The pid of the active `rig-io`, as its heartbeats last said.
+    pub fn active_pid(&self) -> Option<u32> {
+        self.active_pid
+    }
+
+    /// The newest frame the active published.
+    pub fn last(&self) -> Option<&Measurement> {
+        self.last.as_ref()
+    }
+
+    /// What to do at `now`, `pending` bytes of complete lines waiting in the port.
+    pub fn check(&self, now: u64, pending: usize) -> Verdict {
+        let pid = self.active_pid;
+        let since_frame = now.saturating_sub(self.last_seen_ns.max(self.started_ns));
+        let settled = self.seen >= WARM_AFTER_FRAMES;
+        if settled && pending > 0 && since_frame >= self.p.takeover_after_ns + self.p.extra_ns(true)
+        {
+            return match self.last {
+                Some(last) if now.saturating_sub(last.stamp.t_rx_ns) <= self.p.warm_for_ns => {
+                    Verdict::Warm { last, pid }
+                }
+                // Lines wait, but nothing recent to continue from: the active stopped long
+                // ago (or never published). Fresh, duty 0 first.
+                _ if since_frame >= self.p.warm_for_ns => Verdict::Cold { pid },
+                _ => Verdict::Wait,
+            };
+        }
+        let since_beat = now.saturating_sub(self.active_beat_ns.max(self.started_ns));
+        let lonely = self.p.lonely_ns + self.p.extra_ns(false);
+        if since_beat >= lonely && since_frame >= lonely {
+            return Verdict::Cold { pid };
+        }
+        Verdict::Wait
+    }
+
+    /// When [`Watch::check`] could next say something else than [`Verdict::Wait`] without a
+    /// new frame or heartbeat, CLOCK_MONOTONIC ns.
+    pub fn due_ns(&self) -> u64 {
+        let frame = self.last_seen_ns.max(self.started_ns);
+        let warm = frame.saturating_add(self.p.takeover_after_ns + self.p.extra_ns(true));
+        let lonely = self.p.lonely_ns + self.p.extra_ns(false);
+        let cold = self
+            .active_beat_ns
+            .max(self.started_ns)
+            .max(frame)
+            .saturating_add(lonely);
+        warm.min(cold)
+    }
+}
+
+/// Stops `pid` for good if it is a `rig-io` (its `/proc/<pid>/comm`, so a pid reused since
+/// its last heartbeat is left alone). SIGKILL reaches a stopped process too, and a killed
+/// process never returns to user space: once this returns true the old `rig-io` writes
+/// nothing more (except a `write(2)` already inside the kernel). Returns whether a signal was
+/// sent.
+pub fn fence(pid: u32) -> bool {
+    let comm = std::fs::read_to_string(format!("/proc/{pid}/comm")).unwrap_or_default();
+    if comm.trim_end() != "rig-io" {
+        return false;
+    }
+    let Ok(pid) = libc::pid_t::try_from(pid) else {
+        return false;
+    };
+    // SAFETY: kill(2) with a pid and a signal number.
+    unsafe { libc::kill(pid, libc::SIGKILL) == 0 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rig_bus::msg::Stamp;
+
+    const MS: u64 = 1_000_000;
+
+    fn watch(replica: u8) -> Watch {
+        Watch::new(WatchParams::new(4 * MS, 100 * MS, 250 * MS, replica), 0)
+    }
+
+    fn frame(seq: u64, t: u64) -> Measurement {
+        Measurement {
+            stamp: Stamp { seq, t_rx_ns: t },
+            ..Default::default()
+        }
+    }
+
+    fn beat(replica: u8, state: u8, pid: u32) -> Heartbeat {
+        Heartbeat {
+            process: ProcessKind::Io as u8,
+            replica,
+            state,
+            pid,
+            ..Default::default()
+        }
+    }
+
+    /// Frames every period keep the standby waiting whatever waits in the port; a line left
+    /// unread 1.5 periods after the last frame makes it take over from that frame, fencing
+    /// the pid of the active's heartbeat.
+    #[test]
+    fn a_line_left_unread_for_one_and_a_half_periods_is_a_warm_takeover() {
+        let mut w = watch(0);
+        w.on_heartbeat(&beat(1, io_state::LINK_UP, 77), MS);
+        for k in 1..50u64 {
+            let t = 100 * MS + k * 4 * MS;
+            w.on_measurement(&frame(k, t), t + 50_000);
+            assert_eq!(w.check(t + 3 * MS, 19), Verdict::Wait);
+            w.on_heartbeat(&beat(1, io_state::LINK_UP, 77), t);
+        }
+        let t = 100 * MS + 49 * 4 * MS + 50_000;
+        assert_eq!(w.due_ns(), t + 6 * MS);
+        assert_eq!(w.check(t + 6 * MS - 1, 19), Verdict::Wait);
+        assert_eq!(
+            w.check(t + 6 * MS, 0),
+            Verdict::Wait,
+            "nothing waits: board silent"
+        );
+        assert_eq!(
+            w.check(t + 6 * MS, 19),
+            Verdict::Warm {
+                last: frame(49, t - 50_000),
+                pid: Some(77)
+            }
+        );
+    }
+
+    /// A standby that has seen fewer than [`WARM_AFTER_FRAMES`] frames (it has just started)
+    /// does not take a late frame for a stall.
+    #[test]
+    fn a_standby_that_just_started_does_not_take_over_warm() {
+        let mut w = watch(0);
+        for k in 0..4u64 {
+            w.on_measurement(&frame(k, k * 4 * MS), k * 4 * MS);
+        }
+        assert_eq!(w.check(30 * MS, 19), Verdict::Wait);
+        w.on_measurement(&frame(4, 16 * MS), 16 * MS);
+        assert!(matches!(w.check(30 * MS, 19), Verdict::Warm { .. }));
+    }
+
+    /// Instance 1 takes over warm as soon as instance 0 would.
+    #[test]
+    fn instance_one_takes_over_warm_as_soon_as_instance_zero() {
+        let mut w = watch(1);
+        for k in 0..5 {
+            w.on_measurement(&frame(5 + k, 184 * MS + k * 4 * MS), 184 * MS + k * 4 * MS);
+        }
+        assert_eq!(w.check(205 * MS, 19), Verdict::Wait);
+        assert!(matches!(w.check(206 * MS, 19), Verdict::Warm { .. }));
+        assert_eq!(w.due_ns(), 206 * MS);
+    }
+
+    /// Heartbeats of this instance, or of a standby, name no active; with none for the
+    /// heartbeat time-out (instance 1: twice) the standby opens the port cold.
+    #[test]
+    fn without_an_active_heartbeat_the_standby_opens_cold() {
+        let mut w = watch(0);
+        w.on_heartbeat(&beat(0, io_state::LINK_UP, 5), 10 * MS);
+        w.on_heartbeat(&beat(1, io_state::STANDBY, 6), 10 * MS);
+        assert_eq!(w.active_pid(), None);
+        assert_eq!(w.check(99 * MS, 0), Verdict::Wait);
+        assert_eq!(w.check(100 * MS, 0), Verdict::Cold { pid: None });
+        let mut w = watch(1);
+        w.on_heartbeat(&beat(0, io_state::LINK_DOWN, 5), 10 * MS);
+        assert_eq!(
+            w.check(200 * MS, 0),
+            Verdict::Wait,
+            "an active whose link is down"
+        );
+        assert_eq!(w.check(210 * MS, 0), Verdict::Cold { pid: Some(5) });
+    }
+
+    /// Lines waiting with no recent frame to continue from: cold, but only once even the
+    /// newest frame is too old to be warm.
+    #[test]
+    fn lines_with_nothing_recent_to_continue_from_open_cold() {
+        let mut w = watch(0);
+        for k in 0..5 {
+            w.on_measurement(&frame(k, k * 2 * MS), k * 2 * MS);
+        }
+        w.on_measurement(&frame(3, 10 * MS), 10 * MS);
+        for t in [20 * MS, 40 * MS] {
+            w.on_heartbeat(&beat(1, io_state::LINK_UP, 8), t);
+        }
+        assert!(matches!(w.check(16 * MS, 19), Verdict::Warm { .. }));
+        assert_eq!(w.check(261 * MS, 19), Verdict::Cold { pid: Some(8) });
+    }
+
+    /// A standby that woke late (the machine stood still) gives the active as long again
+    /// before its silence counts.
+    #[test]
+    fn a_standby_that_stood_still_gives_the_active_time_to_catch_up() {
+        let mut w = watch(0);
+        for k in 0..5u64 {
+            w.on_measurement(&frame(k, k * 4 * MS), k * 4 * MS);
+        }
+        assert_eq!(w.due_ns(), 22 * MS);
+        assert!(w.stood_still(6 * MS));
+        assert!(!w.stood_still(MS));
+        w.on_own_stall(28 * MS);
+        assert_eq!(w.check(28 * MS, 60), Verdict::Wait);
+        assert_eq!(w.due_ns(), 34 * MS);
+        assert!(matches!(w.check(34 * MS, 60), Verdict::Warm { .. }));
+    }
+
+    /// A pid that is not a rig-io is never signalled.
+    #[test]
+    fn fencing_leaves_other_programs_alone() {
+        assert!(!fence(std::process::id()), "the test binary is not rig-io");
+        assert!(!fence(u32::MAX));
+    }
+}
