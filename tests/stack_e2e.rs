@@ -318,7 +318,12 @@ fn scenario_repeats_exactly_under_load() {
 }
 
 /// A short `rig bench` run; its JSON report.
-fn bench_json(trace: bool, ab_pm_qos: bool, ab_foxglove: bool) -> serde_json::Value {
+fn bench_json(
+    trace: bool,
+    ab_pm_qos: bool,
+    ab_foxglove: bool,
+    ab_standby: bool,
+) -> serde_json::Value {
     let json = std::env::temp_dir().join(format!("rig-bench-test-{}.json", std::process::id()));
     let report = rig_harness::bench::run(&rig_harness::bench::BenchOptions {
         seconds: BENCH_S,
@@ -329,6 +334,7 @@ fn bench_json(trace: bool, ab_pm_qos: bool, ab_foxglove: bool) -> serde_json::Va
         trace,
         ab_pm_qos,
         ab_foxglove,
+        ab_standby,
         verbose: false,
     })
     .expect("bench run");
@@ -362,7 +368,7 @@ const BENCH_S: f64 = 3.0;
 #[test]
 fn bench_reports_every_stage_the_floor_and_each_process() {
     let _one = serial();
-    let j = bench_json(false, true, true);
+    let j = bench_json(false, true, true, true);
     let (frames, seconds) = (250.0 * BENCH_S, BENCH_S);
     for stage in [
         "io.measurement",
@@ -446,6 +452,37 @@ fn bench_reports_every_stage_the_floor_and_each_process() {
     assert!(with["client_error"].is_null(), "{fox}");
     assert!(with["bridge_cpu_percent"].as_f64().is_some(), "{fox}");
     assert!(fox["ratio_p50"].as_f64().unwrap_or(0.0) > 0.0, "{fox}");
+    // Under hot standby (--ab-standby): every stage of both instances of each pair, the
+    // end-to-end stage from the rig-io that has the port, and CPU per instance.
+    let sby = &j["ab_standby"];
+    let with = &sby["with_standby"];
+    for stage in [
+        "io.measurement",
+        "estimator",
+        "estimator.1",
+        "controller",
+        "controller.1",
+        "supervisor",
+        "supervisor.1",
+        "io.loop",
+    ] {
+        let n = with["stages"][stage]["count"].as_f64().unwrap_or(0.0);
+        assert!(
+            n > 0.5 * frames,
+            "with standby, stage {stage}: {n} samples: {sby}"
+        );
+    }
+    assert!(
+        with["stages"]["io.loop.1"].is_null(),
+        "two rig-ios wrote: {sby}"
+    );
+    for p in ["io", "io.1", "estimator.1", "controller.1", "supervisor.1"] {
+        assert!(
+            with["cpu_percent"].get(p).is_some(),
+            "with standby, no CPU for {p}: {sby}"
+        );
+    }
+    assert!(sby["ratio_p50"].as_f64().unwrap_or(0.0) > 0.0, "{sby}");
     if rig_bus::pm_qos::PmQos::hold(0).is_ok() {
         assert_eq!(j["pm_qos"]["held"], true, "{}", j["pm_qos"]);
         assert_eq!(j["pm_qos"]["bound_us"], 0);
@@ -462,7 +499,7 @@ fn bench_kernel_trace_sees_every_frame_cross_the_pty_and_cleans_up() {
         std::path::Path::new("/sys/kernel/tracing").exists(),
         "no tracefs at /sys/kernel/tracing (mount it: mount -t tracefs nodev /sys/kernel/tracing)"
     );
-    let j = bench_json(true, false, false);
+    let j = bench_json(true, false, false, false);
     let frames = 250.0 * BENCH_S;
     let k = &j["kernel_trace"];
     assert!(

@@ -20,6 +20,12 @@
 //! view costs the loop is a ratio from one invocation too: the bridge runs at normal
 //! scheduling and reads the bus without waking anyone, so the loop should not see it.
 //!
+//! `--ab-standby` runs the stack a second time under hot standby (`rig up --standby`,
+//! docs/STANDBY.md): two instances each of rig-io, the estimator, the controller and the
+//! supervisor. Each instance's stages get a row of their own (`estimator.1`); the end-to-end
+//! stage is the active rig-io's, and its p50 and p99 against the run without standby are the
+//! cost of standby, as ratios from one invocation.
+//!
 //! [`run`] goes in three steps with the data handed from one to the next: `measure` (the
 //! stack, the host probes, the optional kernel trace, then the floor; nothing interpreted),
 //! `attribute` (per-stage differences, rig-io's counters over the window, and for each moment
@@ -74,6 +80,10 @@ pub struct BenchArgs {
     /// topic, and report the ratio against the run without.
     #[arg(long)]
     pub ab_foxglove: bool,
+    /// Also run the stack under hot standby (two instances of rig-io, the estimator, the
+    /// controller and the supervisor) and report what it costs the loop, as ratios.
+    #[arg(long)]
+    pub ab_standby: bool,
     #[arg(long, short)]
     pub verbose: bool,
 }
@@ -90,6 +100,7 @@ impl BenchArgs {
             trace: self.trace,
             ab_pm_qos: self.ab_pm_qos,
             ab_foxglove: self.ab_foxglove,
+            ab_standby: self.ab_standby,
             verbose: self.verbose,
         })?;
         print!("{}", report.text);
@@ -111,6 +122,8 @@ pub struct BenchOptions {
     pub ab_pm_qos: bool,
     /// A run with rig-bridge and a Foxglove client streaming every topic, for the A/B ratio.
     pub ab_foxglove: bool,
+    /// A run under hot standby, for the A/B ratio.
+    pub ab_standby: bool,
     pub verbose: bool,
 }
 
@@ -180,8 +193,9 @@ pub fn bench_rig(rate_hz: f64) -> Result<RigFile, String> {
     Ok(rig)
 }
 
-/// Latency snapshots by (process code, stage name): the histogram and the deadline misses.
-type StageSnapshots = BTreeMap<(u8, String), (Histogram<u64>, u64)>;
+/// Latency snapshots by (process code, stage name, pid): the histogram and the deadline
+/// misses. By pid, because both instances of a standby pair publish the same stages.
+type StageSnapshots = BTreeMap<(u8, String, u32), (Histogram<u64>, u64)>;
 
 struct Snapshots {
     subs: Vec<(ProcessKind, Sub<LatencySnapshot>)>,
@@ -209,8 +223,10 @@ impl Snapshots {
             newest: BTreeMap::new(),
         })
     }
-    /// Waits until every stage has a snapshot taken after `after_ns`.
-    fn fresh(&mut self, after_ns: u64, timeout: Duration) -> StageSnapshots {
+    /// Waits until every stage has a snapshot taken after `after_ns`, from `pairs` instances
+    /// for the stages of the estimator, the controller and the supervisor (2 under standby;
+    /// rig-io's stages come from the active one only).
+    fn fresh(&mut self, after_ns: u64, timeout: Duration, pairs: usize) -> StageSnapshots {
         let end = now_ns() + timeout.as_nanos() as u64;
         let mut got: StageSnapshots = BTreeMap::new();
         while now_ns() < end {
@@ -219,16 +235,21 @@ impl Snapshots {
                     if s.t_ns >= after_ns {
                         if let Ok(h) = decode_snapshot(s) {
                             got.insert(
-                                (*p as u8, s.stage.as_str().to_string()),
+                                (*p as u8, s.stage.as_str().to_string(), s.pid),
                                 (h, s.deadline_misses),
                             );
                         }
                     }
                 });
             }
+            let have = |p: ProcessKind, st: &str| {
+                got.keys()
+                    .filter(|(k, s, _)| *k == p as u8 && s == st)
+                    .count()
+            };
             if STAGES
                 .iter()
-                .all(|(p, st, _)| got.contains_key(&(*p as u8, st.to_string())))
+                .all(|(p, st, _)| have(*p, st) >= if *p == ProcessKind::Io { 1 } else { pairs })
             {
                 break;
             }
@@ -358,17 +379,24 @@ pub(crate) fn distribution_json(h: &Histogram<u64>) -> serde_json::Value {
 /// Runs the stack benchmark and then the floor, returns the report (and writes its JSON to
 /// `opts.json` when given).
 pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
-    let measured = measure(opts, true, false)?;
+    let measured = measure(opts, true, false, false)?;
     let attribution = attribute(&measured);
     let without = if opts.ab_pm_qos {
-        let m = measure(opts, false, false)?;
+        let m = measure(opts, false, false, false)?;
         let a = attribute(&m);
         Some((m, a))
     } else {
         None
     };
     let live = if opts.ab_foxglove {
-        let m = measure(opts, true, true)?;
+        let m = measure(opts, true, true, false)?;
+        let a = attribute(&m);
+        Some((m, a))
+    } else {
+        None
+    };
+    let standby = if opts.ab_standby {
+        let m = measure(opts, true, false, true)?;
         let a = attribute(&m);
         Some((m, a))
     } else {
@@ -380,6 +408,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
         &attribution,
         without.as_ref(),
         live.as_ref(),
+        standby.as_ref(),
     );
     if let Some(path) = &opts.json {
         std::fs::write(path, &report.json).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -440,9 +469,12 @@ struct Measured {
     /// Start of the window, ns (bus clock), and its length, s.
     wall0: u64,
     wall_s: f64,
-    /// CPU use per process (by code) at the start and the end of the window.
-    cpu0: BTreeMap<u8, CpuUse>,
-    cpu1: BTreeMap<u8, CpuUse>,
+    /// CPU use per process instance (by code and replica) at the start and the end of the
+    /// window.
+    cpu0: BTreeMap<(u8, u8), CpuUse>,
+    cpu1: BTreeMap<(u8, u8), CpuUse>,
+    /// Which instance each pid is (0, or 1 for the second of a standby pair).
+    replicas: BTreeMap<u32, u8>,
     /// The host probes during the window: SCHED_FIFO 99, and normal scheduling.
     host: ProbeResult,
     host_normal: ProbeResult,
@@ -458,9 +490,16 @@ struct Measured {
 
 /// The stack in a private instance for the warm-up and the window, with the probes (and the
 /// kernel trace) recording during the window; then the floor, in the same instance.
-fn measure(opts: &BenchOptions, pm_qos: bool, live: bool) -> Result<Measured, String> {
+fn measure(
+    opts: &BenchOptions,
+    pm_qos: bool,
+    live: bool,
+    standby: bool,
+) -> Result<Measured, String> {
     let mut rig = bench_rig(opts.rate_hz)?;
     rig.realtime.pm_qos &= pm_qos;
+    rig.standby.enabled = standby;
+    let pairs = if standby { 2 } else { 1 };
     // Held by the benchmark too, so that the probes and the floor run under the same bound as
     // the stack (which holds its own while it runs).
     let held = rig
@@ -506,12 +545,13 @@ fn measure(opts: &BenchOptions, pm_qos: bool, live: bool) -> Result<Measured, St
     // Warm-up, then the baseline snapshots.
     std::thread::sleep(Duration::from_secs_f64(opts.warmup_s.max(1.0)));
     let t_base = now_ns();
-    let base = snaps.fresh(t_base, Duration::from_secs(5));
-    let mut pids: BTreeMap<u8, u32> = BTreeMap::new();
+    let base = snaps.fresh(t_base, Duration::from_secs(5), pairs);
+    let mut pids: BTreeMap<(u8, u8), u32> = BTreeMap::new();
     heartbeats.drain(|h| {
-        pids.insert(h.process, h.pid);
+        pids.insert((h.process, h.replica), h.pid);
     });
-    let cpu0: BTreeMap<u8, CpuUse> = pids
+    let replicas: BTreeMap<u32, u8> = pids.iter().map(|((_, r), p)| (*p, *r)).collect();
+    let cpu0: BTreeMap<(u8, u8), CpuUse> = pids
         .iter()
         .filter_map(|(k, p)| cpu_use(*p).map(|t| (*k, t)))
         .collect();
@@ -554,11 +594,11 @@ fn measure(opts: &BenchOptions, pm_qos: bool, live: bool) -> Result<Measured, St
     probe_normal.record(false);
     let t_end = now_ns();
     let wall_s = (t_end - wall0) as f64 / 1e9;
-    let cpu1: BTreeMap<u8, CpuUse> = pids
+    let cpu1: BTreeMap<(u8, u8), CpuUse> = pids
         .iter()
         .filter_map(|(k, p)| cpu_use(*p).map(|t| (*k, t)))
         .collect();
-    let end = snaps.fresh(t_end, Duration::from_secs(5));
+    let end = snaps.fresh(t_end, Duration::from_secs(5), pairs);
     let live = client.map(|c| c.stop());
     stack.stop();
     let trace_from = wall0.saturating_sub(timing.lookback_ns);
@@ -599,6 +639,7 @@ fn measure(opts: &BenchOptions, pm_qos: bool, live: bool) -> Result<Measured, St
         wall_s,
         cpu0,
         cpu1,
+        replicas,
         host,
         host_normal,
         ktrace,
@@ -612,7 +653,8 @@ fn measure(opts: &BenchOptions, pm_qos: bool, live: bool) -> Result<Measured, St
 /// One stage over the window: its name and label, and its distribution and deadline misses
 /// (None when a snapshot is missing).
 struct Stage {
-    name: &'static str,
+    /// The stage, with the instance for the second of a standby pair (`estimator.1`).
+    name: String,
     label: &'static str,
     figures: Option<(Histogram<u64>, u64)>,
 }
@@ -669,6 +711,8 @@ struct Attribution {
 /// One process's CPU use over the window.
 struct ProcessCpu {
     kind: ProcessKind,
+    /// 0, or 1 for the second of a standby pair.
+    replica: u8,
     /// % of one core.
     percent: f64,
     /// Voluntary context switches per second.
@@ -686,7 +730,7 @@ impl Attribution {
 }
 
 /// `end` less `base` for one stage (`end` alone when the histograms cannot be subtracted).
-fn stage_delta(m: &Measured, key: &(u8, String)) -> Option<(Histogram<u64>, u64)> {
+fn stage_delta(m: &Measured, key: &(u8, String, u32)) -> Option<(Histogram<u64>, u64)> {
     let ((h1, m1), (h0, m0)) = (m.end.get(key)?, m.base.get(key)?);
     let mut h = h1.clone();
     if h.subtract(h0).is_err() {
@@ -697,14 +741,36 @@ fn stage_delta(m: &Measured, key: &(u8, String)) -> Option<(Histogram<u64>, u64)
 
 fn attribute(m: &Measured) -> Attribution {
     let t = &m.timing;
-    let stages = STAGES
-        .iter()
-        .map(|(p, name, label)| Stage {
-            name,
-            label,
-            figures: stage_delta(m, &(*p as u8, name.to_string())),
-        })
-        .collect();
+    // One row per instance that reported the stage (instance 0 first); a stage nobody
+    // reported keeps its row, without figures.
+    let mut stages = Vec::new();
+    for (p, name, label) in STAGES {
+        let mut keys: Vec<(u8, &(u8, String, u32))> = m
+            .end
+            .keys()
+            .filter(|(k, s, _)| *k == p as u8 && s == name)
+            .map(|k| (m.replicas.get(&k.2).copied().unwrap_or(0), k))
+            .collect();
+        keys.sort();
+        if keys.is_empty() {
+            stages.push(Stage {
+                name: name.to_string(),
+                label,
+                figures: None,
+            });
+        }
+        for (replica, key) in keys {
+            stages.push(Stage {
+                name: if replica == 0 {
+                    name.to_string()
+                } else {
+                    format!("{name}.{replica}")
+                },
+                label,
+                figures: stage_delta(m, key),
+            });
+        }
+    }
     let io1 = m.statuses.last().copied().filter(|_| m.statuses.len() > 1);
     let delta = |f: fn(&IoStatus) -> u64| match (m.io0, io1) {
         (Some(a), Some(b)) => f(&b).saturating_sub(f(&a)),
@@ -756,8 +822,14 @@ fn attribute(m: &Measured) -> Attribution {
     }
     // The simulated board's own lateness: a tick late by half a period or more sends its line
     // together with the next one, which rig-io counts as superseded.
-    let sim_key = (ProcessKind::Simplant as u8, "simplant.tick".to_string());
-    let sim = match (m.end.get(&sim_key), m.base.get(&sim_key)) {
+    let sim_key = m
+        .end
+        .keys()
+        .find(|(k, s, _)| *k == ProcessKind::Simplant as u8 && s == "simplant.tick");
+    let sim = match (
+        sim_key.and_then(|k| m.end.get(k)),
+        sim_key.and_then(|k| m.base.get(k)),
+    ) {
         (Some((h1, _)), Some((h0, _))) => {
             let mut h = h1.clone();
             h.subtract(h0).ok().map(|_| SimTicks {
@@ -772,9 +844,10 @@ fn attribute(m: &Measured) -> Attribution {
         .cpu1
         .iter()
         .filter_map(
-            |(k, u1)| match (m.cpu0.get(k), ProcessKind::from_code(*k)) {
+            |(k, u1)| match (m.cpu0.get(k), ProcessKind::from_code(k.0)) {
                 (Some(u0), Some(kind)) => Some(ProcessCpu {
                     kind,
+                    replica: k.1,
                     percent: u1.ns.saturating_sub(u0.ns) as f64 / 1e9 / m.wall_s * 100.0,
                     wakeups_per_s: u1.wakeups.saturating_sub(u0.wakeups) as f64 / m.wall_s,
                 }),
@@ -851,7 +924,7 @@ fn stages_json(a: &Attribution) -> serde_json::Map<String, serde_json::Value> {
             let mut j = distribution_json(h);
             j["label"] = serde_json::json!(s.label);
             j["deadline_misses"] = serde_json::json!(misses);
-            out.insert(s.name.to_string(), j);
+            out.insert(s.name.clone(), j);
         }
     }
     out
@@ -870,6 +943,7 @@ fn render(
     a: &Attribution,
     without: Option<&(Measured, Attribution)>,
     live: Option<&(Measured, Attribution)>,
+    standby: Option<&(Measured, Attribution)>,
 ) -> BenchReport {
     let t = &m.timing;
     let (host, host_normal) = (&m.host, &m.host_normal);
@@ -892,7 +966,7 @@ fn render(
     );
     for s in &a.stages {
         match &s.figures {
-            Some((h, misses)) => row(&mut text, s.name, h, *misses),
+            Some((h, misses)) => row(&mut text, &s.name, h, *misses),
             None => {
                 let _ = writeln!(text, "{:<16} (no snapshot)", s.name);
             }
@@ -991,19 +1065,21 @@ fn render(
     let mut json_cpu = serde_json::Map::new();
     let mut json_wakeups = serde_json::Map::new();
     for c in &a.cpu {
+        let name = if c.replica == 0 {
+            c.kind.name().to_string()
+        } else {
+            format!("{}.{}", c.kind.name(), c.replica)
+        };
         let _ = writeln!(
             text,
-            "  {:<11} {:>5.2} %  {:>6.0} wake-ups/s = {:>4.1} per frame",
-            c.kind.name(),
+            "  {:<13} {:>5.2} %  {:>6.0} wake-ups/s = {:>4.1} per frame",
+            name,
             c.percent,
             c.wakeups_per_s,
             c.wakeups_per_s / opts.rate_hz
         );
-        json_cpu.insert(c.kind.name().to_string(), serde_json::json!(c.percent));
-        json_wakeups.insert(
-            c.kind.name().to_string(),
-            serde_json::json!(c.wakeups_per_s),
-        );
+        json_cpu.insert(name.clone(), serde_json::json!(c.percent));
+        json_wakeups.insert(name, serde_json::json!(c.wakeups_per_s));
     }
     let fl = &m.floor;
     let floor = &fl.hist;
@@ -1114,6 +1190,51 @@ fn render(
             "ratio_p99": ratio(b99, a99),
         })
     });
+    let sby = standby.map(|(ms, asb)| {
+        let (a50, a99, b50, b99) = loop_p50_p99(a, asb);
+        let _ = writeln!(
+            text,
+            "standby A/B: io.loop p50 {:.1} µs without, {:.1} µs with standby = {:.2}x; p99 {:.1} / {:.1} µs = {:.2}x; deadline misses {} / {}; host probe p50 {:.1} / {:.1} µs",
+            us(a50),
+            us(b50),
+            ratio(b50, a50),
+            us(a99),
+            us(b99),
+            ratio(b99, a99),
+            a.io.misses,
+            asb.io.misses,
+            us(m.host.hist.value_at_quantile(0.5)),
+            us(ms.host.hist.value_at_quantile(0.5)),
+        );
+        let _ = writeln!(text, "  with standby, per instance:");
+        for s in &asb.stages {
+            if let Some((h, misses)) = &s.figures {
+                row(&mut text, &format!("  {}", s.name), h, *misses);
+            }
+        }
+        let cpu: serde_json::Map<String, serde_json::Value> = asb
+            .cpu
+            .iter()
+            .map(|c| {
+                let name = if c.replica == 0 {
+                    c.kind.name().to_string()
+                } else {
+                    format!("{}.{}", c.kind.name(), c.replica)
+                };
+                (name, serde_json::json!(c.percent))
+            })
+            .collect();
+        serde_json::json!({
+            "with_standby": {
+                "stages": stages_json(asb),
+                "cpu_percent": cpu,
+                "io_deadline_misses": asb.io.misses,
+                "host_probe": distribution_json(&ms.host.hist),
+            },
+            "ratio_p50": ratio(b50, a50),
+            "ratio_p99": ratio(b99, a99),
+        })
+    });
     let mut json = serde_json::json!({
         "rate_hz": opts.rate_hz, "seconds": opts.seconds, "warmup_s": opts.warmup_s, "hog": opts.hog,
         "stages": json_stages, "cpu_percent": json_cpu, "wakeups_per_s": json_wakeups, "floor_4hops": distribution_json(floor),
@@ -1137,6 +1258,7 @@ fn render(
         o.extend(f);
         o.insert("ab_pm_qos".into(), ab.unwrap_or(serde_json::Value::Null));
         o.insert("ab_foxglove".into(), fox.unwrap_or(serde_json::Value::Null));
+        o.insert("ab_standby".into(), sby.unwrap_or(serde_json::Value::Null));
     }
     let json = json.to_string();
     BenchReport { text, json }
