@@ -548,7 +548,12 @@ pub fn on_key(model: &mut Model, key: KeyEvent) -> Flow {
 fn heartbeat_state(kind: Option<ProcessKind>, state: u8) -> String {
     match kind {
         Some(ProcessKind::Supervisor) => arm_state::name(state).to_string(),
-        Some(ProcessKind::Io) => if state == 1 { "link up" } else { "link down" }.to_string(),
+        Some(ProcessKind::Io) => match state {
+            rig_bus::msg::io_state::LINK_UP => "link up (has the port)",
+            rig_bus::msg::io_state::STANDBY => "standby (watching)",
+            _ => "link down",
+        }
+        .to_string(),
         Some(ProcessKind::Simplant) => {
             use simplant_state::*;
             let mut s = match state & 3 {
