@@ -404,16 +404,9 @@ impl Link {
         self.tracker.reset();
         self.clock = BoardClock::default();
         self.first = true;
-        self.pending = None;
-        self.open = true;
-        self.opened_ns = now;
+        self.open_at(now);
         self.last_frame_ns = None;
         self.silent = true;
-        self.next_stream_retry_ns = now.saturating_add(STREAM_RETRY_NS);
-        // The board may have been power-cycled or driven by another process meanwhile.
-        self.last_duty = None;
-        self.last_dir = None;
-        self.echoes.clear();
         if self.estop {
             // Latched: nothing but `$X` (again: the board may have been power-cycled).
             out.push(Command::Stop);
@@ -454,19 +447,25 @@ impl Link {
         }
         self.seq = last.stamp.seq;
         self.first = false;
-        self.pending = None;
         self.last_missed_seq = 0;
-        self.open = true;
-        self.opened_ns = now;
+        self.open_at(now);
         self.last_frame_ns = Some(last.stamp.t_rx_ns);
         self.silent = false;
+        if self.estop {
+            out.push(Command::Stop);
+        }
+    }
+
+    /// What any open, fresh or taken over, starts from: nothing pending, and nothing known of
+    /// what the board was told (it may have been power-cycled, or driven by another process).
+    fn open_at(&mut self, now: u64) {
+        self.pending = None;
+        self.open = true;
+        self.opened_ns = now;
         self.next_stream_retry_ns = now.saturating_add(STREAM_RETRY_NS);
         self.last_duty = None;
         self.last_dir = None;
         self.echoes.clear();
-        if self.estop {
-            out.push(Command::Stop);
-        }
     }
 
     /// Latches the e-stop from outside the actuation path. Queues `$X` if the port is open

@@ -381,27 +381,20 @@ pub(crate) fn distribution_json(h: &Histogram<u64>) -> serde_json::Value {
 pub fn run(opts: &BenchOptions) -> Result<BenchReport, String> {
     let measured = measure(opts, true, false, false)?;
     let attribution = attribute(&measured);
-    let without = if opts.ab_pm_qos {
-        let m = measure(opts, false, false, false)?;
-        let a = attribute(&m);
-        Some((m, a))
-    } else {
-        None
+    // The A/B runs asked for: (PM QoS held, live view, standby) each.
+    let second = |asked: bool, pm_qos: bool, live: bool, standby: bool| {
+        asked
+            .then(|| {
+                measure(opts, pm_qos, live, standby).map(|m| {
+                    let a = attribute(&m);
+                    (m, a)
+                })
+            })
+            .transpose()
     };
-    let live = if opts.ab_foxglove {
-        let m = measure(opts, true, true, false)?;
-        let a = attribute(&m);
-        Some((m, a))
-    } else {
-        None
-    };
-    let standby = if opts.ab_standby {
-        let m = measure(opts, true, false, true)?;
-        let a = attribute(&m);
-        Some((m, a))
-    } else {
-        None
-    };
+    let without = second(opts.ab_pm_qos, false, false, false)?;
+    let live = second(opts.ab_foxglove, true, true, false)?;
+    let standby = second(opts.ab_standby, true, false, true)?;
     let report = render(
         opts,
         &measured,
