@@ -300,7 +300,10 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
     // and both rows say which one the stack uses.
     let standby = beats.keys().any(|(_, r)| *r == 1);
     let rows = kinds.into_iter().flat_map(|k| {
-        let pair = standby && rig_launch::up::has_standby(k);
+        // rig-io has a second row only when it runs one (`standby.io`).
+        let pair = standby
+            && rig_launch::up::has_standby(k)
+            && (k != ProcessKind::Io || beats.contains_key(&(k as u8, 1)));
         (0..if pair { 2u8 } else { 1 }).map(move |r| (k, r))
     });
     for (kind, replica) in rows {
@@ -309,7 +312,10 @@ pub fn status(bus: &Bus, window: Duration) -> Result<String, String> {
         } else {
             format!("{}.{replica}", kind.name())
         };
-        let role = if standby && kind == ProcessKind::Io {
+        let io_pair = beats.contains_key(&(ProcessKind::Io as u8, 1));
+        let role = if kind == ProcessKind::Io && !io_pair {
+            String::new()
+        } else if standby && kind == ProcessKind::Io {
             // The standby rig-io says so in its heartbeat; it publishes nothing until it
             // takes the port over.
             match beats.get(&(kind as u8, replica)) {

@@ -415,6 +415,21 @@ pub struct Sub<T: Topic> {
 }
 
 impl<T: Topic> Sub<T> {
+    /// A reader made a subscriber that is woken by its publishers: a listener on the service
+    /// it already has open (quick: no service to open again; a standby rig-io taking over).
+    pub fn woken(mut self) -> Result<Self, BusError> {
+        if self.listener.is_none() {
+            let listener = self
+                ._handle
+                .event
+                .listener_builder()
+                .create()
+                .map_err(|e| err(format!("cannot create a listener on {}: {e:?}", T::NAME)))?;
+            self.listener = Some(listener);
+        }
+        Ok(self)
+    }
+
     /// The listener's file descriptor, readable when a publisher has notified; -1 for a
     /// reader (poll(2) skips a negative descriptor).
     pub fn fd(&self) -> i32 {

@@ -154,6 +154,24 @@ pub fn fifo_reset_on_fork(priority: u8) -> Result<(), String> {
     }
 }
 
+/// Puts the calling thread at SCHED_FIFO `priority` (a standby `rig-io` taking the port
+/// over goes from its watching priority to its own).
+pub fn set_fifo(priority: u8) -> Result<(), String> {
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority.clamp(1, 99)),
+    };
+    // SAFETY: plain syscall on the calling thread (pid 0) with a valid sched_param.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "SCHED_FIFO {priority}: {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
+
 /// Runs `f` with the calling thread at normal scheduling, then restores what it had: for a
 /// real-time watcher's slow, non-urgent work (spawning, cleaning up after the dead), which
 /// must not hold off the real-time processes of its own priority.

@@ -423,6 +423,9 @@ pub fn safer(a: &Actuation, b: &Actuation) -> Actuation {
 ///   ([`Vote::due_ns`], [`Vote::expire`]) and the late supervisor is left out until it answers
 ///   again.
 /// - An answer that is already the safest (disarmed, or e-stop) goes out at once.
+/// - A standby rig-io [`Vote::note`]s every answer while it waits, so that after a takeover it
+///   knows at once that two supervisors answer (a fresh vote would let the first answer of
+///   its first frame out alone: the less safe one, half the time).
 #[derive(Debug, Clone, Copy)]
 pub struct Vote {
     wait_ns: u64,
@@ -441,6 +444,26 @@ impl Vote {
             answered: [0; 2],
             held: None,
             sent_seq: 0,
+        }
+    }
+
+    /// An answer seen but not for us to apply (a standby rig-io's): only who answers is kept.
+    pub fn note(&mut self, a: &Actuation) {
+        if a.flags & output_flags::WARMING == 0 {
+            let r = usize::from(a.replica.min(1));
+            self.answered[r] = self.answered[r].max(a.stamp.seq);
+        }
+    }
+
+    /// A standby rig-io takes over after frame `seq`, the newest it saw published: each
+    /// supervisor it saw answering in the 8 frames before counts as answering now, so the
+    /// first frames it answers are voted although the answers it noted are a few frames old
+    /// (the takeover waits 2.5 periods).
+    pub fn resume(&mut self, seq: u64) {
+        for a in &mut self.answered {
+            if *a != 0 && *a + 8 >= seq {
+                *a = (*a).max(seq);
+            }
         }
     }
 
@@ -680,6 +703,36 @@ mod tests {
         assert_eq!(
             v.offer(&act(8, 0, 1.0, true), 1_200_000).map(|a| a.tau),
             Some(1.0)
+        );
+    }
+
+    /// A standby rig-io that noted both supervisors' answers votes from its first frame on.
+    #[test]
+    fn a_vote_that_noted_both_supervisors_holds_its_first_answer() {
+        let mut fresh = Vote::new(500_000);
+        let mut noted = Vote::new(500_000);
+        for seq in 1..=5 {
+            noted.note(&act(seq, 0, 3.8, true));
+            noted.note(&act(seq, 1, 0.6, true));
+        }
+        assert_eq!(
+            fresh.offer(&act(6, 0, 3.8, true), 0).map(|a| a.tau),
+            Some(3.8)
+        );
+        assert_eq!(noted.offer(&act(6, 0, 3.8, true), 0), None);
+        assert_eq!(
+            noted.offer(&act(6, 1, 0.6, true), 5).map(|a| a.tau),
+            Some(0.6)
+        );
+        // Noted a few frames before the takeover: still voted after `resume`.
+        let mut late = Vote::new(500_000);
+        late.note(&act(5, 0, 3.8, true));
+        late.note(&act(5, 1, 0.6, true));
+        late.resume(7);
+        assert_eq!(late.offer(&act(9, 0, 3.8, true), 0), None);
+        assert_eq!(
+            late.offer(&act(9, 1, 0.6, true), 5).map(|a| a.tau),
+            Some(0.6)
         );
     }
 }

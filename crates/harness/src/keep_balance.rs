@@ -72,6 +72,7 @@ pub fn keep_balance_rig(rig: Option<RigFile>) -> RigFile {
     };
     rig.safety.auto_rearm = false;
     rig.standby.enabled = true;
+    rig.standby.io = true;
     rig
 }
 

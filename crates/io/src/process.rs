@@ -51,6 +51,10 @@ pub use rig_bus::msg::MISS_STATUS_GAP_NS;
 /// the port and starts it again, without counting a crash.
 pub use rig_bus::process::EXIT_PORT_LOST;
 
+/// SCHED_FIFO priority of a standby `rig-io` while it watches: below every process of the
+/// chain, above everything at normal scheduling.
+const STANDBY_PRIORITY: u8 = 1;
+
 /// How often the instance's e-stop record is looked at, ns.
 const ESTOP_CHECK_NS: u64 = 1_000_000_000;
 
@@ -464,8 +468,11 @@ enum StandbyEnd {
     PortLost,
 }
 
-/// The standby's loop (`--passive`, [`crate::standby`]): woken by the active's frames, by
-/// operator requests and when the watch is due; it never reads or writes the port. An e-stop
+/// The standby's loop (`--passive`, [`crate::standby`]): woken by operator requests and when
+/// the watch is due (2.5 periods after the newest frame, which it then reads without
+/// waking); it never reads or writes the port. Not woken by each frame: a fourth listener
+/// woken with the chain's own on every frame cost the chain frames on a 2-core VM whenever
+/// a process restarted (3-4 per restart, against 0 with timed wake-ups). An e-stop
 /// asked for meanwhile is latched in `io.link`, so a takeover sends `$X` and nothing else.
 fn stand_by(
     s: &mut Node,
@@ -473,10 +480,12 @@ fn stand_by(
     fd: i32,
     watch: &mut Watch,
     operators: &Sub<OperatorRequest>,
+    actuations: &Sub<Actuation>,
+    vote: &mut rig_bus::standby::Vote,
 ) -> Result<StandbyEnd, String> {
     let e = |e: rig_bus::BusError| e.to_string();
-    let frames = s.bus.subscriber::<Measurement>(8).map_err(e)?;
-    let beats = s.bus.subscriber::<Heartbeat>(64).map_err(e)?;
+    let frames = s.bus.reader::<Measurement>(8).map_err(e)?;
+    let beats = s.bus.reader::<Heartbeat>(64).map_err(e)?;
     let name = node_name(ProcessKind::Io, s.replica);
     eprintln!(
         "{name}: standby: watching the active rig-io; the port is its until it stops reading"
@@ -488,9 +497,9 @@ fn stand_by(
             .min(now + s.due_in_ns(now, 0))
             .min(now + MAX_WAIT_NS);
         let mask = wait_readable(
-            &[frames.fd(), operators.fd()],
+            &[operators.fd()],
             Duration::from_nanos(due.saturating_sub(now)),
-        );
+        ) << 1;
         let now = now_ns();
         let late_ns = now.saturating_sub(due);
         if late_ns > 0 && watch.stood_still(late_ns) {
@@ -498,20 +507,27 @@ fn stand_by(
             // time to catch up before its silence counts.
             watch.on_own_stall(now);
         }
-        if mask & 0b01 != 0 {
-            frames.clear_events();
-        }
         frames.drain(|m| watch.on_measurement(m, now));
         beats.drain(|hb| watch.on_heartbeat(hb, now));
+        // Who answers, so that a takeover votes from its first frame on.
+        actuations.drain(|a| vote.note(a));
         if mask & 0b10 != 0 {
             operators.clear_events();
             operators.drain(|r| io.on_standby_operator(r, &s.instance, &name));
         }
-        if rig_port::fd_hung_up(fd) {
-            return Ok(StandbyEnd::PortLost);
-        }
-        let Ok(pending) = rig_port::pending_input(fd) else {
-            return Ok(StandbyEnd::PortLost);
+        // The port is looked at only once frames stopped coming (never per frame): FIONREAD
+        // write-locks the tty's termios semaphore, which the active one's read and the tty
+        // layer's worker (at normal priority) take too.
+        let pending = if watch.frames_overdue(now) {
+            if rig_port::fd_hung_up(fd) {
+                return Ok(StandbyEnd::PortLost);
+            }
+            match rig_port::pending_input(fd) {
+                Ok(n) => n,
+                Err(_) => return Ok(StandbyEnd::PortLost),
+            }
+        } else {
+            0
         };
         let verdict = watch.check(now, pending);
         let pid = match verdict {
@@ -599,7 +615,19 @@ pub fn run(args: Args) -> Result<(), String> {
         params.silent_ns = params.silent_ns.max(params.deadline_ns * 2);
         eprintln!("rig-io: lock-step deadlines: {ms} ms per frame (simulator only)");
     }
-    let mut s = Node::start_from_rig(ProcessKind::Io, &args.common, &rig)?;
+    // The standby watches at the lowest real-time priority, below the whole chain (its
+    // wake-ups must not delay a frame), and takes its own when it takes the port over.
+    let mut realtime = rig_bus::process::realtime_request(ProcessKind::Io, &rig);
+    let own_priority = realtime.priority;
+    if args.passive && realtime.priority > 0 {
+        realtime.priority = STANDBY_PRIORITY;
+    }
+    let mut s = Node::start(
+        ProcessKind::Io,
+        &args.common,
+        &realtime,
+        rig.timing.heartbeat_period_ms,
+    )?;
     fine_timer_slack();
     let e = |e: rig_bus::BusError| e.to_string();
     let path = args
@@ -611,8 +639,6 @@ pub fn run(args: Args) -> Result<(), String> {
     if baud == 0 {
         return Err("--baud: must be > 0".into());
     }
-    // Two supervisors answer each frame under `rig up --standby`: the buffer holds both.
-    let actuations = s.bus.subscriber::<Actuation>(8).map_err(e)?;
     // The safer of the supervisors' answers (rig_bus::standby::Vote); with one supervisor,
     // its answer at once, as before.
     let mut vote = rig_bus::standby::Vote::new(u64::from(rig.standby.vote_wait_us) * 1000);
@@ -650,25 +676,51 @@ pub fn run(args: Args) -> Result<(), String> {
     }
     let mut port_lost = false;
     let mut stopped = false;
+    let mut takeover = None;
+    let mut answers = None;
     if args.passive {
         let fd = args.port_fd.ok_or("--passive needs --port-fd")?;
         let p = WatchParams::new(
             u64::from(rig.link.stream_period_us) * 1000,
             u64::from(rig.timing.heartbeat_timeout_ms) * 1_000_000,
             params.silent_ns,
+            rig.standby.join_frames,
             s.replica,
         );
         let mut watch = Watch::new(p, now_ns());
-        match stand_by(&mut s, &mut io, fd, &mut watch, &operators)? {
-            StandbyEnd::Warm(last) => {
-                // Answers queued for frames the old one had: none is for a frame of ours.
-                actuations.drain(|_| {});
-                io.take_over(now_ns(), &last)?;
+        // Read without waking: a standby holds no listener on `rig/actuation` (one that is
+        // never woken, then killed and replaced, cost the active rig-io its supervisors'
+        // wake-ups for seconds on end).
+        let reader = s.bus.reader::<Actuation>(8).map_err(e)?;
+        let end = stand_by(
+            &mut s, &mut io, fd, &mut watch, &operators, &reader, &mut vote,
+        )?;
+        if own_priority > 0 && realtime.enabled && !matches!(end, StandbyEnd::Stop) {
+            if let Err(e) = rig_bus::rt::set_fifo(own_priority) {
+                eprintln!("rig-io: warning: taking the port over at normal priority: {e}");
             }
+        }
+        // Answers queued for frames the old one had: none is for a frame of ours, but they
+        // say who answers.
+        reader.drain(|a| vote.note(a));
+        answers = Some(reader);
+        match end {
+            StandbyEnd::Warm(last) => takeover = Some(last),
             StandbyEnd::Cold => {}
             StandbyEnd::Stop => stopped = true,
             StandbyEnd::PortLost => port_lost = true,
         }
+    }
+    // Two supervisors answer each frame under `rig up --standby`: the buffer holds both. A
+    // standby's reader gets its listener now (quick: the service is open), before its first
+    // frame is published, so the answers wake it.
+    let actuations = match answers {
+        Some(r) => r.woken().map_err(e)?,
+        None => s.bus.subscriber::<Actuation>(8).map_err(e)?,
+    };
+    if let Some(last) = takeover {
+        vote.resume(last.stamp.seq);
+        io.take_over(now_ns(), &last)?;
     }
     let mut next_estop_check_ns = now_ns() + ESTOP_CHECK_NS;
     let mut estop_code = io.link.estop_code();

@@ -6,29 +6,34 @@
 //! active's measurements on `rig/measurement` (which wake it), the active's heartbeats (its
 //! pid), and how many bytes of complete lines wait in the port ([`rig_port::pending_input`]).
 //!
-//! - [`Watch::on_measurement`]: the active published a frame. That frame is what a takeover
+//! - [`Watch::on_measurement`]: the active published a frame (read without waking, when the
+//!   watch is due; its receive time is what counts). That frame is what a takeover
 //!   continues from ([`crate::link::Link::on_takeover`]): the next frame gets the next number,
 //!   θ stays in its revolution, the estimator keeps its state.
 //! - [`Watch::on_heartbeat`]: an active `rig-io` beat (any heartbeat of the other instance
 //!   whose state is not [`io_state::STANDBY`]); its pid is the one to fence.
 //! - [`Watch::check`]: what to do now, given the bytes waiting.
 //!   - **Warm**: a line waits and no frame came for [`WatchParams::takeover_after_ns`]
-//!     (1.5 stream periods) since the last one: the active stopped reading (dead, hung,
+//!     (2.5 stream periods) since the last one: the active stopped reading (dead, hung,
 //!     stuck in a driver call). The standby fences it (SIGKILL: a stopped process cannot wake
-//!     up to write) and answers that very frame, so the board goes at most one frame without a
-//!     fresh command.
+//!     up to write) and answers the newest frame waiting, so the board goes one frame without
+//!     a fresh command (the one left unread, superseded by the next). Not 1.5 periods, which
+//!     would answer that frame itself: on a 2-core machine a process (re)starting holds the
+//!     active up for 6–7 ms now and then, and each needless takeover restarts one again.
 //!   - **Cold**: no active at all (no heartbeat, no frame for `lonely_ns`: both instances
 //!     were restarted, or the active never got going). The standby opens the port as a new
 //!     `rig-io` does: duty 0 first.
-//!   - A warm takeover waits until the standby has seen [`WARM_AFTER_FRAMES`] frames of the
-//!     active: a standby that has just started (its memory locked and faulted in, its
+//!   - A warm takeover waits until the standby has seen [`WatchParams::settle_frames`]
+//!     frames of the active (`standby.join_frames`, 50): a standby that has just started (its memory locked and faulted in, its
 //!     services opened, on a 2-core machine) loads the machine enough to hold the active up
 //!     for a few milliseconds, and must not take that for a stall.
 //!   - Two standbys never take over together. Warm: with two instances there is one standby
 //!     while an active runs, and a standby that started after the active was lost has seen no
 //!     frames to be settled with. Cold (both restarted): instance 1 waits `lonely_ns` longer
 //!     than instance 0, whose heartbeats reach it before its own time comes.
-//! - [`Watch::due_ns`]: when to check next, for the standby's `ppoll`.
+//! - [`Watch::due_ns`]: when to check next, for the standby's `ppoll`;
+//!   [`Watch::frames_overdue`]: whether the port needs a look (not per frame: `FIONREAD`
+//!   write-locks the tty's termios semaphore, which the active one's reads take too).
 //!
 //! Nothing here allocates or panics.
 
@@ -37,8 +42,9 @@ use rig_bus::msg::{Heartbeat, Measurement, ProcessKind};
 /// [`Heartbeat::state`] of `rig-io`.
 pub use rig_bus::msg::io_state;
 
-/// Frames of the active a standby must have seen before it may take over warm.
-pub const WARM_AFTER_FRAMES: u32 = 5;
+/// Longest gap between two checks of a standby that finds nothing to do past the warm
+/// deadline (a board that does not stream), ns.
+pub const IDLE_CHECK_MAX_NS: u64 = 100_000_000;
 
 /// The numbers a [`Watch`] works with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -52,17 +58,27 @@ pub struct WatchParams {
     /// A measurement older than this is not continued from (the board's state is unknown:
     /// the link's silence time-out), ns.
     pub warm_for_ns: u64,
+    /// Frames of the active a standby must have seen before it may take over warm (the
+    /// rig file's `standby.join_frames`).
+    pub settle_frames: u32,
     /// This instance: 0 or 1.
     pub replica: u8,
 }
 
 impl WatchParams {
-    /// 1.5 periods to notice a stalled active, the heartbeat time-out to notice a missing
+    /// 2.5 periods to notice a stalled active, the heartbeat time-out to notice a missing
     /// one, the link's silence time-out for how old a frame may be to continue from.
-    pub fn new(period_ns: u64, heartbeat_timeout_ns: u64, silent_ns: u64, replica: u8) -> Self {
+    pub fn new(
+        period_ns: u64,
+        heartbeat_timeout_ns: u64,
+        silent_ns: u64,
+        settle_frames: u32,
+        replica: u8,
+    ) -> Self {
         Self {
+            settle_frames: settle_frames.max(1),
             period_ns,
-            takeover_after_ns: period_ns + period_ns / 2,
+            takeover_after_ns: period_ns * 5 / 2,
             lonely_ns: heartbeat_timeout_ns,
             warm_for_ns: silent_ns,
             replica,
@@ -95,10 +111,15 @@ pub struct Watch {
     p: WatchParams,
     started_ns: u64,
     last: Option<Measurement>,
-    /// When the newest frame reached us.
+    /// The newest frame's receive time (rig-io's read of it).
     last_seen_ns: u64,
-    /// Frames seen (saturating at [`WARM_AFTER_FRAMES`]).
+    /// Frames seen (saturating at [`WatchParams::settle_frames`]).
     seen: u32,
+    /// Checks since the warm deadline passed without a takeover (nothing waiting, or not
+    /// settled): the next one backs off from half a period to [`IDLE_CHECK_MAX_NS`].
+    idle_checks: u32,
+    /// When to check again while idle (0: at the warm deadline).
+    idle_due_ns: u64,
     active_pid: Option<u32>,
     active_beat_ns: u64,
 }
@@ -111,6 +132,8 @@ impl Watch {
             last: None,
             last_seen_ns: 0,
             seen: 0,
+            idle_checks: 0,
+            idle_due_ns: 0,
             active_pid: None,
             active_beat_ns: 0,
         }
@@ -120,11 +143,14 @@ impl Watch {
         &self.p
     }
 
-    /// A frame the active published reached us at `now`.
+    /// A frame the active published, read at `now`: it counts from its receive time (the
+    /// standby reads frames when it is due, not as they come).
     pub fn on_measurement(&mut self, m: &Measurement, now: u64) {
         self.last = Some(*m);
-        self.last_seen_ns = now;
-        self.seen = (self.seen + 1).min(WARM_AFTER_FRAMES);
+        self.last_seen_ns = self.last_seen_ns.max(m.stamp.t_rx_ns.min(now));
+        self.seen = (self.seen + 1).min(self.p.settle_frames);
+        self.idle_checks = 0;
+        self.idle_due_ns = 0;
     }
 
     /// A heartbeat; only an active `rig-io` other than this instance counts.
@@ -160,11 +186,31 @@ impl Watch {
         self.last.as_ref()
     }
 
-    /// What to do at `now`, `pending` bytes of complete lines waiting in the port.
-    pub fn check(&self, now: u64, pending: usize) -> Verdict {
+    /// Whether no frame came for [`WatchParams::takeover_after_ns`]: only then does
+    /// [`Watch::check`] need to know what waits in the port.
+    pub fn frames_overdue(&self, now: u64) -> bool {
+        let frame = self.last_seen_ns.max(self.started_ns);
+        now >= frame.saturating_add(self.p.takeover_after_ns + self.p.extra_ns(true))
+    }
+
+    /// What to do at `now`, `pending` bytes of complete lines waiting in the port. A wait past
+    /// the warm deadline (a silent board, a standby not settled yet) sets the next check
+    /// later, backing off, so a standby never spins.
+    pub fn check(&mut self, now: u64, pending: usize) -> Verdict {
+        let v = self.verdict(now, pending);
+        let frame = self.last_seen_ns.max(self.started_ns);
+        if v == Verdict::Wait && now >= frame.saturating_add(self.p.takeover_after_ns) {
+            let step = (self.p.period_ns / 2).max(1) << self.idle_checks.min(16);
+            self.idle_due_ns = now.saturating_add(step.min(IDLE_CHECK_MAX_NS));
+            self.idle_checks += 1;
+        }
+        v
+    }
+
+    fn verdict(&self, now: u64, pending: usize) -> Verdict {
         let pid = self.active_pid;
         let since_frame = now.saturating_sub(self.last_seen_ns.max(self.started_ns));
-        let settled = self.seen >= WARM_AFTER_FRAMES;
+        let settled = self.seen >= self.p.settle_frames;
         if settled && pending > 0 && since_frame >= self.p.takeover_after_ns + self.p.extra_ns(true)
         {
             return match self.last {
@@ -189,7 +235,9 @@ impl Watch {
     /// new frame or heartbeat, CLOCK_MONOTONIC ns.
     pub fn due_ns(&self) -> u64 {
         let frame = self.last_seen_ns.max(self.started_ns);
-        let warm = frame.saturating_add(self.p.takeover_after_ns + self.p.extra_ns(true));
+        let warm = frame
+            .saturating_add(self.p.takeover_after_ns + self.p.extra_ns(true))
+            .max(self.idle_due_ns);
         let lonely = self.p.lonely_ns + self.p.extra_ns(false);
         let cold = self
             .active_beat_ns
@@ -225,7 +273,7 @@ mod tests {
     const MS: u64 = 1_000_000;
 
     fn watch(replica: u8) -> Watch {
-        Watch::new(WatchParams::new(4 * MS, 100 * MS, 250 * MS, replica), 0)
+        Watch::new(WatchParams::new(4 * MS, 100 * MS, 250 * MS, 5, replica), 0)
     }
 
     fn frame(seq: u64, t: u64) -> Measurement {
@@ -246,36 +294,37 @@ mod tests {
     }
 
     /// Frames every period keep the standby waiting whatever waits in the port; a line left
-    /// unread 1.5 periods after the last frame makes it take over from that frame, fencing
+    /// unread 2.5 periods after the last frame makes it take over from that frame, fencing
     /// the pid of the active's heartbeat.
     #[test]
-    fn a_line_left_unread_for_one_and_a_half_periods_is_a_warm_takeover() {
+    fn a_line_left_unread_for_two_and_a_half_periods_is_a_warm_takeover() {
         let mut w = watch(0);
         w.on_heartbeat(&beat(1, io_state::LINK_UP, 77), MS);
         for k in 1..50u64 {
             let t = 100 * MS + k * 4 * MS;
             w.on_measurement(&frame(k, t), t + 50_000);
+            assert_eq!(w.due_ns(), t + 10 * MS);
             assert_eq!(w.check(t + 3 * MS, 19), Verdict::Wait);
             w.on_heartbeat(&beat(1, io_state::LINK_UP, 77), t);
         }
-        let t = 100 * MS + 49 * 4 * MS + 50_000;
-        assert_eq!(w.due_ns(), t + 6 * MS);
-        assert_eq!(w.check(t + 6 * MS - 1, 19), Verdict::Wait);
+        let t = 100 * MS + 49 * 4 * MS;
+        assert_eq!(w.due_ns(), t + 10 * MS);
+        assert_eq!(w.check(t + 10 * MS - 1, 19), Verdict::Wait);
         assert_eq!(
-            w.check(t + 6 * MS, 0),
+            w.check(t + 10 * MS, 0),
             Verdict::Wait,
             "nothing waits: board silent"
         );
         assert_eq!(
-            w.check(t + 6 * MS, 19),
+            w.check(t + 10 * MS, 19),
             Verdict::Warm {
-                last: frame(49, t - 50_000),
+                last: frame(49, t),
                 pid: Some(77)
             }
         );
     }
 
-    /// A standby that has seen fewer than [`WARM_AFTER_FRAMES`] frames (it has just started)
+    /// A standby that has seen fewer than [`WatchParams::settle_frames`] frames (it has just started)
     /// does not take a late frame for a stall.
     #[test]
     fn a_standby_that_just_started_does_not_take_over_warm() {
@@ -295,9 +344,8 @@ mod tests {
         for k in 0..5 {
             w.on_measurement(&frame(5 + k, 184 * MS + k * 4 * MS), 184 * MS + k * 4 * MS);
         }
-        assert_eq!(w.check(205 * MS, 19), Verdict::Wait);
-        assert!(matches!(w.check(206 * MS, 19), Verdict::Warm { .. }));
-        assert_eq!(w.due_ns(), 206 * MS);
+        assert_eq!(w.check(209 * MS, 19), Verdict::Wait);
+        assert!(matches!(w.check(210 * MS, 19), Verdict::Warm { .. }));
     }
 
     /// Heartbeats of this instance, or of a standby, name no active; with none for the
@@ -332,7 +380,7 @@ mod tests {
         for t in [20 * MS, 40 * MS] {
             w.on_heartbeat(&beat(1, io_state::LINK_UP, 8), t);
         }
-        assert!(matches!(w.check(16 * MS, 19), Verdict::Warm { .. }));
+        assert!(matches!(w.check(20 * MS, 19), Verdict::Warm { .. }));
         assert_eq!(w.check(261 * MS, 19), Verdict::Cold { pid: Some(8) });
     }
 
@@ -344,13 +392,48 @@ mod tests {
         for k in 0..5u64 {
             w.on_measurement(&frame(k, k * 4 * MS), k * 4 * MS);
         }
-        assert_eq!(w.due_ns(), 22 * MS);
+        assert_eq!(w.due_ns(), 26 * MS);
         assert!(w.stood_still(6 * MS));
         assert!(!w.stood_still(MS));
         w.on_own_stall(28 * MS);
         assert_eq!(w.check(28 * MS, 60), Verdict::Wait);
-        assert_eq!(w.due_ns(), 34 * MS);
-        assert!(matches!(w.check(34 * MS, 60), Verdict::Warm { .. }));
+        assert_eq!(w.due_ns(), 38 * MS);
+        assert!(matches!(w.check(38 * MS, 60), Verdict::Warm { .. }));
+    }
+
+    /// Past the warm deadline with nothing waiting (a board that does not stream), the next
+    /// check backs off from half a period to 100 ms: the standby never spins; a frame brings
+    /// the deadline back to 2.5 periods after it.
+    #[test]
+    fn a_standby_with_nothing_to_do_backs_off_instead_of_spinning() {
+        let mut w = watch(0);
+        for k in 0..5u64 {
+            w.on_measurement(&frame(k, k * 4 * MS), k * 4 * MS);
+        }
+        let mut now = w.due_ns();
+        let mut gaps = Vec::new();
+        for _ in 0..12 {
+            assert_eq!(w.check(now, 0), Verdict::Wait);
+            let due = w.due_ns().min(now + 1_000 * MS);
+            assert!(due > now, "due {due} not after {now}: it would spin");
+            gaps.push((due - now) / MS);
+            now = due;
+            w.on_heartbeat(&beat(1, io_state::LINK_UP, 3), now);
+        }
+        assert_eq!(gaps[..4], [2, 4, 8, 16]);
+        assert_eq!(*gaps.last().unwrap(), 100);
+        w.on_measurement(&frame(9, now), now);
+        assert_eq!(w.due_ns(), now + 10 * MS);
+    }
+
+    /// A standby that has not settled yet and sees a line waiting does not spin either.
+    #[test]
+    fn an_unsettled_standby_with_a_line_waiting_does_not_spin() {
+        let mut w = watch(0);
+        w.on_measurement(&frame(1, 0), 0);
+        let now = w.due_ns();
+        assert_eq!(w.check(now, 19), Verdict::Wait);
+        assert!(w.due_ns() > now);
     }
 
     /// A pid that is not a rig-io is never signalled.

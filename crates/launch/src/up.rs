@@ -60,7 +60,7 @@ pub struct UpOptions {
     pub standby: bool,
 }
 
-/// The processes that run as a pair under standby.
+/// The processes that run as a pair under standby (rig-io only with `standby.io`).
 pub fn has_standby(kind: ProcessKind) -> bool {
     matches!(
         kind,
@@ -425,11 +425,13 @@ impl Launcher {
             PortGuard::new(path, rig.link.baud)
         });
         let standby = opts.standby || rig.standby.enabled;
+        // rig-io's standby only when the rig file asks for it too (`standby.io`).
+        let standby_io = standby && rig.standby.io;
         let procs = opts
             .processes
             .iter()
             .flat_map(|&kind| {
-                let pair = standby && has_standby(kind);
+                let pair = standby && has_standby(kind) && (kind != ProcessKind::Io || standby_io);
                 (0..if pair { 2u8 } else { 1 }).map(move |r| (kind, r))
             })
             .map(|(kind, replica)| Managed {
@@ -496,7 +498,7 @@ impl Launcher {
             "--instance".to_string(),
             self.opts.instance.name().to_string(),
         ];
-        if self.opts.standby && has_standby(kind) {
+        if self.paired(kind) {
             args.extend(["--standby".into(), "--replica".into(), replica.to_string()]);
         }
         if let Some(rig) = &self.opts.rig {
@@ -517,7 +519,7 @@ impl Launcher {
                     args.push(fd.to_string());
                     // Beside a running rig-io, a (re)started one is its standby: it never
                     // touches the port until the active one stops reading it.
-                    if self.opts.standby && self.io_peer_running(replica) {
+                    if self.io_peer_running(replica) {
                         args.push("--passive".into());
                     }
                 }
@@ -735,12 +737,17 @@ impl Launcher {
         port_open && (!first_io || logger_ready)
     }
 
+    /// Whether `kind` runs as a standby pair.
+    fn paired(&self, kind: ProcessKind) -> bool {
+        self.procs.iter().any(|m| m.kind == kind && m.replica == 1)
+    }
+
     /// Whether the other `rig-io` of a standby pair runs (started, not found hung): it is
-    /// active, or takes the port over within 1.5 stream periods of this one's loss, so `rig
+    /// active, or takes the port over within 2.5 stream periods of this one's loss, so `rig
     /// up` must not write duty 0 (that would be a frame without a fresh command, and a third
     /// writer on the port).
     fn io_peer_running(&self, replica: u8) -> bool {
-        self.opts.standby
+        self.paired(ProcessKind::Io)
             && self.procs.iter().any(|m| {
                 m.kind == ProcessKind::Io && m.replica != replica && m.child.is_some() && !m.hung
             })

@@ -19,6 +19,11 @@ pub struct StandbyConfig {
     /// other's, µs: the safer of the two is applied. A supervisor that does not answer in time
     /// is left out until it answers again.
     pub vote_wait_us: u32,
+    /// Also a standby `rig-io`, which takes the port over when the active one stops reading
+    /// it. Off by default: on a 2-core machine its needless takeovers (a host stall of the
+    /// active one's CPU past 2.5 stream periods) each restart a process, which costs the
+    /// chain frames (docs/STANDBY.md "rig-io").
+    pub io: bool,
 }
 
 impl Default for StandbyConfig {
@@ -27,6 +32,7 @@ impl Default for StandbyConfig {
             enabled: false,
             join_frames: 50,
             vote_wait_us: 300,
+            io: false,
         }
     }
 }
