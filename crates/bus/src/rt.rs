@@ -137,31 +137,21 @@ fn report(process: &str, out: &RealtimeOutcome) {
 /// watcher (the launcher) that must outrank what it watches without handing its priority to
 /// the children it spawns. Err: the kernel's refusal, for the caller's one warning line.
 pub fn fifo_reset_on_fork(priority: u8) -> Result<(), String> {
-    let param = libc::sched_param {
-        sched_priority: i32::from(priority.clamp(1, 99)),
-    };
-    // SAFETY: plain syscall on the calling thread (pid 0) with a valid sched_param.
-    let rc = unsafe {
-        libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
-    };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(format!(
-            "SCHED_FIFO {priority}: {}",
-            std::io::Error::last_os_error()
-        ))
-    }
+    fifo_with(priority, libc::SCHED_RESET_ON_FORK)
 }
 
 /// Puts the calling thread at SCHED_FIFO `priority` (a standby `rig-io` taking the port
 /// over goes from its watching priority to its own).
 pub fn set_fifo(priority: u8) -> Result<(), String> {
+    fifo_with(priority, 0)
+}
+
+fn fifo_with(priority: u8, flags: libc::c_int) -> Result<(), String> {
     let param = libc::sched_param {
         sched_priority: i32::from(priority.clamp(1, 99)),
     };
     // SAFETY: plain syscall on the calling thread (pid 0) with a valid sched_param.
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO | flags, &param) };
     if rc == 0 {
         Ok(())
     } else {
