@@ -85,11 +85,13 @@ impl WatchParams {
         }
     }
 
-    /// Instance 1's extra patience (see the module docs).
-    fn extra_ns(&self, warm: bool) -> u64 {
-        match (self.replica, warm) {
-            (1, false) => self.lonely_ns,
-            _ => 0,
+    /// Instance 1's extra patience before a cold open (see the module docs; a warm takeover
+    /// needs none).
+    fn cold_extra_ns(&self) -> u64 {
+        if self.replica == 0 {
+            0
+        } else {
+            self.lonely_ns
         }
     }
 }
@@ -190,7 +192,7 @@ impl Watch {
     /// [`Watch::check`] need to know what waits in the port.
     pub fn frames_overdue(&self, now: u64) -> bool {
         let frame = self.last_seen_ns.max(self.started_ns);
-        now >= frame.saturating_add(self.p.takeover_after_ns + self.p.extra_ns(true))
+        now >= frame.saturating_add(self.p.takeover_after_ns)
     }
 
     /// What to do at `now`, `pending` bytes of complete lines waiting in the port. A wait past
@@ -211,8 +213,7 @@ impl Watch {
         let pid = self.active_pid;
         let since_frame = now.saturating_sub(self.last_seen_ns.max(self.started_ns));
         let settled = self.seen >= self.p.settle_frames;
-        if settled && pending > 0 && since_frame >= self.p.takeover_after_ns + self.p.extra_ns(true)
-        {
+        if settled && pending > 0 && since_frame >= self.p.takeover_after_ns {
             return match self.last {
                 Some(last) if now.saturating_sub(last.stamp.t_rx_ns) <= self.p.warm_for_ns => {
                     Verdict::Warm { last, pid }
@@ -224,7 +225,7 @@ impl Watch {
             };
         }
         let since_beat = now.saturating_sub(self.active_beat_ns.max(self.started_ns));
-        let lonely = self.p.lonely_ns + self.p.extra_ns(false);
+        let lonely = self.p.lonely_ns + self.p.cold_extra_ns();
         if since_beat >= lonely && since_frame >= lonely {
             return Verdict::Cold { pid };
         }
@@ -236,9 +237,9 @@ impl Watch {
     pub fn due_ns(&self) -> u64 {
         let frame = self.last_seen_ns.max(self.started_ns);
         let warm = frame
-            .saturating_add(self.p.takeover_after_ns + self.p.extra_ns(true))
+            .saturating_add(self.p.takeover_after_ns)
             .max(self.idle_due_ns);
-        let lonely = self.p.lonely_ns + self.p.extra_ns(false);
+        let lonely = self.p.lonely_ns + self.p.cold_extra_ns();
         let cold = self
             .active_beat_ns
             .max(self.started_ns)
