@@ -63,12 +63,12 @@ pub struct Args {
 }
 
 /// The address to serve on: None for "off".
-pub fn parse_addr(s: &str) -> Result<Option<SocketAddr>, String> {
+pub fn parse_addr(s: &str) -> rig_bus::Result<Option<SocketAddr>> {
     if s == "off" {
         return Ok(None);
     }
     s.parse().map(Some).map_err(|_| {
-        format!("--foxglove: expected HOST:PORT with an IP address (e.g. 127.0.0.1:8765) or off, got {s:?}")
+        format!("--foxglove: expected HOST:PORT with an IP address (e.g. 127.0.0.1:8765) or off, got {s:?}").into()
     })
 }
 
@@ -84,24 +84,22 @@ struct Fwd<T: Logged> {
 }
 
 /// The channel of a service, as the logger registers it in the MCAP files.
-fn channel_for<T: Logged + Default>(service: &str) -> Result<Arc<RawChannel>, String> {
+fn channel_for<T: Logged + Default>(service: &str) -> rig_bus::Result<Arc<RawChannel>> {
     let schema = Schema::new(T::SCHEMA, "jsonschema", SchemaBuilder::schema_of::<T>());
     ChannelBuilder::new(mcap_topic(service))
         .message_encoding("json")
         .schema(schema)
         .add_metadata("service", service)
         .build_raw()
-        .map_err(|e| format!("cannot create channel {service}: {e}"))
+        .map_err(|e| format!("cannot create channel {service}: {e}").into())
 }
 
 fn forward<T: Logged + Default>(
     bus: &rig_bus::Bus,
     service: &str,
     buffer: usize,
-) -> Result<Box<dyn Forward>, String> {
-    let sub = bus
-        .reader_named::<T>(service, buffer)
-        .map_err(|e| e.to_string())?;
+) -> rig_bus::Result<Box<dyn Forward>> {
+    let sub = bus.reader_named::<T>(service, buffer)?;
     Ok(Box::new(Fwd {
         sub,
         channel: channel_for::<T>(service)?,
@@ -266,7 +264,7 @@ fn param_of(e: &ParamEvent) -> Parameter {
     Parameter::float64(e.key.as_str(), e.value)
 }
 
-pub fn run(args: Args) -> Result<(), String> {
+pub fn run(args: Args) -> rig_bus::Result<()> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
     let addr_text = args.foxglove.clone().unwrap_or(rig.live.foxglove.clone());
     let Some(addr) = parse_addr(&addr_text)? else {
@@ -297,12 +295,10 @@ pub fn run(args: Args) -> Result<(), String> {
         topics.push(forward::<LatencySnapshot>(bus, &latency_service(p), 16)?);
     }
     let params_channel = channel_for::<ParamEvent>(ParamEvent::NAME)?;
-    let mut params = ParamClient::new(bus, ProcessKind::Bridge).map_err(|e| e.to_string())?;
-    let operators = bus
-        .publisher::<OperatorRequest>()
-        .map_err(|e| e.to_string())?;
+    let mut params = ParamClient::new(bus, ProcessKind::Bridge)?;
+    let operators = bus.publisher::<OperatorRequest>()?;
     // Answers to our operator requests (the forwarded reader is the channel's own).
-    let safety = bus.reader::<SafetyEvent>(64).map_err(|e| e.to_string())?;
+    let safety = bus.reader::<SafetyEvent>(64)?;
 
     let (tx, rx) = channel::<Ask>();
     let start = || {

@@ -9,12 +9,14 @@
 //! - [`estop`]: the durable e-stop record of an instance;
 //! - [`rt`], [`shutdown`], [`poll`], [`clock`]: real-time setup, signals, waiting, time;
 //! - [`pm_qos`]: holding the CPUs out of slow idle states while the stack runs;
-//! - [`args`]: command-line value parsers shared by every process and the launcher.
+//! - [`args`]: command-line value parsers shared by every process and the launcher;
+//! - [`error`]: the one error type of the processes ([`Error`], [`Result`]).
 
 pub mod alloc;
 pub mod args;
 pub mod bus;
 pub mod clock;
+pub mod error;
 pub mod estop;
 pub mod heartbeat;
 pub mod instance;
@@ -33,6 +35,7 @@ pub mod topic;
 
 pub use bus::{Bus, BusError, Pub, Sub};
 pub use clock::now_ns;
+pub use error::{Context, Error, Result};
 pub use instance::Instance;
 pub use msg::*;
 pub use shutdown::Shutdown;

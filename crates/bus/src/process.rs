@@ -1,7 +1,8 @@
 //! What every process does at start, on every wake-up and at the end ([`Node`]), and the
 //! flags every process takes. Keeps each process's `main` thin and their start-up identical.
 
-use crate::bus::{Bus, BusError};
+use crate::bus::Bus;
+use crate::error::{Error, Result};
 use crate::heartbeat::HeartbeatSender;
 use crate::instance::Instance;
 use crate::latency::{LatencyRecorder, LatencyReporter};
@@ -90,11 +91,7 @@ pub fn realtime_request(kind: ProcessKind, rig: &RigFile) -> RealtimeRequest {
 impl Node {
     /// [`Node::start`] with what the rig file asks for this process: [`realtime_request`] and
     /// `timing.heartbeat_period_ms`.
-    pub fn start_from_rig(
-        kind: ProcessKind,
-        args: &CommonArgs,
-        rig: &RigFile,
-    ) -> Result<Node, String> {
+    pub fn start_from_rig(kind: ProcessKind, args: &CommonArgs, rig: &RigFile) -> Result<Node> {
         Self::start(
             kind,
             args,
@@ -109,9 +106,9 @@ impl Node {
         args: &CommonArgs,
         realtime: &RealtimeRequest,
         heartbeat_period_ms: u32,
-    ) -> Result<Node, String> {
+    ) -> Result<Node> {
         let shutdown = Shutdown::install();
-        let instance = Instance::resolve(args.instance.as_deref()).map_err(|e| e.to_string())?;
+        let instance = Instance::resolve(args.instance.as_deref())?;
         Self::join_replica(
             kind,
             args.replica,
@@ -130,7 +127,7 @@ impl Node {
         shutdown: Shutdown,
         realtime: &RealtimeRequest,
         heartbeat_period_ms: u32,
-    ) -> Result<Node, String> {
+    ) -> Result<Node> {
         Self::join_replica(kind, 0, instance, shutdown, realtime, heartbeat_period_ms)
     }
 
@@ -141,14 +138,12 @@ impl Node {
         shutdown: Shutdown,
         realtime: &RealtimeRequest,
         heartbeat_period_ms: u32,
-    ) -> Result<Node, String> {
-        let e = |e: BusError| e.to_string();
+    ) -> Result<Node> {
         let name = node_name(kind, replica);
-        let bus = Bus::open(&instance, &name).map_err(e)?;
+        let bus = Bus::open(&instance, &name)?;
         rt::apply(kind.binary(), realtime);
-        let heartbeat =
-            HeartbeatSender::new(&bus, kind, replica, heartbeat_period_ms).map_err(e)?;
-        let reporter = LatencyReporter::new(&bus, kind).map_err(e)?;
+        let heartbeat = HeartbeatSender::new(&bus, kind, replica, heartbeat_period_ms)?;
+        let reporter = LatencyReporter::new(&bus, kind)?;
         Ok(Node {
             kind,
             replica,
@@ -235,14 +230,17 @@ pub fn node_name(kind: ProcessKind, replica: u8) -> String {
 /// the port and starts it again (not a crash).
 pub const EXIT_PORT_LOST: u8 = 3;
 
-/// Runs `body` and turns an error into one line on stderr and exit status 1.
-pub fn exit_on_error(
+/// Runs `body` and turns an error into one line on stderr, `rig-<process>: error: ...`, and
+/// exit status 1. `body` returns an [`Error`], or anything that becomes one (a `String`, for a
+/// process not converted yet).
+pub fn exit_on_error<E: Into<Error>>(
     kind: ProcessKind,
-    body: impl FnOnce() -> Result<(), String>,
+    body: impl FnOnce() -> Result<(), E>,
 ) -> std::process::ExitCode {
     match body() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
+            let e: Error = e.into();
             eprintln!("{}: error: {e}", kind.binary());
             std::process::ExitCode::from(1)
         }

@@ -22,14 +22,14 @@ pub const REQUEST_RESEND_MS: u64 = 50;
 /// `rig-simplant` is subscribed is lost (the service keeps no history), and one sent to a
 /// lock-step simulator is refused there. Ids are unique (this process's pid mixed into a
 /// strictly increasing CLOCK_MONOTONIC stamp).
-pub fn request(bus: &Bus, action: u8, duration_ms: u32) -> Result<u64, String> {
+pub fn request(bus: &Bus, action: u8, duration_ms: u32) -> crate::Result<u64> {
     if !matches!(
         action,
         sim_action::POWER_CYCLE | sim_action::UNPLUG | sim_action::RESET
     ) {
-        return Err(format!("unknown sim action {action}"));
+        return Err(crate::Error::new(format!("unknown sim action {action}")));
     }
-    let publisher = bus.publisher::<SimControl>().map_err(|e| e.to_string())?;
+    let publisher = bus.publisher::<SimControl>()?;
     let t_ns = now_ns();
     let req = SimControl {
         t_ns,
@@ -44,7 +44,7 @@ pub fn request(bus: &Bus, action: u8, duration_ms: u32) -> Result<u64, String> {
     // once per id): long enough for a simulator stalled by a loaded host.
     let end = t_ns + REQUEST_LINGER_MS * 1_000_000;
     loop {
-        publisher.send(&req).map_err(|e| e.to_string())?;
+        publisher.send(&req)?;
         let now = now_ns();
         if now >= end {
             return Ok(req.id);

@@ -71,22 +71,28 @@ fn newest_actuation(actuations: &rig_bus::Sub<Actuation>, last: &mut Option<Actu
     });
 }
 
-pub fn run(args: Args) -> Result<(), String> {
+pub fn run(args: Args) -> rig_bus::Result<()> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
     let mut controller = Controller::from_rig(&rig)?;
     let mut s = Node::start_from_rig(ProcessKind::Controller, &args.common, &rig)?;
-    let e = |e: rig_bus::BusError| e.to_string();
-    let states = s.bus.subscriber::<State>(4).map_err(e)?;
+    let states = s.bus.subscriber::<State>(4)?;
     // Looked at when a state wakes us, never waking us itself (no notification to pay).
-    let actuations = s.bus.reader::<Actuation>(4).map_err(e)?;
-    let commands = s.bus.publisher::<Command>().map_err(e)?;
+    let actuations = s.bus.reader::<Actuation>(4)?;
+    let commands = s.bus.publisher::<Command>()?;
     // Standby (rig_bus::standby): the first warm state of each frame, from either estimator;
     // our commands count once they matched the peer controller's (a reader of them).
     let replica = s.replica;
     let mut pick = Pick::default();
     let mut standby = if args.common.standby {
         let kind = ProcessKind::Controller;
-        Some(Member::new(&s.bus, &rig, kind, replica, JOIN_TOLERANCE, signature).map_err(e)?)
+        Some(Member::new(
+            &s.bus,
+            &rig,
+            kind,
+            replica,
+            JOIN_TOLERANCE,
+            signature,
+        )?)
     } else {
         None
     };
@@ -100,7 +106,7 @@ pub fn run(args: Args) -> Result<(), String> {
     // docs/FAULTS.md "Stalls").
     let mut jump = SeqJump::new(rig.safety.max_consecutive_deadline_misses);
     // Run-time parameters: looked at between two steps; a redesign runs on its own thread.
-    let mut tuning = crate::params::Tuning::new(&s.bus, &rig, &mut controller).map_err(e)?;
+    let mut tuning = crate::params::Tuning::new(&s.bus, &rig, &mut controller)?;
     // From here on this thread's allocations are counted (the heartbeat carries them).
     s.enter_loop();
     while s.running() {
@@ -142,7 +148,7 @@ pub fn run(args: Args) -> Result<(), String> {
                 // Recorded before the send: the notify wakes the supervisor, which may run
                 // first on this core and would otherwise be counted here too.
                 latency.record_since(state.stamp.t_rx_ns);
-                commands.send(&command).map_err(e)?;
+                commands.send(&command)?;
                 cycles += 1;
                 last_seq = state.stamp.seq;
             }

@@ -25,19 +25,25 @@ pub struct Args {
     pub common: CommonArgs,
 }
 
-pub fn run(args: Args) -> Result<(), String> {
+pub fn run(args: Args) -> rig_bus::Result<()> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
     let mut estimator = Estimator::from_rig(&rig)?;
     let mut s = Node::start_from_rig(ProcessKind::Estimator, &args.common, &rig)?;
-    let e = |e: rig_bus::BusError| e.to_string();
-    let measurements = s.bus.subscriber::<Measurement>(4).map_err(e)?;
-    let states = s.bus.publisher::<State>().map_err(e)?;
+    let measurements = s.bus.subscriber::<Measurement>(4)?;
+    let states = s.bus.publisher::<State>()?;
     // One of a standby pair: the peer's states (a reader: it never wakes us) tell when ours
     // are warm enough to be used (rig_bus::standby).
     let replica = s.replica;
     let mut standby = if args.common.standby {
         let kind = ProcessKind::Estimator;
-        Some(Member::new(&s.bus, &rig, kind, replica, JOIN_TOLERANCE, signature).map_err(e)?)
+        Some(Member::new(
+            &s.bus,
+            &rig,
+            kind,
+            replica,
+            JOIN_TOLERANCE,
+            signature,
+        )?)
     } else {
         None
     };
@@ -50,8 +56,7 @@ pub fn run(args: Args) -> Result<(), String> {
     let mut jump = SeqJump::new(rig.safety.max_consecutive_deadline_misses);
     // Run-time parameters (the rate filters), applied between two measurements; a restarted
     // estimator starts from those in force.
-    let mut params =
-        ParamServer::new(&s.bus, ProcessKind::Estimator, ParamOwner::Estimator, &rig).map_err(e)?;
+    let mut params = ParamServer::new(&s.bus, ProcessKind::Estimator, ParamOwner::Estimator, &rig)?;
     let restored = params.restore(|key, value| apply_param(&mut estimator, key, value));
     for (key, value) in &restored.applied {
         eprintln!("rig-estimator: {key} = {value}, in force before the restart");
@@ -83,7 +88,7 @@ pub fn run(args: Args) -> Result<(), String> {
                 };
                 // Recorded before the send (which may hand the core to the controller).
                 latency.record_since(m.stamp.t_rx_ns);
-                states.send(&state).map_err(e)?;
+                states.send(&state)?;
                 cycles += 1;
                 last_seq = m.stamp.seq;
             }

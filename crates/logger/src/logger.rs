@@ -27,7 +27,7 @@ use rig_bus::msg::*;
 use rig_bus::process::Node;
 use rig_bus::rt::RealtimeRequest;
 use rig_bus::topic::{latency_service, Topic};
-use rig_bus::{now_ns, Bus, Instance, Shutdown, Sub};
+use rig_bus::{now_ns, Bus, Context, Error, Instance, Shutdown, Sub};
 use rig_model::config::ProcessName;
 use rig_model::config::RigFile;
 use std::path::PathBuf;
@@ -111,8 +111,8 @@ impl Source for LatencySource {
     }
 }
 
-fn topic<T: Topic>(bus: &Bus, wrap: fn(&T) -> Item) -> Result<Box<dyn Source>, String> {
-    let sub = bus.reader::<T>(T::MAX_BUFFER).map_err(|e| e.to_string())?;
+fn topic<T: Topic>(bus: &Bus, wrap: fn(&T) -> Item) -> rig_bus::Result<Box<dyn Source>> {
+    let sub = bus.reader::<T>(T::MAX_BUFFER)?;
     Ok(Box::new(TopicSource { sub, wrap }))
 }
 
@@ -164,12 +164,12 @@ const WRITER_BATCH_ITEMS: usize = 512;
 /// … or when the oldest unannounced item is this old, ns.
 const WRITER_BATCH_NS: u64 = 20_000_000;
 
-fn resolve_rig(opts: &LoggerOptions) -> Result<(RigFile, String, String), String> {
+fn resolve_rig(opts: &LoggerOptions) -> rig_bus::Result<(RigFile, String, String)> {
     match &opts.rig {
         Some(p) => {
             let text = std::fs::read_to_string(p)
-                .map_err(|e| format!("cannot read rig file {}: {e}", p.display()))?;
-            let rig = RigFile::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+                .with_context(|| format!("cannot read rig file {}", p.display()))?;
+            let rig = RigFile::from_str(&text).context(p.display())?;
             Ok((rig, text, p.display().to_string()))
         }
         None => Ok((
@@ -193,7 +193,7 @@ struct Shared {
 }
 
 /// Runs the logger until SIGINT/SIGTERM (or `shutdown` is requested). Returns the files written.
-pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, String> {
+pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> rig_bus::Result<Vec<PathBuf>> {
     let (rig, rig_text, rig_source) = resolve_rig(opts)?;
     let dir = opts
         .log_dir
@@ -261,9 +261,8 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
         topic::<ParamEvent>(bus, |m| Item::Params(*m))?,
     ];
     for (i, p) in crate::queue::LATENCY_PROCESSES.into_iter().enumerate() {
-        let sub = bus
-            .reader_named::<LatencySnapshot>(&latency_service(p), LatencySnapshot::MAX_BUFFER)
-            .map_err(|e| e.to_string())?;
+        let sub =
+            bus.reader_named::<LatencySnapshot>(&latency_service(p), LatencySnapshot::MAX_BUFFER)?;
         sources.push(Box::new(LatencySource {
             sub,
             process: i as u8,
@@ -284,7 +283,7 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
         std::thread::Builder::new()
             .name("rig-logger-writer".into())
             .spawn(move || writer_loop(cfg, first, consumer, flush_ns, &shared))
-            .map_err(|e| format!("cannot start the writer thread: {e}"))?
+            .context("cannot start the writer thread")?
     };
 
     let mut ctx = DrainCtx {
@@ -375,7 +374,7 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
     writer.thread().unpark();
     let files = writer
         .join()
-        .map_err(|_| "the writer thread panicked".to_string())??;
+        .map_err(|_| Error::new("the writer thread panicked"))??;
     let dropped = shared.dropped.load(Ordering::Relaxed);
     eprintln!(
         "rig-logger: stopped; {} messages written, {dropped} dropped, {} could not be written",
@@ -384,10 +383,10 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> Result<Vec<PathBuf>, St
     );
     if shared.writer_failed.load(Ordering::Relaxed) {
         // Exit status 1 on a clean stop: not everything was kept.
-        return Err(format!(
+        return Err(Error::new(format!(
             "not everything was kept: {} messages could not be written (see above)",
             shared.unwritten.load(Ordering::Relaxed)
-        ));
+        )));
     }
     Ok(files)
 }
@@ -399,7 +398,7 @@ fn writer_loop(
     consumer: Consumer,
     flush_ns: u64,
     shared: &Shared,
-) -> Result<Vec<PathBuf>, String> {
+) -> rig_bus::Result<Vec<PathBuf>> {
     use std::sync::mpsc::TryRecvError;
     let mut files = Vec::new();
     let mut part = 1u64;

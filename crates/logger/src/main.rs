@@ -26,21 +26,14 @@ struct Args {
 #[global_allocator]
 static ALLOC: rig_bus::alloc::Counting = rig_bus::alloc::Counting;
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let args = Args::parse();
-    let shutdown = rig_bus::Shutdown::install();
-    let instance = match rig_bus::Instance::resolve(args.instance.as_deref()) {
-        Ok(i) => i,
-        Err(e) => {
-            eprintln!("rig-logger: {e}");
-            std::process::exit(2);
-        }
-    };
-    let mut opts = rig_logger::LoggerOptions::new(instance);
-    opts.rig = args.rig;
-    opts.log_dir = args.log_dir;
-    if let Err(e) = rig_logger::run(&opts, &shutdown) {
-        eprintln!("rig-logger: {e}");
-        std::process::exit(1);
-    }
+    rig_bus::process::exit_on_error(rig_bus::msg::ProcessKind::Logger, || {
+        let shutdown = rig_bus::Shutdown::install();
+        let instance = rig_bus::Instance::resolve(args.instance.as_deref())?;
+        let mut opts = rig_logger::LoggerOptions::new(instance);
+        opts.rig = args.rig;
+        opts.log_dir = args.log_dir;
+        rig_logger::run(&opts, &shutdown).map(|_files| ())
+    })
 }

@@ -144,8 +144,9 @@ pub fn software_version() -> String {
     }
 }
 
-fn err(path: &Path, what: &str, e: impl std::fmt::Display) -> String {
-    format!("{}: {what}: {e}", path.display())
+/// "`path`: `what`: `e`": the file and what failed on it.
+fn err(path: &Path, what: &str, e: impl std::fmt::Display) -> rig_bus::Error {
+    rig_bus::Error::new(format!("{}: {what}: {e}", path.display()))
 }
 
 /// Local time as `YYYYmmdd-HHMMSS`.
@@ -245,7 +246,7 @@ pub fn next_start_number(dir: &Path, instance: &str) -> u64 {
 
 impl McapSink {
     /// Opens the next file in `cfg.dir` (part `part` of this logger start).
-    pub fn open(cfg: &SinkConfig, part: u64, previous: Option<&Path>) -> Result<Self, String> {
+    pub fn open(cfg: &SinkConfig, part: u64, previous: Option<&Path>) -> rig_bus::Result<Self> {
         std::fs::create_dir_all(&cfg.dir).map_err(|e| err(&cfg.dir, "cannot create", e))?;
         let now_wall = wall_ns();
         let (file, path) = {
@@ -305,7 +306,7 @@ impl McapSink {
         part: u64,
         previous: Option<&Path>,
         now_wall: u64,
-    ) -> Result<(), String> {
+    ) -> rig_bus::Result<()> {
         let mut rig = BTreeMap::new();
         rig.insert("text".to_string(), cfg.rig_text.clone());
         rig.insert("source".to_string(), cfg.rig_source.clone());
@@ -364,7 +365,7 @@ impl McapSink {
         *s
     }
 
-    fn put(&mut self, channel: u16, rx_ns: u64, origin_ns: u64) -> Result<(), String> {
+    fn put(&mut self, channel: u16, rx_ns: u64, origin_ns: u64) -> rig_bus::Result<()> {
         let sequence = self.next_seq(channel);
         let log_time = self.wall(rx_ns);
         let publish_time = if origin_ns == 0 {
@@ -387,20 +388,20 @@ impl McapSink {
         Ok(())
     }
 
-    fn put_msg<T: Logged>(&mut self, channel: u16, rx_ns: u64, m: &T) -> Result<(), String> {
+    fn put_msg<T: Logged>(&mut self, channel: u16, rx_ns: u64, m: &T) -> rig_bus::Result<()> {
         JsonWriter::write(m, &mut self.buf);
         self.put(channel, rx_ns, m.origin_ns())
     }
 
     /// Writes a `foxglove.Log` line on `/log`.
-    pub fn log(&mut self, rx_ns: u64, level: u8, name: &str, text: &str) -> Result<(), String> {
+    pub fn log(&mut self, rx_ns: u64, level: u8, name: &str, text: &str) -> rig_bus::Result<()> {
         let wall = self.wall(rx_ns);
         schema::foxglove_log(&mut self.buf, wall, level, name, text);
         self.put(self.channels.log, rx_ns, 0)
     }
 
     /// Writes one queued message (and its `/log` line for safety and lifecycle events).
-    pub fn write(&mut self, q: &Queued) -> Result<(), String> {
+    pub fn write(&mut self, q: &Queued) -> rig_bus::Result<()> {
         let c = &self.channels.fixed;
         let rx = q.rx_ns;
         match &q.item {
@@ -432,14 +433,14 @@ impl McapSink {
     }
 
     /// Closes the current chunk and makes it durable.
-    pub fn flush(&mut self) -> Result<(), String> {
+    pub fn flush(&mut self) -> rig_bus::Result<()> {
         self.writer
             .flush()
             .map_err(|e| err(&self.path, "flush failed", e))
     }
 
     /// Writes the statistics metadata, summary and footer, and closes the file.
-    pub fn finish(mut self, reason: &str, dropped: u64) -> Result<PathBuf, String> {
+    pub fn finish(mut self, reason: &str, dropped: u64) -> rig_bus::Result<PathBuf> {
         let mut st = BTreeMap::new();
         st.insert("messages".to_string(), self.messages.to_string());
         st.insert("dropped_queue_full_total".to_string(), dropped.to_string());

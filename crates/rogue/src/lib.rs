@@ -193,7 +193,7 @@ fn moved(seq: u64, offset: i64) -> u64 {
     seq.saturating_add_signed(offset).max(1)
 }
 
-pub fn run(args: Args) -> Result<(), String> {
+pub fn run(args: Args) -> rig_bus::Result<()> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
     let kind = args.role.kind();
     // Normal scheduling: a rogue needs no priority to be wrong.
@@ -203,15 +203,14 @@ pub fn run(args: Args) -> Result<(), String> {
         &RealtimeRequest::new(None, &[], false),
         rig.timing.heartbeat_period_ms,
     )?;
-    let e = |e: rig_bus::BusError| e.to_string();
     let mut latency = rig_bus::latency::LatencyRecorder::new("rogue", 1_000_000);
     let mut script = Script::default();
     let (mut cycles, mut last_seq) = (0u64, 0u64);
     match args.role {
         Role::Controller => {
-            let states = s.bus.subscriber::<State>(4).map_err(e)?;
-            let actuations = s.bus.subscriber::<Actuation>(16).map_err(e)?;
-            let commands = s.bus.publisher::<Command>().map_err(e)?;
+            let states = s.bus.subscriber::<State>(4)?;
+            let actuations = s.bus.subscriber::<Actuation>(16)?;
+            let commands = s.bus.publisher::<Command>()?;
             let mut armed = false;
             while s.running() {
                 let timeout = s.due_in_ns(now_ns(), 1_000_000);
@@ -232,7 +231,7 @@ pub fn run(args: Args) -> Result<(), String> {
                             tau_request: tau,
                             ..Default::default()
                         };
-                        commands.send(&c).map_err(e)?;
+                        commands.send(&c)?;
                     }
                     cycles += 1;
                     last_seq = st.stamp.seq;
@@ -241,8 +240,8 @@ pub fn run(args: Args) -> Result<(), String> {
             }
         }
         Role::Supervisor => {
-            let measurements = s.bus.subscriber::<Measurement>(4).map_err(e)?;
-            let actuations = s.bus.publisher::<Actuation>().map_err(e)?;
+            let measurements = s.bus.subscriber::<Measurement>(4)?;
+            let actuations = s.bus.publisher::<Actuation>()?;
             while s.running() {
                 let timeout = s.due_in_ns(now_ns(), 1_000_000);
                 if wait_readable(&[measurements.fd()], Duration::from_nanos(timeout)) != 0 {
@@ -259,7 +258,7 @@ pub fn run(args: Args) -> Result<(), String> {
                             armed: 1,
                             ..Default::default()
                         };
-                        actuations.send(&a).map_err(e)?;
+                        actuations.send(&a)?;
                     }
                     cycles += 1;
                     last_seq = m.stamp.seq;

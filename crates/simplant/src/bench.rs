@@ -18,6 +18,7 @@ use crate::lockstep::{LockStepConfig, LockStepLoop};
 use crate::physics::SimPlant;
 use crate::pty::{set_timer_slack_ns, Pty, DEFAULT_MAX_BURST};
 use crate::sensors::Sensors;
+use rig_bus::{Context, Error};
 use rig_model::RigFile;
 
 /// What one benchmark run measured.
@@ -36,7 +37,7 @@ pub struct BenchResult {
 }
 
 /// Runs the benchmark for `seconds` of simulated time.
-pub fn bench(rig: &rig_model::RigFile, seconds: f64, pace: bool) -> Result<BenchResult, String> {
+pub fn bench(rig: &rig_model::RigFile, seconds: f64, pace: bool) -> rig_bus::Result<BenchResult> {
     let period_ns = u64::from(rig.link.stream_period_us) * 1000;
     let cfg = LockStepConfig {
         baud: rig.link.baud,
@@ -47,15 +48,15 @@ pub fn bench(rig: &rig_model::RigFile, seconds: f64, pace: bool) -> Result<Bench
         max_burst: DEFAULT_MAX_BURST,
         ..LockStepConfig::default()
     };
-    let pty = Pty::open(rig.link.baud, None).map_err(|e| format!("pseudo-terminal: {e}"))?;
+    let pty = Pty::open(rig.link.baud, None).context("pseudo-terminal")?;
     let slave = pty.slave_path().to_path_buf();
     let baud = rig.link.baud;
     let hook = SimHook::new(SimPlant::new(rig), Sensors::from_rig(rig), 0, false, ());
     let mut lp = LockStepLoop::new(pty, cfg, hook);
-    let client = std::thread::spawn(move || -> Result<u64, String> {
+    let client = std::thread::spawn(move || -> rig_bus::Result<u64> {
         let mut port =
-            Port::open(&slave, baud).map_err(|e| format!("open {}: {e}", slave.display()))?;
-        port.send(b"$B,1\r\n").map_err(|e| e.to_string())?;
+            Port::open(&slave, baud).with_context(|| format!("open {}", slave.display()))?;
+        port.send(b"$B,1\r\n")?;
         let mut law = PdLaw::new(20);
         let mut last_dir = None;
         let mut out = [0u8; 16];
@@ -81,14 +82,14 @@ pub fn bench(rig: &rig_model::RigFile, seconds: f64, pace: bool) -> Result<Bench
     set_timer_slack_ns(1_000);
     let t0 = Instant::now();
     lp.run_until(u64::MAX, || false)
-        .map_err(|e| format!("pseudo-terminal: {e}"))?;
+        .context("pseudo-terminal")?;
     let wall_s = t0.elapsed().as_secs_f64();
     let stats = *lp.stats();
     let sim_s = stats.frames as f64 * period_ns as f64 / 1e9;
     drop(lp); // closes the master: the client sees the board go
     let answers = client
         .join()
-        .map_err(|_| "the client thread panicked".to_string())??;
+        .map_err(|_| Error::new("the client thread panicked"))??;
     Ok(BenchResult {
         sim_s,
         wall_s,
@@ -99,12 +100,9 @@ pub fn bench(rig: &rig_model::RigFile, seconds: f64, pace: bool) -> Result<Bench
 }
 
 /// `rig-simplant bench-lockstep`.
-pub fn run(a: &BenchArgs) -> Result<(), String> {
+pub fn run(a: &BenchArgs) -> rig_bus::Result<()> {
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
-        return Err(format!(
-            "--seconds {}: must be a positive number",
-            a.seconds
-        ));
+        return Err(format!("--seconds {}: must be a positive number", a.seconds).into());
     }
     let rig = RigFile::load(a.rig.as_deref())?;
     let r = bench(&rig, a.seconds, a.pace)?;

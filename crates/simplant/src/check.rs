@@ -89,7 +89,7 @@ pub struct CheckReport {
 }
 
 /// Runs the check on `rig` (scenario overrides already applied, `initial` from the caller).
-pub fn check(rig: &RigFile, initial: State, opts: &CheckOptions) -> Result<CheckReport, String> {
+pub fn check(rig: &RigFile, initial: State, opts: &CheckOptions) -> rig_bus::Result<CheckReport> {
     let (seconds, tolerance) = (opts.seconds, opts.tolerance);
     let model = rig.plant_model();
     let upright = model.upright();
@@ -187,7 +187,8 @@ pub fn check(rig: &RigFile, initial: State, opts: &CheckOptions) -> Result<Check
             return Err(format!(
                 "the state became non-finite at t = {:.3} s",
                 t_ns as f64 / 1e9
-            ));
+            )
+            .into());
         }
         let dev = wrap_pi(s.q[0] - upright[0]);
         max_dev = max_dev.max(dev.abs());
@@ -309,12 +310,9 @@ pub fn default_initial(rig: &RigFile) -> State {
 }
 
 /// `rig-simplant check`.
-pub fn run(a: &CheckArgs) -> Result<(), String> {
+pub fn run(a: &CheckArgs) -> rig_bus::Result<()> {
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
-        return Err(format!(
-            "--seconds {}: must be a positive number",
-            a.seconds
-        ));
+        return Err(format!("--seconds {}: must be a positive number", a.seconds).into());
     }
     let mut rig = RigFile::load(a.rig.as_deref())?;
     let initial = match a.scenario.initial {
@@ -386,7 +384,8 @@ pub fn run(a: &CheckArgs) -> Result<(), String> {
             a.tolerance,
             r.max_deviation_rad,
             if r.hit_stop { ", hit a stop" } else { "" }
-        ))
+        )
+        .into())
     }
 }
 

@@ -37,7 +37,7 @@ use std::path::{Path, PathBuf};
 use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::{arm_state, sim_action, ProcessKind, SafetyEvent, SimControl, Truth};
 use rig_bus::process::{CommonArgs, Node};
-use rig_bus::{Pub, Sub, Topic};
+use rig_bus::{Context, Error, Pub, Sub, Topic};
 use rig_model::RigFile;
 
 use crate::board::StreamSample;
@@ -64,7 +64,7 @@ const GATE_POLL_NS: u64 = 2_000_000;
 pub const LINE_BURST: u16 = 64;
 
 /// Runs the command line.
-pub fn run(args: Args) -> Result<(), String> {
+pub fn run(args: Args) -> rig_bus::Result<()> {
     match args.cmd {
         Some(Cmd::Check(a)) => crate::check::run(&a),
         Some(Cmd::BenchLockstep(a)) => crate::bench::run(&a),
@@ -85,7 +85,7 @@ pub struct Mode {
 
 impl Mode {
     /// From the rig file and the flags.
-    pub fn from_args(rig: &RigFile, a: &BoardArgs) -> Result<Mode, String> {
+    pub fn from_args(rig: &RigFile, a: &BoardArgs) -> rig_bus::Result<Mode> {
         let lock_step = if a.lockstep {
             true
         } else if a.realtime {
@@ -103,18 +103,16 @@ impl Mode {
         let period_ns = u64::from(rig.link.stream_period_us) * 1000;
         let end_ns = match a.duration {
             Some(d) if !(d.is_finite() && d > 0.0) => {
-                return Err(format!(
-                    "--duration {d}: must be a positive number of seconds"
-                ))
+                return Err(format!("--duration {d}: must be a positive number of seconds").into())
             }
             Some(d) => Some((d * 1e9).round() as u64),
             None => None,
         };
         let gate_ns = match a.arm_gate_s {
             Some(g) if !(g.is_finite() && g >= 0.0) => {
-                return Err(format!(
-                    "--arm-gate-s {g}: must be a non-negative number of seconds"
-                ))
+                return Err(
+                    format!("--arm-gate-s {g}: must be a non-negative number of seconds").into(),
+                )
             }
             Some(_) if !lock_step => {
                 return Err(
@@ -164,9 +162,9 @@ pub struct ProcessSink {
 }
 
 impl ProcessSink {
-    fn finish(&mut self) -> Result<(), String> {
+    fn finish(&mut self) -> rig_bus::Result<()> {
         match self.csv.as_mut() {
-            Some(c) => c.finish().map_err(|e| format!("truth CSV: {e}")),
+            Some(c) => c.finish().context("truth CSV"),
             None => Ok(()),
         }
     }
@@ -195,8 +193,8 @@ impl TruthSink for ProcessSink {
 }
 
 /// Opens the truth CSV.
-pub fn open_csv(path: &Path) -> Result<CsvTruth<File>, String> {
-    let f = File::create(path).map_err(|e| format!("--truth-out {}: {e}", path.display()))?;
+pub fn open_csv(path: &Path) -> rig_bus::Result<CsvTruth<File>> {
+    let f = File::create(path).with_context(|| format!("--truth-out {}", path.display()))?;
     Ok(CsvTruth::new(f))
 }
 
@@ -305,7 +303,7 @@ impl Faults {
 
     /// Takes the pending requests and acts on each new one; plugs the port back in when due.
     /// Called after every slice: cheap (a non-blocking read of the listener and the queue).
-    fn serve(&mut self, served: &mut Served) -> Result<(), String> {
+    fn serve(&mut self, served: &mut Served) -> rig_bus::Result<()> {
         // Consume the notification first, then the samples: a request published after the
         // drain notifies again, so it wakes the next slice instead of waiting in the queue.
         self.sub.clear_events();
@@ -325,7 +323,7 @@ impl Faults {
         self.replug_if_due(served)
     }
 
-    fn act(&mut self, served: &mut Served, req: &SimControl) -> Result<(), String> {
+    fn act(&mut self, served: &mut Served, req: &SimControl) -> rig_bus::Result<()> {
         let name = action_name(req.action);
         let id = req.id;
         let Served::RealTime(lp) = served else {
@@ -337,10 +335,9 @@ impl Faults {
         };
         let now = monotonic_ns();
         let after_ms = now.saturating_sub(req.t_ns) as f64 / 1e6;
-        let pty_err = |err: std::io::Error| format!("pseudo-terminal: {err}");
         match req.action {
             sim_action::POWER_CYCLE => {
-                lp.power_cycle(now).map_err(pty_err)?;
+                lp.power_cycle(now).context("pseudo-terminal")?;
                 eprintln!(
                     "rig-simplant: power cycle (request {id}, {after_ms:.1} ms after it was \
                      sent): board restarted: duty 0, not streaming, X released, clock and \
@@ -360,7 +357,7 @@ impl Faults {
                         );
                     }
                     None => {
-                        lp.unplug(now).map_err(pty_err)?;
+                        lp.unplug(now).context("pseudo-terminal")?;
                         self.unplugged = Some(Unplugged {
                             since_ns: now,
                             until_ns,
@@ -389,7 +386,7 @@ impl Faults {
         Ok(())
     }
 
-    fn replug_if_due(&mut self, served: &mut Served) -> Result<(), String> {
+    fn replug_if_due(&mut self, served: &mut Served) -> rig_bus::Result<()> {
         let (Some(u), Served::RealTime(lp)) = (self.unplugged, served) else {
             return Ok(());
         };
@@ -397,11 +394,8 @@ impl Faults {
         if now < u.until_ns {
             return Ok(());
         }
-        let pty = Pty::open(self.baud, Some(&self.link)).map_err(|err| {
-            format!(
-                "pseudo-terminal at {} after an unplug: {err}",
-                self.link.display()
-            )
+        let pty = Pty::open(self.baud, Some(&self.link)).with_context(|| {
+            format!("pseudo-terminal at {} after an unplug", self.link.display())
         })?;
         eprintln!(
             "rig-simplant: plugged back in after {:.0} ms: board on {} (link {})",
@@ -415,12 +409,11 @@ impl Faults {
     }
 }
 
-fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
+fn run_board(common: &CommonArgs, a: &BoardArgs) -> rig_bus::Result<()> {
     let mut rig = RigFile::load(common.rig.as_deref())?;
     a.scenario.apply(&mut rig);
     let mode = Mode::from_args(&rig, a)?;
     let mut started = Node::start_from_rig(ProcessKind::Simplant, common, &rig)?;
-    let e = |e: rig_bus::BusError| e.to_string();
     let link = a
         .link
         .clone()
@@ -430,15 +423,14 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
     let mut faults = Faults {
         sub: started
             .bus
-            .subscriber::<SimControl>(SimControl::MAX_BUFFER)
-            .map_err(e)?,
+            .subscriber::<SimControl>(SimControl::MAX_BUFFER)?,
         seen: RecentIds::new(),
         baud: rig.link.baud,
         link: link.clone(),
         unplugged: None,
     };
     let pty = Pty::open(rig.link.baud, Some(&link))
-        .map_err(|err| format!("pseudo-terminal at {}: {err}", link.display()))?;
+        .with_context(|| format!("pseudo-terminal at {}", link.display()))?;
     println!(
         "rig-simplant: board on {} (link {}), {} baud, period {} us, {}{}",
         pty.slave_path().display(),
@@ -457,7 +449,7 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
     let csv = a.truth_out.as_deref().map(open_csv).transpose()?;
     let period_ns = mode.lock.period_ns;
     let sink = ProcessSink {
-        publisher: Some(started.bus.publisher::<Truth>().map_err(e)?),
+        publisher: Some(started.bus.publisher::<Truth>()?),
         csv,
         latency: if mode.lock_step {
             LatencyRecorder::new("simplant.answer", mode.lock.timeout_ns)
@@ -496,7 +488,7 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
 
     // The arming gate: watch the supervisor's transitions while simulated time waits.
     let safety = match mode.lock.gate_ns {
-        Some(_) => Some(started.bus.subscriber::<SafetyEvent>(16).map_err(e)?),
+        Some(_) => Some(started.bus.subscriber::<SafetyEvent>(16)?),
         None => None,
     };
     let shutdown = started.shutdown.clone();
@@ -516,7 +508,7 @@ fn run_board(common: &CommonArgs, a: &BoardArgs) -> Result<(), String> {
             )
             .clamp(1_000_000, SLICE_NS);
         if let Err(err) = served.run_until(now + slice, stop) {
-            result = Err(format!("pseudo-terminal: {err}"));
+            result = Err(Error::from(err).context("pseudo-terminal"));
             break;
         }
         if let Err(err) = faults.serve(&mut served) {
