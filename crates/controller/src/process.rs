@@ -112,46 +112,47 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
     while s.running() {
         let now = now_ns();
         let timeout = s.due_in_ns(now, 1_000_000);
-        if wait_readable(&[states.fd()], Duration::from_nanos(timeout)) != 0 {
-            states.clear_events();
-            // The newest frame's first warm state (a standby pair sends each frame twice).
-            let mut newest: Option<(State, bool)> = None;
-            let mut queued = 0;
-            states.drain(|st| match pick.offer(st.stamp.seq, st.flags, st.replica) {
-                Offer::Take => {
-                    queued += 1;
-                    newest = Some((*st, false));
-                }
-                Offer::Restart => {
-                    queued = 1;
-                    newest = Some((*st, true));
-                }
-                Offer::Skip => {}
-            });
-            if let Some((state, restart)) = newest {
-                let stalled = jump.on_seq(state.stamp.seq, false).is_some() && queued > 1;
-                if restart {
-                    controller.reset();
-                }
-                newest_actuation(&actuations, &mut last_actuation);
-                if let Some(a) = feed_actuation(last_actuation.as_ref(), last_seq) {
-                    controller.applied(a.0, a.1);
-                }
-                let mut command = controller.step(&state);
-                command.replica = replica;
-                command.flags |= match standby.as_mut() {
-                    // A warm peer ran while we stood still: ours to warm again, not a stall.
-                    Some(member) => member.own(&command, stalled, now_ns()),
-                    None if stalled => output_flags::STALLED,
-                    None => 0,
-                };
-                // Recorded before the send: the notify wakes the supervisor, which may run
-                // first on this core and would otherwise be counted here too.
-                latency.record_since(state.stamp.t_rx_ns);
-                commands.send(&command)?;
-                cycles += 1;
-                last_seq = state.stamp.seq;
+        // Woken or timed out, the notification is consumed and the queue looked at: a
+        // listener left "notified" would never wake us again (rig_bus::Sub::clear_events).
+        wait_readable(&[states.fd()], Duration::from_nanos(timeout));
+        states.clear_events();
+        // The newest frame's first warm state (a standby pair sends each frame twice).
+        let mut newest: Option<(State, bool)> = None;
+        let mut queued = 0;
+        states.drain(|st| match pick.offer(st.stamp.seq, st.flags, st.replica) {
+            Offer::Take => {
+                queued += 1;
+                newest = Some((*st, false));
             }
+            Offer::Restart => {
+                queued = 1;
+                newest = Some((*st, true));
+            }
+            Offer::Skip => {}
+        });
+        if let Some((state, restart)) = newest {
+            let stalled = jump.on_seq(state.stamp.seq, false).is_some() && queued > 1;
+            if restart {
+                controller.reset();
+            }
+            newest_actuation(&actuations, &mut last_actuation);
+            if let Some(a) = feed_actuation(last_actuation.as_ref(), last_seq) {
+                controller.applied(a.0, a.1);
+            }
+            let mut command = controller.step(&state);
+            command.replica = replica;
+            command.flags |= match standby.as_mut() {
+                // A warm peer ran while we stood still: ours to warm again, not a stall.
+                Some(member) => member.own(&command, stalled, now_ns()),
+                None if stalled => output_flags::STALLED,
+                None => 0,
+            };
+            // Recorded before the send: the notify wakes the supervisor, which may run
+            // first on this core and would otherwise be counted here too.
+            latency.record_since(state.stamp.t_rx_ns);
+            commands.send(&command)?;
+            cycles += 1;
+            last_seq = state.stamp.seq;
         }
         if let Some(member) = standby.as_mut() {
             let now = now_ns();

@@ -69,29 +69,30 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
     while s.running() {
         let now = now_ns();
         let timeout = s.due_in_ns(now, 1_000_000);
-        if wait_readable(&[measurements.fd()], Duration::from_nanos(timeout)) != 0 {
-            measurements.clear_events();
-            if let Some(m) = measurements.latest() {
-                // A restarted rig-io numbers frames from 1 again: start the estimate afresh.
-                if m.stamp.seq <= last_seq {
-                    estimator.reset();
-                }
-                let mut state = estimator.step(&m);
-                let first = m.flags & measurement_flags::FIRST != 0;
-                let stalled = jump.on_seq(m.stamp.seq, first).is_some();
-                state.replica = replica;
-                state.flags |= match standby.as_mut() {
-                    // A warm peer ran while we stood still: ours to warm again, not a stall.
-                    Some(member) => member.own(&state, stalled, now_ns()),
-                    None if stalled => output_flags::STALLED,
-                    None => 0,
-                };
-                // Recorded before the send (which may hand the core to the controller).
-                latency.record_since(m.stamp.t_rx_ns);
-                states.send(&state)?;
-                cycles += 1;
-                last_seq = m.stamp.seq;
+        // Woken or timed out, the notification is consumed and the queue looked at: a
+        // listener left "notified" would never wake us again (rig_bus::Sub::clear_events).
+        wait_readable(&[measurements.fd()], Duration::from_nanos(timeout));
+        measurements.clear_events();
+        if let Some(m) = measurements.latest() {
+            // A restarted rig-io numbers frames from 1 again: start the estimate afresh.
+            if m.stamp.seq <= last_seq {
+                estimator.reset();
             }
+            let mut state = estimator.step(&m);
+            let first = m.flags & measurement_flags::FIRST != 0;
+            let stalled = jump.on_seq(m.stamp.seq, first).is_some();
+            state.replica = replica;
+            state.flags |= match standby.as_mut() {
+                // A warm peer ran while we stood still: ours to warm again, not a stall.
+                Some(member) => member.own(&state, stalled, now_ns()),
+                None if stalled => output_flags::STALLED,
+                None => 0,
+            };
+            // Recorded before the send (which may hand the core to the controller).
+            latency.record_since(m.stamp.t_rx_ns);
+            states.send(&state)?;
+            cycles += 1;
+            last_seq = m.stamp.seq;
         }
         if let Some(member) = standby.as_mut() {
             let now = now_ns();

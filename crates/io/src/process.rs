@@ -34,7 +34,7 @@ use rig_bus::{now_ns, Pub, Sub};
 use rig_model::RigFile;
 
 use crate::link::{Answer, Link, LinkParams, Outgoing};
-use crate::standby::{fence, Verdict, Watch, WatchParams};
+use crate::standby::{active_state, fence, wait_exiting, Active, Verdict, Watch, WatchParams};
 use rig_port::{Port, ReadOutcome};
 
 /// First reopen delay after the port is lost, ns.
@@ -496,10 +496,10 @@ fn stand_by(
             .due_ns()
             .min(now + s.due_in_ns(now, 0))
             .min(now + MAX_WAIT_NS);
-        let mask = wait_readable(
+        wait_readable(
             &[operators.fd()],
             Duration::from_nanos(due.saturating_sub(now)),
-        ) << 1;
+        );
         let now = now_ns();
         let late_ns = now.saturating_sub(due);
         if late_ns > 0 && watch.stood_still(late_ns) {
@@ -511,25 +511,25 @@ fn stand_by(
         beats.drain(|hb| watch.on_heartbeat(hb, now));
         // Who answers, so that a takeover votes from its first frame on.
         actuations.drain(|a| vote.note(a));
-        if mask & 0b10 != 0 {
-            operators.clear_events();
-            operators.drain(|r| io.on_standby_operator(r, &s.instance, &name));
-        }
+        // Every wake-up (rig_bus::Sub::clear_events).
+        operators.clear_events();
+        operators.drain(|r| io.on_standby_operator(r, &s.instance, &name));
         // The port is looked at only once frames stopped coming (never per frame): FIONREAD
         // write-locks the tty's termios semaphore, which the active one's read and the tty
         // layer's worker (at normal priority) take too.
-        let pending = if watch.frames_overdue(now) {
+        let (pending, active) = if watch.frames_overdue(now) {
             if rig_port::fd_hung_up(fd) {
                 return Ok(StandbyEnd::PortLost);
             }
             match rig_port::pending_input(fd) {
-                Ok(n) => n,
+                Ok(0) => (0, Active::Unknown),
+                Ok(n) => (n, active_state(watch.active_pid())),
                 Err(_) => return Ok(StandbyEnd::PortLost),
             }
         } else {
-            0
+            (0, Active::Unknown)
         };
-        let verdict = watch.check(now, pending);
+        let verdict = watch.check(now, pending, active);
         let pid = match verdict {
             Verdict::Wait => {
                 s.tick(
@@ -544,15 +544,15 @@ fn stand_by(
             Verdict::Warm { pid, .. } | Verdict::Cold { pid } => pid,
         };
         // The old one must never write again: stopped for good before we touch the port.
-        let fenced = pid.map(|pid| (pid, fence(pid), wait_gone(pid)));
+        let fenced = pid.map(|pid| (pid, fence(pid), wait_exiting(pid, FENCE_WAIT)));
         if rig_bus::estop::latched(&s.instance).is_some() && !io.link.estopped() {
             io.link.latch_estop(&mut io.out);
         }
         let old = match fenced {
             Some((pid, true, gone)) => {
                 format!(
-                    "killed the active rig-io (pid {pid}{})",
-                    if gone { "" } else { ", not yet gone" }
+                    "killed the active rig-io (pid {pid}, {active:?}{})",
+                    if gone { "" } else { ", not yet exiting" }
                 )
             }
             Some((pid, false, _)) => format!("the active rig-io (pid {pid}) is gone"),
@@ -581,25 +581,9 @@ fn stand_by(
     Ok(StandbyEnd::Stop)
 }
 
-/// Waits up to 2 ms for `pid` to be gone (dead or a zombie), so a write it was about to make
-/// cannot land after ours. Returns whether it went.
-fn wait_gone(pid: u32) -> bool {
-    let path = format!("/proc/{pid}/stat");
-    for _ in 0..20 {
-        match std::fs::read_to_string(&path) {
-            // The state follows the parenthesised name (which may itself hold spaces).
-            Ok(stat) => {
-                let state = stat.rsplit_once(") ").and_then(|(_, r)| r.chars().next());
-                if matches!(state, Some('Z' | 'X')) {
-                    return true;
-                }
-            }
-            Err(_) => return true,
-        }
-        std::thread::sleep(Duration::from_micros(100));
-    }
-    false
-}
+/// How long a takeover waits for the fenced rig-io to be on its way out (a `write(2)` it
+/// is inside finishes first).
+const FENCE_WAIT: Duration = Duration::from_millis(2);
 
 pub fn run(args: Args) -> Result<(), String> {
     if args.list_ports {
@@ -762,20 +746,19 @@ pub fn run(args: Args) -> Result<(), String> {
         if mask & 0b100 != 0 {
             io.read_port();
         }
-        if mask & 0b010 != 0 {
-            operators.clear_events();
-            operators.drain(|r| io.on_operator(r, &s.instance));
-        }
-        if mask & 0b01 != 0 {
-            actuations.clear_events();
-            // Oldest first: only the one for the pending frame is acted upon. Without a port
-            // they are still drained, so stale ones do not pile up.
-            actuations.drain(|a| {
-                if let Some(a) = vote.offer(a, now_ns()) {
-                    io.on_actuation(&a);
-                }
-            });
-        }
+        // Woken or timed out, the notifications are consumed and the queues looked at: a
+        // listener left "notified" would never wake us again (rig_bus::Sub::clear_events);
+        // here it cost every frame its supervisors' answers, for good.
+        operators.clear_events();
+        operators.drain(|r| io.on_operator(r, &s.instance));
+        actuations.clear_events();
+        // Oldest first: only the one for the pending frame is acted upon. Without a port
+        // they are still drained, so stale ones do not pile up.
+        actuations.drain(|a| {
+            if let Some(a) = vote.offer(a, now_ns()) {
+                io.on_actuation(&a);
+            }
+        });
         if let Some(a) = vote.expire(now_ns()) {
             // The other supervisor did not answer within the wait: this one's alone.
             io.on_actuation(&a);

@@ -12,14 +12,23 @@
 //!   θ stays in its revolution, the estimator keeps its state.
 //! - [`Watch::on_heartbeat`]: an active `rig-io` beat (any heartbeat of the other instance
 //!   whose state is not [`io_state::STANDBY`]); its pid is the one to fence.
-//! - [`Watch::check`]: what to do now, given the bytes waiting.
-//!   - **Warm**: a line waits and no frame came for [`WatchParams::takeover_after_ns`]
-//!     (2.5 stream periods) since the last one: the active stopped reading (dead, hung,
-//!     stuck in a driver call). The standby fences it (SIGKILL: a stopped process cannot wake
-//!     up to write) and answers the newest frame waiting, so the board goes one frame without
-//!     a fresh command (the one left unread, superseded by the next). Not 1.5 periods, which
-//!     would answer that frame itself: on a 2-core machine a process (re)starting holds the
-//!     active up for 6–7 ms now and then, and each needless takeover restarts one again.
+//! - [`Watch::check`]: what to do now, given the bytes waiting and what the kernel says of
+//!   the active process ([`Active`], from `/proc/<pid>/stat`: [`active_state`]).
+//!   - **Warm**: a line waits and no frame came for a while since the last one: the active
+//!     stopped reading. How long depends on what it is doing:
+//!     - gone, a zombie, or stopped (SIGSTOP): [`WatchParams::certain_after_ns`], 1.5 stream
+//!       periods; the frame left waiting is answered itself, late, so the board misses no
+//!       command;
+//!     - asleep or in a driver call (hung: a lost wake-up, a stuck `write(2)`), or unknown:
+//!       [`WatchParams::takeover_after_ns`], 2.5 periods; the board goes one frame without a
+//!       fresh command (the one left unread, superseded by the next);
+//!     - runnable (it would run, but its CPU is not given to it: the host holds its vCPU, as
+//!       this 2-core VM does for up to 10 ms now and then): [`WatchParams::starved_after_ns`],
+//!       4.5 periods. A host stall is not a hang, and each needless takeover restarts a
+//!       process; a process that stays runnable this long is taken over all the same.
+//!
+//!     The standby then fences it (SIGKILL: a stopped process cannot wake up to write) and
+//!     answers the newest frame waiting.
 //!   - **Cold**: no active at all (no heartbeat, no frame for `lonely_ns`: both instances
 //!     were restarted, or the active never got going). The standby opens the port as a new
 //!     `rig-io` does: duty 0 first.
@@ -51,8 +60,14 @@ pub const IDLE_CHECK_MAX_NS: u64 = 100_000_000;
 pub struct WatchParams {
     /// The board's stream period, ns.
     pub period_ns: u64,
-    /// No frame for this long with a line waiting: the active stopped reading, ns.
+    /// No frame for this long with a line waiting, the active gone or stopped, ns.
+    pub certain_after_ns: u64,
+    /// No frame for this long with a line waiting, the active asleep, in a driver call, or
+    /// of unknown state: it stopped reading, ns.
     pub takeover_after_ns: u64,
+    /// No frame for this long with a line waiting, the active runnable (starved by the host,
+    /// or spinning), ns.
+    pub starved_after_ns: u64,
     /// No active heartbeat and no frame for this long: there is no active, ns.
     pub lonely_ns: u64,
     /// A measurement older than this is not continued from (the board's state is unknown:
@@ -66,8 +81,9 @@ pub struct WatchParams {
 }
 
 impl WatchParams {
-    /// 2.5 periods to notice a stalled active, the heartbeat time-out to notice a missing
-    /// one, the link's silence time-out for how old a frame may be to continue from.
+    /// 1.5, 2.5 and 4.5 periods to notice a stopped, a hung and a starved active (see the
+    /// module docs), the heartbeat time-out to notice a missing one, the link's silence
+    /// time-out for how old a frame may be to continue from.
     pub fn new(
         period_ns: u64,
         heartbeat_timeout_ns: u64,
@@ -78,7 +94,9 @@ impl WatchParams {
         Self {
             settle_frames: settle_frames.max(1),
             period_ns,
+            certain_after_ns: period_ns * 3 / 2,
             takeover_after_ns: period_ns * 5 / 2,
+            starved_after_ns: period_ns * 9 / 2,
             lonely_ns: heartbeat_timeout_ns,
             warm_for_ns: silent_ns,
             replica,
@@ -105,6 +123,33 @@ pub enum Verdict {
     Warm { last: Measurement, pid: Option<u32> },
     /// Open the port as a fresh `rig-io` does (fence `pid` first, if known).
     Cold { pid: Option<u32> },
+}
+
+/// What the kernel says of the active `rig-io` process ([`active_state`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Active {
+    /// No such process, a zombie, exiting, or another program under that pid.
+    Gone,
+    /// Stopped (SIGSTOP) or traced.
+    Stopped,
+    /// Runnable: it would run but is not given a CPU.
+    Runnable,
+    /// Asleep, in a driver call, or anything else.
+    Blocked,
+    /// Not known (no pid yet, `/proc` unreadable).
+    Unknown,
+}
+
+impl WatchParams {
+    /// How long frames may stop with a line waiting before a warm takeover, given what the
+    /// active is doing, ns.
+    pub fn patience_ns(&self, active: Active) -> u64 {
+        match active {
+            Active::Gone | Active::Stopped => self.certain_after_ns,
+            Active::Blocked | Active::Unknown => self.takeover_after_ns,
+            Active::Runnable => self.starved_after_ns,
+        }
+    }
 }
 
 /// The standby's view of the active `rig-io`: see the module docs.
@@ -188,32 +233,40 @@ impl Watch {
         self.last.as_ref()
     }
 
-    /// Whether no frame came for [`WatchParams::takeover_after_ns`]: only then does
-    /// [`Watch::check`] need to know what waits in the port.
+    /// Whether no frame came for [`WatchParams::certain_after_ns`]: only then does
+    /// [`Watch::check`] need to know what waits in the port and what the active does.
     pub fn frames_overdue(&self, now: u64) -> bool {
         let frame = self.last_seen_ns.max(self.started_ns);
-        now >= frame.saturating_add(self.p.takeover_after_ns)
+        now >= frame.saturating_add(self.p.certain_after_ns)
     }
 
-    /// What to do at `now`, `pending` bytes of complete lines waiting in the port. A wait past
-    /// the warm deadline (a silent board, a standby not settled yet) sets the next check
-    /// later, backing off, so a standby never spins.
-    pub fn check(&mut self, now: u64, pending: usize) -> Verdict {
-        let v = self.verdict(now, pending);
+    /// What to do at `now`, `pending` bytes of complete lines waiting in the port, the
+    /// active in state `active`. A wait past the first deadline (a silent board, a standby
+    /// not settled yet, an active that may still catch up) sets the next check later,
+    /// backing off but never past the next deadline, so a standby never spins.
+    pub fn check(&mut self, now: u64, pending: usize, active: Active) -> Verdict {
+        let v = self.verdict(now, pending, active);
         let frame = self.last_seen_ns.max(self.started_ns);
-        if v == Verdict::Wait && now >= frame.saturating_add(self.p.takeover_after_ns) {
+        if v == Verdict::Wait && now >= frame.saturating_add(self.p.certain_after_ns) {
             let step = (self.p.period_ns / 2).max(1) << self.idle_checks.min(16);
-            self.idle_due_ns = now.saturating_add(step.min(IDLE_CHECK_MAX_NS));
+            let next_deadline = [self.p.takeover_after_ns, self.p.starved_after_ns]
+                .into_iter()
+                .map(|d| frame.saturating_add(d))
+                .find(|&t| t > now)
+                .unwrap_or(u64::MAX);
+            self.idle_due_ns = now
+                .saturating_add(step.min(IDLE_CHECK_MAX_NS))
+                .min(next_deadline);
             self.idle_checks += 1;
         }
         v
     }
 
-    fn verdict(&self, now: u64, pending: usize) -> Verdict {
+    fn verdict(&self, now: u64, pending: usize, active: Active) -> Verdict {
         let pid = self.active_pid;
         let since_frame = now.saturating_sub(self.last_seen_ns.max(self.started_ns));
         let settled = self.seen >= self.p.settle_frames;
-        if settled && pending > 0 && since_frame >= self.p.takeover_after_ns {
+        if settled && pending > 0 && since_frame >= self.p.patience_ns(active) {
             return match self.last {
                 Some(last) if now.saturating_sub(last.stamp.t_rx_ns) <= self.p.warm_for_ns => {
                     Verdict::Warm { last, pid }
@@ -237,7 +290,7 @@ impl Watch {
     pub fn due_ns(&self) -> u64 {
         let frame = self.last_seen_ns.max(self.started_ns);
         let warm = frame
-            .saturating_add(self.p.takeover_after_ns)
+            .saturating_add(self.p.certain_after_ns)
             .max(self.idle_due_ns);
         let lonely = self.p.lonely_ns + self.p.cold_extra_ns();
         let cold = self
@@ -264,6 +317,83 @@ pub fn fence(pid: u32) -> bool {
     };
     // SAFETY: kill(2) with a pid and a signal number.
     unsafe { libc::kill(pid, libc::SIGKILL) == 0 }
+}
+
+/// `PF_EXITING` in `/proc/<pid>/stat`'s flags: the process is on its way out (it runs no
+/// more user code and makes no more system calls of its own).
+const PF_EXITING: u64 = 0x4;
+
+/// What `/proc/<pid>/stat` says of the active `rig-io` (read once frames are overdue, never
+/// per frame). Another program under that pid (reused) counts as gone.
+pub fn active_state(pid: Option<u32>) -> Active {
+    let Some(pid) = pid else {
+        return Active::Unknown;
+    };
+    let mut buf = [0u8; 512];
+    match read_stat(pid, &mut buf) {
+        Ok(Some(text)) => parse_stat(text),
+        Ok(None) => Active::Gone,
+        Err(_) => Active::Unknown,
+    }
+}
+
+/// The stat line of `pid` in `buf`; None if there is no such process.
+fn read_stat(pid: u32, buf: &mut [u8; 512]) -> std::io::Result<Option<&str>> {
+    use std::io::Read as _;
+    let mut path = [0u8; 32];
+    let mut w = &mut path[..];
+    std::io::Write::write_fmt(&mut w, format_args!("/proc/{pid}/stat"))?;
+    let len = 32 - w.len();
+    let path = std::str::from_utf8(&path[..len]).map_err(std::io::Error::other)?;
+    let mut f = match std::fs::File::open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    let n = f.read(buf)?;
+    Ok(std::str::from_utf8(&buf[..n]).ok())
+}
+
+/// The state of a `/proc/<pid>/stat` line: `pid (comm) S ppid pgrp session tty tpgid flags …`.
+fn parse_stat(stat: &str) -> Active {
+    // The name is parenthesised and may itself hold spaces or parentheses: split at the last.
+    let Some((head, rest)) = stat.rsplit_once(") ") else {
+        return Active::Unknown;
+    };
+    if head.split_once('(').map(|(_, comm)| comm) != Some("rig-io") {
+        return Active::Gone;
+    }
+    let mut fields = rest.split_ascii_whitespace();
+    let state = fields.next().and_then(|f| f.chars().next());
+    let flags = fields
+        .nth(5)
+        .and_then(|f| f.parse::<u64>().ok())
+        .unwrap_or(0);
+    if flags & PF_EXITING != 0 {
+        return Active::Gone;
+    }
+    match state {
+        Some('Z' | 'X' | 'x') => Active::Gone,
+        Some('T' | 't') => Active::Stopped,
+        Some('R') => Active::Runnable,
+        Some(_) => Active::Blocked,
+        None => Active::Unknown,
+    }
+}
+
+/// After [`fence`]: waits up to `max` for `pid` to be on its way out (exiting, a zombie, or
+/// gone), not for its memory to be torn down, which can take milliseconds. True if it is.
+pub fn wait_exiting(pid: u32, max: std::time::Duration) -> bool {
+    let end = std::time::Instant::now() + max;
+    loop {
+        if active_state(Some(pid)) == Active::Gone {
+            return true;
+        }
+        if std::time::Instant::now() >= end {
+            return false;
+        }
+        std::thread::sleep(std::time::Duration::from_micros(50));
+    }
 }
 
 #[cfg(test)]
@@ -304,20 +434,20 @@ mod tests {
         for k in 1..50u64 {
             let t = 100 * MS + k * 4 * MS;
             w.on_measurement(&frame(k, t), t + 50_000);
-            assert_eq!(w.due_ns(), t + 10 * MS);
-            assert_eq!(w.check(t + 3 * MS, 19), Verdict::Wait);
+            assert_eq!(w.due_ns(), t + 6 * MS);
+            assert_eq!(w.check(t + 3 * MS, 19, Active::Blocked), Verdict::Wait);
             w.on_heartbeat(&beat(1, io_state::LINK_UP, 77), t);
         }
         let t = 100 * MS + 49 * 4 * MS;
-        assert_eq!(w.due_ns(), t + 10 * MS);
-        assert_eq!(w.check(t + 10 * MS - 1, 19), Verdict::Wait);
+        assert_eq!(w.due_ns(), t + 6 * MS);
+        assert_eq!(w.check(t + 10 * MS - 1, 19, Active::Blocked), Verdict::Wait);
         assert_eq!(
-            w.check(t + 10 * MS, 0),
+            w.check(t + 10 * MS, 0, Active::Blocked),
             Verdict::Wait,
             "nothing waits: board silent"
         );
         assert_eq!(
-            w.check(t + 10 * MS, 19),
+            w.check(t + 10 * MS, 19, Active::Blocked),
             Verdict::Warm {
                 last: frame(49, t),
                 pid: Some(77)
@@ -333,9 +463,12 @@ mod tests {
         for k in 0..4u64 {
             w.on_measurement(&frame(k, k * 4 * MS), k * 4 * MS);
         }
-        assert_eq!(w.check(30 * MS, 19), Verdict::Wait);
+        assert_eq!(w.check(30 * MS, 19, Active::Blocked), Verdict::Wait);
         w.on_measurement(&frame(4, 16 * MS), 16 * MS);
-        assert!(matches!(w.check(30 * MS, 19), Verdict::Warm { .. }));
+        assert!(matches!(
+            w.check(30 * MS, 19, Active::Blocked),
+            Verdict::Warm { .. }
+        ));
     }
 
     /// Instance 1 takes over warm as soon as instance 0 would.
@@ -345,8 +478,11 @@ mod tests {
         for k in 0..5 {
             w.on_measurement(&frame(5 + k, 184 * MS + k * 4 * MS), 184 * MS + k * 4 * MS);
         }
-        assert_eq!(w.check(209 * MS, 19), Verdict::Wait);
-        assert!(matches!(w.check(210 * MS, 19), Verdict::Warm { .. }));
+        assert_eq!(w.check(209 * MS, 19, Active::Blocked), Verdict::Wait);
+        assert!(matches!(
+            w.check(210 * MS, 19, Active::Blocked),
+            Verdict::Warm { .. }
+        ));
     }
 
     /// Heartbeats of this instance, or of a standby, name no active; with none for the
@@ -357,16 +493,22 @@ mod tests {
         w.on_heartbeat(&beat(0, io_state::LINK_UP, 5), 10 * MS);
         w.on_heartbeat(&beat(1, io_state::STANDBY, 6), 10 * MS);
         assert_eq!(w.active_pid(), None);
-        assert_eq!(w.check(99 * MS, 0), Verdict::Wait);
-        assert_eq!(w.check(100 * MS, 0), Verdict::Cold { pid: None });
+        assert_eq!(w.check(99 * MS, 0, Active::Blocked), Verdict::Wait);
+        assert_eq!(
+            w.check(100 * MS, 0, Active::Blocked),
+            Verdict::Cold { pid: None }
+        );
         let mut w = watch(1);
         w.on_heartbeat(&beat(0, io_state::LINK_DOWN, 5), 10 * MS);
         assert_eq!(
-            w.check(200 * MS, 0),
+            w.check(200 * MS, 0, Active::Blocked),
             Verdict::Wait,
             "an active whose link is down"
         );
-        assert_eq!(w.check(210 * MS, 0), Verdict::Cold { pid: Some(5) });
+        assert_eq!(
+            w.check(210 * MS, 0, Active::Blocked),
+            Verdict::Cold { pid: Some(5) }
+        );
     }
 
     /// Lines waiting with no recent frame to continue from: cold, but only once even the
@@ -381,8 +523,14 @@ mod tests {
         for t in [20 * MS, 40 * MS] {
             w.on_heartbeat(&beat(1, io_state::LINK_UP, 8), t);
         }
-        assert!(matches!(w.check(20 * MS, 19), Verdict::Warm { .. }));
-        assert_eq!(w.check(261 * MS, 19), Verdict::Cold { pid: Some(8) });
+        assert!(matches!(
+            w.check(20 * MS, 19, Active::Blocked),
+            Verdict::Warm { .. }
+        ));
+        assert_eq!(
+            w.check(261 * MS, 19, Active::Blocked),
+            Verdict::Cold { pid: Some(8) }
+        );
     }
 
     /// A standby that woke late (the machine stood still) gives the active as long again
@@ -393,13 +541,19 @@ mod tests {
         for k in 0..5u64 {
             w.on_measurement(&frame(k, k * 4 * MS), k * 4 * MS);
         }
-        assert_eq!(w.due_ns(), 26 * MS);
+        assert_eq!(w.due_ns(), 22 * MS);
         assert!(w.stood_still(6 * MS));
         assert!(!w.stood_still(MS));
         w.on_own_stall(28 * MS);
-        assert_eq!(w.check(28 * MS, 60), Verdict::Wait);
-        assert_eq!(w.due_ns(), 38 * MS);
-        assert!(matches!(w.check(38 * MS, 60), Verdict::Warm { .. }));
+        assert_eq!(w.check(28 * MS, 60, Active::Blocked), Verdict::Wait);
+        assert_eq!(w.due_ns(), 34 * MS);
+        assert_eq!(w.check(34 * MS, 60, Active::Blocked), Verdict::Wait);
+        assert!(w.due_ns() <= 38 * MS);
+        assert_eq!(w.check(38 * MS - 1, 60, Active::Blocked), Verdict::Wait);
+        assert!(matches!(
+            w.check(38 * MS, 60, Active::Blocked),
+            Verdict::Warm { .. }
+        ));
     }
 
     /// Past the warm deadline with nothing waiting (a board that does not stream), the next
@@ -414,17 +568,19 @@ mod tests {
         let mut now = w.due_ns();
         let mut gaps = Vec::new();
         for _ in 0..12 {
-            assert_eq!(w.check(now, 0), Verdict::Wait);
+            assert_eq!(w.check(now, 0, Active::Blocked), Verdict::Wait);
             let due = w.due_ns().min(now + 1_000 * MS);
             assert!(due > now, "due {due} not after {now}: it would spin");
             gaps.push((due - now) / MS);
             now = due;
             w.on_heartbeat(&beat(1, io_state::LINK_UP, 3), now);
         }
-        assert_eq!(gaps[..4], [2, 4, 8, 16]);
+        // 1.5 periods after the last frame, then 2 ms, 2 ms (to the 2.5-period deadline),
+        // 8 ms (to the 4.5-period one), then doubling.
+        assert_eq!(gaps[..4], [2, 2, 8, 16]);
         assert_eq!(*gaps.last().unwrap(), 100);
         w.on_measurement(&frame(9, now), now);
-        assert_eq!(w.due_ns(), now + 10 * MS);
+        assert_eq!(w.due_ns(), now + 6 * MS);
     }
 
     /// A standby that has not settled yet and sees a line waiting does not spin either.
@@ -433,8 +589,81 @@ mod tests {
         let mut w = watch(0);
         w.on_measurement(&frame(1, 0), 0);
         let now = w.due_ns();
-        assert_eq!(w.check(now, 19), Verdict::Wait);
+        assert_eq!(w.check(now, 19, Active::Blocked), Verdict::Wait);
         assert!(w.due_ns() > now);
+    }
+
+    /// An active that is gone or stopped is taken over after 1.5 periods (its waiting frame
+    /// answered itself), a hung one after 2.5, a runnable one (starved by the host) after 4.5.
+    #[test]
+    fn the_patience_follows_what_the_active_is_doing() {
+        let settled = || {
+            let mut w = watch(0);
+            w.on_heartbeat(&beat(1, io_state::LINK_UP, 77), MS);
+            for k in 1..10u64 {
+                w.on_measurement(&frame(k, k * 4 * MS), k * 4 * MS);
+            }
+            w
+        };
+        let t = 9 * 4 * MS;
+        for (active, after) in [
+            (Active::Gone, 6 * MS),
+            (Active::Stopped, 6 * MS),
+            (Active::Blocked, 10 * MS),
+            (Active::Unknown, 10 * MS),
+            (Active::Runnable, 18 * MS),
+        ] {
+            let mut w = settled();
+            assert_eq!(
+                w.check(t + after - 1, 19, active),
+                Verdict::Wait,
+                "{active:?}"
+            );
+            assert!(
+                w.due_ns() <= t + after,
+                "{active:?}: the deadline would be missed"
+            );
+            assert!(
+                matches!(w.check(t + after, 19, active), Verdict::Warm { .. }),
+                "{active:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn proc_stat_lines_say_what_the_active_is_doing() {
+        let line = |comm: &str, state: char, flags: u64| {
+            format!("4242 ({comm}) {state} 1 4242 4242 0 -1 {flags} 120 0 0 0 5 3 0 0 -100 0")
+        };
+        assert_eq!(parse_stat(&line("rig-io", 'R', 4194560)), Active::Runnable);
+        assert_eq!(parse_stat(&line("rig-io", 'S', 4194560)), Active::Blocked);
+        assert_eq!(parse_stat(&line("rig-io", 'D', 4194560)), Active::Blocked);
+        assert_eq!(parse_stat(&line("rig-io", 'T', 4194560)), Active::Stopped);
+        assert_eq!(parse_stat(&line("rig-io", 'Z', 4194564)), Active::Gone);
+        assert_eq!(
+            parse_stat(&line("rig-io", 'R', 4194564)),
+            Active::Gone,
+            "exiting"
+        );
+        assert_eq!(
+            parse_stat(&line("bash", 'R', 0)),
+            Active::Gone,
+            "a reused pid"
+        );
+        assert_eq!(
+            parse_stat(&line("a) (rig-io", 'S', 0)),
+            Active::Gone,
+            "another name"
+        );
+        assert_eq!(parse_stat("garbage"), Active::Unknown);
+        assert_eq!(active_state(None), Active::Unknown);
+        assert_eq!(
+            active_state(Some(u32::MAX)),
+            Active::Gone,
+            "no such process"
+        );
+        // This test binary is running (R) but is no rig-io.
+        assert_eq!(active_state(Some(std::process::id())), Active::Gone);
     }
 
     /// A pid that is not a rig-io is never signalled.

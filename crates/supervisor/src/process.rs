@@ -124,19 +124,12 @@ pub fn run(args: Args) -> Result<(), String> {
             .min(HOUSEKEEPING_NS)
             .min(s.due_in_ns(now, 50_000))
             .max(50_000);
-        let ready = wait_readable(&fds, Duration::from_nanos(until));
-        if ready != 0 {
-            for sub_fd in 0..fds.len() {
-                if ready & (1 << sub_fd) == 0 {
-                    continue;
-                }
-                match sub_fd {
-                    0 => commands.clear_events(),
-                    1 => measurements.clear_events(),
-                    _ => operators.clear_events(),
-                }
-            }
-        }
+        wait_readable(&fds, Duration::from_nanos(until));
+        // Woken or timed out, every notification is consumed: a listener left "notified"
+        // would never wake us again (rig_bus::Sub::clear_events).
+        commands.clear_events();
+        measurements.clear_events();
+        operators.clear_events();
         // Order matters: a new frame first (it expires the previous one), then its state and
         // command; heartbeats and operator requests in between are harmless.
         let now = now_ns();
