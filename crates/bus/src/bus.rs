@@ -439,18 +439,19 @@ impl<T: Topic> Sub<T> {
             .map_or(-1, |l| unsafe { l.file_descriptor().native_handle() })
     }
 
-    /// Consumes pending notifications without blocking. Call it on every wake-up, whether
-    /// this fd polled readable or not, and then look at the queue.
+    /// Consumes pending notifications without blocking. Call it when this fd polled
+    /// readable *and* whenever the wait timed out, then look at the queue.
     ///
-    /// Why every wake-up: iceoryx2 0.10's event (a datagram socket beside a shared
+    /// Why on a time-out too: iceoryx2 0.10's event (a datagram socket beside a shared
     /// "notified" flag) can lose a wake-up for good. A notifier sets the flag *after* sending
     /// its datagram; if this listener's drain, which follows its own reset of the flag, reads
     /// that datagram first, the flag is left set with nothing to read. From then on every
     /// notifier sees "already notified" and sends nothing, and the fd never polls readable
     /// again, until this is called. A loop that called it only when readable lost its
     /// wake-ups for the rest of the run: rig-io answered 4842 of 5696 frames with its
-    /// watchdog's duty 0 while its supervisors answered every one in 0.2 ms. Called on every
-    /// wake-up, a lost wake-up costs at most the time to the loop's next timer.
+    /// watchdog's duty 0 while its supervisors answered every one in 0.2 ms. Called on a
+    /// time-out as well, a lost wake-up costs at most the time to the loop's next timer (each
+    /// call is two `recvfrom`s, so not on every wake-up of a loop with several fds).
     pub fn clear_events(&self) {
         if let Some(l) = &self.listener {
             let _ = l.try_wait(|_| {});

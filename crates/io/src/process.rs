@@ -746,12 +746,18 @@ pub fn run(args: Args) -> Result<(), String> {
         if mask & 0b100 != 0 {
             io.read_port();
         }
-        // Woken or timed out, the notifications are consumed and the queues looked at: a
-        // listener left "notified" would never wake us again (rig_bus::Sub::clear_events);
-        // here it cost every frame its supervisors' answers, for good.
-        operators.clear_events();
+        // The queues are looked at on every wake-up, and a listener's notification consumed
+        // when it polled readable or the wait timed out: a listener left "notified" never
+        // polls readable again (rig_bus::Sub::clear_events); here it cost every frame its
+        // supervisors' answers, for good.
+        let woke = |bit: u32| mask == 0 || mask & bit != 0;
+        if woke(0b10) {
+            operators.clear_events();
+        }
         operators.drain(|r| io.on_operator(r, &s.instance));
-        actuations.clear_events();
+        if woke(0b01) {
+            actuations.clear_events();
+        }
         // Oldest first: only the one for the pending frame is acted upon. Without a port
         // they are still drained, so stale ones do not pile up.
         actuations.drain(|a| {

@@ -124,12 +124,19 @@ pub fn run(args: Args) -> Result<(), String> {
             .min(HOUSEKEEPING_NS)
             .min(s.due_in_ns(now, 50_000))
             .max(50_000);
-        wait_readable(&fds, Duration::from_nanos(until));
-        // Woken or timed out, every notification is consumed: a listener left "notified"
-        // would never wake us again (rig_bus::Sub::clear_events).
-        commands.clear_events();
-        measurements.clear_events();
-        operators.clear_events();
+        let ready = wait_readable(&fds, Duration::from_nanos(until));
+        // A readable listener's notification is consumed, and on a time-out every one's: a
+        // listener left "notified" never polls readable again (rig_bus::Sub::clear_events).
+        let woke = |bit: u32| ready == 0 || ready & (1 << bit) != 0;
+        if woke(0) {
+            commands.clear_events();
+        }
+        if woke(1) {
+            measurements.clear_events();
+        }
+        if woke(2) {
+            operators.clear_events();
+        }
         // Order matters: a new frame first (it expires the previous one), then its state and
         // command; heartbeats and operator requests in between are harmless.
         let now = now_ns();
