@@ -10,6 +10,14 @@
 //! executed meanwhile (its truth's `duty_commands`; a lost or stalled rig-io), plus those answered with duty 0
 //! for want of one: supervisor answers of reason `no command` (from a warm supervisor) and
 //! rig-io's watchdog zero-duty frames (its status counter).
+//!
+//! A host probe ([`crate::probe`]) runs beside the stack: each fault's line says how long the
+//! host held a CPU in its window, and a disarm says how long in the 100 ms before it. This
+//! VM stalls a vCPU for up to 10 ms now and then (cyclictest sees the same), which alone
+//! makes a measurement older than the supervisors' 3-period limit. A fault that failed does
+//! not end the run: the stack is disarmed, the plant put back up (`rig sim reset`, held as at
+//! the start) and re-armed, and the faults go on, so that a run of `--seconds` gives its
+//! count of faults and of failures. The run still fails if any fault did.
 
 use crate::chaos::Rng;
 use core::fmt::Write as _;
@@ -44,6 +52,15 @@ pub struct KeepOutcome {
     pub fell: bool,
     pub limit_broken: bool,
     pub disarmed: bool,
+    /// The fault's window, CLOCK_MONOTONIC ns.
+    pub t_fault_ns: u64,
+    pub t_end_ns: u64,
+    /// The first disarm in the window, if any.
+    pub disarm_ns: Option<u64>,
+    /// The most one CPU was stalled in the window, and in the 100 ms before the disarm, ms
+    /// (the host probe's, known at the end of the run).
+    pub host_stall_ms: f64,
+    pub disarm_host_stall_ms: f64,
 }
 
 impl KeepOutcome {
@@ -236,6 +253,8 @@ pub fn run(
         disarms: Vec::new(),
         armed: false,
     };
+    let probe = crate::probe::Probe::start(true, crate::probe::PERIOD_NS);
+    probe.record(true);
     let stack = StackRun::start(instance.clone(), &rig, &ProcessKind::STACK, vec![], verbose)?;
     let mut text = String::new();
     let armed_at = {
@@ -262,6 +281,8 @@ pub fn run(
     };
     // Settle into balance before the first fault.
     w.pump_for(Duration::from_millis(1500));
+    // Disarms from here on belong to the next fault's outcome.
+    let mut since = armed_at;
     let mut rng = Rng(seed.max(1));
     let mut faults = Vec::new();
     let t_end = now_ns() + (seconds * 1e9) as u64;
@@ -370,18 +391,25 @@ pub fn run(
             takeover: has_pair && main_before == Some(replica) && main_after == Some(1 - replica),
             fell,
             limit_broken: max_duty_nm > limit + step,
-            disarmed: w.disarms.iter().any(|&t| t >= armed_at),
+            disarmed: w.disarms.iter().any(|&t| t >= since),
+            t_fault_ns: t_fault,
+            t_end_ns: now_ns(),
+            disarm_ns: w.disarms.iter().copied().find(|&t| t >= since),
+            host_stall_ms: 0.0,
+            disarm_host_stall_ms: 0.0,
         };
         if verbose {
             eprintln!("rig chaos: {}", describe(&outcome, iwip));
         }
-        let _ = writeln!(text, "{}", describe(&outcome, iwip));
-        let stop_now = outcome.failed();
+        let failed = outcome.failed();
         faults.push(outcome);
-        if stop_now {
-            let _ = writeln!(text, "stopping: the pendulum is no longer held up");
-            break;
+        if failed {
+            if let Err(why) = recover(&bus, &mut w, targets) {
+                let _ = writeln!(text, "stopping: {why}");
+                break;
+            }
         }
+        since = now_ns();
         // The next fault once the lost instance is back (restarted or resumed): at most 5 s.
         let back_by = now_ns() + 5_000_000_000;
         while now_ns() < back_by && !w.pids.contains_key(&(process as u8, replica)) {
@@ -392,18 +420,73 @@ pub fn run(
         }
     }
     stack.stop();
+    let host = probe.finish();
+    for f in &mut faults {
+        f.host_stall_ms = host.stalled_within_ns(f.t_fault_ns, f.t_end_ns) as f64 / 1e6;
+        if let Some(d) = f.disarm_ns {
+            f.disarm_host_stall_ms =
+                host.stalled_within_ns(d.saturating_sub(100_000_000), d) as f64 / 1e6;
+        }
+        let _ = writeln!(text, "{}", describe(f, iwip));
+    }
+    if !host.realtime {
+        let _ = writeln!(
+            text,
+            "note: the host probe ran without SCHED_FIFO (not root?): its stalls include other \
+             processes' time"
+        );
+    }
     let n = faults.len();
     let failed = faults.iter().filter(|f| f.failed()).count();
     let worst = faults.iter().map(|f| f.worst_rad).fold(0.0f64, f64::max);
     let takeovers = faults.iter().filter(|f| f.takeover).count();
     let frames: u64 = faults.iter().map(|f| f.frames_without_command).sum();
     let passed = n > 0 && failed == 0;
+    // After a host stall: a stall of a period or more in the 100 ms before the disarm.
+    let period_ms = f64::from(rig.link.stream_period_us) / 1000.0;
+    let after_stall = faults
+        .iter()
+        .filter(|f| f.failed() && f.disarm_host_stall_ms >= period_ms)
+        .count();
+    // The issue's bound: no frame without a fresh command for a fault of the estimator, the
+    // controller or the supervisor, at most 2 for rig-io.
+    let over_bound = faults
+        .iter()
+        .filter(|f| f.frames_without_command > if f.process == ProcessKind::Io { 2 } else { 0 })
+        .count();
+    let mut per_kind = String::new();
+    for kind in targets
+        .iter()
+        .copied()
+        .collect::<std::collections::BTreeSet<_>>()
+    {
+        let of: Vec<u64> = faults
+            .iter()
+            .filter(|f| f.process == kind)
+            .map(|f| f.frames_without_command)
+            .collect();
+        if let Some(max) = of.iter().max() {
+            let zero = of.iter().filter(|&&x| x == 0).count();
+            let _ = write!(
+                per_kind,
+                "{}{}: {} faults, {zero} with none, at most {max}",
+                if per_kind.is_empty() { "" } else { "; " },
+                kind.binary(),
+                of.len()
+            );
+        }
+    }
+    let _ = writeln!(text, "frames without a fresh command per fault: {per_kind}");
     let _ = writeln!(
         text,
         "{n} faults, {takeovers} takeovers, {frames} frames without a fresh command in all, \
-         worst {} {:.2}°: {}",
+         {over_bound} over the bound (0; rig-io 2), worst {} {:.2}°, {failed} failed ({after_stall} \
+         right after a host stall of a period or more), host stalls: {} of 4 ms or more, \
+         longest {:.1} ms: {}",
         if iwip { "|q1|" } else { "|theta - pi|" },
         worst.to_degrees(),
+        host.count_at_least(4_000_000),
+        host.stalls.iter().map(|s| s.late_ns).max().unwrap_or(0) as f64 / 1e6,
         if passed { "PASSED" } else { "FAILED" }
     );
     Ok(KeepReport {
@@ -411,6 +494,37 @@ pub fn run(
         passed,
         text,
     })
+}
+
+/// After a failed fault: disarmed, the plant put back up (held, as at the start) and armed
+/// again once every instance is back, so the run goes on.
+fn recover(bus: &Bus, w: &mut Watch, targets: &[ProcessKind]) -> Result<(), String> {
+    let request = |what: u8| rig_launch::operator::request(bus, what, Duration::from_millis(300));
+    let end = now_ns() + 10_000_000_000;
+    let back = |w: &Watch| {
+        targets.iter().all(|&k| {
+            let pair = rig_launch::up::has_standby(k);
+            (0..=u8::from(pair)).all(|r| w.pids.contains_key(&(k as u8, r)))
+        })
+    };
+    while !back(w) || (w.armed && request(operator::DISARM).is_err()) {
+        if now_ns() > end {
+            return Err("the stack did not come back within 10 s of a failed fault".into());
+        }
+        w.pump_for(Duration::from_millis(100));
+    }
+    rig_bus::sim_control::request(bus, rig_bus::msg::sim_action::RESET, 0)
+        .map_err(|e| format!("cannot reset the simulated plant: {e}"))?;
+    // The estimators settle on the held plant before the arm lets it go.
+    w.pump_for(Duration::from_millis(500));
+    while request(operator::ARM).is_err() {
+        if now_ns() > end {
+            return Err("could not arm again within 10 s of a failed fault".into());
+        }
+        w.pump_for(Duration::from_millis(200));
+    }
+    w.pump_for(Duration::from_millis(1500));
+    Ok(())
 }
 
 fn describe(o: &KeepOutcome, iwip: bool) -> String {
@@ -421,7 +535,7 @@ fn describe(o: &KeepOutcome, iwip: bool) -> String {
     };
     format!(
         "{what} {name:<18} frames without a fresh command {:>3}, worst {} in 1 s {:>6.2}°, \
-         takeover {}{}{}{}",
+         takeover {}{}{}{}{}",
         o.frames_without_command,
         if iwip { "|q1|" } else { "|theta - pi|" },
         o.worst_rad.to_degrees(),
@@ -432,6 +546,18 @@ fn describe(o: &KeepOutcome, iwip: bool) -> String {
         } else {
             ""
         },
-        if o.disarmed { ", DISARMED" } else { "" },
+        match o.disarm_ns {
+            Some(d) if o.disarmed => format!(
+                ", DISARMED {:.0} ms after it (host stalled {:.1} ms in the 100 ms before)",
+                d.saturating_sub(o.t_fault_ns) as f64 / 1e6,
+                o.disarm_host_stall_ms
+            ),
+            _ => String::new(),
+        },
+        if o.host_stall_ms >= 2.0 {
+            format!(", host stalled {:.1} ms", o.host_stall_ms)
+        } else {
+            String::new()
+        },
     )
 }

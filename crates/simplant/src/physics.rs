@@ -44,6 +44,8 @@ pub struct SimPlant {
     stop_rad: Option<f64>,
     restitution: f64,
     held: bool,
+    /// `simulation.hold_until_command`: a reset holds the plant again too.
+    hold_at_start: bool,
     t_release: f64,
 }
 
@@ -64,6 +66,7 @@ impl SimPlant {
         p.pushes = s.pushes.clone();
         p.stop_rad = rig.safety.mechanical_stop_rad;
         p.held = s.hold_until_command;
+        p.hold_at_start = s.hold_until_command;
         p
     }
 
@@ -89,6 +92,7 @@ impl SimPlant {
             stop_rad: None,
             restitution: 0.0,
             held: false,
+            hold_at_start: false,
             t_release: 0.0,
         }
     }
@@ -194,11 +198,16 @@ impl SimPlant {
 
     /// Puts the plant back at the state it was made with, at rest in its gearbox (backlash gap
     /// and transmitted torque zero), as a hand would: `rig sim reset`. Time, pushes, hold and
-    /// motor command stay.
+    /// motor command stay. A plant that was held until the first command
+    /// (`simulation.hold_until_command`) is held again until the next non-zero duty, as at the
+    /// start: `rig chaos --keep-balance` puts a fallen pendulum back up and re-arms it.
     pub fn reset_motion(&mut self) {
         self.state = self.initial;
         self.gap_rad = 0.0;
         self.transmitted_nm = 0.0;
+        if self.hold_at_start {
+            self.hold();
+        }
     }
 
     /// Overwrite the true state (tests, scenario resets).

@@ -271,3 +271,36 @@ fn a_fallen_gymnast_comes_to_rest_inside_the_arm_envelope() {
     println!("inside the arm envelope for good from {since:.1} s after the fall");
     assert!(since < 60.0, "{since} s");
 }
+
+/// `rig sim reset` of a plant held until the first command holds it again at its initial
+/// state until the next non-zero duty (as `rig chaos --keep-balance` puts a fallen gymnast
+/// back up); without the hold it is let go at once, as before.
+#[test]
+fn a_reset_holds_again_a_plant_that_was_held_at_the_start() {
+    let mut rig = RigFile::default_gymnast();
+    rig.simulation.hold_until_command = true;
+    rig.simulation.initial_q_rad = [3.2, 0.0];
+    let mut p = SimPlant::new(&rig);
+    assert!(p.is_held());
+    p.set_duty(5);
+    assert!(!p.is_held());
+    p.set_duty(0);
+    p.step_to(1.0);
+    assert!(
+        (p.state().q[0] - 3.2).abs() > 0.1,
+        "it fell: {:?}",
+        p.state().q
+    );
+    p.reset_motion();
+    assert!(p.is_held(), "held again after the reset");
+    p.step_to(2.0);
+    assert_eq!(p.state().q[0], 3.2, "held where the reset put it");
+    p.set_duty(5);
+    assert!(!p.is_held());
+
+    rig.simulation.hold_until_command = false;
+    let mut free = SimPlant::new(&rig);
+    free.step_to(1.0);
+    free.reset_motion();
+    assert!(!free.is_held());
+}
