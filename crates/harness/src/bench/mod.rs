@@ -1185,15 +1185,20 @@ fn render(
     });
     let sby = standby.map(|(ms, asb)| {
         let (a50, a99, b50, b99) = loop_p50_p99(a, asb);
+        // A run without io.loop figures (its rig-io restarted, e.g. after a host stall long
+        // enough for `rig up` to kill the simulator as hung) has no ratio: not 0.
+        let gain = |b: u64, a: u64| (a > 0 && b > 0).then(|| ratio(b, a));
+        let gain_text =
+            |b: u64, a: u64| gain(b, a).map_or("n/a (no io.loop figures)".into(), |g| format!("{g:.2}x"));
         let _ = writeln!(
             text,
-            "standby A/B: io.loop p50 {:.1} µs without, {:.1} µs with standby = {:.2}x; p99 {:.1} / {:.1} µs = {:.2}x; deadline misses {} / {}; host probe p50 {:.1} / {:.1} µs",
+            "standby A/B: io.loop p50 {:.1} µs without, {:.1} µs with standby = {}; p99 {:.1} / {:.1} µs = {}; deadline misses {} / {}; host probe p50 {:.1} / {:.1} µs",
             us(a50),
             us(b50),
-            ratio(b50, a50),
+            gain_text(b50, a50),
             us(a99),
             us(b99),
-            ratio(b99, a99),
+            gain_text(b99, a99),
             a.io.misses,
             asb.io.misses,
             us(m.host.hist.value_at_quantile(0.5)),
@@ -1224,8 +1229,8 @@ fn render(
                 "io_deadline_misses": asb.io.misses,
                 "host_probe": distribution_json(&ms.host.hist),
             },
-            "ratio_p50": ratio(b50, a50),
-            "ratio_p99": ratio(b99, a99),
+            "ratio_p50": gain(b50, a50),
+            "ratio_p99": gain(b99, a99),
         })
     });
     let mut json = serde_json::json!({
