@@ -259,6 +259,22 @@ pub struct Member<T: crate::topic::Topic + Replicated> {
     signature: fn(&T) -> Signature,
 }
 
+/// The flags to add to an output of a process that may be one of a standby pair: its
+/// [`Member::own`] if it is one, else [`output_flags::STALLED`] after a stall of its own.
+pub fn flags_for<T: crate::topic::Topic + Replicated>(
+    member: Option<&mut Member<T>>,
+    out: &T,
+    stalled: bool,
+    now_ns: u64,
+) -> u8 {
+    match member {
+        // A warm peer ran while we stood still: ours to warm again, not a stall.
+        Some(member) => member.own(out, stalled, now_ns),
+        None if stalled => output_flags::STALLED,
+        None => 0,
+    }
+}
+
 impl<T: crate::topic::Topic + Replicated> Member<T> {
     /// Instance `replica` of `kind` on `bus`, its outputs compared by `signature` within
     /// `tolerance` (the rig file's `[standby]` for the rest).

@@ -16,7 +16,7 @@ use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
 use rig_bus::stall::SeqJump;
-use rig_bus::standby::{safer, Member, Offer, Pick, Signature};
+use rig_bus::standby::{flags_for, safer, Member, Offer, Pick, Signature};
 use rig_model::RigFile;
 
 #[derive(Debug, clap::Parser)]
@@ -141,12 +141,7 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
             }
             let mut command = controller.step(&state);
             command.replica = replica;
-            command.flags |= match standby.as_mut() {
-                // A warm peer ran while we stood still: ours to warm again, not a stall.
-                Some(member) => member.own(&command, stalled, now_ns()),
-                None if stalled => output_flags::STALLED,
-                None => 0,
-            };
+            command.flags |= flags_for(standby.as_mut(), &command, stalled, now_ns());
             // Recorded before the send: the notify wakes the supervisor, which may run
             // first on this core and would otherwise be counted here too.
             latency.record_since(state.stamp.t_rx_ns);

@@ -10,7 +10,7 @@ use rig_bus::params::{Decision, ParamServer};
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
 use rig_bus::stall::SeqJump;
-use rig_bus::standby::{Member, Signature};
+use rig_bus::standby::{flags_for, Member, Signature};
 use rig_model::config::ParamOwner;
 use rig_model::RigFile;
 
@@ -82,12 +82,7 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
             let first = m.flags & measurement_flags::FIRST != 0;
             let stalled = jump.on_seq(m.stamp.seq, first).is_some();
             state.replica = replica;
-            state.flags |= match standby.as_mut() {
-                // A warm peer ran while we stood still: ours to warm again, not a stall.
-                Some(member) => member.own(&state, stalled, now_ns()),
-                None if stalled => output_flags::STALLED,
-                None => 0,
-            };
+            state.flags |= flags_for(standby.as_mut(), &state, stalled, now_ns());
             // Recorded before the send (which may hand the core to the controller).
             latency.record_since(m.stamp.t_rx_ns);
             states.send(&state)?;
