@@ -51,11 +51,10 @@ pub struct KeepOutcome {
     pub takeover: bool,
     pub fell: bool,
     pub limit_broken: bool,
-    pub disarmed: bool,
     /// The fault's window, CLOCK_MONOTONIC ns.
     pub t_fault_ns: u64,
     pub t_end_ns: u64,
-    /// The first disarm in the window, if any.
+    /// The first disarm in the window, if any (the stack disarmed).
     pub disarm_ns: Option<u64>,
     /// The most one CPU was stalled in the window, and in the 100 ms before the disarm, ms
     /// (the host probe's, known at the end of the run).
@@ -65,7 +64,11 @@ pub struct KeepOutcome {
 
 impl KeepOutcome {
     pub fn failed(&self) -> bool {
-        self.fell || self.limit_broken || self.disarmed
+        self.fell || self.limit_broken || self.disarmed()
+    }
+
+    pub fn disarmed(&self) -> bool {
+        self.disarm_ns.is_some()
     }
 }
 
@@ -391,7 +394,6 @@ pub fn run(
             takeover: has_pair && main_before == Some(replica) && main_after == Some(1 - replica),
             fell,
             limit_broken: max_duty_nm > limit + step,
-            disarmed: w.disarms.iter().any(|&t| t >= since),
             t_fault_ns: t_fault,
             t_end_ns: now_ns(),
             disarm_ns: w.disarms.iter().copied().find(|&t| t >= since),
@@ -547,7 +549,7 @@ fn describe(o: &KeepOutcome, iwip: bool) -> String {
             ""
         },
         match o.disarm_ns {
-            Some(d) if o.disarmed => format!(
+            Some(d) => format!(
                 ", DISARMED {:.0} ms after it (host stalled {:.1} ms in the 100 ms before)",
                 d.saturating_sub(o.t_fault_ns) as f64 / 1e6,
                 o.disarm_host_stall_ms
