@@ -1,4 +1,4 @@
-//! `rig log info|recover|csv` and `rig plot`: thin wrappers over `rig_logger::tools`, which
+//! `rig log info|recover|csv` and `rig plot`: thin wrappers over `rig_record::tools`, which
 //! holds the logic (lenient reading of complete or crash-truncated MCAP files, recovery, CSV
 //! export, the PNG figure). This module only owns the command-line shape and the wording.
 
@@ -111,15 +111,15 @@ pub fn run_log(cmd: &LogCmd) -> Result<String, String> {
 
 /// `rig log info FILE`: the report, several lines.
 pub fn info(file: &Path) -> Result<String, String> {
-    Ok(rig_logger::tools::info(file)?.to_string())
+    Ok(rig_record::tools::info(file)?.to_string())
 }
 
 /// `rig log recover FILE [-o OUT]`: one line saying what was written.
 pub fn recover(file: &Path, output: Option<&Path>) -> Result<String, String> {
     let out = output
         .map(Path::to_path_buf)
-        .unwrap_or_else(|| rig_logger::tools::default_recover_output(file));
-    Ok(format!("{}\n", rig_logger::tools::recover(file, &out)?))
+        .unwrap_or_else(|| rig_record::tools::default_recover_output(file));
+    Ok(format!("{}\n", rig_record::tools::recover(file, &out)?))
 }
 
 /// `rig log csv FILE TOPIC [-o OUT]`: rows to OUT (or stdout); returns a line for OUT only.
@@ -129,7 +129,7 @@ pub fn csv(file: &Path, topic: &str, output: Option<&Path>) -> Result<String, St
             let f = std::fs::File::create(path)
                 .map_err(|e| format!("cannot create {}: {e}", path.display()))?;
             let mut w = std::io::BufWriter::new(f);
-            let rows = rig_logger::tools::csv(file, topic, &mut w)?;
+            let rows = rig_record::tools::csv(file, topic, &mut w)?;
             w.flush()
                 .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
             Ok(format!("wrote {}: {rows} rows\n", path.display()))
@@ -137,7 +137,7 @@ pub fn csv(file: &Path, topic: &str, output: Option<&Path>) -> Result<String, St
         None => {
             let stdout = std::io::stdout();
             let mut w = std::io::BufWriter::new(stdout.lock());
-            rig_logger::tools::csv(file, topic, &mut w)?;
+            rig_record::tools::csv(file, topic, &mut w)?;
             Ok(String::new())
         }
     }
@@ -148,19 +148,19 @@ pub fn plot(args: &PlotArgs) -> Result<String, String> {
     for f in &args.files {
         check_output(f, &args.output, args.force)?;
     }
-    let opts = rig_logger::tools::PlotOptions {
+    let opts = rig_record::tools::PlotOptions {
         width: args.width,
         height: args.height,
     };
     let inputs: Vec<&Path> = args.files.iter().map(PathBuf::as_path).collect();
-    let r = rig_logger::tools::plot_runs(&inputs, &args.output, &opts)?;
+    let r = rig_record::tools::plot_runs(&inputs, &args.output, &opts)?;
     Ok(format!(
         "wrote {}: {:.1} s on the {} clock, {} samples, {} armed span(s)\n",
         r.output.display(),
         r.duration_s,
         match r.time_base {
-            rig_logger::tools::TimeBase::Board => "board",
-            rig_logger::tools::TimeBase::Wall => "wall",
+            rig_record::tools::TimeBase::Board => "board",
+            rig_record::tools::TimeBase::Wall => "wall",
         },
         r.samples,
         r.armed.len()

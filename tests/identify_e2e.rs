@@ -33,7 +33,7 @@ fn value(out: &str, key: &str) -> (f64, f64) {
 
 /// The rig file the scenario ran with, from the log's metadata.
 fn logged_rig(path: &Path) -> RigFile {
-    let info = rig_logger::tools::info(path).expect("read the log");
+    let info = rig_record::tools::info(path).expect("read the log");
     let text = info
         .metadata("rig")
         .and_then(|m| m.get("text"))

@@ -151,7 +151,7 @@ fn a_full_disk_costs_the_logger_its_messages_not_its_life() {
     println!("{lines:#?}");
     let files = mcap_files(&disk.0);
     let last = files.last().expect("a file written after space came back");
-    let info = rig_logger::tools::info(last).expect("read the last file");
+    let info = rig_record::tools::info(last).expect("read the last file");
     assert!(
         info.scan.complete,
         "{} is not complete: {info}",

@@ -73,7 +73,7 @@ fn a_recorded_balance_replays_identically_and_a_changed_weight_does_not() {
     assert!(!report.contains("lacks its first"), "{report}");
     let safety = report.lines().find(|l| l.starts_with("safety")).unwrap();
     assert!(!safety.contains("(0 messages)"), "{safety}");
-    let info = rig_logger::tools::info(&replayed).expect("the replay's MCAP reads back");
+    let info = rig_record::tools::info(&replayed).expect("the replay's MCAP reads back");
     assert!(info.scan.complete);
     for topic in [
         "/rig/state",

@@ -7,8 +7,8 @@
 //! nominal `[plant]`) — and prints.
 
 use rig_identify::{Estimate, Identified, Options, Swing};
-use rig_logger::read::{self, Rec};
 use rig_model::{RigFile, RigKind};
+use rig_record::read::{self, Rec};
 use std::collections::HashSet;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

@@ -1,6 +1,7 @@
 //! `rig replay LOG.mcap [--rig FILE] [--set KEY=VALUE ...] [-o OUT.mcap]`: a recorded run
-//! through the estimator, controller and supervisor code again (crates/replay), compared with
-//! the recording. Exit 0 and `identical` when every state, command, actuation and safety
+//! through the estimator, controller and supervisor code again, compared with the recording.
+//! The replay is the `rig-replay` binary's (crates/replay), so the launcher links none of the
+//! laws; `--score` reads the replay's log back and scores it here. Exit 0 and `identical` when every state, command, actuation and safety
 //! decision is reproduced; exit 1 naming the first difference otherwise. The loop is open:
 //! the plant's motion is the recording's (docs/REPLAY.md).
 
@@ -30,22 +31,52 @@ pub struct ReplayArgs {
 }
 
 impl ReplayArgs {
+    /// Runs `rig-replay` (its report on stdout, its errors on stderr) and, with `--score`,
+    /// scores the replay's log.
     pub fn run(&self) -> Result<ExitCode, String> {
-        let report = rig_replay::run(&rig_replay::Options {
-            logs: self.logs.clone(),
-            rig: self.rig.clone(),
-            sets: self.sets.clone(),
-            out: self.out.clone(),
-        })?;
-        print!("{}", report.render());
-        let mut ok = report.identical();
-        if let Some(name) = &self.score {
-            let (passed, text) = rig_harness::scenario::score_replay(name, &report)?;
-            print!("{text}");
-            // With --score the exit code is the score's: the replay is expected to differ.
-            ok = passed;
+        let binary = rig_launch::up::tool("rig-replay")?;
+        // --score reads the replay back from its log: the user's -o, else a file of our own.
+        let scratch = match (&self.score, &self.out) {
+            (Some(_), None) => Some(
+                std::env::temp_dir().join(format!("rig-replay-score-{}.mcap", std::process::id())),
+            ),
+            _ => None,
+        };
+        let out = self.out.as_ref().or(scratch.as_ref());
+        let mut cmd = std::process::Command::new(&binary);
+        cmd.args(&self.logs);
+        if let Some(rig) = &self.rig {
+            cmd.arg("--rig").arg(rig);
         }
-        Ok(if ok {
+        for (key, value) in &self.sets {
+            cmd.arg("--set").arg(format!("{key}={value}"));
+        }
+        if let Some(out) = out {
+            cmd.arg("-o").arg(out);
+        }
+        let status = cmd
+            .status()
+            .map_err(|e| format!("cannot run {}: {e}", binary.display()))?;
+        let code = match status.code() {
+            // 0 identical, 1 differs: the replay ran.
+            Some(c @ (0 | 1)) => c as u8,
+            // rig-replay named the error on stderr.
+            Some(c) => return Ok(ExitCode::from(c.clamp(1, 255) as u8)),
+            None => return Err(format!("{} was killed ({status})", binary.display())),
+        };
+        let Some(name) = &self.score else {
+            return Ok(ExitCode::from(code));
+        };
+        let out = out.expect("--score always writes a log");
+        let scored = rig_record::Recording::load(std::slice::from_ref(out))
+            .and_then(|replay| rig_harness::scenario::score_replay(name, &replay));
+        if let Some(p) = &scratch {
+            let _ = std::fs::remove_file(p);
+        }
+        let (passed, text) = scored?;
+        print!("{text}");
+        // With --score the exit code is the score's: the replay is expected to differ.
+        Ok(if passed {
             ExitCode::SUCCESS
         } else {
             ExitCode::from(1)

@@ -3,7 +3,7 @@
 //! `127.0.0.1:8765`, `--foxglove ADDR|off`).
 //!
 //! - **Every bus topic** is a channel named and described as in the MCAP files (`/rig/state`,
-//!   schema `rig.State`, `jsonschema`, JSON messages from `rig_logger::schema`): one Foxglove
+//!   schema `rig.State`, `jsonschema`, JSON messages from `rig_record::schema`): one Foxglove
 //!   layout (docs/foxglove-layout.json) works live and on recordings.
 //! - **Not on the control path.** Normal scheduling, no memory locking. Every topic is read
 //!   with a [`rig_bus::Bus::reader`] on the bridge's own timer (publishers pay no notification
@@ -31,9 +31,9 @@ use rig_bus::process::{CommonArgs, Node};
 use rig_bus::rt::RealtimeRequest;
 use rig_bus::topic::{latency_service, Topic};
 use rig_bus::{now_ns, Sub};
-use rig_logger::schema::{JsonWriter, Logged, SchemaBuilder};
-use rig_logger::sink::mcap_topic;
 use rig_model::RigFile;
+use rig_record::schema::{JsonWriter, Logged, SchemaBuilder};
+use rig_record::sink::mcap_topic;
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::mpsc::{channel, Sender};

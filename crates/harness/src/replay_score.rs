@@ -8,14 +8,16 @@
 
 use super::{score, spec, truth_sample};
 use rig_bus::msg::{Actuation, Command, ControllerMode};
-use rig_replay::Report;
+use rig_model::RigFile;
+use rig_record::Recording;
 use rig_sim::Trace;
 use std::collections::HashMap;
 
-/// Scores `report`'s replay with scenario `name`'s targets: (passed, the score's text).
-pub fn score_replay(name: &str, report: &Report) -> Result<(bool, String), String> {
+/// Scores a replay's log (`rig-replay -o`: the recording's plant side, the replay's commands
+/// and actuations) with scenario `name`'s targets: (passed, the score's text).
+pub fn score_replay(name: &str, replay: &Recording) -> Result<(bool, String), String> {
     let s = spec(name)?;
-    let rec = &report.recording;
+    let rec = replay;
     if rec.truth.is_empty() {
         return Err(format!(
             "--score {name}: the log holds no rig/truth (a run on a real board): scenarios \
@@ -28,18 +30,9 @@ pub fn score_replay(name: &str, report: &Report) -> Result<(bool, String), Strin
         .iter()
         .map(|m| (m.t_board_ms, m.stamp.seq))
         .collect();
-    let act: HashMap<u64, &Actuation> = report
-        .replayed
-        .actuations
-        .iter()
-        .map(|a| (a.stamp.seq, a))
-        .collect();
-    let cmd: HashMap<u64, &Command> = report
-        .replayed
-        .commands
-        .iter()
-        .map(|c| (c.stamp.seq, c))
-        .collect();
+    let act: HashMap<u64, &Actuation> =
+        replay.actuations.iter().map(|a| (a.stamp.seq, a)).collect();
+    let cmd: HashMap<u64, &Command> = replay.commands.iter().map(|c| (c.stamp.seq, c)).collect();
     let mut samples = Vec::with_capacity(rec.truth.len());
     let mut released_at = None;
     let mut mode = ControllerMode::Idle as u8;
@@ -61,7 +54,10 @@ pub fn score_replay(name: &str, report: &Report) -> Result<(bool, String), Strin
         samples.push(x);
     }
     let trace = Trace {
-        period_s: report.rig.link.period_s(),
+        period_s: RigFile::from_str(&replay.rig_text)
+            .map_err(|e| format!("the replay's rig file: {e}"))?
+            .link
+            .period_s(),
         samples,
     };
     let mut out = String::from(

@@ -158,13 +158,18 @@ pub fn bin_dir() -> PathBuf {
 
 /// Path of a process binary, with a clear error if it was not built.
 pub fn binary(kind: ProcessKind) -> Result<PathBuf, String> {
-    let p = bin_dir().join(kind.binary());
+    tool(kind.binary())
+}
+
+/// Path of one of the workspace's binaries (`rig-replay`, a process's), with a clear error if
+/// it was not built.
+pub fn tool(name: &str) -> Result<PathBuf, String> {
+    let p = bin_dir().join(name);
     if p.exists() {
         Ok(p)
     } else {
         Err(format!(
-            "{} not found next to {} (build all binaries: `cargo build --workspace --bins`)",
-            kind.binary(),
+            "{name} not found next to {} (build all binaries: `cargo build --workspace --bins`)",
             bin_dir().display()
         ))
     }

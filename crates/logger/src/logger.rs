@@ -6,7 +6,7 @@
 //! The control loop must never wait for the logger. Publishers already never wait (iceoryx2
 //! safe overflow: a subscriber that falls behind loses its oldest samples). On top of that,
 //! the logger's wake-up thread does nothing but copy samples out of shared memory into a
-//! fixed-capacity queue ([`crate::queue`]): no serialisation, no file I/O, no allocation. It
+//! fixed-capacity queue ([`rig_record::queue`]): no serialisation, no file I/O, no allocation. It
 //! wakes every 20 ms (sooner when a topic's buffer fills faster, as in a fast lock-step run:
 //! [`DrainPeriod`]; and at every heartbeat) and takes what each topic holds: its subscribers
 //! are readers without a listener, so no publisher on the control path pays a notification for
@@ -20,8 +20,6 @@
 //! Latency stages published on `rig/latency/logger`: `logger.drain` (measurement `t_rx_ns` →
 //! copied off the bus) and `logger.write` (`t_rx_ns` → handed to the MCAP writer).
 
-use crate::queue::{queue, Consumer, Item, Producer, QUEUE_CAPACITY};
-use crate::sink::{self, McapSink, SinkConfig};
 use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::*;
 use rig_bus::process::Node;
@@ -30,6 +28,8 @@ use rig_bus::topic::{latency_service, Topic};
 use rig_bus::{now_ns, Bus, Context, Error, Instance, Shutdown, Sub};
 use rig_model::config::ProcessName;
 use rig_model::config::RigFile;
+use rig_record::queue::{queue, Consumer, Item, Producer, QUEUE_CAPACITY};
+use rig_record::sink::{self, McapSink, SinkConfig};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -260,7 +260,7 @@ pub fn run(opts: &LoggerOptions, shutdown: &Shutdown) -> rig_bus::Result<Vec<Pat
         topic::<Lifecycle>(bus, |m| Item::Lifecycle(*m))?,
         topic::<ParamEvent>(bus, |m| Item::Params(*m))?,
     ];
-    for (i, p) in crate::queue::LATENCY_PROCESSES.into_iter().enumerate() {
+    for (i, p) in rig_record::queue::LATENCY_PROCESSES.into_iter().enumerate() {
         let sub =
             bus.reader_named::<LatencySnapshot>(&latency_service(p), LatencySnapshot::MAX_BUFFER)?;
         sources.push(Box::new(LatencySource {
@@ -487,7 +487,12 @@ fn writer_loop(
             if dropped > reported_dropped {
                 let text =
                     format!("writer backlog: {dropped} messages dropped so far (queue full)");
-                let _ = s.log(now, crate::schema::log_level::WARNING, "rig-logger", &text);
+                let _ = s.log(
+                    now,
+                    rig_record::schema::log_level::WARNING,
+                    "rig-logger",
+                    &text,
+                );
                 reported_dropped = dropped;
             }
         }

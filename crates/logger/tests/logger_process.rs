@@ -77,7 +77,7 @@ fn round_trip_every_seq_and_value() {
     );
 
     // The tools agree: complete, no gaps, metadata present.
-    let info = rig_logger::tools::info(&files[0]).unwrap();
+    let info = rig_record::tools::info(&files[0]).unwrap();
     assert!(info.scan.complete, "{info}");
     for topic in CONTROL {
         let c = info.channel(topic).unwrap();
@@ -110,7 +110,7 @@ fn round_trip_every_seq_and_value() {
 
     // CSV of one topic: header row and one row per message.
     let mut out = Vec::new();
-    let rows = rig_logger::tools::csv(&files[0], "state", &mut out).unwrap();
+    let rows = rig_record::tools::csv(&files[0], "state", &mut out).unwrap();
     assert_eq!(rows, n);
     let text = String::from_utf8(out).unwrap();
     let header = text.lines().next().unwrap();
@@ -136,7 +136,7 @@ fn sigkill_then_recover_then_restart_writes_a_new_file() {
     let files = env.files();
     assert_eq!(files.len(), 1, "{files:?}");
     let crashed = files[0].clone();
-    let info = rig_logger::tools::info(&crashed).unwrap();
+    let info = rig_record::tools::info(&crashed).unwrap();
     assert!(
         !info.scan.complete,
         "a SIGKILLed file cannot be complete:\n{info}"
@@ -144,7 +144,7 @@ fn sigkill_then_recover_then_restart_writes_a_new_file() {
     assert!(info.to_string().contains("TRUNCATED"));
 
     let out = env.dir.join("recovered.mcap");
-    let report = rig_logger::tools::recover(&crashed, &out).unwrap();
+    let report = rig_record::tools::recover(&crashed, &out).unwrap();
     assert!(report.messages > 0, "{report}");
     // Everything published more than one flush period (plus slack) before the kill is there.
     let flushed_before = killed_at - 500_000_000 - 400_000_000;
@@ -168,14 +168,14 @@ fn sigkill_then_recover_then_restart_writes_a_new_file() {
             "{topic}: no holes"
         );
     }
-    let rinfo = rig_logger::tools::info(&out).unwrap();
+    let rinfo = rig_record::tools::info(&out).unwrap();
     assert!(rinfo.scan.complete, "{rinfo}");
     assert!(
         rinfo.metadata("rig").is_some(),
         "metadata survives recovery"
     );
     assert!(
-        rig_logger::tools::recover(&crashed, &out).is_err(),
+        rig_record::tools::recover(&crashed, &out).is_err(),
         "no overwrite"
     );
 
@@ -187,7 +187,7 @@ fn sigkill_then_recover_then_restart_writes_a_new_file() {
     let files = env.files();
     assert_eq!(files.len(), 2, "{files:?}");
     let second = files.iter().find(|f| **f != crashed).unwrap();
-    let info2 = rig_logger::tools::info(second).unwrap();
+    let info2 = rig_record::tools::info(second).unwrap();
     assert!(info2.scan.complete);
     assert_eq!(info2.metadata("logger").unwrap()["start"], "2");
     assert_eq!(info2.channel("/rig/measurement").unwrap().count, 50);
@@ -216,7 +216,7 @@ fn rotation_by_time_splits_into_complete_files() {
     );
     let mut all: BTreeMap<String, Vec<u64>> = BTreeMap::new();
     for (i, f) in files.iter().enumerate() {
-        let info = rig_logger::tools::info(f).unwrap();
+        let info = rig_record::tools::info(f).unwrap();
         assert!(info.scan.complete, "{info}");
         assert_eq!(
             info.metadata("logger").unwrap()["part"],
@@ -248,7 +248,7 @@ fn plot_draws_a_png_from_a_real_file() {
     assert_eq!(logger.stop(), 0);
     let files = env.files();
     let png = env.dir.join("out.png");
-    let report = rig_logger::tools::plot(&files[0], &png, &Default::default()).unwrap();
+    let report = rig_record::tools::plot(&files[0], &png, &Default::default()).unwrap();
     assert_eq!(report.armed.len(), 1, "one armed span: {:?}", report.armed);
     let (a, b) = report.armed[0];
     assert!(
@@ -279,8 +279,8 @@ fn plot_uses_board_time() {
     assert_eq!(logger.stop(), 0);
     let files = env.files();
     let png = env.dir.join("out.png");
-    let report = rig_logger::tools::plot(&files[0], &png, &Default::default()).unwrap();
-    assert_eq!(report.time_base, rig_logger::tools::TimeBase::Board);
+    let report = rig_record::tools::plot(&files[0], &png, &Default::default()).unwrap();
+    assert_eq!(report.time_base, rig_record::tools::TimeBase::Board);
     assert!(
         (report.duration_s - 1.996).abs() < 0.01,
         "duration {} s (the wall clock took about 0.25 s)",

@@ -1,7 +1,7 @@
 //! Recorded against replayed, per topic: identical to the bit, or where and by how much not.
 
 use rig_bus::msg::*;
-use rig_logger::schema::{Logged, Visitor};
+use rig_record::schema::{Logged, Visitor};
 
 /// The fields of one message, flattened (`stamp.seq`, `theta`, `signals[2]`, …).
 #[derive(Default)]

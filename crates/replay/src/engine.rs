@@ -47,7 +47,7 @@ use rig_supervisor::machine::{Limits, Supervisor};
 use rig_supervisor::process::apply_param;
 use std::collections::HashMap;
 
-use crate::recording::Recording;
+use rig_record::Recording;
 
 /// The supervisor's command deadline in `rig scenario`'s lock-step runs, ms (the harness passes
 /// it as `--lockstep-deadline-ms`; a rig file with `simulation.lock_step` was run that way).

@@ -1,8 +1,9 @@
-//! `rig replay`: a recorded run fed through the estimator, controller and supervisor code
-//! again — the same libraries the processes run — with the log's own rig file or a changed
-//! one, compared with what was recorded.
+//! `rig-replay` (run as `rig replay`): a recorded run fed through the estimator, controller and
+//! supervisor code again — the same libraries the processes run — with the log's own rig file
+//! or a changed one, compared with what was recorded. It is a binary of its own so that the
+//! launcher links none of the laws.
 //!
-//! - [`recording`]: the log (one file or its parts) read back into bus messages;
+//! - [`Recording`] (rig-record): the log (one file or its parts) read back into bus messages;
 //! - [`engine`]: the replay itself, on the recording's timing, segment by segment across
 //!   process restarts;
 //! - [`compare`]: recorded against replayed, per topic;
@@ -16,14 +17,13 @@
 
 pub mod compare;
 pub mod engine;
-pub mod recording;
 
 use compare::TopicDiff;
 use engine::{Replayed, Segment};
-use recording::Recording;
-use rig_logger::queue::{Item, Queued};
-use rig_logger::sink::{McapSink, SinkConfig};
 use rig_model::RigFile;
+use rig_record::queue::{Item, Queued};
+use rig_record::sink::{McapSink, SinkConfig};
+pub use rig_record::Recording;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 

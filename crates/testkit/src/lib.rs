@@ -97,7 +97,21 @@ pub fn assert_replays_identically(logs: &[PathBuf]) -> String {
             println!("(differs from frame {f}, after the logger lost frame {k}: accepted)");
             report
         }
-        _ => panic!("the replay differs where the log is complete:\n{report}"),
+        _ => {
+            // The stack's directory goes with the test: keep the evidence.
+            let kept =
+                std::env::temp_dir().join(format!("rig-replay-differs-{}", std::process::id()));
+            let _ = std::fs::create_dir_all(&kept);
+            for l in logs {
+                if let Some(name) = l.file_name() {
+                    let _ = std::fs::copy(l, kept.join(name));
+                }
+            }
+            panic!(
+                "the replay differs where the log is complete (logs kept in {}):\n{report}",
+                kept.display()
+            )
+        }
     }
 }
 
@@ -513,8 +527,8 @@ pub mod fuzz {
 #[cfg(feature = "logs")]
 pub mod logs {
     use rig_bus::msg::{Measurement, Stamp, State};
-    use rig_logger::queue::{Item, Queued};
-    use rig_logger::sink::{McapSink, SinkConfig};
+    use rig_record::queue::{Item, Queued};
+    use rig_record::sink::{McapSink, SinkConfig};
     use std::path::{Path, PathBuf};
 
     /// Writes a log of `frames` frames into `dir` with the logger's own sink, as one file of

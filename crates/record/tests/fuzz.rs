@@ -2,7 +2,7 @@
 //! through the same scan): a small valid log written by the sink, mutated (bytes flipped,
 //! records cut, lengths changed, chunks spliced), through `tools::info_of`. Nothing may panic:
 //! every input is read or refused with an error. `fuzz_quick` runs in every test run; the long
-//! run (`cargo test --release -p rig-logger --test fuzz -- --ignored`, `RIG_FUZZ_INPUTS`, 10
+//! run (`cargo test --release -p rig-record --test fuzz -- --ignored`, `RIG_FUZZ_INPUTS`, 10
 //! million by default) is for the record.
 
 use rig_testkit::fuzz::Mutator;
@@ -28,7 +28,7 @@ fn run(n: u64, seed: u64) {
     let mut ok = 0u64;
     for _ in 0..n {
         let input = m.mutate(&samples, b"\x00\x01\x02\x05\x06\x08\xff");
-        ok += u64::from(rig_logger::tools::info_of(path, input).is_ok());
+        ok += u64::from(rig_record::tools::info_of(path, input).is_ok());
     }
     println!("{n} inputs ({} bytes of log): {ok} read", log.len());
 }

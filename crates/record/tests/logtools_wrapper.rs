@@ -7,8 +7,8 @@ mod logtools;
 
 use clap::{Parser, Subcommand};
 use rig_bus::msg::*;
-use rig_logger::queue::{Item, Queued};
-use rig_logger::sink::{McapSink, SinkConfig};
+use rig_record::queue::{Item, Queued};
+use rig_record::sink::{McapSink, SinkConfig};
 
 #[derive(Parser)]
 struct Cli {

@@ -6,7 +6,7 @@
 //! `/rig/state.theta_dot`), every MCAP tool reads them, and `rig log csv` and `rig plot` need no
 //! generated code. CDR or protobuf would be about 3× smaller before compression and a few
 //! times cheaper to encode, but neither matters here. Measured with
-//! `cargo run -p rig-logger --example encoding_cost` (dev profile, 2 shared cores, 100 000
+//! `cargo run -p rig-record --example encoding_cost` (dev profile, 2 shared cores, 100 000
 //! messages each, a chunk closed every 250 messages as with `flush_ms` = 1000 at 250 Hz):
 //!
 //! | message | struct B | JSON B | JSON encode ns | JSON + MCAP + zstd ns | on disk B/msg |

@@ -1,9 +1,9 @@
 //! A recorded run, read back from one or more MCAP files (the parts of one `rig up` or `rig
 //! scenario` log) into the bus messages the stack exchanged.
 
+use crate::decode::Decode;
+use crate::read::{self, Rec};
 use rig_bus::msg::*;
-use rig_logger::decode::Decode;
-use rig_logger::read::{self, Rec};
 use std::path::{Path, PathBuf};
 
 /// Everything a replay needs from a log, each topic in time order.

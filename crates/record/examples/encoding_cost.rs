@@ -2,12 +2,12 @@
 //! the whole writer path (JSON + MCAP record + zstd chunk) in time and bytes on disk, for the
 //! two busiest topics, against the raw struct size (what CDR or protobuf would roughly need).
 //!
-//! `cargo run -p rig-logger --example encoding_cost [N]` (add `--release` for release numbers).
+//! `cargo run -p rig-record --example encoding_cost [N]` (add `--release` for release numbers).
 
 use mcap::records::MessageHeader;
 use mcap::{Compression, WriteOptions};
 use rig_bus::msg::*;
-use rig_logger::schema::{JsonWriter, Logged, SchemaBuilder};
+use rig_record::schema::{JsonWriter, Logged, SchemaBuilder};
 use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::time::Instant;
