@@ -2,11 +2,11 @@
 //! [`crate::Controller::step`], publishes `rig/command`.
 //!
 //! It also reads `rig/actuation` (what the supervisor let through: limited, zero when disarmed)
-//! before each step: when the newest actuation is for the frame of the previous command, it is
-//! handed to [`crate::Controller::applied`], so the observer integrates the torque the motor
-//! really got and a disarm puts the law back to its start. If that frame's actuation has not
-//! come (late or missed), the controller keeps its own quantised request as the input, unless
-//! the last actuation seen said disarmed.
+//! before each step: the actuation for the frame of the previous command is handed to
+//! [`crate::Controller::applied`], so the observer integrates the torque the motor really got
+//! and a disarm puts the law back to its start. If that frame's actuation has not come (late or
+//! missed), the controller keeps its own quantised request as the input, unless the newest
+//! actuation seen said disarmed ([`Answers`]).
 
 use crate::Controller;
 use core::time::Duration;
@@ -30,17 +30,50 @@ pub struct Args {
     pub common: CommonArgs,
 }
 
-/// What to hand to [`Controller::applied`] before the step after the command for frame
-/// `last_seq`, given the newest actuation seen: (τ N·m, armed). None: no news, keep the
-/// controller's own request.
-pub fn feed_actuation(newest: Option<&Actuation>, last_seq: u64) -> Option<(f64, bool)> {
-    let a = newest?;
-    if last_seq != 0 && a.stamp.seq == last_seq {
-        Some((a.tau, a.armed != 0))
-    } else if a.armed == 0 {
-        Some((0.0, false))
-    } else {
-        None
+/// The supervisors' answers (`rig/actuation`) the controller has read: the newest, and the
+/// last few by frame. The one for the frame the law last stepped is what the board applied
+/// after its last command. It is looked up by frame, not taken as the newest, because when
+/// the controller is late it reads the supervisor's deadline answer for a frame together with
+/// (or before) the step of that frame, and the newest alone then hides or misplaces it. That
+/// also makes the answer fed to the law depend on what had been read, not on when: the replay
+/// (rig-replay), which knows only when each answer was made, feeds its law through this too.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Answers {
+    newest: Option<Actuation>,
+    /// By `seq % RECENT`; a slot holds the newest frame of its residue.
+    recent: [Option<Actuation>; Answers::RECENT],
+}
+
+impl Answers {
+    const RECENT: usize = 4;
+
+    /// One answer read. A warming supervisor's does not count; two supervisors answering one
+    /// frame give the safer answer, as rig-io applies it; an older frame's does not replace a
+    /// newer one's (unless rig-io restarted its numbering).
+    pub fn offer(&mut self, a: &Actuation) {
+        if a.flags & output_flags::WARMING != 0 {
+            return;
+        }
+        let merge = |held: Option<Actuation>| match held {
+            Some(l) if l.stamp.seq == a.stamp.seq => safer(&l, a),
+            Some(l) if l.stamp.seq > a.stamp.seq && a.stamp.seq > Pick::RESTART_FIRST => l,
+            _ => *a,
+        };
+        self.newest = Some(merge(self.newest));
+        let slot = (a.stamp.seq % Self::RECENT as u64) as usize;
+        self.recent[slot] = Some(merge(self.recent[slot]));
+    }
+
+    /// What to hand to [`Controller::applied`] before the step after the one for frame
+    /// `last_seq`: (τ N·m, armed). None: no news, the law keeps its own request.
+    pub fn feed(&self, last_seq: u64) -> Option<(f64, bool)> {
+        let of_last = self.recent[(last_seq % Self::RECENT as u64) as usize]
+            .filter(|a| last_seq != 0 && a.stamp.seq == last_seq);
+        match (of_last, self.newest) {
+            (Some(a), _) => Some((a.tau, a.armed != 0)),
+            (None, Some(n)) if n.armed == 0 => Some((0.0, false)),
+            _ => None,
+        }
     }
 }
 
@@ -54,21 +87,6 @@ fn signature(c: &Command) -> Signature {
         tag: c.mode,
         values: [c.tau_request, 0.0, 0.0, 0.0],
     }
-}
-
-/// The newest frame's actuation from the warm supervisors: with two answering, the safer of
-/// their answers, as rig-io applies it.
-fn newest_actuation(actuations: &rig_bus::Sub<Actuation>, last: &mut Option<Actuation>) {
-    actuations.drain(|a| {
-        if a.flags & output_flags::WARMING != 0 {
-            return;
-        }
-        *last = Some(match *last {
-            Some(l) if l.stamp.seq == a.stamp.seq => safer(&l, a),
-            Some(l) if l.stamp.seq > a.stamp.seq && a.stamp.seq > Pick::RESTART_FIRST => l,
-            _ => *a,
-        });
-    });
 }
 
 pub fn run(args: Args) -> rig_bus::Result<()> {
@@ -96,7 +114,7 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
     } else {
         None
     };
-    let mut last_actuation: Option<Actuation> = None;
+    let mut answers = Answers::default();
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("controller", deadline_ns);
     let mut cycles = 0u64;
@@ -135,9 +153,9 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
             if restart {
                 controller.reset();
             }
-            newest_actuation(&actuations, &mut last_actuation);
-            if let Some(a) = feed_actuation(last_actuation.as_ref(), last_seq) {
-                controller.applied(a.0, a.1);
+            actuations.drain(|a| answers.offer(a));
+            if let Some((tau, armed)) = answers.feed(last_seq) {
+                controller.applied(tau, armed);
             }
             let mut command = controller.step(&state);
             command.replica = replica;

@@ -212,7 +212,7 @@ fn disarm_resets_rise() {
 
 #[test]
 fn process_feeds_the_actuation_of_the_previous_frame_only() {
-    use crate::process::feed_actuation;
+    use crate::process::Answers;
     use rig_bus::msg::Actuation;
     let a = |seq, tau, armed| Actuation {
         stamp: rig_bus::msg::Stamp { seq, t_rx_ns: 0 },
@@ -220,12 +220,38 @@ fn process_feeds_the_actuation_of_the_previous_frame_only() {
         armed,
         ..Default::default()
     };
-    assert_eq!(feed_actuation(None, 5), None);
-    assert_eq!(feed_actuation(Some(&a(5, 1.5, 1)), 5), Some((1.5, true)));
+    let read = |answers: &[Actuation], last_seq| {
+        let mut seen = Answers::default();
+        for x in answers {
+            seen.offer(x);
+        }
+        seen.feed(last_seq)
+    };
+    assert_eq!(read(&[], 5), None);
+    assert_eq!(read(&[a(5, 1.5, 1)], 5), Some((1.5, true)));
     // Older frame: no news while armed; still disarmed otherwise.
-    assert_eq!(feed_actuation(Some(&a(4, 1.5, 1)), 5), None);
-    assert_eq!(feed_actuation(Some(&a(4, 0.0, 0)), 5), Some((0.0, false)));
-    assert_eq!(feed_actuation(Some(&a(5, 0.0, 0)), 5), Some((0.0, false)));
+    assert_eq!(read(&[a(4, 1.5, 1)], 5), None);
+    assert_eq!(read(&[a(4, 0.0, 0)], 5), Some((0.0, false)));
+    assert_eq!(read(&[a(5, 0.0, 0)], 5), Some((0.0, false)));
+    // A late controller reads the deadline answer for the frame it is about to step with the
+    // previous frame's: the previous frame's is what the board applied (the newest alone hid
+    // it, and a replay could not tell which the process had read).
+    assert_eq!(read(&[a(5, 1.5, 1), a(6, 0.0, 1)], 5), Some((1.5, true)));
+    assert_eq!(read(&[a(5, 1.5, 1), a(6, 0.0, 0)], 5), Some((1.5, true)));
+    // Two supervisors answering that frame: the safer answer.
+    assert_eq!(read(&[a(5, 1.5, 1), a(5, 0.5, 1)], 5), Some((0.5, true)));
+    // What was read, not when: the deadline answer for frame 6, read before the law stepped
+    // frame 6 (a late controller), is the one fed before the step after it.
+    let mut seen = Answers::default();
+    seen.offer(&a(5, 1.0, 1));
+    seen.offer(&a(6, 0.0, 1));
+    assert_eq!(seen.feed(5), Some((1.0, true)));
+    assert_eq!(seen.feed(6), Some((0.0, true)));
+    assert_eq!(seen.feed(7), None);
+    // An answer for an older frame, read late, does not replace a newer one.
+    seen.offer(&a(14, 2.0, 1));
+    seen.offer(&a(10, 0.0, 0));
+    assert_eq!(seen.feed(14), Some((2.0, true)));
 }
 
 #[test]

@@ -39,7 +39,7 @@
 use rig_bus::msg::*;
 use rig_bus::stall::SeqJump;
 use rig_controller::params::Applier;
-use rig_controller::process::feed_actuation;
+use rig_controller::process::Answers;
 use rig_controller::Controller;
 use rig_estimator::Estimator;
 use rig_model::RigFile;
@@ -625,7 +625,7 @@ struct ControllerRun {
     next_change: usize,
     seg: usize,
     last_seq: u64,
-    last_actuation: Option<Actuation>,
+    answers: Answers,
     /// Replayed actuations looked at so far (they come in time order).
     seen: usize,
     jump: SeqJump,
@@ -641,7 +641,7 @@ impl ControllerRun {
             next_change: 0,
             seg: usize::MAX,
             last_seq: 0,
-            last_actuation: None,
+            answers: Answers::default(),
             seen: 0,
             jump: SeqJump::new(rig.safety.max_consecutive_deadline_misses),
             next: 0,
@@ -699,12 +699,11 @@ impl ControllerRun {
             let start = segs[k].t_start_ns;
             while self.seen < actuations.len() && actuations[self.seen].t_ns < t_rx {
                 if actuations[self.seen].t_ns >= start {
-                    self.last_actuation = Some(actuations[self.seen]);
+                    self.answers.offer(&actuations[self.seen]);
                 }
                 self.seen += 1;
             }
-            if let Some((tau, armed)) = feed_actuation(self.last_actuation.as_ref(), self.last_seq)
-            {
+            if let Some((tau, armed)) = self.answers.feed(self.last_seq) {
                 self.law.applied(tau, armed);
             }
             let mut c = self.law.step(&state);
