@@ -3,7 +3,9 @@
 //! frame the answer names on (the LQR redesign ran off the control path), and an
 //! out-of-bounds value is refused, naming the bound, and changes nothing.
 
-use rig_bus::msg::{operator, simplant_state, Command, Heartbeat, ProcessKind, State};
+mod common;
+
+use rig_bus::msg::{operator, Command, Heartbeat, ProcessKind, State};
 use rig_bus::Bus;
 use rig_model::calibration::wrap_pi;
 use rig_model::RigFile;
@@ -64,53 +66,11 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 }
 
 fn start_armed(mut rig: RigFile, tag: &str) -> (Armed, RigFile) {
-    rig.simulation.lock_step = true;
-    rig.simulation.hold_until_command = false;
-    let d = 2000u32;
-    rig.simulation.lock_step_timeout_ms = 3 * d;
-    rig.safety.stale_measurement_ms = 10_000;
-    rig.safety.stale_state_ms = 10_000;
-    rig.timing.heartbeat_timeout_ms = 2 * d;
-    rig.safety.max_consecutive_deadline_misses = 50;
-    let private =
-        rig_launch::clean::PrivateInstance::new(&format!("t{}{tag}", std::process::id()), true)
-            .unwrap();
-    let instance = private.instance.clone();
-    rig.logging.directory = instance.runtime_dir().join("logs");
-    let bus = Bus::open(&instance, "rig-test").unwrap();
+    let (private, bus) = common::lockstep_instance(&mut rig, tag);
     let states = bus.reader::<State>(256).unwrap();
     let commands = bus.reader::<Command>(256).unwrap();
     let beats = bus.reader::<Heartbeat>(64).unwrap();
-    let lockstep = vec!["--lockstep-deadline-ms".to_string(), d.to_string()];
-    let args = vec![
-        (ProcessKind::Io, lockstep.clone()),
-        (ProcessKind::Supervisor, lockstep),
-        (
-            ProcessKind::Simplant,
-            vec!["--arm-gate-s".to_string(), "0.2".to_string()],
-        ),
-    ];
-    let stack = rig_launch::stack::StackRun::start(instance.clone(), &rig, &[], args, false)
-        .expect("stack start");
-    let start = Instant::now();
-    let (mut at_gate, mut valid) = (false, false);
-    while !(at_gate && valid) {
-        assert!(start.elapsed() < Duration::from_secs(30), "stack not up");
-        beats.drain(|b| {
-            at_gate |=
-                b.process == ProcessKind::Simplant as u8 && b.state & simplant_state::AT_GATE != 0
-        });
-        valid |= states.latest().is_some_and(|s| s.valid == 1);
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let mut armed = Err(String::new());
-    for _ in 0..20 {
-        armed = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(500));
-        if armed.is_ok() {
-            break;
-        }
-    }
-    armed.expect("arm at the start");
+    let stack = common::start_lockstep_armed(&private, &bus, &rig, &states, &beats);
     let run = Armed {
         private,
         bus,

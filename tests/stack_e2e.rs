@@ -3,6 +3,8 @@
 //! outcomes are asserted on what the simulated board saw (`rig/truth`: duty over board time,
 //! the passive angle), not on wall-clock timings. One stack at a time: 2 cores.
 
+mod common;
+
 use rig_bus::msg::ProcessKind;
 use rig_harness::chaos::{self, ChaosOptions, FaultOutcome};
 use rig_harness::scenario::{self, ScenarioOptions};
@@ -528,66 +530,19 @@ fn bench_kernel_trace_sees_every_frame_cross_the_pty_and_cleans_up() {
 /// ("outside the arm envelope") until the plant is at rest, and accepted after.
 #[test]
 fn a_fallen_gymnast_comes_to_rest_and_can_be_armed_again() {
-    use rig_bus::msg::{operator, simplant_state, Heartbeat, State, Truth};
-    use rig_bus::Bus;
+    use rig_bus::msg::{operator, Heartbeat, State, Truth};
     use std::time::{Duration, Instant};
     let _g = serial();
     let mut rig = RigFile::default_gymnast();
     // Just off the handstand: it stays inside the arm envelope until the gate (0.2 s), and
     // falls within a few seconds once the stack is disarmed.
     rig.simulation.initial_q_rad = [std::f64::consts::PI - 1e-4, 0.0];
-    rig.simulation.lock_step = true;
-    rig.simulation.hold_until_command = false;
-    // In lock-step a host stall has no physical consequence: wall-clock limits far beyond it,
-    // as `rig scenario` sets them.
-    let d = 2000u32;
-    rig.simulation.lock_step_timeout_ms = 3 * d;
-    // The simulator stands at its arming gate until armed: the newest measurement may age
-    // while a loaded machine gets to the arm request.
-    rig.safety.stale_measurement_ms = 10_000;
-    rig.safety.stale_state_ms = 10_000;
-    rig.timing.heartbeat_timeout_ms = 2 * d;
-    rig.safety.max_consecutive_deadline_misses = 50;
-    let private =
-        rig_launch::clean::PrivateInstance::new(&format!("t{}rest", std::process::id()), true)
-            .unwrap();
-    let instance = private.instance.clone();
-    rig.logging.directory = instance.runtime_dir().join("logs");
-    let bus = Bus::open(&instance, "rig-test").unwrap();
+    let (private, bus) = common::lockstep_instance(&mut rig, "rest");
     let truth = bus.reader::<Truth>(256).unwrap();
     let states = bus.reader::<State>(16).unwrap();
     let beats = bus.reader::<Heartbeat>(64).unwrap();
-    let lockstep = vec!["--lockstep-deadline-ms".to_string(), d.to_string()];
-    let args = vec![
-        (ProcessKind::Io, lockstep.clone()),
-        (ProcessKind::Supervisor, lockstep),
-        (
-            ProcessKind::Simplant,
-            vec!["--arm-gate-s".to_string(), "0.2".to_string()],
-        ),
-    ];
-    let stack = rig_launch::stack::StackRun::start(instance.clone(), &rig, &[], args, false)
-        .expect("stack start");
     // At the arming gate with a valid estimate: arm at the handstand (inside the envelope).
-    let start = Instant::now();
-    let (mut at_gate, mut valid) = (false, false);
-    while !(at_gate && valid) {
-        assert!(start.elapsed() < Duration::from_secs(30), "stack not up");
-        beats.drain(|b| {
-            at_gate |=
-                b.process == ProcessKind::Simplant as u8 && b.state & simplant_state::AT_GATE != 0
-        });
-        valid |= states.latest().is_some_and(|s| s.valid == 1);
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let mut armed = Err(String::new());
-    for _ in 0..20 {
-        armed = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(500));
-        if armed.is_ok() {
-            break;
-        }
-    }
-    armed.expect("arm at the handstand");
+    let stack = common::start_lockstep_armed(&private, &bus, &rig, &states, &beats);
     rig_launch::operator::request(&bus, operator::DISARM, Duration::from_secs(2)).expect("disarm");
     // Falling and swinging: arm is refused; at rest (the simulator's friction) it is accepted.
     let (mut refused, mut accepted_at) = (0u32, None);
