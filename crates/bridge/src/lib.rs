@@ -40,12 +40,7 @@ use std::sync::mpsc::{channel, Sender};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "rig-bridge",
-    version,
-    about = "Foxglove WebSocket live view: every topic, run-time parameters, remote disarm / e-stop"
-)]
+#[derive(Debug, clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,

@@ -1,7 +1,9 @@
-use clap::Parser;
 use rig_bus::msg::ProcessKind;
 
 fn main() -> std::process::ExitCode {
-    let args = rig_bridge::Args::parse();
-    rig_bus::process::exit_on_error(ProcessKind::Bridge, || rig_bridge::run(args))
+    rig_bus::process::main(
+        ProcessKind::Bridge,
+        "Foxglove WebSocket live view: every topic, run-time parameters, remote disarm / e-stop",
+        rig_bridge::run,
+    )
 }

@@ -226,6 +226,29 @@ pub fn node_name(kind: ProcessKind, replica: u8) -> String {
     }
 }
 
+/// The command line of the process named `binary`: `A`'s flags ([`CommonArgs`], and those of
+/// its own), `--help` headed by `about`, and `--version`. The name and the version are the
+/// same for every process this way ([`ProcessKind::binary`], the workspace's version); a bad
+/// flag prints clap's message and exits 2, as a derived `Parser` does.
+pub fn parse_args<A: clap::Args>(binary: &'static str, about: &'static str) -> A {
+    let mut command = A::augment_args(clap::Command::new(binary))
+        .version(env!("CARGO_PKG_VERSION"))
+        .about(about);
+    let mut matches = command.get_matches_mut();
+    A::from_arg_matches_mut(&mut matches).unwrap_or_else(|e| e.format(&mut command).exit())
+}
+
+/// A process's whole `main`: its command line ([`parse_args`] under `kind`'s name), then
+/// `run`, an error becoming one line and exit status 1 ([`exit_on_error`]).
+pub fn main<A: clap::Args, E: Into<Error>>(
+    kind: ProcessKind,
+    about: &'static str,
+    run: impl FnOnce(A) -> Result<(), E>,
+) -> std::process::ExitCode {
+    let args = parse_args(kind.binary(), about);
+    exit_on_error(kind, || run(args))
+}
+
 /// Exit status of a `rig-io` whose port, inherited from `rig up`, was lost: `rig up` reopens
 /// the port and starts it again (not a crash).
 pub const EXIT_PORT_LOST: u8 = 3;

@@ -19,17 +19,6 @@ use rig_bus::stall::SeqJump;
 use rig_bus::standby::{flags_for, safer, Member, Offer, Pick, Signature};
 use rig_model::RigFile;
 
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "rig-controller",
-    version,
-    about = "Control laws: swing-up, balance, RISE"
-)]
-pub struct Args {
-    #[command(flatten)]
-    pub common: CommonArgs,
-}
-
 /// The supervisors' answers (`rig/actuation`) the controller has read: the newest, and the
 /// last few by frame. The one for the frame the law last stepped is what the board applied
 /// after its last command. It is looked up by frame, not taken as the newest, because when
@@ -89,10 +78,10 @@ fn signature(c: &Command) -> Signature {
     }
 }
 
-pub fn run(args: Args) -> rig_bus::Result<()> {
-    let rig = RigFile::load(args.common.rig.as_deref())?;
+pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
+    let rig = RigFile::load(args.rig.as_deref())?;
     let mut controller = Controller::from_rig(&rig)?;
-    let mut s = Node::start_from_rig(ProcessKind::Controller, &args.common, &rig)?;
+    let mut s = Node::start_from_rig(ProcessKind::Controller, &args, &rig)?;
     let states = s.bus.subscriber::<State>(4)?;
     // Looked at when a state wakes us, never waking us itself (no notification to pay).
     let actuations = s.bus.reader::<Actuation>(4)?;
@@ -101,7 +90,7 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
     // our commands count once they matched the peer controller's (a reader of them).
     let replica = s.replica;
     let mut pick = Pick::default();
-    let mut standby = if args.common.standby {
+    let mut standby = if args.standby {
         let kind = ProcessKind::Controller;
         Some(Member::new(
             &s.bus,

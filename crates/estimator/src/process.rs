@@ -14,27 +14,16 @@ use rig_bus::standby::{flags_for, Member, Signature};
 use rig_model::config::ParamOwner;
 use rig_model::RigFile;
 
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "rig-estimator",
-    version,
-    about = "Joint rates (and accelerations) from measured angles"
-)]
-pub struct Args {
-    #[command(flatten)]
-    pub common: CommonArgs,
-}
-
-pub fn run(args: Args) -> rig_bus::Result<()> {
-    let rig = RigFile::load(args.common.rig.as_deref())?;
+pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
+    let rig = RigFile::load(args.rig.as_deref())?;
     let mut estimator = Estimator::from_rig(&rig)?;
-    let mut s = Node::start_from_rig(ProcessKind::Estimator, &args.common, &rig)?;
+    let mut s = Node::start_from_rig(ProcessKind::Estimator, &args, &rig)?;
     let measurements = s.bus.subscriber::<Measurement>(4)?;
     let states = s.bus.publisher::<State>()?;
     // One of a standby pair: the peer's states (a reader: it never wakes us) tell when ours
     // are warm enough to be used (rig_bus::standby).
     let replica = s.replica;
-    let mut standby = if args.common.standby {
+    let mut standby = if args.standby {
         let kind = ProcessKind::Estimator;
         Some(Member::new(
             &s.bus,

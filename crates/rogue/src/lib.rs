@@ -38,12 +38,7 @@ impl Role {
     }
 }
 
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "rig-rogue",
-    version,
-    about = "Test only: a controller or supervisor that publishes out-of-limit, non-finite and mis-stamped outputs"
-)]
+#[derive(Debug, clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,

@@ -1,4 +1,3 @@
-use clap::Parser;
 use rig_bus::msg::ProcessKind;
 
 /// Counts heap allocations; the heartbeat carries the count (a steady loop allocates nothing).
@@ -6,8 +5,9 @@ use rig_bus::msg::ProcessKind;
 static ALLOC: rig_bus::alloc::Counting = rig_bus::alloc::Counting;
 
 fn main() -> std::process::ExitCode {
-    let args = rig_supervisor::process::Args::parse();
-    rig_bus::process::exit_on_error(ProcessKind::Supervisor, || {
-        rig_supervisor::process::run(args)
-    })
+    rig_bus::process::main(
+        ProcessKind::Supervisor,
+        "Arm/disarm, torque limit, liveness, e-stop",
+        rig_supervisor::process::run,
+    )
 }

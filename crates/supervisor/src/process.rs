@@ -12,12 +12,7 @@ use rig_bus::process::{CommonArgs, Node};
 use rig_bus::standby::{Member, Offer, Pick, Signature};
 use rig_model::RigFile;
 
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "rig-supervisor",
-    version,
-    about = "Arm/disarm, torque limit, liveness, e-stop"
-)]
+#[derive(Debug, clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,
