@@ -45,6 +45,8 @@ pub struct Node {
     pub kind: ProcessKind,
     /// 0, or 1 for the second instance of a standby pair.
     pub replica: u8,
+    /// One of a standby pair (`--standby`): see [`crate::standby::Member::of_node`].
+    pub standby: bool,
     pub bus: Bus,
     pub shutdown: Shutdown,
     pub instance: Instance,
@@ -112,6 +114,7 @@ impl Node {
         Self::join_replica(
             kind,
             args.replica,
+            args.standby,
             instance,
             shutdown,
             realtime,
@@ -128,12 +131,21 @@ impl Node {
         realtime: &RealtimeRequest,
         heartbeat_period_ms: u32,
     ) -> Result<Node> {
-        Self::join_replica(kind, 0, instance, shutdown, realtime, heartbeat_period_ms)
+        Self::join_replica(
+            kind,
+            0,
+            false,
+            instance,
+            shutdown,
+            realtime,
+            heartbeat_period_ms,
+        )
     }
 
     fn join_replica(
         kind: ProcessKind,
         replica: u8,
+        standby: bool,
         instance: Instance,
         shutdown: Shutdown,
         realtime: &RealtimeRequest,
@@ -147,6 +159,7 @@ impl Node {
         Ok(Node {
             kind,
             replica,
+            standby,
             bus,
             shutdown,
             instance,

@@ -295,6 +295,28 @@ impl<T: crate::topic::Topic + Replicated> Member<T> {
         })
     }
 
+    /// The member `node` is, if it is one of a standby pair (`--standby`), else None: as
+    /// [`Member::new`] with the node's bus, kind and replica.
+    pub fn of_node(
+        node: &crate::process::Node,
+        rig: &rig_model::RigFile,
+        tolerance: [f64; SIGNATURE_VALUES],
+        signature: fn(&T) -> Signature,
+    ) -> Result<Option<Self>, crate::bus::BusError> {
+        if !node.standby {
+            return Ok(None);
+        }
+        Self::new(
+            &node.bus,
+            rig,
+            node.kind,
+            node.replica,
+            tolerance,
+            signature,
+        )
+        .map(Some)
+    }
+
     /// Reads what the peer published since the last call; `each` sees every peer output
     /// first (with the join as it stands).
     pub fn absorb(&mut self, now_ns: u64, mut each: impl FnMut(&T, &Join)) {
@@ -327,6 +349,13 @@ impl<T: crate::topic::Topic + Replicated> Member<T> {
             flags |= output_flags::STALLED;
         }
         flags
+    }
+
+    /// A loop turn's look at the peer: [`Member::absorb`] (`each` sees every peer output
+    /// first), then [`Member::tick`].
+    pub fn watch_peer(&mut self, now_ns: u64, each: impl FnMut(&T, &Join)) {
+        self.absorb(now_ns, each);
+        self.tick(now_ns);
     }
 
     /// After our send: the join's clock, and its line once per join or leave (never per

@@ -90,19 +90,7 @@ pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
     // our commands count once they matched the peer controller's (a reader of them).
     let replica = s.replica;
     let mut pick = Pick::default();
-    let mut standby = if args.standby {
-        let kind = ProcessKind::Controller;
-        Some(Member::new(
-            &s.bus,
-            &rig,
-            kind,
-            replica,
-            JOIN_TOLERANCE,
-            signature,
-        )?)
-    } else {
-        None
-    };
+    let mut standby = Member::of_node(&s, &rig, JOIN_TOLERANCE, signature)?;
     let mut answers = Answers::default();
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("controller", deadline_ns);
@@ -157,9 +145,7 @@ pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
             last_seq = state.stamp.seq;
         }
         if let Some(member) = standby.as_mut() {
-            let now = now_ns();
-            member.absorb(now, |_, _| {});
-            member.tick(now);
+            member.watch_peer(now_ns(), |_, _| {});
         }
         // A frame boundary: whatever changes here is in force from the next state on.
         tuning.poll(&mut controller, last_seq + 1);

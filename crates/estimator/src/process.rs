@@ -23,19 +23,7 @@ pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
     // One of a standby pair: the peer's states (a reader: it never wakes us) tell when ours
     // are warm enough to be used (rig_bus::standby).
     let replica = s.replica;
-    let mut standby = if args.standby {
-        let kind = ProcessKind::Estimator;
-        Some(Member::new(
-            &s.bus,
-            &rig,
-            kind,
-            replica,
-            JOIN_TOLERANCE,
-            signature,
-        )?)
-    } else {
-        None
-    };
+    let mut standby = Member::of_node(&s, &rig, JOIN_TOLERANCE, signature)?;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("estimator", deadline_ns);
     let mut cycles = 0u64;
@@ -82,7 +70,7 @@ pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
             let now = now_ns();
             let own = estimator.last();
             let mut turns = 0;
-            member.absorb(now, |p, join| {
+            member.watch_peer(now, |p, join| {
                 let warming = p.flags & output_flags::WARMING != 0;
                 if !join.joined() && !warming && own.stamp.seq != 0 {
                     // Started on another revolution than the peer: count the same one.
@@ -92,7 +80,6 @@ pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
             if turns != 0 {
                 estimator.align_turns(turns);
             }
-            member.tick(now);
         }
         params.poll(last_seq + 1, |_, _, key, value| {
             apply_param(&mut estimator, key, value)

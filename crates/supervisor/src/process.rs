@@ -77,17 +77,13 @@ pub fn run(args: Args) -> Result<(), String> {
     // supervisor's, read here without waking us.
     let replica = s.replica;
     let mut pick = Pick::default();
-    let mut standby = if args.common.standby {
-        let kind = ProcessKind::Supervisor;
-        Some(Standby {
-            member: Member::new(&s.bus, &rig, kind, replica, JOIN_TOLERANCE, signature)
-                .map_err(e)?,
+    let mut standby = Member::of_node(&s, &rig, JOIN_TOLERANCE, signature)
+        .map_err(e)?
+        .map(|member| Standby {
+            member,
             peer_armed_frames: 0,
             join_frames: rig.standby.join_frames,
-        })
-    } else {
-        None
-    };
+        });
     // A latched e-stop outlives every process: one recorded before we started holds.
     let mut estop_recorded = rig_bus::estop::latched(&s.instance);
     if let Some(text) = &estop_recorded {
@@ -263,13 +259,12 @@ impl Standby {
     /// peer (only a fresh machine does: `Supervisor::join_armed`).
     fn look_at_peer(&mut self, sup: &mut Supervisor, now: u64) {
         let armed_frames = &mut self.peer_armed_frames;
-        self.member.absorb(now, |a, _| {
+        // The join or leave line is said here, once per event.
+        self.member.watch_peer(now, |a, _| {
             if a.flags & output_flags::WARMING == 0 {
                 *armed_frames = if a.armed != 0 { *armed_frames + 1 } else { 0 };
             }
         });
-        // The join or leave line is said here, once per event.
-        self.member.tick(now);
         let join = &self.member.join;
         sup.set_peer_live(join.peer_live(now));
         if !join.joined() && *armed_frames >= self.join_frames && sup.state() == arm_state::DISARMED
