@@ -345,6 +345,19 @@ struct Stack {
     private: PrivateInstance,
 }
 
+/// A process [`Stack::hang_and_wait`] stopped until `rig up` killed it as hung.
+struct Hang {
+    /// The stopped process's pid.
+    pid: u32,
+    /// When it was stopped (CLOCK_MONOTONIC, ns).
+    t_stop: u64,
+    /// `rig up`'s HUNG report.
+    hung: Lifecycle,
+    /// When its successor's first heartbeat was received, and the successor's pid.
+    t_new: u64,
+    new_pid: u32,
+}
+
 impl Drop for Stack {
     fn drop(&mut self) {
         if let Some(run) = self.run.take() {
@@ -549,6 +562,58 @@ impl Stack {
         (t, t_new, new_pid)
     }
 
+    /// Stops `kind` (SIGSTOP) until `rig up` reports it hung and kills it, and waits for its
+    /// successor's first heartbeat.
+    fn hang_and_wait(&self, kind: ProcessKind) -> Hang {
+        let pid = self.pid(kind);
+        let t_stop = now_ns();
+        let stopped = Stopped::new(pid);
+        let hung = self
+            .wait_for(Duration::from_secs(5), |l| {
+                l.lifecycle_of(kind, pid, lifecycle_event::HUNG)
+            })
+            .unwrap_or_else(|| {
+                panic!(
+                    "rig up did not report the stopped {} hung within 5 s",
+                    kind.name()
+                )
+            });
+        stopped.killed();
+        let (t_new, new_pid) = self
+            .wait_for(Duration::from_secs(30), |l| {
+                l.new_pid_since(kind, pid, t_stop)
+            })
+            .unwrap_or_else(|| panic!("no new {} after the hang", kind.name()));
+        Hang {
+            pid,
+            t_stop,
+            hung,
+            t_new,
+            new_pid,
+        }
+    }
+
+    /// The fault of the standby tests on `kind`'s process `pid`: SIGKILL (`stop_ms` None), or
+    /// SIGSTOP for `stop_ms` and SIGCONT unless `rig up` killed it as hung meanwhile.
+    fn fault(&self, kind: ProcessKind, pid: u32, stop_ms: Option<u64>) {
+        match stop_ms {
+            None => signal(pid, libc::SIGKILL),
+            Some(ms) => {
+                let stopped = Stopped::new(pid);
+                sleep_ms(ms);
+                if self
+                    .log()
+                    .lifecycle_of(kind, pid, lifecycle_event::HUNG)
+                    .is_some()
+                {
+                    stopped.killed();
+                } else {
+                    stopped.cont();
+                }
+            }
+        }
+    }
+
     /// Power-cycles the simulated board and waits until its truth says so (`X` released):
     /// received-at time of the first truth after it.
     fn power_cycle(&self) -> u64 {
@@ -688,25 +753,18 @@ fn a_stopped_supervisor_never_resumes_armed() {
     s.arm(Duration::from_secs(10))
         .expect("after a stall an explicit arm request must arm again");
     assert!(s.drive(Duration::from_secs(20)), "not driving");
-    let pid = s.pid(sup);
-    let t_stop = now_ns();
-    let stopped = Stopped::new(pid);
-    let hung = s
-        .wait_for(Duration::from_secs(5), |l| {
-            l.lifecycle_of(sup, pid, lifecycle_event::HUNG)
-        })
-        .expect("rig up did not report the stopped supervisor hung within 5 s");
-    stopped.killed();
+    let Hang {
+        t_stop,
+        hung,
+        t_new,
+        new_pid,
+        ..
+    } = s.hang_and_wait(sup);
     println!(
         "long stop: {} ({:.0} ms after SIGSTOP)",
         hung.text.as_str(),
         hung.t_ns.saturating_sub(t_stop) as f64 / 1e6
     );
-    let (t_new, new_pid) = s
-        .wait_for(Duration::from_secs(30), |l| {
-            l.new_pid_since(sup, pid, t_stop)
-        })
-        .expect("no new supervisor");
     sleep_ms(2000);
     let l = s.log();
     let armed = l.arms_since(t_stop);
@@ -753,20 +811,13 @@ fn a_hung_io_is_replaced_and_the_board_zeroed() {
     let io = ProcessKind::Io;
     for attempt in 0..4 {
         assert!(s.drive(Duration::from_secs(30)), "the board never got duty");
-        let pid = s.pid(io);
-        let t_stop = now_ns();
-        let stopped = Stopped::new(pid);
-        let hung = s
-            .wait_for(Duration::from_secs(5), |l| {
-                l.lifecycle_of(io, pid, lifecycle_event::HUNG)
-            })
-            .expect("rig up did not report the stopped rig-io hung within 5 s");
-        stopped.killed();
-        let (_, new_pid) = s
-            .wait_for(Duration::from_secs(30), |l| {
-                l.new_pid_since(io, pid, t_stop)
-            })
-            .expect("no new rig-io");
+        let Hang {
+            pid,
+            t_stop,
+            hung,
+            new_pid,
+            ..
+        } = s.hang_and_wait(io);
         sleep_ms(300);
         // What the board held once the bytes rig-io had written were through.
         let held = s.duty_at(t_stop, 2.0 * s.period_s()).unwrap_or(0);
@@ -1634,20 +1685,8 @@ fn a_lowered_torque_limit_survives_a_killed_and_a_hung_supervisor() {
     let (_, t_new, _) = s.kill_and_wait(sup);
     check("after SIGKILL", t_new);
 
-    let pid = s.pid(sup);
-    let t_stop = now_ns();
-    let stopped = Stopped::new(pid);
-    s.wait_for(Duration::from_secs(5), |l| {
-        l.lifecycle_of(sup, pid, lifecycle_event::HUNG)
-    })
-    .expect("rig up did not report the stopped supervisor hung within 5 s");
-    stopped.killed();
-    let (t_new, _) = s
-        .wait_for(Duration::from_secs(30), |l| {
-            l.new_pid_since(sup, pid, t_stop)
-        })
-        .expect("no new supervisor after the hang");
-    check("after a hang", t_new);
+    let hang = s.hang_and_wait(sup);
+    check("after a hang", hang.t_new);
 
     let (ok, out) = rig_testkit::rig_param(s.instance().name(), &["get", "safety.torque_limit_nm"]);
     assert!(
@@ -1729,11 +1768,6 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
     s.arm(Duration::from_secs(20)).expect("arm");
     let t_armed = now_ns();
     sleep_ms(1500);
-    let upright = |l: &Log, since_ns: u64| {
-        l.truth_since(since_ns)
-            .map(|t| (t.theta - std::f64::consts::PI).abs().to_degrees())
-            .fold(0.0f64, f64::max)
-    };
     // rig-io's watchdog zero-duty frames since `t`: only the rig-io with the port publishes its
     // status, and a rig-io that took the port over counts from 0 again.
     let watchdog_zero_since = |l: &Log, t: u64| {
@@ -1754,7 +1788,7 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
     };
     let t_zero = now_ns();
     assert!(
-        upright(&s.log(), t_armed + 1_000 * MS) < 10.0,
+        worst_tilt_deg(&s.log(), t_armed + 1_000 * MS) < 10.0,
         "not balancing before the faults"
     );
     let kinds = [
@@ -1764,34 +1798,13 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
     ];
     for kind in kinds {
         for (replica, stop_ms) in [(0u8, None), (1, Some(200u64)), (0, Some(1000))] {
-            let what = format!(
-                "{} {}.{replica}",
-                match stop_ms {
-                    None => "SIGKILL of".to_string(),
-                    Some(ms) => format!("{ms} ms SIGSTOP of"),
-                },
-                kind.name()
-            );
+            let what = format!("{} {}.{replica}", fault_name(stop_ms), kind.name());
             let pid = s
                 .log()
                 .pid_of(kind, replica)
                 .unwrap_or_else(|| panic!("{what}: no pid"));
             let t = now_ns();
-            match stop_ms {
-                None => signal(pid, libc::SIGKILL),
-                Some(ms) => {
-                    let stopped = Stopped::new(pid);
-                    sleep_ms(ms);
-                    if s.log()
-                        .lifecycle_of(kind, pid, lifecycle_event::HUNG)
-                        .is_some()
-                    {
-                        stopped.killed();
-                    } else {
-                        stopped.cont();
-                    }
-                }
-            }
+            s.fault(kind, pid, stop_ms);
             // Back and warm: the instance (restarted, or resumed) sends warm outputs again.
             let back = s.wait_for(Duration::from_secs(15), |l| {
                 l.warm
@@ -1801,7 +1814,7 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
             });
             sleep_ms(500);
             let l = s.log();
-            let worst = upright(&l, t);
+            let worst = worst_tilt_deg(&l, t);
             let no_command = since(&l.acts, t)
                 .iter()
                 .filter(|(_, a)| {
@@ -1815,12 +1828,7 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
                  without a command, back warm: {}, pid now {new_pid:?}",
                 back.is_some()
             );
-            assert!(
-                disarm.is_none(),
-                "{what}: disarmed: {}",
-                why(&disarm.unwrap())
-            );
-            assert!(worst < 10.0, "{what}: the pendulum fell ({worst:.1} deg)");
+            assert_stayed_up(&what, disarm, worst);
             // A lost takeover is many frames in a row, and a disarm (asserted above); a few
             // are host stalls, or a (re)started instance's connections being made in the
             // running processes' loops, on this shared 2-core machine (0 in most runs, up to
@@ -1843,6 +1851,35 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
     assert!(
         zeroed <= 9,
         "rig-io's watchdog zeroed {zeroed} frames in 9 faults"
+    );
+}
+
+/// What [`Stack::fault`] does for `stop_ms`, as in "SIGKILL of rig-io".
+fn fault_name(stop_ms: Option<u64>) -> String {
+    match stop_ms {
+        None => "SIGKILL of".to_string(),
+        Some(ms) => format!("{ms} ms SIGSTOP of"),
+    }
+}
+
+/// The pendulum's largest |θ − π| at the simulated board after `since_ns`, degrees.
+fn worst_tilt_deg(l: &Log, since_ns: u64) -> f64 {
+    l.truth_since(since_ns)
+        .map(|t| (t.theta - std::f64::consts::PI).abs().to_degrees())
+        .fold(0.0f64, f64::max)
+}
+
+/// A standby test's fault passed: no disarm since the stack was armed (`disarm`), and the
+/// pendulum within 10° of upright (`worst_deg`, [`worst_tilt_deg`]).
+fn assert_stayed_up(what: &str, disarm: Option<SafetyEvent>, worst_deg: f64) {
+    assert!(
+        disarm.is_none(),
+        "{what}: disarmed: {}",
+        why(&disarm.unwrap())
+    );
+    assert!(
+        worst_deg < 10.0,
+        "{what}: the pendulum fell ({worst_deg:.1} deg)"
     );
 }
 
@@ -1901,11 +1938,6 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
     s.arm(Duration::from_secs(20)).expect("arm");
     let t_armed = now_ns();
     sleep_ms(1500);
-    let worst = |l: &Log, since_ns: u64| {
-        l.truth_since(since_ns)
-            .map(|t| (t.theta - std::f64::consts::PI).abs().to_degrees())
-            .fold(0.0f64, f64::max)
-    };
     // What this machine loses without a fault (host stalls), over the second before the
     // first. A takeover costs 1-2 frames and the lost instance's restart a few more now and
     // then on this 2-core VM (0-6 per fault measured); a lost takeover costs dozens, and a
@@ -1913,7 +1945,7 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
     let calm = frames_without_command(&s.log(), t_armed + 500 * MS).min(3);
     println!("frames without a duty command in the second before the faults: {calm}");
     assert!(
-        worst(&s.log(), t_armed + 1_000 * MS) < 10.0,
+        worst_tilt_deg(&s.log(), t_armed + 1_000 * MS) < 10.0,
         "not balancing before the faults"
     );
     for (standby, stop_ms) in [
@@ -1930,24 +1962,14 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
             .expect("no pid for the faulted rig-io");
         let what = format!(
             "{} rig-io.{replica} ({}, pid {pid})",
-            match stop_ms {
-                None => "SIGKILL of".to_string(),
-                Some(ms) => format!("{ms} ms SIGSTOP of"),
-            },
+            fault_name(stop_ms),
             if standby { "standby" } else { "active" }
         );
         let seq_before = s.log().acts.last().map_or(0, |(_, a)| a.stamp.seq);
         let t = now_ns();
-        match stop_ms {
-            None => signal(pid, libc::SIGKILL),
-            Some(ms) => {
-                let stopped = Stopped::new(pid);
-                sleep_ms(ms);
-                // The standby killed it when it took over (SIGCONT to a gone pid is harmless
-                // here: not reused this quickly).
-                stopped.cont();
-            }
-        }
+        // A stopped active one the standby kills when it takes over (SIGCONT to a gone pid is
+        // harmless here: not reused this quickly).
+        s.fault(ProcessKind::Io, pid, stop_ms);
         // Back as the new standby: a heartbeat of that replica from another pid.
         let back = s.wait_for(Duration::from_secs(15), |l| {
             l.beats
@@ -1964,7 +1986,7 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
         });
         sleep_ms(700);
         let l = s.log();
-        let worst = worst(&l, t);
+        let worst = worst_tilt_deg(&l, t);
         let missing = frames_without_command(&l, t);
         let now_active = active_io(&l);
         let disarm = l.disarm_since(t_armed);
@@ -1973,12 +1995,7 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
              deg, active now {now_active:?} (was rig-io.{active}, pid {active_pid}), back as \
              standby: {back:?}"
         );
-        assert!(
-            disarm.is_none(),
-            "{what}: disarmed: {}",
-            why(&disarm.unwrap())
-        );
-        assert!(worst < 10.0, "{what}: the pendulum fell ({worst:.1} deg)");
+        assert_stayed_up(&what, disarm, worst);
         assert!(
             missing <= 8 + calm,
             "{what}: {missing} frames without a fresh command ({calm} without a fault)"
