@@ -52,13 +52,20 @@ pub trait Logged: Topic {
     const DESCRIPTION: &'static str;
     /// Walks the fields.
     fn visit(&self, v: &mut dyn Visitor);
+    /// The stamp of the measurement a control-chain message descends from (the default
+    /// [`Logged::seq`] and [`Logged::origin_ns`] read it); None for the others.
+    fn stamp(&self) -> Option<Stamp> {
+        None
+    }
     /// Measurement sequence number this message descends from, if it has one.
     fn seq(&self) -> Option<u64> {
-        None
+        self.stamp().map(|s| s.seq)
     }
     /// CLOCK_MONOTONIC time (ns) the message is about: `t_rx_ns` of its measurement, or its own
     /// `t_ns`; 0 when it carries none.
-    fn origin_ns(&self) -> u64;
+    fn origin_ns(&self) -> u64 {
+        self.stamp().map_or(0, |s| s.t_rx_ns)
+    }
 }
 
 fn stamp(v: &mut dyn Visitor, s: &Stamp) {
@@ -121,11 +128,8 @@ impl Logged for Measurement {
             self.flags as u64,
         );
     }
-    fn seq(&self) -> Option<u64> {
-        Some(self.stamp.seq)
-    }
-    fn origin_ns(&self) -> u64 {
-        self.stamp.t_rx_ns
+    fn stamp(&self) -> Option<Stamp> {
+        Some(self.stamp)
     }
 }
 
@@ -175,11 +179,8 @@ impl Logged for State {
             self.replica as u64,
         );
     }
-    fn seq(&self) -> Option<u64> {
-        Some(self.stamp.seq)
-    }
-    fn origin_ns(&self) -> u64 {
-        self.stamp.t_rx_ns
+    fn stamp(&self) -> Option<Stamp> {
+        Some(self.stamp)
     }
 }
 
@@ -219,11 +220,8 @@ impl Logged for Command {
             ControllerMode::from_code(self.mode).map_or("unknown", |m| m.name()),
         );
     }
-    fn seq(&self) -> Option<u64> {
-        Some(self.stamp.seq)
-    }
-    fn origin_ns(&self) -> u64 {
-        self.stamp.t_rx_ns
+    fn stamp(&self) -> Option<Stamp> {
+        Some(self.stamp)
     }
 }
 
@@ -257,11 +255,8 @@ impl Logged for Actuation {
             self.replica as u64,
         );
     }
-    fn seq(&self) -> Option<u64> {
-        Some(self.stamp.seq)
-    }
-    fn origin_ns(&self) -> u64 {
-        self.stamp.t_rx_ns
+    fn stamp(&self) -> Option<Stamp> {
+        Some(self.stamp)
     }
 }
 
@@ -345,9 +340,6 @@ impl Logged for Truth {
             "duty commands the board executed since start",
             self.duty_commands as u64,
         );
-    }
-    fn origin_ns(&self) -> u64 {
-        0
     }
 }
 
