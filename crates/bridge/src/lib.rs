@@ -40,6 +40,10 @@ use std::sync::mpsc::{channel, Sender};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// The first line of `rig-bridge --help`.
+pub const ABOUT: &str =
+    "Foxglove WebSocket live view: every topic, run-time parameters, remote disarm / e-stop";
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     #[command(flatten)]

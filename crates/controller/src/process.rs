@@ -78,6 +78,9 @@ fn signature(c: &Command) -> Signature {
     }
 }
 
+/// The first line of `rig-controller --help`.
+pub const ABOUT: &str = "Control laws: swing-up, balance, RISE";
+
 pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
     let rig = RigFile::load(args.rig.as_deref())?;
     let mut controller = Controller::from_rig(&rig)?;

@@ -1,13 +1,10 @@
 use rig_bus::msg::ProcessKind;
+use rig_estimator::process::{run, ABOUT};
 
 /// Counts heap allocations; the heartbeat carries the count (a steady loop allocates nothing).
 #[global_allocator]
 static ALLOC: rig_bus::alloc::Counting = rig_bus::alloc::Counting;
 
 fn main() -> std::process::ExitCode {
-    rig_bus::process::main(
-        ProcessKind::Estimator,
-        "Joint rates (and accelerations) from measured angles",
-        rig_estimator::process::run,
-    )
+    rig_bus::process::main(ProcessKind::Estimator, ABOUT, run)
 }

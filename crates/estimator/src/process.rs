@@ -14,6 +14,9 @@ use rig_bus::standby::{flags_for, Member, Signature};
 use rig_model::config::ParamOwner;
 use rig_model::RigFile;
 
+/// The first line of `rig-estimator --help`.
+pub const ABOUT: &str = "Joint rates (and accelerations) from measured angles";
+
 pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
     let rig = RigFile::load(args.rig.as_deref())?;
     let mut estimator = Estimator::from_rig(&rig)?;

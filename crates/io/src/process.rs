@@ -67,6 +67,9 @@ const MAX_SPURIOUS_WAKEUPS: u32 = 16;
 /// echo and possibly a stream line), ns.
 const IDENTIFY_WAIT_MIN_NS: u64 = 100_000_000;
 
+/// The first line of `rig-io --help`.
+pub const ABOUT: &str = "The board link: serial port <-> rig/measurement, rig/actuation";
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Serial device (default: the rig file's link.port, else the instance's simulated board,

@@ -38,6 +38,10 @@ impl Role {
     }
 }
 
+/// The first line of `rig-rogue --help`.
+pub const ABOUT: &str = "Test only: a controller or supervisor that publishes out-of-limit, \
+                         non-finite and mis-stamped outputs";
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     #[command(flatten)]

@@ -12,6 +12,9 @@ use rig_bus::process::{CommonArgs, Node};
 use rig_bus::standby::{Member, Offer, Pick, Signature};
 use rig_model::RigFile;
 
+/// The first line of `rig-supervisor --help`.
+pub const ABOUT: &str = "Arm/disarm, torque limit, liveness, e-stop";
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     #[command(flatten)]
