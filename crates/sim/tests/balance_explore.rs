@@ -1,52 +1,70 @@
 //! Exploration (ignored): balance quality over seeds with `BAL_SETS="key=value;..."`.
+mod common;
+
+use common::{balance_start, run, tilt, worst_tilt};
 use nalgebra::Vector2;
-use rig_bus::msg::{Command, Measurement, State as BusState};
-use rig_controller::Controller;
-use rig_estimator::Estimator;
 use rig_model::sim::State;
 use rig_sim::closed_loop::Options;
-use rig_sim::{ControlLaw, StateEstimator};
-use std::f64::consts::PI;
 use std::io::Write;
 
-struct Est(Estimator);
-impl StateEstimator for Est {
-    fn reset(&mut self) {
-        self.0.reset();
-    }
-    fn step(&mut self, m: &Measurement) -> BusState {
-        self.0.step(m)
-    }
+/// The shipped gymnast with the `key=value;...` settings of the environment variable `var`.
+fn gymnast_with_sets(var: &str) -> rig_model::config::RigFile {
+    let sets: Vec<(String, String)> = std::env::var(var)
+        .unwrap_or_default()
+        .split(';')
+        .filter(|s| !s.trim().is_empty())
+        .map(|s| rig_model::config::parse_set(s).unwrap())
+        .collect();
+    rig_model::config::with_overrides(rig_model::config::GYMNAST_TOML, &sets)
+        .unwrap()
+        .1
 }
-struct Law(Controller);
-impl ControlLaw for Law {
-    fn reset(&mut self) {
-        self.0.reset();
-    }
-    fn step(&mut self, s: &BusState) -> Command {
-        self.0.step(s)
+
+/// The number in the environment variable `k`, or `d`.
+fn env(k: &str, d: f64) -> f64 {
+    std::env::var(k)
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(d)
+}
+
+/// Writes `samples` to the CSV file `path`, one row a sample, the passive angle as `theta`
+/// gives it.
+fn dump_csv(
+    path: &str,
+    samples: &[rig_sim::trace::Sample],
+    theta: impl Fn(&rig_sim::trace::Sample) -> f64,
+) {
+    let mut f = std::fs::File::create(path).unwrap();
+    writeln!(f, "t,th,ph,thd,phd,tau,s0,s1,s2,s3,s4,s5,mode").unwrap();
+    for x in samples {
+        writeln!(
+            f,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            x.t,
+            theta(x),
+            x.truth.q[1],
+            x.truth.qd[0],
+            x.truth.qd[1],
+            x.tau,
+            x.signals[0],
+            x.signals[1],
+            x.signals[2],
+            x.signals[3],
+            x.signals[4],
+            x.signals[5],
+            x.mode
+        )
+        .unwrap();
     }
 }
 
 #[test]
 #[ignore]
 fn explore_balance() {
-    let sets: Vec<(String, String)> = std::env::var("BAL_SETS")
-        .unwrap_or_default()
-        .split(';')
-        .filter(|s| !s.trim().is_empty())
-        .map(|s| rig_model::config::parse_set(s).unwrap())
-        .collect();
-    let (_, rig) =
-        rig_model::config::with_overrides(rig_model::config::GYMNAST_TOML, &sets).unwrap();
-    let seeds: u64 = std::env::var("BAL_SEEDS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(8);
-    let noise: f64 = std::env::var("BAL_NOISE")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(-1.0);
+    let rig = gymnast_with_sets("BAL_SETS");
+    let seeds = env("BAL_SEEDS", 8.0) as u64;
+    let noise = env("BAL_NOISE", -1.0);
     let dump = std::env::var("BAL_DUMP").ok();
     let mut worsts = vec![];
     if let (
@@ -65,10 +83,7 @@ fn explore_balance() {
             d.k[0], d.k[1], d.k[2], d.k[3], d.phi_per_nm
         );
     }
-    let robust: f64 = std::env::var("BAL_ROBUST")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0.0);
+    let robust = env("BAL_ROBUST", 0.0);
     for seed in 1..=seeds {
         let mut rig = if robust > 0.0 {
             perturbed(&rig, seed, robust)
@@ -78,11 +93,7 @@ fn explore_balance() {
         if noise >= 0.0 {
             rig.sensors.passive_pot.noise_std_counts = noise;
         }
-        let start = State::new(
-            Vector2::new(183.6f64.to_radians(), (-9.0f64).to_radians()),
-            Vector2::zeros(),
-        );
-        let mut o = Options::board(&rig, start, 10.0);
+        let mut o = Options::board(&rig, balance_start(), 10.0);
         o.seed = seed;
         if std::env::var("BAL_NODUTYQ").is_ok() {
             o.quantise_duty = false;
@@ -93,16 +104,9 @@ fn explore_balance() {
         if std::env::var("BAL_IDEAL").is_ok() {
             o.feedback = rig_sim::closed_loop::Feedback::Ideal;
         }
-        let mut est = Est(Estimator::from_rig(&rig).unwrap());
-        let mut law = Law(Controller::from_rig(&rig).unwrap());
-        let tr = rig_sim::closed_loop::run(&rig, &o, &mut est, &mut law).unwrap();
-        let err = |s: &rig_sim::trace::Sample| rig_model::calibration::wrap_pi(s.truth.q[0] - PI);
-        let worst = tr
-            .samples
-            .iter()
-            .filter(|s| s.t >= 1.0)
-            .map(|s| err(s).abs())
-            .fold(0.0, f64::max);
+        let tr = run(&rig, &o).unwrap();
+        let err = tilt;
+        let worst = worst_tilt(&tr.samples, 1.0);
         let tw = tr
             .samples
             .iter()
@@ -135,28 +139,7 @@ fn explore_balance() {
         );
         worsts.push(worst.to_degrees());
         if let (Some(d), 1) = (&dump, seed) {
-            let mut f = std::fs::File::create(d).unwrap();
-            writeln!(f, "t,th,ph,thd,phd,tau,s0,s1,s2,s3,s4,s5,mode").unwrap();
-            for s in &tr.samples {
-                writeln!(
-                    f,
-                    "{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                    s.t,
-                    err(s),
-                    s.truth.q[1],
-                    s.truth.qd[0],
-                    s.truth.qd[1],
-                    s.tau,
-                    s.signals[0],
-                    s.signals[1],
-                    s.signals[2],
-                    s.signals[3],
-                    s.signals[4],
-                    s.signals[5],
-                    s.mode
-                )
-                .unwrap();
-            }
+            dump_csv(d, &tr.samples, err);
         }
     }
     worsts.sort_by(|a, b| a.partial_cmp(b).unwrap());
@@ -236,20 +219,7 @@ fn explore_robust_swing_up() {
         (0.2, 0.0),
         (-0.2, 0.0),
     ];
-    let env = |k: &str, d: f64| {
-        std::env::var(k)
-            .ok()
-            .and_then(|s| s.parse().ok())
-            .unwrap_or(d)
-    };
-    let sets: Vec<(String, String)> = std::env::var("ROB_SETS")
-        .unwrap_or_default()
-        .split(';')
-        .filter(|s| !s.trim().is_empty())
-        .map(|s| rig_model::config::parse_set(s).unwrap())
-        .collect();
-    let (_, base) =
-        rig_model::config::with_overrides(rig_model::config::GYMNAST_TOML, &sets).unwrap();
+    let base = gymnast_with_sets("ROB_SETS");
     let pct = env("ROB_PCT", 15.0);
     let first = env("ROB_FIRST", 1.0) as u64;
     let plants = env("ROB_PLANTS", 20.0) as u64;
@@ -264,9 +234,7 @@ fn explore_robust_swing_up() {
         let start = State::new(Vector2::new(th0, 0.0), Vector2::new(td0, 0.0));
         let mut o = Options::board(&rig, start, seconds);
         o.seed = seed;
-        let mut est = Est(Estimator::from_rig(&rig).unwrap());
-        let mut law = Law(Controller::from_rig(&rig).unwrap());
-        let tr = match rig_sim::closed_loop::run(&rig, &o, &mut est, &mut law) {
+        let tr = match run(&rig, &o) {
             Ok(t) => t,
             Err(e) => {
                 println!("plant {seed}: {e}");
@@ -290,18 +258,9 @@ fn explore_robust_swing_up() {
             .filter(|x| x.mode != bal)
             .map(|x| x.signals[0])
             .fold(f64::NEG_INFINITY, f64::max);
-        let err = |x: &rig_sim::trace::Sample| {
-            rig_model::calibration::wrap_pi(x.truth.q[0] - PI)
-                .abs()
-                .to_degrees()
-        };
         let (ok, line) = match cap {
             Some(tc) => {
-                let worst = s
-                    .iter()
-                    .filter(|x| x.t >= tc + 1.0)
-                    .map(err)
-                    .fold(0.0, f64::max);
+                let worst = worst_tilt(s, tc + 1.0).to_degrees();
                 caps.push(tc);
                 (
                     tc <= 20.0 && worst <= 5.0 && max_tau <= limit,
@@ -316,28 +275,7 @@ fn explore_robust_swing_up() {
             if ok { "" } else { "  FAILED" }
         );
         if let (Some(d), true) = (&dump, seed == first) {
-            let mut f = std::fs::File::create(d).unwrap();
-            writeln!(f, "t,th,ph,thd,phd,tau,s0,s1,s2,s3,s4,s5,mode").unwrap();
-            for x in s {
-                writeln!(
-                    f,
-                    "{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                    x.t,
-                    x.truth.q[0],
-                    x.truth.q[1],
-                    x.truth.qd[0],
-                    x.truth.qd[1],
-                    x.tau,
-                    x.signals[0],
-                    x.signals[1],
-                    x.signals[2],
-                    x.signals[3],
-                    x.signals[4],
-                    x.signals[5],
-                    x.mode
-                )
-                .unwrap();
-            }
+            dump_csv(d, s, |x| x.truth.q[0]);
         }
     }
     caps.sort_by(|a, b| a.partial_cmp(b).unwrap());

@@ -3,55 +3,17 @@
 //! sensors and integer duty. Run with `--nocapture` to see the scores.
 //!
 //! The loop is `rig-sim`'s; the estimator and controller are the processes' own, through the
-//! two adapters below.
+//! two adapters in `common`.
 
+mod common;
+
+use common::{balance_start, run, tilt, worst_tilt};
 use nalgebra::Vector2;
-use rig_bus::msg::{Command, Measurement, State as BusState};
-use rig_controller::Controller;
 use rig_estimator::Estimator;
 use rig_model::config::{BalanceMethod, ControllerConfig, EstimatorKind, ObserverKind, RigFile};
 use rig_model::sim::State;
 use rig_sim::closed_loop::Options;
-use rig_sim::{ControlLaw, StateEstimator, Trace};
 use std::f64::consts::PI;
-
-/// `rig-estimator` in the loop.
-struct Est(Estimator);
-
-impl StateEstimator for Est {
-    fn reset(&mut self) {
-        self.0.reset();
-    }
-    fn step(&mut self, m: &Measurement) -> BusState {
-        self.0.step(m)
-    }
-}
-
-/// `rig-controller` in the loop.
-struct Law(Controller);
-
-impl ControlLaw for Law {
-    fn reset(&mut self) {
-        self.0.reset();
-    }
-    fn step(&mut self, s: &BusState) -> Command {
-        self.0.step(s)
-    }
-}
-
-/// One closed loop with the rig file's estimator and controller.
-fn run(rig: &RigFile, opts: &Options) -> Result<Trace, String> {
-    let mut est = Est(Estimator::from_rig(rig)?);
-    let mut law = Law(Controller::from_rig(rig)?);
-    rig_sim::closed_loop::run(rig, opts, &mut est, &mut law)
-}
-
-fn balance_start() -> State {
-    State::new(
-        Vector2::new(183.6f64.to_radians(), (-9.0f64).to_radians()),
-        Vector2::zeros(),
-    )
-}
 
 fn with_method(m: BalanceMethod) -> RigFile {
     let mut rig = RigFile::default_gymnast();
@@ -145,14 +107,8 @@ fn balance_quality(rig: &RigFile, seed: u64, plant: Option<rig_model::AnyPlant>)
     o.seed = seed;
     o.plant = plant;
     let tr = run(rig, &o).unwrap();
-    let err = |s: &rig_sim::trace::Sample| rig_model::calibration::wrap_pi(s.truth.q[0] - PI);
-    let worst = tr
-        .samples
-        .iter()
-        .filter(|s| s.t >= 1.0)
-        .map(|s| err(s).abs())
-        .fold(0.0, f64::max);
-    let late: Vec<f64> = tr.samples.iter().filter(|s| s.t >= 2.0).map(err).collect();
+    let worst = worst_tilt(&tr.samples, 1.0);
+    let late: Vec<f64> = tr.samples.iter().filter(|s| s.t >= 2.0).map(tilt).collect();
     let rms = (late.iter().map(|e| e * e).sum::<f64>() / late.len().max(1) as f64).sqrt();
     (worst, rms)
 }

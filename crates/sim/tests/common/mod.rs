@@ -1,0 +1,67 @@
+//! What the closed-loop tests share: `rig-estimator` and `rig-controller` in `rig-sim`'s loop
+//! (the two adapters), one run of it, the gymnast's balance start and its distance from the
+//! handstand.
+#![allow(dead_code)]
+
+use nalgebra::Vector2;
+use rig_bus::msg::{Command, Measurement, State as BusState};
+use rig_controller::Controller;
+use rig_estimator::Estimator;
+use rig_model::config::RigFile;
+use rig_model::sim::State;
+use rig_sim::closed_loop::Options;
+use rig_sim::trace::Sample;
+use rig_sim::{ControlLaw, StateEstimator, Trace};
+
+/// `rig-estimator` in the loop.
+pub struct Est(pub Estimator);
+
+impl StateEstimator for Est {
+    fn reset(&mut self) {
+        self.0.reset();
+    }
+    fn step(&mut self, m: &Measurement) -> BusState {
+        self.0.step(m)
+    }
+}
+
+/// `rig-controller` in the loop.
+pub struct Law(pub Controller);
+
+impl ControlLaw for Law {
+    fn reset(&mut self) {
+        self.0.reset();
+    }
+    fn step(&mut self, s: &BusState) -> Command {
+        self.0.step(s)
+    }
+}
+
+/// One closed loop with the rig file's estimator and controller.
+pub fn run(rig: &RigFile, opts: &Options) -> Result<Trace, String> {
+    let mut est = Est(Estimator::from_rig(rig)?);
+    let mut law = Law(Controller::from_rig(rig)?);
+    rig_sim::closed_loop::run(rig, opts, &mut est, &mut law)
+}
+
+/// The gymnast 3.6° past the handstand, its elbow bent −9°, at rest: a balance run's start.
+pub fn balance_start() -> State {
+    State::new(
+        Vector2::new(183.6f64.to_radians(), (-9.0f64).to_radians()),
+        Vector2::zeros(),
+    )
+}
+
+/// θ − π, wrapped: how far the gymnast is from the handstand at a sample, rad.
+pub fn tilt(s: &Sample) -> f64 {
+    rig_model::calibration::wrap_pi(s.truth.q[0] - std::f64::consts::PI)
+}
+
+/// The largest |[`tilt`]| from `from_s` seconds on, rad.
+pub fn worst_tilt(samples: &[Sample], from_s: f64) -> f64 {
+    samples
+        .iter()
+        .filter(|s| s.t >= from_s)
+        .map(|s| tilt(s).abs())
+        .fold(0.0, f64::max)
+}
