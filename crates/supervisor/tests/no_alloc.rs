@@ -10,10 +10,13 @@
 //! stop while disarmed. Only the test's own thread is counted, so the harness's threads and
 //! the other test cannot disturb the count.
 
-use rig_bus::msg::{
-    arm_state, operator, reason, Command, Heartbeat, Measurement, OperatorRequest, ProcessKind,
-    SafetyEvent, Stamp, State,
-};
+mod common {
+    pub use rig_supervisor::machine::Supervisor;
+    pub mod feed;
+}
+
+use common::feed::{self, MS};
+use rig_bus::msg::{arm_state, operator, reason, ProcessKind, SafetyEvent};
 use rig_model::RigFile;
 use rig_supervisor::machine::{Limits, Supervisor};
 
@@ -31,8 +34,6 @@ fn assert_no_allocations(what: &str, mut f: impl FnMut()) {
     let n = count() - before;
     assert_eq!(n, 0, "{n} allocations in {N} {what}");
 }
-
-const MS: u64 = 1_000_000;
 
 /// A hand-driven stack around the machine; nothing in its per-frame methods allocates.
 struct Stack {
@@ -66,13 +67,7 @@ impl Stack {
         s
     }
     fn beat(&mut self, kind: ProcessKind) {
-        let hb = Heartbeat {
-            t_ns: self.now,
-            pid: 100 + kind as u32,
-            process: kind as u8,
-            ..Default::default()
-        };
-        self.sup.on_heartbeat(&hb, self.now);
+        feed::beat(&mut self.sup, kind, 100 + kind as u32, self.now);
     }
     fn drain(&mut self) {
         if let Some(a) = self.sup.take_actuation() {
@@ -94,48 +89,16 @@ impl Stack {
         for &k in beating {
             self.beat(k);
         }
-        let stamp = Stamp {
-            seq: self.seq,
-            t_rx_ns: self.now,
-        };
-        let m = Measurement {
-            stamp,
-            theta: self.theta,
-            ..Default::default()
-        };
-        self.sup.on_measurement(&m, self.now);
-        if state {
-            let s = State {
-                stamp,
-                theta: self.theta,
-                valid: 1,
-                ..Default::default()
-            };
-            self.sup.on_state(&s, self.now + 100_000);
-        }
-        if let Some(tau) = tau {
-            let c = Command {
-                stamp,
-                tau_request: tau,
-                flags,
-                ..Default::default()
-            };
-            self.sup.on_command(&c, self.now + 200_000);
-        }
-        self.sup.tick(self.now + 3 * MS);
+        let stamp = feed::measurement(&mut self.sup, self.seq, self.now, self.theta, 0, 0);
+        let command = tau.map(|tau| (tau, flags));
+        feed::rest_of_frame(&mut self.sup, stamp, self.theta, state, command);
         self.drain();
     }
     fn arm(&mut self, id: u64) -> SafetyEvent {
         self.request(operator::ARM, id)
     }
     fn request(&mut self, request: u8, id: u64) -> SafetyEvent {
-        let req = OperatorRequest {
-            t_ns: self.now,
-            id,
-            request,
-            _pad: [0; 7],
-        };
-        self.sup.on_operator(&req, self.now);
+        feed::request(&mut self.sup, request, id, self.now);
         self.drain();
         self.last_event
     }

@@ -3,7 +3,9 @@
 use super::*;
 use rig_bus::msg::{operator, ProcessKind};
 
-const MS: u64 = 1_000_000;
+#[path = "../../tests/common/feed.rs"]
+mod feed;
+use feed::MS;
 
 fn gymnast() -> Supervisor {
     Supervisor::new(Limits::from_rig(&RigFile::default_gymnast()))
@@ -42,13 +44,7 @@ impl Rig {
         self.events.extend(evs);
     }
     fn beat(&mut self, kind: ProcessKind, pid: u32) {
-        let hb = Heartbeat {
-            t_ns: self.now,
-            pid,
-            process: kind as u8,
-            ..Default::default()
-        };
-        self.sup.on_heartbeat(&hb, self.now);
+        feed::beat(&mut self.sup, kind, pid, self.now);
     }
     fn beats(&mut self) {
         for k in [
@@ -68,39 +64,19 @@ impl Rig {
     fn measurement_flagged(&mut self, t_board_ms: u32, flags: u32) -> Stamp {
         self.now += 4 * MS;
         self.seq += 1;
-        let stamp = Stamp {
-            seq: self.seq,
-            t_rx_ns: self.now,
-        };
-        let m = Measurement {
-            stamp,
-            theta: self.theta,
+        feed::measurement(
+            &mut self.sup,
+            self.seq,
+            self.now,
+            self.theta,
             t_board_ms,
             flags,
-            ..Default::default()
-        };
-        self.sup.on_measurement(&m, self.now);
-        stamp
+        )
     }
     /// One full frame: measurement, state, command (if `tau` is Some), tick. 4 ms per frame.
     fn frame(&mut self, tau: Option<f64>) {
         let stamp = self.measurement();
-        let s = State {
-            stamp,
-            theta: self.theta,
-            valid: 1,
-            ..Default::default()
-        };
-        self.sup.on_state(&s, self.now + 100_000);
-        if let Some(tau) = tau {
-            let c = Command {
-                stamp,
-                tau_request: tau,
-                ..Default::default()
-            };
-            self.sup.on_command(&c, self.now + 200_000);
-        }
-        self.sup.tick(self.now + 3 * MS);
+        feed::rest_of_frame(&mut self.sup, stamp, self.theta, true, tau.map(|t| (t, 0)));
         self.collect();
     }
     /// The detail of the newest event.
@@ -108,13 +84,7 @@ impl Rig {
         self.events.last().map_or("", |e| e.detail.as_str())
     }
     fn request(&mut self, code: u8, id: u64) -> SafetyEvent {
-        let req = OperatorRequest {
-            t_ns: self.now,
-            id,
-            request: code,
-            _pad: [0; 7],
-        };
-        self.sup.on_operator(&req, self.now);
+        feed::request(&mut self.sup, code, id, self.now);
         self.collect();
         *self
             .events
