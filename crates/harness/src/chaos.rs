@@ -457,14 +457,13 @@ pub fn run(opts: &ChaosOptions) -> Result<ChaosReport, String> {
     let period_s = rig.link.period_s();
     let hang_periods = f64::from(rig.timing.heartbeat_timeout_ms) * 1e-3 / period_s;
     let silent_periods = f64::from(rig.timing.io_watchdog_ms) * 1e-3 / period_s;
-    let private =
-        rig_launch::clean::PrivateInstance::new(&format!("chaos{}", std::process::id()), false)?;
-    let instance = private.instance.clone();
-    rig.logging.directory = opts
-        .log_dir
-        .clone()
-        .unwrap_or_else(|| instance.runtime_dir().join("logs"));
-    let bus = Bus::open(&instance, "rig-chaos").map_err(|e| e.to_string())?;
+    let (_private, instance, bus) = crate::private_instance(
+        &format!("chaos{}", std::process::id()),
+        false,
+        &mut rig,
+        opts.log_dir.as_deref(),
+        "rig-chaos",
+    )?;
     let e = |e: rig_bus::BusError| e.to_string();
     let mut w = Watch {
         truth: bus.subscriber::<Truth>(256).map_err(e)?,

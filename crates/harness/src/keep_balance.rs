@@ -231,11 +231,13 @@ pub fn run(
     let trip = rig.safety.stop_trip_rad();
     let step = rig.motor.torque_per_duty_percent();
     let limit = rig.safety.torque_limit_nm;
-    let private =
-        rig_launch::clean::PrivateInstance::new(&format!("keep{}", std::process::id()), false)?;
-    let instance = private.instance.clone();
-    rig.logging.directory = instance.runtime_dir().join("logs");
-    let bus = Bus::open(&instance, "rig-chaos-keep").map_err(|e| e.to_string())?;
+    let (_private, instance, bus) = crate::private_instance(
+        &format!("keep{}", std::process::id()),
+        false,
+        &mut rig,
+        None,
+        "rig-chaos-keep",
+    )?;
     let e = |e: rig_bus::BusError| e.to_string();
     let mut w = Watch {
         truth: bus.subscriber::<Truth>(256).map_err(e)?,

@@ -6,7 +6,6 @@
 //! duty (the stack is armed first); scenario time counts from that release.
 
 use rig_bus::msg::{operator, Command, ControllerMode, Heartbeat, ProcessKind, State, Truth};
-use rig_bus::Bus;
 use rig_launch::stack::StackRun;
 use rig_model::config::{EstimatorKind, Push};
 use rig_model::sim::State as SimState;
@@ -414,20 +413,17 @@ fn run_stack_with(
         rig.sensors.passive_pot.noise_std_counts = n;
     }
     // The run's MCAP log stays in <runtime root>/<instance>/logs; the rest goes when the run ends.
-    let private = rig_launch::clean::PrivateInstance::new(
+    let (_private, instance, bus) = crate::private_instance(
         &format!(
             "scn{}{}",
             std::process::id(),
             tag.replace('-', "").chars().take(12).collect::<String>()
         ),
         false,
+        &mut rig,
+        setup.log_dir.as_deref(),
+        "rig-scenario",
     )?;
-    let instance = private.instance.clone();
-    rig.logging.directory = setup
-        .log_dir
-        .clone()
-        .unwrap_or_else(|| instance.runtime_dir().join("logs"));
-    let bus = Bus::open(&instance, "rig-scenario").map_err(|e| e.to_string())?;
     // Readers, looked at every POLL: a listener would add a wake-up per frame to the lock-step
     // chain on two cores. The buffers hold 256 frames, over 30 ms of wall time at 8000 frames/s.
     let truth = bus.reader::<Truth>(256).map_err(|e| e.to_string())?;

@@ -504,11 +504,13 @@ fn measure(
         Err(e) => Err(e.clone()),
     });
     // A benchmark's log (~20 MB a minute) is not kept.
-    let private =
-        rig_launch::clean::PrivateInstance::new(&format!("bench{}", std::process::id()), true)?;
-    let instance = private.instance.clone();
-    rig.logging.directory = instance.runtime_dir().join("logs");
-    let bus = Bus::open(&instance, "rig-bench").map_err(|e| e.to_string())?;
+    let (_private, instance, bus) = crate::private_instance(
+        &format!("bench{}", std::process::id()),
+        true,
+        &mut rig,
+        None,
+        "rig-bench",
+    )?;
     let mut snaps = Snapshots::new(&bus)?;
     let heartbeats = bus
         .subscriber::<Heartbeat>(128)
