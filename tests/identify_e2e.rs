@@ -4,13 +4,11 @@
 //! file stored in the log), and
 //! bad logs get a clear error, never a panic.
 
+mod common;
+
+use common::{refused, rig, succeeded};
 use rig_model::{Plant, RigFile};
 use std::path::Path;
-use std::process::Output;
-
-fn run(args: &[&std::ffi::OsStr]) -> Output {
-    rig_testkit::run_output(env!("CARGO_BIN_EXE_rig"), args)
-}
 
 use rig_testkit::text;
 
@@ -45,18 +43,8 @@ fn logged_rig(path: &Path) -> RigFile {
 fn identify_recovers_the_simulated_bar_friction_from_a_free_swing() {
     let dir = rig_testkit::fresh_dir("rig-identify-e2e");
     let log = dir.join("free-swing.mcap");
-    let out = run(&[
-        "scenario".as_ref(),
-        "free-swing".as_ref(),
-        "-o".as_ref(),
-        log.as_os_str(),
-    ]);
-    let stdout = text(&out.stdout);
-    assert!(
-        out.status.success(),
-        "scenario failed: {stdout}\n{}",
-        text(&out.stderr)
-    );
+    let out = rig(&[&"scenario", &"free-swing", &"-o", &log]);
+    let stdout = succeeded(&out, "scenario");
     assert!(
         stdout.contains(&format!("MCAP log: {}", log.display())),
         "{stdout}"
@@ -65,20 +53,15 @@ fn identify_recovers_the_simulated_bar_friction_from_a_free_swing() {
     // Nothing left beside it (the staging directory is gone).
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
 
-    let out = run(&["identify".as_ref(), log.as_os_str()]);
-    let id = text(&out.stdout);
-    assert!(
-        out.status.success(),
-        "identify failed: {id}\n{}",
-        text(&out.stderr)
-    );
+    let out = rig(&[&"identify", &log]);
+    let id = succeeded(&out, "identify");
     eprintln!("{id}");
     let (c, c_std) = value(&id, "passive_coulomb_nm");
     let (b, b_std) = value(&id, "passive_viscous_nm_s");
 
-    let rig = logged_rig(&log);
-    let truth = *rig.simulated_plant().friction();
-    let nominal = *rig.plant_model().friction();
+    let logged = logged_rig(&log);
+    let truth = *logged.simulated_plant().friction();
+    let nominal = *logged.plant_model().friction();
     // The fit is not reading the answer: the controllers' model has none, the simulator some.
     assert_eq!(nominal.passive_coulomb_nm, 0.0);
     assert_eq!(nominal.passive_viscous_nm_s, 0.0);
@@ -98,7 +81,7 @@ fn identify_recovers_the_simulated_bar_friction_from_a_free_swing() {
     let bytes = std::fs::read(&log).unwrap();
     let cut = dir.join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
-    let out = run(&["identify".as_ref(), cut.as_os_str()]);
+    let out = rig(&[&"identify", &cut]);
     let (o, e) = (text(&out.stdout), text(&out.stderr));
     assert!(!e.contains("panicked"), "{e}");
     assert!(
@@ -107,7 +90,7 @@ fn identify_recovers_the_simulated_bar_friction_from_a_free_swing() {
     );
     // The first tenth: a swing too short to tell the two frictions apart, or a clear error.
     std::fs::write(&cut, &bytes[..bytes.len() / 30]).unwrap();
-    let out = run(&["identify".as_ref(), cut.as_os_str()]);
+    let out = rig(&[&"identify", &cut]);
     assert!(
         !text(&out.stderr).contains("panicked"),
         "{}",
@@ -116,14 +99,8 @@ fn identify_recovers_the_simulated_bar_friction_from_a_free_swing() {
 
     // The IWIP has no free swing: refused with the reason.
     let iwip = Path::new(env!("CARGO_MANIFEST_DIR")).join("rigs/iwip.toml");
-    let out = run(&[
-        "identify".as_ref(),
-        log.as_os_str(),
-        "--rig".as_ref(),
-        iwip.as_os_str(),
-    ]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(text(&out.stderr).contains("IWIP"), "{}", text(&out.stderr));
+    let out = rig(&[&"identify", &log, &"--rig", &iwip]);
+    refused(&out, "IWIP");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -132,34 +109,20 @@ fn logs_without_a_swing_get_a_clear_error() {
     let dir = rig_testkit::fresh_dir("rig-identify-bad");
     let garbage = dir.join("garbage.mcap");
     std::fs::write(&garbage, b"not a log at all").unwrap();
-    let out = run(&["identify".as_ref(), garbage.as_os_str()]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(
-        text(&out.stderr).contains("not an MCAP file"),
-        "{}",
-        text(&out.stderr)
-    );
+    let out = rig(&[&"identify", &garbage]);
+    refused(&out, "not an MCAP file");
 
     let missing = dir.join("missing.mcap");
-    let out = run(&["identify".as_ref(), missing.as_os_str()]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(
-        text(&out.stderr).contains("cannot read"),
-        "{}",
-        text(&out.stderr)
-    );
+    let out = rig(&[&"identify", &missing]);
+    refused(&out, "cannot read");
 
     // Measurements with no motion and no board time (the logger's sample log).
     let gymnast =
         std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("rigs/gymnast.toml"))
             .unwrap();
     let still = rig_testkit::logs::write_sample_log(&dir, "tident", &gymnast, "test", 500);
-    let out = run(&["identify".as_ref(), still.as_os_str()]);
-    let e = text(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{e}");
-    assert!(
-        e.contains("rig/measurement") && !e.contains("panicked"),
-        "{e}"
-    );
+    let out = rig(&[&"identify", &still]);
+    let e = refused(&out, "rig/measurement");
+    assert!(!e.contains("panicked"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

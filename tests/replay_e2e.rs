@@ -4,12 +4,10 @@
 //! restarts replays segment by segment; a damaged or cut-off log gets a clear error and is
 //! never written over.
 
-use std::path::{Path, PathBuf};
-use std::process::Output;
+mod common;
 
-fn run(args: &[&std::ffi::OsStr]) -> Output {
-    rig_testkit::run_output(env!("CARGO_BIN_EXE_rig"), args)
-}
+use common::{refused, rig, succeeded};
+use std::path::{Path, PathBuf};
 
 use rig_testkit::text;
 
@@ -27,20 +25,15 @@ fn only_log(dir: &Path) -> PathBuf {
 
 /// A 6 s `rig scenario gymnast-balance` log (lock-step, the whole stack).
 fn balance_log(dir: &Path) -> PathBuf {
-    let out = run(&[
-        "scenario".as_ref(),
-        "gymnast-balance".as_ref(),
-        "--seconds".as_ref(),
-        "6".as_ref(),
-        "--log-dir".as_ref(),
-        dir.as_os_str(),
+    let out = rig(&[
+        &"scenario",
+        &"gymnast-balance",
+        &"--seconds",
+        &"6",
+        &"--log-dir",
+        &dir,
     ]);
-    assert!(
-        out.status.success(),
-        "scenario failed:\n{}\n{}",
-        text(&out.stdout),
-        text(&out.stderr)
-    );
+    succeeded(&out, "scenario");
     only_log(dir)
 }
 
@@ -52,14 +45,8 @@ fn a_recorded_balance_replays_identically_and_a_changed_weight_does_not() {
 
     // Its own rig file, the same build: identical, and the replay is a log like any other.
     let replayed = dir.join("replay.mcap");
-    let out = run(&[
-        "replay".as_ref(),
-        log.as_os_str(),
-        "-o".as_ref(),
-        replayed.as_os_str(),
-    ]);
-    let report = text(&out.stdout);
-    assert!(out.status.success(), "{report}\n{}", text(&out.stderr));
+    let out = rig(&[&"replay", &log, &"-o", &replayed]);
+    let report = succeeded(&out, "replay");
     assert!(report.lines().any(|l| l == "identical"), "{report}");
     for topic in ["state", "command", "actuation", "safety"] {
         let line = report
@@ -86,12 +73,7 @@ fn a_recorded_balance_replays_identically_and_a_changed_weight_does_not() {
     }
 
     // A changed balance weight: the commands differ, from the first balancing frame.
-    let out = run(&[
-        "replay".as_ref(),
-        log.as_os_str(),
-        "--set".as_ref(),
-        "controller.balance.lqr_r=4".as_ref(),
-    ]);
+    let out = rig(&[&"replay", &log, &"--set", &"controller.balance.lqr_r=4"]);
     let report = text(&out.stdout);
     assert_eq!(
         out.status.code(),
@@ -120,52 +102,21 @@ fn a_recorded_balance_replays_identically_and_a_changed_weight_does_not() {
     assert!(state.contains("identical"), "{state}");
 
     // A bad key or value is named, as in a rig file; nothing runs.
-    let out = run(&[
-        "replay".as_ref(),
-        log.as_os_str(),
-        "--set".as_ref(),
-        "controller.balance.lqr_rr=4".as_ref(),
-    ]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(
-        text(&out.stderr).contains("lqr_rr"),
-        "{}",
-        text(&out.stderr)
-    );
-    let out = run(&[
-        "replay".as_ref(),
-        log.as_os_str(),
-        "--set".as_ref(),
-        "controller.balance.lqr_r=-1".as_ref(),
-    ]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(
-        text(&out.stderr).contains("controller.balance.lqr_r"),
-        "{}",
-        text(&out.stderr)
-    );
+    let out = rig(&[&"replay", &log, &"--set", &"controller.balance.lqr_rr=4"]);
+    refused(&out, "lqr_rr");
+    let out = rig(&[&"replay", &log, &"--set", &"controller.balance.lqr_r=-1"]);
+    refused(&out, "controller.balance.lqr_r");
 
     // Scored as the scenario (open loop, and said so).
-    let out = run(&[
-        "replay".as_ref(),
-        log.as_os_str(),
-        "--score".as_ref(),
-        "gymnast-balance".as_ref(),
-    ]);
+    let out = rig(&[&"replay", &log, &"--score", &"gymnast-balance"]);
     let report = text(&out.stdout);
     assert!(report.contains("open loop"), "{report}");
     assert!(report.contains("|tau| <= 3.823"), "{report}");
 
     // The recording and its replay, drawn over each other.
     let png = dir.join("cmp.png");
-    let out = run(&[
-        "plot".as_ref(),
-        log.as_os_str(),
-        replayed.as_os_str(),
-        "-o".as_ref(),
-        png.as_os_str(),
-    ]);
-    assert!(out.status.success(), "{}", text(&out.stderr));
+    let out = rig(&[&"plot", &log, &replayed, &"-o", &png]);
+    succeeded(&out, "plot");
     assert!(std::fs::metadata(&png).unwrap().len() > 10_000);
 
     // The input was never touched.
@@ -181,13 +132,9 @@ fn a_damaged_or_cut_off_log_is_refused_clearly_and_never_written_over() {
     // Cut off in the middle (a logger killed mid-chunk, without `rig log recover`).
     let cut = dir.join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
-    let out = run(&["replay".as_ref(), cut.as_os_str()]);
-    let err = text(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(
-        err.contains("cut.mcap") && err.contains("rig log recover"),
-        "{err}"
-    );
+    let out = rig(&[&"replay", &cut]);
+    let err = refused(&out, "cut.mcap");
+    assert!(err.contains("rig log recover"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
     assert_eq!(std::fs::read(&cut).unwrap(), &bytes[..bytes.len() / 2]);
 
@@ -199,29 +146,20 @@ fn a_damaged_or_cut_off_log_is_refused_clearly_and_never_written_over() {
     }
     let bad = dir.join("damaged.mcap");
     std::fs::write(&bad, &damaged).unwrap();
-    let out = run(&["replay".as_ref(), bad.as_os_str()]);
-    let err = text(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(err.contains("damaged.mcap"), "{err}");
+    let out = rig(&[&"replay", &bad]);
+    let err = refused(&out, "damaged.mcap");
     assert!(!err.contains("panicked"), "{err}");
 
     // Not MCAP at all.
     let junk = dir.join("junk.mcap");
     std::fs::write(&junk, b"not a log").unwrap();
-    let out = run(&["replay".as_ref(), junk.as_os_str()]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(text(&out.stderr).contains("not an MCAP file"));
+    let out = rig(&[&"replay", &junk]);
+    refused(&out, "not an MCAP file");
 
     // The output may not be the input, by any name.
     let alias = dir.join("run").join(".").join(log.file_name().unwrap());
-    let out = run(&[
-        "replay".as_ref(),
-        log.as_os_str(),
-        "-o".as_ref(),
-        alias.as_os_str(),
-    ]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(text(&out.stderr).contains("the log being replayed"));
+    let out = rig(&[&"replay", &log, &"-o", &alias]);
+    refused(&out, "the log being replayed");
     assert_eq!(std::fs::read(&log).unwrap(), bytes);
 }
 
@@ -231,30 +169,25 @@ fn a_damaged_or_cut_off_log_is_refused_clearly_and_never_written_over() {
 fn a_log_with_process_restarts_replays_segment_by_segment() {
     let dir = rig_testkit::fresh_dir("rig-replay-chaos");
     let logs = dir.join("logs");
-    let out = run(&[
-        "chaos".as_ref(),
-        "--faults".as_ref(),
-        "kill".as_ref(),
-        "--processes".as_ref(),
-        "controller,estimator,supervisor".as_ref(),
-        "--rounds".as_ref(),
-        "1".as_ref(),
-        "--seconds".as_ref(),
-        "30".as_ref(),
-        "--log-dir".as_ref(),
-        logs.as_os_str(),
+    let out = rig(&[
+        &"chaos",
+        &"--faults",
+        &"kill",
+        &"--processes",
+        &"controller,estimator,supervisor",
+        &"--rounds",
+        &"1",
+        &"--seconds",
+        &"30",
+        &"--log-dir",
+        &logs,
     ]);
-    assert!(
-        out.status.success(),
-        "chaos failed:\n{}\n{}",
-        text(&out.stdout),
-        text(&out.stderr)
-    );
+    succeeded(&out, "chaos");
     let files = rig_testkit::mcap_files(&logs);
     assert!(!files.is_empty());
-    let mut args: Vec<&std::ffi::OsStr> = vec!["replay".as_ref()];
-    args.extend(files.iter().map(|p| p.as_os_str()));
-    let out = run(&args);
+    let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"replay"];
+    args.extend(files.iter().map(|p| p as &dyn AsRef<std::ffi::OsStr>));
+    let out = rig(&args);
     let report = text(&out.stdout);
     for p in ["rig-controller", "rig-estimator", "rig-supervisor"] {
         let n = report

@@ -92,3 +92,30 @@ pub fn start_lockstep_armed(
     armed.expect("arm at the arming gate");
     stack
 }
+
+/// Runs the built `rig` with `args` (strings and paths alike) to completion, stdin closed.
+pub fn rig(args: &[&dyn AsRef<std::ffi::OsStr>]) -> std::process::Output {
+    rig_testkit::run_output(env!("CARGO_BIN_EXE_rig"), args)
+}
+
+/// Asserts that `rig` `what` succeeded (its stdout and stderr in the failure); its stdout.
+#[track_caller]
+pub fn succeeded(out: &std::process::Output, what: &str) -> String {
+    let stdout = rig_testkit::text(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{what} failed:\n{stdout}\n{}",
+        rig_testkit::text(&out.stderr)
+    );
+    stdout
+}
+
+/// Asserts that `rig` refused with an error (exit code 2: nothing ran) whose stderr names
+/// `needle`; its stderr.
+#[track_caller]
+pub fn refused(out: &std::process::Output, needle: &str) -> String {
+    let err = rig_testkit::text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains(needle), "no {needle:?} in: {err}");
+    err
+}
