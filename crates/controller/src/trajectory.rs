@@ -551,70 +551,14 @@ pub struct Search {
 /// The pumps tried as seeds (amplitude, band, atan gain, kp, kd): the fastest of a small grid
 /// from hanging starts (`explore` in the tests).
 pub const PUMPS: [Pump; 8] = [
-    Pump {
-        amplitude_rad: 2.5,
-        band_j: 1.0,
-        atan_gain_s: 1.0,
-        kp: 150.0,
-        kd: 10.0,
-        kick: 0.0,
-    },
-    Pump {
-        amplitude_rad: 2.5,
-        band_j: 1.0,
-        atan_gain_s: 3.0,
-        kp: 400.0,
-        kd: 25.0,
-        kick: 0.0,
-    },
-    Pump {
-        amplitude_rad: 2.5,
-        band_j: 3.0,
-        atan_gain_s: 3.0,
-        kp: 400.0,
-        kd: 10.0,
-        kick: 0.0,
-    },
-    Pump {
-        amplitude_rad: 2.5,
-        band_j: 1.0,
-        atan_gain_s: 30.0,
-        kp: 150.0,
-        kd: 10.0,
-        kick: 0.0,
-    },
-    Pump {
-        amplitude_rad: 2.5,
-        band_j: 1.0,
-        atan_gain_s: 1.0,
-        kp: 400.0,
-        kd: 10.0,
-        kick: 0.0,
-    },
-    Pump {
-        amplitude_rad: 1.5,
-        band_j: 1.0,
-        atan_gain_s: 3.0,
-        kp: 150.0,
-        kd: 10.0,
-        kick: 0.0,
-    },
-    Pump {
-        amplitude_rad: 2.0,
-        band_j: 1.0,
-        atan_gain_s: 3.0,
-        kp: 150.0,
-        kd: 10.0,
-        kick: 0.0,
-    },
-    Pump {
-        amplitude_rad: 1.5,
-        band_j: 1.0,
-        atan_gain_s: 30.0,
-        kp: 400.0,
-        kd: 25.0,
-        kick: 0.0,
-    },
+    Pump::seed(2.5, 1.0, 1.0, 150.0, 10.0),
+    Pump::seed(2.5, 1.0, 3.0, 400.0, 25.0),
+    Pump::seed(2.5, 3.0, 3.0, 400.0, 10.0),
+    Pump::seed(2.5, 1.0, 30.0, 150.0, 10.0),
+    Pump::seed(2.5, 1.0, 1.0, 400.0, 10.0),
+    Pump::seed(1.5, 1.0, 3.0, 150.0, 10.0),
+    Pump::seed(2.0, 1.0, 3.0, 150.0, 10.0),
+    Pump::seed(1.5, 1.0, 30.0, 400.0, 25.0),
 ];
 
 /// Terminal-box scales of the continuation (the last is the target box itself).
@@ -772,6 +716,21 @@ pub struct Pump {
     pub kd: f64,
     /// The first swing's direction from rest (±1; 0: the sign of the rate).
     pub kick: f64,
+}
+
+impl Pump {
+    /// A seed pump of [`PUMPS`]: (amplitude, band, atan gain, kp, kd), the first swing's
+    /// direction from the rate.
+    const fn seed(amplitude_rad: f64, band_j: f64, atan_gain_s: f64, kp: f64, kd: f64) -> Self {
+        Self {
+            amplitude_rad,
+            band_j,
+            atan_gain_s,
+            kp,
+            kd,
+            kick: 0.0,
+        }
+    }
 }
 
 /// An energy pump as the first guess (iLQR from a guess far from any swing-up stalls in a
