@@ -469,18 +469,7 @@ impl<H: PlantHook> BoardLoop<H> {
             return;
         };
         self.pacer.rx_taken(1);
-        let was_empty = self.board.tx_len() == 0;
-        let before = (self.board.duty(), self.board.direction());
-        if let Some(RxOutcome::Executed(cmd)) = self.board.on_rx_byte(byte, t) {
-            self.pacer.tx_enqueued(t, was_empty);
-            if matches!(cmd, Command::Duty(_)) {
-                self.hook.duty_command(t);
-            }
-            let after = (self.board.duty(), self.board.direction());
-            if after != before {
-                self.hook.actuation(t, after.0, after.1);
-            }
-        }
+        execute_rx_byte(&mut self.board, &mut self.pacer, &mut self.hook, byte, t, t);
     }
 
     fn tick(&mut self, t: u64) {
@@ -526,6 +515,36 @@ impl<H: PlantHook> BoardLoop<H> {
         }
         deadline
     }
+}
+
+/// One byte from the PC into `board`, taking effect at board time `t`: the wire's clock
+/// (`pacer`) told of the answer it queued at `now`, `hook` of an executed duty command and of a
+/// change of the motor's duty or direction. Returns the executed command, and whether the
+/// actuation changed. The real-time loop and the lock-step loop (whose `t` is the answer's
+/// simulated time) feed the board this way.
+pub fn execute_rx_byte<H: PlantHook>(
+    board: &mut Board,
+    pacer: &mut Pacer,
+    hook: &mut H,
+    byte: u8,
+    now: u64,
+    t: u64,
+) -> Option<(Command, bool)> {
+    let was_empty = board.tx_len() == 0;
+    let before = (board.duty(), board.direction());
+    let Some(RxOutcome::Executed(cmd)) = board.on_rx_byte(byte, t) else {
+        return None;
+    };
+    pacer.tx_enqueued(now, was_empty);
+    if matches!(cmd, Command::Duty(_)) {
+        hook.duty_command(t);
+    }
+    let after = (board.duty(), board.direction());
+    let changed = after != before;
+    if changed {
+        hook.actuation(t, after.0, after.1);
+    }
+    Some((cmd, changed))
 }
 
 /// Writes what `pty` takes of `bytes` now: the count, 0 when it takes nothing (full, or no

@@ -39,8 +39,8 @@ use std::io;
 
 use rig_protocol::Command;
 
-use crate::board::{Board, RxOutcome};
-use crate::board_loop::{write_some, PlantHook, RxStage, RX_STAGE_CAPACITY};
+use crate::board::Board;
+use crate::board_loop::{execute_rx_byte, write_some, PlantHook, RxStage, RX_STAGE_CAPACITY};
 use crate::pty::{monotonic_ns, Pacer, Pty, DEFAULT_MAX_BURST};
 
 /// Longest the loop sleeps before re-checking its stop condition, ns.
@@ -270,16 +270,16 @@ impl<H: PlantHook> LockStepLoop<H> {
             w.answer_bytes += 1;
         }
         let t = self.effect_time();
-        let was_empty = self.board.tx_len() == 0;
-        let before = (self.board.duty(), self.board.direction());
-        if let Some(RxOutcome::Executed(cmd)) = self.board.on_rx_byte(byte, t) {
-            self.pacer.tx_enqueued(now, was_empty);
-            if matches!(cmd, Command::Duty(_)) {
-                self.hook.duty_command(t);
-            }
-            let after = (self.board.duty(), self.board.direction());
-            if after != before {
-                self.hook.actuation(t, after.0, after.1);
+        let executed = execute_rx_byte(
+            &mut self.board,
+            &mut self.pacer,
+            &mut self.hook,
+            byte,
+            now,
+            t,
+        );
+        if let Some((cmd, changed)) = executed {
+            if changed {
                 self.vnow_ns = t;
             }
             if matches!(
