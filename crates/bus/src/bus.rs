@@ -314,20 +314,29 @@ impl Bus {
     }
 }
 
+/// Whether opening a service failed for a passing reason (another process is creating or
+/// tearing it down), the same for both kinds of service: iceoryx2 names these alike in the
+/// publish-subscribe and the event open errors, `$O`.
+macro_rules! open_retryable {
+    ($o:expr, $O:ident) => {
+        matches!(
+            $o,
+            $O::Interrupt
+                | $O::ExceedsMaxNumberOfNodes
+                | $O::IsMarkedForDestruction
+                | $O::HangsInCreation
+                | $O::ServiceInCorruptedState
+                | $O::DoesNotExist
+        )
+    };
+}
+
 fn pubsub_retryable(e: &PublishSubscribeOpenOrCreateError) -> bool {
     use iceoryx2::service::builder::publish_subscribe::{
         PublishSubscribeCreateError as C, PublishSubscribeOpenError as O,
     };
     match e {
-        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(o) => matches!(
-            o,
-            O::Interrupt
-                | O::ExceedsMaxNumberOfNodes
-                | O::IsMarkedForDestruction
-                | O::HangsInCreation
-                | O::ServiceInCorruptedState
-                | O::DoesNotExist
-        ),
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(o) => open_retryable!(o, O),
         PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(c) => matches!(
             c,
             C::Interrupt
@@ -342,15 +351,7 @@ fn pubsub_retryable(e: &PublishSubscribeOpenOrCreateError) -> bool {
 fn event_retryable(e: &EventOpenOrCreateError) -> bool {
     use iceoryx2::service::builder::event::{EventCreateError as C, EventOpenError as O};
     match e {
-        EventOpenOrCreateError::EventOpenError(o) => matches!(
-            o,
-            O::Interrupt
-                | O::ExceedsMaxNumberOfNodes
-                | O::IsMarkedForDestruction
-                | O::HangsInCreation
-                | O::ServiceInCorruptedState
-                | O::DoesNotExist
-        ),
+        EventOpenOrCreateError::EventOpenError(o) => open_retryable!(o, O),
         EventOpenOrCreateError::EventCreateError(c) => {
             matches!(c, C::IsBeingCreatedByAnotherInstance | C::AlreadyExists)
         }
