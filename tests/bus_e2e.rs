@@ -61,12 +61,19 @@ fn join(name: &str) -> Bus {
     Bus::open(&Instance::new(name).unwrap(), "rig-test").unwrap()
 }
 
-#[test]
-fn estimator_process_turns_measurements_into_states() {
-    let inst = instance_name("est");
+/// A fresh instance for `tag`, joined: its name, the bus, a subscriber of its states and a
+/// feeder of its measurements (θ from `theta0`).
+fn joined(tag: &str, theta0: f64) -> (String, Bus, Sub<State>, Feeder) {
+    let inst = instance_name(tag);
     let bus = join(&inst);
     let states = bus.subscriber::<State>(64).unwrap();
-    let mut feeder = Feeder::new(&bus, 0.1);
+    let feeder = Feeder::new(&bus, theta0);
+    (inst, bus, states, feeder)
+}
+
+#[test]
+fn estimator_process_turns_measurements_into_states() {
+    let (inst, _bus, states, mut feeder) = joined("est", 0.1);
     let _est = Child::start("rig-estimator", &["--instance", &inst]);
     let got = exchange(&mut feeder, &states, 100);
     assert!(got.len() >= 100, "only {} states came back", got.len());
@@ -104,10 +111,7 @@ fn estimator_process_turns_measurements_into_states() {
 
 #[test]
 fn killed_publisher_is_restarted_and_subscriber_receives_again() {
-    let inst = instance_name("kill");
-    let bus = join(&inst);
-    let states = bus.subscriber::<State>(64).unwrap();
-    let mut feeder = Feeder::new(&bus, 0.0);
+    let (inst, _bus, states, mut feeder) = joined("kill", 0.0);
     let mut est = Child::start("rig-estimator", &["--instance", &inst]);
     assert!(exchange(&mut feeder, &states, 20).len() >= 20);
     for round in 0..3 {
@@ -149,11 +153,8 @@ fn killed_publisher_is_restarted_and_subscriber_receives_again() {
 
 #[test]
 fn launcher_respawns_a_killed_process_and_status_reports_it() {
-    let inst = instance_name("up");
-    let bus = join(&inst);
-    let states = bus.subscriber::<State>(64).unwrap();
+    let (inst, bus, states, mut feeder) = joined("up", 0.0);
     let heartbeats = bus.subscriber::<Heartbeat>(64).unwrap();
-    let mut feeder = Feeder::new(&bus, 0.0);
     let mut up = Child::start("rig", &["--instance", &inst, "up", "--only", "estimator"]);
     assert!(
         exchange(&mut feeder, &states, 20).len() >= 20,
@@ -235,14 +236,8 @@ fn launcher_respawns_a_killed_process_and_status_reports_it() {
 
 #[test]
 fn two_instances_do_not_see_each_other() {
-    let a = instance_name("isoA");
-    let b = instance_name("isoB");
-    let bus_a = join(&a);
-    let bus_b = join(&b);
-    let states_a = bus_a.subscriber::<State>(64).unwrap();
-    let states_b = bus_b.subscriber::<State>(64).unwrap();
-    let mut feed_a = Feeder::new(&bus_a, 1.0);
-    let mut feed_b = Feeder::new(&bus_b, -1.0);
+    let (a, _bus_a, states_a, mut feed_a) = joined("isoA", 1.0);
+    let (b, _bus_b, states_b, mut feed_b) = joined("isoB", -1.0);
     let _est_a = Child::start("rig-estimator", &["--instance", &a]);
     let _est_b = Child::start("rig-estimator", &["--instance", &b]);
     // Only A is fed: B's estimator must produce nothing.
@@ -275,10 +270,7 @@ fn two_instances_do_not_see_each_other() {
 /// loop ends, it cleans up and exits with status 0, instead of dying of the signal mid-write.
 #[test]
 fn a_hangup_stops_a_process_cleanly() {
-    let inst = instance_name("hup");
-    let bus = join(&inst);
-    let states = bus.subscriber::<State>(64).unwrap();
-    let mut feeder = Feeder::new(&bus, 0.1);
+    let (inst, _bus, states, mut feeder) = joined("hup", 0.1);
     let mut est = std::process::Command::new(binary("rig-estimator"))
         .args(["--instance", &inst])
         .stdin(std::process::Stdio::null())
