@@ -100,15 +100,20 @@ pub struct Sim<P: Plant> {
     pub step_s: f64,
 }
 
+/// An RK4 step `step_s` (s) as asked for, or 1e-4 s where it is not positive and finite.
+pub fn valid_step_s(step_s: f64) -> f64 {
+    if step_s > 0.0 && step_s.is_finite() {
+        step_s
+    } else {
+        1e-4
+    }
+}
+
 impl<P: Plant> Sim<P> {
     /// A simulation starting at `t = 0` in `state` with internal step `step_s` (s; non-positive
     /// or non-finite values fall back to 1e-4).
     pub fn new(plant: P, state: State, step_s: f64) -> Self {
-        let step_s = if step_s > 0.0 && step_s.is_finite() {
-            step_s
-        } else {
-            1e-4
-        };
+        let step_s = valid_step_s(step_s);
         Sim {
             plant,
             state,

@@ -23,7 +23,7 @@ use nalgebra::Vector2;
 use rig_model::calibration::{MotorCommand, MotorConfig};
 use rig_model::config::Push;
 use rig_model::plant::{inverse2, sgn0, AnyPlant, Plant};
-use rig_model::sim::{rk4_step, State};
+use rig_model::sim::{rk4_step, valid_step_s, State};
 use rig_model::RigFile;
 
 /// A plant, its motor and its clock.
@@ -73,11 +73,7 @@ impl SimPlant {
     /// A plant without pushes, stops or hold. A non-positive or non-finite `step_s` (s) falls
     /// back to 1e-4.
     pub fn with_parts(plant: AnyPlant, motor: MotorConfig, initial: State, step_s: f64) -> Self {
-        let step_s = if step_s > 0.0 && step_s.is_finite() {
-            step_s
-        } else {
-            1e-4
-        };
+        let step_s = valid_step_s(step_s);
         SimPlant {
             plant,
             motor,
