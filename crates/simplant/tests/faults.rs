@@ -15,9 +15,6 @@
 //! Time limits are generous (a loaded two-core VM); lower bounds are exact where the fault can
 //! only make things later.
 
-use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
-use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::Duration;
 
@@ -31,78 +28,27 @@ use rig_simplant::client::Port;
 use rig_simplant::control::request;
 use rig_simplant::pty::{monotonic_ns, Pty};
 use rig_simplant::sensors::encoder_edges;
-use rig_testkit::{binary, instance_name, Child};
+use rig_testkit::instance_name;
 
 const BAUD: u32 = 115_200;
 
 /// One simulator at a time: the two tests share two cores with the rest of the machine.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-/// A running `rig-simplant` on a private instance, killed (SIGTERM) on drop.
-struct Sim {
-    /// Its stderr captured, or shown.
-    child: Child,
-    dir: PathBuf,
-    link: PathBuf,
-    instance: String,
-}
+mod common;
+use common::Simplant as Sim;
 
 impl Sim {
     /// In real time, stderr shown.
     fn start(tag: &str, args: &[&str]) -> Sim {
         let mut all = vec!["--realtime"];
         all.extend_from_slice(args);
-        Sim::start_with(tag, &all, false)
-    }
-
-    fn start_with(tag: &str, args: &[&str], capture_stderr: bool) -> Sim {
-        let pid = std::process::id();
-        let dir = std::env::temp_dir().join(format!("rig-faulttest-{pid}-{tag}"));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let link = dir.join("board");
-        let instance = instance_name(&format!("flt{tag}"));
-        let mut cmd = Command::new(binary("rig-simplant"));
-        cmd.arg("--instance")
-            .arg(&instance)
-            .arg("--link")
-            .arg(&link)
-            .args(args)
-            .current_dir(&dir)
-            .stdout(Stdio::piped());
-        let mut child = if capture_stderr {
-            Child::spawn_capturing(&mut cmd, "")
-        } else {
-            Child::spawn(cmd.stderr(Stdio::inherit()))
-        }
-        .expect("spawn rig-simplant");
-        // The first line names the slave and the link; by then the control subscriber exists.
-        let mut first = String::new();
-        BufReader::new(child.take_stdout().unwrap())
-            .read_line(&mut first)
-            .unwrap();
-        assert!(first.contains("/dev/pts/"), "first line: {first:?}");
-        assert!(link.exists(), "no symlink at {}", link.display());
-        Sim {
-            child,
-            dir,
-            link,
-            instance,
-        }
+        Sim::spawn(&format!("flt{tag}"), &all, false)
     }
 
     fn bus(&self) -> Bus {
         let instance = Instance::new(&self.instance).unwrap();
         Bus::open(&instance, "rig-test-faults").expect("bus")
-    }
-}
-
-impl Drop for Sim {
-    fn drop(&mut self) {
-        // SIGTERM; killed if it has not exited within 5 s.
-        self.child.terminate(Duration::from_secs(5));
-        let _ = std::fs::remove_dir_all(&self.dir);
-        let _ = std::fs::remove_dir_all(rig_bus::instance::runtime_root().join(&self.instance));
     }
 }
 
@@ -506,11 +452,8 @@ type Hook =
 #[test]
 fn a_request_ends_the_board_loops_wait_at_once() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let pid = std::process::id();
     let name = instance_name("fltwake");
-    let dir = std::env::temp_dir().join(format!("rig-faulttest-{pid}-wake"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = rig_testkit::fresh_dir("rig-simplant-fltwake");
     let link = dir.join("board");
     let bus = Bus::open(&Instance::new(&name).unwrap(), "rig-test-wake").expect("bus");
     let sub = bus.subscriber::<SimControl>(4).expect("subscriber");
@@ -571,7 +514,7 @@ fn a_request_ends_the_board_loops_wait_at_once() {
 #[test]
 fn lockstep_refuses_faults() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let sim = Sim::start_with("lock", &["--lockstep"], true);
+    let sim = Sim::spawn("fltlock", &["--lockstep"], true);
     let bus = sim.bus();
     let target = std::fs::read_link(&sim.link).unwrap();
     let id = request(&bus, sim_action::UNPLUG, 300).expect("request");

@@ -6,17 +6,16 @@
 //! Nothing here frames or parses with `rig-protocol` (the code under test shares it with
 //! `rig-io`): the expected bytes are the transcript's, read by `tests/golden/transcript.rs`.
 
-use std::io::{BufRead, BufReader};
 use std::os::fd::{AsRawFd, OwnedFd};
-use std::path::PathBuf;
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use rig_bus::msg::{sim_action, Truth};
 use rig_bus::{Bus, Instance};
 use rig_simplant::client::open_raw;
 use rig_simplant::control::request;
-use rig_testkit::{binary, instance_name, Child};
+
+mod common;
+use common::Simplant;
 
 #[path = "../../../tests/golden/transcript.rs"]
 mod transcript;
@@ -25,54 +24,17 @@ use transcript::{play, read_fd, write_fd, Under, Wire};
 
 const BAUD: u32 = 115_200;
 
-/// A running `rig-simplant` in its own instance and directory, killed on drop.
+/// A running `rig-simplant` and the PC's end of its port.
 struct Board {
-    child: Child,
-    dir: PathBuf,
-    instance: String,
+    sim: Simplant,
     port: OwnedFd,
 }
 
 impl Board {
     fn start(tag: &str, args: &[&str]) -> Board {
-        let pid = std::process::id();
-        let dir = std::env::temp_dir().join(format!("rig-golden-{pid}-{tag}"));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("test directory");
-        let link = dir.join("board");
-        let instance = instance_name(&format!("gold{tag}"));
-        let mut child = Child::spawn(
-            Command::new(binary("rig-simplant"))
-                .args(["--instance", &instance, "--link"])
-                .arg(&link)
-                .args(args)
-                .current_dir(&dir)
-                .stdout(Stdio::piped())
-                .stderr(Stdio::inherit()),
-        )
-        .expect("spawn rig-simplant");
-        // Its first line says the pty is there; the rest of its stdout is drained.
-        let mut out = BufReader::new(child.take_stdout().expect("stdout"));
-        let mut first = String::new();
-        out.read_line(&mut first)
-            .expect("rig-simplant's first line");
-        assert!(link.exists(), "no board at {} ({first:?})", link.display());
-        std::thread::spawn(move || out.lines().map_while(Result::ok).for_each(drop));
-        let port = open_raw(&link, BAUD, true).expect("open the board's port");
-        Board {
-            child,
-            dir,
-            instance,
-            port,
-        }
-    }
-}
-
-impl Drop for Board {
-    fn drop(&mut self) {
-        // SIGTERM; killed if it has not exited within 5 s.
-        self.child.terminate(Duration::from_secs(5));
-        let _ = std::fs::remove_dir_all(&self.dir);
+        let sim = Simplant::spawn(&format!("gold{tag}"), args, false);
+        let port = open_raw(&sim.link, BAUD, true).expect("open the board's port");
+        Board { sim, port }
     }
 }
 
@@ -87,7 +49,7 @@ impl Wire for Board {
 
     fn act(&mut self, word: &str, arg: &str, line: usize) {
         match word {
-            "power-cycle" => power_cycle(&self.instance),
+            "power-cycle" => power_cycle(&self.sim.instance),
             _ => panic!("transcript line {line}: unknown step `! {word} {arg}`"),
         }
     }

@@ -7,9 +7,7 @@
 //! its own instance (`t<pid>sim<tag><n>`) and a temporary directory for the pty symlink and the
 //! truth CSV.
 
-use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -20,45 +18,15 @@ use rig_protocol::{parse_line, BoardLine};
 use rig_simplant::client::{encode_answer, PdLaw, Port};
 use rig_simplant::pty::monotonic_ns;
 use rig_simplant::sensors::pot_counts;
-use rig_testkit::{binary, instance_name, Child};
 
 const BAUD: u32 = 115_200;
 
-/// A running `rig-simplant`, killed (SIGTERM) on drop; its directory removed.
-struct Sim {
-    child: Child,
-    dir: PathBuf,
-    link: PathBuf,
-}
+mod common;
+use common::Simplant as Sim;
 
 impl Sim {
     fn start(tag: &str, args: &[&str]) -> Sim {
-        let pid = std::process::id();
-        let dir = std::env::temp_dir().join(format!("rig-simtest-{pid}-{tag}"));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let link = dir.join("board");
-        let mut cmd = Command::new(binary("rig-simplant"));
-        cmd.arg("--instance")
-            .arg(instance_name(&format!("sim{tag}")))
-            .arg("--link")
-            .arg(&link)
-            .args(args)
-            .current_dir(&dir)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit());
-        let mut child = Child::spawn(&mut cmd).expect("spawn rig-simplant");
-        // The first line names the slave and the link.
-        let mut first = String::new();
-        BufReader::new(child.take_stdout().unwrap())
-            .read_line(&mut first)
-            .unwrap();
-        assert!(
-            first.contains("/dev/pts/") && first.contains(link.to_str().unwrap()),
-            "first line: {first:?}"
-        );
-        assert!(link.exists(), "no symlink at {}", link.display());
-        Sim { child, dir, link }
+        Sim::spawn(&format!("sim{tag}"), args, false)
     }
 
     fn truth_path(&self) -> PathBuf {
@@ -73,18 +41,6 @@ impl Sim {
             .expect("rig-simplant did not exit");
         assert!(st.success(), "rig-simplant exited with {st}");
         assert!(!self.link.exists(), "symlink left behind");
-    }
-
-    /// SIGTERM; killed if it has not exited within 5 s.
-    fn terminate(&mut self) {
-        self.child.terminate(Duration::from_secs(5));
-    }
-}
-
-impl Drop for Sim {
-    fn drop(&mut self) {
-        self.terminate();
-        let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
 
