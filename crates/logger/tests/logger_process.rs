@@ -5,7 +5,6 @@
 mod common;
 
 use common::*;
-use rig_bus::Bus;
 use std::collections::BTreeMap;
 use std::time::Duration;
 
@@ -43,9 +42,7 @@ fn cpu_ticks(pid: u32) -> u64 {
 #[test]
 fn round_trip_every_seq_and_value() {
     let env = Env::new("rt");
-    let bus = Bus::open(&env.instance, "logger-test").unwrap();
-    let pubs = Publishers::new(&bus);
-    let logger = env.start_logger(&bus, &[]);
+    let (_bus, pubs, logger) = env.start_logging(&[]);
     let n = 600;
     let cpu0 = cpu_ticks(logger.child.pid());
     pubs.run(1, n, PERIOD, |seq| (200..400).contains(&seq));
@@ -124,9 +121,7 @@ fn round_trip_every_seq_and_value() {
 #[test]
 fn sigkill_then_recover_then_restart_writes_a_new_file() {
     let env = Env::new("kill");
-    let bus = Bus::open(&env.instance, "logger-test").unwrap();
-    let pubs = Publishers::new(&bus);
-    let logger = env.start_logger(&bus, &[]);
+    let (bus, pubs, logger) = env.start_logging(&[]);
     // 2.5 s at 250 Hz: several flushes (flush_ms = 500 in rigs/gymnast.toml).
     let n = 625;
     let sent = pubs.run(1, n, PERIOD, |_| false);
@@ -202,9 +197,7 @@ fn rotation_by_time_splits_into_complete_files() {
         rig_model::config::GYMNAST_TOML.replace("rotate_s = 600", "rotate_s = 1"),
     )
     .unwrap();
-    let bus = Bus::open(&env.instance, "logger-test").unwrap();
-    let pubs = Publishers::new(&bus);
-    let logger = env.start_logger(&bus, &["--rig", rig.to_str().unwrap()]);
+    let (_bus, pubs, logger) = env.start_logging(&["--rig", rig.to_str().unwrap()]);
     let n = 700; // 2.8 s
     pubs.run(1, n, PERIOD, |_| false);
     std::thread::sleep(Duration::from_millis(100));
@@ -240,9 +233,7 @@ fn rotation_by_time_splits_into_complete_files() {
 #[test]
 fn plot_draws_a_png_from_a_real_file() {
     let env = Env::new("plot");
-    let bus = Bus::open(&env.instance, "logger-test").unwrap();
-    let pubs = Publishers::new(&bus);
-    let logger = env.start_logger(&bus, &[]);
+    let (_bus, pubs, logger) = env.start_logging(&[]);
     pubs.run(1, 500, PERIOD, |seq| (150..350).contains(&seq));
     std::thread::sleep(Duration::from_millis(100));
     assert_eq!(logger.stop(), 0);
@@ -268,9 +259,7 @@ fn plot_draws_a_png_from_a_real_file() {
 #[test]
 fn plot_uses_board_time() {
     let env = Env::new("plotfast");
-    let bus = Bus::open(&env.instance, "logger-test").unwrap();
-    let pubs = Publishers::new(&bus);
-    let logger = env.start_logger(&bus, &[]);
+    let (_bus, pubs, logger) = env.start_logging(&[]);
     // 500 frames of 4 ms board time published every 0.5 ms of wall time.
     pubs.run(1, 500, Duration::from_micros(500), |seq| {
         (150..350).contains(&seq)
@@ -300,9 +289,7 @@ fn plot_uses_board_time() {
 #[ignore]
 fn cpu_cost_at_250_hz() {
     let env = Env::new("cpu");
-    let bus = Bus::open(&env.instance, "logger-test").unwrap();
-    let pubs = Publishers::new(&bus);
-    let logger = env.start_logger(&bus, &[]);
+    let (_bus, pubs, logger) = env.start_logging(&[]);
     let n = 2500;
     let cpu0 = cpu_ticks(logger.child.pid());
     pubs.run(1, n, PERIOD, |_| false);

@@ -19,9 +19,7 @@ pub struct Env {
 impl Env {
     pub fn new(tag: &str) -> Self {
         let name = instance_name(tag);
-        let dir = std::env::temp_dir().join(format!("rig-logger-test-{name}"));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = rig_testkit::fresh_dir(&format!("rig-logger-test-{name}"));
         Self {
             instance: Instance::new(&name).unwrap(),
             dir,
@@ -35,6 +33,15 @@ impl Env {
     /// The `.mcap` files in the log directory, sorted by name.
     pub fn files(&self) -> Vec<PathBuf> {
         mcap_files(&self.logs())
+    }
+
+    /// The instance's bus, publishers of the four control topics on it, and the logger started
+    /// with `extra` arguments ([`Env::start_logger`]).
+    pub fn start_logging(&self, extra: &[&str]) -> (Bus, Publishers, Logger) {
+        let bus = Bus::open(&self.instance, "logger-test").unwrap();
+        let pubs = Publishers::new(&bus);
+        let logger = self.start_logger(&bus, extra);
+        (bus, pubs, logger)
     }
 
     /// Starts the logger with `extra` arguments and waits for its first heartbeat.
