@@ -102,21 +102,9 @@ fn gymnast_of(c: &Controller) -> &gymnast::GymnastController {
     }
 }
 
-fn state_at(seq: u64, t: f64, q: [f64; 2], qd: [f64; 2]) -> State {
-    State {
-        stamp: rig_bus::msg::Stamp {
-            seq,
-            t_rx_ns: (t * 1e9) as u64,
-        },
-        t_board_s: t,
-        theta: q[0],
-        phi: q[1],
-        theta_dot: qd[0],
-        phi_dot: qd[1],
-        valid: 1,
-        ..Default::default()
-    }
-}
+#[path = "../tests/common/state.rs"]
+mod state;
+use state::state_at;
 
 #[test]
 fn applied_torque_is_quantised_like_rig_io_and_replaces_the_request() {

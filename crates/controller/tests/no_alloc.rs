@@ -3,25 +3,20 @@
 //! shipped rig file), through the process's own entry points (`Controller::applied`, `step`).
 //! The stack's counting global allocator counts this test thread's allocations only.
 
-use rig_bus::msg::{Stamp, State};
+#[path = "common/state.rs"]
+mod state;
+
+use rig_bus::msg::State;
 use rig_controller::Controller;
 use rig_model::RigFile;
+use state::state_at;
 
 #[global_allocator]
 static ALLOC: rig_bus::alloc::Counting = rig_bus::alloc::Counting;
 
+/// Frame `seq`'s state (4 ms frames) at rest at θ, φ.
 fn state(seq: u64, theta: f64, phi: f64) -> State {
-    State {
-        stamp: Stamp {
-            seq,
-            t_rx_ns: seq * 4_000_000,
-        },
-        t_board_s: seq as f64 * 0.004,
-        theta,
-        phi,
-        valid: 1,
-        ..Default::default()
-    }
+    state_at(seq, seq as f64 * 0.004, [theta, phi], [0.0, 0.0])
 }
 
 #[test]

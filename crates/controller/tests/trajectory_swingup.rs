@@ -3,10 +3,14 @@
 //! duty-quantised and delayed by the observer's actuation delay. From hanging rest the plan is
 //! tracked to the capture region and balanced; the per-cycle path does not allocate.
 
-use rig_bus::msg::{ControllerMode, Stamp, State};
+#[path = "common/state.rs"]
+mod state;
+
+use rig_bus::msg::ControllerMode;
 use rig_controller::{Controller, Law};
 use rig_model::config::{ControllerConfig, SwingUpMethod};
 use rig_model::{AnyPlant, Plant, RigFile};
+use state::state_at;
 
 #[global_allocator]
 static ALLOC: rig_bus::alloc::Counting = rig_bus::alloc::Counting;
@@ -41,19 +45,7 @@ fn run(x0: [f64; 4], seconds: f64) -> (Option<f64>, u64, u32) {
     let frames = (seconds / dt) as u64;
     for seq in 1..=frames {
         let t = seq as f64 * dt;
-        let s = State {
-            stamp: Stamp {
-                seq,
-                t_rx_ns: seq * 4_000_000,
-            },
-            t_board_s: t,
-            theta: q[0],
-            phi: q[1],
-            theta_dot: qd[0],
-            phi_dot: qd[1],
-            valid: 1,
-            ..Default::default()
-        };
+        let s = state_at(seq, t, [q[0], q[1]], [qd[0], qd[1]]);
         let before = count();
         ctl.applied(tau_applied, true);
         let cmd = ctl.step(&s);
