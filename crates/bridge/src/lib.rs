@@ -507,18 +507,7 @@ impl BridgeState {
                 .position(|(id, _, _)| *id == e.request_id)
             {
                 let (_, r, _) = self.pending_ops.swap_remove(i);
-                let text = format!(
-                    "{} -> {}: {}{}",
-                    arm_state::name(e.from),
-                    arm_state::name(e.to),
-                    reason::name(e.reason),
-                    if e.detail.as_str().is_empty() {
-                        String::new()
-                    } else {
-                        format!(" ({})", e.detail.as_str())
-                    }
-                );
-                r.respond_ok(answer_json(e.refused == 0, &text));
+                r.respond_ok(answer_json(e.refused == 0, &e.to_string()));
             }
         }
     }

@@ -371,6 +371,24 @@ pub struct SafetyEvent {
     pub detail: Text<96>,
 }
 
+/// The transition for people, as the operator is answered (`rig arm`, the live view):
+/// `disarmed -> armed: operator arm`, with ` (detail)` when there is one.
+impl core::fmt::Display for SafetyEvent {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "{} -> {}: {}",
+            arm_state::name(self.from),
+            arm_state::name(self.to),
+            reason::name(self.reason)
+        )?;
+        match self.detail.as_str() {
+            "" => Ok(()),
+            detail => write!(f, " ({detail})"),
+        }
+    }
+}
+
 /// Operator requests in [`OperatorRequest::request`].
 pub mod operator {
     pub const ARM: u8 = 1;
@@ -901,3 +919,24 @@ const _: () = {
     // Text<N> is a u16 length and N bytes: N + 2 rounded up to 2.
     assert!(size_of::<Text<62>>() == 64 && size_of::<Text<110>>() == 112);
 };
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_safety_event_reads_as_its_transition_and_detail() {
+        let mut e = SafetyEvent {
+            from: arm_state::DISARMED,
+            to: arm_state::ARMED,
+            reason: reason::OPERATOR_ARM,
+            ..Default::default()
+        };
+        assert_eq!(e.to_string(), "disarmed -> armed: operator arm");
+        e.detail.set("theta_dot=NaN");
+        assert_eq!(
+            e.to_string(),
+            "disarmed -> armed: operator arm (theta_dot=NaN)"
+        );
+    }
+}

@@ -3,7 +3,7 @@
 //! id; the e-stop also recorded in the instance and confirmed from rig-io's status.
 
 use rig_bus::clock::now_ns;
-use rig_bus::msg::{arm_state, io_estop, operator, reason, IoStatus, OperatorRequest, SafetyEvent};
+use rig_bus::msg::{io_estop, operator, IoStatus, OperatorRequest, SafetyEvent};
 use rig_bus::Bus;
 use std::time::{Duration, Instant};
 
@@ -62,17 +62,7 @@ impl Operator {
                 }
             });
             if let Some(ev) = answer {
-                let text = format!(
-                    "{} -> {}: {}{}",
-                    arm_state::name(ev.from),
-                    arm_state::name(ev.to),
-                    reason::name(ev.reason),
-                    if ev.detail.as_str().is_empty() {
-                        String::new()
-                    } else {
-                        format!(" ({})", ev.detail.as_str())
-                    }
-                );
+                let text = ev.to_string();
                 return if ev.refused == 1 {
                     Err(format!("refused: {text}"))
                 } else {
