@@ -444,33 +444,19 @@ impl Pty {
 
     /// Reads from the master; `ErrorKind::WouldBlock` when nothing is there. EINTR is retried.
     pub fn read(&self, buf: &mut [u8]) -> io::Result<usize> {
-        loop {
-            // SAFETY: `buf` is valid for writes of its length.
-            let n = unsafe { libc::read(self.master_fd(), buf.as_mut_ptr().cast(), buf.len()) };
-            if n >= 0 {
-                return Ok(n as usize);
-            }
-            let e = io::Error::last_os_error();
-            if e.kind() != io::ErrorKind::Interrupted {
-                return Err(e);
-            }
-        }
+        // SAFETY: `buf` is valid for writes of its length.
+        retry_interrupted(|| unsafe {
+            libc::read(self.master_fd(), buf.as_mut_ptr().cast(), buf.len())
+        })
     }
 
     /// Writes to the master; `ErrorKind::WouldBlock` when the pty's buffer is full. EINTR is
     /// retried.
     pub fn write(&self, buf: &[u8]) -> io::Result<usize> {
-        loop {
-            // SAFETY: `buf` is valid for reads of its length.
-            let n = unsafe { libc::write(self.master_fd(), buf.as_ptr().cast(), buf.len()) };
-            if n >= 0 {
-                return Ok(n as usize);
-            }
-            let e = io::Error::last_os_error();
-            if e.kind() != io::ErrorKind::Interrupted {
-                return Err(e);
-            }
-        }
+        // SAFETY: `buf` is valid for reads of its length.
+        retry_interrupted(|| unsafe {
+            libc::write(self.master_fd(), buf.as_ptr().cast(), buf.len())
+        })
     }
 
     /// Waits with `ppoll` until the master is readable (if `want_read`), writable (if
@@ -523,6 +509,21 @@ pub fn wait_any(
         writable: pfds[0].fd >= 0 && pfds[0].revents & libc::POLLOUT != 0,
         woken: pfds[1].fd >= 0 && hit(&pfds[1]),
     })
+}
+
+/// A read(2) or write(2) (`call`, its return value), again while a signal interrupts it: the
+/// count, or the error.
+fn retry_interrupted(mut call: impl FnMut() -> isize) -> io::Result<usize> {
+    loop {
+        let n = call();
+        if n >= 0 {
+            return Ok(n as usize);
+        }
+        let e = io::Error::last_os_error();
+        if e.kind() != io::ErrorKind::Interrupted {
+            return Err(e);
+        }
+    }
 }
 
 impl Drop for Pty {
