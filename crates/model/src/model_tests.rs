@@ -108,15 +108,7 @@ fn gymnast_energy_drift_20s_at_10khz() {
         ([0.0, 0.0], [8.0, -12.0]),
         ([1.0, 2.5], [-6.0, 10.0]),
     ];
-    for (q, qd) in states {
-        let s = State::new(Vector2::from(q), Vector2::from(qd));
-        let d = drift(&p, s, 20.0, 1e-4);
-        println!(
-            "gymnast energy drift q={q:?} qd={qd:?} E0={:.4} J: {d:.3e} J",
-            p.energy(&s.q, &s.qd)
-        );
-        assert!(d < DRIFT_LIMIT_J, "drift {d} J from {q:?} {qd:?}");
-    }
+    assert_energy_kept("gymnast", &p, &states);
 }
 
 #[test]
@@ -128,11 +120,17 @@ fn iwip_energy_drift_20s_at_10khz() {
         ([3.0, 1.0], [-2.0, -100.0]),
         ([0.001, 0.0], [5.0, 0.0]),
     ];
-    for (q, qd) in states {
+    assert_energy_kept("iwip", &p, &states);
+}
+
+/// Energy drifts less than [`DRIFT_LIMIT_J`] over 20 s at 10 kHz from each of `states` (q, q̇)
+/// of the frictionless plant `p` (`name` in the output).
+fn assert_energy_kept<P: Plant + Clone>(name: &str, p: &P, states: &[([f64; 2], [f64; 2])]) {
+    for &(q, qd) in states {
         let s = State::new(Vector2::from(q), Vector2::from(qd));
-        let d = drift(&p, s, 20.0, 1e-4);
+        let d = drift(p, s, 20.0, 1e-4);
         println!(
-            "iwip energy drift q={q:?} qd={qd:?} E0={:.4} J: {d:.3e} J",
+            "{name} energy drift q={q:?} qd={qd:?} E0={:.4} J: {d:.3e} J",
             p.energy(&s.q, &s.qd)
         );
         assert!(d < DRIFT_LIMIT_J, "drift {d} J from {q:?} {qd:?}");

@@ -7,6 +7,23 @@ fn err_of(text: &str) -> String {
     }
 }
 
+/// `text` is refused with an error that names `key`; the error.
+#[track_caller]
+fn assert_names(text: &str, key: &str) -> String {
+    let e = err_of(text);
+    assert!(e.contains(key), "{e}");
+    e
+}
+
+/// `text` is refused with an error that starts with `prefix` (the key, and the bound it
+/// breaks); the error.
+#[track_caller]
+fn assert_starts(text: &str, prefix: &str) -> String {
+    let e = err_of(text);
+    assert!(e.starts_with(prefix), "{e}");
+    e
+}
+
 #[test]
 fn shipped_files_parse_and_validate() {
     let g = RigFile::from_str(GYMNAST_TOML).unwrap();
@@ -51,42 +68,36 @@ fn unknown_key_is_named() {
         "link1_mass_kg = 0.576",
         "link1_mass_kg = 0.576\nlink1_mas = 1.0",
     );
-    let e = err_of(&t);
-    assert!(e.contains("plant.link1_mas"), "{e}");
+    let e = assert_names(&t, "plant.link1_mas");
     assert!(e.contains("unknown field"), "{e}");
     // Nested table.
     let t = GYMNAST_TOML.replace("cutoff_hz = 20.0", "cutoff_hz = 20.0\ncutof = 3");
-    let e = err_of(&t);
-    assert!(e.contains("estimator.backward3.cutof"), "{e}");
+    assert_names(&t, "estimator.backward3.cutof");
     // Unknown section.
-    let e = err_of(&format!("{GYMNAST_TOML}\n[extra]\nx = 1\n"));
-    assert!(e.contains("extra"), "{e}");
+    assert_names(&format!("{GYMNAST_TOML}\n[extra]\nx = 1\n"), "extra");
     // A gymnast key in an IWIP file.
     let t = IWIP_TOML.replace(
         "wheel_mass_kg = 1.0",
         "wheel_mass_kg = 1.0\nlink1_mass_kg = 1.0",
     );
-    let e = err_of(&t);
-    assert!(e.contains("plant.link1_mass_kg"), "{e}");
+    assert_names(&t, "plant.link1_mass_kg");
 }
 
 #[test]
 fn wrong_type_is_named() {
-    let t = GYMNAST_TOML.replace("baud = 115200", "baud = \"fast\"");
-    let e = err_of(&t);
-    assert!(e.contains("link.baud"), "{e}");
-    let t = GYMNAST_TOML.replace("auto_rearm = false", "auto_rearm = 1");
-    let e = err_of(&t);
-    assert!(e.contains("safety.auto_rearm"), "{e}");
-    let t = GYMNAST_TOML.replace("kind = \"gymnast\"", "kind = \"cartpole\"");
-    let e = err_of(&t);
-    assert!(e.contains("rig.kind"), "{e}");
-    let t = GYMNAST_TOML.replace("io = 90", "io = 300");
-    let e = err_of(&t);
-    assert!(e.contains("realtime.priority.io"), "{e}");
-    let t = GYMNAST_TOML.replace("[\"io\", \"estimator\"", "[\"io\", \"estimatr\"");
-    let e = err_of(&t);
-    assert!(e.contains("safety.required_processes"), "{e}");
+    for (from, to, key) in [
+        ("baud = 115200", "baud = \"fast\"", "link.baud"),
+        ("auto_rearm = false", "auto_rearm = 1", "safety.auto_rearm"),
+        ("kind = \"gymnast\"", "kind = \"cartpole\"", "rig.kind"),
+        ("io = 90", "io = 300", "realtime.priority.io"),
+        (
+            "[\"io\", \"estimator\"",
+            "[\"io\", \"estimatr\"",
+            "safety.required_processes",
+        ),
+    ] {
+        assert_names(&GYMNAST_TOML.replace(from, to), key);
+    }
 }
 
 #[test]
@@ -94,17 +105,18 @@ fn out_of_range_is_named() {
     let t = GYMNAST_TOML.replace("link1_mass_kg = 0.576", "link1_mass_kg = -1");
     assert_eq!(err_of(&t), "plant.link1_mass_kg: must be > 0, got -1");
     let t = GYMNAST_TOML.replace("torque_limit_nm = 3.823", "torque_limit_nm = 8.0");
-    let e = err_of(&t);
-    assert!(
-        e.starts_with("safety.torque_limit_nm: must be > 0 and <= motor.stall_torque_nm"),
-        "{e}"
+    assert_starts(
+        &t,
+        "safety.torque_limit_nm: must be > 0 and <= motor.stall_torque_nm",
     );
     // Above half of stall: only when asked for by name.
     let t = GYMNAST_TOML.replace("torque_limit_nm = 3.823", "torque_limit_nm = 4.0");
-    let e = err_of(&t);
+    let e = assert_starts(
+        &t,
+        "safety.torque_limit_nm: 4 N·m is more than half of motor.stall_torque_nm",
+    );
     assert!(
-        e.starts_with("safety.torque_limit_nm: 4 N·m is more than half of motor.stall_torque_nm")
-            && e.contains("safety.torque_limit_above_half_stall = true"),
+        e.contains("safety.torque_limit_above_half_stall = true"),
         "{e}"
     );
     let t = t.replace(
@@ -119,28 +131,21 @@ fn out_of_range_is_named() {
         "controller.balance.phi_integral_time_s: must be in [0.05, 1000], got 0.01"
     );
     let t = GYMNAST_TOML.replace("phi_integral_limit_nm = 1.0", "phi_integral_limit_nm = 5");
-    assert!(
-        err_of(&t).starts_with("controller.balance.phi_integral_limit_nm: must be in [0, 3.823]"),
-        "{}",
-        err_of(&t)
+    assert_starts(
+        &t,
+        "controller.balance.phi_integral_limit_nm: must be in [0, 3.823]",
     );
     let t = GYMNAST_TOML.replace("dither_nm = 0.45 ", "dither_nm = 1.0 ");
-    assert!(
-        err_of(&t).starts_with("controller.balance.dither_nm: must be in [0, 0.955"),
-        "{}",
-        err_of(&t)
-    );
+    assert_starts(&t, "controller.balance.dither_nm: must be in [0, 0.955");
     let t = GYMNAST_TOML.replace("dither_period_frames = 8 ", "dither_period_frames = 7 ");
     assert_eq!(
         err_of(&t),
         "controller.balance.dither_period_frames: must be even (half the period at each sign), got 7"
     );
     let t = GYMNAST_TOML.replace("dither_period_frames = 8 ", "dither_period_frames = 0 ");
-    assert!(
-        err_of(&t)
-            .starts_with("controller.balance.dither_period_frames: must be in [2, 1000], got 0"),
-        "{}",
-        err_of(&t)
+    assert_starts(
+        &t,
+        "controller.balance.dither_period_frames: must be in [2, 1000], got 0",
     );
     let t = GYMNAST_TOML.replace("flush_ms = 500", "flush_ms = 5000");
     assert_eq!(
@@ -148,13 +153,9 @@ fn out_of_range_is_named() {
         "logging.flush_ms: must be in [1, 1000], got 5000"
     );
     let t = GYMNAST_TOML.replace("g_m_s2 = 9.81", "g_m_s2 = nan");
-    assert!(err_of(&t).starts_with("plant.g_m_s2:"));
+    assert_starts(&t, "plant.g_m_s2:");
     let t = IWIP_TOML.replace("t_s = 14.0", "t_s = -14.0");
-    assert!(
-        err_of(&t).starts_with("simulation.pushes[1].t_s:"),
-        "{}",
-        err_of(&t)
-    );
+    assert_starts(&t, "simulation.pushes[1].t_s:");
     let t = GYMNAST_TOML.replace("[-23.0, 0.0], [-23.0, 0.0]", "[-23.0, 1.0], [23.0, 0.0]");
     let e = err_of(&t);
     assert!(
