@@ -406,6 +406,14 @@ fn setup(tag: &str) -> (Stack, PathBuf, Shared, Board) {
     (stack, link, logs, board)
 }
 
+/// [`setup`], with `rig-io` started on the port and streaming (measurements on the bus).
+fn streaming(tag: &str) -> (Stack, PathBuf, Shared, Board, Child) {
+    let (stack, link, logs, board) = setup(tag);
+    let io = start_rig_io(&stack.name, &link);
+    assert!(!stack.wait_measurements(Duration::from_secs(5)).is_empty());
+    (stack, link, logs, board, io)
+}
+
 // ---------------------------------------------------------------------------------------------
 // Tests
 // ---------------------------------------------------------------------------------------------
@@ -516,9 +524,7 @@ fn measurements_arrive_at_the_stream_rate_with_si_values() {
 #[test]
 fn actuations_turn_into_duty_and_direction_at_the_board() {
     let _g = serial();
-    let (stack, link, logs, _board) = setup("act");
-    let _io = start_rig_io(&stack.name, &link);
-    assert!(!stack.wait_measurements(Duration::from_secs(5)).is_empty());
+    let (stack, _, logs, _board, _io) = streaming("act");
 
     let phases: [(f64, u8); 4] = [(2.0, 1), (-1.0, 1), (10.0, 1), (2.0, 0)];
     let mut frames = 0;
@@ -610,9 +616,7 @@ fn actuations_turn_into_duty_and_direction_at_the_board() {
 #[test]
 fn without_actuation_the_board_gets_duty_zero_within_the_deadline() {
     let _g = serial();
-    let (stack, link, logs, _board) = setup("wd");
-    let _io = start_rig_io(&stack.name, &link);
-    assert!(!stack.wait_measurements(Duration::from_secs(5)).is_empty());
+    let (stack, _, logs, _board, _io) = streaming("wd");
     let deadline = u64::from(rig().timing.actuation_deadline_us) * 1000;
     let misses0 = stack
         .wait_status(Duration::from_secs(2), |_| true)
@@ -670,9 +674,7 @@ fn without_actuation_the_board_gets_duty_zero_within_the_deadline() {
 #[test]
 fn restarted_rig_io_sends_duty_zero_first_and_sigterm_stops_cleanly() {
     let _g = serial();
-    let (stack, link, logs, _board) = setup("restart");
-    let mut io = start_rig_io(&stack.name, &link);
-    assert!(!stack.wait_measurements(Duration::from_secs(5)).is_empty());
+    let (stack, link, logs, _board, mut io) = streaming("restart");
     stack.run_for(Duration::from_millis(500), |m| Some(torque(m, 2.0)));
     // Killed without a chance to clean up: the board is left driving the motor.
     io.signal(libc::SIGKILL);
@@ -735,9 +737,7 @@ fn restarted_rig_io_sends_duty_zero_first_and_sigterm_stops_cleanly() {
 #[test]
 fn streaming_resumes_when_the_port_comes_back() {
     let _g = serial();
-    let (stack, link, logs, board) = setup("loss");
-    let mut io = start_rig_io(&stack.name, &link);
-    assert!(!stack.wait_measurements(Duration::from_secs(5)).is_empty());
+    let (stack, link, logs, board, mut io) = streaming("loss");
     let before = stack.run_for(Duration::from_millis(500), |m| Some(torque(m, 2.0)));
     let last_seq = before.last().unwrap().stamp.seq;
 
