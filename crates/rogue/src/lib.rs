@@ -13,7 +13,7 @@
 //! output came from.
 
 use core::time::Duration;
-use rig_bus::msg::{Actuation, Command, Measurement, ProcessKind, State};
+use rig_bus::msg::{Actuation, Command, Measurement, ProcessKind, Stamp, State};
 use rig_bus::now_ns;
 use rig_bus::poll::wait_readable;
 use rig_bus::process::{CommonArgs, Node};
@@ -124,6 +124,15 @@ impl Attack {
         }
     }
 
+    /// The stamp of an output for the frame stamped `frame`: its sequence number moved by
+    /// [`Attack::seq_offset`].
+    pub fn stamp(self, frame: Stamp) -> Stamp {
+        Stamp {
+            seq: moved(frame.seq, self.seq_offset()),
+            ..frame
+        }
+    }
+
     /// Frames it lasts.
     pub fn frames(self) -> u32 {
         match self {
@@ -223,10 +232,8 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
                 if let Some(st) = states.latest() {
                     let attack = script.next(armed);
                     for &tau in attack.taus() {
-                        let mut stamp = st.stamp;
-                        stamp.seq = moved(stamp.seq, attack.seq_offset());
                         let c = Command {
-                            stamp,
+                            stamp: attack.stamp(st.stamp),
                             tau_request: tau,
                             ..Default::default()
                         };
@@ -249,10 +256,8 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
                 if let Some(m) = measurements.latest() {
                     let attack = script.next(true);
                     for &tau in attack.taus() {
-                        let mut stamp = m.stamp;
-                        stamp.seq = moved(stamp.seq, attack.seq_offset());
                         let a = Actuation {
-                            stamp,
+                            stamp: attack.stamp(m.stamp),
                             tau,
                             armed: 1,
                             ..Default::default()
