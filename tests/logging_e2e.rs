@@ -95,15 +95,25 @@ fn a_full_disk_costs_the_logger_its_messages_not_its_life() {
         }
         state
     };
+    // The logger's heartbeat says `want` within `timeout` of `run`, or the test fails saying
+    // `what`.
+    fn reaches(
+        run: &mut dyn FnMut(Duration, &dyn Fn(Option<u8>) -> bool) -> Option<u8>,
+        logger: &Child,
+        timeout: Duration,
+        want: u8,
+        what: &str,
+    ) {
+        let got = run(timeout, &|s| s == Some(want));
+        assert_eq!(got, Some(want), "{what}: {:?}", logger.stderr_lines());
+    }
     // Until the disk is full and the logger says so.
-    let full = run(Duration::from_secs(60), &|s| {
-        s == Some(logger_state::NOT_WRITING)
-    });
-    assert_eq!(
-        full,
-        Some(logger_state::NOT_WRITING),
-        "the logger never reported NOT WRITING: {:?}",
-        logger.stderr_lines()
+    reaches(
+        &mut run,
+        &logger,
+        Duration::from_secs(60),
+        logger_state::NOT_WRITING,
+        "the logger never reported NOT WRITING",
     );
     // A while longer on the full disk: still alive, still beating, said once.
     run(Duration::from_secs(3), &|_| false);
@@ -124,14 +134,12 @@ fn a_full_disk_costs_the_logger_its_messages_not_its_life() {
     for f in mcap_files(&disk.0) {
         std::fs::remove_file(f).unwrap();
     }
-    let back = run(Duration::from_secs(10), &|s| {
-        s == Some(logger_state::WRITING)
-    });
-    assert_eq!(
-        back,
-        Some(logger_state::WRITING),
-        "not writing again once space was back: {:?}",
-        logger.stderr_lines()
+    reaches(
+        &mut run,
+        &logger,
+        Duration::from_secs(10),
+        logger_state::WRITING,
+        "not writing again once space was back",
     );
     assert!(
         logger
