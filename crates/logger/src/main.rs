@@ -1,15 +1,14 @@
 //! `rig-logger [--instance NAME] [--rig FILE] [--log-dir DIR]`: writes every topic of the stack
 //! instance to MCAP until SIGINT/SIGTERM, then finishes the file. See the library docs.
 
-use clap::Parser;
+use rig_bus::msg::ProcessKind;
 use std::path::PathBuf;
 
-#[derive(Parser, Debug)]
-#[command(
-    name = "rig-logger",
-    version,
-    about = "Writes every topic of a rig stack to MCAP"
-)]
+const ABOUT: &str = "Writes every topic of a rig stack to MCAP";
+
+/// Its own flags, not [`rig_bus::process::CommonArgs`]: a logger is never one of a standby
+/// pair.
+#[derive(clap::Args, Debug)]
 struct Args {
     /// Stack instance (default: $RIG_INSTANCE, else "default").
     #[arg(long)]
@@ -27,8 +26,7 @@ struct Args {
 static ALLOC: rig_bus::alloc::Counting = rig_bus::alloc::Counting;
 
 fn main() -> std::process::ExitCode {
-    let args = Args::parse();
-    rig_bus::process::exit_on_error(rig_bus::msg::ProcessKind::Logger, || {
+    rig_bus::process::main(ProcessKind::Logger, ABOUT, |args: Args| {
         let shutdown = rig_bus::Shutdown::install();
         let instance = rig_bus::Instance::resolve(args.instance.as_deref())?;
         let mut opts = rig_logger::LoggerOptions::new(instance);
