@@ -97,13 +97,10 @@ fn a_full_disk_costs_the_logger_its_messages_not_its_life() {
     };
     // The logger's heartbeat says `want` within `timeout` of `run`, or the test fails saying
     // `what`.
-    fn reaches(
-        run: &mut dyn FnMut(Duration, &dyn Fn(Option<u8>) -> bool) -> Option<u8>,
-        logger: &Child,
-        timeout: Duration,
-        want: u8,
-        what: &str,
-    ) {
+    fn reaches<R>(run: &mut R, logger: &Child, timeout: Duration, want: u8, what: &str)
+    where
+        R: FnMut(Duration, &dyn Fn(Option<u8>) -> bool) -> Option<u8>,
+    {
         let got = run(timeout, &|s| s == Some(want));
         assert_eq!(got, Some(want), "{what}: {:?}", logger.stderr_lines());
     }
