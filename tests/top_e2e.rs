@@ -43,6 +43,12 @@ fn until(model: &mut Model, limit: Duration, what: &str, done: impl Fn(&str) -> 
     }
 }
 
+/// The drawn screen `s` shows `text`; else the test fails saying `why`, with the screen.
+#[track_caller]
+fn assert_shows(s: &str, text: &str, why: &str) {
+    assert!(s.contains(text), "{why}:\n{s}");
+}
+
 fn key(model: &mut Model, c: char) -> Flow {
     top::on_key(model, KeyEvent::new(KeyCode::Char(c), KeyModifiers::NONE))
 }
@@ -116,7 +122,7 @@ fn top_shows_the_running_stack_and_its_keys_arm_disarm_and_estop() {
     for n in &names {
         assert!(shown_alive(&s, n), "{n} not shown alive:\n{s}");
     }
-    assert!(s.contains("safety state: disarmed"), "not disarmed:\n{s}");
+    assert_shows(&s, "safety state: disarmed", "not disarmed");
     let hz = measurement_rate_hz(&s);
     assert!(
         (200.0..=300.0).contains(&hz),
@@ -128,17 +134,11 @@ fn top_shows_the_running_stack_and_its_keys_arm_disarm_and_estop() {
         "θ not shown in rad: {meas}"
     );
     assert!(s.contains("θ̇ ") && s.contains("rad/s"), "θ̇ not shown:\n{s}");
-    assert!(s.contains("link up"), "rig-io's link not up:\n{s}");
-    assert!(s.contains("io/io.loop"), "no rig-io latency row:\n{s}");
+    assert_shows(&s, "link up", "rig-io's link not up");
+    assert_shows(&s, "io/io.loop", "no rig-io latency row");
 
-    assert!(
-        s.contains("e-stop record: none"),
-        "a record before any e-stop:\n{s}"
-    );
-    assert!(
-        s.contains("e-stop at rig-io: none"),
-        "rig-io's e-stop state:\n{s}"
-    );
+    assert_shows(&s, "e-stop record: none", "a record before any e-stop");
+    assert_shows(&s, "e-stop at rig-io: none", "rig-io's e-stop state");
     // Every process was started once, and rig/lifecycle says so in the table.
     for n in &names {
         let row = s
@@ -154,7 +154,7 @@ fn top_shows_the_running_stack_and_its_keys_arm_disarm_and_estop() {
     // a asks first; any key but y cancels, and nothing is sent.
     assert_eq!(key(&mut model, 'a'), Flow::Continue);
     let s = screen(&model);
-    assert!(s.contains("arm? y/n"), "no arm question:\n{s}");
+    assert_shows(&s, "arm? y/n", "no arm question");
     assert!(!model.request_pending());
     assert_eq!(key(&mut model, 'n'), Flow::Continue);
     assert!(!model.request_pending());
@@ -164,10 +164,7 @@ fn top_shows_the_running_stack_and_its_keys_arm_disarm_and_estop() {
         !s.contains("arm? y/n") && s.contains("arm cancelled"),
         "{s}"
     );
-    assert!(
-        s.contains("safety state: disarmed"),
-        "armed without y:\n{s}"
-    );
+    assert_shows(&s, "safety state: disarmed", "armed without y");
 
     // a, y: the default gymnast starts at θ = 0.19 rad and swings freely, well inside its arm
     // envelope (|θ| ≤ 0.35 rad, rates ≤ 2 rad/s), so the supervisor arms.
@@ -178,16 +175,13 @@ fn top_shows_the_running_stack_and_its_keys_arm_disarm_and_estop() {
         s.contains("arm: disarmed -> armed")
     });
     println!("{s}");
-    assert!(s.contains("safety state: armed"), "not armed:\n{s}");
+    assert_shows(&s, "safety state: armed", "not armed");
     run_for(&mut model, Duration::from_secs(1));
     let s = screen(&model);
     println!("{s}");
-    assert!(s.contains("safety state: armed"), "not armed:\n{s}");
-    assert!(
-        s.contains("disarmed → armed: operator arm"),
-        "no arm transition:\n{s}"
-    );
-    assert!(s.contains("armed yes"), "actuation not armed:\n{s}");
+    assert_shows(&s, "safety state: armed", "not armed");
+    assert_shows(&s, "disarmed → armed: operator arm", "no arm transition");
+    assert_shows(&s, "armed yes", "actuation not armed");
 
     key(&mut model, 'd');
     until(&mut model, Duration::from_secs(5), "disarmed", |s| {
