@@ -39,14 +39,21 @@ fn cpu_ticks(pid: u32) -> u64 {
         + f.get(12).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0)
 }
 
+/// The logger's CPU time while `f` runs, in clock ticks.
+fn cpu_ticks_during(logger: &Logger, f: impl FnOnce()) -> u64 {
+    let before = cpu_ticks(logger.child.pid());
+    f();
+    cpu_ticks(logger.child.pid()) - before
+}
+
 #[test]
 fn round_trip_every_seq_and_value() {
     let env = Env::new("rt");
     let (_bus, pubs, logger) = env.start_logging(&[]);
     let n = 600;
-    let cpu0 = cpu_ticks(logger.child.pid());
-    pubs.run(1, n, PERIOD, |seq| (200..400).contains(&seq));
-    let cpu = cpu_ticks(logger.child.pid()) - cpu0;
+    let cpu = cpu_ticks_during(&logger, || {
+        pubs.run(1, n, PERIOD, |seq| (200..400).contains(&seq));
+    });
     eprintln!(
         "rig-logger CPU while logging {n} cycles of 4 topics at 250 Hz: {} ms ({:.1} us per cycle)",
         cpu * 10,
@@ -291,9 +298,9 @@ fn cpu_cost_at_250_hz() {
     let env = Env::new("cpu");
     let (_bus, pubs, logger) = env.start_logging(&[]);
     let n = 2500;
-    let cpu0 = cpu_ticks(logger.child.pid());
-    pubs.run(1, n, PERIOD, |_| false);
-    let cpu = cpu_ticks(logger.child.pid()) - cpu0;
+    let cpu = cpu_ticks_during(&logger, || {
+        pubs.run(1, n, PERIOD, |_| false);
+    });
     eprintln!(
         "rig-logger CPU over {n} cycles at 250 Hz: {} ms = {:.2} % of a core, {:.1} us per cycle",
         cpu * 10,
