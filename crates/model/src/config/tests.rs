@@ -102,13 +102,57 @@ fn wrong_type_is_named() {
 
 #[test]
 fn out_of_range_is_named() {
-    let t = GYMNAST_TOML.replace("link1_mass_kg = 0.576", "link1_mass_kg = -1");
-    assert_eq!(err_of(&t), "plant.link1_mass_kg: must be > 0, got -1");
-    let t = GYMNAST_TOML.replace("torque_limit_nm = 3.823", "torque_limit_nm = 8.0");
-    assert_starts(
-        &t,
-        "safety.torque_limit_nm: must be > 0 and <= motor.stall_torque_nm",
-    );
+    // The key, the bound and the value, to the letter.
+    for (from, to, error) in [
+        (
+            "link1_mass_kg = 0.576",
+            "link1_mass_kg = -1",
+            "plant.link1_mass_kg: must be > 0, got -1",
+        ),
+        (
+            "phi_integral_time_s = 1.5 ",
+            "phi_integral_time_s = 0.01 ",
+            "controller.balance.phi_integral_time_s: must be in [0.05, 1000], got 0.01",
+        ),
+        (
+            "dither_period_frames = 8 ",
+            "dither_period_frames = 7 ",
+            "controller.balance.dither_period_frames: must be even (half the period at each sign), got 7",
+        ),
+        (
+            "flush_ms = 500",
+            "flush_ms = 5000",
+            "logging.flush_ms: must be in [1, 1000], got 5000",
+        ),
+    ] {
+        assert_eq!(err_of(&GYMNAST_TOML.replace(from, to)), error);
+    }
+    // The key and the bound.
+    for (from, to, prefix) in [
+        (
+            "torque_limit_nm = 3.823",
+            "torque_limit_nm = 8.0",
+            "safety.torque_limit_nm: must be > 0 and <= motor.stall_torque_nm",
+        ),
+        (
+            "phi_integral_limit_nm = 1.0",
+            "phi_integral_limit_nm = 5",
+            "controller.balance.phi_integral_limit_nm: must be in [0, 3.823]",
+        ),
+        (
+            "dither_nm = 0.45 ",
+            "dither_nm = 1.0 ",
+            "controller.balance.dither_nm: must be in [0, 0.955",
+        ),
+        (
+            "dither_period_frames = 8 ",
+            "dither_period_frames = 0 ",
+            "controller.balance.dither_period_frames: must be in [2, 1000], got 0",
+        ),
+        ("g_m_s2 = 9.81", "g_m_s2 = nan", "plant.g_m_s2:"),
+    ] {
+        assert_starts(&GYMNAST_TOML.replace(from, to), prefix);
+    }
     // Above half of stall: only when asked for by name.
     let t = GYMNAST_TOML.replace("torque_limit_nm = 3.823", "torque_limit_nm = 4.0");
     let e = assert_starts(
@@ -125,35 +169,6 @@ fn out_of_range_is_named() {
     );
     let rig = RigFile::from_str(&t).expect("allowed by name");
     assert_eq!(rig.safety.torque_limit_nm, 4.0);
-    let t = GYMNAST_TOML.replace("phi_integral_time_s = 1.5 ", "phi_integral_time_s = 0.01 ");
-    assert_eq!(
-        err_of(&t),
-        "controller.balance.phi_integral_time_s: must be in [0.05, 1000], got 0.01"
-    );
-    let t = GYMNAST_TOML.replace("phi_integral_limit_nm = 1.0", "phi_integral_limit_nm = 5");
-    assert_starts(
-        &t,
-        "controller.balance.phi_integral_limit_nm: must be in [0, 3.823]",
-    );
-    let t = GYMNAST_TOML.replace("dither_nm = 0.45 ", "dither_nm = 1.0 ");
-    assert_starts(&t, "controller.balance.dither_nm: must be in [0, 0.955");
-    let t = GYMNAST_TOML.replace("dither_period_frames = 8 ", "dither_period_frames = 7 ");
-    assert_eq!(
-        err_of(&t),
-        "controller.balance.dither_period_frames: must be even (half the period at each sign), got 7"
-    );
-    let t = GYMNAST_TOML.replace("dither_period_frames = 8 ", "dither_period_frames = 0 ");
-    assert_starts(
-        &t,
-        "controller.balance.dither_period_frames: must be in [2, 1000], got 0",
-    );
-    let t = GYMNAST_TOML.replace("flush_ms = 500", "flush_ms = 5000");
-    assert_eq!(
-        err_of(&t),
-        "logging.flush_ms: must be in [1, 1000], got 5000"
-    );
-    let t = GYMNAST_TOML.replace("g_m_s2 = 9.81", "g_m_s2 = nan");
-    assert_starts(&t, "plant.g_m_s2:");
     let t = IWIP_TOML.replace("t_s = 14.0", "t_s = -14.0");
     assert_starts(&t, "simulation.pushes[1].t_s:");
     let t = GYMNAST_TOML.replace("[-23.0, 0.0], [-23.0, 0.0]", "[-23.0, 1.0], [23.0, 0.0]");
@@ -372,21 +387,13 @@ fn bad_simulated_plant_keys_are_named() {
         "[simulation.plant.friction]",
         "[simulation.plant]\nlink1_mas_kg = 0.5\n\n[simulation.plant.friction]",
     );
-    let e = err_of(&t);
-    assert!(
-        e.contains("simulation.plant: unknown field `link1_mas_kg`"),
-        "{e}"
-    );
+    assert_names(&t, "simulation.plant: unknown field `link1_mas_kg`");
     let t = replace_once(
         GYMNAST_TOML,
         "[simulation.plant.friction]",
         "[simulation.plant]\nlink1_mass_kg = -0.5\n\n[simulation.motor]\ngear_ratio = \"x\"\n\n[simulation.plant.friction]",
     );
-    let e = err_of(&t);
-    assert!(
-        e.contains("simulation.plant.link1_mass_kg: must be > 0, got -0.5"),
-        "{e}"
-    );
+    let e = assert_names(&t, "simulation.plant.link1_mass_kg: must be > 0, got -0.5");
     assert!(e.contains("simulation.motor: invalid type"), "{e}");
     // A bad [plant] value is reported once, under its own key.
     let t = replace_once(GYMNAST_TOML, "link1_mass_kg = 0.576", "link1_mass_kg = -1");
