@@ -118,8 +118,7 @@ fn holds_open(pid: u32, path: &str) -> bool {
     ignore = "needs root (/dev/cpu_dma_latency): run the tests as root"
 )]
 fn rig_up_holds_the_cpu_wakeup_latency_bound_while_it_runs() {
-    let dir = std::env::temp_dir().join(format!("rig-pmqos-e2e-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = rig_testkit::fresh_dir("rig-pmqos-e2e");
     let rig_path = dir.join("rig.toml");
     std::fs::write(
         &rig_path,

@@ -191,8 +191,7 @@ fn out_of_range_is_named() {
 
 #[test]
 fn errors_from_files_name_the_path_and_never_panic() {
-    let dir = std::env::temp_dir().join(format!("rig-model-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = rig_testkit::fresh_dir("rig-model-test");
     let f = dir.join("bad.toml");
     std::fs::write(
         &f,
