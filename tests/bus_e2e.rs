@@ -3,11 +3,9 @@
 //! Covers delivery, SIGKILL + restart without manual cleanup, the launcher's respawn, `rig
 //! status`, and isolation of two stack instances.
 
-mod common;
-
-use common::wait_for;
 use rig_bus::msg::{Heartbeat, Measurement, ProcessKind, Stamp, State};
 use rig_bus::{now_ns, Bus, Instance, Pub, Sub};
+use rig_testkit::wait_for;
 use rig_testkit::{binary, instance_name, Child};
 use std::time::Duration;
 

@@ -4,12 +4,9 @@
 //! Its own test binary: `--stale` looks at every instance on the machine, and cargo runs test
 //! binaries one after another, so no other test's instance is half set up meanwhile.
 
-mod common;
-
-use common::wait_for;
 use rig_bus::msg::Heartbeat;
 use rig_bus::{Bus, Instance};
-use rig_testkit::{binary, instance_name, Child};
+use rig_testkit::{binary, instance_name, wait_for, Child};
 use std::time::Duration;
 
 fn shm_files(instance: &str) -> usize {

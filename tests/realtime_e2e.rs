@@ -3,8 +3,6 @@
 //! locked memory (`/proc/<pid>/status`), read back from the kernel for every process of a
 //! stack started by the launcher. Not as root: listed as ignored (see build.rs).
 
-mod common;
-
 use rig_bus::msg::{Heartbeat, ProcessKind};
 use rig_bus::Bus;
 use rig_launch::clean::PrivateInstance;
@@ -39,7 +37,7 @@ fn every_process_runs_with_the_real_time_setup_its_rig_file_asks_for() {
     let bus = Bus::open(&instance, "rig-realtime-e2e").expect("bus");
     let beats = bus.subscriber::<Heartbeat>(128).expect("heartbeats");
     let mut pids: BTreeMap<u8, u32> = BTreeMap::new();
-    let all = common::wait_for(Duration::from_secs(20), || {
+    let all = rig_testkit::wait_for(Duration::from_secs(20), || {
         beats.drain(|h| {
             pids.insert(h.process, h.pid);
         });
@@ -144,7 +142,7 @@ fn rig_up_holds_the_cpu_wakeup_latency_bound_while_it_runs() {
         // The estimator's heartbeat says the launcher is past its start-up.
         let bus = Bus::open(&rig_bus::Instance::new(&inst).unwrap(), "rig-pmqos-e2e").unwrap();
         let beats = bus.subscriber::<Heartbeat>(16).expect("heartbeats");
-        let started = common::wait_for(Duration::from_secs(20), || {
+        let started = rig_testkit::wait_for(Duration::from_secs(20), || {
             let mut any = false;
             beats.drain(|_| any = true);
             any.then_some(())

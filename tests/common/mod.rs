@@ -4,18 +4,6 @@
 
 use std::time::{Duration, Instant};
 
-/// Polls `f` every 5 ms until it returns Some or `timeout` passes.
-pub fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
-    let start = Instant::now();
-    while start.elapsed() < timeout {
-        if let Some(v) = f() {
-            return Some(v);
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    None
-}
-
 /// The deadline (ms) rig-io and the supervisor wait for a frame's answer in a lock-step stack.
 pub const LOCKSTEP_DEADLINE_MS: u32 = 2000;
 

@@ -181,23 +181,16 @@ impl Pc {
     /// Checks `KEY=N …` against the first `rig/io/status` published from now on.
     fn check_status(&mut self, arg: &str, line: usize) {
         let since = now_ns();
-        let end = Instant::now() + Duration::from_secs(3);
-        let status = loop {
+        let status = rig_testkit::wait_for(Duration::from_secs(3), || {
             let mut got = None;
             self.status.drain(|s| {
                 if s.t_ns > since && got.is_none() {
                     got = Some(*s);
                 }
             });
-            if let Some(s) = got {
-                break s;
-            }
-            assert!(
-                Instant::now() < end,
-                "transcript line {line}: no rig/io/status within 3 s"
-            );
-            std::thread::sleep(Duration::from_millis(5));
-        };
+            got
+        })
+        .unwrap_or_else(|| panic!("transcript line {line}: no rig/io/status within 3 s"));
         for kv in arg.split_whitespace() {
             let (key, want) = kv
                 .split_once('=')

@@ -7,7 +7,7 @@
 //! `rig-io`): the expected bytes are the transcript's, read by `tests/golden/transcript.rs`.
 
 use std::os::fd::{AsRawFd, OwnedFd};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rig_bus::msg::{sim_action, Truth};
 use rig_bus::{Bus, Instance};
@@ -62,19 +62,15 @@ fn power_cycle(instance: &str) {
     let bus = Bus::open(&inst, "rig-golden-test").expect("bus");
     let truth = bus.subscriber::<Truth>(64).expect("truth subscriber");
     request(&bus, sim_action::POWER_CYCLE, 0).expect("power-cycle request");
-    let end = Instant::now() + Duration::from_secs(5);
-    loop {
+    let released = rig_testkit::wait_for(Duration::from_secs(5), || {
         let mut released = false;
         truth.drain(|t| released |= t.stopped == 0);
-        if released {
-            return;
-        }
-        assert!(
-            Instant::now() < end,
-            "the board did not power-cycle within 5 s"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
+        released.then_some(())
+    });
+    assert!(
+        released.is_some(),
+        "the board did not power-cycle within 5 s"
+    );
 }
 
 /// Commands, echoes, the link test, bad input, the stream line and the `X` latch

@@ -1,7 +1,7 @@
 //! The plumbing the workspace's tests share, in one place: where the built binaries are
 //! ([`binary`]), child processes that cannot outlive a failing test ([`Child`]), stack instance
 //! names no other test or concurrent test run uses ([`instance_name`]), a fresh directory
-//! ([`fresh_dir`]), the logs a test finds ([`mcap_files`]) or writes as a sample ([`logs`], feature `logs`), and mutation fuzzing
+//! ([`fresh_dir`]), polling until something happens ([`wait_for`]), the logs a test finds ([`mcap_files`]) or writes as a sample ([`logs`], feature `logs`), and mutation fuzzing
 //! ([`fuzz`]).
 //!
 //! A dev-dependency only (`rig-testkit.workspace = true` under `[dev-dependencies]`); nothing
@@ -113,6 +113,18 @@ pub fn assert_replays_identically(logs: &[PathBuf]) -> String {
             )
         }
     }
+}
+
+/// Polls `f` every 5 ms until it returns Some, or `timeout` passes (None).
+pub fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    None
 }
 
 /// Captured output as text (lossy UTF-8).

@@ -8,7 +8,7 @@ use rig_bus::msg::*;
 use rig_bus::{Bus, Instance, Pub, Sub};
 use rig_testkit::{binary, instance_name, mcap_files, Child};
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// A private instance and log directory, removed on drop.
 pub struct Env {
@@ -57,19 +57,12 @@ impl Env {
         )
         .expect("start rig-logger");
         let pid = child.pid();
-        let deadline = Instant::now() + Duration::from_secs(20);
-        loop {
+        let up = rig_testkit::wait_for(Duration::from_secs(20), || {
             let mut up = false;
             hb.drain(|h| up |= h.process == ProcessKind::Logger as u8 && h.pid == pid);
-            if up {
-                break;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "rig-logger sent no heartbeat within 20 s"
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
+            up.then_some(())
+        });
+        assert!(up.is_some(), "rig-logger sent no heartbeat within 20 s");
         Logger { child }
     }
 }
