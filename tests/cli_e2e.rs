@@ -134,14 +134,12 @@ fn a_runtime_root_open_to_others_is_refused() {
 #[test]
 fn every_process_refuses_bad_input_without_panicking() {
     let dir = rig_testkit::fresh_dir("rig-cli-bad");
-    let range = dir.join("range.toml");
-    std::fs::write(
-        &range,
+    let range = rig_testkit::write_file(
+        &dir,
+        "range.toml",
         rig_model::config::GYMNAST_TOML.replace("link1_mass_kg = 0.576", "link1_mass_kg = -1"),
-    )
-    .unwrap();
-    let garbage = dir.join("garbage.toml");
-    std::fs::write(&garbage, b"[rig\nkind = \"gymnast\x00\"\n").unwrap();
+    );
+    let garbage = rig_testkit::write_file(&dir, "garbage.toml", b"[rig\nkind = \"gymnast\x00\"\n");
     let (r, g) = (range.to_str().unwrap(), garbage.to_str().unwrap());
     let inst = format!("t{}bad", std::process::id());
     let cases: Vec<(&str, Vec<&str>, &str)> = [

@@ -79,8 +79,7 @@ fn identify_recovers_the_simulated_bar_friction_from_a_free_swing() {
 
     // A log cut off by a crash: read as far as it goes, said so, never a panic.
     let bytes = std::fs::read(&log).unwrap();
-    let cut = dir.join("cut.mcap");
-    std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+    let cut = rig_testkit::write_file(&dir, "cut.mcap", &bytes[..bytes.len() / 3]);
     let out = rig(&[&"identify", &cut]);
     let (o, e) = (text(&out.stdout), text(&out.stderr));
     assert!(!e.contains("panicked"), "{e}");
@@ -107,8 +106,7 @@ fn identify_recovers_the_simulated_bar_friction_from_a_free_swing() {
 #[test]
 fn logs_without_a_swing_get_a_clear_error() {
     let dir = rig_testkit::fresh_dir("rig-identify-bad");
-    let garbage = dir.join("garbage.mcap");
-    std::fs::write(&garbage, b"not a log at all").unwrap();
+    let garbage = rig_testkit::write_file(&dir, "garbage.mcap", b"not a log at all");
     let out = rig(&[&"identify", &garbage]);
     refused(&out, "not an MCAP file");
 

@@ -117,12 +117,11 @@ fn holds_open(pid: u32, path: &str) -> bool {
 )]
 fn rig_up_holds_the_cpu_wakeup_latency_bound_while_it_runs() {
     let dir = rig_testkit::fresh_dir("rig-pmqos-e2e");
-    let rig_path = dir.join("rig.toml");
-    std::fs::write(
-        &rig_path,
+    let rig_path = rig_testkit::write_file(
+        &dir,
+        "rig.toml",
         rig_model::config::GYMNAST_TOML.replace("cpu_dma_latency_us = 0", "cpu_dma_latency_us = 3"),
-    )
-    .unwrap();
+    );
     let rig = rig_path.to_str().unwrap();
     for (extra, held) in [(None, true), (Some("--no-pm-qos"), false)] {
         let inst = rig_testkit::instance_name("pmqos");

@@ -130,8 +130,7 @@ fn a_damaged_or_cut_off_log_is_refused_clearly_and_never_written_over() {
     let bytes = std::fs::read(&log).unwrap();
 
     // Cut off in the middle (a logger killed mid-chunk, without `rig log recover`).
-    let cut = dir.join("cut.mcap");
-    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let cut = rig_testkit::write_file(&dir, "cut.mcap", &bytes[..bytes.len() / 2]);
     let out = rig(&[&"replay", &cut]);
     let err = refused(&out, "cut.mcap");
     assert!(err.contains("rig log recover"), "{err}");
@@ -144,15 +143,13 @@ fn a_damaged_or_cut_off_log_is_refused_clearly_and_never_written_over() {
     for b in &mut damaged[mid..mid + 64] {
         *b ^= 0x5a;
     }
-    let bad = dir.join("damaged.mcap");
-    std::fs::write(&bad, &damaged).unwrap();
+    let bad = rig_testkit::write_file(&dir, "damaged.mcap", &damaged);
     let out = rig(&[&"replay", &bad]);
     let err = refused(&out, "damaged.mcap");
     assert!(!err.contains("panicked"), "{err}");
 
     // Not MCAP at all.
-    let junk = dir.join("junk.mcap");
-    std::fs::write(&junk, b"not a log").unwrap();
+    let junk = rig_testkit::write_file(&dir, "junk.mcap", b"not a log");
     let out = rig(&[&"replay", &junk]);
     refused(&out, "not an MCAP file");
 

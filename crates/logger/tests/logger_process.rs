@@ -198,12 +198,11 @@ fn sigkill_then_recover_then_restart_writes_a_new_file() {
 #[test]
 fn rotation_by_time_splits_into_complete_files() {
     let env = Env::new("rot");
-    let rig = env.dir.join("rig.toml");
-    std::fs::write(
-        &rig,
+    let rig = rig_testkit::write_file(
+        &env.dir,
+        "rig.toml",
         rig_model::config::GYMNAST_TOML.replace("rotate_s = 600", "rotate_s = 1"),
-    )
-    .unwrap();
+    );
     let (_bus, pubs, logger) = env.start_logging(&["--rig", rig.to_str().unwrap()]);
     let n = 700; // 2.8 s
     pubs.run(1, n, PERIOD, |_| false);

@@ -159,6 +159,14 @@ pub fn fresh_dir(name: &str) -> PathBuf {
     dir
 }
 
+/// Writes `contents` to the file `name` in `dir`; its path.
+pub fn write_file(dir: &Path, name: &str, contents: impl AsRef<[u8]>) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, contents)
+        .unwrap_or_else(|e| panic!("cannot write {}: {e}", path.display()));
+    path
+}
+
 /// The `.mcap` files directly in `dir`, sorted by name (none if `dir` cannot be read).
 pub fn mcap_files(dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir)

@@ -192,12 +192,11 @@ fn out_of_range_is_named() {
 #[test]
 fn errors_from_files_name_the_path_and_never_panic() {
     let dir = rig_testkit::fresh_dir("rig-model-test");
-    let f = dir.join("bad.toml");
-    std::fs::write(
-        &f,
+    let f = rig_testkit::write_file(
+        &dir,
+        "bad.toml",
         GYMNAST_TOML.replace("rotate_mb = 256", "rotate_mbb = 256"),
-    )
-    .unwrap();
+    );
     let e = RigFile::from_path(&f).unwrap_err().to_string();
     assert!(e.starts_with(&f.display().to_string()), "{e}");
     assert!(e.contains("logging.rotate_mbb"), "{e}");
