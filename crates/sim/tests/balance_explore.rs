@@ -197,28 +197,13 @@ fn perturbed(base: &rig_model::config::RigFile, seed: u64, pct: f64) -> rig_mode
 #[test]
 #[ignore]
 fn explore_robust_swing_up() {
-    const STARTS: [(f64, f64); 20] = [
-        (0.0, 0.2),
-        (0.0, -0.2),
-        (0.0, 0.3),
-        (0.0, -0.3),
-        (0.0, 0.4),
-        (0.0, -0.4),
-        (0.0, 0.5),
-        (0.0, -0.5),
-        (0.0, 0.6),
-        (0.0, -0.6),
-        (0.0, 0.8),
-        (0.0, -0.8),
-        (0.0, 1.0),
-        (0.0, -1.0),
-        (0.0, 1.2),
-        (0.0, -1.2),
-        (0.1, 0.0),
-        (-0.1, 0.0),
-        (0.2, 0.0),
-        (-0.2, 0.0),
-    ];
+    // The sweep's starts, in its order (`rig_harness::scenario::SWEEP_STARTS`, which rig-sim
+    // cannot depend on): ±θ̇0 from hanging, then ±θ0 at rest (rad, rad/s).
+    let starts: Vec<(f64, f64)> = [0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.2]
+        .iter()
+        .flat_map(|&v| [(0.0, v), (0.0, -v)])
+        .chain([0.1, 0.2].iter().flat_map(|&a| [(a, 0.0), (-a, 0.0)]))
+        .collect();
     let base = gymnast_with_sets("ROB_SETS");
     let pct = env("ROB_PCT", 15.0);
     let first = env("ROB_FIRST", 1.0) as u64;
@@ -230,7 +215,7 @@ fn explore_robust_swing_up() {
     for seed in first..first + plants {
         let rig = perturbed(&base, seed, pct);
         let motor = rig.simulated_motor().stall_torque_nm / rig.motor.stall_torque_nm;
-        let (th0, td0) = STARTS[((seed - 1) % 20) as usize];
+        let (th0, td0) = starts[((seed - 1) % 20) as usize];
         let start = State::new(Vector2::new(th0, 0.0), Vector2::new(td0, 0.0));
         let mut o = Options::board(&rig, start, seconds);
         o.seed = seed;
