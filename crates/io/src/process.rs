@@ -169,7 +169,7 @@ impl Io {
 
     /// Opens (or adopts) the port. Err: a port this run must not use (a real board with
     /// lock-step deadlines), nothing written to it.
-    fn try_open(&mut self, now: u64) -> Result<(), String> {
+    fn try_open(&mut self, now: u64) -> rig_bus::Result<()> {
         let refuse = |path: &str| {
             format!(
                 "--lockstep-deadline-ms: {path} is not a pseudo-terminal, so not the simulated \
@@ -184,7 +184,7 @@ impl Io {
                 _ => rig_port::is_pseudo_terminal_path(&self.path),
             };
             if pty == Some(false) {
-                return Err(refuse(&self.path));
+                return Err(refuse(&self.path).into());
             }
         }
         let opened = match self.inherited {
@@ -199,7 +199,9 @@ impl Io {
         };
         match opened {
             // Again once open: the path could have been swapped meanwhile.
-            Ok(p) if self.lockstep && !p.is_pseudo_terminal() => return Err(refuse(&self.path)),
+            Ok(p) if self.lockstep && !p.is_pseudo_terminal() => {
+                return Err(refuse(&self.path).into())
+            }
             Ok(p) => {
                 eprintln!("rig-io: {} open at {} baud", self.path, self.baud);
                 if !p.is_pseudo_terminal() {
@@ -238,7 +240,7 @@ impl Io {
 
     /// A standby's warm takeover: the port from `rig up`'s descriptor, as the old `rig-io`
     /// left it (not flushed, not configured again), the link continuing from `last`.
-    fn take_over(&mut self, now: u64, last: &Measurement) -> Result<(), String> {
+    fn take_over(&mut self, now: u64, last: &Measurement) -> rig_bus::Result<()> {
         let Inherited::Fd(fd) = self.inherited else {
             return Err("a takeover needs --port-fd".into());
         };
@@ -480,10 +482,9 @@ fn stand_by(
     operators: &Sub<OperatorRequest>,
     actuations: &Sub<Actuation>,
     vote: &mut rig_bus::standby::Vote,
-) -> Result<StandbyEnd, String> {
-    let e = |e: rig_bus::BusError| e.to_string();
-    let frames = s.bus.reader::<Measurement>(8).map_err(e)?;
-    let beats = s.bus.reader::<Heartbeat>(64).map_err(e)?;
+) -> rig_bus::Result<StandbyEnd> {
+    let frames = s.bus.reader::<Measurement>(8)?;
+    let beats = s.bus.reader::<Heartbeat>(64)?;
     let name = node_name(ProcessKind::Io, s.replica);
     eprintln!(
         "{name}: standby: watching the active rig-io; the port is its until it stops reading"
@@ -583,7 +584,7 @@ fn stand_by(
 /// is inside finishes first).
 const FENCE_WAIT: Duration = Duration::from_millis(2);
 
-pub fn run(args: Args) -> Result<(), String> {
+pub fn run(args: Args) -> rig_bus::Result<()> {
     if args.list_ports {
         for p in rig_port::list_ports()? {
             println!("{p}");
@@ -611,7 +612,6 @@ pub fn run(args: Args) -> Result<(), String> {
         rig.timing.heartbeat_period_ms,
     )?;
     fine_timer_slack();
-    let e = |e: rig_bus::BusError| e.to_string();
     let path = args
         .port
         .clone()
@@ -624,7 +624,7 @@ pub fn run(args: Args) -> Result<(), String> {
     // The safer of the supervisors' answers (rig_bus::standby::Vote); with one supervisor,
     // its answer at once, as before.
     let mut vote = rig_bus::standby::Vote::new(u64::from(rig.standby.vote_wait_us) * 1000);
-    let operators = s.bus.subscriber::<OperatorRequest>(16).map_err(e)?;
+    let operators = s.bus.subscriber::<OperatorRequest>(16)?;
     // Old requests queued before we started are not for us (the record says what holds).
     operators.latest();
     let mut io = Io {
@@ -642,8 +642,8 @@ pub fn run(args: Args) -> Result<(), String> {
         spurious: 0,
         loop_latency: LatencyRecorder::new("io.loop", params.deadline_ns),
         meas_latency: LatencyRecorder::new("io.measurement", params.deadline_ns),
-        measurements: s.bus.publisher::<Measurement>().map_err(e)?,
-        status: s.bus.publisher::<IoStatus>().map_err(e)?,
+        measurements: s.bus.publisher::<Measurement>()?,
+        status: s.bus.publisher::<IoStatus>()?,
         was_up: false,
         cut_reported: false,
         identify_due: None,
@@ -673,7 +673,7 @@ pub fn run(args: Args) -> Result<(), String> {
         // Read without waking: a standby holds no listener on `rig/actuation` (one that is
         // never woken, then killed and replaced, cost the active rig-io its supervisors'
         // wake-ups for seconds on end).
-        let reader = s.bus.reader::<Actuation>(8).map_err(e)?;
+        let reader = s.bus.reader::<Actuation>(8)?;
         let end = stand_by(
             &mut s, &mut io, fd, &mut watch, &operators, &reader, &mut vote,
         )?;
@@ -697,8 +697,8 @@ pub fn run(args: Args) -> Result<(), String> {
     // standby's reader gets its listener now (quick: the service is open), before its first
     // frame is published, so the answers wake it.
     let actuations = match answers {
-        Some(r) => r.woken().map_err(e)?,
-        None => s.bus.subscriber::<Actuation>(8).map_err(e)?,
+        Some(r) => r.woken()?,
+        None => s.bus.subscriber::<Actuation>(8)?,
     };
     if let Some(last) = takeover {
         vote.resume(last.stamp.seq);

@@ -33,14 +33,13 @@ const HOUSEKEEPING_NS: u64 = 4_000_000;
 /// How often the instance's e-stop record is looked at, ns.
 const ESTOP_CHECK_NS: u64 = 1_000_000_000;
 
-pub fn run(args: Args) -> Result<(), String> {
+pub fn run(args: Args) -> rig_bus::Result<()> {
     let rig = RigFile::load(args.common.rig.as_deref())?;
     let printer = spawn_printer(rig_bus::process::node_name(
         ProcessKind::Supervisor,
         args.common.replica,
     ));
     let mut s = Node::start_from_rig(ProcessKind::Supervisor, &args.common, &rig)?;
-    let e = |e: rig_bus::BusError| e.to_string();
     // A new frame wakes us in real time, to hold its command deadline. In lock-step that
     // deadline is seconds long and the command follows the measurement anyway: a reader there
     // saves a wake-up per frame on the critical path's cores.
@@ -48,22 +47,21 @@ pub fn run(args: Args) -> Result<(), String> {
         s.bus.reader::<Measurement>(4)
     } else {
         s.bus.subscriber::<Measurement>(4)
-    }
-    .map_err(e)?;
+    }?;
     // States, heartbeats and lifecycle events are read on every wake-up but never wake us
     // (readers: nobody pays a notification for them): a state always precedes its frame's
     // command, and the others matter at the housekeeping rate.
-    let states = s.bus.reader::<State>(4).map_err(e)?;
-    let commands = s.bus.subscriber::<Command>(4).map_err(e)?;
-    let operators = s.bus.subscriber::<OperatorRequest>(16).map_err(e)?;
-    let heartbeats = s.bus.reader::<Heartbeat>(64).map_err(e)?;
+    let states = s.bus.reader::<State>(4)?;
+    let commands = s.bus.subscriber::<Command>(4)?;
+    let operators = s.bus.subscriber::<OperatorRequest>(16)?;
+    let heartbeats = s.bus.reader::<Heartbeat>(64)?;
     // The heartbeats we can see start here (rig replay feeds them from this time).
     s.inputs_open();
-    let lifecycle = s.bus.reader::<Lifecycle>(16).map_err(e)?;
+    let lifecycle = s.bus.reader::<Lifecycle>(16)?;
     // The history is the past: a hang before we started is not ours to judge.
     lifecycle.latest();
-    let actuations = s.bus.publisher::<Actuation>().map_err(e)?;
-    let safety = s.bus.publisher::<SafetyEvent>().map_err(e)?;
+    let actuations = s.bus.publisher::<Actuation>()?;
+    let safety = s.bus.publisher::<SafetyEvent>()?;
     let deadline_ns = rig.timing.actuation_deadline_us as u64 * 1000;
     let mut latency = LatencyRecorder::new("supervisor", deadline_ns);
     let mut limits = Limits::from_rig(&rig);
@@ -80,13 +78,11 @@ pub fn run(args: Args) -> Result<(), String> {
     // supervisor's, read here without waking us.
     let replica = s.replica;
     let mut pick = Pick::default();
-    let mut standby = Member::of_node(&s, &rig, JOIN_TOLERANCE, signature)
-        .map_err(e)?
-        .map(|member| Standby {
-            member,
-            peer_armed_frames: 0,
-            join_frames: rig.standby.join_frames,
-        });
+    let mut standby = Member::of_node(&s, &rig, JOIN_TOLERANCE, signature)?.map(|member| Standby {
+        member,
+        peer_armed_frames: 0,
+        join_frames: rig.standby.join_frames,
+    });
     // A latched e-stop outlives every process: one recorded before we started holds.
     let mut estop_recorded = rig_bus::estop::latched(&s.instance);
     if let Some(text) = &estop_recorded {
@@ -105,8 +101,7 @@ pub fn run(args: Args) -> Result<(), String> {
         ProcessKind::Supervisor,
         rig_model::config::ParamOwner::Supervisor,
         &rig,
-    )
-    .map_err(e)?;
+    )?;
     restore_params(&mut params, &mut sup);
     // From here on this thread's allocations are counted (the heartbeat carries them).
     s.enter_loop();
@@ -176,7 +171,7 @@ pub fn run(args: Args) -> Result<(), String> {
             }
             // Recorded before the send (which may hand the core to rig-io).
             latency.record_since(act.stamp.t_rx_ns);
-            actuations.send(&act).map_err(e)?;
+            actuations.send(&act)?;
             last_seq = act.stamp.seq;
         }
         sup.drain_events(|ev| {
