@@ -7,8 +7,9 @@
 //! - **rig-estimator** steps on every measurement the recorded estimator stepped on (those
 //!   with a recorded state: a late estimator skips frames, and the replay skips the same ones).
 //! - **rig-controller** steps on every state the recorded controller stepped on (those with a
-//!   recorded command). Before each step it is handed the newest replayed actuation the
-//!   supervisor had published before the frame was read, as the process does.
+//!   recorded command). Before each step it is handed the replayed actuations the supervisor
+//!   had published before the frame was read, and feeds its law through
+//!   [`rig_controller::process::Answers`] as the process does.
 //! - **rig-supervisor** is fed the measurements, states, commands, heartbeats, lifecycle
 //!   events and operator requests at the times it handled them in the recording. The log holds
 //!   those times: each actuation carries the time the supervisor decided it (when the
@@ -694,8 +695,8 @@ impl ControllerRun {
             if state.stamp.seq <= self.last_seq {
                 self.law.reset();
             }
-            // The newest actuation published before this frame was read (a restarted
-            // process's reader sees only those published since it started).
+            // The actuations published before this frame was read (a restarted process's
+            // reader sees only those published since it started).
             let start = segs[k].t_start_ns;
             while self.seen < actuations.len() && actuations[self.seen].t_ns < t_rx {
                 if actuations[self.seen].t_ns >= start {
