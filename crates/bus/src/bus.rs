@@ -441,7 +441,8 @@ impl<T: Topic> Sub<T> {
     }
 
     /// Consumes pending notifications without blocking. Call it when this fd polled
-    /// readable *and* whenever the wait timed out, then look at the queue.
+    /// readable *and* whenever the wait timed out, then look at the queue
+    /// ([`crate::poll::wait_listening`] does both).
     ///
     /// Why on a time-out too: iceoryx2 0.10's event (a datagram socket beside a shared
     /// "notified" flag) can lose a wake-up for good. A notifier sets the flag *after* sending

@@ -13,7 +13,7 @@ use core::time::Duration;
 use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::{output_flags, Actuation, Command, ProcessKind, State};
 use rig_bus::now_ns;
-use rig_bus::poll::wait_readable;
+use rig_bus::poll::wait_listening;
 use rig_bus::process::{CommonArgs, Node};
 use rig_bus::stall::SeqJump;
 use rig_bus::standby::{flags_for, safer, Member, Offer, Pick, Signature};
@@ -110,10 +110,8 @@ pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
     while s.running() {
         let now = now_ns();
         let timeout = s.due_in_ns(now, 1_000_000);
-        // Woken or timed out, the notification is consumed and the queue looked at: a
-        // listener left "notified" would never wake us again (rig_bus::Sub::clear_events).
-        wait_readable(&[states.fd()], Duration::from_nanos(timeout));
-        states.clear_events();
+        // Woken or timed out, the notification is consumed; the queue is looked at anyway.
+        wait_listening(&[&states], &[], Duration::from_nanos(timeout));
         // The newest frame's first warm state (a standby pair sends each frame twice).
         let mut newest: Option<(State, bool)> = None;
         let mut queued = 0;

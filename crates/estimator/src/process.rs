@@ -7,7 +7,7 @@ use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::{measurement_flags, output_flags, Measurement, ProcessKind, State, Text};
 use rig_bus::now_ns;
 use rig_bus::params::{Decision, ParamServer};
-use rig_bus::poll::wait_readable;
+use rig_bus::poll::wait_listening;
 use rig_bus::process::{CommonArgs, Node};
 use rig_bus::stall::SeqJump;
 use rig_bus::standby::{flags_for, Member, Signature};
@@ -49,10 +49,8 @@ pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
     while s.running() {
         let now = now_ns();
         let timeout = s.due_in_ns(now, 1_000_000);
-        // Woken or timed out, the notification is consumed and the queue looked at: a
-        // listener left "notified" would never wake us again (rig_bus::Sub::clear_events).
-        wait_readable(&[measurements.fd()], Duration::from_nanos(timeout));
-        measurements.clear_events();
+        // Woken or timed out, the notification is consumed; the queue is looked at anyway.
+        wait_listening(&[&measurements], &[], Duration::from_nanos(timeout));
         if let Some(m) = measurements.latest() {
             // A restarted rig-io numbers frames from 1 again: start the estimate afresh.
             if m.stamp.seq <= last_seq {

@@ -28,7 +28,7 @@ use rig_bus::msg::{
     io_state, operator, Actuation, Heartbeat, IoStatus, Measurement, OperatorRequest, ProcessKind,
     Text,
 };
-use rig_bus::poll::wait_readable;
+use rig_bus::poll::wait_listening;
 use rig_bus::process::{node_name, CommonArgs, Node};
 use rig_bus::{now_ns, Pub, Sub};
 use rig_model::RigFile;
@@ -495,8 +495,10 @@ fn stand_by(
             .due_ns()
             .min(now + s.due_in_ns(now, 0))
             .min(now + MAX_WAIT_NS);
-        wait_readable(
-            &[operators.fd()],
+        // Woken or timed out, the notification is consumed (rig_bus::poll::wait_listening).
+        wait_listening(
+            &[operators],
+            &[],
             Duration::from_nanos(due.saturating_sub(now)),
         );
         let now = now_ns();
@@ -510,8 +512,6 @@ fn stand_by(
         beats.drain(|hb| watch.on_heartbeat(hb, now));
         // Who answers, so that a takeover votes from its first frame on.
         actuations.drain(|a| vote.note(a));
-        // Every wake-up (rig_bus::Sub::clear_events).
-        operators.clear_events();
         operators.drain(|r| io.on_standby_operator(r, &s.instance, &name));
         // The port is looked at only once frames stopped coming (never per frame): FIONREAD
         // write-locks the tty's termios semaphore, which the active one's read and the tty
@@ -733,29 +733,20 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
             due = due.min(io.next_open_ns);
         }
         due = due.min(next_estop_check_ns);
-        let fds = [
-            actuations.fd(),
-            operators.fd(),
-            io.port.as_ref().map_or(-1, Port::fd),
-        ];
-        let n = if io.port.is_some() { 3 } else { 2 };
-        let mask = wait_readable(&fds[..n], Duration::from_nanos(due.saturating_sub(now)));
+        let port = io.port.as_ref().map(Port::fd);
+        // Bits 0 and 1 the listeners (consumed when readable or on a time-out: a listener left
+        // "notified" once cost every frame its supervisors' answers, for good), bit 2 the port.
+        let mask = wait_listening(
+            &[&actuations, &operators],
+            port.as_slice(),
+            Duration::from_nanos(due.saturating_sub(now)),
+        );
 
         if mask & 0b100 != 0 {
             io.read_port();
         }
-        // The queues are looked at on every wake-up, and a listener's notification consumed
-        // when it polled readable or the wait timed out: a listener left "notified" never
-        // polls readable again (rig_bus::Sub::clear_events); here it cost every frame its
-        // supervisors' answers, for good.
-        let woke = |bit: u32| mask == 0 || mask & bit != 0;
-        if woke(0b10) {
-            operators.clear_events();
-        }
+        // The queues are looked at on every wake-up.
         operators.drain(|r| io.on_operator(r, &s.instance));
-        if woke(0b01) {
-            actuations.clear_events();
-        }
         // Oldest first: only the one for the pending frame is acted upon. Without a port
         // they are still drained, so stale ones do not pile up.
         actuations.drain(|a| {

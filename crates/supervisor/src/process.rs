@@ -7,7 +7,7 @@ use core::time::Duration;
 use rig_bus::latency::LatencyRecorder;
 use rig_bus::msg::*;
 use rig_bus::now_ns;
-use rig_bus::poll::wait_readable;
+use rig_bus::poll::wait_listening;
 use rig_bus::process::{CommonArgs, Node};
 use rig_bus::standby::{Member, Offer, Pick, Signature};
 use rig_model::RigFile;
@@ -92,7 +92,6 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
     let mut next_estop_check_ns = now_ns() + ESTOP_CHECK_NS;
     // Old operator requests queued before we started are not for us.
     operators.latest();
-    let fds = [commands.fd(), measurements.fd(), operators.fd()];
     let mut last_seq = 0;
     let estop_watch = rig_bus::estop::Watch::new(&s.instance);
     // Run-time parameters (torque limit, arm envelope), applied between two frames.
@@ -113,19 +112,12 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
             .min(HOUSEKEEPING_NS)
             .min(s.due_in_ns(now, 50_000))
             .max(50_000);
-        let ready = wait_readable(&fds, Duration::from_nanos(until));
-        // A readable listener's notification is consumed, and on a time-out every one's: a
-        // listener left "notified" never polls readable again (rig_bus::Sub::clear_events).
-        let woke = |bit: u32| ready == 0 || ready & (1 << bit) != 0;
-        if woke(0) {
-            commands.clear_events();
-        }
-        if woke(1) {
-            measurements.clear_events();
-        }
-        if woke(2) {
-            operators.clear_events();
-        }
+        // A readable listener's notification is consumed, and on a time-out every one's.
+        wait_listening(
+            &[&commands, &measurements, &operators],
+            &[],
+            Duration::from_nanos(until),
+        );
         // Order matters: a new frame first (it expires the previous one), then its state and
         // command; heartbeats and operator requests in between are harmless.
         let now = now_ns();
