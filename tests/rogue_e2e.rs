@@ -8,7 +8,7 @@
 //! board's `rig/truth`; the rest of the stack is the real one, started by the launcher.
 
 use rig_bus::msg::{
-    arm_state, operator, reason, Actuation, Command, ProcessKind, SafetyEvent, Truth,
+    arm_state, operator, reason, Actuation, Command, ProcessKind, SafetyEvent, Stamp, Truth,
 };
 use rig_bus::{now_ns, Bus};
 use rig_launch::clean::PrivateInstance;
@@ -181,9 +181,11 @@ fn a_rogue_controller_never_gets_past_the_supervisor() {
     // expired frame's, sent before a late command came), and a disarm for it when the stack
     // was armed at the frame before (its newest actuation).
     let mut owed = 0;
+    // A frame is its whole stamp: rig-io numbers frames from 1 again after it reopened the
+    // port (a simulator restarted on a loaded host), so a sequence number alone can name two.
+    let at = |a: &Stamp| (a.t_rx_ns, a.seq);
     for c in seen.commands.iter().filter(|c| !c.tau_request.is_finite()) {
-        let act = |seq| seen.actuations.iter().find(|a| a.stamp.seq == seq);
-        if let Some(a) = act(c.stamp.seq) {
+        if let Some(a) = seen.actuations.iter().find(|a| a.stamp == c.stamp) {
             assert!(
                 a.tau == 0.0,
                 "frame {}: a {} N·m command became {} N·m",
@@ -197,8 +199,8 @@ fn a_rogue_controller_never_gets_past_the_supervisor() {
         let before = seen
             .actuations
             .iter()
-            .filter(|a| a.stamp.seq < c.stamp.seq)
-            .max_by_key(|a| a.stamp.seq);
+            .filter(|a| at(&a.stamp) < at(&c.stamp))
+            .max_by_key(|a| at(&a.stamp));
         if before.is_some_and(|a| a.armed == 1) {
             owed += 1;
         }
