@@ -54,9 +54,20 @@ impl ReplayArgs {
         if let Some(out) = out {
             cmd.arg("-o").arg(out);
         }
-        let status = cmd
-            .status()
-            .map_err(|e| format!("cannot run {}: {e}", binary.display()))?;
+        let status = cmd.status();
+        // Our scratch log goes whatever happened (an error may leave part of one).
+        let drop_scratch = || {
+            if let Some(p) = &scratch {
+                let _ = std::fs::remove_file(p);
+            }
+        };
+        let status = match status {
+            Ok(s) => s,
+            Err(e) => return Err(format!("cannot run {}: {e}", binary.display())),
+        };
+        if !matches!(status.code(), Some(0 | 1)) {
+            drop_scratch();
+        }
         let code = match status.code() {
             // 0 identical, 1 differs: the replay ran.
             Some(c @ (0 | 1)) => c as u8,
@@ -70,9 +81,7 @@ impl ReplayArgs {
         let out = out.expect("--score always writes a log");
         let scored = rig_record::Recording::load(std::slice::from_ref(out))
             .and_then(|replay| rig_harness::scenario::score_replay(name, &replay));
-        if let Some(p) = &scratch {
-            let _ = std::fs::remove_file(p);
-        }
+        drop_scratch();
         let (passed, text) = scored?;
         print!("{text}");
         // With --score the exit code is the score's: the replay is expected to differ.
