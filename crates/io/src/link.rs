@@ -574,11 +574,19 @@ impl Link {
             // silent: its clock went back although its stamps did not. Seen as more wall time
             // passing than board time, by more than the silence time-out, across a silence
             // this link declared (a late reader of queued frames declares none: it reads them
-            // before its timers run).
+            // before its timers run). The very next frame (one stream period on) is the same
+            // board's, delivered late: a board or a tty worker held off while this link's timer
+            // ran (a reset board's clock lands on exactly that millisecond only by chance).
             let board_ms = u64::from(t_ms.wrapping_sub(prev));
             let wall_ms = t_rx.saturating_sub(prev_rx) / 1_000_000;
             let silent_ms = self.p.silent_ns / 1_000_000;
-            if !reset && self.silent && board_ms < 1 << 31 && wall_ms > board_ms + silent_ms {
+            let next_frame = board_ms == u64::from(self.p.period_ms);
+            if !reset
+                && self.silent
+                && !next_frame
+                && board_ms < 1 << 31
+                && wall_ms > board_ms + silent_ms
+            {
                 reset = true;
             }
         }

@@ -709,6 +709,19 @@ fn a_board_that_reset_soon_after_power_up_is_seen_by_its_clock_against_the_wall(
     feed(&mut l, &line(548, 1024, 0, 0), 100 * MS);
     let m = feed(&mut l, &line(552, 1024, 0, 0), 700 * MS)[0];
     assert_eq!(m.flags & measurement_flags::BOARD_RESET, 0);
+    // Nor is the very next frame after a declared silence: the same board, delivered late
+    // (the board or the tty's worker held off by the host).
+    let mut l = opened();
+    feed(&mut l, &line(548, 1024, 0, 0), 100 * MS);
+    let t = 100 * MS + p.silent_ns;
+    assert!(l.poll_timers(t, &mut out).went_silent);
+    let m = feed(&mut l, &line(548 + p.period_ms, 1024, 0, 0), t + 5 * MS)[0];
+    assert_eq!(
+        m.flags & measurement_flags::BOARD_RESET,
+        0,
+        "{:#x}",
+        m.flags
+    );
 }
 
 /// A torque limit that is not a whole duty step (3.80 N·m, between 49 % = 3.747 and 50 % =
