@@ -1737,6 +1737,10 @@ fn balancing_with_standby() -> RigFile {
     // A 0.2 s stop stays under the hang time-out (the instance resumes), a 1 s one does not
     // (rig up kills it); staleness widened past host stalls, which are not the subject here.
     widen_heartbeat_and_staleness(&mut rig, 500);
+    // And the stall limit and miss window: a host stall of 20-100 ms (seen by cyclictest at
+    // SCHED_FIFO 99 here, one in a few runs) disarmed for STALL before the first fault in 3 of
+    // 11 runs. A lost takeover still disarms (no measurement for 100 ms), and costs frames.
+    beyond_host_stalls(&mut rig);
     rig
 }
 
@@ -1918,7 +1922,8 @@ fn active_io(l: &Log) -> Option<(u8, u32)> {
 /// stopped the old one for good and answered from the next frame on), the board went at most
 /// 8 frames without a fresh duty command (counted at the simulated board; 0-6 measured, a lost
 /// takeover costs dozens) beyond those it loses without a fault (in the second before the
-/// first, at most 3), the stack stayed
+/// first, at most 3; a fault over that bound is done once more, and the second counts: a
+/// host stall of tens of ms comes now and then, a lost takeover every time), the stack stayed
 /// armed, the pendulum within 10° of upright, and the faulted instance is back as the new
 /// standby.
 ///
@@ -1954,76 +1959,89 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
         (false, Some(1000)),
         (true, None),
     ] {
-        let (active, active_pid) = active_io(&s.log()).expect("no active rig-io");
-        let replica = if standby { 1 - active } else { active };
-        let pid = s
-            .log()
-            .pid_of(ProcessKind::Io, replica)
-            .expect("no pid for the faulted rig-io");
-        let what = format!(
-            "{} rig-io.{replica} ({}, pid {pid})",
-            fault_name(stop_ms),
-            if standby { "standby" } else { "active" }
-        );
-        let seq_before = s.log().acts.last().map_or(0, |(_, a)| a.stamp.seq);
-        let t = now_ns();
-        // A stopped active one the standby kills when it takes over (SIGCONT to a gone pid is
-        // harmless here: not reused this quickly).
-        s.fault(ProcessKind::Io, pid, stop_ms);
-        // Back as the new standby: a heartbeat of that replica from another pid.
-        let back = s.wait_for(Duration::from_secs(15), |l| {
-            l.beats
-                .iter()
-                .rev()
-                .find(|(w, h)| {
-                    *w > t
-                        && h.process == ProcessKind::Io as u8
-                        && h.replica == replica
-                        && h.pid != pid
-                        && h.state == rig_bus::msg::io_state::STANDBY
-                })
-                .map(|(_, h)| h.pid)
-        });
-        sleep_ms(700);
-        let l = s.log();
-        let worst = worst_tilt_deg(&l, t);
-        let missing = frames_without_command(&l, t);
-        let now_active = active_io(&l);
-        let disarm = l.disarm_since(t_armed);
-        println!(
-            "{what}: {missing} frames without a duty command, worst |theta - pi| {worst:.2} \
+        for attempt in 0..2 {
+            let (active, active_pid) = active_io(&s.log()).expect("no active rig-io");
+            let replica = if standby { 1 - active } else { active };
+            let pid = s
+                .log()
+                .pid_of(ProcessKind::Io, replica)
+                .expect("no pid for the faulted rig-io");
+            let what = format!(
+                "{} rig-io.{replica} ({}, pid {pid})",
+                fault_name(stop_ms),
+                if standby { "standby" } else { "active" }
+            );
+            let seq_before = s.log().acts.last().map_or(0, |(_, a)| a.stamp.seq);
+            let t = now_ns();
+            // A stopped active one the standby kills when it takes over (SIGCONT to a gone pid is
+            // harmless here: not reused this quickly).
+            s.fault(ProcessKind::Io, pid, stop_ms);
+            // Back as the new standby: a heartbeat of that replica from another pid.
+            let back = s.wait_for(Duration::from_secs(15), |l| {
+                l.beats
+                    .iter()
+                    .rev()
+                    .find(|(w, h)| {
+                        *w > t
+                            && h.process == ProcessKind::Io as u8
+                            && h.replica == replica
+                            && h.pid != pid
+                            && h.state == rig_bus::msg::io_state::STANDBY
+                    })
+                    .map(|(_, h)| h.pid)
+            });
+            sleep_ms(700);
+            let l = s.log();
+            let worst = worst_tilt_deg(&l, t);
+            let missing = frames_without_command(&l, t);
+            let now_active = active_io(&l);
+            let disarm = l.disarm_since(t_armed);
+            println!(
+                "{what}: {missing} frames without a duty command, worst |theta - pi| {worst:.2} \
              deg, active now {now_active:?} (was rig-io.{active}, pid {active_pid}), back as \
              standby: {back:?}"
-        );
-        assert_stayed_up(&what, disarm, worst);
-        assert!(
-            missing <= 8 + calm,
-            "{what}: {missing} frames without a fresh command ({calm} without a fault)"
-        );
-        // Warm: the link went on from the old one's frame numbers (a fresh start numbers
-        // frames from 1 again and restarts the estimator), and rig up wrote no duty 0.
-        let renumbered = since(&l.acts, t)
-            .iter()
-            .map(|(_, a)| a.stamp.seq)
-            .find(|&q| q + 10 < seq_before);
-        assert_eq!(
-            renumbered, None,
-            "{what}: frames numbered afresh after {seq_before}"
-        );
-        let zeroed = l.lifecycle.iter().find(|e| {
-            e.process == ProcessKind::Io as u8 && e.text.as_str().contains("duty 0 written")
-        });
-        assert!(zeroed.is_none(), "{what}: {:?}", zeroed.map(|e| e.text));
-        let expected = if standby { active } else { 1 - active };
-        assert_eq!(
-            now_active.map(|(r, _)| r),
-            Some(expected),
-            "{what}: the port is not with rig-io.{expected}"
-        );
-        assert!(
-            back.is_some(),
-            "{what}: rig-io.{replica} did not come back as the standby"
-        );
+            );
+            assert_stayed_up(&what, disarm, worst);
+            if missing > 8 + calm && attempt == 0 {
+                // A host stall of this shared VM (tens of ms now and then) costs frames too; a
+                // lost takeover costs them every time. Once more, and that one counts.
+                println!(
+                    "{what}: more than {} frames without a command: once more",
+                    8 + calm
+                );
+                continue;
+            }
+            assert!(
+                missing <= 8 + calm,
+                "{what}: {missing} frames without a fresh command ({calm} without a fault), \
+             twice in a row"
+            );
+            // Warm: the link went on from the old one's frame numbers (a fresh start numbers
+            // frames from 1 again and restarts the estimator), and rig up wrote no duty 0.
+            let renumbered = since(&l.acts, t)
+                .iter()
+                .map(|(_, a)| a.stamp.seq)
+                .find(|&q| q + 10 < seq_before);
+            assert_eq!(
+                renumbered, None,
+                "{what}: frames numbered afresh after {seq_before}"
+            );
+            let zeroed = l.lifecycle.iter().find(|e| {
+                e.process == ProcessKind::Io as u8 && e.text.as_str().contains("duty 0 written")
+            });
+            assert!(zeroed.is_none(), "{what}: {:?}", zeroed.map(|e| e.text));
+            let expected = if standby { active } else { 1 - active };
+            assert_eq!(
+                now_active.map(|(r, _)| r),
+                Some(expected),
+                "{what}: the port is not with rig-io.{expected}"
+            );
+            assert!(
+                back.is_some(),
+                "{what}: rig-io.{replica} did not come back as the standby"
+            );
+            break;
+        }
     }
 }
 
@@ -2031,11 +2049,13 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
 /// standby, both supervisors armed; the second is killed and restarts from a parameter record
 /// that says 0.6 N·m (as a `rig param set` it alone had seen would leave), so it limits the
 /// swing-up's torque to 0.6 N·m while its peer still lets up to 3.8 N·m through. The board
-/// must get the lower of the two: its applied torque stays within 0.6 N·m (plus one duty
-/// step) while the first supervisor's own answers go well above it.
+/// must get the lower of the two on every frame: its commanded torque stays within 0.6 N·m
+/// (plus one duty step) while the first supervisor's own answers go well above it.
 ///
 /// Fails if rig-io applies the first answer of each frame instead of voting (the board gets
-/// the peer's torque), or if the restarted supervisor does not rejoin armed.
+/// the peer's torque), if a lone answer (its peer late past the vote's wait, now and then on
+/// this VM) is not held to the peer's limit, or if the restarted supervisor does not rejoin
+/// armed.
 #[test]
 fn two_supervisors_that_disagree_give_the_safer_answer() {
     let _serial = serial();
@@ -2075,22 +2095,17 @@ fn two_supervisors_that_disagree_give_the_safer_answer() {
     };
     let (first, second) = (max_tau(0), max_tau(1));
     // The commanded torque at the board: its duty (the applied torque also has the motor's
-    // back-EMF in it). A frame whose second answer a host stall held past the vote's wait
-    // goes out with the first alone, by design: a few such frames are the machine's; the
-    // first-come mutation puts the unsafe one through on half the frames.
+    // back-EMF in it). Every frame: one whose second answer a host stall held past the vote's
+    // wait goes out with the first alone, held to the late one's limit.
     let duties: Vec<f64> = l
         .truth_since(t_both)
         .map(|t| f64::from(t.duty) * step)
         .collect();
     let over = duties.iter().filter(|&&d| d > low + step).count();
-    let mut sorted = duties.clone();
-    sorted.sort_by(f64::total_cmp);
-    // The largest torque but the 3 highest frames.
-    let board = sorted.iter().rev().nth(3).copied().unwrap_or(0.0);
+    let board = duties.iter().copied().fold(0.0f64, f64::max);
     println!(
         "max |tau|: supervisor.0 {first:.3} N m, supervisor.1 {second:.3} N m, at the board \
-         {board:.3} N m but its 3 highest frames, {over} of {} frames over {:.3} N m (one duty \
-         step {step:.3})",
+         {board:.3} N m, {over} of {} frames over {:.3} N m (one duty step {step:.3})",
         duties.len(),
         low + step
     );
@@ -2108,7 +2123,7 @@ fn two_supervisors_that_disagree_give_the_safer_answer() {
         "supervisor.1's limit did not bind ({second:.3})"
     );
     assert!(
-        board <= low + step && over <= 3,
+        over == 0,
         "the board got {board:.3} N m ({over} frames over): not the safer answer"
     );
 }

@@ -257,6 +257,10 @@ pub struct Actuation {
     pub stamp: Stamp,
     /// Torque to apply, already limited, N·m at the output shaft. Always 0 when not armed.
     pub tau: f64,
+    /// The largest |τ| this supervisor lets through now (its `safety.torque_limit_nm`), N·m.
+    /// Under `rig up --standby`, rig-io holds an answer that goes out without its peer's (a
+    /// late peer) to the peer's limit, so the lower limit binds on every frame.
+    pub tau_limit: f64,
     /// CLOCK_MONOTONIC ns at which the supervisor decided it: when the frame's command came,
     /// or when its deadline expired. With the frame's `t_rx_ns` this places the command in
     /// the supervisor's own time line, which `rig replay` needs to reproduce its decisions.
@@ -894,7 +898,7 @@ const _: () = {
         Measurement => 72,
         State => 80,
         Command => 80,
-        Actuation => 40,
+        Actuation => 48,
         SafetyEvent => 144,
         OperatorRequest => 24,
         LatencySnapshot => 12368,

@@ -20,7 +20,7 @@
 //!
 //! Pure and allocation-free: time is passed in, tests drive it directly.
 
-use crate::msg::{output_flags, Actuation};
+use crate::msg::{output_flags, reason, Actuation};
 
 /// Values compared between the two instances' outputs of one frame.
 pub const SIGNATURE_VALUES: usize = 4;
@@ -449,6 +449,8 @@ pub fn safer(a: &Actuation, b: &Actuation) -> Actuation {
     };
     Actuation {
         tau,
+        // The lower of the two (a NaN, unknown, loses).
+        tau_limit: a.tau_limit.min(b.tau_limit),
         armed: u8::from(armed),
         estop: a.estop | b.estop,
         reason: decider.reason,
@@ -468,6 +470,11 @@ pub fn safer(a: &Actuation, b: &Actuation) -> Actuation {
 ///   ([`Vote::due_ns`], [`Vote::expire`]) and the late supervisor is left out until it answers
 ///   again.
 /// - An answer that is already the safest (disarmed, or e-stop) goes out at once.
+/// - An answer that goes out without its peer's (the peer late, or silent for a while) is held
+///   to the peer's torque limit ([`Actuation::tau_limit`]) while the peer answered any of the
+///   last [`PEER_LIMIT_FRAMES`] frames, warming or not: the lower limit binds on every frame,
+///   also while a host stall holds one supervisor back, or while it restarts. A peer silent
+///   for longer is gone, and the one left decides alone.
 /// - A standby rig-io [`Vote::note`]s every answer while it waits, so that after a takeover it
 ///   knows at once that two supervisors answer (a fresh vote would let the first answer of
 ///   its first frame out alone: the less safe one, half the time).
@@ -476,10 +483,17 @@ pub struct Vote {
     wait_ns: u64,
     /// Newest frame each supervisor answered (warm).
     answered: [u64; 2],
+    /// Newest frame each supervisor answered, warming or not, and the limit it gave then.
+    limit: [(u64, f64); 2],
     held: Option<(Actuation, u64)>,
     /// The newest frame an answer went out for: later copies for it are dropped here.
     sent_seq: u64,
 }
+
+/// Frames (1 s at 250 Hz) for which a supervisor's torque limit still binds its peer's lone
+/// answers after its last answer: longer than `rig up` takes to restart it (its first answers,
+/// while it warms, carry its limit again).
+pub const PEER_LIMIT_FRAMES: u64 = 250;
 
 impl Vote {
     /// `wait_ns`: the rig file's `standby.vote_wait_us`.
@@ -487,13 +501,40 @@ impl Vote {
         Self {
             wait_ns,
             answered: [0; 2],
+            limit: [(0, f64::NAN); 2],
             held: None,
             sent_seq: 0,
         }
     }
 
-    /// An answer seen but not for us to apply (a standby rig-io's): only who answers is kept.
+    /// Keeps `a`'s supervisor's limit, warming or not.
+    fn note_limit(&mut self, a: &Actuation) {
+        let r = usize::from(a.replica.min(1));
+        if a.stamp.seq >= self.limit[r].0 {
+            self.limit[r] = (a.stamp.seq, a.tau_limit);
+        }
+    }
+
+    /// `a`, going out without its peer's answer, held to the peer's limit if it binds.
+    fn alone(&self, a: &Actuation) -> Actuation {
+        let (seen, lim) = self.limit[1 - usize::from(a.replica.min(1))];
+        let recent = seen != 0 && seen + PEER_LIMIT_FRAMES >= a.stamp.seq;
+        // NaN (a peer that gives none) binds nothing; a negative limit is no limit to use.
+        if !recent || lim.is_nan() || lim < 0.0 || a.tau.abs() <= lim {
+            return *a;
+        }
+        Actuation {
+            tau: a.tau.clamp(-lim, lim),
+            tau_limit: a.tau_limit.min(lim),
+            reason: reason::TORQUE_LIMITED,
+            ..*a
+        }
+    }
+
+    /// An answer seen but not for us to apply (a standby rig-io's): only who answers, and
+    /// their limits, are kept.
     pub fn note(&mut self, a: &Actuation) {
+        self.note_limit(a);
         if a.flags & output_flags::WARMING == 0 {
             let r = usize::from(a.replica.min(1));
             self.answered[r] = self.answered[r].max(a.stamp.seq);
@@ -530,6 +571,7 @@ impl Vote {
     }
 
     fn decide(&mut self, a: &Actuation, now_ns: u64) -> Option<Actuation> {
+        self.note_limit(a);
         if a.flags & output_flags::WARMING != 0 {
             return None;
         }
@@ -549,7 +591,7 @@ impl Vote {
         }
         let other_votes = other != 0 && other + 2 >= seq;
         if !other_votes || a.armed == 0 || a.estop != 0 {
-            return Some(*a);
+            return Some(self.alone(a));
         }
         self.held = Some((*a, now_ns.saturating_add(self.wait_ns)));
         None
@@ -565,7 +607,8 @@ impl Vote {
         match self.held {
             Some((h, due)) if now_ns >= due => {
                 self.held = None;
-                self.sent(Some(h))
+                let out = self.alone(&h);
+                self.sent(Some(out))
             }
             _ => None,
         }
@@ -696,10 +739,64 @@ mod tests {
         Actuation {
             stamp: Stamp { seq, t_rx_ns: 0 },
             tau,
+            tau_limit: 10.0,
             armed: u8::from(armed),
             replica,
             ..Default::default()
         }
+    }
+
+    fn limited(seq: u64, replica: u8, tau: f64, tau_limit: f64) -> Actuation {
+        Actuation {
+            tau_limit,
+            ..act(seq, replica, tau, true)
+        }
+    }
+
+    /// A lowered limit in one supervisor (a `rig param set` only it saw) binds the answers
+    /// that go out without its own: late (the wait expired), silent a few frames, or warming
+    /// after a restart. Gone for longer than [`PEER_LIMIT_FRAMES`], it binds no more.
+    #[test]
+    fn a_lone_answer_is_held_to_its_peers_lower_limit() {
+        let mut v = Vote::new(500_000);
+        let tau = |a: Option<Actuation>| a.map(|a| (a.tau, a.tau_limit, a.reason));
+        assert_eq!(
+            v.offer(&limited(1, 0, 2.0, 3.8), 0).map(|a| a.tau),
+            Some(2.0)
+        );
+        // Both answer: the smaller torque, and the lower limit with it.
+        assert_eq!(v.offer(&limited(2, 1, 0.6, 0.6), 0), None);
+        assert_eq!(
+            tau(v.offer(&limited(2, 0, 2.0, 3.8), 10)),
+            Some((0.6, 0.6, 0))
+        );
+        // The low one late: the held answer goes out alone, at its peer's limit.
+        assert_eq!(v.offer(&limited(3, 0, -2.0, 3.8), 20), None);
+        assert_eq!(
+            tau(v.expire(500_020)),
+            Some((-0.6, 0.6, reason::TORQUE_LIMITED))
+        );
+        // Within its peer's limit, unchanged.
+        assert_eq!(v.offer(&limited(4, 0, 0.5, 3.8), 600_000), None);
+        assert_eq!(tau(v.expire(1_100_000)), Some((0.5, 3.8, 0)));
+        // Silent (no longer waited for), then warming after a restart: still bound.
+        assert_eq!(
+            tau(v.offer(&limited(10, 0, 2.0, 3.8), 2_000_000)),
+            Some((0.6, 0.6, reason::TORQUE_LIMITED))
+        );
+        let mut warming = limited(11, 1, 0.0, 0.5);
+        warming.flags = output_flags::WARMING;
+        assert_eq!(v.offer(&warming, 2_100_000), None);
+        assert_eq!(
+            tau(v.offer(&limited(200, 0, 2.0, 3.8), 3_000_000)),
+            Some((0.5, 0.5, reason::TORQUE_LIMITED))
+        );
+        // Gone for good: the one left decides alone.
+        let later = 11 + PEER_LIMIT_FRAMES + 1;
+        assert_eq!(
+            tau(v.offer(&limited(later, 0, 2.0, 3.8), 4_000_000)),
+            Some((2.0, 3.8, 0))
+        );
     }
 
     #[test]

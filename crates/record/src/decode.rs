@@ -162,6 +162,9 @@ impl Decode for Command {
 struct JActuation {
     stamp: JStamp,
     tau: Option<f64>,
+    /// Added with the standby vote's limit: NaN (unknown) in older logs.
+    #[serde(default)]
+    tau_limit: Option<f64>,
     /// Added after the first logs: 0 (unknown) in those.
     #[serde(default)]
     t_ns: u64,
@@ -181,6 +184,7 @@ impl Decode for Actuation {
         Ok(Actuation {
             stamp: j.stamp.into(),
             tau: f(j.tau),
+            tau_limit: f(j.tau_limit),
             t_ns: j.t_ns,
             armed: narrow("armed", j.armed)?,
             estop: narrow("estop", j.estop)?,
@@ -467,6 +471,7 @@ mod tests {
             round_trip(Actuation {
                 stamp,
                 tau: x,
+                tau_limit: 3.5 - x,
                 t_ns: 42 + i as u64,
                 armed: 1,
                 estop: 0,

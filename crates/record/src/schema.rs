@@ -231,6 +231,11 @@ impl Logged for Actuation {
     fn visit(&self, v: &mut dyn Visitor) {
         stamp(v, &self.stamp);
         v.f64("tau", "torque to apply, limited, N m", self.tau);
+        v.f64(
+            "tau_limit",
+            "largest |tau| this supervisor lets through now, N m",
+            self.tau_limit,
+        );
         v.u64(
             "t_ns",
             "CLOCK_MONOTONIC ns when the supervisor decided it",

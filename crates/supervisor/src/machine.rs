@@ -506,6 +506,7 @@ impl Supervisor {
         Actuation {
             stamp,
             tau,
+            tau_limit: self.limits.torque_limit_nm,
             t_ns: now,
             armed: (self.state == arm_state::ARMED) as u8,
             estop: (self.state == arm_state::ESTOPPED) as u8,

@@ -220,6 +220,7 @@ pub fn samples(seq: u64, t_rx_ns: u64, armed: bool) -> (Measurement, State, Comm
         } else {
             0.0
         },
+        tau_limit: 2.0,
         armed: armed as u8,
         estop: 0,
         reason: if armed {
