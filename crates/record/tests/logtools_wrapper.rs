@@ -50,6 +50,7 @@ fn write_file(dir: &std::path::Path) -> std::path::PathBuf {
             Item::Actuation(Actuation {
                 stamp,
                 tau: 0.05 * x.cos(),
+                tau_limit: 3.8,
                 armed: (seq > 100) as u8,
                 ..Default::default()
             }),
@@ -121,7 +122,7 @@ fn wrappers_work_on_a_file_and_fail_cleanly_on_garbage() {
     let text = std::fs::read_to_string(&csv_path).unwrap();
     assert!(
         text.starts_with(
-            "log_time_ns,stamp.seq,stamp.t_rx_ns,tau,t_ns,armed,estop,reason,reason_name,flags,replica\n"
+            "log_time_ns,stamp.seq,stamp.t_rx_ns,tau,tau_limit,t_ns,armed,estop,reason,reason_name,flags,replica\n"
         ),
         "{text}"
     );
