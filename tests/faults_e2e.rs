@@ -2062,6 +2062,9 @@ fn two_supervisors_that_disagree_give_the_safer_answer() {
     let mut rig = gymnast();
     rig.standby.enabled = true;
     widen_heartbeat_and_staleness(&mut rig, 500);
+    // A host stall disarmed for STALL in a full run (83 deadline misses in 745 frames); the
+    // subject is the vote.
+    beyond_host_stalls(&mut rig);
     let step = rig.motor.stall_torque_nm / 100.0;
     let low = 0.6;
     let s = Stack::start("vote", rig);
