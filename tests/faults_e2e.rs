@@ -1652,6 +1652,9 @@ fn a_lowered_torque_limit_survives_a_killed_and_a_hung_supervisor() {
     let _serial = serial();
     let mut rig = gymnast();
     widen_heartbeat_and_staleness(&mut rig, 300);
+    // A host stall disarmed for STALL, and 5 missed frames in a row for a lost estimator, in
+    // a run on a contended host (326 deadline misses in 1335 frames): the subject is the limit.
+    beyond_host_stalls(&mut rig);
     let file_limit = rig.safety.torque_limit_nm;
     let low = 0.6;
     let mut s = Stack::start("lim", rig);

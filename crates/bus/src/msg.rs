@@ -179,6 +179,11 @@ pub struct Command {
     pub stamp: Stamp,
     /// Requested motor torque, N·m at the output shaft (not yet limited).
     pub tau_request: f64,
+    /// CLOCK_MONOTONIC ns at which the controller read `rig/actuation` before this step (0:
+    /// not known). The answers decided before it are those it could have fed its law with:
+    /// `rig replay` hands its law the same ones (the frame's receive time, used before, is too
+    /// early by the estimator's step and any stall).
+    pub t_answers_ns: u64,
     /// Internal signals worth plotting; their meaning depends on `mode` (e.g. energy in J,
     /// RISE error e2, integral term ν, reference φ_d in rad). Unused slots are 0.
     pub signals: [f64; COMMAND_SIGNALS],
@@ -897,7 +902,7 @@ const _: () = {
         Stamp => 16,
         Measurement => 72,
         State => 80,
-        Command => 80,
+        Command => 88,
         Actuation => 48,
         SafetyEvent => 144,
         OperatorRequest => 24,
@@ -917,7 +922,7 @@ const _: () = {
     assert!(offset_of!(SafetyEvent, stamp) == 8);
     assert!(offset_of!(Measurement, flags) == 64);
     assert!(offset_of!(State, flags) == 74);
-    assert!(offset_of!(Command, flags) == 73);
+    assert!(offset_of!(Command, flags) == 81);
     assert!(offset_of!(Truth, linked) == 15);
     assert!(offset_of!(IoStatus, estop) == 153);
     // Text<N> is a u16 length and N bytes: N + 2 rounded up to 2.

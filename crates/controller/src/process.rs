@@ -131,11 +131,15 @@ pub fn run(args: CommonArgs) -> rig_bus::Result<()> {
             if restart {
                 controller.reset();
             }
+            // Taken just before the read: an answer decided after it (and published before the
+            // read, a few hundred ns later) is the only kind the replay could miss.
+            let t_answers_ns = now_ns();
             actuations.drain(|a| answers.offer(a));
             if let Some((tau, armed)) = answers.feed(last_seq) {
                 controller.applied(tau, armed);
             }
             let mut command = controller.step(&state);
+            command.t_answers_ns = t_answers_ns;
             command.replica = replica;
             command.flags |= flags_for(standby.as_mut(), &command, stalled, now_ns());
             // Recorded before the send: the notify wakes the supervisor, which may run

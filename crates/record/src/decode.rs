@@ -125,6 +125,9 @@ impl Decode for State {
 struct JCommand {
     stamp: JStamp,
     tau_request: Option<f64>,
+    /// Added for rig replay's answers: 0 (unknown) in older logs.
+    #[serde(default)]
+    t_answers_ns: u64,
     signals: Vec<Option<f64>>,
     mode: u64,
     flags: u64,
@@ -149,6 +152,7 @@ impl Decode for Command {
         Ok(Command {
             stamp: j.stamp.into(),
             tau_request: f(j.tau_request),
+            t_answers_ns: j.t_answers_ns,
             signals,
             mode: narrow("mode", j.mode)?,
             flags: narrow("flags", j.flags)?,
@@ -462,6 +466,7 @@ mod tests {
             round_trip(Command {
                 stamp,
                 tau_request: x,
+                t_answers_ns: 7 + i as u64,
                 signals: [x, -x, f64::NAN, 1.5, 0.0, x],
                 mode: 2,
                 flags: 1,

@@ -194,6 +194,11 @@ impl Logged for Command {
             "requested torque before limiting, N m",
             self.tau_request,
         );
+        v.u64(
+            "t_answers_ns",
+            "CLOCK_MONOTONIC ns when the controller read rig/actuation before this step (0 unknown)",
+            self.t_answers_ns,
+        );
         v.f64s(
             "signals",
             "controller-internal signals, meaning depends on mode",

@@ -695,10 +695,15 @@ impl ControllerRun {
             if state.stamp.seq <= self.last_seq {
                 self.law.reset();
             }
-            // The actuations published before this frame was read (a restarted process's
-            // reader sees only those published since it started).
+            // The actuations decided before the controller read them for this step (its
+            // command says when; older logs: before the frame was read). A restarted process's
+            // reader sees only those published since it started.
             let start = segs[k].t_start_ns;
-            while self.seen < actuations.len() && actuations[self.seen].t_ns < t_rx {
+            let read_ns = match recorded.t_answers_ns {
+                0 => t_rx,
+                t => t,
+            };
+            while self.seen < actuations.len() && actuations[self.seen].t_ns < read_ns {
                 if actuations[self.seen].t_ns >= start {
                     self.answers.offer(&actuations[self.seen]);
                 }
@@ -708,6 +713,8 @@ impl ControllerRun {
                 self.law.applied(tau, armed);
             }
             let mut c = self.law.step(&state);
+            // When it read its answers is the process's timing, an input here.
+            c.t_answers_ns = recorded.t_answers_ns;
             // A stall is a jump the process woke to with states piled up: the pile is timing
             // the log does not hold, so the recorded flag says whether there was one.
             let jumped = self.jump.on_seq(state.stamp.seq, false).is_some();

@@ -207,6 +207,7 @@ pub fn samples(seq: u64, t_rx_ns: u64, armed: bool) -> (Measurement, State, Comm
     let c = Command {
         stamp,
         tau_request: if armed { 2.5 * (7.0 * x).sin() } else { 0.0 },
+        t_answers_ns: 0,
         signals: [x, -x, 1e-9 * seq as f64, 0.0, f64::NAN, 42.0],
         mode: ControllerMode::SwingUp as u8,
         flags: 0,
