@@ -123,6 +123,26 @@ fn a_recorded_balance_replays_identically_and_a_changed_weight_does_not() {
     assert_eq!(std::fs::read(&log).unwrap(), before);
 }
 
+/// Where the first chunk record of more than 1 kB starts in an MCAP file, and its length:
+/// records are an opcode byte (0x06 a chunk), a little-endian u64 length and the content,
+/// after the 8-byte magic.
+fn first_big_chunk(bytes: &[u8]) -> Option<(usize, usize)> {
+    let mut at = 8;
+    while at + 9 <= bytes.len() {
+        let op = bytes[at];
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().ok()?) as usize;
+        let start = at + 9;
+        if start.checked_add(len)? > bytes.len() {
+            return None;
+        }
+        if op == 0x06 && len > 1024 {
+            return Some((start, len));
+        }
+        at = start + len;
+    }
+    None
+}
+
 #[test]
 fn a_damaged_or_cut_off_log_is_refused_clearly_and_never_written_over() {
     let dir = rig_testkit::fresh_dir("rig-replay-bad");
@@ -137,9 +157,12 @@ fn a_damaged_or_cut_off_log_is_refused_clearly_and_never_written_over() {
     assert!(!err.contains("panicked"), "{err}");
     assert_eq!(std::fs::read(&cut).unwrap(), &bytes[..bytes.len() / 2]);
 
-    // Damaged bytes inside a chunk (its CRC no longer matches).
+    // Damaged bytes inside a chunk (its CRC no longer matches). In the middle of the first
+    // big chunk's records: a fixed offset in the file fell between chunks now and then (a
+    // message index, which no CRC covers), as the log's size varies from run to run.
     let mut damaged = bytes.clone();
-    let mid = damaged.len() / 3;
+    let (start, len) = first_big_chunk(&bytes).expect("a chunk of more than 1 kB in the log");
+    let mid = start + len / 2;
     for b in &mut damaged[mid..mid + 64] {
         *b ^= 0x5a;
     }

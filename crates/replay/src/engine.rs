@@ -309,14 +309,20 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
     };
     // When the supervisor took each frame: when rig-io read it, unless a recorded decision
     // says the supervisor had not seen it yet (rig-io publishes a pile of frames read at once
-    // one after another, all with the same read time; an event names the newest it had).
-    // (An event made while taking the next frame of another read carries the frame before:
-    // only frames of the same read are held back.)
+    // one after another, all with the same read time; and the supervisor takes a frame some
+    // µs after rig-io read it: a timer's decision in between names the frame before). An
+    // event names the newest frame it had, except a missed deadline's, which taking the next
+    // frame may raise before that frame counts: those hold back only frames of the same read.
     let mut taken: Vec<u64> = frames.iter().map(|m| m.stamp.t_rx_ns).collect();
     for e in &rec.safety {
+        let named_before_taking = matches!(
+            e.reason,
+            reason::DEADLINE_MISSES | reason::CONTROLLER_LOST | reason::ESTIMATOR_LOST
+        );
         if let Some(&k) = index.get(&e.stamp) {
             for j in k + 1..frames.len() {
-                if frames[j].stamp.t_rx_ns != e.stamp.t_rx_ns || taken[j] > e.t_ns {
+                let other_read = frames[j].stamp.t_rx_ns != e.stamp.t_rx_ns;
+                if (named_before_taking && other_read) || taken[j] > e.t_ns {
                     break;
                 }
                 taken[j] = e.t_ns + 1;
