@@ -1806,6 +1806,7 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
         ProcessKind::Estimator,
         ProcessKind::Supervisor,
     ];
+    let mut discarded_zero = 0;
     for kind in kinds {
         for (replica, stop_ms) in [(0u8, None), (1, Some(200u64)), (0, Some(1000))] {
             for attempt in 0..2 {
@@ -1849,6 +1850,8 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
                 // takeover every time).
                 if no_command > 10 && attempt == 0 {
                     println!("{what}: more than 10 answers without a command: once more");
+                    // The discarded attempt's watchdog frames do not count either.
+                    discarded_zero += watchdog_zero_since(&l, t);
                     continue;
                 }
                 assert!(
@@ -1863,7 +1866,7 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
             }
         }
     }
-    let zeroed = watchdog_zero_since(&s.log(), t_zero);
+    let zeroed = watchdog_zero_since(&s.log(), t_zero) - discarded_zero;
     println!("rig-io watchdog zero-duty frames during the faults: {zeroed}");
     // One per fault at most: a host stall around a restart costs a frame now and then; a lost
     // takeover costs many in a row (and a disarm, asserted per fault).

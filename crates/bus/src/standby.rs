@@ -471,10 +471,11 @@ pub fn safer(a: &Actuation, b: &Actuation) -> Actuation {
 ///   again.
 /// - An answer that is already the safest (disarmed, or e-stop) goes out at once.
 /// - An answer that goes out without its peer's (the peer late, or silent for a while) is held
-///   to the peer's torque limit ([`Actuation::tau_limit`]) while the peer answered any of the
-///   last [`PEER_LIMIT_FRAMES`] frames, warming or not: the lower limit binds on every frame,
-///   also while a host stall holds one supervisor back, or while it restarts. A peer silent
-///   for longer is gone, and the one left decides alone.
+///   to the peer's torque limit ([`Actuation::tau_limit`]) while the peer's newest answer,
+///   warming or not, came less than [`PEER_LIMIT_NS`] ago: the lower limit binds on every
+///   frame, also while a host stall holds one supervisor back, while it hangs until `rig up`
+///   kills it, and while it restarts. Timed by arrival, so a rig-io that numbers frames from 1
+///   again keeps it. A peer silent for longer is gone, and the one left decides alone.
 /// - A standby rig-io [`Vote::note`]s every answer while it waits, so that after a takeover it
 ///   knows at once that two supervisors answer (a fresh vote would let the first answer of
 ///   its first frame out alone: the less safe one, half the time).
@@ -483,17 +484,19 @@ pub struct Vote {
     wait_ns: u64,
     /// Newest frame each supervisor answered (warm).
     answered: [u64; 2],
-    /// Newest frame each supervisor answered, warming or not, and the limit it gave then.
+    /// When each supervisor's newest answer (warming or not) came, CLOCK_MONOTONIC ns, and
+    /// the limit it gave (answers of one supervisor come in the order it made them).
     limit: [(u64, f64); 2],
     held: Option<(Actuation, u64)>,
     /// The newest frame an answer went out for: later copies for it are dropped here.
     sent_seq: u64,
 }
 
-/// Frames (1 s at 250 Hz) for which a supervisor's torque limit still binds its peer's lone
-/// answers after its last answer: longer than `rig up` takes to restart it (its first answers,
-/// while it warms, carry its limit again).
-pub const PEER_LIMIT_FRAMES: u64 = 250;
+/// How long a supervisor's torque limit still binds its peer's lone answers after its newest
+/// answer came, ns: longer than `rig up` takes to find it hung (`timing.heartbeat_timeout_ms`,
+/// 50-100 ms as shipped) and restart it (its first answers, while it warms, carry its limit
+/// again), at any stream rate.
+pub const PEER_LIMIT_NS: u64 = 1_000_000_000;
 
 impl Vote {
     /// `wait_ns`: the rig file's `standby.vote_wait_us`.
@@ -507,18 +510,16 @@ impl Vote {
         }
     }
 
-    /// Keeps `a`'s supervisor's limit, warming or not.
-    fn note_limit(&mut self, a: &Actuation) {
-        let r = usize::from(a.replica.min(1));
-        if a.stamp.seq >= self.limit[r].0 {
-            self.limit[r] = (a.stamp.seq, a.tau_limit);
-        }
+    /// Keeps `a`'s supervisor's limit, warming or not, as of `now_ns`.
+    fn note_limit(&mut self, a: &Actuation, now_ns: u64) {
+        self.limit[usize::from(a.replica.min(1))] = (now_ns.max(1), a.tau_limit);
     }
 
-    /// `a`, going out without its peer's answer, held to the peer's limit if it binds.
-    fn alone(&self, a: &Actuation) -> Actuation {
+    /// `a`, going out at `now_ns` without its peer's answer, held to the peer's limit if it
+    /// binds.
+    fn alone(&self, a: &Actuation, now_ns: u64) -> Actuation {
         let (seen, lim) = self.limit[1 - usize::from(a.replica.min(1))];
-        let recent = seen != 0 && seen + PEER_LIMIT_FRAMES >= a.stamp.seq;
+        let recent = seen != 0 && now_ns.saturating_sub(seen) <= PEER_LIMIT_NS;
         // NaN (a peer that gives none) binds nothing; a negative limit is no limit to use.
         if !recent || lim.is_nan() || lim < 0.0 || a.tau.abs() <= lim {
             return *a;
@@ -531,10 +532,10 @@ impl Vote {
         }
     }
 
-    /// An answer seen but not for us to apply (a standby rig-io's): only who answers, and
-    /// their limits, are kept.
-    pub fn note(&mut self, a: &Actuation) {
-        self.note_limit(a);
+    /// An answer seen at `now_ns` but not for us to apply (a standby rig-io's): only who
+    /// answers, and their limits, are kept.
+    pub fn note(&mut self, a: &Actuation, now_ns: u64) {
+        self.note_limit(a, now_ns);
         if a.flags & output_flags::WARMING == 0 {
             let r = usize::from(a.replica.min(1));
             self.answered[r] = self.answered[r].max(a.stamp.seq);
@@ -571,7 +572,7 @@ impl Vote {
     }
 
     fn decide(&mut self, a: &Actuation, now_ns: u64) -> Option<Actuation> {
-        self.note_limit(a);
+        self.note_limit(a, now_ns);
         if a.flags & output_flags::WARMING != 0 {
             return None;
         }
@@ -591,7 +592,7 @@ impl Vote {
         }
         let other_votes = other != 0 && other + 2 >= seq;
         if !other_votes || a.armed == 0 || a.estop != 0 {
-            return Some(self.alone(a));
+            return Some(self.alone(a, now_ns));
         }
         self.held = Some((*a, now_ns.saturating_add(self.wait_ns)));
         None
@@ -607,7 +608,7 @@ impl Vote {
         match self.held {
             Some((h, due)) if now_ns >= due => {
                 self.held = None;
-                let out = self.alone(&h);
+                let out = self.alone(&h, now_ns);
                 self.sent(Some(out))
             }
             _ => None,
@@ -755,7 +756,8 @@ mod tests {
 
     /// A lowered limit in one supervisor (a `rig param set` only it saw) binds the answers
     /// that go out without its own: late (the wait expired), silent a few frames, or warming
-    /// after a restart. Gone for longer than [`PEER_LIMIT_FRAMES`], it binds no more.
+    /// after a restart, also across a rig-io that numbers frames afresh. Gone for longer than
+    /// [`PEER_LIMIT_NS`], it binds no more.
     #[test]
     fn a_lone_answer_is_held_to_its_peers_lower_limit() {
         let mut v = Vote::new(500_000);
@@ -791,10 +793,17 @@ mod tests {
             tau(v.offer(&limited(200, 0, 2.0, 3.8), 3_000_000)),
             Some((0.5, 0.5, reason::TORQUE_LIMITED))
         );
-        // Gone for good: the one left decides alone.
-        let later = 11 + PEER_LIMIT_FRAMES + 1;
+        // Frames numbered from 1 again (a cold takeover): held for the peer, then out alone,
+        // still bound.
+        assert_eq!(v.offer(&limited(1, 0, 2.0, 3.8), 3_100_000), None);
         assert_eq!(
-            tau(v.offer(&limited(later, 0, 2.0, 3.8), 4_000_000)),
+            tau(v.expire(3_600_000)),
+            Some((0.5, 0.5, reason::TORQUE_LIMITED))
+        );
+        // Gone for good: the one left decides alone.
+        let later = 2_100_000 + PEER_LIMIT_NS + 1;
+        assert_eq!(
+            tau(v.offer(&limited(5, 0, 2.0, 3.8), later)),
             Some((2.0, 3.8, 0))
         );
     }
@@ -854,8 +863,8 @@ mod tests {
         let mut fresh = Vote::new(500_000);
         let mut noted = Vote::new(500_000);
         for seq in 1..=5 {
-            noted.note(&act(seq, 0, 3.8, true));
-            noted.note(&act(seq, 1, 0.6, true));
+            noted.note(&act(seq, 0, 3.8, true), 0);
+            noted.note(&act(seq, 1, 0.6, true), 0);
         }
         assert_eq!(
             fresh.offer(&act(6, 0, 3.8, true), 0).map(|a| a.tau),
@@ -868,8 +877,8 @@ mod tests {
         );
         // Noted a few frames before the takeover: still voted after `resume`.
         let mut late = Vote::new(500_000);
-        late.note(&act(5, 0, 3.8, true));
-        late.note(&act(5, 1, 0.6, true));
+        late.note(&act(5, 0, 3.8, true), 0);
+        late.note(&act(5, 1, 0.6, true), 0);
         late.resume(7);
         assert_eq!(late.offer(&act(9, 0, 3.8, true), 0), None);
         assert_eq!(

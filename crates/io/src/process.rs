@@ -511,7 +511,7 @@ fn stand_by(
         frames.drain(|m| watch.on_measurement(m, now));
         beats.drain(|hb| watch.on_heartbeat(hb, now));
         // Who answers, so that a takeover votes from its first frame on.
-        actuations.drain(|a| vote.note(a));
+        actuations.drain(|a| vote.note(a, now));
         operators.drain(|r| io.on_standby_operator(r, &s.instance, &name));
         // The port is looked at only once frames stopped coming (never per frame): FIONREAD
         // write-locks the tty's termios semaphore, which the active one's read and the tty
@@ -684,7 +684,8 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
         }
         // Answers queued for frames the old one had: none is for a frame of ours, but they
         // say who answers.
-        reader.drain(|a| vote.note(a));
+        let now = now_ns();
+        reader.drain(|a| vote.note(a, now));
         answers = Some(reader);
         match end {
             StandbyEnd::Warm(last) => takeover = Some(last),
