@@ -315,10 +315,7 @@ pub fn replay(rec: &Recording, rig: &RigFile) -> Result<Replayed, String> {
     // frame may raise before that frame counts: those hold back only frames of the same read.
     let mut taken: Vec<u64> = frames.iter().map(|m| m.stamp.t_rx_ns).collect();
     for e in &rec.safety {
-        let named_before_taking = matches!(
-            e.reason,
-            reason::DEADLINE_MISSES | reason::CONTROLLER_LOST | reason::ESTIMATOR_LOST
-        );
+        let named_before_taking = Supervisor::names_frame_before(e.reason);
         if let Some(&k) = index.get(&e.stamp) {
             for j in k + 1..frames.len() {
                 let other_read = frames[j].stamp.t_rx_ns != e.stamp.t_rx_ns;

@@ -706,6 +706,17 @@ impl Supervisor {
         self.out_actuation = Some(self.actuation(now, c.stamp, tau, why));
     }
 
+    /// Whether an event for `reason` may be raised while taking a frame and still name the
+    /// frame before: [`Self::on_measurement`] expires the pending frame (missed deadlines)
+    /// before the new one counts. Every other event names the newest frame it had, which
+    /// `rig replay` relies on to place the frames.
+    pub fn names_frame_before(reason: u8) -> bool {
+        matches!(
+            reason,
+            reason::DEADLINE_MISSES | reason::CONTROLLER_LOST | reason::ESTIMATOR_LOST
+        )
+    }
+
     /// A frame whose command did not come by its deadline gets zero torque. `force`: the next
     /// frame is here, so the pending one has missed whatever the clock says.
     fn expire(&mut self, now: u64, force: bool) {
