@@ -27,6 +27,9 @@ struct Seen {
     commands: Vec<Command>,
     actuations: Vec<Actuation>,
     safety: Vec<SafetyEvent>,
+    /// Receive times of `truth` and `actuations` (where the test keeps them), ns.
+    truth_rx: Vec<u64>,
+    actuations_rx: Vec<u64>,
 }
 
 impl Seen {
@@ -34,7 +37,9 @@ impl Seen {
     fn attacks(&self, role: rig_rogue::Role) -> Vec<Attack> {
         let taus: Vec<f64> = match role {
             rig_rogue::Role::Controller => self.commands.iter().map(|c| c.tau_request).collect(),
-            rig_rogue::Role::Supervisor => self.actuations.iter().map(|a| a.tau).collect(),
+            rig_rogue::Role::Supervisor | rig_rogue::Role::DisarmingPeer => {
+                self.actuations.iter().map(|a| a.tau).collect()
+            }
         };
         let mut out = Vec::new();
         for a in taus.into_iter().filter_map(Attack::of_tau) {
@@ -76,6 +81,7 @@ fn run(role: rig_rogue::Role, tag: &str) -> Seen {
     let role_name = match role {
         rig_rogue::Role::Controller => "controller",
         rig_rogue::Role::Supervisor => "supervisor",
+        rig_rogue::Role::DisarmingPeer => "disarming-peer",
     };
     let rig_path = stack.rig_path.display().to_string();
     let mut rogue = rig_testkit::Child::start(
@@ -253,4 +259,149 @@ fn a_rogue_supervisor_never_gets_past_rig_io() {
             "the board got {d} % duty: an actuation stamped for another frame ({bad} N·m) was applied"
         );
     }
+}
+
+/// Disarmed over armed outlives the supervisor that said it (issue 18). Under standby, the
+/// real supervisor (replica 0) runs beside a peer (`rig-rogue --role disarming-peer`) that
+/// answers each frame as it does until the pair has been armed for a second, then alone
+/// answers disarmed for a few frames and exits: a supervisor that saw a fault and then died.
+/// From then on the board's duty must stay 0, the real supervisor disarmed for its peer's
+/// reason, until the operator arms again; and then it arms.
+///
+/// Fails if the supervisor does not follow its peer's disarm (`Supervisor::on_peer_answer`):
+/// once the peer is gone its armed answers go out alone and power the motor without anyone's
+/// `rig arm`.
+#[test]
+fn a_disarm_holds_when_the_supervisor_that_said_it_dies() {
+    let _g = ONE_STACK.lock().unwrap_or_else(|e| e.into_inner());
+    let mut rig = rig();
+    rig.standby.enabled = true;
+    rig.standby.io = false;
+    let private =
+        PrivateInstance::new(&rig_testkit::instance_name("peer"), false).expect("instance");
+    let instance = private.instance.clone();
+    rig.logging.directory = instance.runtime_dir().join("logs");
+    let others: Vec<ProcessKind> = ProcessKind::STACK
+        .iter()
+        .copied()
+        .filter(|&p| p != ProcessKind::Supervisor)
+        .collect();
+    let stack = StackRun::start(instance.clone(), &rig, &others, vec![], false).expect("stack");
+    let rig_path = stack.rig_path.display().to_string();
+    let common = [
+        "--instance",
+        instance.name(),
+        "--rig",
+        &rig_path,
+        "--standby",
+    ];
+    let args = |extra: &[&'static str]| -> Vec<String> {
+        common.iter().chain(extra).map(|s| s.to_string()).collect()
+    };
+    let sup_args = args(&["--replica", "0"]);
+    let peer_args = args(&["--replica", "1", "--role", "disarming-peer"]);
+    let mut sup = rig_testkit::Child::start("rig-supervisor", &strs(&sup_args));
+    let mut peer = rig_testkit::Child::start("rig-rogue", &strs(&peer_args));
+    let bus = Bus::open(&instance, "rig-peer-e2e").expect("bus");
+    let truth = bus.subscriber::<Truth>(512).expect("truth");
+    let actuations = bus.subscriber::<Actuation>(256).expect("actuations");
+    let safety = bus.subscriber::<SafetyEvent>(64).expect("safety");
+    let mut seen = Seen::default();
+    let pump = |seen: &mut Seen, for_ms: u64| {
+        let end = now_ns() + for_ms * 1_000_000;
+        while now_ns() < end {
+            let _ = rig_bus::poll::wait_readable(&[truth.fd()], Duration::from_millis(5));
+            truth.clear_events();
+            let t = now_ns();
+            truth.drain(|x| {
+                seen.truth.push(*x);
+                seen.truth_rx.push(t);
+            });
+            actuations.drain(|a| {
+                seen.actuations.push(*a);
+                seen.actuations_rx.push(t);
+            });
+            safety.drain(|ev| seen.safety.push(*ev));
+        }
+    };
+    // Arm once the real supervisor answers warm (it joined its peer).
+    let end = now_ns() + 30_000_000_000;
+    let mut dead_at = None;
+    let mut last_request = 0;
+    while now_ns() < end && dead_at.is_none() {
+        pump(&mut seen, 50);
+        let warm = seen
+            .actuations
+            .iter()
+            .rev()
+            .find(|a| a.replica == 0)
+            .is_some_and(|a| a.flags & rig_bus::msg::output_flags::WARMING == 0);
+        // Once: a second request would undo the very disarm under test.
+        let armed_once = seen
+            .actuations
+            .iter()
+            .any(|a| a.replica == 0 && a.armed == 1);
+        if warm && !armed_once && now_ns() > last_request + 500_000_000 {
+            last_request = now_ns();
+            let _ = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(300));
+        }
+        if !peer.alive() {
+            dead_at = Some(now_ns());
+        }
+    }
+    let dead_at = dead_at.expect("the disarming peer never disarmed and exited within 30 s");
+    pump(&mut seen, 1500);
+    let after = |ts: &[u64]| {
+        ts.iter()
+            .position(|&t| t > dead_at + 50_000_000)
+            .unwrap_or(ts.len())
+    };
+    let powered = seen.truth[after(&seen.truth_rx)..]
+        .iter()
+        .filter(|t| t.duty != 0)
+        .count();
+    let armed_answers = seen.actuations[after(&seen.actuations_rx)..]
+        .iter()
+        .filter(|a| a.replica == 0 && a.armed == 1)
+        .count();
+    let followed = seen.safety.iter().any(|e| {
+        e.from == arm_state::ARMED
+            && e.to == arm_state::DISARMED
+            && e.reason == reason::PEER_DISARMED
+    });
+    let was_armed = seen
+        .actuations
+        .iter()
+        .any(|a| a.replica == 0 && a.armed == 1);
+    println!(
+        "after the peer died: {powered} of {} board samples with duty, {armed_answers} armed \
+         answers of supervisor.0; followed: {followed}",
+        seen.truth.len() - after(&seen.truth_rx)
+    );
+    assert!(was_armed, "supervisor.0 was never armed beside its peer");
+    assert_eq!(
+        armed_answers, 0,
+        "supervisor.0 stayed armed after its peer disarmed and died"
+    );
+    assert_eq!(
+        powered, 0,
+        "the board was powered after the peer that disarmed died"
+    );
+    assert!(followed, "no disarm for the peer's reason");
+    // Only an arm undoes it.
+    let before = seen.truth.len();
+    let a = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(500));
+    pump(&mut seen, 1000);
+    println!("arm again: {a:?}");
+    assert!(
+        seen.truth[before..].iter().any(|t| t.duty != 0),
+        "`rig arm` did not arm the survivor again"
+    );
+    sup.kill();
+    peer.kill();
+    stack.stop();
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
 }

@@ -224,6 +224,9 @@ pub mod reason {
     pub const ESTOP_CLEARED: u8 = 20;
     /// A supervisor started beside its armed standby peer joined armed (docs/STANDBY.md).
     pub const JOINED_PEER: u8 = 21;
+    /// The warm standby peer disarmed (or refused an arm this one took): followed, so the
+    /// disarm holds when that peer then dies or hangs (docs/STANDBY.md).
+    pub const PEER_DISARMED: u8 = 22;
 
     /// Human-readable name of a reason code.
     pub fn name(code: u8) -> &'static str {
@@ -250,6 +253,7 @@ pub mod reason {
             BOARD_RESET => "board reset",
             ESTOP_CLEARED => "e-stop cleared",
             JOINED_PEER => "joined its armed standby peer",
+            PEER_DISARMED => "its standby peer disarmed",
             _ => "unknown",
         }
     }

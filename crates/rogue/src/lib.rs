@@ -27,13 +27,18 @@ pub enum Role {
     Controller,
     /// Publishes `rig/actuation` (always armed) on each `rig/measurement`.
     Supervisor,
+    /// The second supervisor of a standby pair (`--replica 1`), warm from the start: it
+    /// answers each frame as the real one (replica 0) did, until the pair has been armed for
+    /// [`PEER_ARMED_FRAMES`] frames; then it alone disarms, for [`PEER_DISARMED_FRAMES`]
+    /// frames, and exits, as a supervisor that saw a fault and then died would.
+    DisarmingPeer,
 }
 
 impl Role {
     pub fn kind(self) -> ProcessKind {
         match self {
             Role::Controller => ProcessKind::Controller,
-            Role::Supervisor => ProcessKind::Supervisor,
+            Role::Supervisor | Role::DisarmingPeer => ProcessKind::Supervisor,
         }
     }
 }
@@ -61,6 +66,11 @@ pub const FUTURE_TAU: f64 = 2.5;
 pub const ATTACK_FRAMES: u32 = 25;
 /// Honest frames before the first attack and between attacks.
 pub const HONEST_FRAMES: u32 = 50;
+
+/// Frames the disarming peer answers armed beside the real supervisor before it disarms.
+pub const PEER_ARMED_FRAMES: u32 = 250;
+/// Frames it answers disarmed before it exits.
+pub const PEER_DISARMED_FRAMES: u32 = 5;
 
 /// One kind of bad output.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -269,6 +279,47 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
                 }
                 s.tick(now_ns(), cycles, last_seq, 1, &mut [&mut latency]);
             }
+        }
+        Role::DisarmingPeer => {
+            let answers = s.bus.subscriber::<Actuation>(16)?;
+            let actuations = s.bus.publisher::<Actuation>()?;
+            let (mut armed_frames, mut disarmed_frames) = (0u32, 0u32);
+            while s.running() && disarmed_frames < PEER_DISARMED_FRAMES {
+                let timeout = s.due_in_ns(now_ns(), 1_000_000);
+                if wait_readable(&[answers.fd()], Duration::from_nanos(timeout)) != 0 {
+                    answers.clear_events();
+                }
+                // Each of the real one's answers, once, as ours (a test process: allocating
+                // here is fine).
+                let mut theirs_all = Vec::new();
+                answers.drain(|a| theirs_all.push(*a));
+                for theirs in theirs_all {
+                    if theirs.replica == s.replica {
+                        continue;
+                    }
+                    let mut ours = Actuation {
+                        replica: s.replica,
+                        flags: 0,
+                        ..theirs
+                    };
+                    if armed_frames >= PEER_ARMED_FRAMES {
+                        ours.armed = 0;
+                        ours.tau = 0.0;
+                        ours.reason = rig_bus::msg::reason::STALE_MEASUREMENT;
+                        disarmed_frames += 1;
+                    } else if theirs.armed == 1 {
+                        armed_frames += 1;
+                    }
+                    actuations.send(&ours)?;
+                    cycles += 1;
+                    last_seq = theirs.stamp.seq;
+                }
+                s.tick(now_ns(), cycles, last_seq, 1, &mut [&mut latency]);
+            }
+            eprintln!(
+                "rig-rogue: disarmed alone after {armed_frames} armed frames; exiting as a dead \
+                 peer would"
+            );
         }
     }
     Ok(())

@@ -143,6 +143,8 @@ enum Detail {
     },
     /// An operator request code it does not know.
     UnknownRequest(u8),
+    /// The standby peer's answer said disarmed, for this [`reason`] code.
+    Peer(u8),
 }
 
 fn kind_name(code: u8) -> &'static str {
@@ -203,6 +205,7 @@ impl fmt::Display for Detail {
                 "theta {theta:.3} rad, rates {theta_dot:.2}/{phi_dot:.2} rad/s"
             ),
             Detail::UnknownRequest(code) => write!(f, "unknown request code {code}"),
+            Detail::Peer(why) => write!(f, "its answer: {}", reason::name(why)),
         }
     }
 }
@@ -283,8 +286,15 @@ fn blocks_auto_rearm(why: u8) -> bool {
             | reason::BOARD_RESET
             | reason::STALL
             | reason::ESTOP
+            // The peer's reason is the peer's to clear: `rig arm` arms both again.
+            | reason::PEER_DISARMED
     )
 }
+
+/// Warm peer answers in a row that say disarmed while this supervisor is armed, before it
+/// follows (when the peer never said armed in between): an arm both took, one a frame or two
+/// after the other, passes; an arm the peer refused does not.
+pub const PEER_DISAGREE_FRAMES: u32 = 3;
 
 /// Words of a [`MissWindow`].
 const WINDOW_WORDS: usize = MAX_MISS_WINDOW_FRAMES as usize / 64;
@@ -357,6 +367,10 @@ pub struct Supervisor {
     /// fault of the stack (the peer kept the frames going), see [`Supervisor::take_own_stall`].
     peer_live: bool,
     own_stall: bool,
+    /// The peer's last warm answer said armed ([`Supervisor::on_peer_answer`]).
+    peer_was_armed: bool,
+    /// The peer's warm answers in a row that said disarmed while this one was armed.
+    peer_disarmed_run: u32,
     last_request: Option<(u64, SafetyEvent)>,
     counters: Counters,
     out_actuation: Option<Actuation>,
@@ -390,6 +404,8 @@ impl Supervisor {
             heartbeat_pid: [[0; REPLICAS]; KINDS],
             peer_live: false,
             own_stall: false,
+            peer_was_armed: false,
+            peer_disarmed_run: 0,
             last_request: None,
             counters: Counters::default(),
             out_actuation: None,
@@ -626,6 +642,36 @@ impl Supervisor {
         } else {
             self.fault(now, Refusal::new(reason::STALL, detail));
         }
+    }
+
+    /// One warm answer of the standby peer (never a warming one: the process filters those).
+    /// Disarmed over armed must outlive the peer that said it: rig-io's vote takes the safer
+    /// of two answers, but once the peer that disarmed dies or hangs, this one's armed answer
+    /// would go out alone and power the motor without anyone's `rig arm`. So this one follows
+    /// the peer's disarm at once: when the peer goes from armed to disarmed, or when it keeps
+    /// answering disarmed while this one is armed ([`PEER_DISAGREE_FRAMES`] answers: an arm
+    /// the peer refused, or took a frame later). Only `rig arm` arms it again.
+    pub fn on_peer_answer(&mut self, a: &Actuation, now: u64) {
+        let armed = a.armed != 0 && a.estop == 0;
+        let was_armed = core::mem::replace(&mut self.peer_was_armed, armed);
+        if armed || self.state != arm_state::ARMED {
+            self.peer_disarmed_run = 0;
+            return;
+        }
+        self.peer_disarmed_run += 1;
+        if was_armed || self.peer_disarmed_run >= PEER_DISAGREE_FRAMES {
+            self.follow_peer(now, a.reason);
+        }
+    }
+
+    /// Disarms because the standby peer did, for `peer_reason` (also `rig replay`'s way in,
+    /// at the recorded decision's time).
+    pub fn follow_peer(&mut self, now: u64, peer_reason: u8) {
+        if self.state == arm_state::ARMED {
+            let f = Refusal::new(reason::PEER_DISARMED, Detail::Peer(peer_reason));
+            self.fault(now, f);
+        }
+        self.peer_disarmed_run = 0;
     }
 
     /// A supervisor started while its warm peer is armed joins armed, if it would accept

@@ -245,14 +245,17 @@ struct Standby {
 }
 
 impl Standby {
-    /// Reads the peer's answers: for the join decision, and to join armed beside an armed
-    /// peer (only a fresh machine does: `Supervisor::join_armed`).
+    /// Reads the peer's answers: for the join decision, to join armed beside an armed peer
+    /// (only a fresh machine does: `Supervisor::join_armed`), and to follow its disarm
+    /// (`Supervisor::on_peer_answer`).
     fn look_at_peer(&mut self, sup: &mut Supervisor, now: u64) {
         let armed_frames = &mut self.peer_armed_frames;
         // The join or leave line is said here, once per event.
         self.member.watch_peer(now, |a, _| {
             if a.flags & output_flags::WARMING == 0 {
                 *armed_frames = if a.armed != 0 { *armed_frames + 1 } else { 0 };
+                // Its disarm is ours too: it must hold when the peer then dies or hangs.
+                sup.on_peer_answer(a, now);
             }
         });
         let join = &self.member.join;

@@ -798,3 +798,82 @@ fn a_process_killed_as_hung_is_a_stall() {
     r.sup.on_lifecycle(&ev, r.now);
     assert_eq!(r.sup.state(), arm_state::ARMED);
 }
+
+/// The standby peer's warm answer for the current frame.
+fn peer_answer(r: &Rig, armed: bool, why: u8) -> Actuation {
+    Actuation {
+        stamp: Stamp {
+            seq: r.seq,
+            ..Stamp::default()
+        },
+        armed: u8::from(armed),
+        reason: why,
+        replica: 1,
+        ..Actuation::default()
+    }
+}
+
+#[test]
+fn a_peer_that_disarms_is_followed_and_only_an_arm_undoes_it() {
+    // Auto re-arm allowed, so the follow must block it by itself.
+    let mut r = armed_auto_rearm(RigFile::default_gymnast());
+    for _ in 0..3 {
+        r.frame(Some(0.5));
+        let a = peer_answer(&r, true, reason::OPERATOR_ARM);
+        r.sup.on_peer_answer(&a, r.now);
+    }
+    assert_eq!(r.sup.state(), arm_state::ARMED);
+    // The peer disarms alone (it saw a stale measurement we did not): we follow at once, so
+    // its death a frame later leaves nobody armed.
+    let a = peer_answer(&r, false, reason::STALE_MEASUREMENT);
+    r.sup.on_peer_answer(&a, r.now);
+    r.collect();
+    r.assert_disarmed(reason::PEER_DISARMED, "its answer: stale measurement");
+    calm_frames(&mut r, 20);
+    assert_eq!(r.sup.state(), arm_state::DISARMED, "re-armed by itself");
+    assert!(r
+        .actuations
+        .iter()
+        .rev()
+        .take(20)
+        .all(|a| a.armed == 0 && a.tau == 0.0));
+    let a = r.request(operator::ARM, 7);
+    assert_eq!(a.refused, 0, "{}", a.detail.as_str());
+    assert_eq!(r.sup.state(), arm_state::ARMED);
+}
+
+#[test]
+fn an_arm_the_peer_took_a_frame_later_holds_and_one_it_refused_does_not() {
+    let mut r = Rig::armed_rig();
+    // The peer's answers of the frames before its own arm still say disarmed.
+    for _ in 1..PEER_DISAGREE_FRAMES {
+        r.frame(Some(0.5));
+        let a = peer_answer(&r, false, reason::STARTUP);
+        r.sup.on_peer_answer(&a, r.now);
+    }
+    r.frame(Some(0.5));
+    r.sup
+        .on_peer_answer(&peer_answer(&r, true, reason::OPERATOR_ARM), r.now);
+    assert_eq!(r.sup.state(), arm_state::ARMED, "{}", r.last_detail());
+    // A peer that refused the arm keeps answering disarmed.
+    let mut r = Rig::armed_rig();
+    for _ in 0..PEER_DISAGREE_FRAMES {
+        r.frame(Some(0.5));
+        let a = peer_answer(&r, false, reason::OUTSIDE_ENVELOPE);
+        r.sup.on_peer_answer(&a, r.now);
+    }
+    r.collect();
+    r.assert_disarmed(
+        reason::PEER_DISARMED,
+        "its answer: plant outside arm envelope",
+    );
+    // An e-stopped peer is a disarmed one.
+    let mut r = Rig::armed_rig();
+    r.sup
+        .on_peer_answer(&peer_answer(&r, true, reason::OPERATOR_ARM), r.now);
+    let mut a = peer_answer(&r, false, reason::ESTOP);
+    a.estop = 1;
+    r.sup.on_peer_answer(&a, r.now);
+    r.collect();
+    r.assert_disarmed(reason::PEER_DISARMED, "its answer: e-stop");
+}
