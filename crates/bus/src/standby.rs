@@ -578,6 +578,15 @@ impl Vote {
         }
         let r = usize::from(a.replica.min(1));
         let seq = a.stamp.seq;
+        if seq.saturating_add(Pick::RESTART_FIRST) < self.answered[r] {
+            // The frames went back: a rig-io that opened the port afresh numbers them from 1.
+            // What was answered under the old numbers says nothing of who answers now (kept,
+            // the peer would count as voting, and a dead one would hold each answer for the
+            // whole wait until the new numbers caught up with the old).
+            self.answered = [0; 2];
+            self.held = None;
+            self.sent_seq = 0;
+        }
         let other = self.answered[1 - r];
         self.answered[r] = self.answered[r].max(seq);
         if let Some((h, _)) = self.held {
@@ -793,11 +802,10 @@ mod tests {
             tau(v.offer(&limited(200, 0, 2.0, 3.8), 3_000_000)),
             Some((0.5, 0.5, reason::TORQUE_LIMITED))
         );
-        // Frames numbered from 1 again (a cold takeover): held for the peer, then out alone,
-        // still bound.
-        assert_eq!(v.offer(&limited(1, 0, 2.0, 3.8), 3_100_000), None);
+        // Frames numbered from 1 again (a cold takeover): out at once (the peer answered only
+        // the old numbers), still bound.
         assert_eq!(
-            tau(v.expire(3_600_000)),
+            tau(v.offer(&limited(1, 0, 2.0, 3.8), 3_100_000)),
             Some((0.5, 0.5, reason::TORQUE_LIMITED))
         );
         // Gone for good: the one left decides alone.
@@ -858,6 +866,33 @@ mod tests {
     }
 
     /// A standby rig-io that noted both supervisors' answers votes from its first frame on.
+    #[test]
+    fn frames_numbered_afresh_forget_who_answered_the_old_ones() {
+        let mut v = Vote::new(300_000);
+        for seq in 5000..5004 {
+            v.offer(&act(seq, 0, 0.5, true), seq * MS);
+            v.offer(&act(seq, 1, 0.5, true), seq * MS);
+        }
+        // Both vote: the first answer of a frame waits for the other's.
+        assert!(v.offer(&act(5004, 0, 0.5, true), 5004 * MS).is_none());
+        assert!(v.offer(&act(5004, 1, 0.5, true), 5004 * MS).is_some());
+        // A cold open: frames from 1 again, and only supervisor 0 still answers. Its answer
+        // goes out at once; it is not held for a peer that answered only the old numbers.
+        let t = 6000 * MS;
+        assert_eq!(
+            v.offer(&act(1, 0, 0.5, true), t).map(|a| a.stamp.seq),
+            Some(1)
+        );
+        assert!(v.due_ns().is_none());
+        // Once the peer answers a new frame, the two are voted again.
+        assert!(v.offer(&act(2, 0, 0.5, true), t + 4 * MS).is_some());
+        assert!(v.offer(&act(2, 1, 0.5, true), t + 4 * MS).is_none());
+        assert!(v.offer(&act(3, 0, 0.5, true), t + 8 * MS).is_none());
+        assert!(v
+            .offer(&act(3, 1, 0.4, true), t + 8 * MS)
+            .is_some_and(|a| a.tau == 0.4));
+    }
+
     #[test]
     fn a_vote_that_noted_both_supervisors_holds_its_first_answer() {
         let mut fresh = Vote::new(500_000);
