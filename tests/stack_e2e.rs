@@ -229,9 +229,12 @@ fn scenario_gymnast_robust_5_percent() {
     robust_plants_pass("gymnast-robust", 1, 2, 5.0);
 }
 
+/// Plants 7 and 18: the two of the 20 that reached the stops with the gains shipped before
+/// (α1 = 6.0 and the rest of Table 2); all 20 meet the targets with today's.
 #[test]
 fn scenario_iwip_robust_15_percent() {
-    robust_plants_pass("iwip-robust", 1, 2, 15.0);
+    robust_plants_pass("iwip-robust", 7, 1, 15.0);
+    robust_plants_pass("iwip-robust", 18, 1, 15.0);
 }
 
 #[test]

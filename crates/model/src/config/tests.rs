@@ -314,8 +314,8 @@ fn every_section_reports_in_order_with_its_full_key() {
         ]
         .join("; ")
     );
-    let t = replace_once(IWIP_TOML, "alpha2 = 3.2", "alpha2 = 0");
-    let t = replace_once(&t, "beta = 19.09", "beta = -1");
+    let t = replace_once(IWIP_TOML, "alpha2 = 5.0", "alpha2 = 0");
+    let t = replace_once(&t, "beta = 23.5", "beta = -1");
     assert_eq!(
         err_of(&t),
         "controller.rise.alpha2: must be > 0, got 0; controller.rise.beta: must be in [0, 10000], got -1"
