@@ -60,7 +60,12 @@ fn gymnast_robust_explore() {
         let k: usize = stem.trim_start_matches("plant-").parse().unwrap_or(1);
         let (th0, thd0) = STARTS[(k.max(1) - 1) % 20];
         let text = std::fs::read_to_string(path).unwrap();
-        let rig = rig_model::config::with_overrides(&text, &sets).unwrap().1;
+        let mut rig = rig_model::config::with_overrides(&text, &sets).unwrap().1;
+        if std::env::var("GYM_TRUE_MODEL").is_ok() {
+            // The controllers told the simulated plant (what identification would give).
+            rig.plant = rig.simulated_plant_config().unwrap();
+            rig.motor = rig.simulated_motor_config().unwrap();
+        }
         // GYM_START=balance: the balance alone, from `gymnast-balance`'s start.
         let balance_only = std::env::var("GYM_START").is_ok_and(|v| v == "balance");
         let (x0, seconds) = if balance_only {
@@ -71,7 +76,13 @@ fn gymnast_robust_explore() {
                 40.0,
             )
         };
-        let tr = run(&rig, &Options::board(&rig, x0, seconds)).unwrap();
+        // GYM_IDEAL=1: the exact state and continuous torque (is it the law or the sensing?).
+        let opts = if std::env::var("GYM_IDEAL").is_ok() {
+            Options::ideal(x0, seconds)
+        } else {
+            Options::board(&rig, x0, seconds)
+        };
+        let tr = run(&rig, &opts).unwrap();
         let balance = ControllerMode::Balance as u8;
         let s = &tr.samples;
         let capture = s
