@@ -783,30 +783,9 @@ fn chatter(s: &Spec, opts: &ScenarioOptions) -> Result<ScenarioReport, String> {
     })
 }
 
-/// The swing-up sweep's starts: θ̇0 = ±0.2 … ±1.2 rad/s from hanging and θ0 = ±0.1, ±0.2 rad at
-/// rest (rad, rad/s).
-pub const SWEEP_STARTS: [(f64, f64); 20] = [
-    (0.0, 0.2),
-    (0.0, -0.2),
-    (0.0, 0.3),
-    (0.0, -0.3),
-    (0.0, 0.4),
-    (0.0, -0.4),
-    (0.0, 0.5),
-    (0.0, -0.5),
-    (0.0, 0.6),
-    (0.0, -0.6),
-    (0.0, 0.8),
-    (0.0, -0.8),
-    (0.0, 1.0),
-    (0.0, -1.0),
-    (0.0, 1.2),
-    (0.0, -1.2),
-    (0.1, 0.0),
-    (-0.1, 0.0),
-    (0.2, 0.0),
-    (-0.2, 0.0),
-];
+/// The swing-up sweep's starts (rad, rad/s), defined beside the closed loop so that the
+/// in-process explorers use the same ones.
+pub use rig_sim::SWEEP_STARTS;
 
 /// `rig scenario gymnast-swingup --sweep N`: every start of [`SWEEP_STARTS`] with sensor-noise
 /// seeds 1…N, one line per run on stdout as it finishes, then a summary. Returns whether every

@@ -20,3 +20,28 @@ pub mod trace;
 
 pub use closed_loop::{ControlLaw, StateEstimator};
 pub use trace::{Sample, Trace};
+
+/// The swing-up sweep's starts: θ̇0 = ±0.2 … ±1.2 rad/s from hanging and θ0 = ±0.1, ±0.2 rad at
+/// rest (rad, rad/s).
+pub const SWEEP_STARTS: [(f64, f64); 20] = [
+    (0.0, 0.2),
+    (0.0, -0.2),
+    (0.0, 0.3),
+    (0.0, -0.3),
+    (0.0, 0.4),
+    (0.0, -0.4),
+    (0.0, 0.5),
+    (0.0, -0.5),
+    (0.0, 0.6),
+    (0.0, -0.6),
+    (0.0, 0.8),
+    (0.0, -0.8),
+    (0.0, 1.0),
+    (0.0, -1.0),
+    (0.0, 1.2),
+    (0.0, -1.2),
+    (0.1, 0.0),
+    (-0.1, 0.0),
+    (0.2, 0.0),
+    (-0.2, 0.0),
+];

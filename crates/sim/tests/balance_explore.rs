@@ -197,13 +197,7 @@ fn perturbed(base: &rig_model::config::RigFile, seed: u64, pct: f64) -> rig_mode
 #[test]
 #[ignore]
 fn explore_robust_swing_up() {
-    // The sweep's starts, in its order (`rig_harness::scenario::SWEEP_STARTS`, which rig-sim
-    // cannot depend on): ±θ̇0 from hanging, then ±θ0 at rest (rad, rad/s).
-    let starts: Vec<(f64, f64)> = [0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.2]
-        .iter()
-        .flat_map(|&v| [(0.0, v), (0.0, -v)])
-        .chain([0.1, 0.2].iter().flat_map(|&a| [(a, 0.0), (-a, 0.0)]))
-        .collect();
+    let starts = rig_sim::SWEEP_STARTS.to_vec();
     let base = gymnast_with_sets("ROB_SETS");
     let pct = env("ROB_PCT", 15.0);
     let first = env("ROB_FIRST", 1.0) as u64;

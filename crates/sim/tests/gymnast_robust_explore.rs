@@ -7,58 +7,23 @@
 //! 20 s and held to 40 s, within 5°, |τ| ≤ 3.823 N·m).
 mod common;
 
-use common::run;
+use common::{env_sets, rig_files, run};
 use nalgebra::Vector2;
 use rig_bus::msg::ControllerMode;
-use rig_model::config::parse_set;
 use rig_model::sim::State;
 use rig_sim::closed_loop::Options;
-
-/// `rig scenario gymnast-swingup --sweep`'s starts: (θ0 rad, θ̇0 rad/s) from hanging.
-const STARTS: [(f64, f64); 20] = [
-    (0.0, 0.2),
-    (0.0, -0.2),
-    (0.0, 0.3),
-    (0.0, -0.3),
-    (0.0, 0.4),
-    (0.0, -0.4),
-    (0.0, 0.5),
-    (0.0, -0.5),
-    (0.0, 0.6),
-    (0.0, -0.6),
-    (0.0, 0.8),
-    (0.0, -0.8),
-    (0.0, 1.0),
-    (0.0, -1.0),
-    (0.0, 1.2),
-    (0.0, -1.2),
-    (0.1, 0.0),
-    (-0.1, 0.0),
-    (0.2, 0.0),
-    (-0.2, 0.0),
-];
+use rig_sim::SWEEP_STARTS;
 
 #[test]
 #[ignore]
 fn gymnast_robust_explore() {
-    let dir = std::env::var("GYM_RIGS").unwrap_or_else(|_| "/tmp/grigs".into());
-    let sets: Vec<(String, String)> = std::env::var("GYM_SETS")
-        .unwrap_or_default()
-        .split(';')
-        .filter(|s| !s.trim().is_empty())
-        .map(|s| parse_set(s).unwrap())
-        .collect();
-    let mut paths: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    paths.sort();
+    let sets = env_sets("GYM_SETS");
+    let paths = rig_files("GYM_RIGS", "/tmp/grigs");
     let (mut ok, mut failed) = (0, Vec::new());
     for path in &paths {
         let stem = path.file_stem().unwrap().to_string_lossy().to_string();
         let k: usize = stem.trim_start_matches("plant-").parse().unwrap_or(1);
-        let (th0, thd0) = STARTS[(k.max(1) - 1) % 20];
+        let (th0, thd0) = SWEEP_STARTS[(k.max(1) - 1) % 20];
         let text = std::fs::read_to_string(path).unwrap();
         let mut rig = rig_model::config::with_overrides(&text, &sets).unwrap().1;
         if std::env::var("GYM_TRUE_MODEL").is_ok() {

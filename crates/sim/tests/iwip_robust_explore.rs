@@ -6,28 +6,16 @@
 //! targets hold (never at the stops, each recovered within 3 s).
 mod common;
 
-use common::run;
+use common::{env_sets, rig_files, run};
 use nalgebra::Vector2;
-use rig_model::config::parse_set;
 use rig_model::sim::State;
 use rig_sim::closed_loop::Options;
 
 #[test]
 #[ignore]
 fn iwip_robust_explore() {
-    let dir = std::env::var("IWIP_RIGS").unwrap_or_else(|_| "/tmp/irigs".into());
-    let sets: Vec<(String, String)> = std::env::var("RISE_SETS")
-        .unwrap_or_default()
-        .split(';')
-        .filter(|s| !s.trim().is_empty())
-        .map(|s| parse_set(s).unwrap())
-        .collect();
-    let mut paths: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    paths.sort();
+    let sets = env_sets("RISE_SETS");
+    let paths = rig_files("IWIP_RIGS", "/tmp/irigs");
     let (mut ok, mut worst_back, mut failed) = (0, 0.0f64, Vec::new());
     for path in &paths {
         let text = std::fs::read_to_string(path).unwrap();

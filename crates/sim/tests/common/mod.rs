@@ -65,3 +65,26 @@ pub fn worst_tilt(samples: &[Sample], from_s: f64) -> f64 {
         .map(|s| tilt(s).abs())
         .fold(0.0, f64::max)
 }
+
+/// The `key=value;...` settings in the environment variable `var` (none if unset).
+pub fn env_sets(var: &str) -> Vec<(String, String)> {
+    std::env::var(var)
+        .unwrap_or_default()
+        .split(';')
+        .filter(|s| !s.trim().is_empty())
+        .map(|s| rig_model::config::parse_set(s).unwrap())
+        .collect()
+}
+
+/// The rig files (`*.toml`) in the directory the environment variable `var` names (else
+/// `default`), sorted: the plants `rig scenario gymnast-robust --save-rigs DIR` wrote.
+pub fn rig_files(var: &str, default: &str) -> Vec<std::path::PathBuf> {
+    let dir = std::env::var(var).unwrap_or_else(|_| default.into());
+    let mut paths: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{dir}: {e} (write the plants with --save-rigs)"))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    paths.sort();
+    paths
+}

@@ -4,6 +4,8 @@
 //! actuation delay (zero-order hold, the delayed torque as a fifth state) give the sampled
 //! closed loop's spectral radius for a K: the nominal design's, then the best a random search
 //! around it finds for the worst plant.
+mod common;
+
 use nalgebra::{DMatrix, Matrix4, RowVector4, Vector4};
 use rig_model::config::{ControllerConfig, RigFile};
 use rig_model::{AnyPlant, Plant};
@@ -51,15 +53,9 @@ fn radius(a: &Matrix4<f64>, b: &Vector4<f64>, k: &RowVector4<f64>, t: f64, d: f6
 #[test]
 #[ignore]
 fn robust_balance_explore() {
-    let dir = std::env::var("GYM_RIGS").unwrap_or_else(|_| "/tmp/grigs".into());
     let mut plants = Vec::new();
     let mut nominal_k = None;
-    let mut paths: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    paths.sort();
+    let paths = common::rig_files("GYM_RIGS", "/tmp/grigs");
     let (t, d) = (0.004, 0.0029);
     for p in &paths {
         let rig = RigFile::load(Some(p)).unwrap();
