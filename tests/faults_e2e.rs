@@ -1732,6 +1732,29 @@ fn a_lowered_torque_limit_survives_a_killed_and_a_hung_supervisor() {
 /// The gymnast balancing under `rig up --standby` (issue 18): held near upright until the first
 /// command, as `rig scenario gymnast-balance` starts, with two instances each of the estimator,
 /// the controller and the supervisor.
+/// Whether the board itself went silent since `t` (a rig-io's status said the link was down):
+/// the simulator stood still, which only a stall of the whole VM does here (its real-time
+/// ticks were 97 ms late in a clean-clone CI run, and the supervisors disarmed for a
+/// measurement 104 ms old). A lost takeover leaves the board streaming.
+fn board_went_silent(l: &Log, t: u64) -> bool {
+    since(&l.io, t).iter().any(|(_, st)| st.link_up == 0)
+}
+
+/// After a disarm that [`board_went_silent`] explains: the plant back at its start (`rig sim
+/// reset`, held until the next non-zero duty), armed again and balancing. Returns the arm time.
+fn put_back_up(s: &Stack) -> u64 {
+    let out = std::process::Command::new(rig_testkit::binary("rig"))
+        .args(["--instance", s.instance().name(), "sim", "reset"])
+        .stdin(std::process::Stdio::null())
+        .output()
+        .expect("rig sim reset");
+    assert!(out.status.success(), "rig sim reset: {out:?}");
+    s.arm(Duration::from_secs(20)).expect("arm again");
+    let t = now_ns();
+    sleep_ms(1500);
+    t
+}
+
 fn balancing_with_standby() -> RigFile {
     let mut rig = RigFile::default_gymnast();
     rig.simulation.lock_step = false;
@@ -1776,7 +1799,7 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
     })
     .expect("no second instance of each process under standby");
     s.arm(Duration::from_secs(20)).expect("arm");
-    let t_armed = now_ns();
+    let mut t_armed = now_ns();
     sleep_ms(1500);
     // rig-io's watchdog zero-duty frames since `t`: only the rig-io with the port publishes its
     // status, and a rig-io that took the port over counts from 0 again.
@@ -1840,6 +1863,12 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
                  without a command, back warm: {}, pid now {new_pid:?}",
                     back.is_some()
                 );
+                if disarm.is_some() && attempt == 0 && board_went_silent(&l, t) {
+                    println!("{what}: disarmed while the board itself was silent: once more");
+                    discarded_zero += watchdog_zero_since(&l, t);
+                    t_armed = put_back_up(&s);
+                    continue;
+                }
                 assert_stayed_up(&what, disarm, worst);
                 // A lost takeover is many frames in a row, and a disarm (asserted above); a few
                 // are host stalls, or a (re)started instance's connections being made in the
@@ -1959,7 +1988,7 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
     })
     .expect("no standby rig-io beside the active one");
     s.arm(Duration::from_secs(20)).expect("arm");
-    let t_armed = now_ns();
+    let mut t_armed = now_ns();
     sleep_ms(1500);
     // What this machine loses without a fault (host stalls), over the second before the
     // first. A takeover costs 1-2 frames and the lost instance's restart a few more now and
@@ -2019,6 +2048,11 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
              deg, active now {now_active:?} (was rig-io.{active}, pid {active_pid}), back as \
              standby: {back:?}"
             );
+            if disarm.is_some() && attempt == 0 && board_went_silent(&l, t) {
+                println!("{what}: disarmed while the board itself was silent: once more");
+                t_armed = put_back_up(&s);
+                continue;
+            }
             assert_stayed_up(&what, disarm, worst);
             if missing > 8 + calm && attempt == 0 {
                 // A host stall of this shared VM (tens of ms now and then) costs frames too; a
