@@ -449,26 +449,6 @@ impl Supervisor {
     }
 
     /// When the next deadline falls (for the caller's wait), ns; u64::MAX if none.
-    /// When to look next for a frame without its command, for a process that frames do not
-    /// wake (after `now`): the pending frame's deadline, or else the deadline the next frame
-    /// will have if it comes one `period_ns` after the newest (a frame that came late is
-    /// found there and its own deadline held then; one that never comes, at each period's
-    /// such moment after). u64::MAX before the first frame.
-    pub fn expected_deadline_ns(&self, period_ns: u64, now: u64) -> u64 {
-        if self.pending.is_some() {
-            return self.pending_deadline_ns;
-        }
-        let Some(m) = self.last_meas else {
-            return u64::MAX;
-        };
-        let period = period_ns.max(1);
-        let mut t = m.stamp.t_rx_ns + period + self.limits.command_deadline_ns;
-        if t <= now {
-            t += ((now - t) / period + 1) * period;
-        }
-        t
-    }
-
     pub fn next_deadline_ns(&self) -> u64 {
         if self.pending.is_some() {
             self.pending_deadline_ns

@@ -40,13 +40,14 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
         args.common.replica,
     ));
     let mut s = Node::start_from_rig(ProcessKind::Supervisor, &args.common, &rig)?;
-    // A new frame does not wake us: its command does (the frame is read first), and a frame
-    // whose command does not come is judged at its deadline, which a timer holds: frames come
-    // once a stream period, so the next one's deadline is known from the newest
-    // (`Supervisor::expected_deadline_ns`). A wake-up per frame saved, on the cores the
-    // estimator needs at that very moment (both were woken by the same measurement).
-    let measurements = s.bus.reader::<Measurement>(4)?;
-    let period_ns = u64::from(rig.link.stream_period_us) * 1000;
+    // A new frame wakes us in real time, to hold its command deadline. In lock-step that
+    // deadline is seconds long and the command follows the measurement anyway: a reader there
+    // saves a wake-up per frame on the critical path's cores.
+    let measurements = if args.lockstep_deadline_ms.is_some() {
+        s.bus.reader::<Measurement>(4)
+    } else {
+        s.bus.subscriber::<Measurement>(4)
+    }?;
     // States, heartbeats and lifecycle events are read on every wake-up but never wake us
     // (readers: nobody pays a notification for them): a state always precedes its frame's
     // command, and the others matter at the housekeeping rate.
@@ -106,13 +107,17 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
     while s.running() {
         let now = now_ns();
         let until = sup
-            .expected_deadline_ns(period_ns, now)
+            .next_deadline_ns()
             .saturating_sub(now)
             .min(HOUSEKEEPING_NS)
             .min(s.due_in_ns(now, 50_000))
             .max(50_000);
         // A readable listener's notification is consumed, and on a time-out every one's.
-        wait_listening(&[&commands, &operators], &[], Duration::from_nanos(until));
+        wait_listening(
+            &[&commands, &measurements, &operators],
+            &[],
+            Duration::from_nanos(until),
+        );
         // Order matters: a new frame first (it expires the previous one), then its state and
         // command; heartbeats and operator requests in between are harmless.
         let now = now_ns();

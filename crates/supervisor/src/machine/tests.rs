@@ -877,34 +877,3 @@ fn an_arm_the_peer_took_a_frame_later_holds_and_one_it_refused_does_not() {
     r.collect();
     r.assert_disarmed(reason::PEER_DISARMED, "its answer: e-stop");
 }
-
-#[test]
-fn the_next_frames_deadline_is_expected_one_period_after_the_newest() {
-    let mut r = Rig::armed_rig();
-    let period = 4 * MS;
-    let deadline = r.sup.limits().command_deadline_ns;
-    // Answered: the next frame's deadline, one period on.
-    r.frame(Some(0.5));
-    let t_rx = r.now;
-    assert_eq!(
-        r.sup.expected_deadline_ns(period, r.now),
-        t_rx + period + deadline
-    );
-    // Pending: its own deadline.
-    let stamp = r.measurement();
-    assert_eq!(
-        r.sup.expected_deadline_ns(period, r.now),
-        stamp.t_rx_ns + deadline
-    );
-    r.sup.tick(stamp.t_rx_ns + deadline);
-    r.collect();
-    assert_eq!(
-        r.actuations.last().map(|a| a.reason),
-        Some(reason::NO_COMMAND)
-    );
-    // No frame comes any more: once a period, never in the past (no busy loop).
-    let late = stamp.t_rx_ns + 10 * period + 1;
-    let t = r.sup.expected_deadline_ns(period, late);
-    assert!(t > late && t <= late + period, "{t} vs {late}");
-    assert_eq!((t - stamp.t_rx_ns - deadline) % period, 0);
-}
