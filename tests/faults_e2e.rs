@@ -1743,6 +1743,9 @@ fn board_went_silent(l: &Log, t: u64) -> bool {
 /// After a disarm that [`board_went_silent`] explains: the plant back at its start (`rig sim
 /// reset`, held until the next non-zero duty), armed again and balancing. Returns the arm time.
 fn put_back_up(s: &Stack) -> u64 {
+    // Disarmed first (it may be armed and fallen): an armed controller would see its plant jump.
+    let _ = s.operator.request(rig_bus::msg::operator::DISARM, ms(2000));
+    sleep_ms(200);
     let out = std::process::Command::new(rig_testkit::binary("rig"))
         .args(["--instance", s.instance().name(), "sim", "reset"])
         .stdin(std::process::Stdio::null())
@@ -1754,6 +1757,13 @@ fn put_back_up(s: &Stack) -> u64 {
     sleep_ms(1500);
     t
 }
+
+/// Tries of one fault in the standby tests: one that breaks a bound only a stall of the whole
+/// VM explains (frames lost, a disarm while the board itself was silent) is done again, and
+/// the last try counts. Two retries: the clean-clone CI runs of this session saw a 1 s stop of
+/// the active rig-io lose 22 and then 64 frames (its simulator 48 ms late), where 0-8 is
+/// usual; a lost takeover loses dozens every time.
+const ATTEMPTS: u32 = 3;
 
 fn balancing_with_standby() -> RigFile {
     let mut rig = RigFile::default_gymnast();
@@ -1819,6 +1829,15 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
         }
         n
     };
+    // A stall of the whole VM right after the arm (the simulator 20-50 ms late, seen in CI)
+    // can topple it before any fault: put it back up, at most twice.
+    for _ in 1..ATTEMPTS {
+        if worst_tilt_deg(&s.log(), t_armed + 1_000 * MS) < 10.0 {
+            break;
+        }
+        println!("not balancing before the faults: put back up");
+        t_armed = put_back_up(&s);
+    }
     let t_zero = now_ns();
     assert!(
         worst_tilt_deg(&s.log(), t_armed + 1_000 * MS) < 10.0,
@@ -1832,7 +1851,7 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
     let mut discarded_zero = 0;
     for kind in kinds {
         for (replica, stop_ms) in [(0u8, None), (1, Some(200u64)), (0, Some(1000))] {
-            for attempt in 0..2 {
+            for attempt in 0..ATTEMPTS {
                 let what = format!("{} {}.{replica}", fault_name(stop_ms), kind.name());
                 let pid = s
                     .log()
@@ -1863,7 +1882,7 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
                  without a command, back warm: {}, pid now {new_pid:?}",
                     back.is_some()
                 );
-                if disarm.is_some() && attempt == 0 && board_went_silent(&l, t) {
+                if disarm.is_some() && attempt + 1 < ATTEMPTS && board_went_silent(&l, t) {
                     println!("{what}: disarmed while the board itself was silent: once more");
                     discarded_zero += watchdog_zero_since(&l, t);
                     t_armed = put_back_up(&s);
@@ -1877,7 +1896,7 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
                 // --keep-balance`'s to report, not this test's to judge: a fault over the bound is
                 // done once more, and the second counts (a host stall now and then, a lost
                 // takeover every time).
-                if no_command > 10 && attempt == 0 {
+                if no_command > 10 && attempt + 1 < ATTEMPTS {
                     println!("{what}: more than 10 answers without a command: once more");
                     // The discarded attempt's watchdog frames do not count either.
                     discarded_zero += watchdog_zero_since(&l, t);
@@ -1885,7 +1904,7 @@ fn a_balancing_gymnast_with_standby_stays_up_when_any_instance_dies_or_hangs() {
                 }
                 assert!(
                     no_command <= 10,
-                    "{what}: {no_command} frames without a fresh command, twice in a row"
+                    "{what}: {no_command} frames without a fresh command, on every try"
                 );
                 assert!(
                     back.is_some(),
@@ -1994,6 +2013,13 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
     // first. A takeover costs 1-2 frames and the lost instance's restart a few more now and
     // then on this 2-core VM (0-6 per fault measured); a lost takeover costs dozens, and a
     // fall (asserted on its own).
+    for _ in 1..ATTEMPTS {
+        if worst_tilt_deg(&s.log(), t_armed + 1_000 * MS) < 10.0 {
+            break;
+        }
+        println!("not balancing before the faults: put back up");
+        t_armed = put_back_up(&s);
+    }
     let calm = frames_without_command(&s.log(), t_armed + 500 * MS).min(3);
     println!("frames without a duty command in the second before the faults: {calm}");
     assert!(
@@ -2006,7 +2032,7 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
         (false, Some(1000)),
         (true, None),
     ] {
-        for attempt in 0..2 {
+        for attempt in 0..ATTEMPTS {
             let (active, active_pid) = active_io(&s.log()).expect("no active rig-io");
             let replica = if standby { 1 - active } else { active };
             let pid = s
@@ -2048,13 +2074,13 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
              deg, active now {now_active:?} (was rig-io.{active}, pid {active_pid}), back as \
              standby: {back:?}"
             );
-            if disarm.is_some() && attempt == 0 && board_went_silent(&l, t) {
+            if disarm.is_some() && attempt + 1 < ATTEMPTS && board_went_silent(&l, t) {
                 println!("{what}: disarmed while the board itself was silent: once more");
                 t_armed = put_back_up(&s);
                 continue;
             }
             assert_stayed_up(&what, disarm, worst);
-            if missing > 8 + calm && attempt == 0 {
+            if missing > 8 + calm && attempt + 1 < ATTEMPTS {
                 // A host stall of this shared VM (tens of ms now and then) costs frames too; a
                 // lost takeover costs them every time. Once more, and that one counts.
                 println!(
@@ -2066,7 +2092,7 @@ fn a_balancing_gymnast_with_a_standby_rig_io_stays_up_when_the_active_one_dies_o
             assert!(
                 missing <= 8 + calm,
                 "{what}: {missing} frames without a fresh command ({calm} without a fault), \
-             twice in a row"
+             on every try"
             );
             // Warm: the link went on from the old one's frame numbers (a fresh start numbers
             // frames from 1 again and restarts the estimator), and rig up wrote no duty 0.
