@@ -15,7 +15,7 @@
 use core::time::Duration;
 use rig_bus::msg::{Actuation, Command, Measurement, ProcessKind, Stamp, State};
 use rig_bus::now_ns;
-use rig_bus::poll::wait_readable;
+use rig_bus::poll::wait_listening;
 use rig_bus::process::{CommonArgs, Node};
 use rig_bus::rt::RealtimeRequest;
 use rig_model::RigFile;
@@ -232,9 +232,8 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
             let mut armed = false;
             while s.running() {
                 let timeout = s.due_in_ns(now_ns(), 1_000_000);
-                if wait_readable(&[states.fd()], Duration::from_nanos(timeout)) != 0 {
-                    states.clear_events();
-                }
+                // Consumed on a time-out too: a wake-up iceoryx2 lost costs one time-out.
+                wait_listening(&[&states], &[], Duration::from_nanos(timeout));
                 actuations.clear_events();
                 if let Some(a) = actuations.latest() {
                     armed = a.armed == 1;
@@ -260,9 +259,8 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
             let actuations = s.bus.publisher::<Actuation>()?;
             while s.running() {
                 let timeout = s.due_in_ns(now_ns(), 1_000_000);
-                if wait_readable(&[measurements.fd()], Duration::from_nanos(timeout)) != 0 {
-                    measurements.clear_events();
-                }
+                // Consumed on a time-out too: a wake-up iceoryx2 lost costs one time-out.
+                wait_listening(&[&measurements], &[], Duration::from_nanos(timeout));
                 if let Some(m) = measurements.latest() {
                     let attack = script.next(true);
                     for &tau in attack.taus() {
@@ -286,9 +284,8 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
             let (mut armed_frames, mut disarmed_frames) = (0u32, 0u32);
             while s.running() && disarmed_frames < PEER_DISARMED_FRAMES {
                 let timeout = s.due_in_ns(now_ns(), 1_000_000);
-                if wait_readable(&[answers.fd()], Duration::from_nanos(timeout)) != 0 {
-                    answers.clear_events();
-                }
+                // Consumed on a time-out too: a wake-up iceoryx2 lost costs one time-out.
+                wait_listening(&[&answers], &[], Duration::from_nanos(timeout));
                 // Each of the real one's answers, once, as ours (a test process: allocating
                 // here is fine).
                 let mut theirs_all = Vec::new();
