@@ -7,7 +7,7 @@
 //! 20 s and held to 40 s, within 5°, |τ| ≤ 3.823 N·m).
 mod common;
 
-use common::{env_sets, rig_files, run};
+use common::{env_sets, rig_files, run, worst_tilt};
 use nalgebra::Vector2;
 use rig_bus::msg::ControllerMode;
 use rig_model::sim::State;
@@ -55,16 +55,7 @@ fn gymnast_robust_explore() {
             .rposition(|x| x.mode != balance)
             .map_or(Some(0), |i| (i + 1 < s.len()).then_some(i + 1))
             .map(|i| s[i].t);
-        let worst = capture.map_or(f64::INFINITY, |tc| {
-            s.iter()
-                .filter(|x| x.t >= tc + 1.0)
-                .map(|x| {
-                    rig_model::calibration::wrap_pi(x.truth.q[0] - std::f64::consts::PI)
-                        .abs()
-                        .to_degrees()
-                })
-                .fold(0.0, f64::max)
-        });
+        let worst = capture.map_or(f64::INFINITY, |tc| worst_tilt(s, tc + 1.0).to_degrees());
         let max_tau = tr.max_abs_tau();
         // The trace's torque is the one applied by the perturbed motor, not the commanded one
         // the scenario bounds: printed, not judged.

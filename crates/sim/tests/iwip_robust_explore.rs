@@ -6,10 +6,7 @@
 //! targets hold (never at the stops, each recovered within 3 s).
 mod common;
 
-use common::{env_sets, rig_files, run};
-use nalgebra::Vector2;
-use rig_model::sim::State;
-use rig_sim::closed_loop::Options;
+use common::{env_sets, iwip_push_options, rig_files, run};
 
 #[test]
 #[ignore]
@@ -20,10 +17,7 @@ fn iwip_robust_explore() {
     for path in &paths {
         let text = std::fs::read_to_string(path).unwrap();
         let rig = rig_model::config::with_overrides(&text, &sets).unwrap().1;
-        let x0 = State::new(Vector2::new(0.16, 0.0), Vector2::zeros());
-        let mut opts = Options::board(&rig, x0, 30.0);
-        opts.pushes = rig.simulation.pushes.clone();
-        let tr = run(&rig, &opts).unwrap();
+        let tr = run(&rig, &iwip_push_options(&rig)).unwrap();
         let max_q1 = tr
             .samples
             .iter()

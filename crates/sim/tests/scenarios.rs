@@ -187,10 +187,7 @@ fn gymnast_balance_limit_cycle_with_friction() {
 #[test]
 fn iwip_recovers_and_holds_against_pushes() {
     let rig = RigFile::default_iwip();
-    let x0 = State::new(Vector2::new(0.16, 0.0), Vector2::zeros());
-    let mut opts = Options::board(&rig, x0, 30.0);
-    opts.pushes = rig.simulation.pushes.clone();
-    let tr = run(&rig, &opts).unwrap();
+    let tr = run(&rig, &common::iwip_push_options(&rig)).unwrap();
     let t_in = tr
         .samples
         .iter()

@@ -88,3 +88,11 @@ pub fn rig_files(var: &str, default: &str) -> Vec<std::path::PathBuf> {
     paths.sort();
     paths
 }
+
+/// `iwip-push`'s run: released at rest from q1 = 0.16 rad, 30 s, with the rig file's pushes.
+pub fn iwip_push_options(rig: &RigFile) -> Options {
+    let x0 = State::new(Vector2::new(0.16, 0.0), Vector2::zeros());
+    let mut opts = Options::board(rig, x0, 30.0);
+    opts.pushes = rig.simulation.pushes.clone();
+    opts
+}
