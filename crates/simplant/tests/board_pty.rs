@@ -347,6 +347,60 @@ fn stream_lines_take_their_wire_time() {
     for _ in 0..5 {
         port.line(LINE_TIMEOUT_MS).expect("stream line");
     }
+    // A stall of the whole VM (tens of ms, measured on these hosts) inside the window can
+    // move the upper quartile by more than the bound, so one window is measured again, up to
+    // three in all. A broken pacer is wrong in every window: unpaced bytes arrive at once
+    // (-100 %), double pacing takes +100 %.
+    let mut windows = Vec::new();
+    for _ in 0..3 {
+        let w = pacing_window(&mut port, &pacer);
+        let ok = w.within_bounds();
+        windows.push(w);
+        if ok {
+            break;
+        }
+    }
+    port.send(b"$B,0\r\n");
+    let last = windows.last().unwrap();
+    assert!(
+        last.within_bounds(),
+        "every window out of bounds (p75 vs wire, median period): {:?}",
+        windows
+            .iter()
+            .map(|w| (w.p75_ns, w.wire_ns, w.period_median_ns))
+            .collect::<Vec<_>>()
+    );
+    let lp = sim.finish();
+    println!("loop stats: {:?}", lp.stats());
+    // With bursts of 8 the loop wakes ~4 times per line, not once per byte.
+    let stats = lp.stats();
+    assert!(stats.wakeups < stats.tx_bytes, "{stats:?}");
+}
+
+/// One window of 60 stream lines, as `stream_lines_take_their_wire_time` measures it.
+struct PacingWindow {
+    /// Upper quartile of first-to-last byte times, ns.
+    p75_ns: f64,
+    /// The wire time of (len - 1) bytes, ns.
+    wire_ns: f64,
+    /// Median time between lines' first bytes, ns.
+    period_median_ns: f64,
+}
+
+impl PacingWindow {
+    fn within_bounds(&self) -> bool {
+        // 25 %: this shared VM's wake-up jitter alone puts p75 7-11 % over the wire time on
+        // some runs (5 % failed 3 of 4 runs here with nothing else running).
+        let wire_ok = ((self.p75_ns - self.wire_ns) / self.wire_ns).abs() < 0.25;
+        // The board's period is its own clock's; the reader's view of it moves with its
+        // wake-ups, and a median over 60 lines is robust to a few stalls: 3 or 5 ms would be
+        // a broken pacer.
+        let period_ok = (self.period_median_ns - 4e6).abs() < 0.5e6;
+        wire_ok && period_ok
+    }
+}
+
+fn pacing_window(port: &mut Port, pacer: &Pacer) -> PacingWindow {
     let mut spans = Vec::new();
     let mut periods = Vec::new();
     let mut last_first: Option<u64> = None;
@@ -363,45 +417,31 @@ fn stream_lines_take_their_wire_time() {
         }
         last_first = Some(l.t_first);
     }
-    port.send(b"$B,0\r\n");
     let mut durations: Vec<f64> = spans.iter().map(|s| s.0).collect();
     durations.sort_by(|a, b| a.total_cmp(b));
     periods.sort_by(|a, b| a.total_cmp(b));
     // The reader stamps a line's first byte when its read returns: a late wake-up makes a
     // line look shorter than it was, never longer unless the writer stalled (rarer). So the
     // upper quartile, not the median, estimates the wire time robustly on a loaded machine.
-    let median = durations[durations.len() * 3 / 4];
+    let p75 = durations[durations.len() * 3 / 4];
     let expect = spans[spans.len() / 2].1;
     let period_median = periods[periods.len() / 2];
     println!(
         "stream line of {len} bytes at {BAUD} baud: first->last byte p75 {:.1} us \
          (min {:.1}, max {:.1}, n={}), wire time (len-1 bytes) {:.1} us, full line {:.1} us; \
          error {:+.2} %; median period {:.3} ms",
-        median / 1e3,
+        p75 / 1e3,
         durations[0] / 1e3,
         durations[durations.len() - 1] / 1e3,
         durations.len(),
         expect / 1e3,
         pacer.wire_time_ns(len as u64) as f64 / 1e3,
-        (median - expect) / expect * 100.0,
+        (p75 - expect) / expect * 100.0,
         period_median / 1e6,
     );
-    // 25 %: unpaced bytes arrive at once (-100 %), double pacing takes +100 %; this shared
-    // VM's wake-up jitter alone puts p75 7-11 % over the wire time on some runs (5 % failed
-    // 3 of 4 runs here with nothing else running). The figure is printed above.
-    assert!(
-        ((median - expect) / expect).abs() < 0.25,
-        "median {median} ns vs wire {expect} ns"
-    );
-    // The board's period is its own clock's; the reader's view of it moves with its wake-ups,
-    // and a median over 60 lines is robust to a few stalls: 3 or 5 ms would be a broken pacer.
-    assert!(
-        (period_median - 4e6).abs() < 0.5e6,
-        "median period {period_median} ns"
-    );
-    let lp = sim.finish();
-    println!("loop stats: {:?}", lp.stats());
-    // With bursts of 8 the loop wakes ~4 times per line, not once per byte.
-    let stats = lp.stats();
-    assert!(stats.wakeups < stats.tx_bytes, "{stats:?}");
+    PacingWindow {
+        p75_ns: p75,
+        wire_ns: expect,
+        period_median_ns: period_median,
+    }
 }
