@@ -373,10 +373,11 @@ impl GymnastController {
         cfg: &GymnastControllerConfig,
         tau_max: f64,
     ) -> Result<Self, String> {
-        let design = BalanceDesign::new(&plant, &cfg.balance, tau_max)?;
-        let quiet = match cfg.balance.quiet_lqr_q_diag {
+        let balance = cfg.balance_in_use();
+        let design = BalanceDesign::new(&plant, &balance, tau_max)?;
+        let quiet = match balance.quiet_lqr_q_diag {
             Some(q) => {
-                let mut qc = cfg.balance.clone();
+                let mut qc = balance.clone();
                 qc.method = BalanceMethod::Lqr;
                 qc.lqr_q_diag = q;
                 let quiet = BalanceDesign::new(&plant, &qc, tau_max)?;
@@ -518,7 +519,7 @@ impl GymnastController {
         };
         let weights = TrackWeights {
             q: Matrix4::from_diagonal(&Vector4::from(cfg.balance.lqr_q_diag)),
-            r: cfg.balance.lqr_r,
+            r: cfg.balance_in_use().lqr_r,
             s_final: design.p,
         };
         let mut ecfg = cfg.clone();
@@ -675,6 +676,25 @@ impl GymnastController {
                 || self.predicted_peak_torque(x) <= w.capture_level * self.tau_max)
     }
 
+    /// The capture test at the end of a tracked plan (`method = "trajectory"`): the box,
+    /// and the linearised loop's predicted torque within τ_max rather than `capture_level` ·
+    /// τ_max (the margin for the linearisation's error). The plan ends where its tracking
+    /// gains meet the balance LQR's; refusing a state there handed it back to the energy
+    /// law, which then took 5-15 s more. Taking the plan's end box without the torque test
+    /// (predicted peaks up to 1.5 τ_max) was tried: the balance then lost most of them.
+    fn can_capture_from_plan(&self, t: f64, x: &Vector4<f64>) -> bool {
+        let Some(tr) = self.tracker.as_deref() else {
+            return false;
+        };
+        let w = &self.switch;
+        tr.near_end(t)
+            && x[0].abs() < w.capture_theta_rad
+            && x[1].abs() < w.capture_phi_rad
+            && x[2].abs() < w.capture_rate_rad_s
+            && x[3].abs() < w.capture_rate_rad_s
+            && self.predicted_peak_torque(x) <= self.tau_max
+    }
+
     /// The swing-up law: (unsaturated τ, φ_d, v2, effective α).
     pub fn swing_up(&self, q: &Vector2<f64>, qd: &Vector2<f64>) -> (f64, f64, f64, f64) {
         let s = &self.swing;
@@ -818,7 +838,7 @@ impl GymnastController {
         let x = Self::balance_state(q, qd);
         let metric = self.predicted_peak_torque(&x) / self.tau_max;
         match self.mode {
-            GymnastMode::SwingUp if self.can_capture(&x) => {
+            GymnastMode::SwingUp if self.can_capture(&x) || self.can_capture_from_plan(t, &x) => {
                 self.set_mode(GymnastMode::Balance);
                 self.braking = false;
                 self.capture_t = Some(t);

@@ -72,7 +72,7 @@ impl Tuning {
             let (jtx, jrx) = sync_channel::<Job>(1);
             let (rtx, rrx) = sync_channel::<Designed>(1);
             let plant = *g.plant();
-            let cfg = c.balance.clone();
+            let cfg = c.balance_in_use();
             let tau_max = rig.safety.torque_limit_nm;
             // Spawned at normal scheduling: a redesign must never compete with the loop.
             let spawned = rig_bus::rt::with_normal_scheduling(|| {
@@ -192,7 +192,7 @@ impl Applier {
         let weights = match &rig.controller {
             ControllerConfig::Gymnast(c) => Job {
                 q: c.balance.lqr_q_diag,
-                r: c.balance.lqr_r,
+                r: c.balance_in_use().lqr_r,
             },
             _ => Job {
                 q: [0.0; 4],
@@ -223,7 +223,7 @@ impl Applier {
         } else {
             job.r = value;
         }
-        let mut cfg = c.balance.clone();
+        let mut cfg = c.balance_in_use();
         cfg.lqr_q_diag = job.q;
         cfg.lqr_r = job.r;
         match BalanceDesign::new(g.plant(), &cfg, rig.safety.torque_limit_nm) {

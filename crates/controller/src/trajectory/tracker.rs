@@ -67,6 +67,12 @@ const PACE_MAX_WAIT_S: f64 = 0.1;
 /// observer's rate noise with the board's sensors at rest.
 const REST_RATE_RAD_S: f64 = 0.1;
 
+/// Angles within this of hanging (both links down) count as the resting place, rad.
+const HANGING_RAD: f64 = 0.05;
+/// The last part of a tracked plan in which the capture test may take the state with the
+/// torque level relaxed ([`Tracker::near_end`]), s.
+pub const END_CAPTURE_S: f64 = 0.25;
+
 /// The tracker (owned by the gymnast controller).
 #[derive(Debug, Clone)]
 pub struct Tracker {
@@ -117,8 +123,17 @@ impl Tracker {
         }
     }
 
-    /// Stop tracking (capture, disarm, reset); a plan from rest is kept, others are dropped.
+    /// Stop tracking (capture, disarm, reset); a plan from rest that was not tracked is kept,
+    /// others are dropped.
     pub fn stop(&mut self) {
+        // A plan that was tracked is spent, and one from a moving state is stale by the next
+        // swing-up. Kept, either read as "late" when the balance let go of the handstand, and
+        // the lead grew to 1.5 x the seconds since its request: 4 s, its maximum.
+        let rest_plan = self.plan.x.first().is_some_and(Self::hanging_at_rest);
+        if self.tracking || !rest_plan {
+            self.have_plan = false;
+            self.lead_s = self.cfg.lead_s;
+        }
         self.tracking = false;
         self.status = TrackStatus::Waiting;
     }
@@ -170,7 +185,29 @@ impl Tracker {
         x[2].abs() < REST_RATE_RAD_S && x[3].abs() < REST_RATE_RAD_S
     }
 
+    /// At rest where it stays at rest: hanging, both links down (a gymnast let go at rest
+    /// from an angle is still for an instant only).
+    fn hanging_at_rest(x: &Vector4<f64>) -> bool {
+        Self::at_rest(x) && x[0].abs() < HANGING_RAD && x[1].abs() < HANGING_RAD
+    }
+
+    /// Whether a tracked plan is in its last [`END_CAPTURE_S`] or past its end (the state
+    /// the plan brought near the handstand, where its terminal weight is the balance LQR's).
+    pub fn near_end(&self, t: f64) -> bool {
+        self.tracking
+            && self.plan.steps() > 0
+            && t >= self.plan.t0_s + self.plan.horizon_s() - END_CAPTURE_S
+    }
+
     fn request(&mut self, t: f64, x: &Vector4<f64>, why: Why) {
+        // Disarmed, the motor does not follow the commands, so the energy law's path the
+        // planner predicts over the lead is wrong from its first step (the first 0.2 s of a
+        // moving start, before the operator's arm, were always lost to it): a moving gymnast
+        // is planned for once armed; a plan from rest waits there until the arm.
+        if !self.armed && !Self::hanging_at_rest(x) {
+            self.pending_since = None;
+            return;
+        }
         let (error, into_plan_s) = if self.plan.steps() > 0 {
             let k = self.index(t).clamp(0, self.plan.steps() as i64) as usize;
             (state_error(x, &self.plan.x[k]), t - self.plan.t0_s)
@@ -348,5 +385,103 @@ impl Tracker {
             x_plan: self.plan.x[k],
             u_plan: u,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trajectory::{PlanConfig, TrackWeights};
+    use nalgebra::Matrix4;
+    use rig_model::{Gymnast, GymnastParams};
+
+    /// A tracker over a real planner thread (it plans whatever is asked; these tests only
+    /// look at what the tracker asks for and keeps).
+    fn tracker() -> Tracker {
+        let c = PlanConfig {
+            dt_s: 0.004,
+            substeps: 1,
+            tau_max_nm: 3.4,
+            back_emf_nm_s: 0.0,
+            phi_limit_rad: 2.5,
+            phi_weight: 2000.0,
+            r: 1e-3,
+            target_box: [0.05, 0.05, 0.5],
+            horizon_max_s: 3.0,
+            horizon_min_s: 0.8,
+            horizon_step_s: 0.2,
+            max_iterations: 1,
+            box_scale: 1.0,
+            energy_weight: 0.0,
+            accept_scale: 2.0,
+        };
+        let w = TrackWeights {
+            q: Matrix4::identity(),
+            r: 1.0,
+            s_final: Matrix4::identity(),
+        };
+        let plant = Gymnast::new(GymnastParams::default());
+        let planner = Planner::start(plant, c, w, |_: &Vector4<f64>| 0.0).unwrap();
+        Tracker::new(
+            planner,
+            TrackerConfig {
+                error_rad: 0.3,
+                rate_error_rad_s: 3.0,
+                lead_s: 0.5,
+                lock_step: false,
+            },
+        )
+    }
+
+    #[test]
+    fn a_moving_gymnast_is_planned_for_only_once_armed() {
+        let mut tr = tracker();
+        // Disarmed the motor does nothing, so the energy law's predicted lead would be wrong.
+        let moving = Vector4::new(0.0, 0.0, 0.6, 0.0);
+        assert!(tr.step(0.0, &moving).is_none());
+        assert_eq!(
+            tr.next_id, 1,
+            "a request was posted while disarmed and moving"
+        );
+        // Let go at rest from an angle: still for an instant only.
+        let tilted = Vector4::new(0.2, 0.0, 0.0, 0.0);
+        tr.step(0.004, &tilted);
+        assert_eq!(
+            tr.next_id, 1,
+            "a request was posted for a tilted gymnast while disarmed"
+        );
+        tr.set_armed(true);
+        tr.step(0.008, &moving);
+        assert_eq!(tr.next_id, 2, "no request once armed");
+    }
+
+    #[test]
+    fn hanging_at_rest_is_planned_for_before_the_arm() {
+        let mut tr = tracker();
+        tr.step(0.0, &Vector4::zeros());
+        assert_eq!(tr.next_id, 2);
+    }
+
+    #[test]
+    fn a_tracked_plan_is_dropped_when_tracking_stops() {
+        let mut tr = tracker();
+        tr.plan.x = vec![Vector4::zeros(); 3];
+        tr.plan.u = vec![0.0; 2];
+        tr.have_plan = true;
+        tr.lead_s = 4.0;
+        // Not tracked, from hanging rest: kept (it starts at the arm).
+        tr.stop();
+        assert!(tr.have_plan);
+        // Tracked (to a capture): spent. Kept, the next swing-up read it as late and raised
+        // the lead to its maximum.
+        tr.tracking = true;
+        tr.stop();
+        assert!(!tr.have_plan);
+        assert_eq!(tr.lead_s, 0.5);
+        // From a moving state: stale.
+        tr.plan.x[0] = Vector4::new(0.0, 0.0, 1.0, 0.0);
+        tr.have_plan = true;
+        tr.stop();
+        assert!(!tr.have_plan);
     }
 }

@@ -134,6 +134,13 @@ pub struct TrajectoryConfig {
     pub track_error_rad: f64,
     /// … or |θ̇ − θ̇_plan| or |φ̇ − φ̇_plan| exceeds this, rad/s.
     pub track_rate_error_rad_s: f64,
+    /// The balance LQR's torque weight r while this method runs (its capture test, the
+    /// balance after it and the tracking gains), in place of `controller.balance.lqr_r`;
+    /// 0 = that one. A plan arrives at speed, and the shipped r = 1 design's capture test
+    /// refused plan ends as close as 0.015 rad, 0.06 rad, 0.1 rad/s and 0.24 rad/s to the
+    /// handstand (predicted peak 1.5 τ_max); r = 16 takes them and balances as well
+    /// (docs/CONTROL.md "Trajectory swing-up").
+    pub balance_lqr_r: f64,
 }
 
 impl Default for TrajectoryConfig {
@@ -151,6 +158,7 @@ impl Default for TrajectoryConfig {
             lead_s: 0.5,
             track_error_rad: 0.3,
             track_rate_error_rad_s: 3.0,
+            balance_lqr_r: 16.0,
         }
     }
 }
@@ -191,6 +199,9 @@ impl TrajectoryConfig {
             t.track_rate_error_rad_s,
             100.0,
         );
+        if t.balance_lqr_r != 0.0 {
+            v.pos_max(&k("balance_lqr_r"), t.balance_lqr_r, 1e6);
+        }
     }
 }
 
@@ -363,6 +374,19 @@ pub struct SwitchConfig {
 
 fn default_capture_level() -> f64 {
     0.0
+}
+
+impl GymnastControllerConfig {
+    /// `[controller.balance]` as the balance law uses it: with the trajectory swing-up's
+    /// `balance_lqr_r` in place of `lqr_r` when that method is chosen and the key is set.
+    pub fn balance_in_use(&self) -> BalanceConfig {
+        let mut b = self.balance.clone();
+        let t = &self.swing_up.trajectory;
+        if self.swing_up.method == SwingUpMethod::Trajectory && t.balance_lqr_r > 0.0 {
+            b.lqr_r = t.balance_lqr_r;
+        }
+        b
+    }
 }
 
 /// `[controller]` for the gymnast.
