@@ -139,14 +139,20 @@ pub fn run(opts: &ScenarioOptions, sweep: Option<u64>) -> Result<bool, String> {
     let times: Vec<f64> = runs.iter().filter_map(|r| r.1.balanced_s).collect();
     let mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
     let worst = times.iter().copied().fold(0.0, f64::max);
+    // The median and the count within the target: the mean and worst of a sweep move by
+    // seconds between runs (a plan's timing depends on the wall clock), these much less.
+    let mut sorted = times.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN);
     let max_tau = runs.iter().map(|r| r.1.max_tau).fold(0.0, f64::max);
     let target = if sweep.is_some() {
         TARGET_WORST_S
     } else {
         TARGET_REST_S
     };
+    let within = times.iter().filter(|t| **t <= target).count();
     println!(
-        "{NAME}: {passed} of {total} balanced; time to balance mean {mean:.2} s, worst {worst:.2} s (target <= {target} s: {}); max |tau| {max_tau:.3} N·m; {:.0} s of wall time",
+        "{NAME}: {passed} of {total} balanced; time to balance mean {mean:.2} s, median {median:.2} s, worst {worst:.2} s, {within} of {total} within {target} s (target <= {target} s: {}); max |tau| {max_tau:.3} N·m; {:.0} s of wall time",
         if times.len() == total && worst <= target { "met" } else { "missed" },
         wall.elapsed().as_secs_f64()
     );
