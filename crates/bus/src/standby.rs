@@ -8,7 +8,8 @@
 //! [`Join`] is the decision, per instance, of when its outputs count. The promises:
 //!
 //! - An instance that sees no warm peer output for [`JoinParams::alone_ns`] is alone and joins
-//!   at once (cold, as without standby): a stack of one instance behaves as before.
+//!   at once (cold, as without standby): a stack of one instance behaves as before. "Sees" is
+//!   a read of the peer's outputs that long after it started, never the clock alone.
 //! - An instance that sees a warm peer joins only after its own outputs matched the peer's for
 //!   [`JoinParams::frames`] frames in a row (same frame, the discrete tag equal, every value
 //!   within its tolerance): its filter, differentiator, integrator and mode state are then
@@ -92,6 +93,9 @@ pub struct Join {
     started_ns: u64,
     /// Newest warm peer output: when it was seen (0: never) and its frame.
     peer_seen_ns: u64,
+    /// When the peer's outputs were last read (0: never). Being alone is a conclusion from a
+    /// read: a clock that ran out before anything was read says nothing of the peer.
+    looked_ns: u64,
     peer_seq: u64,
     /// Last matched peer frame (each frame counts once).
     matched_seq: u64,
@@ -107,6 +111,7 @@ impl Join {
             matched: 0,
             started_ns: now_ns,
             peer_seen_ns: 0,
+            looked_ns: 0,
             peer_seq: 0,
             matched_seq: 0,
             own: [(
@@ -181,14 +186,23 @@ impl Join {
         }
     }
 
-    /// Joins alone once no warm peer has been seen for [`JoinParams::alone_ns`] (and this
-    /// instance has run that long: a peer's outputs may take a moment to reach a new reader).
+    /// The peer's outputs were all read, up to `now_ns` (each through [`Join::on_peer`]).
+    pub fn on_look(&mut self, now_ns: u64) {
+        self.looked_ns = self.looked_ns.max(now_ns);
+    }
+
+    /// Joins alone once no warm peer has been seen for [`JoinParams::alone_ns`], judged by a
+    /// read of the peer's outputs ([`Join::on_look`]) made at least that long after this
+    /// instance started: a peer's outputs take a moment to reach a new reader, and a restarted
+    /// instance that reaches its first frame late has read nothing yet (judged by the clock
+    /// alone, it joined cold beside a warm peer).
     pub fn tick(&mut self, now_ns: u64) {
         if self.joined {
             return;
         }
-        let ran = now_ns.saturating_sub(self.started_ns) >= self.params.alone_ns;
-        if ran && !self.peer_live(now_ns) {
+        let looked_after_wait =
+            self.looked_ns.saturating_sub(self.started_ns) >= self.params.alone_ns;
+        if looked_after_wait && !self.peer_live(now_ns) {
             self.joined = true;
             self.event = Some(JoinEvent::Alone);
         }
@@ -328,6 +342,7 @@ impl<T: crate::topic::Topic + Replicated> Member<T> {
                 join.on_peer(p.seq(), signature(p), warming, now_ns);
             }
         });
+        join.on_look(now_ns);
     }
 
     /// Our own output for its frame, before it is sent. `stalled`: we found that we stood
@@ -651,11 +666,46 @@ mod tests {
     fn an_instance_without_a_peer_joins_alone_after_the_wait() {
         let mut j = Join::new(params(), 0);
         assert_eq!(j.on_own(1, sig(1, 0.0), MS), output_flags::WARMING);
+        j.on_look(2 * MS);
         assert!(!j.joined());
-        assert_eq!(j.on_own(6, sig(1, 0.0), 21 * MS), 0);
+        // The wait is over, but the last read of the peer's outputs was before its end.
+        assert_eq!(j.on_own(6, sig(1, 0.0), 21 * MS), output_flags::WARMING);
+        j.on_look(21 * MS);
+        j.tick(21 * MS);
         assert!(j.joined());
+        assert_eq!(j.on_own(7, sig(1, 0.0), 25 * MS), 0);
         assert_eq!(j.take_event(), Some(JoinEvent::Alone));
         assert_eq!(j.take_event(), None);
+    }
+
+    /// A restarted instance that reaches its first frame after the wait (a slow start on a
+    /// loaded machine) has read nothing of its peer yet: the clock alone must not make it
+    /// join cold beside a warm peer. The read after its send finds the peer, and it warms.
+    #[test]
+    fn a_late_first_frame_beside_a_warm_peer_does_not_join_alone() {
+        let mut j = Join::new(params(), 0);
+        assert_eq!(j.on_own(100, sig(1, 0.5), 30 * MS), output_flags::WARMING);
+        j.tick(30 * MS);
+        assert!(!j.joined());
+        // The peer's outputs, read after our send: a live peer.
+        j.on_peer(99, sig(1, 0.5), false, 31 * MS);
+        j.on_peer(100, sig(1, 0.5), false, 31 * MS);
+        j.on_look(31 * MS);
+        j.tick(31 * MS);
+        assert!(!j.joined());
+        assert!(j.peer_live(31 * MS));
+        assert_eq!(j.take_event(), None);
+        // It joins by matching, as any instance beside a warm peer.
+        let mut t = 31 * MS;
+        for seq in 101..=102 {
+            t += 4 * MS;
+            assert_eq!(j.on_own(seq, sig(1, 0.5), t), output_flags::WARMING);
+            j.on_peer(seq, sig(1, 0.5), false, t);
+            j.on_look(t);
+            j.tick(t);
+        }
+        assert!(j.joined());
+        assert_eq!(j.take_event(), Some(JoinEvent::Warm { frames: 3 }));
     }
 
     #[test]
@@ -685,6 +735,7 @@ mod tests {
         // Over a long run the peer keeps it from joining alone.
         for _ in 0..10 {
             t += 4 * MS;
+            j.on_look(t);
             j.tick(t);
             j.on_peer(6, sig(1, 0.5), false, t);
         }
@@ -715,6 +766,7 @@ mod tests {
     #[test]
     fn a_stall_leaves_only_when_a_peer_ran_meanwhile() {
         let mut j = Join::new(params(), 0);
+        j.on_look(30 * MS);
         j.tick(30 * MS);
         assert!(j.joined());
         j.take_event();
