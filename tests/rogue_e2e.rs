@@ -37,9 +37,9 @@ impl Seen {
     fn attacks(&self, role: rig_rogue::Role) -> Vec<Attack> {
         let taus: Vec<f64> = match role {
             rig_rogue::Role::Controller => self.commands.iter().map(|c| c.tau_request).collect(),
-            rig_rogue::Role::Supervisor | rig_rogue::Role::DisarmingPeer => {
-                self.actuations.iter().map(|a| a.tau).collect()
-            }
+            rig_rogue::Role::Supervisor
+            | rig_rogue::Role::DisarmingPeer
+            | rig_rogue::Role::RefusingPeer => self.actuations.iter().map(|a| a.tau).collect(),
         };
         let mut out = Vec::new();
         for a in taus.into_iter().filter_map(Attack::of_tau) {
@@ -82,6 +82,7 @@ fn run(role: rig_rogue::Role, tag: &str) -> Seen {
         rig_rogue::Role::Controller => "controller",
         rig_rogue::Role::Supervisor => "supervisor",
         rig_rogue::Role::DisarmingPeer => "disarming-peer",
+        rig_rogue::Role::RefusingPeer => "refusing-peer",
     };
     let rig_path = stack.rig_path.display().to_string();
     let mut rogue = rig_testkit::Child::start(
@@ -400,6 +401,75 @@ fn a_disarm_holds_when_the_supervisor_that_said_it_dies() {
     sup.kill();
     peer.kill();
     stack.stop();
+}
+
+/// `rig arm` under standby must reach both supervisors: beside a peer (`rig-rogue --role
+/// refusing-peer`) that answers each frame disarmed and each request, after the real one,
+/// refused, the arm the real one took is no success. Fails with an arm that is done with the
+/// first answer (it said "armed" while the real one then followed its disarmed peer).
+#[test]
+fn an_arm_that_one_supervisor_of_a_pair_refuses_is_no_success() {
+    let _g = ONE_STACK.lock().unwrap_or_else(|e| e.into_inner());
+    let mut rig = rig();
+    rig.standby.enabled = true;
+    rig.standby.io = false;
+    let private =
+        PrivateInstance::new(&rig_testkit::instance_name("refuse"), false).expect("instance");
+    let instance = private.instance.clone();
+    rig.logging.directory = instance.runtime_dir().join("logs");
+    let others: Vec<ProcessKind> = ProcessKind::STACK
+        .iter()
+        .copied()
+        .filter(|&p| p != ProcessKind::Supervisor)
+        .collect();
+    let stack = StackRun::start(instance.clone(), &rig, &others, vec![], false).expect("stack");
+    let rig_path = stack.rig_path.display().to_string();
+    let common = [
+        "--instance",
+        instance.name(),
+        "--rig",
+        &rig_path,
+        "--standby",
+    ];
+    let args = |extra: &[&'static str]| -> Vec<String> {
+        common.iter().chain(extra).map(|s| s.to_string()).collect()
+    };
+    let mut sup = rig_testkit::Child::start("rig-supervisor", &strs(&args(&["--replica", "0"])));
+    let peer_args = args(&["--replica", "1", "--role", "refusing-peer"]);
+    let mut peer = rig_testkit::Child::start("rig-rogue", &strs(&peer_args));
+    let bus = Bus::open(&instance, "rig-refuse-e2e").expect("bus");
+    let actuations = bus.reader::<Actuation>(256).expect("actuations");
+    let newest = |replica: u8| {
+        let mut n = None;
+        actuations.drain(|a| {
+            if a.replica == replica {
+                n = Some(*a);
+            }
+        });
+        n
+    };
+    // Once the real supervisor answers warm (it matched its disarmed peer and joined).
+    let end = now_ns() + 30_000_000_000;
+    while !newest(0).is_some_and(|a| a.flags & rig_bus::msg::output_flags::WARMING == 0) {
+        assert!(
+            now_ns() < end,
+            "supervisor.0 never answered warm within 30 s"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let answer = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(2000));
+    println!("rig arm: {answer:?}");
+    std::thread::sleep(Duration::from_millis(200));
+    let after = newest(0).expect("supervisor.0 answers");
+    sup.kill();
+    peer.kill();
+    stack.stop();
+    let text = answer.expect_err("an arm that only one supervisor of the pair took succeeded");
+    assert!(
+        text.contains("rig-supervisor.1: refused") && text.contains("not armed"),
+        "the answer does not say which supervisor refused: {text}"
+    );
+    assert_eq!(after.armed, 0, "supervisor.0 stayed armed: {after:?}");
 }
 
 fn strs(v: &[String]) -> Vec<&str> {

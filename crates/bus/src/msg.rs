@@ -379,7 +379,10 @@ pub struct SafetyEvent {
     pub reason: u8,
     /// 1 when this answers a request that was refused.
     pub refused: u8,
-    pub _pad: [u8; 4],
+    /// Which supervisor said it: 0, or 1 for the second of a standby pair (`rig arm` needs
+    /// the answer of each).
+    pub replica: u8,
+    pub _pad: [u8; 3],
     /// Details for people, e.g. "theta_dot=NaN" or "controller heartbeat 35 ms old".
     pub detail: Text<96>,
 }

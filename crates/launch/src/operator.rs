@@ -3,15 +3,26 @@
 //! id; the e-stop also recorded in the instance and confirmed from rig-io's status.
 
 use rig_bus::clock::now_ns;
-use rig_bus::msg::{io_estop, operator, IoStatus, OperatorRequest, SafetyEvent};
+use rig_bus::msg::{
+    arm_state, io_estop, operator, Heartbeat, IoStatus, OperatorRequest, ProcessKind, SafetyEvent,
+};
 use rig_bus::Bus;
 use std::time::{Duration, Instant};
 
 /// Sends `request` and waits up to `timeout` for the answer. Ok(text) if done, Err(text) if
-/// refused or unanswered. Opens its ports for this one request (see [`Operator`]).
+/// refused or unanswered. Opens its ports for this one request (see [`Operator`]). An arm is
+/// done only when every running supervisor armed (both of a standby pair: [`Operator::request`]).
 pub fn request(bus: &Bus, request: u8, timeout: Duration) -> Result<String, String> {
     Operator::new(bus)?.request(request, timeout)
 }
+
+/// A supervisor whose newest heartbeat is older than this when a request starts is not
+/// running (longer than the shipped rigs' `timing.heartbeat_timeout_ms`).
+const LIVE_NS: u64 = 150_000_000;
+
+/// How long an arm waits, after the first answer, to learn from the heartbeats whether a
+/// second supervisor runs (a new reader gets the heartbeats sent after it opened: one period).
+const LEARN_NS: u64 = 150_000_000;
 
 /// An operator's ports to the supervisor, kept open across requests: every new port makes the
 /// processes on the other side connect to it from their loops (iceoryx2 connects lazily, on
@@ -21,6 +32,8 @@ pub struct Operator {
     instance: String,
     answers: rig_bus::Sub<SafetyEvent>,
     publisher: rig_bus::Pub<OperatorRequest>,
+    /// Which supervisors run (both of a standby pair answer an arm).
+    heartbeats: rig_bus::Sub<Heartbeat>,
 }
 
 impl Operator {
@@ -33,43 +46,67 @@ impl Operator {
             publisher: bus
                 .publisher::<OperatorRequest>()
                 .map_err(|e| e.to_string())?,
+            heartbeats: bus.reader::<Heartbeat>(64).map_err(|e| e.to_string())?,
         })
     }
 
-    /// As [`request`].
+    /// As [`request`]. Any request but an arm is done with the first answer (a disarm or an
+    /// e-stop that reaches one supervisor of a standby pair reaches both: each follows its
+    /// peer's disarm at once). An arm must reach every running supervisor, since the one that
+    /// armed follows a peer that stayed disarmed within a few frames: it is re-sent until each
+    /// answered (a repeated request is answered again, never acted on twice), Ok only when
+    /// each armed, and otherwise Err naming each and what it said, after a disarm of those
+    /// that armed (disarmed wins; none is ever armed against its refusal).
     pub fn request(&self, request: u8, timeout: Duration) -> Result<String, String> {
         let (answers, publisher) = (&self.answers, &self.publisher);
         answers.latest(); // history of older events is not our answer
-        let id = now_ns() ^ ((std::process::id() as u64) << 40) | 1;
+        let id = new_id();
         let req = OperatorRequest {
             t_ns: now_ns(),
             id,
             request,
             _pad: [0; 7],
         };
+        let all = request == operator::ARM;
+        let start_ns = now_ns();
         let start = Instant::now();
         let mut last_send = Instant::now() - Duration::from_secs(1);
+        // Per supervisor instance: the answer, and the newest heartbeat.
+        let mut got: [Option<SafetyEvent>; 2] = [None; 2];
+        let mut beat = [0u64; 2];
+        let running = |beat: &[u64; 2], r: usize| beat[r] != 0 && beat[r] + LIVE_NS >= start_ns;
         while start.elapsed() < timeout {
-            // Re-send while unanswered: the supervisor may have just connected.
-            if last_send.elapsed() > Duration::from_millis(250) {
+            let waiting = (0..2).any(|r| got[r].is_none() && running(&beat, r));
+            // Re-send while unanswered: the supervisor may have just connected, or one of a
+            // pair missed it.
+            if (got == [None; 2] || waiting) && last_send.elapsed() > Duration::from_millis(250) {
                 publisher.send(&req).map_err(|e| e.to_string())?;
                 last_send = Instant::now();
             }
-            let mut answer = None;
-            answers.drain(|ev| {
-                if ev.request_id == id {
-                    answer = Some(*ev);
+            self.heartbeats.drain(|hb| {
+                if hb.process == ProcessKind::Supervisor as u8 {
+                    let r = usize::from(hb.replica.min(1));
+                    beat[r] = beat[r].max(hb.t_ns);
                 }
             });
-            if let Some(ev) = answer {
-                let text = ev.to_string();
-                return if ev.refused == 1 {
-                    Err(format!("refused: {text}"))
-                } else {
-                    Ok(text)
-                };
+            answers.drain(|ev| {
+                if ev.request_id == id {
+                    got[usize::from(ev.replica.min(1))] = Some(*ev);
+                }
+            });
+            let first = got[0].or(got[1]);
+            if let (false, Some(ev)) = (all, first) {
+                return answer_of(&ev);
+            }
+            let learnt = got.iter().all(Option::is_some) || now_ns() >= start_ns + LEARN_NS;
+            let each = (0..2).all(|r| got[r].is_some() || !running(&beat, r));
+            if first.is_some() && learnt && each {
+                return self.arm_outcome(&got, &beat, start_ns, timeout);
             }
             std::thread::sleep(Duration::from_millis(5));
+        }
+        if got != [None; 2] {
+            return self.arm_outcome(&got, &beat, start_ns, timeout);
         }
         let what = match request {
             operator::ARM => "arm",
@@ -83,6 +120,97 @@ impl Operator {
             timeout.as_millis(),
             self.instance
         ))
+    }
+
+    /// What an arm came to, from each supervisor's answer (None: not answered although its
+    /// heartbeat said it runs).
+    fn arm_outcome(
+        &self,
+        got: &[Option<SafetyEvent>; 2],
+        beat: &[u64; 2],
+        start_ns: u64,
+        timeout: Duration,
+    ) -> Result<String, String> {
+        let armed = |ev: &SafetyEvent| ev.refused == 0 && ev.to == arm_state::ARMED;
+        let asked: Vec<usize> = (0..2)
+            .filter(|&r| got[r].is_some() || (beat[r] != 0 && beat[r] + LIVE_NS >= start_ns))
+            .collect();
+        let answered: Vec<SafetyEvent> = got.iter().flatten().copied().collect();
+        if let [only] = answered[..] {
+            if asked.len() == 1 {
+                // One supervisor (no standby): its answer, as it always was.
+                return answer_of(&only);
+            }
+        }
+        let name = |r: usize| rig_bus::process::node_name(ProcessKind::Supervisor, r as u8);
+        if asked.iter().all(|&r| got[r].as_ref().is_some_and(armed)) {
+            let (a, b) = (answered[0].to_string(), answered[1].to_string());
+            return Ok(if a == b {
+                format!("{a} (both supervisors)")
+            } else {
+                format!("{}: {a}; {}: {b}", name(0), name(1))
+            });
+        }
+        let mut lines: Vec<String> = asked
+            .iter()
+            .map(|&r| match &got[r] {
+                Some(ev) if ev.refused == 1 => format!("{}: refused: {ev}", name(r)),
+                Some(ev) => format!("{}: {ev}", name(r)),
+                None => format!("{}: no answer within {} ms", name(r), timeout.as_millis()),
+            })
+            .collect();
+        if answered.iter().any(armed) {
+            // Not left to the follow of its peer's disarm (which takes a few frames and
+            // needs the peer to keep answering): the pair ends disarmed, as it started.
+            let again = self.disarm_once();
+            lines.push(format!(
+                "not armed: the arm must reach both supervisors of the standby pair; {again}"
+            ));
+        } else {
+            lines.push("not armed".to_string());
+        }
+        Err(lines.join("; "))
+    }
+
+    /// Asks for a disarm once (after an arm that reached only one supervisor): what came of it.
+    fn disarm_once(&self) -> String {
+        let id = new_id();
+        let req = OperatorRequest {
+            t_ns: now_ns(),
+            id,
+            request: operator::DISARM,
+            _pad: [0; 7],
+        };
+        if self.publisher.send(&req).is_err() {
+            return "the disarm could not be sent (each armed one follows its peer's disarm)"
+                .into();
+        }
+        let start = Instant::now();
+        let mut done = false;
+        while !done && start.elapsed() < Duration::from_millis(500) {
+            self.answers.drain(|ev| done |= ev.request_id == id);
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        if done {
+            "disarmed again".into()
+        } else {
+            "a disarm was sent, unanswered (each armed one follows its peer's disarm)".into()
+        }
+    }
+}
+
+/// A request id: unique per process and time, never 0.
+fn new_id() -> u64 {
+    now_ns() ^ ((std::process::id() as u64) << 40) | 1
+}
+
+/// One supervisor's answer as the operator is told it.
+fn answer_of(ev: &SafetyEvent) -> Result<String, String> {
+    let text = ev.to_string();
+    if ev.refused == 1 {
+        Err(format!("refused: {text}"))
+    } else {
+        Ok(text)
     }
 }
 

@@ -209,6 +209,9 @@ struct JSafety {
     to: u64,
     reason: u64,
     refused: u64,
+    /// Added with standby's `rig arm` of both supervisors: 0 in older logs.
+    #[serde(default)]
+    replica: u64,
     detail: String,
 }
 
@@ -223,7 +226,8 @@ impl Decode for SafetyEvent {
             to: narrow("to", j.to)?,
             reason: narrow("reason", j.reason)?,
             refused: narrow("refused", j.refused)?,
-            _pad: [0; 4],
+            replica: narrow("replica", j.replica)?,
+            _pad: [0; 3],
             detail: Text::new(&j.detail),
         })
     }
@@ -493,7 +497,8 @@ mod tests {
                 to: 1,
                 reason: 3,
                 refused: 1,
-                _pad: [0; 4],
+                replica: 1,
+                _pad: [0; 3],
                 detail: Text::new("newest state 13.1 ms old — \"quoted\"\n"),
             });
         }

@@ -296,6 +296,11 @@ impl Logged for SafetyEvent {
             "1 when a request was refused",
             self.refused as u64,
         );
+        v.u64(
+            "replica",
+            "which supervisor: 0, or 1 for the second of a standby pair",
+            self.replica as u64,
+        );
         v.str("detail", "details", self.detail.as_str());
     }
     fn origin_ns(&self) -> u64 {

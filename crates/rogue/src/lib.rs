@@ -13,7 +13,7 @@
 //! output came from.
 
 use core::time::Duration;
-use rig_bus::msg::{Actuation, Command, Measurement, ProcessKind, Stamp, State};
+use rig_bus::msg::{Actuation, Command, Measurement, ProcessKind, SafetyEvent, Stamp, State};
 use rig_bus::now_ns;
 use rig_bus::poll::wait_listening;
 use rig_bus::process::{CommonArgs, Node};
@@ -32,13 +32,18 @@ pub enum Role {
     /// [`PEER_ARMED_FRAMES`] frames; then it alone disarms, for [`PEER_DISARMED_FRAMES`]
     /// frames, and exits, as a supervisor that saw a fault and then died would.
     DisarmingPeer,
+    /// The second supervisor of a standby pair (`--replica 1`), warm from the start and
+    /// disarmed throughout: it answers each frame as the real one did but disarmed, and each
+    /// operator request after the real one, refused (as a supervisor that saw the plant
+    /// outside its arm envelope would). An arm reaches only the real one.
+    RefusingPeer,
 }
 
 impl Role {
     pub fn kind(self) -> ProcessKind {
         match self {
             Role::Controller => ProcessKind::Controller,
-            Role::Supervisor | Role::DisarmingPeer => ProcessKind::Supervisor,
+            Role::Supervisor | Role::DisarmingPeer | Role::RefusingPeer => ProcessKind::Supervisor,
         }
     }
 }
@@ -278,9 +283,14 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
                 s.tick(now_ns(), cycles, last_seq, 1, &mut [&mut latency]);
             }
         }
-        Role::DisarmingPeer => {
+        Role::DisarmingPeer | Role::RefusingPeer => {
+            let refusing = args.role == Role::RefusingPeer;
             let answers = s.bus.subscriber::<Actuation>(16)?;
             let actuations = s.bus.publisher::<Actuation>()?;
+            // The real one's answers to operator requests, answered as ours after it (`rig
+            // arm` waits for both of a pair).
+            let events = s.bus.reader::<SafetyEvent>(16)?;
+            let safety = s.bus.publisher::<SafetyEvent>()?;
             let (mut armed_frames, mut disarmed_frames) = (0u32, 0u32);
             while s.running() && disarmed_frames < PEER_DISARMED_FRAMES {
                 let timeout = s.due_in_ns(now_ns(), 1_000_000);
@@ -299,7 +309,11 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
                         flags: 0,
                         ..theirs
                     };
-                    if armed_frames >= PEER_ARMED_FRAMES {
+                    if refusing {
+                        ours.armed = 0;
+                        ours.tau = 0.0;
+                        ours.reason = rig_bus::msg::reason::OUTSIDE_ENVELOPE;
+                    } else if armed_frames >= PEER_ARMED_FRAMES {
                         ours.armed = 0;
                         ours.tau = 0.0;
                         ours.reason = rig_bus::msg::reason::STALE_MEASUREMENT;
@@ -311,7 +325,26 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
                     cycles += 1;
                     last_seq = theirs.stamp.seq;
                 }
-                s.tick(now_ns(), cycles, last_seq, 1, &mut [&mut latency]);
+                let mut theirs_events = Vec::new();
+                events.drain(|ev| theirs_events.push(*ev));
+                for theirs in theirs_events {
+                    if theirs.replica == s.replica || theirs.request_id == 0 {
+                        continue;
+                    }
+                    let mut ours = SafetyEvent {
+                        replica: s.replica,
+                        ..theirs
+                    };
+                    if refusing {
+                        ours.to = ours.from;
+                        ours.refused = 1;
+                        ours.reason = rig_bus::msg::reason::OUTSIDE_ENVELOPE;
+                        ours.detail = rig_bus::msg::Text::new("rig-rogue: refusing peer");
+                    }
+                    safety.send(&ours)?;
+                }
+                let state = if refusing { 0 } else { 1 };
+                s.tick(now_ns(), cycles, last_seq, state, &mut [&mut latency]);
             }
             eprintln!(
                 "rig-rogue: disarmed alone after {armed_frames} armed frames; exiting as a dead \

@@ -22,6 +22,8 @@ const OUTBOX: usize = 8;
 const KINDS: usize = 8;
 /// Instances per process kind (hot standby: two).
 const REPLICAS: usize = 2;
+/// Operator requests remembered by id, to repeat their answers ([`Supervisor::on_operator`]).
+const RECENT_REQUESTS: usize = 4;
 
 /// Everything the supervisor needs from the rig file, in the units it works in.
 #[derive(Debug, Clone)]
@@ -371,7 +373,11 @@ pub struct Supervisor {
     peer_was_armed: bool,
     /// The peer's warm answers in a row that said disarmed while this one was armed.
     peer_disarmed_run: u32,
-    last_request: Option<(u64, SafetyEvent)>,
+    /// The last few requests answered, by id, newest at `recent_next - 1`. `rig arm` re-sends
+    /// until both supervisors of a standby pair answered: the one that answered must repeat
+    /// its answer, not act again, even with another request in between (a `rig disarm`).
+    recent_requests: [(u64, SafetyEvent); RECENT_REQUESTS],
+    recent_next: usize,
     counters: Counters,
     out_actuation: Option<Actuation>,
     out_events: [SafetyEvent; OUTBOX],
@@ -406,7 +412,8 @@ impl Supervisor {
             own_stall: false,
             peer_was_armed: false,
             peer_disarmed_run: 0,
-            last_request: None,
+            recent_requests: [(0, SafetyEvent::default()); RECENT_REQUESTS],
+            recent_next: 0,
             counters: Counters::default(),
             out_actuation: None,
             out_events: [SafetyEvent::default(); OUTBOX],
@@ -479,7 +486,8 @@ impl Supervisor {
             to,
             reason: why,
             refused: 0,
-            _pad: [0; 4],
+            replica: 0,
+            _pad: [0; 3],
             detail: Text::new(detail_text(detail).as_str()),
         }
     }
@@ -933,12 +941,14 @@ impl Supervisor {
 
     /// An operator request; always produces exactly one answer event carrying its id.
     pub fn on_operator(&mut self, req: &OperatorRequest, now: u64) {
-        if let Some((id, answer)) = self.last_request {
-            if id == req.id {
-                // The requester re-sends until it hears back: repeat the answer, act once.
-                self.emit(answer);
-                return;
-            }
+        if let Some(&(_, answer)) = self
+            .recent_requests
+            .iter()
+            .find(|(id, _)| *id != 0 && *id == req.id)
+        {
+            // The requester re-sends until it hears back: repeat the answer, act once.
+            self.emit(answer);
+            return;
         }
         let before = self.out_len;
         let mut answer = match req.request {
@@ -997,7 +1007,8 @@ impl Supervisor {
             ),
         };
         answer.request_id = req.id;
-        self.last_request = Some((req.id, answer));
+        self.recent_requests[self.recent_next] = (req.id, answer);
+        self.recent_next = (self.recent_next + 1) % RECENT_REQUESTS;
         self.emit(answer);
     }
 

@@ -167,9 +167,11 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
             last_seq = act.stamp.seq;
         }
         sup.drain_events(|ev| {
-            let _ = safety.send(ev);
+            // Which of a standby pair answered: `rig arm` waits for both.
+            let ev = SafetyEvent { replica, ..*ev };
+            let _ = safety.send(&ev);
             // Printed by another thread: a slow or full stderr must never hold up this loop.
-            let _ = printer.0.try_send(*ev);
+            let _ = printer.0.try_send(ev);
         });
         let now = now_ns();
         if sup.state() == arm_state::ESTOPPED && estop_recorded.is_none() {
