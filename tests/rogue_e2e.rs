@@ -450,7 +450,7 @@ fn an_arm_that_one_supervisor_of_a_pair_refuses_is_no_success() {
     };
     // Once the real supervisor answers warm (it matched its disarmed peer and joined).
     let end = now_ns() + 30_000_000_000;
-    while !newest(0).is_some_and(|a| a.flags & rig_bus::msg::output_flags::WARMING == 0) {
+    while newest(0).is_none_or(|a| a.flags & rig_bus::msg::output_flags::WARMING != 0) {
         assert!(
             now_ns() < end,
             "supervisor.0 never answered warm within 30 s"
