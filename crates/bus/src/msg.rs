@@ -382,7 +382,11 @@ pub struct SafetyEvent {
     /// Which supervisor said it: 0, or 1 for the second of a standby pair (`rig arm` needs
     /// the answer of each).
     pub replica: u8,
-    pub _pad: [u8; 3],
+    /// 1 when the supervisor that said it runs as one of a standby pair (`--standby`):
+    /// `rig arm` then waits for the other's answer too; 0 alone, where the first answer is
+    /// the answer.
+    pub pair: u8,
+    pub _pad: [u8; 2],
     /// Details for people, e.g. "theta_dot=NaN" or "controller heartbeat 35 ms old".
     pub detail: Text<96>,
 }

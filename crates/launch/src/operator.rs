@@ -95,7 +95,10 @@ impl Operator {
                 }
             });
             let first = got[0].or(got[1]);
-            if let (false, Some(ev)) = (all, first) {
+            // Anything but an arm, or an arm answered by a supervisor that runs alone: the
+            // first answer is the answer (waiting to learn from the heartbeats would hold up
+            // every arm without standby, and a lock-step scenario's release with it).
+            if let Some(ev) = first.filter(|ev| !all || ev.pair == 0) {
                 return answer_of(&ev);
             }
             let learnt = got.iter().all(Option::is_some) || now_ns() >= start_ns + LEARN_NS;

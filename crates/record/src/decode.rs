@@ -212,6 +212,9 @@ struct JSafety {
     /// Added with standby's `rig arm` of both supervisors: 0 in older logs.
     #[serde(default)]
     replica: u64,
+    /// Added with it: 0 in older logs.
+    #[serde(default)]
+    pair: u64,
     detail: String,
 }
 
@@ -227,7 +230,8 @@ impl Decode for SafetyEvent {
             reason: narrow("reason", j.reason)?,
             refused: narrow("refused", j.refused)?,
             replica: narrow("replica", j.replica)?,
-            _pad: [0; 3],
+            pair: narrow("pair", j.pair)?,
+            _pad: [0; 2],
             detail: Text::new(&j.detail),
         })
     }
@@ -498,7 +502,8 @@ mod tests {
                 reason: 3,
                 refused: 1,
                 replica: 1,
-                _pad: [0; 3],
+                pair: 1,
+                _pad: [0; 2],
                 detail: Text::new("newest state 13.1 ms old — \"quoted\"\n"),
             });
         }

@@ -301,6 +301,11 @@ impl Logged for SafetyEvent {
             "which supervisor: 0, or 1 for the second of a standby pair",
             self.replica as u64,
         );
+        v.u64(
+            "pair",
+            "1 when that supervisor runs as one of a standby pair (rig arm waits for both)",
+            self.pair as u64,
+        );
         v.str("detail", "details", self.detail.as_str());
     }
     fn origin_ns(&self) -> u64 {

@@ -487,7 +487,8 @@ impl Supervisor {
             reason: why,
             refused: 0,
             replica: 0,
-            _pad: [0; 3],
+            pair: 0,
+            _pad: [0; 2],
             detail: Text::new(detail_text(detail).as_str()),
         }
     }

@@ -166,9 +166,15 @@ pub fn run(args: Args) -> rig_bus::Result<()> {
             actuations.send(&act)?;
             last_seq = act.stamp.seq;
         }
+        let pair = u8::from(standby.is_some());
         sup.drain_events(|ev| {
-            // Which of a standby pair answered: `rig arm` waits for both.
-            let ev = SafetyEvent { replica, ..*ev };
+            // Which of a standby pair answered: `rig arm` waits for both (and, alone, for
+            // none but this one).
+            let ev = SafetyEvent {
+                replica,
+                pair,
+                ..*ev
+            };
             let _ = safety.send(&ev);
             // Printed by another thread: a slow or full stderr must never hold up this loop.
             let _ = printer.0.try_send(ev);
