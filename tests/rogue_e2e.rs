@@ -329,7 +329,6 @@ fn a_disarm_holds_when_the_supervisor_that_said_it_dies() {
     let end = now_ns() + 30_000_000_000;
     let mut dead_at = None;
     let mut last_request = 0;
-    let mut armed_once = false;
     while now_ns() < end && dead_at.is_none() {
         pump(&mut seen, 50);
         let warm = seen
@@ -338,14 +337,22 @@ fn a_disarm_holds_when_the_supervisor_that_said_it_dies() {
             .rev()
             .find(|a| a.replica == 0)
             .is_some_and(|a| a.flags & rig_bus::msg::output_flags::WARMING == 0);
-        // Once it took: a second request would undo the very disarm under test. An arm
-        // takes only when both supervisors armed (the rogue peer, at normal scheduling, can
-        // answer late on a loaded machine: `rig arm` then disarms the one that armed and
-        // says so), so success is the request's answer, not one armed frame of replica 0.
-        if warm && !armed_once && now_ns() > last_request + 500_000_000 {
+        // Armed again after any disarm but the one under test (a host stall's stale state
+        // disarms both on this VM; the peer counts its armed frames in total, so it still
+        // disarms alone after 250 of them), never after it: a request then would undo it.
+        let armed_now = seen
+            .actuations
+            .iter()
+            .rev()
+            .find(|a| a.replica == 0)
+            .is_some_and(|a| a.armed == 1);
+        let peer_disarmed = seen
+            .safety
+            .iter()
+            .any(|e| e.replica == 0 && e.reason == reason::PEER_DISARMED);
+        if warm && !armed_now && !peer_disarmed && now_ns() > last_request + 500_000_000 {
             last_request = now_ns();
-            armed_once =
-                rig_launch::operator::request(&bus, operator::ARM, Duration::from_secs(2)).is_ok();
+            let _ = rig_launch::operator::request(&bus, operator::ARM, Duration::from_secs(2));
         }
         if !peer.alive() {
             dead_at = Some(now_ns());
