@@ -275,35 +275,13 @@ fn a_rogue_supervisor_never_gets_past_rig_io() {
 #[test]
 fn a_disarm_holds_when_the_supervisor_that_said_it_dies() {
     let _g = ONE_STACK.lock().unwrap_or_else(|e| e.into_inner());
-    let mut rig = rig();
-    rig.standby.enabled = true;
-    rig.standby.io = false;
-    let private =
-        PrivateInstance::new(&rig_testkit::instance_name("peer"), false).expect("instance");
-    let instance = private.instance.clone();
-    rig.logging.directory = instance.runtime_dir().join("logs");
-    let others: Vec<ProcessKind> = ProcessKind::STACK
-        .iter()
-        .copied()
-        .filter(|&p| p != ProcessKind::Supervisor)
-        .collect();
-    let stack = StackRun::start(instance.clone(), &rig, &others, vec![], false).expect("stack");
-    let rig_path = stack.rig_path.display().to_string();
-    let common = [
-        "--instance",
-        instance.name(),
-        "--rig",
-        &rig_path,
-        "--standby",
-    ];
-    let args = |extra: &[&'static str]| -> Vec<String> {
-        common.iter().chain(extra).map(|s| s.to_string()).collect()
-    };
-    let sup_args = args(&["--replica", "0"]);
-    let peer_args = args(&["--replica", "1", "--role", "disarming-peer"]);
-    let mut sup = rig_testkit::Child::start("rig-supervisor", &strs(&sup_args));
-    let mut peer = rig_testkit::Child::start("rig-rogue", &strs(&peer_args));
-    let bus = Bus::open(&instance, "rig-peer-e2e").expect("bus");
+    let PeerPair {
+        _private,
+        stack,
+        mut sup,
+        mut peer,
+        bus,
+    } = PeerPair::start("peer", "disarming-peer");
     let truth = bus.subscriber::<Truth>(512).expect("truth");
     let actuations = bus.subscriber::<Actuation>(256).expect("actuations");
     let safety = bus.subscriber::<SafetyEvent>(64).expect("safety");
@@ -418,34 +396,13 @@ fn a_disarm_holds_when_the_supervisor_that_said_it_dies() {
 #[test]
 fn an_arm_that_one_supervisor_of_a_pair_refuses_is_no_success() {
     let _g = ONE_STACK.lock().unwrap_or_else(|e| e.into_inner());
-    let mut rig = rig();
-    rig.standby.enabled = true;
-    rig.standby.io = false;
-    let private =
-        PrivateInstance::new(&rig_testkit::instance_name("refuse"), false).expect("instance");
-    let instance = private.instance.clone();
-    rig.logging.directory = instance.runtime_dir().join("logs");
-    let others: Vec<ProcessKind> = ProcessKind::STACK
-        .iter()
-        .copied()
-        .filter(|&p| p != ProcessKind::Supervisor)
-        .collect();
-    let stack = StackRun::start(instance.clone(), &rig, &others, vec![], false).expect("stack");
-    let rig_path = stack.rig_path.display().to_string();
-    let common = [
-        "--instance",
-        instance.name(),
-        "--rig",
-        &rig_path,
-        "--standby",
-    ];
-    let args = |extra: &[&'static str]| -> Vec<String> {
-        common.iter().chain(extra).map(|s| s.to_string()).collect()
-    };
-    let mut sup = rig_testkit::Child::start("rig-supervisor", &strs(&args(&["--replica", "0"])));
-    let peer_args = args(&["--replica", "1", "--role", "refusing-peer"]);
-    let mut peer = rig_testkit::Child::start("rig-rogue", &strs(&peer_args));
-    let bus = Bus::open(&instance, "rig-refuse-e2e").expect("bus");
+    let PeerPair {
+        _private,
+        stack,
+        mut sup,
+        mut peer,
+        bus,
+    } = PeerPair::start("refuse", "refusing-peer");
     let actuations = bus.reader::<Actuation>(256).expect("actuations");
     let newest = |replica: u8| {
         let mut n = None;
@@ -482,4 +439,58 @@ fn an_arm_that_one_supervisor_of_a_pair_refuses_is_no_success() {
 
 fn strs(v: &[String]) -> Vec<&str> {
     v.iter().map(String::as_str).collect()
+}
+
+/// The stack without its supervisors, the real `rig-supervisor --replica 0` and a `rig-rogue`
+/// peer in `role` as replica 1, under standby (no standby rig-io), and a bus of the test's.
+/// The tests bind `_private` first, so that it drops last: the instance's runtime directory
+/// goes with it, after the processes and the bus (the struct, dropped whole, drops it last too).
+struct PeerPair {
+    stack: StackRun,
+    sup: rig_testkit::Child,
+    peer: rig_testkit::Child,
+    bus: Bus,
+    _private: PrivateInstance,
+}
+
+impl PeerPair {
+    fn start(tag: &str, role: &str) -> PeerPair {
+        let mut rig = rig();
+        rig.standby.enabled = true;
+        rig.standby.io = false;
+        let private =
+            PrivateInstance::new(&rig_testkit::instance_name(tag), false).expect("instance");
+        let instance = private.instance.clone();
+        rig.logging.directory = instance.runtime_dir().join("logs");
+        let others: Vec<ProcessKind> = ProcessKind::STACK
+            .iter()
+            .copied()
+            .filter(|&p| p != ProcessKind::Supervisor)
+            .collect();
+        let stack = StackRun::start(instance.clone(), &rig, &others, vec![], false).expect("stack");
+        let rig_path = stack.rig_path.display().to_string();
+        let common = [
+            "--instance",
+            instance.name(),
+            "--rig",
+            &rig_path,
+            "--standby",
+        ];
+        let args = |extra: &[&str]| -> Vec<String> {
+            common.iter().chain(extra).map(|s| s.to_string()).collect()
+        };
+        let sup = rig_testkit::Child::start("rig-supervisor", &strs(&args(&["--replica", "0"])));
+        let peer = rig_testkit::Child::start(
+            "rig-rogue",
+            &strs(&args(&["--replica", "1", "--role", role])),
+        );
+        let bus = Bus::open(&instance, &format!("rig-{tag}-e2e")).expect("bus");
+        PeerPair {
+            stack,
+            sup,
+            peer,
+            bus,
+            _private: private,
+        }
+    }
 }

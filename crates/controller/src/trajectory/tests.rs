@@ -5,8 +5,8 @@ use super::*;
 use rig_model::{Gymnast, GymnastParams, RigFile};
 
 /// The planner as the shipped rig file sets it up, with a coarse horizon search (debug-build
-/// test time).
-fn config() -> PlanConfig {
+/// test time). Also the tracker's tests'.
+pub(super) fn config() -> PlanConfig {
     let rig = RigFile::default_gymnast();
     PlanConfig {
         dt_s: 0.004,

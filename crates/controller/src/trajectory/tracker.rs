@@ -398,22 +398,10 @@ mod tests {
     /// A tracker over a real planner thread (it plans whatever is asked; these tests only
     /// look at what the tracker asks for and keeps).
     fn tracker() -> Tracker {
+        // One iteration: what the planner finds does not matter here.
         let c = PlanConfig {
-            dt_s: 0.004,
-            substeps: 1,
-            tau_max_nm: 3.4,
-            back_emf_nm_s: 0.0,
-            phi_limit_rad: 2.5,
-            phi_weight: 2000.0,
-            r: 1e-3,
-            target_box: [0.05, 0.05, 0.5],
-            horizon_max_s: 3.0,
-            horizon_min_s: 0.8,
-            horizon_step_s: 0.2,
             max_iterations: 1,
-            box_scale: 1.0,
-            energy_weight: 0.0,
-            accept_scale: 2.0,
+            ..crate::trajectory::tests::config()
         };
         let w = TrackWeights {
             q: Matrix4::identity(),
