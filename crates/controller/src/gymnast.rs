@@ -666,14 +666,18 @@ impl GymnastController {
     /// True if the state may be handed to the balance law: inside the capture box, and the
     /// linearised closed loop from x never asks for more than `capture_level` · τ_max.
     pub fn can_capture(&self, x: &Vector4<f64>) -> bool {
+        let level = self.switch.capture_level;
+        self.in_capture_box(x)
+            && (level <= 0.0 || self.predicted_peak_torque(x) <= level * self.tau_max)
+    }
+
+    /// The capture box: |θ − π|, |φ| and both rates within `[controller.switching]`'s.
+    fn in_capture_box(&self, x: &Vector4<f64>) -> bool {
         let w = &self.switch;
-        let in_box = x[0].abs() < w.capture_theta_rad
+        x[0].abs() < w.capture_theta_rad
             && x[1].abs() < w.capture_phi_rad
             && x[2].abs() < w.capture_rate_rad_s
-            && x[3].abs() < w.capture_rate_rad_s;
-        in_box
-            && (w.capture_level <= 0.0
-                || self.predicted_peak_torque(x) <= w.capture_level * self.tau_max)
+            && x[3].abs() < w.capture_rate_rad_s
     }
 
     /// The capture test at the end of a tracked plan (`method = "trajectory"`): the box,
@@ -686,13 +690,7 @@ impl GymnastController {
         let Some(tr) = self.tracker.as_deref() else {
             return false;
         };
-        let w = &self.switch;
-        tr.near_end(t)
-            && x[0].abs() < w.capture_theta_rad
-            && x[1].abs() < w.capture_phi_rad
-            && x[2].abs() < w.capture_rate_rad_s
-            && x[3].abs() < w.capture_rate_rad_s
-            && self.predicted_peak_torque(x) <= self.tau_max
+        tr.near_end(t) && self.in_capture_box(x) && self.predicted_peak_torque(x) <= self.tau_max
     }
 
     /// The swing-up law: (unsaturated τ, φ_d, v2, effective α).
