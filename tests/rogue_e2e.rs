@@ -275,16 +275,10 @@ fn a_rogue_supervisor_never_gets_past_rig_io() {
 #[test]
 fn a_disarm_holds_when_the_supervisor_that_said_it_dies() {
     let _g = ONE_STACK.lock().unwrap_or_else(|e| e.into_inner());
-    let PeerPair {
-        _private,
-        stack,
-        mut sup,
-        mut peer,
-        bus,
-    } = PeerPair::start("peer", "disarming-peer");
-    let truth = bus.subscriber::<Truth>(512).expect("truth");
-    let actuations = bus.subscriber::<Actuation>(256).expect("actuations");
-    let safety = bus.subscriber::<SafetyEvent>(64).expect("safety");
+    let mut p = PeerPair::start("peer", "disarming-peer");
+    let truth = p.bus.subscriber::<Truth>(512).expect("truth");
+    let actuations = p.bus.subscriber::<Actuation>(256).expect("actuations");
+    let safety = p.bus.subscriber::<SafetyEvent>(64).expect("safety");
     let mut seen = Seen::default();
     let pump = |seen: &mut Seen, for_ms: u64| {
         let end = now_ns() + for_ms * 1_000_000;
@@ -330,9 +324,9 @@ fn a_disarm_holds_when_the_supervisor_that_said_it_dies() {
             .any(|e| e.replica == 0 && e.reason == reason::PEER_DISARMED);
         if warm && !armed_now && !peer_disarmed && now_ns() > last_request + 500_000_000 {
             last_request = now_ns();
-            let _ = rig_launch::operator::request(&bus, operator::ARM, Duration::from_secs(2));
+            let _ = rig_launch::operator::request(&p.bus, operator::ARM, Duration::from_secs(2));
         }
-        if !peer.alive() {
+        if !p.peer.alive() {
             dead_at = Some(now_ns());
         }
     }
@@ -377,16 +371,16 @@ fn a_disarm_holds_when_the_supervisor_that_said_it_dies() {
     assert!(followed, "no disarm for the peer's reason");
     // Only an arm undoes it.
     let before = seen.truth.len();
-    let a = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(500));
+    let a = rig_launch::operator::request(&p.bus, operator::ARM, Duration::from_millis(500));
     pump(&mut seen, 1000);
     println!("arm again: {a:?}");
     assert!(
         seen.truth[before..].iter().any(|t| t.duty != 0),
         "`rig arm` did not arm the survivor again"
     );
-    sup.kill();
-    peer.kill();
-    stack.stop();
+    p.sup.kill();
+    p.peer.kill();
+    p.stack.stop();
 }
 
 /// `rig arm` under standby must reach both supervisors: beside a peer (`rig-rogue --role
@@ -396,14 +390,8 @@ fn a_disarm_holds_when_the_supervisor_that_said_it_dies() {
 #[test]
 fn an_arm_that_one_supervisor_of_a_pair_refuses_is_no_success() {
     let _g = ONE_STACK.lock().unwrap_or_else(|e| e.into_inner());
-    let PeerPair {
-        _private,
-        stack,
-        mut sup,
-        mut peer,
-        bus,
-    } = PeerPair::start("refuse", "refusing-peer");
-    let actuations = bus.reader::<Actuation>(256).expect("actuations");
+    let mut p = PeerPair::start("refuse", "refusing-peer");
+    let actuations = p.bus.reader::<Actuation>(256).expect("actuations");
     let newest = |replica: u8| {
         let mut n = None;
         actuations.drain(|a| {
@@ -422,13 +410,13 @@ fn an_arm_that_one_supervisor_of_a_pair_refuses_is_no_success() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    let answer = rig_launch::operator::request(&bus, operator::ARM, Duration::from_millis(2000));
+    let answer = rig_launch::operator::request(&p.bus, operator::ARM, Duration::from_millis(2000));
     println!("rig arm: {answer:?}");
     std::thread::sleep(Duration::from_millis(200));
     let after = newest(0).expect("supervisor.0 answers");
-    sup.kill();
-    peer.kill();
-    stack.stop();
+    p.sup.kill();
+    p.peer.kill();
+    p.stack.stop();
     let text = answer.expect_err("an arm that only one supervisor of the pair took succeeded");
     assert!(
         text.contains("rig-supervisor.1: refused") && text.contains("not armed"),
@@ -443,8 +431,8 @@ fn strs(v: &[String]) -> Vec<&str> {
 
 /// The stack without its supervisors, the real `rig-supervisor --replica 0` and a `rig-rogue`
 /// peer in `role` as replica 1, under standby (no standby rig-io), and a bus of the test's.
-/// The tests bind `_private` first, so that it drops last: the instance's runtime directory
-/// goes with it, after the processes and the bus (the struct, dropped whole, drops it last too).
+/// Held whole by the tests: fields drop in order, so the instance's runtime directory goes
+/// last, after the processes and the bus.
 struct PeerPair {
     stack: StackRun,
     sup: rig_testkit::Child,
